@@ -1,0 +1,67 @@
+"""The ``headfit`` command: a thin dispatcher over ``adapt.commands.<name>``.
+
+Each command module defines ``register(subparsers)`` (argparse only, no heavy imports) and
+``run(args) -> int``; heavy modules are imported inside ``run`` so start-up stays fast.
+User errors (:class:`adapt.errors.HeadfitError`) become one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# Order is the order shown in --help: the pipeline's stages first.
+COMMANDS = [
+    "demo",
+    "adapt",
+    "mesh",
+    "simulate",
+    "click",
+    "landmarks",
+    "prototype",
+    "export",
+    "view",
+    "animate",
+    "batch",
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from adapt import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="headfit",
+        description="Turn 3D face scans into animatable, muscle-rigged heads.",
+    )
+    parser.add_argument("--version", action="version", version=f"headfit {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMANDS:
+        mod = importlib.import_module(f"adapt.commands.{name}")
+        p = mod.register(sub)
+        p.set_defaults(_module=mod)
+    return parser
+
+
+def main(argv=None) -> int:
+    from adapt.errors import HeadfitError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "_module", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args._module.run(args) or 0)
+    except HeadfitError as e:
+        print(f"headfit {args.command}: error: {e}", file=sys.stderr)
+        return e.exit_code
+    except KeyboardInterrupt:
+        print("headfit: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
+
+
+if __name__ == "__main__":  # python -m adapt.cli
+    sys.exit(main())
