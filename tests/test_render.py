@@ -1,0 +1,43 @@
+import numpy as np
+import trimesh
+
+from prototype.render import contact_sheet, orbit_camera, render
+
+
+def test_sphere_renders_centred_disc_with_shading():
+    s = trimesh.creation.icosphere(3, radius=50)
+    img = render([{"vertices": s.vertices, "faces": s.faces, "color": (0.5, 0.0, 0.0)}], size=(64, 64),
+                 supersample=1)
+    assert img.shape == (64, 64, 3)
+    red = (img[..., 0] > 40) & (img[..., 1] < 40)
+    ys, xs = np.nonzero(red)
+    assert abs(xs.mean() - 31.5) < 1.5 and abs(ys.mean() - 31.5) < 1.5
+    # lit from the upper right: that side is brighter than the lower left
+    assert img[20, 44, 0] > img[44, 20, 0]
+    # background corners untouched
+    assert tuple(img[0, 0]) == tuple(np.round(np.array((0.93, 0.93, 0.94)) * 255).astype(int))
+
+
+def test_texture_is_sampled_through_uv():
+    # a quad facing +z with a left-red / right-blue texture
+    v = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], float) * 10
+    f = np.array([[0, 1, 2], [0, 2, 3]])
+    uv = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
+    tex = np.zeros((8, 8, 3), np.float32)
+    tex[:, :4, 0] = 1
+    tex[:, 4:, 2] = 1
+    img = render([{"vertices": v, "faces": f, "uv": uv, "texture": tex, "specular": 0}], size=(40, 40),
+                 supersample=1)
+    assert img[20, 12, 0] > 100 and img[20, 12, 2] < 30
+    assert img[20, 28, 2] > 100 and img[20, 28, 0] < 30
+
+
+def test_profile_view_looks_from_subject_left():
+    cam = orbit_camera(np.array([[-1.0, -1, -1], [1, 1, 1]]), "profile")
+    assert cam.eye[0] > 0 and abs(cam.eye[2]) < 1e-9
+
+
+def test_contact_sheet_tiles():
+    ims = [np.zeros((10, 12, 3), np.uint8)] * 5
+    sheet = contact_sheet(ims, labels=list("abcde"), cols=3)
+    assert sheet.shape[1] == 3 * 12 + 4 * 6
