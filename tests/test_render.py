@@ -13,7 +13,7 @@ def test_sphere_renders_centred_disc_with_shading():
     ys, xs = np.nonzero(red)
     assert abs(xs.mean() - 31.5) < 1.5 and abs(ys.mean() - 31.5) < 1.5
     # lit from the upper right: that side is brighter than the lower left
-    assert img[20, 44, 0] > img[44, 20, 0]
+    assert int(img[25, 38, 0]) > int(img[38, 25, 0]) + 10
     # background corners untouched
     assert tuple(img[0, 0]) == tuple(np.round(np.array((0.93, 0.93, 0.94)) * 255).astype(int))
 
