@@ -32,3 +32,30 @@ def ibug(i: int) -> str:
     if not 1 <= i <= 68:
         raise ValueError(f"iBUG index {i} outside 1..68")
     return f"ibug{i:02d}"
+
+
+def _ibug_mirror_pairs():
+    # left/right correspondences of the 68-point scheme (1-based), used to swap sides
+    pairs = [(i, 18 - i) for i in range(1, 9)]                      # jaw line
+    pairs += [(18, 27), (19, 26), (20, 25), (21, 24), (22, 23)]     # eyebrows
+    pairs += [(32, 36), (33, 35)]                                   # nostrils
+    pairs += [(37, 46), (38, 45), (39, 44), (40, 43), (41, 48), (42, 47)]  # eyes
+    pairs += [(49, 55), (50, 54), (51, 53), (56, 60), (57, 59)]     # outer lips
+    pairs += [(61, 65), (62, 64), (66, 68)]                         # inner lips
+    m = {}
+    for a, b in pairs:
+        m[ibug(a)], m[ibug(b)] = ibug(b), ibug(a)
+    return m
+
+
+#: ``ibugNN`` -> its mirror image across the face's midline (points on the midline map to themselves).
+IBUG_MIRROR = _ibug_mirror_pairs()
+
+#: The paper's six as iBUG-68 points (hairline has no iBUG equivalent).
+PAPER_SIX_IBUG = {
+    "right_eye_outer": "ibug37",
+    "right_eye_inner": "ibug40",
+    "left_eye_inner": "ibug43",
+    "left_eye_outer": "ibug46",
+    "upper_lip_top": "ibug52",
+}

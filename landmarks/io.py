@@ -1,0 +1,221 @@
+"""Landmark files: ``landmarks.json`` (read, atomic write keeping unknown keys) and iBUG ``.pts``.
+
+``landmarks.json`` is exactly::
+
+    {"image": "reflectance.png", "points": {"right_eye_outer": [x, y], ...}}
+
+with ``x, y`` in pixels of that image: origin at the image's top-left *corner*, pixel ``(i, j)``
+covers ``[i, i+1) x [j, j+1)``, y down, so the centre of the top-left pixel is ``(0.5, 0.5)``.
+Any other top-level keys are kept in :attr:`Landmarks.extra` and written back unchanged.
+
+iBUG / menpo ``.pts`` files store 68 ``x y`` pairs whose origin is the *centre* of the
+top-left pixel, counted from 1 (Matlab style: the top-left pixel's centre is ``(1, 1)``).
+:func:`read_pts` converts them to our convention by subtracting 0.5 from both coordinates
+(``1.0 -> 0.5``). This was checked on the menpo sample photos (``takeo``, ``breakingbad``):
+drawn on the image, the converted eye-corner and lip points sit on the features; see
+``docs/landmarks.md``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from adapt.errors import HeadfitError
+from landmarks.names import IBUG68
+
+#: Shift from the iBUG/menpo pts convention (1-based pixel centres) to ours (0-based corners).
+PTS_OFFSET = -0.5
+
+
+@dataclass
+class Landmarks:
+    """2D landmark clicks on one image.
+
+    Attributes
+    ----------
+    image : str
+        Image file name, relative to the folder of the landmark file (the scan folder).
+    points : dict of str to (float, float)
+        Landmark name -> ``(x, y)`` pixel position (convention in the module docstring).
+    extra : dict
+        Unknown top-level keys of the file, written back unchanged.
+    path : Path or None
+        The file the landmarks were read from (used to name it in error messages); not written.
+    """
+
+    image: str = "reflectance.png"
+    points: dict = field(default_factory=dict)
+    extra: dict = field(default_factory=dict)
+    path: Path | None = None
+
+    def to_json(self) -> dict:
+        d = dict(self.extra)
+        d["image"] = self.image
+        d["points"] = {k: [float(x), float(y)] for k, (x, y) in self.points.items()}
+        return d
+
+    def where(self) -> str:
+        """Name for messages: the file, or "landmarks" when not read from a file."""
+        return os.fspath(self.path) if self.path is not None else "landmarks"
+
+
+def _check_point(name, xy, path) -> tuple[float, float]:
+    if not isinstance(name, str) or not name:
+        raise HeadfitError(f"landmark name {name!r} is not a non-empty string", path=path)
+    if not isinstance(xy, (list, tuple)) or len(xy) != 2:
+        raise HeadfitError(f"landmark {name!r}: expected [x, y], found {xy!r}", path=path)
+    try:
+        x, y = float(xy[0]), float(xy[1])
+    except (TypeError, ValueError):
+        raise HeadfitError(f"landmark {name!r}: coordinates {xy!r} are not numbers", path=path) from None
+    if isinstance(xy[0], bool) or isinstance(xy[1], bool) or not (math.isfinite(x) and math.isfinite(y)):
+        raise HeadfitError(f"landmark {name!r}: coordinates {xy!r} are not finite numbers", path=path)
+    return x, y
+
+
+def landmarks_from_json(obj, path=None) -> Landmarks:
+    """Validate a parsed ``landmarks.json`` object and return :class:`Landmarks`."""
+    if not isinstance(obj, dict):
+        raise HeadfitError("expected a JSON object with 'image' and 'points'", path=path)
+    image = obj.get("image", "reflectance.png")
+    if not isinstance(image, str) or not image:
+        raise HeadfitError(f"'image' must be a file name, found {image!r}", path=path)
+    if Path(image).is_absolute() or ".." in Path(image).parts:
+        raise HeadfitError(f"'image' must be a file name inside the scan folder, found {image!r}", path=path)
+    pts = obj.get("points")
+    if not isinstance(pts, dict):
+        raise HeadfitError("'points' must be an object {name: [x, y]}", path=path)
+    points = {name: _check_point(name, xy, path) for name, xy in pts.items()}
+    extra = {k: v for k, v in obj.items() if k not in ("image", "points")}
+    return Landmarks(image=image, points=points, extra=extra, path=Path(path) if path else None)
+
+
+def read_landmarks(path) -> Landmarks:
+    """Read a ``landmarks.json`` file (or an iBUG ``.pts`` file, by its suffix).
+
+    Raises
+    ------
+    HeadfitError
+        Missing file, invalid JSON, or malformed points (one line naming the file).
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / "landmarks.json"
+    if path.suffix.lower() == ".pts":
+        return read_pts(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise HeadfitError("landmark file not found", path=path) from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise HeadfitError(f"cannot read landmark file ({e.__class__.__name__})", path=path) from None
+    try:
+        obj = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise HeadfitError(f"invalid JSON at line {e.lineno} column {e.colno}: {e.msg}", path=path) from None
+    return landmarks_from_json(obj, path)
+
+
+def write_landmarks(path, lm: Landmarks) -> None:
+    """Write ``lm`` to ``path`` atomically; unknown keys already in the file are kept.
+
+    Keys in ``lm.extra`` win over keys found in the existing file; keys that only exist in the
+    file on disk (written by another tool since ``lm`` was read) are kept too.
+    """
+    from adapt.atomic import write_json
+
+    path = Path(path)
+    if path.is_dir():
+        path = path / "landmarks.json"
+    merged = {}
+    if path.exists():
+        try:
+            old = json.loads(path.read_text(encoding="utf-8"))
+            if isinstance(old, dict):
+                merged = {k: v for k, v in old.items() if k not in ("image", "points")}
+        except (OSError, ValueError):
+            pass  # an unreadable old file is simply replaced
+    merged.update(lm.to_json())
+    # image and points first, for people reading the file
+    ordered = {"image": merged.pop("image"), "points": merged.pop("points"), **merged}
+    write_json(path, ordered)
+
+
+_PTS_NUM = re.compile(r"^[-+0-9.eE]+$")
+
+
+def read_pts(path, image: str | None = None, names=IBUG68) -> Landmarks:
+    """Read an iBUG/menpo ``.pts`` file (68 points) into :class:`Landmarks` named ``ibug01..68``.
+
+    The ``.pts`` convention puts the centre of the top-left pixel at ``(1, 1)``; ours puts it at
+    ``(0.5, 0.5)``, so both coordinates are shifted by :data:`PTS_OFFSET` (−0.5).
+
+    Parameters
+    ----------
+    path : path-like
+        The ``.pts`` file (``version: 1``, ``n_points: 68``, ``{`` x y lines ``}``).
+    image : str, optional
+        Image file name to record; defaults to a same-stem image beside the file if one exists.
+    names : sequence of str
+        Names for the points in file order (iBUG-68 by default).
+    """
+    path = Path(path)
+    try:
+        lines = path.read_text(encoding="utf-8", errors="replace").splitlines()
+    except FileNotFoundError:
+        raise HeadfitError("pts file not found", path=path) from None
+    header, body, state = {}, [], "header"
+    for ln, raw in enumerate(lines, 1):
+        s = raw.strip()
+        if not s:
+            continue
+        if state == "header":
+            if s == "{":
+                state = "body"
+            elif ":" in s:
+                k, v = s.split(":", 1)
+                header[k.strip()] = v.strip()
+            else:
+                raise HeadfitError(f"line {ln}: expected 'key: value' or '{{', found {s[:40]!r}", path=path)
+        elif state == "body":
+            if s == "}":
+                state = "done"
+                continue
+            parts = s.split()
+            if len(parts) != 2 or not all(_PTS_NUM.match(p) for p in parts):
+                raise HeadfitError(f"line {ln}: expected 'x y', found {s[:40]!r}", path=path)
+            body.append((float(parts[0]), float(parts[1])))
+    if state != "done":
+        raise HeadfitError("truncated: no closing '}'", path=path)
+    try:
+        n = int(header.get("n_points", len(body)))
+    except ValueError:
+        raise HeadfitError(f"n_points {header.get('n_points')!r} is not an integer", path=path) from None
+    if n != len(body):
+        raise HeadfitError(f"n_points says {n} but {len(body)} points follow", path=path)
+    if len(body) != len(names):
+        raise HeadfitError(f"expected {len(names)} points, found {len(body)}", path=path)
+    if image is None:
+        image = path.with_suffix(".png").name
+        for ext in (".png", ".jpg", ".jpeg", ".ppm", ".tif", ".tiff", ".exr"):
+            if path.with_suffix(ext).exists():
+                image = path.with_suffix(ext).name
+                break
+    points = {nm: (x + PTS_OFFSET, y + PTS_OFFSET) for nm, (x, y) in zip(names, body)}
+    return Landmarks(image=image, points=points, extra={}, path=path)
+
+
+def write_pts(path, lm: Landmarks, names=IBUG68) -> None:
+    """Write the iBUG-68 points of ``lm`` as a ``.pts`` file (inverse of :func:`read_pts`)."""
+    from adapt.atomic import write_text
+
+    missing = [n for n in names if n not in lm.points]
+    if missing:
+        raise HeadfitError(f"cannot write .pts: {len(missing)} points missing (first {missing[0]})", path=path)
+    rows = [f"{lm.points[n][0] - PTS_OFFSET:.6f} {lm.points[n][1] - PTS_OFFSET:.6f}" for n in names]
+    write_text(path, f"version: 1\nn_points: {len(names)}\n{{\n" + "\n".join(rows) + "\n}\n")

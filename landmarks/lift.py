@@ -1,0 +1,572 @@
+"""Lift 2D landmark clicks on the reflectance image to 3D points on the target mesh F*.
+
+Two methods, which must agree (``tests/test_lift.py`` checks within 0.1 mm):
+
+``"cylindrical"`` — the paper's method (Zhang, Sim & Tan, section 4.1, eqs 1–2). The
+reflectance (with the landmarks marked on it) is mapped onto F* through its texture
+coordinates; the textured mesh is projected onto a cylinder around a vertical axis through the
+head; the landmark is found in that *cylindrical landmark image* and located inside a triangle
+of the projected mesh with barycentric coordinates ``alpha`` (eq 1); its 3D position is the
+same combination of the triangle's 3D vertices (eq 2). We render the cylindrical image by ray
+casting (Embree) from the cylinder towards its axis, find the pixel showing the landmark (the
+paper detects a coloured mark), then refine to sub-pixel precision by Newton steps inside the
+projected triangle so the result does not depend on the image resolution.
+
+``"texture"`` — a direct lookup in texture space: the triangle whose uv triangle contains the
+landmark's uv, interpolated in 3D with the uv barycentric coordinates.
+
+The cylinder axis is parallel to the scan's *up* direction, estimated as the direction in which
+the texture's v grows (a least-squares fit of the vertices against their uv: for a scanner's
+reflectance image that is the image's up), with *front* the direction towards the scanner
+(perpendicular to up, signed by the mesh normals). The axis passes through the vertices'
+median horizontally and lies a typical head radius (:data:`HEAD_RADIUS_MM`, 80 mm) behind the
+surface's median depth, i.e. roughly through the middle of the head. Objects that carry ``up``,
+``front`` or ``axis_point`` attributes override the estimate.
+
+Landmarks on a hole of the scan (no measured triangle under the point, or only hole-fill
+triangles) are snapped to the nearest measured surface within ``snap_mm`` with a warning; farther
+away they fail naming the landmark and the file.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from adapt.errors import HeadfitError
+from landmarks.names import PAPER_SIX
+
+#: Typical distance from the face surface to the head's vertical axis (mm); see module docstring.
+HEAD_RADIUS_MM = 80.0
+#: Default snapping tolerance for landmarks on holes, in millimetres.
+SNAP_MM = 3.0
+#: Resolution of the cylindrical landmark image (the paper uses 512 x 512).
+CYL_IMAGE_SIZE = 256
+
+_UNIT_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "dm": 100.0, "in": 25.4}
+
+
+def mm_to_units(mm: float, units: str) -> float:
+    """Convert a length in millimetres to the scan's ``units``."""
+    try:
+        return mm / _UNIT_MM[units]
+    except KeyError:
+        raise HeadfitError(f"unknown length unit {units!r} (expected one of {sorted(_UNIT_MM)})") from None
+
+
+# --------------------------------------------------------------------------- geometry helpers
+
+
+def barycentric_2d(p, a, b, c):
+    """Barycentric coordinates of 2D points ``p`` in triangles ``(a, b, c)`` (broadcasting).
+
+    Zhang eq. 1: ``p = sum_i alpha_i w_i`` with ``sum alpha = 1``. Degenerate triangles give NaN.
+    """
+    p, a, b, c = (np.asarray(x, float) for x in (p, a, b, c))
+    v0, v1, v2 = b - a, c - a, p - a
+    den = v0[..., 0] * v1[..., 1] - v1[..., 0] * v0[..., 1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        l1 = (v2[..., 0] * v1[..., 1] - v1[..., 0] * v2[..., 1]) / den
+        l2 = (v0[..., 0] * v2[..., 1] - v2[..., 0] * v0[..., 1]) / den
+    return np.stack([1 - l1 - l2, l1, l2], axis=-1)
+
+
+def closest_point_on_triangle_2d(p, a, b, c):
+    """Closest point to ``p`` on each 2D triangle (arrays (K, 2)); returns points and distances."""
+    p = np.asarray(p, float)
+    inside = barycentric_2d(p, a, b, c)
+    ins = np.all(inside >= 0, axis=-1)
+    cands = []
+    for s, e in ((a, b), (b, c), (c, a)):
+        d = e - s
+        t = np.clip(np.einsum("ij,ij->i", p - s, d) / np.maximum(np.einsum("ij,ij->i", d, d), 1e-300), 0, 1)
+        cands.append(s + t[:, None] * d)
+    cands = np.stack(cands, 1)  # (K, 3, 2)
+    dist = np.linalg.norm(cands - p[:, None, :], axis=-1)
+    k = np.argmin(dist, axis=1)
+    best = cands[np.arange(len(k)), k]
+    bd = dist[np.arange(len(k)), k]
+    best[ins] = p[ins]
+    bd[ins] = 0.0
+    return best, bd
+
+
+def _fit_linear(uv, xyz):
+    """Least-squares ``xyz ≈ A @ [u, v, 1]``; returns A (3, 3)."""
+    m = np.column_stack([uv, np.ones(len(uv))])
+    a, *_ = np.linalg.lstsq(m, xyz, rcond=None)
+    return a.T
+
+
+@dataclass
+class Cylinder:
+    """Vertical projection cylinder: axis through ``origin`` along ``up``; ``front`` faces the scanner.
+
+    Cylindrical image coordinates of a point are ``(s, h)``: ``s = radius * theta`` the arc length
+    at the nominal radius (theta = 0 straight ahead, growing towards the image's right) and
+    ``h`` the height along ``up``; ``s`` grows to the image's right and ``h`` up, like the image.
+    """
+
+    origin: np.ndarray
+    up: np.ndarray
+    front: np.ndarray
+    right: np.ndarray
+    radius: float
+
+    def project(self, points):
+        """Cylindrical coordinates ``(s, h)`` (N, 2) and radial distance r (N,) of 3D points."""
+        p = np.asarray(points, float) - self.origin
+        x, z, h = p @ self.right, p @ self.front, p @ self.up
+        theta = np.arctan2(x, z)
+        return np.stack([self.radius * theta, h], axis=-1), np.hypot(x, z)
+
+    def rays(self, sh, outside: float):
+        """Rays from radius ``outside`` radially towards the axis at cylindrical coords ``sh``."""
+        sh = np.atleast_2d(np.asarray(sh, float))
+        theta = sh[:, 0] / self.radius
+        d = np.cos(theta)[:, None] * self.front + np.sin(theta)[:, None] * self.right
+        o = self.origin + sh[:, 1:2] * self.up + outside * d
+        return np.ascontiguousarray(o), np.ascontiguousarray(-d)
+
+
+def _unit(v):
+    n = np.linalg.norm(v)
+    if not np.isfinite(n) or n < 1e-12:
+        raise HeadfitError("cannot estimate the scan's orientation: degenerate texture coordinates")
+    return v / n
+
+
+def face_normals(vertices, faces):
+    """Unnormalised face normals (area-weighted), (M, 3)."""
+    v = vertices
+    return np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
+
+
+def estimate_cylinder(vertices, faces, uv, units="mm", up=None, front=None, axis_point=None,
+                      radius_mm: float = HEAD_RADIUS_MM) -> Cylinder:
+    """Estimate the projection cylinder of a scan (see the module docstring for the choice).
+
+    Parameters
+    ----------
+    vertices, faces, uv : arrays
+        The mesh and its texture coordinates (uv convention of DEVELOPERS.md).
+    units : str
+        Length unit of ``vertices`` (``radius_mm`` is converted to it).
+    up, front : array_like, optional
+        Override the estimated up and towards-the-scanner directions.
+    axis_point : array_like, optional
+        Override the point the axis passes through.
+    """
+    v = np.asarray(vertices, float)
+    f = np.asarray(faces, np.int64)
+    used = np.unique(f)
+    a = _fit_linear(np.asarray(uv, float)[used], v[used])
+    u_dir, v_dir = a[:, 0], a[:, 1]
+    up = _unit(np.asarray(up, float) if up is not None else v_dir)
+    if front is None:
+        fr = np.cross(u_dir, up)  # image right x up points out of the image, towards the viewer
+        n = face_normals(v, f).sum(0)
+        if np.dot(fr, n) < 0:  # normals point towards the scanner; trust them for the sign
+            fr = -fr
+    else:
+        fr = np.asarray(front, float)
+    fr = _unit(fr - np.dot(fr, up) * up)
+    right = np.cross(up, fr)
+    radius = mm_to_units(radius_mm, units)
+    if axis_point is None:
+        vu = v[used]
+        c = np.median(vu @ right) * right + np.median(vu @ up) * up
+        depth = np.median(vu @ fr) - radius
+        axis_point = c + depth * fr
+    return Cylinder(origin=np.asarray(axis_point, float), up=up, front=fr, right=right, radius=radius)
+
+
+# --------------------------------------------------------------------------- the lifter
+
+
+class Lifter:
+    """Per-mesh precomputation for lifting many landmarks (used by :func:`lift_landmarks` and the
+    clicking session's live endpoint).
+
+    Parameters
+    ----------
+    target : TargetMesh-like
+        Anything with ``vertices``, ``faces``, ``uv``, ``texture`` (or ``image_size``), and
+        optionally ``synthetic`` (hole-fill vertices), ``units``, ``up``, ``front``,
+        ``axis_point``.
+    snap_mm : float
+        Tolerance for snapping landmarks on holes to the measured surface (millimetres).
+    where : str
+        Name used in messages (the landmark file).
+    """
+
+    def __init__(self, target, snap_mm: float = SNAP_MM, where: str | None = None,
+                 image_size: tuple[int, int] | None = None):
+        self.v = np.asarray(target.vertices, float)
+        self.f = np.asarray(target.faces, np.int64)
+        self.uv = np.asarray(target.uv, float)
+        if self.v.ndim != 2 or self.v.shape[1] != 3 or self.f.ndim != 2 or self.f.shape[1] != 3 or not len(self.f):
+            raise HeadfitError("target mesh has no triangles", path=where)
+        if image_size is None:
+            image_size = getattr(target, "image_size", None)
+        if image_size is None:
+            h, w = np.asarray(target.texture).shape[:2]
+        else:
+            w, h = image_size
+        self.width, self.height = int(w), int(h)
+        self.units = getattr(target, "units", "mm") or "mm"
+        self.where = where
+        syn = getattr(target, "synthetic", None)
+        syn = np.zeros(len(self.v), bool) if syn is None else np.asarray(syn, bool)
+        self.measured = ~syn[self.f].any(axis=1)
+        # triangles in pixel coordinates of the landmark image
+        self.px = np.column_stack([self.uv[:, 0] * self.width, (1 - self.uv[:, 1]) * self.height])
+        self.tri_px = self.px[self.f]  # (M, 3, 2)
+        e1, e2 = self.tri_px[:, 1] - self.tri_px[:, 0], self.tri_px[:, 2] - self.tri_px[:, 0]
+        area_px = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+        n = face_normals(self.v, self.f)
+        area3 = 0.5 * np.linalg.norm(n, axis=1)
+        ok = (area_px > 1e-12) & self.measured
+        # scan units per landmark-image pixel (for the snapping tolerance in mm)
+        self.units_per_px = float(np.median(np.sqrt(area3[ok] / area_px[ok]))) if ok.any() else 1.0
+        self.snap = mm_to_units(snap_mm, self.units)
+        self.snap_mm = snap_mm
+        self.cyl = estimate_cylinder(self.v, self.f, self.uv, self.units,
+                                     up=getattr(target, "up", None), front=getattr(target, "front", None),
+                                     axis_point=getattr(target, "axis_point", None))
+        self.normals = n
+        self.lo_px = self.tri_px.min(1)
+        self.hi_px = self.tri_px.max(1)
+        self._cyl_image = None
+        self._ray = None
+        self._tree = None
+
+    # ------------------------------------------------------------------ texture space
+    def _containing(self, p, faces_mask=None):
+        """Indices of triangles whose pixel-space triangle contains ``p``, and their barycentrics."""
+        cand = np.nonzero(np.all(self.lo_px <= p + 1e-9, axis=1) & np.all(self.hi_px >= p - 1e-9, axis=1))[0]
+        if faces_mask is not None:
+            cand = cand[faces_mask[cand]]
+        if not len(cand):
+            return cand, np.zeros((0, 3))
+        t = self.tri_px[cand]
+        b = barycentric_2d(p, t[:, 0], t[:, 1], t[:, 2])
+        ok = np.all(b >= -1e-9, axis=1) & np.isfinite(b).all(axis=1)
+        return cand[ok], b[ok]
+
+    def _pick_front(self, cand, bary):
+        """Among several triangles under a uv point pick the one facing and nearest the scanner."""
+        pts = np.einsum("ki,kij->kj", bary, self.v[self.f[cand]])
+        facing = self.normals[cand] @ self.cyl.front > 0
+        score = pts @ self.cyl.front + np.where(facing, 0, -1e12)
+        k = int(np.argmax(score))
+        return int(cand[k]), bary[k], pts[k]
+
+    def resolve(self, name, xy):
+        """Check a landmark against the surface; returns ``(pixel point, warning or None)``.
+
+        A landmark whose pixel lies on no measured triangle is snapped to the nearest measured
+        surface if that is within ``snap_mm``; otherwise a :class:`HeadfitError` names it.
+        """
+        p = np.asarray(xy, float)
+        cand, _ = self._containing(p, self.measured)
+        if len(cand):
+            return p, None
+        if self._tree is None:
+            from scipy.spatial import cKDTree
+
+            self._mi = np.nonzero(self.measured)[0]
+            if not len(self._mi):
+                raise HeadfitError("the target mesh has no measured triangles", path=self.where)
+            self._tree = cKDTree(self.tri_px[self._mi].mean(1))
+        k = min(64, len(self._mi))
+        _, idx = self._tree.query(p, k=k)
+        idx = self._mi[np.atleast_1d(idx)]
+        t = self.tri_px[idx]
+        q, d = closest_point_on_triangle_2d(np.broadcast_to(p, (len(idx), 2)), t[:, 0], t[:, 1], t[:, 2])
+        j = int(np.argmin(d))
+        dist = float(d[j]) * self.units_per_px
+        dist_mm = dist * _UNIT_MM.get(self.units, 1.0)
+        if dist > self.snap:
+            raise HeadfitError(
+                f"landmark {name} at ({p[0]:.1f}, {p[1]:.1f}) lies on a hole of the scan, {dist_mm:.1f} mm "
+                f"from the nearest measured surface (tolerance {self.snap_mm:g} mm): move it onto the face",
+                path=self.where)
+        # nudge a hair inside the triangle so the point location below is unambiguous
+        c = t[j].mean(0)
+        q = q[j] + 1e-6 * (c - q[j])
+        warn = (f"{name} at ({p[0]:.1f}, {p[1]:.1f}) lies on a hole of the scan; snapped {dist_mm:.2f} mm "
+                f"({d[j]:.1f} px) to the nearest measured surface")
+        return q, warn
+
+    def lift_texture(self, name, p):
+        """Direct lookup in texture space: 3D point of pixel ``p`` (already resolved)."""
+        cand, bary = self._containing(np.asarray(p, float), self.measured)
+        if not len(cand):
+            raise HeadfitError(f"landmark {name} is not on the scan's surface", path=self.where)
+        _, _, P = self._pick_front(cand, bary)
+        return P
+
+    # ------------------------------------------------------------------ cylindrical (eqs 1-2)
+    def _raycaster(self):
+        if self._ray is None:
+            import trimesh
+
+            mesh = trimesh.Trimesh(self.v, self.f, process=False, validate=False)
+            try:
+                from trimesh.ray.ray_pyembree import RayMeshIntersector
+            except Exception:  # pragma: no cover - embreex is a core dependency
+                from trimesh.ray.ray_triangle import RayMeshIntersector
+            self._ray = RayMeshIntersector(mesh)
+            sh, r = self.cyl.project(self.v)
+            self.sh = sh
+            self.outside = float(r.max()) * 1.5 + self.cyl.radius
+        return self._ray
+
+    def _cast(self, sh):
+        """First hit (outermost surface) of radial rays at cylindrical coords ``sh`` -> triangle ids."""
+        ray = self._raycaster()
+        o, d = self.cyl.rays(sh, self.outside)
+        tri, idx = ray.intersects_id(o, d, multiple_hits=False, return_locations=False)
+        out = np.full(len(o), -1, np.int64)
+        out[idx] = tri
+        return out
+
+    def cylindrical_image(self, size: int = CYL_IMAGE_SIZE):
+        """The cylindrical landmark image as texture coordinates (paper Fig. 3 (f)).
+
+        Returns
+        -------
+        grid : (size, size, 2) array
+            Cylindrical coordinates ``(s, h)`` of every pixel centre (row 0 at the top).
+        pix : (size, size, 2) array
+            Landmark-image pixel coordinates seen at each cylindrical pixel (NaN where no surface).
+        tri : (size, size) int array
+            Triangle seen at each pixel (-1 for none).
+        """
+        if self._cyl_image is not None and self._cyl_image[0].shape[0] == size:
+            return self._cyl_image
+        self._raycaster()
+        lo, hi = self.sh.min(0), self.sh.max(0)
+        ext = float((hi - lo).max()) * 1.02
+        c = (lo + hi) / 2
+        step = ext / size
+        xs = c[0] - ext / 2 + (np.arange(size) + 0.5) * step
+        ys = c[1] + ext / 2 - (np.arange(size) + 0.5) * step
+        gx, gy = np.meshgrid(xs, ys)
+        grid = np.stack([gx, gy], -1)
+        tri = self._cast(grid.reshape(-1, 2)).reshape(size, size)
+        pix = np.full((size, size, 2), np.nan)
+        hit = tri >= 0
+        w = self.sh[self.f[tri[hit]]]
+        b = barycentric_2d(grid[hit], w[:, 0], w[:, 1], w[:, 2])
+        pix[hit] = np.einsum("ki,kij->kj", b, self.px[self.f[tri[hit]]])
+        self._cyl_image = (grid, pix, tri)
+        self.cyl_step = step
+        return self._cyl_image
+
+    def _one_ring(self, t):
+        if not hasattr(self, "_vf"):
+            # vertex -> faces (CSR) to search the neighbours of a triangle
+            order = np.argsort(self.f.ravel(), kind="stable")
+            self._vf_faces = order // 3
+            self._vf_ptr = np.searchsorted(self.f.ravel()[order], np.arange(len(self.v) + 1))
+            self._vf = True
+        out = [self._vf_faces[self._vf_ptr[i]:self._vf_ptr[i + 1]] for i in self.f[t]]
+        return np.unique(np.concatenate(out))
+
+    def _locate_projected(self, q, t):
+        """Triangle of the projected mesh containing cylindrical point ``q`` near triangle ``t``
+        (the ray cast can land on a neighbour near edges: the cylindrical map is not linear)."""
+        for cand in (np.array([t]), self._one_ring(t)):
+            w = self.sh[self.f[cand]]
+            b = barycentric_2d(q, w[:, 0], w[:, 1], w[:, 2])
+            ok = np.all(b >= -1e-9, axis=1)
+            if ok.any():
+                k = int(np.argmax(b.min(1) * ok - (~ok)))
+                return int(cand[k]), b[k]
+        w = self.sh[self.f[t]]
+        return int(t), barycentric_2d(q, w[0], w[1], w[2])
+
+    def lift_cylindrical(self, name, p, iterations: int = 30):
+        """The paper's lifting (eqs 1–2) of resolved pixel ``p`` through the cylindrical image."""
+        grid, pix, tri = self.cylindrical_image()
+        p = np.asarray(p, float)
+        d = np.linalg.norm(pix - p, axis=-1)
+        if not np.isfinite(d).any():
+            raise HeadfitError(f"landmark {name}: the cylindrical projection shows no surface", path=self.where)
+        # "detect the mark": the cylindrical pixel whose texture lookup is nearest the landmark
+        r, c = np.unravel_index(np.nanargmin(d), d.shape)
+        q = grid[r, c].copy()
+        t = int(tri[r, c])
+        for _ in range(iterations):
+            t, alpha = self._locate_projected(q, t)
+            fv = self.f[t]
+            w, uvp = self.sh[fv], self.px[fv]
+            cur = alpha @ uvp  # the landmark image pixel seen at q (texture-mapped projection)
+            res = p - cur
+            jq = np.column_stack([w[1] - w[0], w[2] - w[0]])
+            ju = np.column_stack([uvp[1] - uvp[0], uvp[2] - uvp[0]])
+            try:
+                dq = jq @ np.linalg.solve(ju, res)
+            except np.linalg.LinAlgError:
+                break
+            if np.linalg.norm(res) < 1e-7:
+                break
+            q = q + dq
+            hit = self._cast(q[None])[0]
+            if hit < 0:
+                break  # stepped off the surface; the last triangle is kept
+            t = int(hit)
+        t, alpha = self._locate_projected(q, t)
+        if np.linalg.norm(p - alpha @ self.px[self.f[t]]) > max(0.05, 1e-3 * self.width):
+            # the surface under the landmark is hidden behind another layer in the cylinder
+            raise HeadfitError(
+                f"landmark {name} at ({p[0]:.1f}, {p[1]:.1f}) is not visible in the cylindrical projection "
+                "(occluded surface)", path=self.where)
+        # Zhang eq. 2: P = sum_i alpha_i W_i
+        return alpha @ self.v[self.f[t]]
+
+    def lift(self, name, xy, method="cylindrical"):
+        """Lift one landmark: returns ``(point3d, warning or None)``."""
+        p, warn = self.resolve(name, xy)
+        if method == "cylindrical":
+            P = self.lift_cylindrical(name, p)
+        elif method == "texture":
+            P = self.lift_texture(name, p)
+        else:
+            raise HeadfitError(f"unknown lifting method {method!r} (expected 'cylindrical' or 'texture')")
+        return P, warn
+
+
+def lift_landmarks(target, lm, method: str = "cylindrical", required=PAPER_SIX, snap_mm: float = SNAP_MM,
+                   lifter: Lifter | None = None):
+    """Lift 2D landmarks on the reflectance image to 3D points on the target mesh.
+
+    Parameters
+    ----------
+    target : TargetMesh-like
+        ``vertices``, ``faces``, ``uv``, ``texture`` (optional ``synthetic``, ``units``).
+    lm : Landmarks
+        The clicks (pixel convention of DEVELOPERS.md, in the image that ``target.uv`` maps).
+    method : {"cylindrical", "texture"}
+        The paper's cylindrical projection (eqs 1–2) or the direct texture-space lookup.
+    required : sequence of str
+        Landmarks that must be present (the paper's six by default).
+    snap_mm : float
+        Tolerance for snapping landmarks that fall on holes.
+
+    Returns
+    -------
+    points3d : dict of str to (3,) ndarray
+        In the target's frame and units.
+    warnings : list of str
+        Snapped landmarks, suspected left/right swaps.
+
+    Raises
+    ------
+    HeadfitError
+        A required landmark missing, a landmark outside the image or on a hole beyond the
+        tolerance; one line naming the landmark and the file.
+    """
+    from landmarks.checks import check_landmarks
+
+    if method not in ("cylindrical", "texture"):
+        raise HeadfitError(f"unknown lifting method {method!r} (expected 'cylindrical' or 'texture')")
+    where = lm.where() if hasattr(lm, "where") else None
+    if lifter is None:
+        lifter = Lifter(target, snap_mm=snap_mm, where=where)
+    warnings = check_landmarks(lm, lifter.width, lifter.height, required=required)
+    out = {}
+    for name, xy in lm.points.items():
+        P, w = lifter.lift(name, xy, method)
+        out[name] = P
+        if w:
+            warnings.append(w)
+    return out, warnings
+
+
+# --------------------------------------------------------------------------- prototypes
+
+
+@dataclass
+class _Projected:
+    vertices: np.ndarray
+    faces: np.ndarray
+    uv: np.ndarray
+    image_size: tuple
+    front: np.ndarray
+    up: np.ndarray
+    units: str = "mm"
+    texture: None = None
+    synthetic: None = None
+
+
+def mark_from_render(vertices, faces, points2d, camera, size, method: str = "cylindrical",
+                     required=(), units: str = "mm"):
+    """Lift landmarks clicked on a rendered image of a mesh (a bring-your-own prototype).
+
+    As the paper does for the prototype F (section 4.1): the texture coordinates of every vertex
+    in the landmark image come from the projection that rendered it, then the same lifting
+    (cylindrical projection + barycentric interpolation, eqs 1–2) gives the 3D points. Only the
+    triangles facing the camera and in front are considered (the hidden back of the head also
+    projects onto the image).
+
+    Parameters
+    ----------
+    vertices, faces : arrays
+        The mesh that was rendered.
+    points2d : dict of str to (x, y)
+        Pixel positions in the rendered image.
+    camera : object with ``project(points, width, height) -> (xy, depth)`` and ``basis()``
+        ``prototype.render.Camera`` (``render(..., return_camera=True)`` returns it).
+    size : (width, height)
+        Size of the rendered image.
+
+    Returns
+    -------
+    points3d, warnings : as :func:`lift_landmarks`.
+    """
+    from landmarks.io import Landmarks
+
+    v = np.asarray(vertices, float)
+    f = np.asarray(faces, np.int64)
+    w, h = size
+    xy, depth = camera.project(v, w, h)
+    r, u, fwd = camera.basis()
+    # keep the visible layer: faces towards the camera whose vertices are not hidden by a
+    # nearer surface (a per-vertex ray test), so the uv map is one-to-one where we look
+    to_cam = -np.asarray(fwd, float)
+    n = face_normals(v, f)
+    cen = v[f].mean(1)
+    facing = np.einsum("ij,ij->i", n, np.asarray(camera.eye, float) - cen) > 0
+    vis = _visible_vertices(v, f, np.asarray(camera.eye, float))
+    keep = facing & vis[f].all(axis=1)
+    if not keep.any():
+        raise HeadfitError("no visible triangle in the rendered view")
+    uv = np.column_stack([xy[:, 0] / w, 1 - xy[:, 1] / h])
+    proj = _Projected(vertices=v, faces=f[keep], uv=uv, image_size=(w, h), front=to_cam, up=np.asarray(u, float),
+                      units=units)
+    return lift_landmarks(proj, Landmarks(image="render.png", points=dict(points2d)), method=method,
+                          required=required)
+
+
+def _visible_vertices(v, f, eye):
+    """Vertices not hidden from ``eye`` by another part of the mesh (one ray each)."""
+    import trimesh
+
+    mesh = trimesh.Trimesh(v, f, process=False, validate=False)
+    try:
+        from trimesh.ray.ray_pyembree import RayMeshIntersector
+    except Exception:  # pragma: no cover
+        from trimesh.ray.ray_triangle import RayMeshIntersector
+    d = v - eye
+    dist = np.linalg.norm(d, axis=1)
+    d = d / dist[:, None]
+    _, idx, loc = RayMeshIntersector(mesh).intersects_id(np.broadcast_to(eye, v.shape).copy(), d,
+                                                         multiple_hits=False, return_locations=True)
+    first = np.full(len(v), np.inf)
+    first[idx] = np.linalg.norm(loc - eye, axis=1)
+    scale = float(np.ptp(v, axis=0).max())
+    return first >= dist - 1e-4 * scale

@@ -1,0 +1,188 @@
+"""2D -> 3D lifting: the paper's cylindrical method (eqs 1-2) and the texture lookup agree."""
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from adapt.errors import HeadfitError
+from landmarks.io import Landmarks
+from landmarks.lift import Lifter, estimate_cylinder, lift_landmarks, mark_from_render
+from landmarks.names import PAPER_SIX
+
+W, H = 400, 500
+X0, X1, Y0, Y1 = -70.0, 70.0, -90.0, 90.0
+
+
+def height(x, y):
+    """A face-like height field (mm): an ellipsoid with a nose bump."""
+    e = 95 * np.sqrt(np.clip(1 - (x / 85) ** 2 - (y / 115) ** 2, 0.05, None))
+    return e + 18 * np.exp(-((x / 9) ** 2 + ((y + 5) / 20) ** 2))
+
+
+def pixel_to_xy(p):
+    p = np.asarray(p, float)
+    return X0 + p[..., 0] / W * (X1 - X0), Y0 + (1 - p[..., 1] / H) * (Y1 - Y0)
+
+
+def synthetic_target(step=2.0, hole=None, fill=False, rotation=None, shift=(0, 0, 0)):
+    """A registered TargetMesh-like object: orthographic uv, known 3D for every pixel."""
+    xs = np.arange(X0, X1 + 1e-9, step)
+    ys = np.arange(Y0, Y1 + 1e-9, step)
+    gx, gy = np.meshgrid(xs, ys)
+    v = np.column_stack([gx.ravel(), gy.ravel(), height(gx, gy).ravel()])
+    nx = len(xs)
+    i, j = np.meshgrid(np.arange(len(ys) - 1), np.arange(nx - 1), indexing="ij")
+    a = (i * nx + j).ravel()
+    # counter-clockwise seen from +z, so the normals point towards the scanner at +z
+    f = np.concatenate([np.column_stack([a, a + 1, a + nx + 1]), np.column_stack([a, a + nx + 1, a + nx])])
+    uv = np.column_stack([(v[:, 0] - X0) / (X1 - X0), (v[:, 1] - Y0) / (Y1 - Y0)])
+    synthetic = np.zeros(len(v), bool)
+    if hole is not None:
+        cx, cy, r = hole
+        inside = np.hypot(v[:, 0] - cx, v[:, 1] - cy) < r
+        if fill:
+            synthetic = inside
+        else:
+            f = f[~inside[f].any(axis=1)]
+    if rotation is not None:
+        v = v @ np.asarray(rotation).T + shift
+    return SimpleNamespace(vertices=v, faces=f, uv=uv, texture=np.zeros((H, W, 3), np.float32),
+                           synthetic=synthetic, units="mm")
+
+
+def truth(p, rotation=None, shift=(0, 0, 0)):
+    x, y = pixel_to_xy(p)
+    P = np.array([x, y, height(x, y)])
+    return P if rotation is None else np.asarray(rotation) @ P + shift
+
+
+CLICKS = {"right_eye_outer": (140.3, 228.7), "right_eye_inner": (183.1, 230.2), "left_eye_inner": (217.77, 230.0),
+          "left_eye_outer": (260.5, 229.1), "upper_lip_top": (200.2, 320.6), "hairline": (199.9, 95.25),
+          "ibug34": (200.0, 290.4), "tip": (200.4, 265.3)}
+
+
+def rot(yaw, pitch):
+    a, b = np.radians(yaw), np.radians(pitch)
+    ry = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    rx = np.array([[1, 0, 0], [0, np.cos(b), -np.sin(b)], [0, np.sin(b), np.cos(b)]])
+    return rx @ ry
+
+
+@pytest.mark.parametrize("rotation", [None, rot(25, -10)])
+def test_methods_agree_and_match_truth(rotation):
+    shift = (0, 0, 0) if rotation is None else (12.0, -300.0, 850.0)
+    tgt = synthetic_target(rotation=rotation, shift=shift)
+    lm = Landmarks(points=CLICKS)
+    cyl, w1 = lift_landmarks(tgt, lm, method="cylindrical")
+    tex, w2 = lift_landmarks(tgt, lm, method="texture")
+    assert w1 == [] and w2 == []
+    for k in CLICKS:
+        assert np.linalg.norm(cyl[k] - tex[k]) < 0.1, k
+        # triangle linearisation error of a 2 mm grid on this surface is well under 0.25 mm
+        assert np.linalg.norm(cyl[k] - truth(CLICKS[k], rotation, shift)) < 0.25, k
+
+
+def test_cylinder_axis_estimate():
+    c = estimate_cylinder(*(lambda t: (t.vertices, t.faces, t.uv))(synthetic_target()))
+    # (the least-squares fit of xyz against uv tilts by the surface's asymmetry: < 0.1 degree)
+    assert np.allclose(c.up, [0, 1, 0], atol=2e-3) and np.allclose(c.front, [0, 0, 1], atol=2e-3)
+    assert np.allclose(c.right, [1, 0, 0], atol=2e-3)
+    # the axis sits behind the face by the nominal head radius, centred horizontally
+    assert abs(c.origin[0]) < 1e-6 and -20 < c.origin[2] < 20
+    R = rot(40, 15)
+    t = synthetic_target(rotation=R)
+    c2 = estimate_cylinder(t.vertices, t.faces, t.uv)
+    assert np.allclose(c2.up, R @ [0, 1, 0], atol=2e-3) and np.allclose(c2.front, R @ [0, 0, 1], atol=2e-3)
+
+
+def test_cylindrical_image_shows_the_texture():
+    lf = Lifter(synthetic_target())
+    grid, pix, tri = lf.cylindrical_image(64)
+    hit = tri >= 0
+    assert hit.mean() > 0.5
+    # the pixel seen at each cylindrical pixel maps back (texture lookup) to the same 3D point
+    k = np.argwhere(hit)[::37]
+    for r, c in k:
+        P = lf.lift_texture("x", pix[r, c])
+        s, h = lf.cyl.project(P[None])[0][0]
+        # (the projected mesh has straight edges, the projected surface curved ones: a small
+        # fraction of a cylindrical pixel)
+        assert np.allclose([s, h], grid[r, c], atol=0.05 * lf.cyl_step)
+
+
+def test_hole_snap_and_fail():
+    # a 6 mm-radius hole under the right eye's outer corner (pixel 140.3, 228.7 -> x=-20.9, y=7.7)
+    x, y = pixel_to_xy(np.array(CLICKS["right_eye_outer"]))
+    tgt = synthetic_target(hole=(x + 4.5, y, 6.0))
+    pts, warns = lift_landmarks(tgt, Landmarks(points=CLICKS), snap_mm=3.0)
+    assert len(warns) == 1 and "right_eye_outer" in warns[0] and "hole" in warns[0]
+    assert "snapped" in warns[0]
+    # the snapped point is on the hole's rim, about 1.5-2 mm from the click's true position
+    d = np.linalg.norm(pts["right_eye_outer"] - truth(CLICKS["right_eye_outer"]))
+    assert 0.5 < d < 3.5
+    tgt = synthetic_target(hole=(x, y, 10.0))
+    with pytest.raises(HeadfitError) as e:
+        lift_landmarks(tgt, Landmarks(points=CLICKS, path="scan/landmarks.json"), snap_mm=3.0)
+    msg = str(e.value)
+    assert msg.startswith("scan/landmarks.json: landmark right_eye_outer") and "hole" in msg and "\n" not in msg
+
+
+def test_filled_hole_counts_as_hole():
+    x, y = pixel_to_xy(np.array(CLICKS["upper_lip_top"]))
+    tgt = synthetic_target(hole=(x, y, 1.5), fill=True)  # hole-fill vertices are not measurements
+    _, warns = lift_landmarks(tgt, Landmarks(points=CLICKS), method="texture")
+    assert any("upper_lip_top" in w and "snapped" in w for w in warns)
+
+
+def test_errors_missing_outside_method():
+    tgt = synthetic_target(step=5.0)
+    pts = {k: v for k, v in CLICKS.items() if k != "hairline"}
+    with pytest.raises(HeadfitError, match="required landmark hairline is missing"):
+        lift_landmarks(tgt, Landmarks(points=pts, path="a.json"))
+    with pytest.raises(HeadfitError, match=r"a.json: landmark hairline at \(10, 600\) is outside"):
+        lift_landmarks(tgt, Landmarks(points={**CLICKS, "hairline": (10, 600)}, path="a.json"))
+    with pytest.raises(HeadfitError, match="unknown lifting method"):
+        lift_landmarks(tgt, Landmarks(points=CLICKS), method="ortho")
+    # nothing required: any subset lifts
+    out, _ = lift_landmarks(tgt, Landmarks(points={"tip": CLICKS["tip"]}), required=())
+    assert set(out) == {"tip"}
+
+
+def test_swapped_sides_warn():
+    sw = dict(CLICKS)
+    sw["right_eye_outer"], sw["left_eye_outer"] = CLICKS["left_eye_outer"], CLICKS["right_eye_outer"]
+    _, warns = lift_landmarks(synthetic_target(step=5.0), Landmarks(points=sw), method="texture")
+    assert any("swapped" in w for w in warns)
+
+
+def test_mark_from_render_sphere():
+    """A closed mesh rendered by the project's renderer: clicks lift to the visible front."""
+    import trimesh
+
+    from prototype.render import orbit_camera
+
+    s = trimesh.creation.icosphere(5, radius=80.0)
+    for view in ("front", "three_quarter"):
+        cam = orbit_camera(s.vertices, view=view)
+        size = (320, 320)
+        # points on the visible hemisphere, projected with the same camera
+        eye_dir = (cam.eye - cam.target) / np.linalg.norm(cam.eye - cam.target)
+        want = {}
+        for k, (dx, dy) in enumerate([(0, 0), (0.3, 0.2), (-0.4, -0.1), (0.1, -0.5)]):
+            d = eye_dir + dx * np.cross([0, 1, 0], eye_dir) + dy * np.array([0, 1, 0])
+            want[f"p{k}"] = 80.0 * d / np.linalg.norm(d)
+        xy, _ = cam.project(np.array(list(want.values())), *size)
+        clicks = {k: tuple(p) for k, p in zip(want, xy)}
+        for method in ("cylindrical", "texture"):
+            got, warns = mark_from_render(s.vertices, s.faces, clicks, cam, size, method=method)
+            for k in want:
+                # icosphere(5) chords deviate from the sphere by < 0.05 mm
+                assert np.linalg.norm(got[k] - want[k]) < 0.1, (view, method, k)
+
+
+def test_required_default_is_paper_six():
+    tgt = synthetic_target(step=5.0)
+    with pytest.raises(HeadfitError, match="missing"):
+        lift_landmarks(tgt, Landmarks(points={"tip": CLICKS["tip"]}))
+    assert len(PAPER_SIX) == 6
