@@ -1,0 +1,62 @@
+"""Scan folders: discovery, registration, loading (adapt.scan)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from adapt.rangeio import write_abs, write_image
+from adapt.scan import default_range_to_image, load_scan
+from adapt.simulate import simulate_scan
+from adapt.testdata import face_mesh, height_field
+
+
+@pytest.fixture(scope="module")
+def face():
+    return face_mesh()
+
+
+@pytest.fixture(scope="module")
+def sim_dir(tmp_path_factory, face):
+    out = tmp_path_factory.mktemp("scan") / "vivid"
+    return simulate_scan(face.vertices, face.faces, out, uv=face.uv, texture=face.texture, seed=3)
+
+
+def test_load_simulated_scan(sim_dir):
+    s = load_scan(sim_dir)
+    assert s.points.shape == (200, 200, 3) and s.valid.shape == (200, 200)
+    assert s.reflectance.shape == (400, 400, 3) and s.reflectance.dtype == np.float32
+    assert 5000 < s.valid.sum() < 40000
+    assert np.isnan(s.points[~s.valid]).all() and np.isfinite(s.points[s.valid]).all()
+    assert s.files["range"].name == "range.abs" and s.files["reflectance"].name == "reflectance.png"
+    assert s.units == "mm" and s.meta["scanner"].startswith("Minolta VIVID 700")
+    np.testing.assert_allclose(s.range_to_image, [[2, 0, 0], [0, 2, 0]])
+
+
+def test_default_registration_pixel_centres():
+    A = default_range_to_image(200, 200, 400, 400)
+    # range pixel (r=0, c=0) centre -> reflectance point (1, 1); (r=199, c=10) -> (21, 399)
+    np.testing.assert_allclose(A @ [0.5, 0.5, 1], [1.0, 1.0])
+    np.testing.assert_allclose(A @ [10.5, 199.5, 1], [21.0, 399.0])
+
+
+def test_folder_without_scan_json_uses_default_mapping(tmp_path):
+    P = height_field(30, 40)
+    write_abs(tmp_path / "face.abs", P)
+    write_image(tmp_path / "photo.png", np.full((60, 80, 3), 0.5, np.float32))
+    s = load_scan(tmp_path)
+    assert s.meta == {} and s.units == "mm"
+    np.testing.assert_allclose(s.range_to_image, [[2, 0, 0], [0, 2, 0]])
+    np.testing.assert_allclose(s.points, P, atol=1e-4)
+
+
+def test_scan_json_mapping_and_units(tmp_path):
+    P = height_field(30, 40)
+    write_abs(tmp_path / "face.abs", P)
+    write_image(tmp_path / "photo.png", np.full((100, 80, 3), 0.5, np.float32))  # other aspect
+    (tmp_path / "scan.json").write_text(json.dumps({"units": "cm", "range_to_image": [[2, 0, 0], [0, 2, 10]]}))
+    s = load_scan(tmp_path)
+    assert s.units == "cm"
+    np.testing.assert_allclose(s.pixel_coords([0], [0]), [[1.0, 11.0]])
