@@ -1,0 +1,981 @@
+"""Batch runs: adapt every scan folder under a root, in parallel, resumably, with a report.
+
+The engine is independent of what a job does: :func:`run_batch` takes the job function as a
+parameter (default :func:`adapt.pipeline.adapt_scan`, imported lazily in each worker), so the
+isolation, resume, manifest and Dask machinery are testable with a fast fake job.
+
+Pieces
+------
+* :func:`find_scans` — which subfolders are scans (a folder holding a range file).
+* :func:`hash_inputs`, :func:`prototype_identity`, :func:`job_key` — what a result depends on.
+* :class:`Manifest` — ``OUT_ROOT/manifest.json``, rewritten atomically after every job, so a
+  ``kill -9`` loses nothing finished; a rerun skips jobs whose key is unchanged.
+* local engine — :class:`concurrent.futures.ProcessPoolExecutor` (``spawn``) whose initializer
+  loads the prototype and heavy modules once per worker ("warm" workers); a worker that dies
+  (segfault, OOM kill) breaks the pool, the pool is rebuilt and the jobs that were in flight
+  are re-run one at a time so that only the culprit is recorded as crashed.
+* Dask engine — the same task function on a ``dask.distributed`` cluster (``--scheduler``).
+* :func:`summary_row`, :func:`qc_flags`, :func:`write_summary` — ``summary.csv``/``summary.json``;
+  :mod:`adapt.report_page` writes ``report.html``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import dataclasses
+import hashlib
+import importlib
+import io
+import json
+import math
+import os
+import re
+import shutil
+import sys
+import threading
+import time
+import traceback
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from adapt import __version__
+from adapt.atomic import write_json, write_text
+from adapt.errors import HeadfitError
+
+#: Suffixes of range files; a folder holding one is a scan (``.abs.gz`` checked by name).
+RANGE_SUFFIXES = (".abs", ".abs.gz", ".exr", ".tif", ".tiff", ".pfm", ".ply", ".obj")
+MANIFEST_NAME = "manifest.json"
+MANIFEST_VERSION = 1
+LOCK_NAME = ".headfit-batch.lock"
+#: The job every worker runs unless told otherwise, and whether workers preload the prototype.
+DEFAULT_JOB = "adapt.pipeline:adapt_scan"
+DEFAULT_WARM = True
+
+#: Row statuses. Only "ok" counts as finished (skipped on rerun); the others are retried.
+OK, FAILED, CRASHED, NEEDS_LANDMARKS = "ok", "failed", "crashed", "needs_landmarks"
+
+#: summary.csv columns, in order.
+SUMMARY_COLUMNS = [
+    "name",
+    "status",
+    "error",
+    "error_type",
+    "seconds",
+    "landmarks",
+    "landmark_residual_mean_mm",
+    "landmark_residual_max_mm",
+    "fit_residual_mean_mm",
+    "fit_residual_p95_mm",
+    "coverage",
+    "relaxed",
+    "relaxed_fraction",
+    "asymmetry_mm",
+    "auto_confidence",
+    "flags",
+    "warnings",
+    "reused",
+    "out_dir",
+]
+
+
+# ---------------------------------------------------------------------------------------------
+# Discovery and keys
+# ---------------------------------------------------------------------------------------------
+def is_range_file(path) -> bool:
+    """True when ``path`` has one of :data:`RANGE_SUFFIXES` (case-insensitive)."""
+    name = Path(path).name.lower()
+    return name.endswith(RANGE_SUFFIXES)
+
+
+def is_scan_folder(folder) -> bool:
+    """A scan is a folder holding a range file (``.abs``, ``.exr``, ``.ply``, ...)."""
+    folder = Path(folder)
+    try:
+        return folder.is_dir() and any(
+            p.is_file() and not p.name.startswith(".") and is_range_file(p) for p in folder.iterdir()
+        )
+    except OSError:
+        return False
+
+
+def find_scans(scans_root, exclude=()) -> list[Path]:
+    """Scan folders directly under ``scans_root``, sorted by name.
+
+    Hidden folders and the folders in ``exclude`` (e.g. an output root placed inside the scans
+    root) are skipped. Raises HeadfitError when ``scans_root`` is not a readable folder.
+    """
+    root = Path(scans_root)
+    if not root.is_dir():
+        raise HeadfitError("not a folder", path=root)
+    excluded = {Path(e).resolve() for e in exclude}
+    try:
+        children = sorted(root.iterdir(), key=lambda p: p.name)
+    except OSError as e:
+        raise HeadfitError(f"cannot list: {e.strerror or e}", path=root) from None
+    return [
+        p
+        for p in children
+        if not p.name.startswith(".") and p.resolve() not in excluded and is_scan_folder(p)
+    ]
+
+
+def _input_files(folder: Path) -> list[Path]:
+    # Every input file, recursively; hidden files are editor/atomic-write temporaries.
+    out = []
+    for dirpath, dirnames, filenames in os.walk(folder):
+        dirnames[:] = sorted(d for d in dirnames if not d.startswith("."))
+        out += [Path(dirpath) / f for f in sorted(filenames) if not f.startswith(".")]
+    return out
+
+
+def hash_inputs(folder) -> str:
+    """SHA-256 over the relative names, sizes and contents of every input file in ``folder``."""
+    folder = Path(folder)
+    h = hashlib.sha256()
+    for p in _input_files(folder):
+        rel = p.relative_to(folder).as_posix()
+        try:
+            with open(p, "rb") as f:
+                h.update(f"{rel}\0{os.fstat(f.fileno()).st_size}\0".encode())
+                for chunk in iter(lambda: f.read(1 << 20), b""):
+                    h.update(chunk)
+        except OSError as e:
+            # An unreadable file still gets a key; the job itself reports the problem.
+            h.update(f"{rel}\0unreadable:{e.errno}\0".encode())
+    return h.hexdigest()
+
+
+def _hash_folder_or_file(path: Path) -> str:
+    h = hashlib.sha256()
+    files = [path] if path.is_file() else _input_files(path)
+    for p in files:
+        h.update(p.name.encode() + b"\0")
+        h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+def prototype_identity(prototype=None) -> dict:
+    """Name, version and content hash of the prototype a batch uses.
+
+    ``prototype`` is None (the default committed asset folder, ``prototype/assets/default``) or a
+    path to a prototype folder/file. Computed from the files, without loading the prototype.
+    """
+    if prototype is None:
+        try:
+            spec = importlib.util.find_spec("prototype")
+            folder = Path(spec.origin).parent / "assets" / "default" if spec and spec.origin else None
+        except (ImportError, ValueError):
+            folder = None
+        ident = {"name": "default", "path": None}
+    elif isinstance(prototype, (str, os.PathLike)):
+        folder = Path(prototype)
+        if not folder.exists():
+            raise HeadfitError("prototype not found", path=folder)
+        ident = {"name": folder.name, "path": str(folder.resolve())}
+    else:  # an in-memory Prototype object
+        return {"name": getattr(prototype, "name", "custom"), "path": None, "version": None,
+                "hash": f"object:{id(prototype)}"}
+    ident["version"] = None
+    ident["hash"] = None
+    if folder is not None and folder.exists():
+        meta = folder / "prototype.json" if folder.is_dir() else None
+        if meta is not None and meta.is_file():
+            with contextlib.suppress(ValueError, OSError):
+                m = json.loads(meta.read_text())
+                ident["version"] = m.get("version")
+                ident["name"] = m.get("name", ident["name"])
+        ident["hash"] = _hash_folder_or_file(folder)
+    return ident
+
+
+def job_key(input_hash: str, proto: dict, options: dict) -> str:
+    """The key a finished result is stored under: inputs + prototype + headfit version + options."""
+    blob = json.dumps(
+        {"inputs": input_hash, "prototype": proto, "headfit": __version__, "options": options},
+        sort_keys=True,
+        default=str,
+    )
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def find_landmarks_file(scan_dir) -> Path | None:
+    """The scan's landmark file: ``landmarks.json``, else a single iBUG ``.pts`` file."""
+    scan_dir = Path(scan_dir)
+    lm = scan_dir / "landmarks.json"
+    if lm.is_file():
+        return lm
+    pts = sorted(p for p in scan_dir.glob("*.pts") if p.is_file() and not p.name.startswith("."))
+    return pts[0] if len(pts) == 1 else None
+
+
+# ---------------------------------------------------------------------------------------------
+# Manifest
+# ---------------------------------------------------------------------------------------------
+class Manifest:
+    """``OUT_ROOT/manifest.json``: one entry per scan name, rewritten atomically after each job.
+
+    Entry: ``{"key", "status", "error", "seconds", "finished", "row"}``.
+    """
+
+    def __init__(self, path, entries=None):
+        self.path = Path(path)
+        self.entries: dict = dict(entries or {})
+
+    @classmethod
+    def load(cls, path) -> "Manifest":
+        path = Path(path)
+        if not path.exists():
+            return cls(path)
+        try:
+            data = json.loads(path.read_text())
+            if data.get("version") != MANIFEST_VERSION or not isinstance(data.get("jobs"), dict):
+                raise ValueError("unknown manifest version")
+            return cls(path, data["jobs"])
+        except (ValueError, OSError, AttributeError):
+            # A manifest we cannot read only costs recomputation: start afresh, keep a copy.
+            with contextlib.suppress(OSError):
+                shutil.copy2(path, path.with_name(path.name + ".unreadable"))
+            return cls(path)
+
+    def is_done(self, name: str, key: str, out_dir: Path) -> bool:
+        e = self.entries.get(name)
+        return bool(e) and e.get("status") == OK and e.get("key") == key and Path(out_dir).is_dir()
+
+    def record(self, name: str, key: str, row: dict) -> None:
+        self.entries[name] = {
+            "key": key,
+            "status": row["status"],
+            "error": row.get("error", ""),
+            "seconds": row.get("seconds"),
+            "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "row": row,
+        }
+        self.save()
+
+    def save(self) -> None:
+        write_json(self.path, {"version": MANIFEST_VERSION, "headfit": __version__, "jobs": self.entries})
+
+
+# ---------------------------------------------------------------------------------------------
+# Output-root housekeeping
+# ---------------------------------------------------------------------------------------------
+_TMP_DIR = re.compile(r"^\.(?P<name>.+)\.[^.]+\.tmp$")  # adapt.atomic.output_dir temp folders
+_OLD_DIR = re.compile(r"^\.(?P<name>.+)\.old\.\d+$")  # output_dir's previous result, mid-swap
+_TMP_FILE = re.compile(r"^\..+\.tmp(\.[A-Za-z0-9]+)?$")  # write_bytes/output_file temporaries
+
+
+def clean_leftovers(out_root) -> list[str]:
+    """Remove what a killed run left half-written in ``out_root``; returns the names removed.
+
+    A previous result caught mid-swap (``.NAME.old.PID`` with ``NAME`` missing) is put back.
+    Only names of the patterns :mod:`adapt.atomic` creates are touched.
+    """
+    out_root = Path(out_root)
+    removed = []
+    for p in sorted(out_root.iterdir()):
+        n = p.name
+        if not n.startswith(".") or n == LOCK_NAME:
+            continue
+        m_old = _OLD_DIR.match(n)
+        if p.is_dir() and m_old:
+            target = out_root / m_old["name"]
+            if not target.exists():
+                os.replace(p, target)
+                removed.append(f"{n} -> {target.name}")
+                continue
+            shutil.rmtree(p, ignore_errors=True)
+            removed.append(n)
+        elif p.is_dir() and _TMP_DIR.match(n):
+            shutil.rmtree(p, ignore_errors=True)
+            removed.append(n)
+        elif p.is_file() and _TMP_FILE.match(n):
+            with contextlib.suppress(OSError):
+                p.unlink()
+                removed.append(n)
+    return removed
+
+
+@contextlib.contextmanager
+def _lock(out_root: Path):
+    # One batch per output root: a second one would clean the first one's temporaries.
+    import fcntl
+
+    f = open(out_root / LOCK_NAME, "a+")
+    try:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            raise HeadfitError("another headfit batch is running in this folder", path=out_root) from None
+        yield
+    finally:
+        f.close()
+
+
+def _check_out_root(out_root: Path) -> None:
+    try:
+        out_root.mkdir(parents=True, exist_ok=True)
+        probe = out_root / f".write-test.{os.getpid()}.tmp"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise HeadfitError(f"output folder is not writable ({e.strerror or e})", path=out_root) from None
+
+
+# ---------------------------------------------------------------------------------------------
+# Worker side (runs in pool processes and on Dask workers)
+# ---------------------------------------------------------------------------------------------
+_WARM: dict = {}
+_WARM_LOCK = threading.Lock()
+
+
+def _resolve(job_fn):
+    """A job function from a callable or a ``"module:function"`` string."""
+    if job_fn is None:
+        job_fn = DEFAULT_JOB
+    if isinstance(job_fn, str):
+        mod, _, name = job_fn.partition(":")
+        return getattr(importlib.import_module(mod), name)
+    return job_fn
+
+
+def _warm_up(job_fn, prototype, warm: bool) -> dict:
+    """Load once per process what every job needs: the job function, prototype, heavy modules."""
+    key = (repr(job_fn), repr(prototype), warm)
+    with _WARM_LOCK:
+        state = _WARM.get(key)
+        if state is not None:
+            return state
+        state = {"fn": None, "prototype": None, "error": None, "pid": os.getpid()}
+        t0 = time.perf_counter()
+        try:
+            state["fn"] = _resolve(job_fn)
+            if warm:
+                # Heavy imports and Embree's first BVH build happen here, not per scan.
+                import numpy  # noqa: F401
+                import trimesh  # noqa: F401
+
+                with contextlib.suppress(ImportError):
+                    import adapt.pipeline  # noqa: F401
+                import prototype as proto_pkg
+
+                if prototype is None:
+                    state["prototype"] = proto_pkg.load_default()
+                elif isinstance(prototype, (str, os.PathLike)):
+                    state["prototype"] = proto_pkg.load(prototype)
+                else:
+                    state["prototype"] = prototype
+            elif prototype is not None and not isinstance(prototype, (str, os.PathLike)):
+                state["prototype"] = prototype
+        except Exception as e:  # reported by every job of this worker, the pool survives
+            state["error"] = _describe(e)
+        state["warm_seconds"] = time.perf_counter() - t0
+        _WARM[key] = state
+        return state
+
+
+def _parent_watchdog(parent_pid: int) -> None:
+    # Pool workers are not told when the batch process is SIGKILLed; exit instead of idling.
+    def watch():
+        while True:
+            time.sleep(0.5)
+            if os.getppid() != parent_pid:
+                os._exit(0)
+
+    threading.Thread(target=watch, daemon=True, name="headfit-parent-watchdog").start()
+
+
+def _pool_init(job_fn, prototype, warm, parent_pid) -> None:
+    _parent_watchdog(parent_pid)
+    _POOL_ARGS[:] = [job_fn, prototype, warm]
+    _warm_up(job_fn, prototype, warm)
+
+
+_POOL_ARGS: list = []
+
+
+def _describe(e: BaseException) -> str:
+    if isinstance(e, HeadfitError):
+        return str(e)
+    msg = str(e).strip().splitlines()[0] if str(e).strip() else ""
+    return f"{type(e).__name__}: {msg}" if msg else type(e).__name__
+
+
+def run_job(payload: dict, job_fn=None, prototype=None, warm=True) -> dict:
+    """Run one job in this process and return its outcome; never raises for a job's failure.
+
+    ``payload``: ``{"name", "scan_dir", "out_dir", "landmarks_file", "auto_landmarks", "method"}``.
+    Returns ``{"name", "status", "error", "error_type", "seconds", "report", "pid"}``.
+    """
+    if _POOL_ARGS and job_fn is None:
+        job_fn, prototype, warm = _POOL_ARGS
+    state = _warm_up(job_fn, prototype, warm)
+    out = {"name": payload["name"], "pid": os.getpid(), "report": None, "error": "", "error_type": ""}
+    t0 = time.perf_counter()
+    try:
+        if state["error"]:
+            raise RuntimeError(f"worker could not start: {state['error']}")
+        report = state["fn"](
+            payload["scan_dir"],
+            payload["out_dir"],
+            prototype=state["prototype"],
+            landmarks_file=payload.get("landmarks_file"),
+            auto_landmarks=payload.get("auto_landmarks", False),
+            method=payload.get("method"),
+        )
+        out["status"] = OK
+        out["report"] = _jsonable(report) if report is not None else _read_report(payload["out_dir"])
+    except HeadfitError as e:
+        # The same one line `headfit adapt` prints.
+        out.update(status=FAILED, error=str(e), error_type="HeadfitError")
+    except MemoryError:
+        out.update(status=FAILED, error="MemoryError: out of memory", error_type="MemoryError")
+    except Exception as e:
+        out.update(status=FAILED, error=_describe(e), error_type=type(e).__name__)
+        out["traceback"] = traceback.format_exc(limit=8)
+    out["seconds"] = time.perf_counter() - t0
+    return out
+
+
+def _read_report(out_dir) -> dict | None:
+    p = Path(out_dir) / "report.json"
+    with contextlib.suppress(OSError, ValueError):
+        return json.loads(p.read_text())
+    return None
+
+
+def _jsonable(obj):
+    # Reports travel between processes and into JSON: plain Python types only.
+    try:
+        return json.loads(json.dumps(obj, default=_json_default))
+    except (TypeError, ValueError):
+        return None
+
+
+def _json_default(o):
+    if hasattr(o, "tolist"):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    if dataclasses.is_dataclass(o):
+        return dataclasses.asdict(o)
+    return str(o)
+
+
+def _pool_task(payload: dict) -> dict:
+    return run_job(payload)
+
+
+def _dask_task(payload: dict, job_fn, prototype, warm) -> dict:
+    # Warm state is cached per worker process by _warm_up (module global), i.e. once per worker.
+    return run_job(payload, job_fn=job_fn, prototype=prototype, warm=warm)
+
+
+# ---------------------------------------------------------------------------------------------
+# QC and summary rows
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class QCThresholds:
+    """Limits beyond which a result is flagged for a person to look at."""
+
+    landmark_residual_mm: float = 3.0  # max distance of a clicked landmark to the fitted head
+    coverage: float = 0.6  # fraction of the prototype's face covered by the scan
+    relaxed_fraction: float = 0.02  # fraction of vertices relaxed after fold-overs
+    relaxed_count: int = 100  # ... or this many, whichever is first
+    asymmetry_mm: float = 4.0  # left/right mismatch of the result
+    auto_confidence: float = 0.5  # automatic landmarks below this are unreliable
+
+
+#: QC flag names and what they mean (shown in report.html).
+FLAG_TEXT = {
+    "large_landmark_residual": "large residual at clicked landmarks",
+    "low_coverage": "low scan coverage",
+    "many_relaxed": "many relaxed fold-overs",
+    "asymmetric": "asymmetric result",
+    "landmarks_swapped": "landmarks probably swapped (left/right or up/down)",
+    "auto_landmarks": "automatic landmarks: review them",
+    "auto_low_confidence": "automatic landmarks of low confidence",
+}
+
+
+def _get(d, *paths, default=None):
+    """First present value among dotted ``paths`` in nested dict ``d``."""
+    for path in paths:
+        cur = d
+        for part in path.split("."):
+            if isinstance(cur, dict) and part in cur:
+                cur = cur[part]
+            else:
+                cur = None
+                break
+        if cur is not None:
+            return cur
+    return default
+
+
+def _num(x):
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+def report_metrics(report: dict | None) -> dict:
+    """Pull the figures the summary shows out of a pipeline ``report.json`` dict."""
+    r = report or {}
+    per_lm = _get(r, "residuals.landmarks", "landmark_residuals", "residuals.landmarks_mm") or {}
+    if isinstance(per_lm, dict):
+        per_lm = {str(k): _num(v) for k, v in per_lm.items() if _num(v) is not None}
+    else:
+        per_lm = {}
+    vals = list(per_lm.values())
+    lm_mean = _num(_get(r, "residuals.landmarks_mean", "residuals.landmark_mean_mm"))
+    lm_max = _num(_get(r, "residuals.landmarks_max", "residuals.landmark_max_mm"))
+    if lm_mean is None and vals:
+        lm_mean = sum(vals) / len(vals)
+    if lm_max is None and vals:
+        lm_max = max(vals)
+    n_vertices = _num(_get(r, "vertices", "head.vertices", "counts.vertices"))
+    relaxed = _num(_get(r, "relaxed.count", "relaxed", "local.relaxed", "counts.relaxed"))
+    relaxed_fraction = _num(_get(r, "relaxed.fraction", "relaxed_fraction"))
+    if relaxed_fraction is None and relaxed is not None and n_vertices:
+        relaxed_fraction = relaxed / n_vertices
+    auto = _get(r, "landmarks.auto", "auto_landmarks")
+    return {
+        "landmark_residuals": per_lm,
+        "landmark_residual_mean_mm": lm_mean,
+        "landmark_residual_max_mm": lm_max,
+        "fit_residual_mean_mm": _num(_get(r, "residuals.fit_mean", "residuals.fit.mean", "residuals.fit_mean_mm", "fit_residual")),
+        "fit_residual_p95_mm": _num(_get(r, "residuals.fit_p95", "residuals.fit.p95", "residuals.fit_p95_mm")),
+        "coverage": _num(_get(r, "coverage.fraction", "coverage.face", "coverage")),
+        "relaxed": relaxed,
+        "relaxed_fraction": relaxed_fraction,
+        "asymmetry_mm": _num(_get(r, "asymmetry.mm", "asymmetry_mm", "asymmetry")),
+        "auto": bool(auto) if not isinstance(auto, dict) else True,
+        "auto_confidence": _num(_get(r, "landmarks.confidence", "auto_confidence", "landmarks.auto.confidence")),
+        "swapped": bool(_get(r, "landmarks.swapped", "landmarks_swapped", default=False)),
+        "warnings": [str(w) for w in (_get(r, "warnings") or [])],
+    }
+
+
+def landmarks_look_swapped(points: dict) -> bool:
+    """True when 2D clicks on a frontal image are in an impossible order.
+
+    Subject's right is the image's left: ``right_eye_outer < right_eye_inner < left_eye_inner <
+    left_eye_outer`` in x; the upper lip lies below the eyes and the hairline above them (y down).
+    Only the names present are checked.
+    """
+    order = ["right_eye_outer", "right_eye_inner", "left_eye_inner", "left_eye_outer"]
+    xs = [points[n][0] for n in order if n in points]
+    if any(b <= a for a, b in zip(xs, xs[1:])):
+        return True
+    eyes = [points[n][1] for n in order if n in points]
+    if eyes:
+        ey = sum(eyes) / len(eyes)
+        if "upper_lip_top" in points and points["upper_lip_top"][1] <= ey:
+            return True
+        if "hairline" in points and points["hairline"][1] >= ey:
+            return True
+    return False
+
+
+def qc_flags(metrics: dict, thresholds: QCThresholds | None = None) -> list[str]:
+    """QC flag names (keys of :data:`FLAG_TEXT`) for one scan's :func:`report_metrics`."""
+    t = thresholds or QCThresholds()
+    m = metrics
+    flags = []
+    if (m.get("landmark_residual_max_mm") or 0) > t.landmark_residual_mm:
+        flags.append("large_landmark_residual")
+    if m.get("coverage") is not None and m["coverage"] < t.coverage:
+        flags.append("low_coverage")
+    if (m.get("relaxed_fraction") or 0) > t.relaxed_fraction or (m.get("relaxed") or 0) > t.relaxed_count:
+        flags.append("many_relaxed")
+    if (m.get("asymmetry_mm") or 0) > t.asymmetry_mm:
+        flags.append("asymmetric")
+    if m.get("swapped") or any("swap" in w.lower() for w in m.get("warnings", [])):
+        flags.append("landmarks_swapped")
+    if m.get("auto"):
+        flags.append("auto_landmarks")
+        if m.get("auto_confidence") is not None and m["auto_confidence"] < t.auto_confidence:
+            flags.append("auto_low_confidence")
+    return flags
+
+
+def summary_row(job: "Job", outcome: dict, thresholds: QCThresholds | None = None) -> dict:
+    """One summary row (dict with :data:`SUMMARY_COLUMNS` + ``landmark_residuals``)."""
+    metrics = report_metrics(outcome.get("report"))
+    if job.auto_landmarks:
+        metrics["auto"] = True
+    if job.clicked_swapped:
+        metrics["swapped"] = True
+    ok = outcome["status"] == OK
+    row = {
+        "name": job.name,
+        "status": outcome["status"],
+        "error": outcome.get("error", ""),
+        "error_type": outcome.get("error_type", ""),
+        "seconds": round(outcome.get("seconds") or 0.0, 3),
+        "landmarks": "auto" if job.auto_landmarks else ("clicked" if job.landmarks_file else "none"),
+        "landmark_residuals": metrics["landmark_residuals"],
+        "flags": qc_flags(metrics, thresholds) if ok else [],
+        "warnings": metrics["warnings"],
+        "reused": False,
+        "out_dir": job.name if ok else "",
+    }
+    for k in SUMMARY_COLUMNS:
+        if k not in row:
+            v = metrics.get(k)
+            row[k] = round(v, 4) if isinstance(v, float) else v
+    row["landmark_residuals"] = {k: round(v, 4) for k, v in row["landmark_residuals"].items()}
+    return row
+
+
+def write_summary(out_root, rows: list[dict]) -> tuple[Path, Path]:
+    """Write ``summary.csv`` and ``summary.json`` (atomically); returns their paths."""
+    out_root = Path(out_root)
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=SUMMARY_COLUMNS, extrasaction="ignore", lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        flat = dict(r)
+        flat["flags"] = ";".join(r.get("flags") or [])
+        flat["warnings"] = len(r.get("warnings") or [])
+        flat = {k: ("" if v is None else v) for k, v in flat.items()}
+        w.writerow(flat)
+    csv_path, json_path = out_root / "summary.csv", out_root / "summary.json"
+    write_text(csv_path, buf.getvalue())
+    counts = {s: sum(r["status"] == s for r in rows) for s in (OK, FAILED, CRASHED, NEEDS_LANDMARKS)}
+    write_json(json_path, {"headfit": __version__, "counts": counts, "flag_text": FLAG_TEXT, "scans": rows})
+    return csv_path, json_path
+
+
+def severity(row: dict) -> tuple:
+    """Sort key, worst first: failures, then number of flags, then landmark residual."""
+    rank = {CRASHED: 0, FAILED: 1, NEEDS_LANDMARKS: 2, OK: 3}.get(row["status"], 1)
+    return (rank, -len(row.get("flags") or []), -(row.get("landmark_residual_max_mm") or 0.0), row["name"])
+
+
+# ---------------------------------------------------------------------------------------------
+# The batch
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class Job:
+    """One scan folder to adapt."""
+
+    name: str
+    scan_dir: Path
+    out_dir: Path
+    landmarks_file: Path | None
+    auto_landmarks: bool
+    key: str = ""
+    clicked_swapped: bool = False
+
+    def payload(self, method=None) -> dict:
+        return {
+            "name": self.name,
+            "scan_dir": str(self.scan_dir),
+            "out_dir": str(self.out_dir),
+            "landmarks_file": str(self.landmarks_file) if self.landmarks_file else None,
+            "auto_landmarks": self.auto_landmarks,
+            "method": method,
+        }
+
+
+@dataclass
+class BatchResult:
+    """What :func:`run_batch` returns."""
+
+    rows: list
+    out_root: Path
+    summary_csv: Path
+    summary_json: Path
+    report_html: Path | None
+    ran: int
+    reused: int
+    seconds: float
+    needs_landmarks: list = field(default_factory=list)
+
+    @property
+    def counts(self) -> dict:
+        return {s: sum(r["status"] == s for r in self.rows) for s in (OK, FAILED, CRASHED, NEEDS_LANDMARKS)}
+
+    @property
+    def exit_code(self) -> int:
+        """0 when every scan succeeded, 1 when some did not."""
+        return 0 if all(r["status"] == OK for r in self.rows) else 1
+
+
+class Progress:
+    """Progress callbacks; the base class is silent. See :mod:`adapt.commands.batch`."""
+
+    def start(self, total: int, reused: int, running: int) -> None: ...
+
+    def update(self, row: dict, done: int, total: int, failures: list) -> None: ...
+
+    def finish(self, result: BatchResult) -> None: ...
+
+
+def _clicked_points(lm_file: Path) -> dict | None:
+    if lm_file is None or lm_file.suffix != ".json":
+        return None
+    try:
+        from landmarks.io import read_landmarks
+
+        return read_landmarks(lm_file).points
+    except Exception:  # a bad file is the job's error to report, not the planner's
+        return None
+
+
+def plan_jobs(scans_root, out_root, auto_landmarks=False, prototype=None, method=None, job_fn=None):
+    """The jobs for a batch with their keys (no work done)."""
+    scans_root, out_root = Path(scans_root).resolve(), Path(out_root).resolve()
+    proto = prototype_identity(prototype)
+    job_fn = DEFAULT_JOB if job_fn is None else job_fn
+    fn_name = job_fn if isinstance(job_fn, str) else (
+        f"{getattr(job_fn, '__module__', '?')}:{getattr(job_fn, '__qualname__', type(job_fn).__name__)}"
+    )
+    jobs = []
+    for folder in find_scans(scans_root, exclude=[out_root]):
+        lm = find_landmarks_file(folder)
+        auto = bool(auto_landmarks and lm is None)
+        options = {"auto_landmarks": auto, "landmarks": lm.name if lm else None, "method": method, "job": fn_name}
+        job = Job(folder.name, folder, out_root / folder.name, lm, auto)
+        job.key = job_key(hash_inputs(folder), proto, options)
+        pts = _clicked_points(lm)
+        job.clicked_swapped = bool(pts) and landmarks_look_swapped(pts)
+        jobs.append(job)
+    return jobs
+
+
+def run_batch(
+    scans_root,
+    out_root,
+    workers: int = 2,
+    auto_landmarks: bool = False,
+    force: bool = False,
+    scheduler=None,
+    job_fn=None,
+    prototype=None,
+    method=None,
+    warm: bool | None = None,
+    progress: Progress | None = None,
+    thresholds: QCThresholds | None = None,
+    report: bool = True,
+) -> BatchResult:
+    """Adapt every scan folder under ``scans_root`` into ``out_root/<scan name>/``.
+
+    Parameters
+    ----------
+    scans_root, out_root : path
+        Folder of scan folders; output root (created). ``out_root`` may lie inside ``scans_root``.
+    workers : int
+        Local worker processes (ignored with ``scheduler``).
+    auto_landmarks : bool
+        Detect landmarks for scans without a landmark file (flagged for review); otherwise such
+        scans are listed with status ``needs_landmarks``.
+    force : bool
+        Redo every scan, even those the manifest says are finished with the same inputs.
+    scheduler : str or distributed.Client, optional
+        ``tcp://host:port`` of a Dask scheduler (or a Client): run the jobs there.
+    job_fn : callable or "module:function", optional
+        ``job_fn(scan_dir, out_dir, prototype=, landmarks_file=, auto_landmarks=, method=) ->
+        report dict``; must write ``out_dir`` atomically. Default :func:`adapt.pipeline.adapt_scan`.
+        Must be importable by the workers (a module-level function or a partial of one).
+    prototype : path, optional
+        Prototype folder; default the committed default prototype.
+    warm : bool, optional
+        Load the prototype and heavy modules once per worker (default :data:`DEFAULT_WARM`;
+        turn off for fake jobs).
+    progress : Progress, optional
+        Receives start/update/finish callbacks.
+
+    Returns
+    -------
+    BatchResult
+        Rows (sorted by name), counts, summary paths; ``exit_code`` 0 all ok, 1 some failed.
+
+    Raises
+    ------
+    HeadfitError
+        Usage errors: bad ``scans_root``, unwritable ``out_root``, no scans, another batch running.
+    """
+    t_start = time.perf_counter()
+    progress = progress or Progress()
+    job_fn = DEFAULT_JOB if job_fn is None else job_fn
+    warm = DEFAULT_WARM if warm is None else warm
+    scans_root, out_root = Path(scans_root), Path(out_root)
+    if not scans_root.is_dir():
+        raise HeadfitError("scans root is not a folder", path=scans_root)
+    if workers < 1:
+        raise HeadfitError(f"-j must be at least 1, got {workers}")
+    if out_root.resolve() == scans_root.resolve():
+        raise HeadfitError("output root must differ from the scans root", path=out_root)
+    _check_out_root(out_root)
+    with _lock(out_root):
+        clean_leftovers(out_root)
+        jobs = plan_jobs(scans_root, out_root, auto_landmarks, prototype, method, job_fn)
+        if not jobs:
+            raise HeadfitError(f"no scan folders (folders with a {'/'.join(RANGE_SUFFIXES)} file)", path=scans_root)
+        manifest = Manifest.load(out_root / MANIFEST_NAME)
+        rows: dict[str, dict] = {}
+        todo = []
+        for job in jobs:
+            if not force and manifest.is_done(job.name, job.key, job.out_dir):
+                row = dict(manifest.entries[job.name]["row"])
+                row["reused"] = True
+                rows[job.name] = row
+            elif job.landmarks_file is None and not job.auto_landmarks:
+                row = summary_row(job, {
+                    "status": NEEDS_LANDMARKS,
+                    "error": f"{job.scan_dir}: no landmarks.json (click them with `headfit click "
+                             f"{job.scan_dir.parent}` or rerun with --auto-landmarks)",
+                    "error_type": "NoLandmarks",
+                    "seconds": 0.0,
+                })
+                rows[job.name] = row
+                manifest.record(job.name, job.key, row)
+            else:
+                todo.append(job)
+        reused = sum(1 for r in rows.values() if r.get("reused"))
+        progress.start(len(jobs), reused, len(todo))
+        failures = [r for r in rows.values() if r["status"] != OK and not r.get("reused")]
+        done = [len(rows)]
+
+        def finished(job: Job, outcome: dict) -> None:
+            row = summary_row(job, outcome, thresholds)
+            rows[job.name] = row
+            manifest.record(job.name, job.key, row)
+            if row["status"] != OK:
+                failures.append(row)
+            done[0] += 1
+            progress.update(row, done[0], len(jobs), failures)
+
+        if todo:
+            if scheduler is not None:
+                _run_dask(todo, scheduler, job_fn, prototype, warm, method, finished)
+            else:
+                _run_local(todo, workers, job_fn, prototype, warm, method, finished)
+        # Jobs are run and recorded; the summary lists the scans of this run, by name.
+        ordered = [rows[j.name] for j in jobs]
+        csv_path, json_path = write_summary(out_root, ordered)
+        html = None
+        if report:
+            from adapt.report_page import write_report
+
+            html = write_report(out_root, ordered)
+        result = BatchResult(
+            rows=ordered,
+            out_root=out_root,
+            summary_csv=csv_path,
+            summary_json=json_path,
+            report_html=html,
+            ran=len(todo),
+            reused=reused,
+            seconds=time.perf_counter() - t_start,
+            needs_landmarks=[r["name"] for r in ordered if r["status"] == NEEDS_LANDMARKS],
+        )
+    progress.finish(result)
+    return result
+
+
+CRASH_MESSAGE = "worker process died while adapting this scan (crash, out-of-memory kill or signal)"
+
+
+def _run_local(todo, workers, job_fn, prototype, warm, method, finished) -> None:
+    """Warm process pool; survives worker deaths (see module docstring)."""
+    import multiprocessing as mp
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
+
+    ctx = mp.get_context("spawn")
+    queue = deque(todo)
+    suspects: deque = deque()
+    jobs_in_pool = min(workers, len(todo))
+
+    def make_pool(n):
+        return ProcessPoolExecutor(
+            max_workers=n,
+            mp_context=ctx,
+            initializer=_pool_init,
+            initargs=(job_fn, prototype, warm, os.getpid()),
+            max_tasks_per_child=None,
+        )
+
+    def drain(source: deque, n: int) -> None:
+        # At most n jobs in flight, so that when the pool breaks we know which jobs were running.
+        while source:
+            pool = make_pool(n)
+            inflight = {}
+            broken = False
+            try:
+                while (source or inflight) and not broken:
+                    while source and len(inflight) < n:
+                        job = source.popleft()
+                        try:
+                            inflight[pool.submit(_pool_task, job.payload(method))] = job
+                        except BrokenProcessPool:  # broke before we noticed: not this job's fault
+                            source.appendleft(job)
+                            break
+                    done, _ = wait(inflight, return_when=FIRST_COMPLETED)
+                    for fut in done:
+                        job = inflight.pop(fut)
+                        try:
+                            finished(job, fut.result())
+                        except BrokenProcessPool:
+                            broken = True
+                            if n == 1:
+                                finished(job, {"status": CRASHED, "error": CRASH_MESSAGE,
+                                               "error_type": "WorkerCrash", "seconds": 0.0})
+                            else:
+                                suspects.append(job)
+                if broken:
+                    # The other in-flight jobs died with the pool; which one killed it is unknown.
+                    for fut, job in inflight.items():
+                        try:
+                            finished(job, fut.result(timeout=0))
+                        except Exception:
+                            (suspects if n > 1 else source).append(job)
+            finally:
+                pool.shutdown(wait=True, cancel_futures=True)
+
+    drain(queue, jobs_in_pool)
+    # Jobs caught in a pool break: rerun alone, so a crash now is that job's own.
+    drain(suspects, 1)
+
+
+def _run_dask(todo, scheduler, job_fn, prototype, warm, method, finished) -> None:
+    """The same task on a dask.distributed cluster; inputs/outputs on a shared filesystem."""
+    try:
+        from distributed import Client, as_completed
+    except ImportError:
+        raise HeadfitError("--scheduler needs dask.distributed: pip install 'headfit[batch]'") from None
+    own = not hasattr(scheduler, "submit")
+    if own:
+        try:
+            client = Client(scheduler, timeout="10s")
+        except Exception as e:
+            raise HeadfitError(f"cannot connect to the Dask scheduler ({_describe(e)})", path=str(scheduler)) from None
+    else:
+        client = scheduler
+    try:
+        futs = {}
+        for job in todo:
+            fut = client.submit(_dask_task, job.payload(method), job_fn, prototype, warm,
+                                key=f"headfit-{job.name}-{job.key[:12]}", pure=False, retries=0)
+            futs[fut] = job
+        for fut in as_completed(list(futs)):
+            job = futs[fut]
+            try:
+                outcome = fut.result()
+            except Exception as e:
+                # KilledWorker: the scan took down every worker that tried it.
+                crashed = type(e).__name__ == "KilledWorker"
+                outcome = {"status": CRASHED if crashed else FAILED,
+                           "error": CRASH_MESSAGE if crashed else _describe(e),
+                           "error_type": type(e).__name__, "seconds": 0.0}
+            finished(job, outcome)
+    finally:
+        if own:
+            client.close()

@@ -1,0 +1,168 @@
+"""``OUT_ROOT/report.html``: the batch report a person scans in a minute.
+
+One self-contained page (inline CSS and JS, no network): one card per scan, worst first, with
+the head's thumbnail (``<scan>/preview.png`` by relative link), status and error, QC flags, a
+fit-error heat-map (one coloured cell per landmark: its residual in mm, green → red) and links
+to the head's files.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import os
+from pathlib import Path
+
+from adapt.atomic import write_text
+
+#: Files of an adapted head that the page links to, if present.
+HEAD_FILES = ["head.glb", "head.obj", "rig.json", "landmarks3d.json", "report.json", "preview.png"]
+
+_CSS = """
+body{font:14px/1.4 system-ui,sans-serif;margin:16px;background:#f6f6f4;color:#222}
+h1{font-size:20px;margin:0 0 4px}
+.counts span{display:inline-block;margin-right:12px}
+.bar{margin:8px 0 14px}
+.card{display:flex;gap:14px;background:#fff;border:1px solid #ddd;border-left:6px solid #3a3;
+ border-radius:4px;padding:10px;margin:8px 0}
+.card.failed,.card.crashed{border-left-color:#c22}.card.needs_landmarks{border-left-color:#e90}
+.card.flagged{border-left-color:#e90}
+.thumb{width:128px;height:128px;flex:none;background:#eee;display:flex;align-items:center;
+ justify-content:center;color:#999;font-size:12px;border-radius:3px;overflow:hidden}
+.thumb img{max-width:128px;max-height:128px}
+.name{font-weight:600;font-size:16px}
+.status{font-size:12px;padding:1px 6px;border-radius:8px;color:#fff;background:#3a3;margin-left:6px}
+.failed .status,.crashed .status{background:#c22}.needs_landmarks .status{background:#e90}
+.err{color:#a11;font-family:monospace;font-size:12px;word-break:break-all;margin:4px 0}
+.flag{display:inline-block;background:#fde6c0;color:#7a4a00;border-radius:3px;padding:0 5px;
+ margin:2px 4px 2px 0;font-size:12px}
+.metrics{color:#555;font-size:12px;margin:3px 0}
+.heat{display:flex;flex-wrap:wrap;gap:2px;margin:4px 0}
+.heat div{width:46px;height:30px;font-size:9px;line-height:10px;color:#000;padding:1px;
+ box-sizing:border-box;overflow:hidden;border-radius:2px}
+.files a{margin-right:8px;font-size:12px}
+.legend{font-size:12px;color:#555}
+.legend i{display:inline-block;width:60px;height:10px;vertical-align:middle;
+ background:linear-gradient(90deg,hsl(120,70%,60%),hsl(60,70%,60%),hsl(0,70%,60%))}
+"""
+
+_JS = """
+document.getElementById('only-problems').addEventListener('change', function (e) {
+  document.querySelectorAll('.card').forEach(function (c) {
+    c.style.display = (e.target.checked && c.dataset.problem === '0') ? 'none' : '';
+  });
+});
+"""
+
+
+def _esc(x) -> str:
+    return html.escape("" if x is None else str(x), quote=True)
+
+
+def _heat_colour(mm: float, limit: float) -> str:
+    # 0 -> green (hue 120), >= 2*limit -> red (hue 0), linear in between.
+    t = max(0.0, min(1.0, mm / (2.0 * limit))) if limit > 0 else 1.0
+    return f"hsl({120 * (1 - t):.0f},70%,60%)"
+
+
+def _fmt(v, unit="", digits=2):
+    return "–" if v is None else f"{v:.{digits}f}{unit}"
+
+
+def _card(row: dict, out_root: Path, flag_text: dict, limit: float) -> str:
+    from adapt.batch import OK
+
+    name = row["name"]
+    status = row["status"]
+    flags = row.get("flags") or []
+    problem = status != OK or bool(flags)
+    cls = status + (" flagged" if status == OK and flags else "")
+    head = out_root / name
+    rel = lambda f: _esc(f"{Path(name).as_posix()}/{f}")  # noqa: E731  relative links work offline
+    if status == OK and (head / "preview.png").is_file():
+        thumb = f'<a href="{rel("preview.png")}"><img src="{rel("preview.png")}" alt="{_esc(name)}"></a>'
+    else:
+        thumb = "no preview"
+    parts = [
+        f'<div class="card {cls}" data-problem="{int(problem)}" data-name="{_esc(name)}">',
+        f'<div class="thumb">{thumb}</div><div class="body">',
+        f'<div><span class="name">{_esc(name)}</span><span class="status">{_esc(status)}</span>'
+        f' <span class="metrics">{_fmt(row.get("seconds"), " s", 1)}</span></div>',
+    ]
+    if row.get("error"):
+        parts.append(f'<div class="err">{_esc(row["error"])}</div>')
+    if flags:
+        parts.append("<div>" + "".join(
+            f'<span class="flag" title="{_esc(flag_text.get(f, f))}">{_esc(flag_text.get(f, f))}</span>' for f in flags
+        ) + "</div>")
+    if status == OK:
+        parts.append(
+            '<div class="metrics">'
+            f'landmarks: {_esc(row.get("landmarks"))} · residual at landmarks mean '
+            f'{_fmt(row.get("landmark_residual_mean_mm"), " mm")}, max {_fmt(row.get("landmark_residual_max_mm"), " mm")}'
+            f' · fit residual {_fmt(row.get("fit_residual_mean_mm"), " mm")}'
+            f' · coverage {_fmt(None if row.get("coverage") is None else 100 * row["coverage"], " %", 0)}'
+            f' · relaxed {_fmt(row.get("relaxed"), "", 0)}'
+            "</div>"
+        )
+        res = row.get("landmark_residuals") or {}
+        if res:
+            cells = "".join(
+                f'<div style="background:{_heat_colour(v, limit)}" title="{_esc(k)}: {v:.2f} mm">'
+                f"{_esc(k)}<br><b>{v:.1f}</b></div>"
+                for k, v in sorted(res.items(), key=lambda kv: -kv[1])
+            )
+            parts.append(f'<div class="heat" data-heat="{len(res)}">{cells}</div>')
+        links = [f'<a href="{rel(f)}">{_esc(f)}</a>' for f in HEAD_FILES if (head / f).is_file()]
+        if links:
+            parts.append('<div class="files">' + "".join(links) + "</div>")
+    parts.append("</div></div>")
+    return "".join(parts)
+
+
+def render_report(out_root, rows: list[dict], title: str = "headfit batch report") -> str:
+    """The report page's HTML for ``rows`` (summary rows); sorted worst first."""
+    from adapt.batch import FLAG_TEXT, QCThresholds, severity
+
+    out_root = Path(out_root)
+    limit = QCThresholds().landmark_residual_mm
+    rows = sorted(rows, key=severity)
+    counts = {}
+    for r in rows:
+        counts[r["status"]] = counts.get(r["status"], 0) + 1
+    n_flagged = sum(1 for r in rows if r["status"] == "ok" and r.get("flags"))
+    cards = "\n".join(_card(r, out_root, FLAG_TEXT, limit) for r in rows)
+    count_html = "".join(f"<span><b>{v}</b> {_esc(k)}</span>" for k, v in sorted(counts.items()))
+    data = json.dumps([{"name": r["name"], "status": r["status"], "flags": r.get("flags") or []} for r in rows])
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>{_esc(title)}</title>
+<meta name="viewport" content="width=device-width, initial-scale=1">
+<style>{_CSS}</style></head>
+<body>
+<h1>{_esc(title)}</h1>
+<div class="counts"><span><b>{len(rows)}</b> scans</span>{count_html}<span><b>{n_flagged}</b> flagged</span></div>
+<div class="bar"><label><input type="checkbox" id="only-problems"> only problems</label>
+ · <a href="summary.csv">summary.csv</a> · <a href="summary.json">summary.json</a>
+ · <span class="legend">residual per landmark: 0 <i></i> {2 * limit:.0f}+ mm</span></div>
+<div id="cards">
+{cards}
+</div>
+<script type="application/json" id="rows">{_esc(data)}</script>
+<script>{_JS}</script>
+</body></html>
+"""
+
+
+def write_report(out_root, rows: list[dict]) -> Path:
+    """Write ``OUT_ROOT/report.html`` atomically; returns its path."""
+    path = Path(out_root) / "report.html"
+    write_text(path, render_report(out_root, rows))
+    return path
+
+
+if __name__ == "__main__":  # python -m adapt.report_page OUT_ROOT: rebuild from summary.json
+    import sys
+
+    root = Path(sys.argv[1])
+    print(write_report(root, json.loads((root / "summary.json").read_text())["scans"]))
+    os._exit(0)

@@ -1,0 +1,158 @@
+"""Job functions for the batch tests: fast fakes, and fault-injecting wrappers of the real one.
+
+They live in a module (not in a test file) so that spawned pool workers and Dask workers can
+import them by name. A fake scan folder holds ``range.abs`` (any bytes), optionally
+``landmarks.json``, and ``behaviour.json`` saying what the fake job does with it::
+
+    {"sleep": 0.2, "raise": "headfit" | "value" | "memory", "crash": "segv" | "exit",
+     "report": {...merged into report.json...}}
+
+Every run appends ``"<name> <pid> <id(prototype)>"`` to the file named by ``$HEADFIT_TEST_RUNLOG``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+from pathlib import Path
+
+from adapt.atomic import output_dir
+from adapt.errors import HeadfitError
+
+LANDMARKS = {
+    "image": "reflectance.png",
+    "points": {
+        "right_eye_outer": [60.5, 80.5], "right_eye_inner": [85.5, 80.5], "left_eye_inner": [115.5, 80.5],
+        "left_eye_outer": [140.5, 80.5], "upper_lip_top": [100.5, 140.5], "hairline": [100.5, 20.5],
+    },
+}
+
+
+def make_fake_scan(root, name, behaviour=None, landmarks=True) -> Path:
+    """A folder that :func:`adapt.batch.find_scans` sees as a scan, for :func:`fake_job`."""
+    d = Path(root) / name
+    d.mkdir(parents=True, exist_ok=True)
+    (d / "range.abs").write_text(f"fake range of {name}\n")
+    if landmarks:
+        (d / "landmarks.json").write_text(json.dumps(LANDMARKS if landmarks is True else landmarks))
+    (d / "behaviour.json").write_text(json.dumps(behaviour or {}))
+    return d
+
+
+def _log(name, prototype):
+    log = os.environ.get("HEADFIT_TEST_RUNLOG")
+    if log:
+        with open(log, "a") as f:
+            f.write(f"{name} {os.getpid()} {id(prototype) if prototype is not None else 0}\n")
+
+
+def fake_job(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_landmarks=False, method=None):
+    """Do what ``behaviour.json`` says, then write a small result folder atomically."""
+    scan_dir, out_dir = Path(scan_dir), Path(out_dir)
+    b = json.loads((scan_dir / "behaviour.json").read_text() or "{}")
+    _log(scan_dir.name, prototype)
+    if b.get("sleep"):
+        time.sleep(b["sleep"])
+    if b.get("crash") == "segv":
+        os.kill(os.getpid(), signal.SIGSEGV)
+    if b.get("crash") == "exit":
+        os._exit(3)
+    if b.get("raise") == "headfit":
+        raise HeadfitError("truncated: expected 40000 values, found 12", path=scan_dir / "range.abs")
+    if b.get("raise") == "value":
+        raise ValueError("something unexpected")
+    if b.get("raise") == "memory":
+        raise MemoryError()
+    report = {
+        "scan": str(scan_dir),
+        "pid": os.getpid(),
+        "auto_landmarks": bool(auto_landmarks),
+        "residuals": {"landmarks": {"right_eye_outer": 0.4, "left_eye_outer": 0.6, "upper_lip_top": 1.1}},
+        "coverage": {"fraction": 0.9},
+        "warnings": [],
+    }
+    report.update(b.get("report", {}))
+    with output_dir(out_dir) as tmp:
+        (tmp / "head.obj").write_text("v 0 0 0\n")
+        # Halfway: a kill here must not leave a visible, half-written result.
+        time.sleep(b.get("sleep_inside", 0.0))
+        (tmp / "report.json").write_text(json.dumps(report))
+    return report
+
+
+class FaultyWrites:
+    """Wrap a job so that its Nth atomic write fails with ENOSPC for the named scans.
+
+    Simulates a full disk midway through writing a result (``adapt.atomic`` is the only way
+    the project writes files, so patching it in the worker reaches every writer).
+    """
+
+    def __init__(self, job, names, after=1, errno_=28):
+        self.job, self.names, self.after, self.errno = job, set(names), after, errno_
+
+    def __call__(self, scan_dir, out_dir, **kw):
+        if Path(scan_dir).name not in self.names:
+            return _resolve(self.job)(scan_dir, out_dir, **kw)
+        import contextlib
+
+        import adapt.atomic as atomic
+
+        count = [0]
+        orig_bytes, orig_file = atomic.write_bytes, atomic.output_file
+
+        def failing(path, *a, **k):
+            count[0] += 1
+            if count[0] > self.after:
+                raise OSError(self.errno, os.strerror(self.errno), str(path))
+            return orig_bytes(path, *a, **k)
+
+        @contextlib.contextmanager
+        def failing_file(path):
+            count[0] += 1
+            if count[0] > self.after:
+                raise OSError(self.errno, os.strerror(self.errno), str(path))
+            with orig_file(path) as tmp:
+                yield tmp
+
+        atomic.write_bytes, atomic.output_file = failing, failing_file
+        try:
+            return _resolve(self.job)(scan_dir, out_dir, **kw)
+        finally:
+            atomic.write_bytes, atomic.output_file = orig_bytes, orig_file
+
+
+class ReadOnlyOutput:
+    """Wrap a job so that the named scans' output folder cannot be created (EACCES/EROFS).
+
+    The tests run as root, for whom chmod does not make a folder read-only; this injects the
+    error the operating system would raise when creating the temporary output folder.
+    """
+
+    def __init__(self, job, names, errno_=30):
+        self.job, self.names, self.errno = job, set(names), errno_
+
+    def __call__(self, scan_dir, out_dir, **kw):
+        if Path(scan_dir).name not in self.names:
+            return _resolve(self.job)(scan_dir, out_dir, **kw)
+        import tempfile
+
+        orig = tempfile.mkdtemp
+
+        def ro(*a, dir=None, **k):
+            if dir is not None and Path(dir).resolve() == Path(out_dir).resolve().parent:
+                raise OSError(self.errno, os.strerror(self.errno), str(dir))
+            return orig(*a, dir=dir, **k)
+
+        tempfile.mkdtemp = ro
+        try:
+            return _resolve(self.job)(scan_dir, out_dir, **kw)
+        finally:
+            tempfile.mkdtemp = orig
+
+
+def _resolve(job):
+    from adapt.batch import _resolve as resolve
+
+    return resolve(job)
