@@ -186,3 +186,30 @@ def test_required_default_is_paper_six():
     with pytest.raises(HeadfitError, match="missing"):
         lift_landmarks(tgt, Landmarks(points={"tip": CLICKS["tip"]}))
     assert len(PAPER_SIX) == 6
+
+
+def test_simulated_scan_both_methods_agree_and_hit_truth(tmp_path):
+    """A registered scan from the project's simulator: clicks at the exact 2D projections."""
+    import json
+
+    from adapt.meshing import build_target
+    from adapt.scan import load_scan
+    from adapt.simulate import simulate_scan
+    from adapt.testdata import face_mesh
+    from landmarks.io import read_landmarks
+
+    fm = face_mesh()
+    d = simulate_scan(fm.vertices, fm.faces, tmp_path / "scan", uv=fm.uv, texture=fm.texture,
+                      landmarks=fm.landmarks, seed=3, noise=0.0, click_jitter=0.0, pose=(15, -5, 3),
+                      dropouts=False)
+    target = build_target(load_scan(d))
+    lm = read_landmarks(d)
+    gt = json.loads((d / "gt.json").read_text())["points"]
+    cyl, w1 = lift_landmarks(target, lm, method="cylindrical")
+    tex, w2 = lift_landmarks(target, lm, method="texture")
+    assert set(PAPER_SIX) <= set(cyl)
+    for k in cyl:
+        assert np.linalg.norm(cyl[k] - tex[k]) < 0.1, k
+        # noise-free range: the scan's sampling (~1 mm grid) and the mesher's smoothing limit
+        # the lifted point; the inner eye corners sit in a crease (measured 0.9 mm off)
+        assert np.linalg.norm(cyl[k] - np.asarray(gt[k])) < 1.5, k
