@@ -1,0 +1,122 @@
+"""Least-squares Laplacian deformation with soft positional constraints (Wan & Jin, eqs 8–12).
+
+``E(V') = Σ_i |δ_i(V) − δ_i(V')|² + Σ_{i∈C} w² |v'_i − u_i|²`` (eq 12) with the uniform
+Laplacian ``L = I − D⁻¹A`` (eqs 8–10). The normal equations
+``(LᵀL + w² P) V' = LᵀL V + w² P U`` (``P`` = diagonal 0/1 selector of constrained vertices)
+depend only on the topology and on *which* vertices are constrained, so their sparse LU factor
+is cached under that key and re-used for every scan with the same constraint pattern (the three
+coordinates share one factorisation).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections import OrderedDict
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+
+def adjacency(faces, n: int) -> sp.csr_matrix:
+    """Eq 9: symmetric 0/1 vertex adjacency of a triangle mesh."""
+    f = np.asarray(faces, np.int64)
+    i = np.concatenate([f[:, 0], f[:, 1], f[:, 2], f[:, 1], f[:, 2], f[:, 0]])
+    j = np.concatenate([f[:, 1], f[:, 2], f[:, 0], f[:, 0], f[:, 1], f[:, 2]])
+    A = sp.coo_matrix((np.ones(len(i)), (i, j)), shape=(n, n)).tocsr()
+    A.data[:] = 1.0  # duplicate edges (shared by two faces) count once
+    return A
+
+
+def uniform_laplacian(faces, n: int) -> sp.csr_matrix:
+    """Eq 10: ``L = I − D⁻¹A`` (an isolated vertex keeps its identity row, so it stays put)."""
+    A = adjacency(faces, n)
+    d = np.asarray(A.sum(1)).ravel()  # eq 8's degrees d_i
+    inv = np.divide(1.0, d, out=np.zeros_like(d), where=d > 0)
+    return (sp.identity(n, format="csr") - sp.diags(inv) @ A).tocsr()
+
+
+def laplacian_coordinates(L, V) -> np.ndarray:
+    """Eq 10: ``Δ = L V``."""
+    return L @ np.asarray(V, float)
+
+
+class _Cache:
+    """Small LRU of factorisations keyed by (topology, constrained set, weight)."""
+
+    def __init__(self, size: int = 8):
+        self.size = size
+        self.items: OrderedDict = OrderedDict()
+
+    def get(self, key, make):
+        if key in self.items:
+            self.items.move_to_end(key)
+            return self.items[key]
+        val = make()
+        self.items[key] = val
+        while len(self.items) > self.size:
+            self.items.popitem(last=False)
+        return val
+
+
+_LAPL = _Cache(4)
+_FACT = _Cache(8)
+
+
+def _key(*arrays) -> str:
+    h = hashlib.blake2b(digest_size=16)
+    for a in arrays:
+        a = np.ascontiguousarray(a)
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def cached_laplacian(faces, n: int):
+    """``(L, LᵀL)`` for a topology, cached."""
+    k = _key(np.asarray(faces, np.int64), np.array([n]))
+
+    def make():
+        L = uniform_laplacian(faces, n)
+        return L, (L.T @ L).tocsc()
+
+    return k, _LAPL.get(k, make)
+
+
+def deform(V, faces, constrained, targets, weight: float = 10.0, rest=None) -> np.ndarray:
+    """Minimise eq 12: keep the Laplacian coordinates of ``rest`` while pulling constrained vertices.
+
+    Parameters
+    ----------
+    V : (N, 3)
+        The shape whose details are kept (``rest`` defaults to it): the aligned prototype.
+    faces : (M, 3)
+    constrained : (N,) bool
+        Vertices with a positional constraint (the fitted ones).
+    targets : (N, 3)
+        Goal positions ``u_i`` (only rows of constrained vertices are read).
+    weight : float
+        ``w`` of the soft constraints (relative to the Laplacian's unit rows).
+
+    Returns
+    -------
+    (N, 3) array
+        The deformed vertices.
+    """
+    V = np.asarray(V, float)
+    n = len(V)
+    c = np.asarray(constrained, bool)
+    rest = V if rest is None else np.asarray(rest, float)
+    lk, (L, LtL) = cached_laplacian(faces, n)
+    if not c.any():
+        return rest.copy()
+    w2 = float(weight) ** 2
+    # A tiny pull to rest everywhere keeps components without any constraint non-singular.
+    diag = np.where(c, w2, 0.0) + 1e-8
+    key = (lk, _key(np.packbits(c)), w2)
+    solve = _FACT.get(key, lambda: spla.factorized((LtL + sp.diags(diag)).tocsc()))
+    U = np.where(c[:, None], np.asarray(targets, float), 0.0)
+    # Solve for the displacement from rest: better conditioned right-hand side, same system.
+    rhs = w2 * np.where(c[:, None], U - rest, 0.0)
+    D = np.column_stack([solve(np.ascontiguousarray(rhs[:, k])) for k in range(3)])
+    return rest + D

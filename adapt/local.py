@@ -1,0 +1,283 @@
+"""Local shape adaptation (Zhang, Sim & Tan, section 4.3): cylindrical projection + ray casting.
+
+Every skin vertex of the globally aligned prototype is projected onto a cylinder about the
+vertical axis through the head; a ray from that point on the cylinder, radially back towards the
+axis, is intersected with the target F* (Embree through trimesh). The hit is ``x_adapted``
+(eq 19) with barycentric ``β`` in the hit triangle, and the scan texture coordinates follow
+(eq 20). We take ``β`` from the 3D hit point inside the hit triangle; the paper takes it from
+the 2D cylindrical projection (eq 18) — the two agree up to the projection's curvature across
+one triangle, and the 3D one puts ``x_adapted`` exactly on the surface the ray meets.
+
+What the paper leaves open:
+
+* **Misses and rejected hits** (outside the scan's coverage, unfilled holes, back faces, hits
+  farther than ``max_distance`` from the aligned prototype such as hair or shoulders, hits
+  whose surface faces away from the prototype's normal) and **interior** vertices (inner lips,
+  eyelid rims, nostrils) keep the aligned prototype's shape: eq-12 Laplacian deformation
+  (:mod:`adapt.laplacian`) with the fitted vertices as soft constraints blends them in, so
+  there is no step at the border of coverage.
+* **Fold-overs** where radial rays converge (sides of the nose, under the chin): triangles
+  whose normal turns against the aligned prototype's are found, the constraints of their
+  vertices and one ring around are dropped, and the Laplacian is solved again (a few rounds).
+* Mouth slit and eyelids: a radial ray keeps a vertex's height and angle on the cylinder, so
+  upper and lower lids/lips cannot cross over each other in the projection; their interior rims
+  are never pinned to the scan, so the slits stay open.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from adapt import laplacian
+
+
+@dataclass
+class LocalFit:
+    """Result of local adaptation (all arrays per prototype skin vertex, adaptation frame).
+
+    Attributes
+    ----------
+    vertices : (N, 3)       adapted skin
+    fitted : (N,) bool      constrained to a ray hit in the final solve
+    hit : (N, 3)            ray hit ``x_adapted`` (NaN where none was accepted)
+    tri : (N,) int          hit triangle of F* (−1 where none was accepted)
+    bary : (N, 3)           eq-19 barycentric coordinates in ``tri``
+    scan_uv : (N, 2)        eq-20 texture coordinates (NaN where not fitted)
+    counts : dict           fitted, blended, relaxed, missed, rejected_*, interior, flipped
+    """
+
+    vertices: np.ndarray
+    fitted: np.ndarray
+    hit: np.ndarray
+    tri: np.ndarray
+    bary: np.ndarray
+    scan_uv: np.ndarray
+    counts: dict = field(default_factory=dict)
+    residual: np.ndarray | None = None  # |vertex − hit| for fitted vertices
+
+
+def cylinder_rays(points, axis_point=(0, 0, 0), axis_dir=(0, 1, 0), radius: float | None = None):
+    """Rays from each point's projection on the cylinder radially back towards the axis.
+
+    Returns
+    -------
+    origins, directions : (N, 3)
+        Origins on the cylinder of ``radius`` (default: 1.5 × the largest radius, so every
+        ray starts outside the head), unit directions towards the axis.
+    ok : (N,) bool
+        False for points on the axis (no radial direction).
+    """
+    p = np.asarray(points, float)
+    o = np.asarray(axis_point, float)
+    a = np.asarray(axis_dir, float)
+    a = a / np.linalg.norm(a)
+    rel = p - o
+    foot = o + np.outer(rel @ a, a)
+    r = p - foot
+    rn = np.linalg.norm(r, axis=1)
+    ok = rn > 1e-9
+    rho = np.where(ok[:, None], r / np.where(ok, rn, 1)[:, None], 0)
+    if radius is None:
+        radius = 1.5 * float(rn.max()) + 1.0
+    return foot + radius * rho, -rho, ok
+
+
+def _foot(p, axis_point, axis_dir):
+    a = np.asarray(axis_dir, float)
+    a = a / np.linalg.norm(a)
+    o = np.asarray(axis_point, float)
+    return o + np.outer((p - o) @ a, a)
+
+
+def cylindrical_uv(points, axis_point=(0, 0, 0), axis_dir=(0, 1, 0)):
+    """(angle, height) of points on the cylinder about the axis (the 2D plane of eq 18)."""
+    p = np.asarray(points, float) - np.asarray(axis_point, float)
+    a = np.asarray(axis_dir, float)
+    a = a / np.linalg.norm(a)
+    # a basis perpendicular to the axis: z' (face forward) and x'
+    ref = np.array([0.0, 0.0, 1.0]) if abs(a[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    e1 = ref - (ref @ a) * a
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(a, e1)
+    return np.column_stack([np.arctan2(p @ e2, p @ e1), p @ a])
+
+
+def barycentric(points, tri_vertices) -> np.ndarray:
+    """Barycentric coordinates of (N, 3) points in (N, 3, 3) triangles (eq 19's ``β``)."""
+    p = np.asarray(points, float)
+    a, b, c = tri_vertices[:, 0], tri_vertices[:, 1], tri_vertices[:, 2]
+    v0, v1, v2 = b - a, c - a, p - a
+    d00 = (v0 * v0).sum(1)
+    d01 = (v0 * v1).sum(1)
+    d11 = (v1 * v1).sum(1)
+    d20 = (v2 * v0).sum(1)
+    d21 = (v2 * v1).sum(1)
+    den = d00 * d11 - d01 * d01
+    den = np.where(np.abs(den) < 1e-30, 1e-30, den)
+    v = (d11 * d20 - d01 * d21) / den
+    w = (d00 * d21 - d01 * d20) / den
+    return np.column_stack([1 - v - w, v, w])
+
+
+def face_normals(V, faces) -> np.ndarray:
+    """Unit normals of triangles (zero for degenerate ones)."""
+    V = np.asarray(V, float)
+    f = np.asarray(faces)
+    n = np.cross(V[f[:, 1]] - V[f[:, 0]], V[f[:, 2]] - V[f[:, 0]])
+    ln = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.divide(n, ln, out=np.zeros_like(n), where=ln > 0)
+
+
+def vertex_normals(V, faces) -> np.ndarray:
+    """Area-weighted unit vertex normals."""
+    V = np.asarray(V, float)
+    f = np.asarray(faces)
+    n = np.cross(V[f[:, 1]] - V[f[:, 0]], V[f[:, 2]] - V[f[:, 0]])
+    vn = np.zeros_like(V)
+    for k in range(3):
+        np.add.at(vn, f[:, k], n)
+    ln = np.linalg.norm(vn, axis=1, keepdims=True)
+    return np.divide(vn, ln, out=np.zeros_like(vn), where=ln > 0)
+
+
+def flipped_triangles(V, faces, ref_normals, cos_min: float = 0.0, area_min: float = 1e-10) -> np.ndarray:
+    """Triangles whose normal turned against the reference (or that collapsed)."""
+    V = np.asarray(V, float)
+    f = np.asarray(faces)
+    n = np.cross(V[f[:, 1]] - V[f[:, 0]], V[f[:, 2]] - V[f[:, 0]])
+    a = np.linalg.norm(n, axis=1)
+    ok = a > area_min
+    cosang = np.einsum("ij,ij->i", n, ref_normals) / np.where(ok, a, 1)
+    return ~ok | (cosang <= cos_min)
+
+
+class TargetIntersector:
+    """F* with an Embree intersector, built once per target."""
+
+    def __init__(self, vertices, faces, uv=None):
+        import trimesh
+
+        self.vertices = np.asarray(vertices, float)
+        self.faces = np.asarray(faces, np.int64)
+        self.uv = None if uv is None else np.asarray(uv, float)
+        self.mesh = trimesh.Trimesh(self.vertices, self.faces, process=False, validate=False)
+        try:
+            from trimesh.ray.ray_pyembree import RayMeshIntersector
+        except ImportError:  # pragma: no cover - embreex is a core dependency
+            from trimesh.ray.ray_triangle import RayMeshIntersector
+        self.rays = RayMeshIntersector(self.mesh)
+        self.normals = face_normals(self.vertices, self.faces)
+
+    def first_hits(self, origins, directions):
+        """(tri, location) of each ray's first hit; tri = −1 for a miss."""
+        n = len(origins)
+        tri = np.full(n, -1, np.int64)
+        loc = np.full((n, 3), np.nan)
+        if n == 0:
+            return tri, loc
+        it, ir, lo = self.rays.intersects_id(np.ascontiguousarray(origins), np.ascontiguousarray(directions),
+                                             multiple_hits=False, return_locations=True)
+        tri[ir] = it
+        loc[ir] = lo
+        return tri, loc
+
+
+def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 1, 0)),
+                interior=None, free=None, max_distance: float = 25.0, normal_min: float = 0.2,
+                weight: float = 10.0, relax_iterations: int = 5) -> LocalFit:
+    """Fit the aligned prototype skin to F* (eqs 18–20) and blend what cannot be fitted.
+
+    Parameters
+    ----------
+    aligned : (N, 3)
+        The globally aligned prototype skin (adaptation frame).
+    faces : (M, 3)
+        Prototype skin triangles.
+    target : TargetIntersector
+        F* in the same frame (with its texture coordinates for eq 20).
+    axis : (point, direction)
+        The cylinder axis.
+    interior : (N,) bool, optional
+        Vertices never fitted (inner lips, eyelid rims, nostrils, backs of ears).
+    free : (N,) bool, optional
+        More vertices never fitted (e.g. the scalp when the scan shows hair).
+    max_distance : float
+        Hits farther than this (mm) from the aligned vertex are rejected.
+    normal_min : float
+        Minimum cosine between the prototype normal and the hit surface's normal.
+    weight : float
+        Soft-constraint weight of eq 12.
+    relax_iterations : int
+        Rounds of fold-over relaxation.
+    """
+    V0 = np.asarray(aligned, float)
+    faces = np.asarray(faces, np.int64)
+    n = len(V0)
+    interior = np.zeros(n, bool) if interior is None else np.asarray(interior, bool)
+    never = interior | (np.zeros(n, bool) if free is None else np.asarray(free, bool))
+
+    origins, dirs, ok = cylinder_rays(V0, *axis)
+    cast = ~never & ok
+    tri = np.full(n, -1, np.int64)
+    hit = np.full((n, 3), np.nan)
+    t_idx, t_loc = target.first_hits(origins[cast], dirs[cast])
+    tri[cast], hit[cast] = t_idx, t_loc
+    # A ray ends at the axis: what lies beyond belongs to the other side of the head.
+    R = np.einsum("ij,ij->i", np.where(tri[:, None] >= 0, hit - origins, 0), dirs)
+    beyond = (tri >= 0) & (R > np.linalg.norm(origins - _foot(origins, *axis), axis=1))
+    tri[beyond] = -1
+    hit[beyond] = np.nan
+    got = tri >= 0
+
+    counts = {"vertices": n, "interior": int(interior.sum()), "missed": int((cast & ~got).sum())}
+    # Front faces only: F*'s normals point towards the scanner, i.e. against the inward rays.
+    tn = np.zeros((n, 3))
+    tn[got] = target.normals[tri[got]]
+    facing = np.einsum("ij,ij->i", tn, -dirs)
+    if got.any() and np.median(facing[got]) < 0:  # F* oriented the other way round
+        tn, facing = -tn, -facing
+    back = got & (facing <= 0)
+    dist = np.linalg.norm(np.where(got[:, None], hit - V0, 0), axis=1)
+    far = got & ~back & (dist > max_distance)
+    pn = vertex_normals(V0, faces)
+    turned = got & ~back & ~far & (np.einsum("ij,ij->i", pn, tn) < normal_min)
+    counts.update(rejected_backface=int(back.sum()), rejected_far=int(far.sum()),
+                  rejected_normal=int(turned.sum()))
+    accept = got & ~back & ~far & ~turned
+    tri[~accept] = -1
+    hit[~accept] = np.nan
+
+    bary = np.full((n, 3), np.nan)
+    if accept.any():
+        tv = target.vertices[target.faces[tri[accept]]]
+        bary[accept] = barycentric(hit[accept], tv)  # eq 19
+        hit[accept] = np.einsum("ij,ijk->ik", bary[accept], tv)
+    scan_uv = np.full((n, 2), np.nan)
+    if target.uv is not None and accept.any():
+        scan_uv[accept] = np.einsum("ij,ijk->ik", bary[accept], target.uv[target.faces[tri[accept]]])  # eq 20
+
+    # Blend (eq 12) and relax fold-overs.
+    ref = face_normals(V0, faces)
+    constrained = accept.copy()
+    goals = np.where(accept[:, None], hit, V0)
+    V = laplacian.deform(V0, faces, constrained, goals, weight=weight)
+    flipped0 = int(flipped_triangles(V, faces, ref).sum())
+    for _ in range(relax_iterations):
+        bad = flipped_triangles(V, faces, ref)
+        if not bad.any():
+            break
+        drop = np.zeros(n, bool)
+        drop[faces[bad].ravel()] = True
+        ring = np.zeros(n, bool)  # one ring more, so the relaxed patch has room to unfold
+        ring[faces[drop[faces].any(1)].ravel()] = True
+        constrained &= ~ring
+        V = laplacian.deform(V0, faces, constrained, goals, weight=weight)
+    still = int(flipped_triangles(V, faces, ref).sum())
+    counts.update(fitted=int(constrained.sum()), relaxed=int((accept & ~constrained).sum()),
+                  blended=int(n - constrained.sum()), flipped_before_relax=flipped0, flipped=still)
+    scan_uv[~constrained] = np.nan
+    res = np.linalg.norm(V - np.where(constrained[:, None], hit, V), axis=1)[constrained]
+    return LocalFit(vertices=V, fitted=constrained, hit=hit, tri=tri, bary=bary, scan_uv=scan_uv,
+                    counts=counts, residual=res)

@@ -1,0 +1,64 @@
+"""Laplacian deformation (Wan & Jin eqs 8-12)."""
+
+import numpy as np
+import trimesh
+
+from adapt import laplacian as lp
+
+
+def sphere(sub=3, r=50.0):
+    s = trimesh.creation.icosphere(sub, radius=r)
+    return np.asarray(s.vertices, float), np.asarray(s.faces, np.int64)
+
+
+def test_eqs8_10_laplacian_rows():
+    V, F = sphere(2)
+    L = lp.uniform_laplacian(F, len(V))
+    A = lp.adjacency(F, len(V))
+    d = np.asarray(A.sum(1)).ravel()
+    assert set(np.unique(A.data)) == {1.0}
+    np.testing.assert_allclose(np.asarray(L.sum(1)).ravel(), 0, atol=1e-12)  # L·1 = 0
+    # eq 8 directly for one vertex
+    i = 7
+    nb = A[i].indices
+    np.testing.assert_allclose((L @ V)[i], V[i] - V[nb].mean(0), atol=1e-12)
+    assert d[i] == len(nb)
+    # rank n − 1 on a connected mesh (smallest singular value ~0, the next not)
+    sv = np.linalg.svd(L.toarray(), compute_uv=False)
+    assert sv[-1] < 1e-10 and sv[-2] > 1e-3
+
+
+def test_deform_keeps_rest_without_constraints_and_translates_rigidly():
+    V, F = sphere(2)
+    out = lp.deform(V, F, np.zeros(len(V), bool), V)
+    np.testing.assert_allclose(out, V)
+    c = np.zeros(len(V), bool)
+    c[::7] = True
+    out = lp.deform(V, F, c, V + [3.0, -2.0, 1.0])
+    np.testing.assert_allclose(out, V + [3.0, -2.0, 1.0], atol=1e-5)
+
+
+def test_eq12_soft_constraints_smooth_blend():
+    V, F = sphere(3)
+    c = V[:, 2] > 0  # front half constrained to a bulge, back half free
+    goal = V + [0.0, 0.0, 5.0]  # the front half pulled forward 5 mm
+    out = lp.deform(V, F, c, goal, weight=10.0)
+    assert np.abs(out[c] - goal[c]).max() < 1.0  # constraints nearly met
+    # no step: neighbouring vertices' displacements differ little everywhere
+    D = out - V
+    e = trimesh.Trimesh(V, F, process=False).edges_unique
+    jump = np.linalg.norm(D[e[:, 0]] - D[e[:, 1]], axis=1)
+    border = c[e[:, 0]] != c[e[:, 1]]
+    assert jump.max() < 1.0 and jump[border].max() < 0.5, (jump.max(), jump[border].max())
+    # the free half moved smoothly, not left behind at rest
+    border = (~c) & (V[:, 2] > -5)
+    assert np.linalg.norm(D[border], axis=1).min() > 2.5
+
+
+def test_factorisation_is_cached():
+    V, F = sphere(2)
+    c = V[:, 0] > 0
+    lp.deform(V, F, c, V + 1)
+    n = len(lp._FACT.items)
+    lp.deform(V + 5, F, c, V + 2)  # same topology and constraint set: no new factorisation
+    assert len(lp._FACT.items) == n

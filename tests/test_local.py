@@ -1,0 +1,122 @@
+"""Local adaptation (Zhang eqs 18-20) on synthetic meshes: fitting, misses, far hits, fold-overs."""
+
+import numpy as np
+import pytest
+import trimesh
+
+from adapt import local
+
+
+def ellipsoid(sub=4, radii=(70.0, 90.0, 80.0)):
+    s = trimesh.creation.icosphere(sub, radius=1.0)
+    return np.asarray(s.vertices) * radii, np.asarray(s.faces, np.int64)
+
+
+def front_patch(V, F, keep):
+    """Sub-mesh of faces whose vertices all satisfy ``keep`` (a partial scan)."""
+    fk = F[keep[F].all(1)]
+    used = np.unique(fk)
+    remap = -np.ones(len(V), np.int64)
+    remap[used] = np.arange(len(used))
+    return V[used], remap[fk]
+
+
+def test_cylinder_rays_point_at_axis():
+    p = np.array([[10.0, 5, 0], [0, -3, 20], [-7, 1, -7]])
+    o, d, ok = local.cylinder_rays(p, radius=100)
+    assert ok.all()
+    np.testing.assert_allclose(np.linalg.norm(o[:, [0, 2]], axis=1), 100)
+    np.testing.assert_allclose(o[:, 1], p[:, 1])  # height kept
+    np.testing.assert_allclose(d[:, 1], 0)
+    # ray passes through the point
+    t = np.einsum("ij,ij->i", p - o, d)
+    np.testing.assert_allclose(o + t[:, None] * d, p, atol=1e-9)
+
+
+def test_identity_target_fits_exactly_with_uv():
+    V, F = ellipsoid(3)
+    uv = (V[:, :2] - V[:, :2].min(0)) / np.ptp(V[:, :2], 0)
+    fit = local.adapt_local(V, F, local.TargetIntersector(V, F, uv))
+    np.testing.assert_allclose(fit.vertices, V, atol=1e-6)
+    # eq 20 at a vertex hit: its own texture coordinates
+    ok = fit.fitted
+    assert ok.mean() > 0.9
+    np.testing.assert_allclose(fit.scan_uv[ok], uv[ok], atol=1e-5)
+    np.testing.assert_allclose(fit.bary[ok].sum(1), 1, atol=1e-9)  # eq 19's β sums to 1
+
+
+def test_partial_scan_with_hole_no_flip_no_seam():
+    V, F = ellipsoid(4)
+    T, TF = ellipsoid(4, radii=(75.0, 95.0, 88.0))
+    bump = 6 * np.exp(-((T[:, 0] - 20) ** 2 + (T[:, 1] - 10) ** 2) / 300) * (T[:, 2] > 0)
+    T = T + bump[:, None] * T / np.linalg.norm(T, axis=1, keepdims=True)
+    # front band (a face scan: no crown, where a cylinder grazes the surface), with a hole
+    keep = (T[:, 2] > 10) & (np.abs(T[:, 1]) < 60) & ~((np.abs(T[:, 0] + 20) < 12) & (np.abs(T[:, 1]) < 12))
+    PV, PF = front_patch(T, TF, keep)
+    fit = local.adapt_local(V, F, local.TargetIntersector(PV, PF))
+    c = fit.counts
+    assert c["flipped"] == 0
+    assert c["fitted"] > 0.2 * len(V) and c["missed"] > 0.3 * len(V)
+    assert c["fitted"] + c["blended"] == len(V)
+    # fitted vertices lie on the scan surface
+    assert np.percentile(fit.residual, 95) < 0.5
+    # vertices over the hole were not fitted, yet follow the surrounding displacement
+    hole = (np.abs(V[:, 0] + 20) < 6) & (np.abs(V[:, 1]) < 6) & (V[:, 2] > 0)
+    assert hole.any() and not fit.fitted[hole].any()
+    r = np.linalg.norm(fit.vertices[hole][:, [0, 2]], axis=1) / np.linalg.norm(V[hole][:, [0, 2]], axis=1)
+    assert r.min() > 1.04
+    # no seam: displacement varies smoothly across edges, also at the coverage border
+    D = fit.vertices - V
+    e = trimesh.Trimesh(V, F, process=False).edges_unique
+    jump = np.linalg.norm(D[e[:, 0]] - D[e[:, 1]], axis=1)
+    border = fit.fitted[e[:, 0]] != fit.fitted[e[:, 1]]
+    assert jump[border].max() < 1.5, jump[border].max()
+
+
+def test_far_hits_and_interior_are_not_fitted():
+    V, F = ellipsoid(3)
+    big = trimesh.creation.cylinder(radius=110, height=40)  # "hair" standing off the head
+    big.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
+    big.apply_translation((0, 40, 0))
+    T, TF = ellipsoid(3, radii=(72, 92, 82))
+    scene = trimesh.util.concatenate([trimesh.Trimesh(T, TF, process=False), big])
+    interior = np.zeros(len(V), bool)
+    interior[:20] = True
+    fit = local.adapt_local(V, F, local.TargetIntersector(scene.vertices, scene.faces), interior=interior,
+                            max_distance=10.0)
+    assert not fit.fitted[interior].any()
+    assert fit.counts["interior"] == 20
+    assert fit.counts["rejected_far"] > 0
+    assert fit.counts["flipped"] == 0
+
+
+def test_foldover_relaxed():
+    """A thin spike on the target makes radial rays converge; relaxation removes every flip."""
+    V, F = ellipsoid(4)
+    T, TF = ellipsoid(4)
+    d = np.exp(-((T[:, 0]) ** 2 + (T[:, 1] - 0) ** 2) / 40.0) * (T[:, 2] > 0)
+    T = T.copy()
+    T[:, 2] += 22 * d
+    T[:, 1] -= 25 * d * np.sign(T[:, 1] + 1e-9) * 0.8  # squeeze sideways: folds in the projection
+    fit = local.adapt_local(V, F, local.TargetIntersector(T, TF), max_distance=60.0)
+    assert fit.counts["flipped"] == 0
+    assert fit.counts["flipped_before_relax"] >= fit.counts["flipped"]
+
+
+def test_barycentric_roundtrip():
+    rng = np.random.default_rng(0)
+    tris = rng.normal(size=(50, 3, 3))
+    b = rng.dirichlet([1, 1, 1], size=50)
+    p = np.einsum("ij,ijk->ik", b, tris)
+    np.testing.assert_allclose(local.barycentric(p, tris), b, atol=1e-9)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_scaled_copy_recovered(seed):
+    """A target that is the aligned prototype itself (any resolution-preserving copy): exact."""
+    rng = np.random.default_rng(seed)
+    V, F = ellipsoid(3)
+    V = V + rng.normal(scale=0.5, size=V.shape)
+    fit = local.adapt_local(V, F, local.TargetIntersector(V, F))
+    rel = np.abs(fit.vertices - V).max() / np.ptp(V)
+    assert rel < 1e-6
