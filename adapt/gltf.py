@@ -1,0 +1,809 @@
+"""glTF 2.0 (GLB) export of a rigged head: skin, parts, morph targets, jaw joint, eyes, clips.
+
+Layout of the file (metres, +Y up, looking along +Z — the head frame scaled by 0.001):
+
+* ``skin`` — the textured skin mesh at the scene root, skinned to two joints (``skull`` and
+  ``jaw``; weights from the rig's jaw weights) and carrying morph targets:
+
+  - one per rig control at weight 1 (every Waters muscle: exact, since a muscle evaluated from
+    the rest pose is linear in its contraction; eyelid rotations are not linear and are
+    sampled at weight 1),
+  - one per FACS action unit of the prototype's table (``AU01`` …, zero-padded),
+  - Apple ARKit's 52 blendshapes (:mod:`adapt.arkit`), named exactly as ARKit spells them.
+
+  AU and ARKit targets are the *whole* skin deformation of their controls at weight 1,
+  including the jaw's share, so a morph-only client (ARKit-driven engines, Blender shape keys)
+  opens the mouth with ``jawOpen``. The clips instead drive the per-control targets plus the
+  jaw joint, which reproduces the rig; do not combine ``jawOpen`` with a rotated jaw joint.
+  Target names are in ``mesh.extras.targetNames``.
+* ``skull`` (joint, identity) → ``jaw`` (joint at the jaw pivot; ``teeth_lower`` and any part
+  attached to the jaw are its children, so they follow it), ``eye_L``/``eye_R`` (nodes at the
+  eye centres, rotate them for gaze), and the skull-fixed parts.
+* Animations: the six universal expressions and a demo sequence, as morph weights of the
+  control targets plus jaw/eye rotations and translations.
+* ``extras.headfit`` on the skin node: controls, muscles (``to_json``), the rig itself, the
+  AU/ARKit/expression → control tables, per-target kind, and notes. ``asset.extras`` records
+  the unit conversion.
+
+Morph deltas that touch few vertices are written as sparse accessors.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import struct
+from dataclasses import dataclass, field
+
+import numpy as np
+
+MM_TO_M = 0.001
+FLOAT, UINT, USHORT, UBYTE = 5126, 5125, 5123, 5121
+ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
+# Expressions exported as clips; the six universal ones (Ekman).
+UNIVERSAL = ["happiness", "anger", "fear", "surprise", "disgust", "sadness"]
+
+
+# --------------------------------------------------------------------------- rig queries
+
+def _identity_like(T, tol=1e-9) -> bool:
+    return T is None or np.allclose(np.asarray(T, float), np.eye(4), atol=tol)
+
+
+def _rig_controls(head) -> list[str]:
+    rig = head.rig
+    return list(getattr(rig, "controls", []) or []) if rig is not None else []
+
+
+def _deform(bound, rest, weights):
+    return rest if not weights else np.asarray(bound.deform(dict(weights)), float)
+
+
+def _parts_T(bound, weights) -> dict:
+    f = getattr(bound, "part_transforms", None)
+    if f is None or not weights:
+        return {}
+    return {k: np.asarray(v, float) for k, v in (f(dict(weights)) or {}).items()}
+
+
+def fixed_point(T, near) -> np.ndarray:
+    """The point of a rigid motion's axis nearest ``near`` (the pivot of a rotation).
+
+    Solves ``(I − R) p = t`` in the least-squares sense with a small pull towards ``near``,
+    which picks the point of the rotation axis closest to ``near``.
+    """
+    T = np.asarray(T, float)
+    R, t = T[:3, :3], T[:3, 3]
+    A = np.eye(3) - R
+    lam = 1e-6
+    lhs = A.T @ A + lam * np.eye(3)
+    rhs = A.T @ t + lam * np.asarray(near, float)
+    return np.linalg.solve(lhs, rhs)
+
+
+def quat_from_matrix(R) -> np.ndarray:
+    """Unit quaternion (x, y, z, w) of a rotation matrix (glTF order)."""
+    R = np.asarray(R, float)
+    # Project to the nearest rotation first: a blended matrix may be slightly off.
+    U, _, Vt = np.linalg.svd(R)
+    R = U @ Vt
+    if np.linalg.det(R) < 0:
+        R = U @ np.diag([1, 1, -1]) @ Vt
+    w = np.sqrt(max(0.0, 1 + R[0, 0] + R[1, 1] + R[2, 2])) / 2
+    x = np.sqrt(max(0.0, 1 + R[0, 0] - R[1, 1] - R[2, 2])) / 2
+    y = np.sqrt(max(0.0, 1 - R[0, 0] + R[1, 1] - R[2, 2])) / 2
+    z = np.sqrt(max(0.0, 1 - R[0, 0] - R[1, 1] + R[2, 2])) / 2
+    x = np.copysign(x, R[2, 1] - R[1, 2])
+    y = np.copysign(y, R[0, 2] - R[2, 0])
+    z = np.copysign(z, R[1, 0] - R[0, 1])
+    q = np.array([x, y, z, w])
+    return q / np.linalg.norm(q)
+
+
+def quat_to_matrix(q) -> np.ndarray:
+    x, y, z, w = np.asarray(q, float)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+@dataclass
+class RigExport:
+    """Everything the writer derives from a head's rig (head frame, millimetres).
+
+    Attributes
+    ----------
+    names, kinds : list[str]
+        Morph target names and kinds (``"control"``, ``"au"``, ``"arkit"``), in file order.
+    deltas : (K, N, 3) float64
+        Per-target vertex displacements (mm) at weight 1.
+    target_controls : list[dict]
+        The control weights each target stands for.
+    control_targets : dict[str, int]
+        Control name → index of its per-control target (controls driven by joints have none).
+    jaw_controls, eye_controls : list[str]
+        Controls that move the jaw joint / the eye nodes.
+    jaw_weights : (N,) float64
+        Skin weight of the jaw joint (0 = skull).
+    pivots : dict[str, (3,) array]
+        Node pivots (mm) for ``"jaw"``, ``"eye_L"``, ``"eye_R"``.
+    nonlinear : dict[str, float]
+        Controls whose skin motion is not linear in the weight, with the largest deviation (mm)
+        at weight 0.5 from half the weight-1 target.
+    notes : dict[str, str]
+        Per-target notes (approximations, synthetic shapes).
+    """
+
+    names: list = field(default_factory=list)
+    kinds: list = field(default_factory=list)
+    deltas: np.ndarray = None
+    target_controls: list = field(default_factory=list)
+    control_targets: dict = field(default_factory=dict)
+    jaw_controls: list = field(default_factory=list)
+    eye_controls: list = field(default_factory=list)
+    jaw_weights: np.ndarray = None
+    pivots: dict = field(default_factory=dict)
+    nonlinear: dict = field(default_factory=dict)
+    notes: dict = field(default_factory=dict)
+    arkit: dict = field(default_factory=dict)
+    action_units: dict = field(default_factory=dict)
+    expressions: dict = field(default_factory=dict)
+    deltas_by_control: dict = field(default_factory=dict)
+
+
+def _part_centroid(head, attach):
+    pts = [np.asarray(p.vertices, float) for p in head.parts.values() if p.attach == attach]
+    return np.concatenate(pts).mean(0) if pts else None
+
+
+def _fit_jaw_weights(rest, moved, T):
+    """Per-vertex w in [0, 1] with moved ≈ rest + w (T rest − rest), least squares."""
+    full = rest @ T[:3, :3].T + T[:3, 3] - rest
+    d = moved - rest
+    den = np.einsum("ij,ij->i", full, full)
+    w = np.where(den > 1e-12, np.einsum("ij,ij->i", d, full) / np.maximum(den, 1e-12), 0.0)
+    return np.clip(w, 0.0, 1.0)
+
+
+def facs_tables():
+    """``(ACTION_UNITS, EXPRESSIONS, controls_for)`` from :mod:`prototype.facs`, or empties."""
+    try:
+        from prototype import facs
+    except ImportError:
+        return {}, {}, None
+    return dict(facs.ACTION_UNITS), dict(facs.EXPRESSIONS), facs.controls_for
+
+
+def au_name(name) -> str:
+    """``"AU1"``/``"au_01"``/``1`` → ``"AU01"`` (zero-padded, as the file names targets)."""
+    s = str(name).upper().replace("_", "")
+    digits = "".join(c for c in s if c.isdigit())
+    suffix = s[s.rfind(digits[-1]) + 1:] if digits else ""
+    return f"AU{int(digits):02d}{suffix}" if digits else s
+
+
+def rig_export(head, bound=None, eps: float = 1e-9) -> RigExport:
+    """Derive morph targets, jaw weights and pivots from ``head``'s rig.
+
+    Parameters
+    ----------
+    head : adapt.head.Head
+    bound : BoundRig, optional
+        Defaults to ``head.bound_rig()``.
+    eps : float
+        Displacements (mm) below this are treated as zero.
+    """
+    from adapt import arkit
+
+    rest = np.asarray(head.vertices, float)
+    n = len(rest)
+    out = RigExport(deltas=np.zeros((0, n, 3)), jaw_weights=np.zeros(n))
+    bound = bound if bound is not None else (head.bound_rig() if head.rig is not None else None)
+    # Default pivots: part centroids (overridden by the rig's own rotation axes below).
+    for key in ("jaw", "eye_L", "eye_R"):
+        c = _part_centroid(head, key)
+        if c is None and key == "jaw":
+            c = rest.mean(0)
+        if c is not None:
+            out.pivots[key] = c
+    if bound is None:
+        return out
+
+    deltas, names, kinds, tcs = [], [], [], []
+    controls = _rig_controls(head)
+    # The rig's own pivots and jaw weights when it exposes them (prototype.rig.BoundRig).
+    if getattr(bound, "jaw_pivot", None) is not None:
+        out.pivots["jaw"] = np.asarray(bound.jaw_pivot, float)
+    for s, ctr in (getattr(bound, "eye_centres", None) or {}).items():
+        out.pivots[f"eye_{s}"] = np.asarray(ctr, float)
+    jaw = getattr(getattr(bound, "rig", None), "jaw", None)
+    rig_jw = None
+    if jaw is not None and getattr(jaw, "index", None) is not None:
+        rig_jw = np.zeros(n)
+        rig_jw[np.asarray(jaw.index)] = np.asarray(jaw.weight, float)
+    jaw_moves = []
+    for c in controls:
+        T = _parts_T(bound, {c: 1.0})
+        moved = _deform(bound, rest, {c: 1.0})
+        d = moved - rest
+        if not _identity_like(T.get("jaw")):
+            out.jaw_controls.append(c)
+            jaw_moves.append((c, moved, T["jaw"]))
+            if rig_jw is None and getattr(bound, "jaw_pivot", None) is None:
+                out.pivots["jaw"] = fixed_point(T["jaw"], out.pivots["jaw"])
+            out.jaw_weights = (rig_jw if rig_jw is not None
+                               else np.maximum(out.jaw_weights, _fit_jaw_weights(rest, moved, T["jaw"])))
+            continue
+        for eye in ("eye_L", "eye_R"):
+            if not _identity_like(T.get(eye)):
+                if c not in out.eye_controls:
+                    out.eye_controls.append(c)
+                if eye in out.pivots:
+                    out.pivots[eye] = fixed_point(T[eye], out.pivots[eye])
+        if np.abs(d).max(initial=0.0) <= eps:
+            continue
+        half = _deform(bound, rest, {c: 0.5}) - rest
+        dev = float(np.abs(half - 0.5 * d).max())
+        if dev > 1e-6:
+            out.nonlinear[c] = dev
+        out.control_targets[c] = len(names)
+        out.deltas_by_control[c] = d
+        names.append(c)
+        kinds.append("control")
+        tcs.append({c: 1.0})
+        deltas.append(d)
+
+    # Linear-blend skinning moves a jaw vertex along the chord of its arc, the rig along the
+    # arc itself: a per-control corrective target (driven with the control's value) makes the
+    # pose exact at 0 and 1.
+    for c, moved, T in jaw_moves:
+        w = out.jaw_weights
+        lbs = rest + w[:, None] * (rest @ T[:3, :3].T + T[:3, 3] - rest)
+        # Morphs come before skinning, so the corrective c is skinned too:
+        # (I + w (R − I)) c = moved − LBS(rest), one 3x3 solve per vertex.
+        Mi = np.eye(3)[None] + w[:, None, None] * (T[:3, :3] - np.eye(3))[None]
+        r = np.linalg.solve(Mi, (moved - lbs)[..., None])[..., 0]
+        if np.abs(r).max(initial=0.0) > eps:
+            out.control_targets[c] = len(names)
+            names.append(f"{c}_corrective")
+            kinds.append("corrective")
+            tcs.append({c: 1.0})
+            deltas.append(r)
+
+    aus, exprs, controls_for = facs_tables()
+    for au, weights in aus.items():
+        w = {k: float(v) for k, v in dict(weights).items() if k in controls}
+        names.append(au_name(au))
+        kinds.append("au")
+        tcs.append(w)
+        deltas.append(_deform(bound, rest, w) - rest)
+    out.action_units = {au_name(k): {c: float(x) for c, x in dict(v).items()} for k, v in aus.items()}
+    for e in exprs:
+        try:
+            out.expressions[e] = {k: float(v) for k, v in controls_for(e).items()}
+        except Exception:  # an expression the table cannot resolve is left out, not fatal
+            continue
+
+    shapes = arkit.arkit_shapes(head, bound, out)
+    for name in arkit.ARKIT_NAMES:
+        s = shapes[name]
+        names.append(name)
+        kinds.append("arkit")
+        tcs.append(s.controls)
+        deltas.append(s.delta)
+        out.notes[name] = s.note
+        out.arkit[name] = {"controls": s.controls, "kind": s.kind, "note": s.note,
+                           "eye_rotation": {k: list(map(float, q)) for k, q in s.eye_rotation.items()}}
+    out.names, out.kinds, out.target_controls = names, kinds, tcs
+    out.deltas = np.stack(deltas) if deltas else np.zeros((0, n, 3))
+    return out
+
+
+# --------------------------------------------------------------------------- GLB builder
+
+class _Builder:
+    """Accumulates the binary chunk and the JSON arrays of a glTF asset."""
+
+    def __init__(self):
+        self.bin = io.BytesIO()
+        self.g = {"asset": {"version": "2.0", "generator": "headfit"}, "buffers": [],
+                  "bufferViews": [], "accessors": []}
+
+    def view(self, data: bytes, target=None) -> int:
+        pad = (-self.bin.tell()) % 4
+        self.bin.write(b"\0" * pad)
+        bv = {"buffer": 0, "byteOffset": self.bin.tell(), "byteLength": len(data)}
+        if target is not None:
+            bv["target"] = target
+        self.bin.write(data)
+        self.g["bufferViews"].append(bv)
+        return len(self.g["bufferViews"]) - 1
+
+    def accessor(self, arr, ctype=FLOAT, atype=None, target=None, minmax=False, normalized=False) -> int:
+        arr = np.ascontiguousarray(arr)
+        dt = {FLOAT: np.float32, UINT: np.uint32, USHORT: np.uint16, UBYTE: np.uint8}[ctype]
+        arr = arr.astype(dt)
+        width = 1 if arr.ndim == 1 else arr.shape[1]
+        atype = atype or {1: "SCALAR", 2: "VEC2", 3: "VEC3", 4: "VEC4", 16: "MAT4"}[width]
+        acc = {"bufferView": self.view(arr.tobytes(), target), "componentType": ctype,
+               "count": int(arr.shape[0]), "type": atype}
+        if normalized:
+            acc["normalized"] = True
+        if minmax:
+            a2 = arr.reshape(len(arr), -1)
+            acc["min"] = [_num(x) for x in a2.min(0)]
+            acc["max"] = [_num(x) for x in a2.max(0)]
+        self.g["accessors"].append(acc)
+        return len(self.g["accessors"]) - 1
+
+    def morph_accessor(self, delta, sparse: bool, eps: float) -> tuple[int, bool]:
+        """A VEC3 float accessor for one morph target; sparse when that is smaller."""
+        d = np.asarray(delta, np.float32)
+        n = len(d)
+        nz = np.flatnonzero(np.abs(d).max(1) > eps)
+        if len(nz) == 0:
+            # No bufferView and no sparse: glTF defines the accessor as all zeros.
+            acc = {"componentType": FLOAT, "count": n, "type": "VEC3",
+                   "min": [0.0, 0.0, 0.0], "max": [0.0, 0.0, 0.0]}
+            self.g["accessors"].append(acc)
+            return len(self.g["accessors"]) - 1, True
+        if sparse and len(nz) * 16 < n * 12:
+            vals = d[nz]
+            lo = np.minimum(vals.min(0), 0) if len(nz) < n else vals.min(0)
+            hi = np.maximum(vals.max(0), 0) if len(nz) < n else vals.max(0)
+            acc = {"componentType": FLOAT, "count": n, "type": "VEC3",
+                   "min": [_num(x) for x in lo], "max": [_num(x) for x in hi],
+                   "sparse": {"count": int(len(nz)),
+                              "indices": {"bufferView": self.view(nz.astype(np.uint32).tobytes()),
+                                          "componentType": UINT},
+                              "values": {"bufferView": self.view(vals.tobytes())}}}
+            self.g["accessors"].append(acc)
+            return len(self.g["accessors"]) - 1, True
+        d = d.copy()
+        d[np.abs(d).max(1) <= eps] = 0
+        return self.accessor(d, FLOAT, "VEC3", ARRAY_BUFFER, minmax=True), False
+
+    def glb(self) -> bytes:
+        pad = (-self.bin.tell()) % 4
+        self.bin.write(b"\0" * pad)
+        data = self.bin.getvalue()
+        self.g["buffers"] = [{"byteLength": len(data)}]
+        js = json.dumps(self.g, separators=(",", ":")).encode("utf-8")
+        js += b" " * ((-len(js)) % 4)
+        total = 12 + 8 + len(js) + 8 + len(data)
+        return b"".join([struct.pack("<4sII", b"glTF", 2, total),
+                         struct.pack("<I4s", len(js), b"JSON"), js,
+                         struct.pack("<I4s", len(data), b"BIN\0"), data])
+
+
+def _num(x) -> float:
+    return float(np.float32(x))
+
+
+def _png_bytes(image) -> bytes:
+    import cv2
+
+    img = np.asarray(image)
+    if img.dtype != np.uint8:
+        img = np.clip(np.rint(np.asarray(img, float) * 255), 0, 255).astype(np.uint8)
+    if img.ndim == 2:
+        img = np.repeat(img[..., None], 3, axis=2)
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(img[..., 2::-1]))
+    if not ok:  # pragma: no cover - cv2 fails only on absurd input
+        raise ValueError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def _mat4(T) -> list:
+    return [float(x) for x in np.asarray(T, float).T.reshape(-1)]  # column-major
+
+
+# --------------------------------------------------------------------------- animation frames
+
+def expression_track(weights: dict, seconds: float = 2.0, fps: float = 30.0):
+    """Neutral → expression → hold → neutral, as (times, [control weights per frame])."""
+    times = np.arange(0.0, seconds + 1e-9, 1.0 / fps)
+    up, down = 0.3 * seconds, 0.75 * seconds
+    env = np.clip(np.minimum(times / up, (seconds - times) / (seconds - down)), 0, 1)
+    env = 0.5 - 0.5 * np.cos(np.pi * env)  # ease in/out
+    return times, [{k: float(v) * e for k, v in weights.items()} for e in env]
+
+
+DEMO_KEYS = [
+    {"t": 0.0, "expression": "neutral"},
+    {"t": 0.8, "expression": "happiness"},
+    {"t": 1.6, "expression": "happiness"},
+    {"t": 2.3, "expression": "surprise"},
+    {"t": 3.0, "expression": "surprise"},
+    {"t": 3.6, "expression": "anger"},
+    {"t": 4.2, "expression": "neutral"},
+]
+
+
+def demo_track(head, rx: RigExport, fps: float = 30.0):
+    """The demo sequence (:data:`DEMO_KEYS`) sampled at ``fps``, via prototype.keyframes."""
+    try:
+        from prototype import keyframes as kfm
+        kf = kfm.parse_keyframes(DEMO_KEYS) if hasattr(kfm, "parse_keyframes") else DEMO_KEYS
+        sample = kfm.sample
+    except ImportError:
+        kf, sample = DEMO_KEYS, None
+    times = np.arange(0.0, DEMO_KEYS[-1]["t"] + 1e-9, 1.0 / fps)
+    frames = []
+    for t in times:
+        if sample is not None:
+            frames.append({k: float(v) for k, v in sample(kf, float(t)).items()})
+        else:
+            frames.append(_lerp_keys(rx, float(t)))
+    return times, frames
+
+
+def _lerp_keys(rx: RigExport, t: float) -> dict:
+    """Local fallback: linear interpolation of expression keys (before prototype.keyframes)."""
+    keys = DEMO_KEYS
+    for a, b in zip(keys, keys[1:]):
+        if a["t"] <= t <= b["t"]:
+            s = (t - a["t"]) / (b["t"] - a["t"])
+            wa = rx.expressions.get(a["expression"], {})
+            wb = rx.expressions.get(b["expression"], {})
+            return {k: (1 - s) * wa.get(k, 0.0) + s * wb.get(k, 0.0) for k in set(wa) | set(wb)}
+    return {}
+
+
+def frame_state(head, bound, rx: RigExport, weights: dict):
+    """Morph weights (K,) and node (translation, rotation) in metres for one control-weight dict."""
+    k = len(rx.names)
+    mw = np.zeros(k)
+    for c, w in weights.items():
+        i = rx.control_targets.get(c)
+        if i is not None:
+            mw[i] = w
+    nodes = {}
+    T = _parts_T(bound, weights) if bound is not None else {}
+    for key in ("jaw", "eye_L", "eye_R"):
+        if key not in rx.pivots:
+            continue
+        M = T.get(key, np.eye(4))
+        R, t = M[:3, :3], M[:3, 3]
+        # Node matrix Trans(τ)·Rot(R) acting on pivot-relative vertices: τ = t + R p.
+        tau = (t + R @ rx.pivots[key]) * MM_TO_M
+        nodes[key] = (tau, quat_from_matrix(R))
+    return mw, nodes
+
+
+# --------------------------------------------------------------------------- writer
+
+def build_glb(head, morphs: bool = True, animations: bool = True, sparse: bool = True,
+              eps: float = 1e-7, fps: float = 30.0, rx: RigExport | None = None,
+              expressions: dict | None = None) -> bytes:
+    """The GLB bytes of ``head`` (see the module docstring for the layout).
+
+    ``expressions`` (name → control weights) replaces :data:`prototype.facs.EXPRESSIONS`.
+    """
+    b = _Builder()
+    g = b.g
+    g["asset"]["extras"] = {
+        "units": "metres", "source_units": head.units, "scale_from_source": MM_TO_M,
+        "note": "positions are the head frame (mm) scaled by 0.001; +Y up, face looks along +Z",
+    }
+    g.update(images=[], samplers=[], textures=[], materials=[], meshes=[], nodes=[], skins=[],
+             animations=[])
+    bound = head.bound_rig() if head.rig is not None and (morphs or animations) else None
+    if rx is None:
+        rx = rig_export(head, bound) if (morphs or animations) else RigExport(
+            deltas=np.zeros((0, len(head.vertices), 3)), jaw_weights=np.zeros(len(head.vertices)),
+            pivots={k: c for k in ("jaw", "eye_L", "eye_R")
+                    if (c := _part_centroid(head, k)) is not None})
+    if expressions is not None:
+        rx.expressions = {k: dict(v) for k, v in expressions.items()}
+    if not morphs:
+        rx.names, rx.kinds, rx.target_controls, rx.control_targets = [], [], [], {}
+        rx.deltas = rx.deltas[:0]
+    rx.pivots.setdefault("jaw", np.asarray(head.vertices, float).mean(0))
+
+    def material(name, color=(0.8, 0.8, 0.8), tex=None, rough=0.6):
+        m = {"name": name, "pbrMetallicRoughness": {
+            "baseColorFactor": [float(c) for c in (list(color)[:3] + [1.0])],
+            "metallicFactor": 0.0, "roughnessFactor": rough}}
+        if tex is not None:
+            if not g["samplers"]:
+                g["samplers"].append({"magFilter": 9729, "minFilter": 9987, "wrapS": 33071, "wrapT": 33071})
+            g["images"].append({"bufferView": b.view(_png_bytes(tex)), "mimeType": "image/png",
+                                "name": f"{name}_texture"})
+            g["textures"].append({"sampler": 0, "source": len(g["images"]) - 1})
+            m["pbrMetallicRoughness"]["baseColorTexture"] = {"index": len(g["textures"]) - 1}
+            m["pbrMetallicRoughness"]["baseColorFactor"] = [1.0, 1.0, 1.0, 1.0]
+        g["materials"].append(m)
+        return len(g["materials"]) - 1
+
+    def primitive(v_m, faces, uv, mat, normals=True):
+        from prototype.muscles import vertex_normals
+
+        attrs = {"POSITION": b.accessor(v_m, FLOAT, "VEC3", ARRAY_BUFFER, minmax=True)}
+        if normals:
+            nrm = vertex_normals(np.asarray(v_m, float), np.asarray(faces))
+            attrs["NORMAL"] = b.accessor(nrm, FLOAT, "VEC3", ARRAY_BUFFER)
+        if uv is not None:
+            uvg = np.column_stack([uv[:, 0], 1.0 - uv[:, 1]])  # glTF's v points down the image
+            attrs["TEXCOORD_0"] = b.accessor(uvg, FLOAT, "VEC2", ARRAY_BUFFER)
+        idx = b.accessor(np.asarray(faces, np.int64).reshape(-1), UINT, "SCALAR", ELEMENT_ARRAY_BUFFER)
+        return {"attributes": attrs, "indices": idx, "material": mat, "mode": 4}
+
+    def node(**kw):
+        g["nodes"].append({k: v for k, v in kw.items() if v is not None})
+        return len(g["nodes"]) - 1
+
+    # --- skin mesh
+    rest = np.asarray(head.vertices, float)
+    skin_mat = material("skin", (0.82, 0.66, 0.58), head.texture)
+    prim = primitive(rest * MM_TO_M, head.faces, head.uv, skin_mat)
+    n_sparse = 0
+    if rx.names:
+        targets = []
+        for d in rx.deltas:
+            a, was_sparse = b.morph_accessor(d * MM_TO_M, sparse, eps * MM_TO_M)
+            n_sparse += was_sparse
+            targets.append({"POSITION": a})
+        prim["targets"] = targets
+    jw = np.clip(np.asarray(rx.jaw_weights, float), 0, 1)
+    skinned = bool(jw.max(initial=0) > 0)
+    if skinned:
+        joints = np.zeros((len(rest), 4), np.uint8)
+        joints[:, 1] = jw > 0  # a joint with zero weight must be index 0 (validator)
+        wts = np.zeros((len(rest), 4), np.float32)
+        wts[:, 1] = jw.astype(np.float32)
+        wts[:, 0] = 1.0 - wts[:, 1]
+        prim["attributes"]["JOINTS_0"] = b.accessor(joints, UBYTE, "VEC4", ARRAY_BUFFER)
+        prim["attributes"]["WEIGHTS_0"] = b.accessor(wts, FLOAT, "VEC4", ARRAY_BUFFER)
+    mesh = {"name": "skin", "primitives": [prim]}
+    if rx.names:
+        mesh["weights"] = [0.0] * len(rx.names)
+        mesh["extras"] = {"targetNames": list(rx.names)}
+    g["meshes"].append(mesh)
+    skin_node = node(name="skin", mesh=0)
+
+    # --- skeleton: skull → jaw, eyes
+    skull = node(name="skull", children=[])
+    pivots_m = {k: np.asarray(p, float) * MM_TO_M for k, p in rx.pivots.items()}
+    jaw = node(name="jaw", translation=[float(x) for x in pivots_m["jaw"]], children=[])
+    g["nodes"][skull]["children"].append(jaw)
+    holders = {"skull": skull, "jaw": jaw}
+    for eye in ("eye_L", "eye_R"):
+        if eye in pivots_m:
+            holders[eye] = node(name=eye, translation=[float(x) for x in pivots_m[eye]], children=[])
+            g["nodes"][skull]["children"].append(holders[eye])
+    for name, p in head.parts.items():
+        attach = p.attach if p.attach in holders else "skull"
+        origin = pivots_m.get(attach, np.zeros(3)) if attach != "skull" else np.zeros(3)
+        tex = getattr(p, "texture", None)
+        mat = material(name, p.color or (0.9, 0.9, 0.9), tex if p.uv is not None else None,
+                       rough=0.25 if attach.startswith("eye") else 0.5)
+        pv = np.asarray(p.vertices, float) * MM_TO_M - origin
+        uv = np.asarray(p.uv, float) if (p.uv is not None and tex is not None) else None
+        g["meshes"].append({"name": name, "primitives": [primitive(pv, p.faces, uv, mat)]})
+        child = node(name=name if name not in holders else f"{name}_mesh", mesh=len(g["meshes"]) - 1)
+        g["nodes"][holders[attach]]["children"].append(child)
+    for nd in g["nodes"]:
+        if nd.get("children") == []:
+            del nd["children"]
+    if skinned:
+        ibm = np.stack([np.eye(4), np.eye(4)])
+        ibm[1, :3, 3] = -pivots_m["jaw"]
+        acc = b.accessor(np.stack([np.asarray(_mat4(m), np.float32) for m in ibm]), FLOAT, "MAT4")
+        g["skins"].append({"name": "head_rig", "joints": [skull, jaw], "skeleton": skull,
+                           "inverseBindMatrices": acc})
+        g["nodes"][skin_node]["skin"] = 0
+    g["scenes"] = [{"name": head.name, "nodes": [skin_node, skull]}]
+    g["scene"] = 0
+
+    # --- clips
+    if animations and bound is not None:
+        clips = [(e, *expression_track(rx.expressions[e], fps=fps)) for e in UNIVERSAL
+                 if e in rx.expressions]
+        if rx.expressions:
+            clips.append(("demo", *demo_track(head, rx, fps)))
+        for name, times, frames in clips:
+            _add_clip(b, head, bound, rx, name, times, frames, skin_node,
+                      {k: holders[k] for k in ("jaw", "eye_L", "eye_R") if k in holders})
+
+    # --- extras
+    rig = head.rig
+    g["nodes"][skin_node]["extras"] = {"headfit": _json_safe({
+        "controls": _rig_controls(head),
+        "muscles": [m.to_json() for m in getattr(rig, "muscles", [])] if rig is not None else [],
+        "rig": rig.to_json() if rig is not None and hasattr(rig, "to_json") else None,
+        "target_kinds": dict(zip(rx.names, rx.kinds)),
+        "target_controls": dict(zip(rx.names, rx.target_controls)),
+        "control_targets": rx.control_targets,
+        "jaw_controls": rx.jaw_controls, "eye_controls": rx.eye_controls,
+        "jaw_rotations": _jaw_samples(bound, rx) if bound is not None else [],
+        "pivots_m": {k: [float(x) for x in v] for k, v in pivots_m.items()},
+        "nonlinear_controls_mm": rx.nonlinear,
+        "action_units": rx.action_units, "expressions": rx.expressions,
+        "arkit": rx.arkit,
+        "jaw": ("skin is skinned to joints skull/jaw (jaw weights from the rig); AU/ARKit targets "
+                "include the jaw's skin motion at weight 1 for morph-only clients; clips drive "
+                "the per-control targets + the jaw joint — do not use both at once"),
+        "sparse_targets": n_sparse,
+    })}
+    for key in [k for k, v in g.items() if isinstance(v, list) and not v]:
+        del g[key]  # glTF forbids empty arrays
+    return b.glb()
+
+
+def _jaw_samples(bound, rx: RigExport, steps: int = 11) -> list:
+    """Jaw node pose (translation m, quaternion) for each jaw control at 0, 0.1, …, 1."""
+    out = []
+    for c in rx.jaw_controls:
+        poses = []
+        for w in np.linspace(0, 1, steps):
+            _, nodes = frame_state(None, bound, rx, {c: float(w)})
+            t, q = nodes["jaw"]
+            poses.append({"w": float(w), "t": [float(x) for x in t], "q": [float(x) for x in q]})
+        out.append({"control": c, "poses": poses})
+    return out
+
+
+def _add_clip(b, head, bound, rx, name, times, frames, skin_node, nodes):
+    g = b.g
+    states = [frame_state(head, bound, rx, w) for w in frames]
+    t_acc = b.accessor(np.asarray(times, np.float32), FLOAT, "SCALAR", minmax=True)
+    samplers, channels = [], []
+    if rx.names:
+        mw = np.stack([s[0] for s in states]).reshape(-1)
+        samplers.append({"input": t_acc, "output": b.accessor(mw, FLOAT, "SCALAR"),
+                         "interpolation": "LINEAR"})
+        channels.append({"sampler": 0, "target": {"node": skin_node, "path": "weights"}})
+    for key, nd in nodes.items():
+        moving = any(not np.allclose(s[1][key][1], [0, 0, 0, 1]) for s in states if key in s[1])
+        if not moving:
+            continue
+        tr = np.stack([s[1][key][0] for s in states])
+        q = np.stack([s[1][key][1] for s in states])
+        q *= np.sign(q[:, 3:4] + 1e-12)  # keep quaternions in one hemisphere for LINEAR slerp
+        for path, arr in (("translation", tr), ("rotation", q)):
+            samplers.append({"input": t_acc, "output": b.accessor(arr, FLOAT, None),
+                             "interpolation": "LINEAR"})
+            channels.append({"sampler": len(samplers) - 1, "target": {"node": nd, "path": path}})
+    if channels:
+        g["animations"].append({"name": name, "samplers": samplers, "channels": channels})
+
+
+def _json_safe(o):
+    if isinstance(o, dict):
+        return {str(k): _json_safe(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_json_safe(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return _json_safe(o.tolist())
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.bool_,)):
+        return bool(o)
+    return o
+
+
+def write_glb(head, path, morphs: bool = True, animations: bool = True, sparse: bool = True,
+              **options) -> dict:
+    """Write ``head`` as a binary glTF 2.0 file, atomically.
+
+    Parameters
+    ----------
+    head : adapt.head.Head
+    path : path-like
+        Output ``.glb``.
+    morphs : bool
+        Write morph targets (per control, per AU, ARKit's 52).
+    animations : bool
+        Write the expression clips and the demo sequence.
+    sparse : bool
+        Store morph targets that touch few vertices as sparse accessors.
+
+    Returns
+    -------
+    dict
+        :func:`read_glb_summary` of the written file.
+    """
+    from adapt import atomic
+
+    data = build_glb(head, morphs=morphs, animations=animations, sparse=sparse, **options)
+    atomic.write_bytes(path, data)
+    return summarize(*parse_glb(data, path))
+
+
+# --------------------------------------------------------------------------- reading
+
+def parse_glb(data: bytes, path=None):
+    """``(gltf_json, bin_chunk)`` of GLB bytes; raises HeadfitError on a malformed file."""
+    from adapt.errors import HeadfitError
+
+    if len(data) < 20 or data[:4] != b"glTF":
+        raise HeadfitError("not a GLB file (bad magic)", path=path)
+    _, version, total = struct.unpack_from("<4sII", data, 0)
+    if version != 2 or total > len(data):
+        raise HeadfitError(f"unsupported or truncated GLB (version {version}, {len(data)}/{total} bytes)",
+                           path=path)
+    off, js, bin_ = 12, None, b""
+    while off + 8 <= total:
+        ln, kind = struct.unpack_from("<I4s", data, off)
+        chunk = data[off + 8: off + 8 + ln]
+        if kind == b"JSON":
+            js = json.loads(chunk.decode("utf-8"))
+        elif kind == b"BIN\0":
+            bin_ = chunk
+        off += 8 + ln
+    if js is None:
+        raise HeadfitError("GLB has no JSON chunk", path=path)
+    return js, bin_
+
+
+def read_glb(path):
+    """``(gltf_json, bin_chunk)`` of a ``.glb`` file."""
+    from pathlib import Path
+
+    from adapt.errors import HeadfitError
+
+    try:
+        data = Path(path).read_bytes()
+    except OSError as e:
+        raise HeadfitError(f"cannot read: {e.strerror}", path=path) from None
+    return parse_glb(data, path)
+
+
+_NP = {FLOAT: np.float32, UINT: np.uint32, USHORT: np.uint16, UBYTE: np.uint8}
+_WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT4": 16}
+
+
+def read_accessor(g, bin_, index) -> np.ndarray:
+    """Decode accessor ``index`` (dense, sparse or implicit zeros) to a numpy array."""
+    a = g["accessors"][index]
+    dt, w, n = _NP[a["componentType"]], _WIDTH[a["type"]], a["count"]
+
+    def from_view(bv_index, count, dtype, width, extra_offset=0):
+        bv = g["bufferViews"][bv_index]
+        start = bv.get("byteOffset", 0) + extra_offset
+        return np.frombuffer(bin_, dtype=dtype, count=count * width, offset=start).reshape(count, width)
+
+    out = (from_view(a["bufferView"], n, dt, w, a.get("byteOffset", 0)).copy()
+           if "bufferView" in a else np.zeros((n, w), dt))
+    sp = a.get("sparse")
+    if sp:
+        idx = from_view(sp["indices"]["bufferView"], sp["count"], _NP[sp["indices"]["componentType"]],
+                        1, sp["indices"].get("byteOffset", 0))[:, 0]
+        out[idx] = from_view(sp["values"]["bufferView"], sp["count"], dt, w, sp["values"].get("byteOffset", 0))
+    return out[:, 0] if w == 1 else out
+
+
+def summarize(g, bin_) -> dict:
+    meshes = {}
+    for m in g.get("meshes", []):
+        p = m["primitives"][0]
+        meshes[m["name"]] = {
+            "vertices": g["accessors"][p["attributes"]["POSITION"]]["count"],
+            "triangles": g["accessors"][p["indices"]]["count"] // 3,
+            "targets": len(p.get("targets", [])),
+            "target_names": (m.get("extras") or {}).get("targetNames", []),
+            "sparse_targets": sum("sparse" in g["accessors"][t["POSITION"]] or
+                                  "bufferView" not in g["accessors"][t["POSITION"]]
+                                  for t in p.get("targets", [])),
+            "textured": "baseColorTexture" in g["materials"][p["material"]]["pbrMetallicRoughness"],
+            "skinned": "JOINTS_0" in p["attributes"],
+        }
+    return {
+        "meshes": meshes,
+        "nodes": [n.get("name") for n in g.get("nodes", [])],
+        "animations": [a["name"] for a in g.get("animations", [])],
+        "skins": len(g.get("skins", [])),
+        "images": len(g.get("images", [])),
+        "asset_extras": g["asset"].get("extras", {}),
+        "bytes_bin": len(bin_),
+    }
+
+
+def read_glb_summary(path) -> dict:
+    """Summary of a ``.glb``: meshes (vertices, triangles, targets, names), nodes, animations."""
+    return summarize(*read_glb(path))

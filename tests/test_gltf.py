@@ -1,0 +1,220 @@
+"""glTF writer: structure, exact muscle morphs, clips that reproduce the rig, Khronos validator."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from standin_head import standin_head  # noqa: E402
+
+from adapt import gltf  # noqa: E402
+from adapt.arkit import ARKIT_NAMES  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+EXPR = {"happiness": {"zygomatic_major_L": 1.0, "zygomatic_major_R": 1.0, "jaw_open": 0.2},
+        "surprise": {"frontalis_inner_L": 1.0, "frontalis_inner_R": 1.0, "jaw_open": 0.9, "gaze_pitch": 0.4},
+        "anger": {"orbicularis_oris": 1.0, "blink_L": 0.3, "blink_R": 0.3}}
+
+
+def prototype_head():
+    """The real prototype head when prototype.load_default exists, else None."""
+    try:
+        import prototype
+        from adapt.head import Head
+
+        return Head.from_prototype(prototype.load_default())
+    except (ImportError, AttributeError, FileNotFoundError):
+        return None
+
+
+@pytest.fixture(scope="module")
+def head():
+    return standin_head()
+
+
+@pytest.fixture(scope="module")
+def glb(head, tmp_path_factory):
+    p = tmp_path_factory.mktemp("glb") / "head.glb"
+    gltf.write_glb(head, p, expressions=EXPR)
+    return p
+
+
+def validate(*paths):
+    """Run Khronos' glTF-Validator; skip when node or the npm package is missing."""
+    if shutil.which("node") is None:
+        pytest.skip("node not installed")
+    if not (ROOT / "node_modules" / "gltf-validator").is_dir():
+        pytest.skip("npm package gltf-validator not installed (run `npm ci` at the repo root)")
+    r = subprocess.run(["node", str(ROOT / "tools" / "gltf_validate.mjs"), *map(str, paths)],
+                       capture_output=True, text=True, timeout=120)
+    reports = [json.loads(line) for line in r.stdout.splitlines() if line.startswith("{")]
+    assert len(reports) == len(paths), r.stderr
+    return reports
+
+
+def test_structure_units_and_names(glb, head):
+    s = gltf.read_glb_summary(glb)
+    skin = s["meshes"]["skin"]
+    assert skin["vertices"] == len(head.vertices) and skin["textured"] and skin["skinned"]
+    assert s["asset_extras"]["scale_from_source"] == 0.001 and s["asset_extras"]["units"] == "metres"
+    names = skin["target_names"]
+    assert len(names) == skin["targets"] == len(set(names))
+    assert set(ARKIT_NAMES) <= set(names)
+    # one target per muscle and the jaw's corrective
+    for m in head.rig.muscles:
+        assert m.name in names
+    assert "jaw_open_corrective" in names
+    for n in ("skull", "jaw", "eye_L", "eye_R", "teeth_lower", "teeth_upper"):
+        assert n in s["nodes"]
+    assert {"happiness", "anger", "surprise", "demo"} <= set(s["animations"])
+    assert skin["sparse_targets"] > 0
+    g, b = gltf.read_glb(glb)
+    pos = gltf.read_accessor(g, b, g["meshes"][0]["primitives"][0]["attributes"]["POSITION"])
+    np.testing.assert_allclose(pos, head.vertices * 1e-3, atol=1e-7)  # metres, same axes
+    # lower teeth hang under the jaw node, eyes are their own rotating nodes
+    nodes = g["nodes"]
+    jaw = next(n for n in nodes if n["name"] == "jaw")
+    assert any(nodes[c]["name"] == "teeth_lower" for c in jaw["children"])
+    extras = nodes[0]["extras"]["headfit"]
+    assert [m["name"] for m in extras["muscles"]] == [m.name for m in head.rig.muscles]
+
+
+def test_validator_zero_errors(glb, head, tmp_path):
+    plain = tmp_path / "plain.glb"
+    dense = tmp_path / "dense.glb"
+    gltf.write_glb(head, plain, morphs=False, animations=False)
+    gltf.write_glb(head, dense, sparse=False, expressions=EXPR)
+    for rep in validate(glb, plain, dense):
+        assert rep["errors"] == 0, rep["messages"]
+        assert rep["warnings"] == 0, rep["messages"]
+
+
+@pytest.mark.parametrize("mtype", ["linear", "sphincter"])
+def test_muscle_morph_is_exact(head, glb, mtype):
+    bound = head.bound_rig()
+    rx = gltf.rig_export(head, bound)
+    g, b = gltf.read_glb(glb)
+    targets = g["meshes"][0]["primitives"][0]["targets"]
+    names = g["meshes"][0]["extras"]["targetNames"]
+    muscles = [m for m in head.rig.muscles if m.type == mtype]
+    assert muscles
+    for m in muscles:
+        k = rx.names.index(m.name)
+        stored = gltf.read_accessor(g, b, targets[names.index(m.name)]["POSITION"]) * 1e3  # mm
+        for a in (0.3, 1.0, 1.7):
+            want = bound.deform({m.name: a})
+            assert np.abs(head.vertices + a * rx.deltas[k] - want).max() < 1e-6
+            # float32 metres in the file: 1e-7 m = 1e-4 mm is far below visibility
+            assert np.abs(head.vertices + a * stored - want).max() < 1e-3
+
+
+def _pose_from_file(g, b, head, weights, nodes):
+    """Evaluate the glb's skin the way a client does: morphs, then linear-blend skinning."""
+    prim = g["meshes"][0]["primitives"][0]
+    v = gltf.read_accessor(g, b, prim["attributes"]["POSITION"]).astype(float)
+    for w, t in zip(weights, prim["targets"]):
+        if w:
+            v = v + w * gltf.read_accessor(g, b, t["POSITION"])
+    jw = gltf.read_accessor(g, b, prim["attributes"]["WEIGHTS_0"])[:, 1].astype(float)
+    jaw = next(i for i, n in enumerate(g["nodes"]) if n["name"] == "jaw")
+    rest_t = np.array(g["nodes"][jaw]["translation"])
+    tr, q = nodes.get(jaw, (rest_t, np.array([0, 0, 0, 1.0])))
+    R = gltf.quat_to_matrix(q)
+    moved = (v - rest_t) @ R.T + tr  # joint world · inverse bind
+    return (v + jw[:, None] * (moved - v)) * 1e3
+
+
+def _clip_frame(g, b, name, frame):
+    anim = next(a for a in g["animations"] if a["name"] == name)
+    weights, nodes = None, {}
+    for ch in anim["channels"]:
+        smp = anim["samplers"][ch["sampler"]]
+        out = gltf.read_accessor(g, b, smp["output"])
+        tgt = ch["target"]
+        if tgt["path"] == "weights":
+            k = len(g["meshes"][0]["primitives"][0]["targets"])
+            weights = out.reshape(-1, k)[frame]
+        else:
+            tr, q = nodes.get(tgt["node"], (None, None))
+            if tgt["path"] == "translation":
+                tr = out[frame]
+            else:
+                q = out[frame]
+            nodes[tgt["node"]] = (tr, q)
+    return weights, nodes
+
+
+def test_clip_reproduces_rig(head, glb):
+    """The surprise clip's peak (jaw 0.9, gaze) evaluated like a client vs the rig itself."""
+    g, b = gltf.read_glb(glb)
+    anim = next(a for a in g["animations"] if a["name"] == "surprise")
+    times = gltf.read_accessor(g, b, anim["samplers"][0]["input"])
+    times_ref, frames = gltf.expression_track(EXPR["surprise"])
+    np.testing.assert_allclose(times, times_ref, atol=1e-6)
+    bound = head.bound_rig()
+    for f in (len(times) // 2, len(times) // 5):
+        w, nodes = _clip_frame(g, b, "surprise", f)
+        got = _pose_from_file(g, b, head, w, nodes)
+        want = bound.deform(frames[f])
+        err = np.abs(got - want).max()
+        # exact at jaw 0 and 1 (corrective target); in between LBS follows the chord of the arc
+        assert err < 0.5, err
+        # eye node rotation = the rig's eye transform
+        T = bound.part_transforms(frames[f])["eye_L"]
+        eye = next(i for i, n in enumerate(g["nodes"]) if n["name"] == "eye_L")
+        np.testing.assert_allclose(gltf.quat_to_matrix(nodes[eye][1]), T[:3, :3], atol=1e-5)
+
+
+def test_jaw_corrective_exact_at_full_open(head, glb):
+    g, b = gltf.read_glb(glb)
+    names = g["meshes"][0]["extras"]["targetNames"]
+    w = np.zeros(len(names))
+    w[names.index("jaw_open_corrective")] = 1.0
+    T = head.bound_rig().part_transforms({"jaw_open": 1.0})["jaw"]
+    jaw = next(i for i, n in enumerate(g["nodes"]) if n["name"] == "jaw")
+    p = np.array(g["nodes"][jaw]["translation"]) * 1e3
+    tau = (T[:3, 3] + T[:3, :3] @ p) * 1e-3
+    got = _pose_from_file(g, b, head, w, {jaw: (tau, gltf.quat_from_matrix(T[:3, :3]))})
+    assert np.abs(got - head.bound_rig().deform({"jaw_open": 1.0})).max() < 1e-3
+
+
+def test_sparse_and_dense_decode_identically(head, tmp_path):
+    a, c = tmp_path / "a.glb", tmp_path / "c.glb"
+    gltf.write_glb(head, a, animations=False)
+    gltf.write_glb(head, c, animations=False, sparse=False)
+    ga, ba = gltf.read_glb(a)
+    gc, bc = gltf.read_glb(c)
+    ta, tc = ga["meshes"][0]["primitives"][0]["targets"], gc["meshes"][0]["primitives"][0]["targets"]
+    for x, y in zip(ta, tc):
+        np.testing.assert_array_equal(gltf.read_accessor(ga, ba, x["POSITION"]),
+                                      gltf.read_accessor(gc, bc, y["POSITION"]))
+    assert a.stat().st_size < c.stat().st_size
+
+
+def test_bad_file_is_headfit_error(tmp_path):
+    from adapt.errors import HeadfitError
+
+    p = tmp_path / "x.glb"
+    p.write_bytes(b"not a glb at all")
+    with pytest.raises(HeadfitError, match="x.glb"):
+        gltf.read_glb_summary(p)
+
+
+def test_prototype_head_validates(tmp_path):
+    h = prototype_head()
+    if h is None:
+        pytest.skip("prototype.load_default() not available yet")
+    p = tmp_path / "proto.glb"
+    s = gltf.write_glb(h, p)
+    skin = s["meshes"]["skin"]
+    assert set(ARKIT_NAMES) <= set(skin["target_names"])
+    assert any(n.startswith("AU") for n in skin["target_names"])
+    for rep in validate(p):
+        assert rep["errors"] == 0, rep["messages"]
