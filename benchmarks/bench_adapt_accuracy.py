@@ -1,0 +1,496 @@
+"""Accuracy of adaptation, side by side with MeshMonk and trimesh's nricp_amberg (issue 5).
+
+For every case a *scan* is made with the project's simulator from third-party heads whose
+landmarks are known (ICT-FaceKit identities: 68 iBUG vertices; MeshMonk SIMPOP faces: 7
+semantic vertices; DemoFace_10K, a real decimated scan: robustness only). The scan is ingested
+like any other (``load_scan`` → ``build_target`` → ``lift_landmarks`` on the simulator's 2D
+clicks), then the **same prototype skin** is registered onto the same target F* by
+
+* headfit, each ``--method`` (``adapt.pipeline.adapt_target``);
+* MeshMonk rigid + ``pyramid_register``;
+* ``trimesh.registration.nricp_amberg`` (with the clicked landmarks as its landmark term),
+
+where the peers start from the same landmark initialisation (``adapt.global_align.align`` with
+``method="similarity"``: the robust similarity from the same lifted landmarks), so only the
+correspondence method differs.
+
+Metrics per scan and method: landmark-transfer error (adapted prototype landmark vs. the
+ground-truth landmark of the scanned head, scan frame, mm) over every iBUG point the source
+defines (ICT: mean over 18–68 reported, 1–17 jawline separately), the surface residual of the
+fitted vertices (distance to F*, and to the noiseless source surface), and mesh validity
+(flipped / degenerate triangles, self-intersections).
+
+Usage::
+
+    python benchmarks/bench_adapt_accuracy.py [--ict 5] [--simpop 3] [--no-demoface]
+        [--no-peers] [--methods paper,similarity,rbf] [--quick]
+
+Writes ``benchmarks/results/adapt_accuracy.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import sys
+import tempfile
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import common as C  # noqa: E402
+
+ICT_HAIRLINE_VERTEX = 976   # midline forehead vertex one nasion–subnasale length above the
+#                             nasion (facial thirds); ICT defines no hairline, we chose it by
+#                             rendering (benchmarks/README.md)
+
+INNER = [f"ibug{i:02d}" for i in range(18, 69)]
+JAW = [f"ibug{i:02d}" for i in range(1, 18)]
+
+
+@dataclass
+class Case:
+    name: str
+    source: str                    # "ict" | "simpop" | "demoface"
+    vertices: np.ndarray           # source surface (its own frame, mm)
+    faces: np.ndarray
+    landmarks: dict                # name -> 3D in the source frame (ground truth)
+    sets: dict                     # label -> landmark names given to the adaptation
+    eval_names: list               # names whose transfer error is measured
+    colors: np.ndarray | None = None
+    meta: dict = field(default_factory=dict)
+
+
+# ------------------------------------------------------------------------------------ cases
+
+
+def skin_colors(vertices, seed=0):
+    """A plausible, smoothly varying skin albedo per vertex (the scans need a reflectance)."""
+    rng = np.random.default_rng(seed)
+    base = np.array([0.80, 0.62, 0.52]) * rng.uniform(0.85, 1.1)
+    v = np.asarray(vertices, float)
+    wob = 0.04 * np.sin(v @ rng.normal(0, 0.05, 3))[:, None]
+    return np.clip(base + wob, 0, 1)
+
+
+def ict_cases(n, data):
+    ict = C.load_ict(data, expressions=False)
+    cases = []
+    six = ["right_eye_outer", "right_eye_inner", "left_eye_inner", "left_eye_outer",
+           "upper_lip_top", "hairline"]
+    for k in range(n):
+        v = ict.identity(seed=1000 + k)
+        lm = ict.landmarks(v)
+        lm.update({"right_eye_outer": lm["ibug37"], "right_eye_inner": lm["ibug40"],
+                   "left_eye_inner": lm["ibug43"], "left_eye_outer": lm["ibug46"],
+                   "upper_lip_top": lm["ibug52"], "hairline": v[ICT_HAIRLINE_VERTEX]})
+        ibug = [f"ibug{i:02d}" for i in range(1, 69)]
+        cases.append(Case(f"ict_id{k}", "ict", v, ict.faces, lm,
+                          {"six": six, "68": six + ibug}, ibug, skin_colors(v, k)))
+    return cases
+
+
+def simpop_cases(n, data, mm=None):
+    mm = mm or C.load_meshmonk(data, n_simpop=n, demoface=False)
+    cases = []
+    for name, m in list(mm.simpop.items())[:n]:
+        lm = {k: m.vertices[i] for k, i in mm.ibug.items()}
+        sem = mm.landmarks
+        lm.update({"upper_lip_top": m.vertices[sem["upper_lip_top"]],
+                   "right_eye_inner": m.vertices[sem["right_eye_inner"]],
+                   "left_eye_inner": m.vertices[sem["left_eye_inner"]]})
+        seven = sorted(mm.ibug) + ["upper_lip_top", "right_eye_inner", "left_eye_inner"]
+        cases.append(Case(name, "simpop", m.vertices, m.faces, lm, {"seven": seven},
+                          sorted(mm.ibug), skin_colors(m.vertices, 7)))
+    return cases
+
+
+def demoface_case(data, mm=None):
+    """DemoFace_10K has no landmarks: we transfer the template's 7 by MeshMonk registration
+    (robustness figures only; every method gets the same ones)."""
+    mm = mm or C.load_meshmonk(data, n_simpop=0)
+    T, D = mm.template, mm.demoface
+    fit, _ = C.meshmonk_fit(T.vertices, T.faces, D.vertices, D.faces)
+    lm = {k: fit[i] for k, i in mm.ibug.items()}
+    sem = mm.landmarks
+    lm.update({"upper_lip_top": fit[sem["upper_lip_top"]],
+               "right_eye_inner": fit[sem["right_eye_inner"]],
+               "left_eye_inner": fit[sem["left_eye_inner"]]})
+    seven = sorted(mm.ibug) + ["upper_lip_top", "right_eye_inner", "left_eye_inner"]
+    return Case("DemoFace_10K", "demoface", D.vertices, D.faces, lm, {"seven": seven}, [],
+                skin_colors(D.vertices, 3))
+
+
+# ------------------------------------------------------------------------------------ scans
+
+
+def simulate(case: Case, out_dir: Path, preset="vivid700", seed=0, pose=None, noise=None, **kw):
+    """Scan ``case`` with the project's simulator; returns the scan folder."""
+    from adapt.simulate import simulate_scan
+
+    args = dict(colors=case.colors, landmarks=case.landmarks, preset=preset, seed=seed)
+    if pose is not None:
+        args["pose"] = pose
+    if noise is not None:
+        args["noise"] = noise
+    args.update(kw)
+    simulate_scan(case.vertices, case.faces, out_dir, **args)
+    return Path(out_dir)
+
+
+def read_gt(scan_dir: Path, case: Case):
+    """Ground truth in the scan frame: landmark points and the source→scan transform."""
+    gt = json.loads((scan_dir / "gt.json").read_text())
+    pts = gt.get("landmarks") or gt.get("points") or {}
+    pts = {k: np.asarray(v, float) for k, v in pts.items()}
+    m = (gt.get("pose") or {}).get("mesh_to_scan")
+    if m is not None and np.asarray(m).shape == (4, 4):
+        m = np.asarray(m, float)
+    else:   # recover it from the landmark correspondences (the pose is rigid)
+        names = [n for n in pts if n in case.landmarks]
+        m = C.similarity_from_points([case.landmarks[n] for n in names], [pts[n] for n in names])
+    if not pts:
+        pts = {k: C.apply(m, v[None])[0] for k, v in case.landmarks.items()}
+    return pts, m, gt
+
+
+def ingest(scan_dir: Path):
+    """Scan folder → (TargetMesh, lifted 3D points of every clicked landmark, warnings)."""
+    from adapt.meshing import build_target
+    from adapt.scan import load_scan
+    from adapt.errors import HeadfitError
+    from landmarks.io import read_landmarks
+    from landmarks.lift import Lifter
+
+    scan = load_scan(scan_dir)
+    target = build_target(scan)
+    lm = read_landmarks(scan.files.get("landmarks") or scan_dir / "landmarks.json")
+    # one landmark at a time: a point the simulator "clicked" over a scan hole (jawline at
+    # grazing angles) is one a person could not click; it is left out and counted
+    lifter = Lifter(target, where=str(scan_dir))
+    pts, warns = {}, []
+    for name, xy in lm.points.items():
+        try:
+            p, w = lifter.lift(name, xy)
+        except HeadfitError as e:
+            warns.append(f"dropped {name}: {e}")
+            continue
+        pts[name] = np.asarray(p, float)
+        if w:
+            warns.append(w)
+    return target, pts, warns
+
+
+# ------------------------------------------------------------------------------------ methods
+
+
+@dataclass
+class Fit:
+    vertices: np.ndarray       # prototype skin after registration, scan frame
+    landmarks: dict            # every prototype landmark, scan frame
+    seconds: float
+    note: str = ""
+
+
+def run_headfit(target, points, proto, method):
+    from adapt.pipeline import adapt_target
+
+    t0 = time.perf_counter()
+    head = adapt_target(target, points, proto, method)
+    dt = time.perf_counter() - t0
+    inv = np.linalg.inv(np.asarray(head.scan_to_head, float))
+    v = C.apply(inv, head.vertices)
+    lm = {k: C.apply(inv, np.asarray(p, float)[None])[0] for k, p in head.landmarks.items()}
+    return Fit(v, lm, dt, head.report.get("method", method) if isinstance(head.report, dict) else "")
+
+
+def peer_init(points, proto):
+    """The peers' initialisation: the robust landmark similarity (global_align 'similarity')."""
+    from adapt.global_align import align
+
+    al = align(proto.landmarks(), points, proto.vertices, method="similarity")
+    to_scan = np.linalg.inv(al.scan_to_frame)
+    return C.apply(to_scan, al.prototype_in_frame(proto.vertices))
+
+
+def peer_flags(proto):
+    """Vertices the peers may pull onto the scan: visible face skin (not inner lips etc.)."""
+    m = getattr(proto, "masks", {}) or {}
+    flags = np.ones(len(proto.vertices), bool)
+    if "interior" in m:
+        flags &= ~np.asarray(m["interior"], bool)
+    return flags
+
+
+def run_meshmonk(target, points, proto, init=None):
+    v0 = peer_init(points, proto) if init is None else init
+    v, dt = C.meshmonk_fit(v0, proto.faces, target.vertices, target.faces,
+                           src_flags=peer_flags(proto))
+    return Fit(v, proto.landmarks(v), dt)
+
+
+def run_nricp(target, points, proto, names, init=None):
+    v0 = peer_init(points, proto) if init is None else init
+    # Amberg's landmark term: the prototype landmark surface points → the lifted points
+    tri_bary = {n: proto.landmark_tri[n] for n in names if n in proto.landmark_tri and n in points}
+    # nricp wants vertex landmarks: use each landmark triangle's dominant vertex
+    vid, dst = [], []
+    for n, (t, b) in tri_bary.items():
+        vid.append(int(np.asarray(proto.faces)[t][int(np.argmax(b))]))
+        dst.append(points[n])
+    v, dt = C.nricp_fit(v0, proto.faces, target.vertices, target.faces,
+                        src_landmarks=vid or None, dst_landmarks=np.array(dst) if dst else None)
+    return Fit(v, proto.landmarks(v), dt)
+
+
+# ------------------------------------------------------------------------------------ metrics
+
+
+def residuals(fit_v, proto, target, src_scan_v, src_faces):
+    """Distances of the fitted vertices to F* and to the noiseless source surface.
+
+    "Fitted" = not interior, and whose closest point on F* lies on a triangle away from F*'s
+    border (the scan covers it), the same rule for every method.
+    """
+    import trimesh
+
+    tm = trimesh.Trimesh(target.vertices, target.faces, process=False)
+    flags = peer_flags(proto)
+    cp, d, tri = trimesh.proximity.closest_point(tm, fit_v[flags])
+    border = np.zeros(len(tm.vertices), bool)
+    e = tm.edges_sorted
+    u, cnt = np.unique(e, axis=0, return_counts=True)
+    border[u[cnt == 1].ravel()] = True
+    synth = getattr(target, "synthetic", None)
+    away = ~border[tm.faces[tri]].any(1)
+    if synth is not None and len(synth) == len(tm.vertices):
+        away &= ~np.asarray(synth, bool)[tm.faces[tri]].any(1)
+    fitted = away & (d < 10.0)
+    d_src = C.surface_distance(fit_v[flags][fitted], src_scan_v, src_faces)
+    return {"n_fitted": int(fitted.sum()),
+            "res_med": float(np.median(d[fitted])) if fitted.any() else float("nan"),
+            "res_p95": float(np.percentile(d[fitted], 95)) if fitted.any() else float("nan"),
+            "gt_med": float(np.median(d_src)) if len(d_src) else float("nan"),
+            "gt_p95": float(np.percentile(d_src, 95)) if len(d_src) else float("nan")}
+
+
+def evaluate(fit: Fit, case: Case, gt_pts, proto, target, src_scan_v):
+    row = {"sec": fit.seconds}
+    err = C.landmark_errors(fit.landmarks, gt_pts, case.eval_names)
+    if case.source == "ict":
+        inner = [err[n] for n in INNER if n in err]
+        jaw = [err[n] for n in JAW if n in err]
+        row["lm_mean"] = float(np.mean(inner)) if inner else float("nan")
+        row["lm_max"] = float(np.max(inner)) if inner else float("nan")
+        row["jaw_mean"] = float(np.mean(jaw)) if jaw else float("nan")
+        six5 = [err[n] for n in ("ibug37", "ibug40", "ibug43", "ibug46", "ibug52") if n in err]
+        row["eyes+lip"] = float(np.mean(six5)) if six5 else float("nan")
+    else:
+        vals = list(err.values())
+        row["lm_mean"] = float(np.mean(vals)) if vals else float("nan")
+        row["lm_max"] = float(np.max(vals)) if vals else float("nan")
+    row["n_lm"] = len(err)
+    row.update(residuals(fit.vertices, proto, target, src_scan_v, case.faces))
+    val = C.mesh_validity(fit.vertices, proto.faces, proto.vertices)
+    row.update(flip=val["flipped"], degen=val["degenerate"], selfx=val["self_intersections"])
+    return row
+
+
+# ------------------------------------------------------------------------------------ main
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--ict", type=int, default=5, help="number of ICT identities")
+    ap.add_argument("--simpop", type=int, default=3, help="number of SIMPOP faces")
+    ap.add_argument("--no-demoface", action="store_true")
+    ap.add_argument("--no-peers", action="store_true")
+    ap.add_argument("--no-nricp", action="store_true")
+    ap.add_argument("--methods", default=None, help="comma list (default: every method)")
+    ap.add_argument("--preset", default="vivid700")
+    ap.add_argument("--noise", type=float, default=0.2, help="range noise sigma, mm")
+    ap.add_argument("--yaw", type=float, default=8.0, help="max |yaw| of the mild pose, deg")
+    ap.add_argument("--out", default=str(C.RESULTS / "adapt_accuracy.md"))
+    ap.add_argument("--keep", default=None, help="keep the scans in this folder")
+    args = ap.parse_args(argv)
+
+    data = C.require_shared()
+    import prototype
+    from adapt import global_align
+
+    proto = prototype.load_default()
+    methods = args.methods.split(",") if args.methods else list(global_align.METHODS)
+    cases = ict_cases(args.ict, data)
+    mmdata = None
+    if args.simpop or not args.no_demoface:
+        mmdata = C.load_meshmonk(data, n_simpop=max(args.simpop, 0), demoface=not args.no_demoface)
+    cases += simpop_cases(args.simpop, data, mmdata) if args.simpop else []
+    if not args.no_demoface:
+        cases.append(demoface_case(data, mmdata))
+
+    rows = []
+    work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench_acc_"))
+    rng = np.random.default_rng(7)
+    for ci, case in enumerate(cases):
+        yaw = float(rng.uniform(-args.yaw, args.yaw))
+        pitch = float(rng.uniform(-args.yaw / 2, args.yaw / 2))
+        sd = work / case.name
+        try:
+            simulate(case, sd, preset=args.preset, seed=ci,
+                     pose={"yaw": yaw, "pitch": pitch}, noise=args.noise)
+            target, points, warns = ingest(sd)
+            gt_pts, src_to_scan, _ = read_gt(sd, case)
+        except Exception as e:  # a broken case is reported, not hidden
+            rows.append({"scan": case.name, "set": "-", "method": "scan failed",
+                         "note": f"{type(e).__name__}: {e}"})
+            traceback.print_exc()
+            continue
+        src_scan_v = C.apply(src_to_scan, case.vertices)
+        if case.source == "demoface":  # no independent ground truth: residuals + validity only
+            gt_pts = {}
+        for label, names in case.sets.items():
+            pts = {n: points[n] for n in names if n in points}
+            runs = [(f"headfit:{m}", lambda m=m: run_headfit(target, pts, proto, m)) for m in methods]
+            if not args.no_peers:
+                init = None
+                try:
+                    init = peer_init(pts, proto)
+                except Exception:
+                    traceback.print_exc()
+                runs.append(("meshmonk", lambda init=init: run_meshmonk(target, pts, proto, init)))
+                if not args.no_nricp:
+                    runs.append(("nricp_amberg",
+                                 lambda init=init: run_nricp(target, pts, proto, names, init)))
+            for mname, fn in runs:
+                row = {"scan": case.name, "set": f"{label}({len(pts)})", "method": mname}
+                try:
+                    fit = fn()
+                    row.update(evaluate(fit, case, gt_pts, proto, target, src_scan_v))
+                except Exception as e:
+                    row["note"] = f"{type(e).__name__}: {str(e)[:80]}"
+                rows.append(row)
+                print(C.fmt_table([row], COLUMNS), end="", flush=True)
+
+    text = report(rows, args, proto)
+    print(text)
+    C.save_result(args.out, text)
+    return rows
+
+
+COLUMNS = ["scan", "set", "method", "lm_mean", "lm_max", "eyes+lip", "jaw_mean", "n_lm",
+           "res_med", "res_p95", "gt_med", "gt_p95", "n_fitted", "flip", "degen", "selfx", "sec",
+           "note"]
+
+
+def summarise(rows):
+    """Per (source, set, method): mean of the scan means, worst scan, validity totals."""
+    out = {}
+    for r in rows:
+        if "lm_mean" not in r and "res_med" not in r:
+            continue
+        src = r["scan"].split("_")[0]
+        key = (src, r["set"].split("(")[0], r["method"])
+        out.setdefault(key, []).append(r)
+    table = []
+    for (src, s, m), rs in sorted(out.items()):
+        lm = np.array([r.get("lm_mean", np.nan) for r in rs], float)
+        table.append({"source": src, "set": s, "method": m, "scans": len(rs),
+                      "lm_mean": float(np.nanmean(lm)) if np.isfinite(lm).any() else float("nan"),
+                      "worst_scan": float(np.nanmax(lm)) if np.isfinite(lm).any() else float("nan"),
+                      "gt_med": float(np.nanmean([r["gt_med"] for r in rs])),
+                      "res_p95": float(np.nanmean([r["res_p95"] for r in rs])),
+                      "flip": sum(r["flip"] for r in rs), "degen": sum(r["degen"] for r in rs),
+                      "selfx": sum(r["selfx"] for r in rs),
+                      "sec": float(np.mean([r["sec"] for r in rs]))})
+    return table
+
+
+def verdicts(rows, noise):
+    """The issue's targets, checked per scan."""
+    lines = []
+    by = {}
+    for r in rows:
+        by.setdefault((r["scan"], r["set"].split("(")[0]), {})[r["method"]] = r
+    hf = sorted({r["method"] for r in rows if r["method"].startswith("headfit:")})
+    for m in hf:
+        six_ok, mm_ok, ok68, val_ok, res_ok, n6, n68 = True, True, True, True, True, 0, 0
+        worst6 = worst68 = 0.0
+        for (scan, s), d in by.items():
+            r = d.get(m)
+            if r is None or "lm_mean" not in r and "res_med" not in r:
+                if r is not None:
+                    six_ok = ok68 = False
+                continue
+            lm = r.get("lm_mean", float("nan"))
+            if s in ("six", "seven") and np.isfinite(lm):
+                n6 += 1
+                worst6 = max(worst6, lm)
+                six_ok &= lm <= 3.0
+                peer = d.get("meshmonk", {}).get("lm_mean")
+                if peer is not None and np.isfinite(peer):
+                    mm_ok &= lm <= peer
+            if s == "68" and np.isfinite(lm):
+                n68 += 1
+                worst68 = max(worst68, lm)
+                ok68 &= lm <= 2.0
+            val_ok &= r["flip"] == 0 and r["degen"] == 0 and r["selfx"] == 0
+            res_ok &= r["res_med"] <= noise
+        lines.append(
+            f"- {m}: sparse landmarks mean ≤ 3.0 mm on every scan: {'PASS' if six_ok else 'FAIL'} "
+            f"(worst {worst6:.2f} mm, {n6} scans); never worse than MeshMonk: "
+            f"{'PASS' if mm_ok else 'FAIL'}; 68 landmarks ≤ 2.0 mm: {'PASS' if ok68 else 'FAIL'} "
+            f"(worst {worst68:.2f} mm, {n68} scans); fitted residual (median) ≤ noise {noise} mm: "
+            f"{'PASS' if res_ok else 'FAIL'}; zero flipped/degenerate/self-intersecting: "
+            f"{'PASS' if val_ok else 'FAIL'}")
+    return lines
+
+
+def recommend(summary):
+    """The headfit method with the lowest mean landmark error over the ICT scans (both sets),
+    ties broken by validity."""
+    score = {}
+    for r in summary:
+        if not r["method"].startswith("headfit:") or r["source"] == "DemoFace":
+            continue
+        s = score.setdefault(r["method"], [0.0, 0, 0])
+        if np.isfinite(r["lm_mean"]):
+            s[0] += r["lm_mean"]
+            s[1] += 1
+        s[2] += r["flip"] + r["degen"] + r["selfx"]
+    ranked = sorted(((v[0] / max(v[1], 1) if v[1] else np.inf, v[2], k) for k, v in score.items()))
+    return ranked
+
+
+def report(rows, args, proto):
+    now = datetime.datetime.now().strftime("%Y-%m-%d %H:%M")
+    summary = summarise(rows)
+    ranked = recommend(summary)
+    out = [f"# Adaptation accuracy — {now}", "",
+           f"`python benchmarks/bench_adapt_accuracy.py --ict {args.ict} --simpop {args.simpop}"
+           f"{' --no-demoface' if args.no_demoface else ''}` · preset {args.preset}, range noise "
+           f"σ = {args.noise} mm, pose |yaw| ≤ {args.yaw}°, prototype `{proto.name}` "
+           f"({len(proto.vertices)} vertices). Errors in mm, scan frame.", "",
+           "Columns: `lm_mean` mean landmark-transfer error (ICT: iBUG 18–68; SIMPOP: its 7 "
+           "points), `eyes+lip` the five paper landmarks with iBUG equivalents, `jaw_mean` iBUG "
+           "1–17, `res_*` fitted-vertex distance to F*, `gt_*` to the noiseless source surface, "
+           "`flip/degen/selfx` mesh validity of the whole skin, `sec` registration time.", "",
+           "## Summary", "", C.fmt_table(summary), "## Targets", ""]
+    out += verdicts(rows, args.noise)
+    if ranked:
+        out += ["", "## Recommended default method", "",
+                f"**{ranked[0][2].split(':')[1]}** — lowest mean landmark error over the scans "
+                "with ground truth: " + ", ".join(f"{k.split(':')[1]} {m:.2f} mm ({bad} invalid)"
+                                                  for m, bad, k in ranked)]
+    out += ["", "## Every scan", "", C.fmt_table(rows, COLUMNS)]
+    return "\n".join(out) + "\n"
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,250 @@
+"""Speed of adaptation on one core (issue 5), side by side with MeshMonk.
+
+Three figures on the same 200×200 scan (the simulator's ``vivid700`` preset, of an ICT identity
+when ``../shared`` is present, else of the project's synthetic face):
+
+1. ``adapt_scan`` in-process with the default prototype — imports and the scan's simulation
+   excluded; the first call and the best of ``--repeat`` calls, with ``report.json``'s per-stage
+   ``timings`` of the best call (target ≤ 0.3 s);
+2. the cold ``headfit adapt SCAN -o OUT`` command, interpreter start-up and imports included,
+   wall-clock around ``subprocess.run`` (target ≤ 2 s);
+3. MeshMonk rigid + ``pyramid_register`` of the same prototype skin onto the same target F*,
+   after the same landmark similarity (target: headfit ≥ 10× faster).
+
+Every measurement runs in a child process pinned to CPU 0 (``os.sched_setaffinity``, and
+``taskset -c 0`` for the command) with ``OMP_NUM_THREADS=OPENBLAS_NUM_THREADS=MKL_NUM_THREADS=1``.
+
+Usage::
+
+    python benchmarks/bench_adapt_speed.py [--repeat 3] [--method M]
+
+Writes ``benchmarks/results/adapt_speed.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+ONE_CORE = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+            "NUMEXPR_NUM_THREADS": "1", "VECLIB_MAXIMUM_THREADS": "1"}
+
+
+def child_env():
+    env = dict(os.environ, **ONE_CORE)
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), str(HERE), env.get("PYTHONPATH", "")])
+    return env
+
+
+def pin():
+    """Pin this process to CPU 0 (before numpy starts any threads)."""
+    os.environ.update(ONE_CORE)
+    try:
+        os.sched_setaffinity(0, {0})
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        pass
+
+
+# ------------------------------------------------------------------------------------ workers
+
+
+def make_scan(out_dir: Path, seed: int = 0) -> dict:
+    """Simulate the 200×200 benchmark scan; returns what it was made from."""
+    import numpy as np
+
+    import common as C
+    from adapt.simulate import simulate_scan
+
+    d = C.shared_dir()
+    if d.is_dir():
+        import bench_adapt_accuracy as B
+
+        case = B.ict_cases(1, d)[0]
+        simulate_scan(case.vertices, case.faces, out_dir, colors=case.colors,
+                      landmarks={k: case.landmarks[k] for k in case.sets["six"]},
+                      preset="vivid700", pose={"yaw": 6.0, "pitch": 3.0}, seed=seed,
+                      click_jitter=0.5)
+        src = "ICT identity 0"
+    else:
+        from adapt import testdata
+
+        fm = testdata.face_mesh()
+        simulate_scan(fm.vertices, fm.faces, out_dir, uv=fm.uv, texture=fm.texture,
+                      landmarks=fm.landmarks, preset="vivid700", pose=(6, 3, 0), seed=seed)
+        src = "synthetic face (adapt.testdata)"
+    meta = json.loads((out_dir / "scan.json").read_text())
+    return {"source": src, "preset": "vivid700", "scanner": meta.get("scanner"),
+            "noise": float(meta.get("simulated", {}).get("noise", np.nan))}
+
+
+def worker_inprocess(scan_dir: str, repeat: int, method: str | None) -> dict:
+    pin()
+    t0 = time.perf_counter()
+    import prototype
+    from adapt.pipeline import adapt_scan
+
+    proto = prototype.load_default()
+    t_import = time.perf_counter() - t0
+    calls = []
+    reports = []
+    for i in range(repeat):
+        out = Path(tempfile.mkdtemp(prefix="bench_speed_")) / "out"
+        t = time.perf_counter()
+        rep = adapt_scan(scan_dir, out, prototype=proto, method=method)
+        calls.append(time.perf_counter() - t)
+        try:
+            reports.append(json.loads((out / "report.json").read_text()))
+        except OSError:
+            reports.append(rep if isinstance(rep, dict) else {})
+        shutil.rmtree(out.parent, ignore_errors=True)
+    best = min(range(repeat), key=lambda i: calls[i])
+    return {"imports_and_prototype_s": t_import, "calls_s": calls,
+            "timings_best": reports[best].get("timings", {}),
+            "method": reports[best].get("method") or (reports[best].get("inputs") or {}).get("method"),
+            "vertices": (reports[best].get("counts") or reports[best].get("vertex_counts") or {})}
+
+
+def worker_meshmonk(scan_dir: str, method: str | None) -> dict:
+    pin()
+    import numpy as np
+
+    import common as C
+    import prototype
+    from adapt.global_align import align
+    from adapt.meshing import build_target
+    from adapt.scan import load_scan
+    from landmarks.io import read_landmarks
+    from landmarks.lift import lift_landmarks
+
+    proto = prototype.load_default()
+    target = build_target(load_scan(scan_dir))
+    pts, _ = lift_landmarks(target, read_landmarks(Path(scan_dir) / "landmarks.json"))
+    al = align(proto.landmarks(), pts, proto.vertices, method="similarity")
+    v0 = C.apply(np.linalg.inv(al.scan_to_frame), al.prototype_in_frame(proto.vertices))
+    flags = np.ones(len(proto.vertices), bool)
+    if "interior" in proto.masks:
+        flags &= ~np.asarray(proto.masks["interior"], bool)
+    _, dt = C.meshmonk_fit(v0, proto.faces, target.vertices, target.faces, src_flags=flags)
+    return {"meshmonk_s": dt, "target_vertices": int(len(target.vertices)),
+            "prototype_vertices": int(len(proto.vertices))}
+
+
+def run_child(*args) -> dict:
+    cmd = [sys.executable, str(Path(__file__).resolve()), *map(str, args)]
+    p = subprocess.run(cmd, env=child_env(), capture_output=True, text=True)
+    if p.returncode != 0:
+        return {"error": (p.stderr.strip().splitlines() or ["?"])[-1]}
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def time_cli(scan_dir: Path, repeat: int, method: str | None) -> dict:
+    exe = shutil.which("headfit")
+    base = [exe] if exe else [sys.executable, "-m", "adapt"]
+    taskset = ["taskset", "-c", "0"] if shutil.which("taskset") else []
+    times, err = [], None
+    for i in range(repeat):
+        out = Path(tempfile.mkdtemp(prefix="bench_cli_")) / "out"
+        cmd = taskset + base + ["adapt", str(scan_dir), "-o", str(out)]
+        if method:
+            cmd += ["--method", method]
+        t = time.perf_counter()
+        p = subprocess.run(cmd, env=child_env(), capture_output=True, text=True)
+        dt = time.perf_counter() - t
+        shutil.rmtree(out.parent, ignore_errors=True)
+        if p.returncode != 0:
+            err = f"exit {p.returncode}: " + (p.stderr.strip().splitlines() or ["?"])[-1]
+            break
+        times.append(dt)
+    # import-only baseline: what start-up alone costs
+    t = time.perf_counter()
+    subprocess.run(taskset + base + ["--help"], env=child_env(), capture_output=True)
+    help_s = time.perf_counter() - t
+    return {"cli_s": times, "error": err, "help_s": help_s, "command": " ".join(
+        taskset + [Path(base[0]).name] + base[1:] + ["adapt", "SCAN", "-o", "OUT"])}
+
+
+# ------------------------------------------------------------------------------------ main
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--method", default=None, help="adaptation method (default: the pipeline's)")
+    ap.add_argument("--out", default=str(HERE / "results" / "adapt_speed.md"))
+    ap.add_argument("--worker", choices=["inprocess", "meshmonk"], help=argparse.SUPPRESS)
+    ap.add_argument("--scan", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.worker == "inprocess":
+        print(json.dumps(worker_inprocess(args.scan, args.repeat, args.method)))
+        return None
+    if args.worker == "meshmonk":
+        print(json.dumps(worker_meshmonk(args.scan, args.method)))
+        return None
+
+    sys.path.insert(0, str(ROOT))
+    sys.path.insert(0, str(HERE))
+    import common as C
+
+    work = Path(tempfile.mkdtemp(prefix="bench_speed_scan_"))
+    scan = work / "scan"
+    src = make_scan(scan)
+    extra = ["--method", args.method] if args.method else []
+    inproc = run_child("--worker", "inprocess", "--scan", scan, "--repeat", args.repeat, *extra)
+    cli = time_cli(scan, args.repeat, args.method)
+    mm = run_child("--worker", "meshmonk", "--scan", scan, *extra)
+    shutil.rmtree(work, ignore_errors=True)
+
+    rows = []
+    best = min(inproc["calls_s"]) if inproc.get("calls_s") else float("nan")
+    first = inproc["calls_s"][0] if inproc.get("calls_s") else float("nan")
+    ok = lambda x, lim: "PASS" if x == x and x <= lim else "FAIL"  # noqa: E731 (nan fails)
+    rows.append({"measurement": "adapt_scan in-process, best of %d" % args.repeat,
+                 "seconds": best, "target": "≤ 0.30", "verdict": ok(best, 0.3)})
+    rows.append({"measurement": "adapt_scan in-process, first call", "seconds": first,
+                 "target": "", "verdict": ""})
+    cl = min(cli["cli_s"]) if cli["cli_s"] else float("nan")
+    rows.append({"measurement": "cold `headfit adapt` (imports included), best of %d" % args.repeat,
+                 "seconds": cl, "target": "≤ 2.0", "verdict": ok(cl, 2.0)})
+    rows.append({"measurement": "`headfit --help` (start-up only)", "seconds": cli["help_s"],
+                 "target": "", "verdict": ""})
+    mms = mm.get("meshmonk_s", float("nan"))
+    rows.append({"measurement": "MeshMonk rigid + pyramid_register, same skin & target",
+                 "seconds": mms, "target": "", "verdict": ""})
+    ratio = mms / best if best == best and best > 0 else float("nan")
+    rows.append({"measurement": "speed-up headfit vs MeshMonk (in-process)", "seconds": ratio,
+                 "target": "≥ 10×", "verdict": ok(-ratio, -10.0)})
+    stages = [{"stage": k, "seconds": float(v)} for k, v in (inproc.get("timings_best") or {}).items()
+              if isinstance(v, (int, float))]
+    now = datetime.datetime.now().strftime("%Y-%m-%d %H:%M")
+    text = "\n".join([
+        f"# Adaptation speed — {now}", "",
+        f"Scan: {src['scanner']} 200×200 range of {src['source']}; one core (CPU 0, BLAS/OpenMP "
+        f"threads = 1); machine: {os.cpu_count()} shared cores. Method: "
+        f"{inproc.get('method') or args.method or 'pipeline default'}. MeshMonk target F* has "
+        f"{mm.get('target_vertices', '?')} vertices, prototype skin {mm.get('prototype_vertices', '?')}.", "",
+        C.fmt_table(rows), "",
+        "Per-stage timings of the best in-process call (`report.json` `timings`):", "",
+        C.fmt_table(stages) if stages else "(report.json had no timings)", "",
+        f"Imports + prototype load in the worker: {inproc.get('imports_and_prototype_s', float('nan')):.2f} s. "
+        f"All in-process calls: {', '.join(f'{x:.3f}' for x in inproc.get('calls_s', []))} s. "
+        f"CLI runs: {', '.join(f'{x:.2f}' for x in cli['cli_s'])} s (`{cli['command']}`).",
+        *(["", f"Errors: in-process: {inproc.get('error')}; CLI: {cli.get('error')}; "
+           f"MeshMonk: {mm.get('error')}"] if inproc.get("error") or cli.get("error") or mm.get("error") else []),
+    ]) + "\n"
+    print(text)
+    C.save_result(args.out, text)
+    return rows
+
+
+if __name__ == "__main__":
+    main()
