@@ -52,6 +52,8 @@ LOCK_NAME = ".headfit-batch.lock"
 #: The job every worker runs unless told otherwise, and whether workers preload the prototype.
 DEFAULT_JOB = "adapt.pipeline:adapt_scan"
 DEFAULT_WARM = True
+#: Seconds to wait for a Dask scheduler to answer before giving up (usage error).
+SCHEDULER_TIMEOUT = 10
 
 #: Row statuses. Only "ok" counts as finished (skipped on rerun); the others are retried.
 OK, FAILED, CRASHED, NEEDS_LANDMARKS = "ok", "failed", "crashed", "needs_landmarks"
@@ -379,7 +381,7 @@ def _parent_watchdog(parent_pid: int) -> None:
     # Pool workers are not told when the batch process is SIGKILLed; exit instead of idling.
     def watch():
         while True:
-            time.sleep(0.5)
+            time.sleep(0.25)
             if os.getppid() != parent_pid:
                 os._exit(0)
 
@@ -954,7 +956,7 @@ def _run_dask(todo, scheduler, job_fn, prototype, warm, method, finished) -> Non
     own = not hasattr(scheduler, "submit")
     if own:
         try:
-            client = Client(scheduler, timeout="10s")
+            client = Client(scheduler, timeout=SCHEDULER_TIMEOUT)
         except Exception as e:
             raise HeadfitError(f"cannot connect to the Dask scheduler ({_describe(e)})", path=str(scheduler)) from None
     else:
