@@ -1,0 +1,327 @@
+"""Waters' abstract muscles (1987) as Tanguy (2001) describes them, evaluated vectorised.
+
+Two muscle types deform the skin (Tanguy, chapter 1 section 4):
+
+* the **linear** (vector) muscle: an attachment point on the bone ``V1`` and an insertion point
+  ``V2``; every vertex inside the cone of half-angle ``Ω`` around ``V1 → V2`` and closer to ``V1``
+  than the finish radius ``Rf`` is pulled towards ``V1`` (Tanguy Equation 1 — Waters' equation,
+  whose image is missing from the text, written here as commonly published)::
+
+      P' = P + k · A · R · e · (V1 − P) / |V1 − P|
+      A  = cos(α / Ω · π/2)                       angular fall-off, α = ∠(P − V1, V2 − V1)
+      R  = cos((1 − D / Rs) · π/2)        D < Rs  (zero at the attachment, 1 at Rs)
+      R  = cos((D − Rs) / (Rf − Rs) · π/2)  Rs ≤ D ≤ Rf   (1 at Rs, zero at Rf)
+
+  ``k`` is the contraction and ``e`` the muscle's elasticity expressed as a length: here a
+  fraction of the muscle's own length ``|V2 − V1|``, so the pull scales with the head.
+* the **sphincter** (orbicularis oris): an elliptic zone of semi-axes ``lx, ly`` around a centre
+  ``C`` in the mouth's own frame. Tanguy Equations 2–5 (images missing; our reading)::
+
+      ρ = sqrt((x/lx)² + (y/ly)²),  f = 1 − ρ                 (Eq. 2, inside the ellipse only)
+      g = max(0, r − r0) / (lx − r0),  r = sqrt(x² + y²)        (Eq. 3: grows with the distance
+                                                                  from the centre, null inside r0)
+      P'_xy = P_xy + k · s · f · g · (C − P)_xy / r             (Eq. 4: towards the centre)
+      P'_z  = P_z  + k · s · c · f                              (Eq. 5: lips pulled forward)
+
+  ``r0`` is the small radius inside which there is no in-plane motion (so vertices do not pile
+  up at the centre), ``c`` Tanguy's constant ``C`` (10 on Edge's mesh) made relative to ``lx``.
+
+Both are linear in ``k`` when evaluated from the rest pose, which is how Tanguy's
+implementation works (displacements are computed from the original vertex list and summed),
+so :func:`linear_field` / :func:`sphincter_field` give the displacement for unit contraction
+and a frame is ``rest + Σ k_m · field_m``. The jaw and eyelids are rotations
+(:func:`rotate_about_axis`) and are *not* linear in their control.
+
+Muscle points are :class:`SurfacePoint`\\ s — a triangle, barycentric coordinates and a depth
+along the interpolated normal in units of the head's size — so they follow any deformation of
+the skin (:func:`evaluate_points`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+HALF_PI = np.pi / 2
+
+
+# --------------------------------------------------------------------------------------------
+# Points attached to the skin
+# --------------------------------------------------------------------------------------------
+@dataclass
+class SurfacePoint:
+    """A point attached to the skin: triangle ``tri``, barycentric ``bary`` and ``depth``.
+
+    ``depth`` is measured *into* the head along the interpolated vertex normal, in units of the
+    rig's head scale (the distance between the outer eye corners), so the point follows any
+    similarity of the skin exactly and any other deformation smoothly. ``offset`` is an optional
+    tangential offset (same unit) along the triangle's first edge and normal × edge, used for
+    points that are not straight under a skin point (eye centres, jaw pivots).
+    """
+
+    tri: int
+    bary: tuple
+    depth: float = 0.0
+    offset: tuple = (0.0, 0.0)
+
+    def to_json(self) -> dict:
+        d = {"tri": int(self.tri), "bary": [float(b) for b in self.bary], "depth": float(self.depth)}
+        if any(self.offset):
+            d["offset"] = [float(o) for o in self.offset]
+        return d
+
+    @classmethod
+    def from_json(cls, d) -> "SurfacePoint":
+        return cls(int(d["tri"]), tuple(float(b) for b in d["bary"]), float(d.get("depth", 0.0)),
+                   tuple(float(o) for o in d.get("offset", (0.0, 0.0))))
+
+
+def vertex_normals(vertices, faces) -> np.ndarray:
+    """Area-weighted unit vertex normals (outward for a consistently oriented skin)."""
+    v = np.asarray(vertices, float)
+    f = np.asarray(faces, np.int64)
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    vn = np.zeros_like(v)
+    for k in range(3):
+        vn += np.stack([np.bincount(f[:, k], fn[:, c], len(v)) for c in range(3)], axis=1)
+    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
+
+
+def evaluate_points(points, vertices, faces, scale: float, normals=None) -> np.ndarray:
+    """Positions (K, 3) of :class:`SurfacePoint`\\ s on the skin ``vertices``.
+
+    ``scale`` is the head scale the depths are expressed in; ``normals`` the vertex normals
+    (computed when omitted).
+    """
+    if not points:
+        return np.zeros((0, 3))
+    v = np.asarray(vertices, float)
+    f = np.asarray(faces, np.int64)
+    vn = vertex_normals(v, f) if normals is None else normals
+    tri = np.array([p.tri for p in points], np.int64)
+    bary = np.array([p.bary for p in points], float)
+    depth = np.array([p.depth for p in points], float)
+    corners = f[tri]
+    pos = np.einsum("kj,kji->ki", bary, v[corners])
+    n = np.einsum("kj,kji->ki", bary, vn[corners])
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    out = pos - (depth * scale)[:, None] * n
+    off = np.array([p.offset for p in points], float)
+    if off.any():
+        t1, t2 = _tangents(v, corners, n)
+        out += scale * (off[:, :1] * t1 + off[:, 1:] * t2)
+    return out
+
+
+def _tangents(v, corners, n):
+    e = v[corners[:, 1]] - v[corners[:, 0]]
+    t1 = e - np.einsum("ki,ki->k", e, n)[:, None] * n
+    t1 /= np.maximum(np.linalg.norm(t1, axis=1, keepdims=True), 1e-300)
+    return t1, np.cross(n, t1)
+
+
+def embed_points(targets, vertices, faces, depths=None, scale: float = 1.0, mesh=None):
+    """Attach 3D ``targets`` to the skin at their nearest surface point.
+
+    With ``depths`` (head units) the points lie straight under that skin point by
+    ``depth × scale`` (the target only chooses the skin point); without, the depth and
+    tangential offset are chosen so that the point reproduces the target exactly. ``mesh``: a
+    cached ``trimesh.Trimesh`` of the same skin (its proximity index is reused).
+    """
+    import trimesh
+
+    targets = np.atleast_2d(np.asarray(targets, float))
+    if mesh is None:
+        mesh = trimesh.Trimesh(np.asarray(vertices, float), np.asarray(faces, np.int64), process=False)
+    closest, _, tri = trimesh.proximity.closest_point(mesh, targets)
+    bary = trimesh.triangles.points_to_barycentric(mesh.vertices[mesh.faces[tri]], closest)
+    bary = np.clip(bary, 0.0, None)
+    bary /= bary.sum(1, keepdims=True)
+    if depths is not None:
+        depths = np.broadcast_to(np.asarray(depths, float), (len(targets),))
+        return [SurfacePoint(int(t), tuple(float(x) for x in b), float(d)) for t, b, d in zip(tri, bary, depths)]
+    pts = [SurfacePoint(int(t), tuple(float(x) for x in b), 0.0) for t, b in zip(tri, bary)]
+    vn = vertex_normals(np.asarray(mesh.vertices), np.asarray(mesh.faces))
+    corners = mesh.faces[tri]
+    n = np.einsum("kj,kji->ki", bary, vn[corners])
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    t1, t2 = _tangents(np.asarray(mesh.vertices), corners, n)
+    base = np.einsum("kj,kji->ki", bary, np.asarray(mesh.vertices)[corners])
+    rel = (targets - base) / scale
+    for k, p in enumerate(pts):
+        p.depth = float(-rel[k] @ n[k])
+        p.offset = (float(rel[k] @ t1[k]), float(rel[k] @ t2[k]))
+    return pts
+
+
+# --------------------------------------------------------------------------------------------
+# Muscle descriptions (what the rig stores)
+# --------------------------------------------------------------------------------------------
+@dataclass
+class LinearMuscle:
+    """Waters' linear muscle, its points attached to the skin.
+
+    Parameters
+    ----------
+    name : str
+        Anatomical name with side suffix, e.g. ``"zygomatic_major_L"``.
+    attachment, insertion : SurfacePoint
+        ``V1`` (bone) and ``V2`` (skin end of the muscle vector).
+    angle : float
+        Half-angle ``Ω`` of the influence cone, degrees.
+    rs, rf : float
+        Start and finish radii of the radial fall-off, as multiples of ``|V2 − V1|``.
+    elasticity : float
+        Displacement at full contraction where ``A·R = 1``, as a fraction of ``|V2 − V1|``.
+    lod : int
+        Tanguy's level of detail from which the muscle is active (1 = most important).
+    lip : str or None
+        ``"upper"``/``"lower"``: the muscle acts on that side of the mouth only (Edge's skin
+        discontinuity between the lips, Tanguy chapter 2 section 6); ``None``: both.
+    """
+
+    name: str
+    attachment: SurfacePoint
+    insertion: SurfacePoint
+    angle: float = 25.0
+    rs: float = 0.9
+    rf: float = 1.4
+    elasticity: float = 0.2
+    lod: int = 3
+    lip: str | None = None
+    type: str = field(default="linear", init=False)
+
+    def to_json(self) -> dict:
+        return {"name": self.name, "type": "linear", "attachment": self.attachment.to_json(),
+                "insertion": self.insertion.to_json(), "angle": self.angle, "rs": self.rs, "rf": self.rf,
+                "elasticity": self.elasticity, "lod": self.lod, "lip": self.lip}
+
+
+@dataclass
+class SphincterMuscle:
+    """Waters' sphincter (orbicularis oris) in the mouth frame given by three skin points.
+
+    ``centre`` is ``C``; the frame's x axis points from ``C`` towards ``x_ref`` (the subject's
+    left mouth corner), y towards ``y_ref`` (top of the upper lip) made orthogonal, z = x × y
+    (forwards). ``lx``, ``ly`` and ``r0`` are multiples of ``|x_ref − C|``; ``forward`` is
+    Tanguy's constant of Eq. 5 relative to the in-plane pull; ``strength`` the in-plane pull at
+    unit contraction as a fraction of ``|x_ref − C|``; ``depth_zone`` limits the zone to vertices
+    within that distance (same unit) in front of or behind the lip plane.
+    """
+
+    name: str
+    centre: SurfacePoint
+    x_ref: SurfacePoint
+    y_ref: SurfacePoint
+    lx: float = 1.5
+    ly: float = 1.0
+    r0: float = 0.6
+    forward: float = 0.5
+    strength: float = 0.35
+    depth_zone: float = 1.0
+    lod: int = 2
+    type: str = field(default="sphincter", init=False)
+
+    def to_json(self) -> dict:
+        return {"name": self.name, "type": "sphincter", "centre": self.centre.to_json(),
+                "x_ref": self.x_ref.to_json(), "y_ref": self.y_ref.to_json(), "lx": self.lx, "ly": self.ly,
+                "r0": self.r0, "forward": self.forward, "strength": self.strength,
+                "depth_zone": self.depth_zone, "lod": self.lod}
+
+
+def muscle_from_json(d):
+    """Inverse of ``to_json`` for either muscle type."""
+    sp = SurfacePoint.from_json
+    if d["type"] == "linear":
+        return LinearMuscle(d["name"], sp(d["attachment"]), sp(d["insertion"]), float(d["angle"]), float(d["rs"]),
+                            float(d["rf"]), float(d["elasticity"]), int(d["lod"]), d.get("lip"))
+    if d["type"] == "sphincter":
+        return SphincterMuscle(d["name"], sp(d["centre"]), sp(d["x_ref"]), sp(d["y_ref"]), float(d["lx"]),
+                               float(d["ly"]), float(d["r0"]), float(d["forward"]), float(d["strength"]),
+                               float(d["depth_zone"]), int(d["lod"]))
+    raise ValueError(f"unknown muscle type {d['type']!r}")
+
+
+# --------------------------------------------------------------------------------------------
+# The equations, vectorised over vertices
+# --------------------------------------------------------------------------------------------
+def linear_field(points, v1, v2, angle_deg, rs, rf, elasticity):
+    """Waters' linear muscle (Tanguy Eq. 1) for unit contraction, over ``points`` (n, 3).
+
+    ``rs``, ``rf`` and ``elasticity`` are absolute here (lengths in the units of ``points``).
+
+    Returns
+    -------
+    index : (m,) int
+        The points inside the influence zone (Tanguy's per-muscle vertex index vector).
+    disp : (m, 3)
+        Their displacement at contraction 1.
+    """
+    p = np.asarray(points, float)
+    v1 = np.asarray(v1, float)
+    axis = np.asarray(v2, float) - v1
+    axis = axis / np.linalg.norm(axis)
+    rel = p - v1
+    dist = np.linalg.norm(rel, axis=1)
+    cos_a = (rel @ axis) / np.maximum(dist, 1e-300)
+    omega = np.radians(angle_deg)
+    # inside the cone and the finish radius; the attachment itself (D = 0) moves by zero anyway
+    inside = (dist > 0) & (dist < rf) & (cos_a > np.cos(omega))
+    idx = np.flatnonzero(inside)
+    d = dist[idx]
+    alpha = np.arccos(np.clip(cos_a[idx], -1.0, 1.0))
+    a = np.cos(alpha / omega * HALF_PI)  # angular fall-off
+    r = np.where(d < rs, np.cos((1.0 - d / rs) * HALF_PI), np.cos((d - rs) / (rf - rs) * HALF_PI))  # radial
+    direction = -rel[idx] / d[:, None]  # towards the attachment
+    return idx, (elasticity * a * r)[:, None] * direction
+
+
+def sphincter_field(points, centre, frame, lx, ly, r0, forward, strength, depth_zone):
+    """Waters' sphincter (Tanguy Eqs. 2–5) for unit contraction over ``points`` (n, 3).
+
+    ``frame`` is (3, 3) with rows x (across the mouth), y (up), z (forwards); lengths absolute.
+    Returns ``(index, disp)`` as :func:`linear_field`.
+    """
+    p = np.asarray(points, float)
+    q = (p - np.asarray(centre, float)) @ np.asarray(frame, float).T  # local coordinates
+    rho = np.sqrt((q[:, 0] / lx) ** 2 + (q[:, 1] / ly) ** 2)
+    inside = (rho < 1.0) & (np.abs(q[:, 2]) < depth_zone)
+    idx = np.flatnonzero(inside)
+    ql = q[idx]
+    f = 1.0 - rho[idx]  # Eq. 2
+    r = np.hypot(ql[:, 0], ql[:, 1])
+    g = np.clip((r - r0) / (lx - r0), 0.0, None)  # Eq. 3: no in-plane motion inside r0
+    inward = -ql[:, :2] / np.maximum(r, 1e-300)[:, None]
+    local = np.zeros((len(idx), 3))
+    local[:, :2] = (strength * f * g)[:, None] * inward  # Eq. 4
+    local[:, 2] = strength * forward * f  # Eq. 5: forward pull, largest at the centre
+    return idx, local @ np.asarray(frame, float)
+
+
+def rotate_about_axis(points, origin, axis, angles):
+    """Rotate each point about the line (``origin``, unit ``axis``) by its own angle (radians).
+
+    Rodrigues' formula, vectorised; used for the jaw and the eyelids, whose per-vertex angle is
+    the control's angle times the vertex weight (Edge's cosine coefficient, Tanguy section 4).
+    """
+    v = np.asarray(points, float) - origin
+    c = np.cos(angles)[:, None]
+    s = np.sin(angles)[:, None]
+    k = np.asarray(axis, float)
+    kv = np.cross(k, v)
+    kd = (v @ k)[:, None]
+    return origin + v * c + kv * s + k * kd * (1.0 - c)
+
+
+def rotation_matrix(axis, angle) -> np.ndarray:
+    """3x3 rotation about unit ``axis`` by ``angle`` radians (right-handed)."""
+    k = np.asarray(axis, float)
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(angle) * kx + (1 - np.cos(angle)) * (kx @ kx)
+
+
+def cosine_ramp(x, x0, x1):
+    """0 for x ≤ x0, 1 for x ≥ x1, half a cosine in between (smooth, like Waters' fall-offs)."""
+    t = np.clip((np.asarray(x, float) - x0) / (x1 - x0), 0.0, 1.0)
+    return 0.5 - 0.5 * np.cos(np.pi * t)

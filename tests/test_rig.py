@@ -1,0 +1,206 @@
+"""The rig: placement from landmarks, similarity-follow, JSON, linearity, LoD, jaw, lids, eyes."""
+
+import json
+
+import numpy as np
+import pytest
+
+from adapt.errors import HeadfitError
+from prototype import rig as R
+
+# A canonical frontal iBUG-68 layout in mm (x, y), nasion at the origin, subject's right at -x.
+_IBUG_XY = {
+    **{i + 1: (68 * np.cos(np.radians(190 + i * 10)), -10 + 108 * np.sin(np.radians(190 + i * 10)))
+       for i in range(17)},
+    18: (-40, 8), 19: (-32, 12), 20: (-22, 13), 21: (-14, 12), 22: (-6, 9),
+    23: (6, 9), 24: (14, 12), 25: (22, 13), 26: (32, 12), 27: (40, 8),
+    28: (0, 0), 29: (0, -12), 30: (0, -24), 31: (0, -36), 32: (-12, -46), 33: (-6, -48), 34: (0, -50),
+    35: (6, -48), 36: (12, -46),
+    37: (-45, -5), 38: (-38, 0), 39: (-28, 0), 40: (-16, -5), 41: (-28, -9), 42: (-38, -9),
+    43: (16, -5), 44: (28, 0), 45: (38, 0), 46: (45, -5), 47: (38, -9), 48: (28, -9),
+    49: (-26, -75), 50: (-16, -70), 51: (-6, -67), 52: (0, -68), 53: (6, -67), 54: (16, -70), 55: (26, -75),
+    56: (16, -81), 57: (7, -84), 58: (0, -85), 59: (-7, -84), 60: (-16, -81),
+    61: (-20, -75), 62: (-8, -74), 63: (0, -74.5), 64: (8, -74), 65: (20, -75), 66: (8, -76), 67: (0, -76.5),
+    68: (-8, -76),
+}
+
+
+def synthetic_face(subdiv: int = 5):
+    """An ellipsoid 'head' (mm) with the canonical landmarks projected onto its front."""
+    import trimesh
+
+    s = trimesh.creation.icosphere(subdiv, radius=1.0)
+    a, b, c, y0 = 75.0, 125.0, 95.0, -45.0
+    v = s.vertices * [a, b, c] + [0, y0, 0]
+    lm = {}
+    for i, (x, y) in _IBUG_XY.items():
+        z = c * np.sqrt(max(1 - (x / a) ** 2 - ((y - y0) / b) ** 2, 0.0))
+        lm[f"ibug{i:02d}"] = np.array([x, y, z])
+    return v, np.asarray(s.faces, np.int64), lm
+
+
+@pytest.fixture(scope="module")
+def face():
+    v, f, lm = synthetic_face()
+    rig = R.rig_from_landmarks(v, f, lm)
+    return v, f, lm, rig, rig.bind(v, f)
+
+
+WATERS = ["frontalis_inner", "frontalis_major", "frontalis_outer", "secondary_frontalis", "lateral_corrugator",
+          "levator_labii_superioris", "levator_labii_superioris_alaeque_nasi", "zygomatic_major",
+          "zygomatic_minor", "risorius", "depressor_anguli_oris", "minor_angular_depressor"]
+
+
+def test_muscle_list(face):
+    rig = face[3]
+    names = {m.name for m in rig.muscles}
+    for base in WATERS:
+        assert {f"{base}_L", f"{base}_R"} <= names
+    assert sum(m.type == "linear" for m in rig.muscles) >= 24
+    assert [m.name for m in rig.muscles if m.type == "sphincter"] == ["orbicularis_oris"]
+    for c in ("jaw_open", "blink_L", "blink_R", "gaze_yaw", "gaze_pitch"):
+        assert c in rig.controls
+    bound = face[4]
+    for m in rig.muscles:  # every muscle reaches some skin
+        assert len(bound.fields[m.name][0]) > 0, m.name
+
+
+def _random_similarity(seed):
+    rng = np.random.default_rng(seed)
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    if np.linalg.det(q) < 0:
+        q[:, 0] *= -1
+    return float(rng.uniform(0.5, 2.0)), q, rng.normal(size=3) * 100
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_similarity_follow(face, seed):
+    v, f, lm, rig, b0 = face
+    s, q, t = _random_similarity(seed)
+    sim = lambda p: s * np.asarray(p) @ q.T + t  # noqa: E731
+    b1 = rig.bind(sim(v), f)
+    size = np.abs(v).max() * s
+    worst = 0.0
+    for name, pts in b0.points.items():
+        for k, p in pts.items():
+            if k in ("attachment", "insertion", "centre", "x_ref", "y_ref"):
+                worst = max(worst, np.abs(b1.points[name][k] - sim(p)).max() / size)
+    for name in ("jaw_pivot",):
+        worst = max(worst, np.abs(getattr(b1, name) - sim(getattr(b0, name))).max() / size)
+    for side in ("L", "R"):
+        worst = max(worst, np.abs(b1.eye_centres[side] - sim(b0.eye_centres[side])).max() / size)
+    assert worst < 1e-9
+    w = {c: 0.6 for c in rig.controls if not c.startswith("gaze")}
+    w["gaze_yaw"] = 0.5
+    d0, d1 = b0.deform(w), b1.deform(w)
+    assert np.abs(d1 - sim(d0)).max() / size < 1e-9
+    # displacement fields scale and rotate; part transforms conjugate by the similarity
+    for m in ("zygomatic_major_L", "orbicularis_oris"):
+        assert np.abs(b1.displacement(m) - s * b0.displacement(m) @ q.T).max() / size < 1e-9
+    S = np.eye(4)
+    S[:3, :3] = s * q
+    S[:3, 3] = t
+    for k, T0 in b0.part_transforms(w).items():
+        T1 = b1.part_transforms(w)[k]
+        np.testing.assert_allclose(T1, S @ T0 @ np.linalg.inv(S), atol=1e-9 * size)
+
+
+def test_json_roundtrip(face):
+    v, f, lm, rig, b0 = face
+    text = json.dumps(rig.to_json())
+    back = R.Rig.from_json(json.loads(text))
+    assert back.controls == rig.controls
+    w = {"zygomatic_major_L": 0.7, "orbicularis_oris": 0.4, "jaw_open": 0.5, "blink_R": 1.0}
+    np.testing.assert_allclose(back.bind(v, f).deform(w), b0.deform(w), atol=1e-4)
+    d = json.loads(text)
+    d["version"] = R.VERSION + 1
+    with pytest.raises(HeadfitError, match="newer"):
+        R.Rig.from_json(d, path="x.json")
+    d = json.loads(text)
+    del d["jaw"]
+    with pytest.raises(HeadfitError, match="x.json"):
+        R.Rig.from_json(d, path="x.json")
+    with pytest.raises(HeadfitError, match="vertices"):
+        rig.bind(v[:-1], f)
+
+
+def test_linear_in_contraction(face):
+    v, f, lm, rig, b = face
+    for m in ("zygomatic_major_R", "frontalis_inner_L", "orbicularis_oris", "mentalis_L"):
+        assert b.is_linear(m)
+        for a in (0.3, 1.0, 1.7):
+            np.testing.assert_allclose(b.deform({m: a}), v + a * b.displacement(m), atol=1e-12)
+    assert np.abs(b.displacement("orbicularis_oris")).max() > 1.0
+    # the jaw is a rotation: half the control is not half the displacement
+    assert not b.is_linear("jaw_open")
+    half = b.deform({"jaw_open": 0.5}) - v
+    assert np.abs(half - 0.5 * b.displacement("jaw_open")).max() > 0.05
+
+
+def test_direct_evaluation_matches_fields(face):
+    v, f, lm, rig, b = face
+    w = {m.name: 0.5 + 0.01 * k for k, m in enumerate(rig.muscles)}
+    w["jaw_open"] = 0.4
+    np.testing.assert_allclose(b.deform_direct(w), b.deform(w), atol=1e-10)
+
+
+def test_lod_levels(face):
+    v, f, lm, rig, b = face
+    w = {m.name: 1.0 for m in rig.muscles}
+    np.testing.assert_array_equal(b.deform(w, lod=0), v)
+    moved = [int((np.abs(b.deform(w, lod=k) - v).max(1) > 1e-9).sum()) for k in range(6)]
+    assert moved[0] == 0 and moved[1] > 0 and moved[1] < moved[3] < moved[5]
+    assert b._lod_ops[1].nnz < b._lod_ops[5].nnz  # fewer vertices touched at low LoD
+    one = {m.name for m in rig.muscles if m.lod <= 1}
+    assert one == {"frontalis_major_L", "frontalis_major_R"}
+
+
+def _nearest(v, p):
+    return int(np.argmin(np.linalg.norm(v - p, axis=1)))
+
+
+def test_jaw_opens_mouth_and_keeps_corners(face):
+    v, f, lm, rig, b = face
+    out = b.deform({"jaw_open": 1.0})
+    chin, upper, nose = (_nearest(v, lm[k]) for k in ("ibug09", "ibug52", "ibug31"))
+    assert out[chin, 1] < v[chin, 1] - 5  # chin drops
+    assert np.linalg.norm(out[upper] - v[upper]) < 0.5  # upper lip stays
+    assert np.linalg.norm(out[nose] - v[nose]) < 1e-9
+    w = np.zeros(len(v))
+    w[rig.jaw.index] = rig.jaw.weight
+    corner = _nearest(v, lm["ibug49"])
+    assert 0.3 < w[corner] < 0.7  # Edge's blend: corners half-way between the lips
+    assert w[_nearest(v, lm["ibug58"])] > 0.95
+    # the part transform is the full rotation: a vertex with weight 1 follows it exactly
+    k = int(rig.jaw.index[np.argmax(rig.jaw.weight)])
+    T = b.part_transforms({"jaw_open": 1.0})["jaw"]
+    np.testing.assert_allclose(T[:3, :3] @ v[k] + T[:3, 3], out[k], atol=1e-9)
+
+
+def test_blink_and_gaze(face):
+    v, f, lm, rig, b = face
+    lid = rig.eyelids["R"]
+    out = b.deform({"blink_R": 1.0})
+    assert len(lid.upper_index) > 5
+    assert (out[lid.upper_index, 1] < v[lid.upper_index, 1] + 1e-9).all()
+    assert np.allclose(out[rig.eyelids["L"].upper_index], v[rig.eyelids["L"].upper_index])
+    up = b.deform({"lid_raise_R": 1.0})
+    assert up[lid.upper_index, 1].mean() > v[lid.upper_index, 1].mean()
+    T = b.part_transforms({"gaze_yaw": 1.0, "gaze_pitch": 0.0})["eye_L"]
+    fwd = T[:3, :3] @ np.array([0, 0, 1.0])
+    assert fwd[0] > 0.4  # looks towards the subject's left
+    T = b.part_transforms({"gaze_pitch": 1.0})["eye_R"]
+    assert (T[:3, :3] @ np.array([0, 0, 1.0]))[1] > 0.3
+    c = b.eye_centres["R"]
+    np.testing.assert_allclose(T[:3, :3] @ c + T[:3, 3], c, atol=1e-9)
+
+
+def test_bad_input(face):
+    v, f, lm, rig, b = face
+    with pytest.raises(HeadfitError, match="missing ibug05"):
+        R.rig_from_landmarks(v, f, {k: p for k, p in lm.items() if k != "ibug05"})
+    mirrored = {k: p * [1, 1, -1] for k, p in lm.items()}
+    with pytest.raises(HeadfitError, match="mirrored"):
+        R.rig_from_landmarks(v * [1, 1, -1], f[:, ::-1], mirrored)
+    with pytest.raises(HeadfitError, match="unknown rig control"):
+        b.deform({"smile": 1.0})
