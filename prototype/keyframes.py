@@ -31,7 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from adapt.errors import HeadfitError
-from prototype.facs import controls_for
+from prototype.facs import EXPRESSIONS, controls_for
 
 EASES = ("linear", "ease")
 
@@ -83,6 +83,9 @@ def parse_keyframes(data, path=None, controls=None) -> list:
                 if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
                     raise HeadfitError(f"{where}: 'expression' must be a name or a list of names", path=path)
                 for n in names:
+                    if n.lower() not in EXPRESSIONS:
+                        raise HeadfitError(f"{where}: unknown expression {n!r} (known: {', '.join(EXPRESSIONS)})",
+                                           path=path)
                     weights[n.lower()] = weights.get(n.lower(), 0.0) + 1.0
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, float)) or v != v:
