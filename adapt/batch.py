@@ -428,6 +428,9 @@ def run_job(payload: dict, job_fn=None, prototype=None, warm=True) -> dict:
         )
         out["status"] = OK
         out["report"] = _jsonable(report) if report is not None else _read_report(payload["out_dir"])
+        if out["report"] is not None and "asymmetry_mm" not in out["report"]:
+            with contextlib.suppress(Exception):  # QC extra; never fails a finished scan
+                out["report"]["asymmetry_mm"] = result_asymmetry(payload["out_dir"], out["report"])
     except HeadfitError as e:
         # The same one line `headfit adapt` prints.
         out.update(status=FAILED, error=str(e), error_type="HeadfitError")
@@ -525,41 +528,99 @@ def _num(x):
 
 
 def report_metrics(report: dict | None) -> dict:
-    """Pull the figures the summary shows out of a pipeline ``report.json`` dict."""
+    """Pull the figures the summary shows out of a pipeline ``report.json`` dict.
+
+    Field names are those of :func:`adapt.pipeline.adapt_scan` (``landmark_residuals_mm``,
+    ``fit_residual_mm``, ``counts``, ``inputs``, ``warnings``); a few alternatives are accepted
+    so that older reports and other job functions still give a summary.
+    """
     r = report or {}
-    per_lm = _get(r, "residuals.landmarks", "landmark_residuals", "residuals.landmarks_mm") or {}
+    per_lm = _get(r, "landmark_residuals_mm", "residuals.landmarks", "landmark_residuals") or {}
     if isinstance(per_lm, dict):
         per_lm = {str(k): _num(v) for k, v in per_lm.items() if _num(v) is not None}
     else:
         per_lm = {}
     vals = list(per_lm.values())
-    lm_mean = _num(_get(r, "residuals.landmarks_mean", "residuals.landmark_mean_mm"))
-    lm_max = _num(_get(r, "residuals.landmarks_max", "residuals.landmark_max_mm"))
+    lm_mean = _num(_get(r, "landmark_residual_mean_mm", "residuals.landmarks_mean"))
+    lm_max = _num(_get(r, "landmark_residual_max_mm", "residuals.landmarks_max"))
     if lm_mean is None and vals:
         lm_mean = sum(vals) / len(vals)
     if lm_max is None and vals:
         lm_max = max(vals)
-    n_vertices = _num(_get(r, "vertices", "head.vertices", "counts.vertices"))
-    relaxed = _num(_get(r, "relaxed.count", "relaxed", "local.relaxed", "counts.relaxed"))
+    counts = r.get("counts") if isinstance(r.get("counts"), dict) else {}
+    n_vertices = _num(counts.get("vertices", counts.get("skin_vertices")))
+    relaxed = _num(_get(r, "counts.relaxed", "relaxed.count", "relaxed"))
     relaxed_fraction = _num(_get(r, "relaxed.fraction", "relaxed_fraction"))
     if relaxed_fraction is None and relaxed is not None and n_vertices:
         relaxed_fraction = relaxed / n_vertices
-    auto = _get(r, "landmarks.auto", "auto_landmarks")
+    coverage = _num(_get(r, "coverage.fraction", "coverage"))
+    if coverage is None and _num(counts.get("fitted")) is not None and n_vertices:
+        # fraction of the visible prototype skin that found the scan (Zhang eq 18-19 hits)
+        skin = n_vertices - (_num(counts.get("interior")) or 0)
+        coverage = _num(counts["fitted"]) / skin if skin > 0 else None
+    warnings = [str(w) for w in (_get(r, "warnings") or [])]
+    auto = _get(r, "inputs.auto_landmarks", "landmarks.auto", "auto_landmarks")
     return {
         "landmark_residuals": per_lm,
         "landmark_residual_mean_mm": lm_mean,
         "landmark_residual_max_mm": lm_max,
-        "fit_residual_mean_mm": _num(_get(r, "residuals.fit_mean", "residuals.fit.mean", "residuals.fit_mean_mm", "fit_residual")),
-        "fit_residual_p95_mm": _num(_get(r, "residuals.fit_p95", "residuals.fit.p95", "residuals.fit_p95_mm")),
-        "coverage": _num(_get(r, "coverage.fraction", "coverage.face", "coverage")),
+        "fit_residual_mean_mm": _num(_get(r, "fit_residual_mm.mean", "residuals.fit_mean", "residuals.fit.mean")),
+        "fit_residual_p95_mm": _num(_get(r, "fit_residual_mm.p95", "residuals.fit_p95", "residuals.fit.p95")),
+        "coverage": coverage,
         "relaxed": relaxed,
         "relaxed_fraction": relaxed_fraction,
-        "asymmetry_mm": _num(_get(r, "asymmetry.mm", "asymmetry_mm", "asymmetry")),
-        "auto": bool(auto) if not isinstance(auto, dict) else True,
-        "auto_confidence": _num(_get(r, "landmarks.confidence", "auto_confidence", "landmarks.auto.confidence")),
+        "asymmetry_mm": _num(_get(r, "asymmetry_mm", "asymmetry.mm", "asymmetry")),
+        "auto": bool(auto),
+        "auto_confidence": _num(_get(r, "landmarks.confidence", "auto_confidence")),
+        "auto_low_confidence": any("low-confidence" in w or "low confidence" in w for w in warnings),
         "swapped": bool(_get(r, "landmarks.swapped", "landmarks_swapped", default=False)),
-        "warnings": [str(w) for w in (_get(r, "warnings") or [])],
+        "warnings": warnings,
     }
+
+
+def mirror_pairs() -> list[tuple[str, str]]:
+    """(right, left) landmark name pairs: ``right_*``/``left_*`` and the iBUG-68 mirror pairs."""
+    pairs = [("right_eye_outer", "left_eye_outer"), ("right_eye_inner", "left_eye_inner")]
+    try:
+        from landmarks.names import IBUG_MIRROR
+    except ImportError:
+        return pairs
+    # which member of an iBUG pair is the subject's right does not matter for a distance
+    seen = set()
+    for a, b in IBUG_MIRROR.items():
+        if a != b and (b, a) not in seen:
+            seen.add((a, b))
+            pairs.append((a, b))
+    return pairs
+
+
+def result_asymmetry(out_dir, report: dict | None) -> float | None:
+    """Mean left/right mismatch (mm) of the adapted head's mirror landmark pairs.
+
+    The landmarks of ``landmarks3d.json`` (scan frame) are mapped to the head frame with
+    ``report["scan_to_head"]``; the mirror plane x = x0 is fitted (mean of the pairs' mid-x), so
+    the figure measures shape asymmetry, not placement. None when the files lack what it needs.
+    """
+    import numpy as np
+
+    try:
+        pts = json.loads((Path(out_dir) / "landmarks3d.json").read_text())["points"]
+        T = np.asarray(report["scan_to_head"], dtype=float)
+        if T.shape != (4, 4):
+            return None
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    head = {k: T[:3, :3] @ np.asarray(v, float) + T[:3, 3] for k, v in pts.items()}
+    pairs = [(a, b) for a, b in mirror_pairs() if a in head and b in head]
+    if not pairs:
+        return None
+    R = np.array([head[a] for a, _ in pairs])
+    L = np.array([head[b] for _, b in pairs])
+    x0 = float(np.mean((R[:, 0] + L[:, 0]) / 2))
+    L_m = L.copy()
+    L_m[:, 0] = 2 * x0 - L[:, 0]
+    d = np.linalg.norm(R - L_m, axis=1)
+    return float(np.mean(d)) if np.isfinite(d).all() else None
 
 
 def landmarks_look_swapped(points: dict) -> bool:
@@ -600,7 +661,8 @@ def qc_flags(metrics: dict, thresholds: QCThresholds | None = None) -> list[str]
         flags.append("landmarks_swapped")
     if m.get("auto"):
         flags.append("auto_landmarks")
-        if m.get("auto_confidence") is not None and m["auto_confidence"] < t.auto_confidence:
+        low = m.get("auto_confidence") is not None and m["auto_confidence"] < t.auto_confidence
+        if low or m.get("auto_low_confidence"):
             flags.append("auto_low_confidence")
     return flags
 
@@ -673,6 +735,7 @@ class Job:
     auto_landmarks: bool
     key: str = ""
     clicked_swapped: bool = False
+    precheck_error: str = ""  # a problem found before running: recorded as the job's failure
 
     def payload(self, method=None) -> dict:
         return {
@@ -730,6 +793,24 @@ def _clicked_points(lm_file: Path) -> dict | None:
         return None
 
 
+def duplicated_landmark_names(lm_file) -> list[str]:
+    """Keys given more than once in a ``landmarks.json`` (``json.loads`` silently keeps the last)."""
+    if lm_file is None or Path(lm_file).suffix != ".json":
+        return []
+    dups: list[str] = []
+
+    def hook(pairs):
+        keys = [k for k, _ in pairs]
+        dups.extend(k for i, k in enumerate(keys) if k in keys[:i] and k not in dups)
+        return dict(pairs)
+
+    try:
+        json.loads(Path(lm_file).read_text(encoding="utf-8"), object_pairs_hook=hook)
+    except (OSError, ValueError):
+        return []  # unreadable files are the reader's to report
+    return dups
+
+
 def plan_jobs(scans_root, out_root, auto_landmarks=False, prototype=None, method=None, job_fn=None):
     """The jobs for a batch with their keys (no work done)."""
     scans_root, out_root = Path(scans_root).resolve(), Path(out_root).resolve()
@@ -747,6 +828,11 @@ def plan_jobs(scans_root, out_root, auto_landmarks=False, prototype=None, method
         job.key = job_key(hash_inputs(folder), proto, options)
         pts = _clicked_points(lm)
         job.clicked_swapped = bool(pts) and landmarks_look_swapped(pts)
+        dups = duplicated_landmark_names(lm)
+        if dups:
+            names = ", ".join(repr(d) for d in dups)
+            job.precheck_error = str(HeadfitError(
+                f"{names} given more than once (only the last would count)", path=lm))
         jobs.append(job)
     return jobs
 
@@ -828,6 +914,11 @@ def run_batch(
                 row = dict(manifest.entries[job.name]["row"])
                 row["reused"] = True
                 rows[job.name] = row
+            elif job.precheck_error:
+                row = summary_row(job, {"status": FAILED, "error": job.precheck_error,
+                                        "error_type": "HeadfitError", "seconds": 0.0})
+                rows[job.name] = row
+                manifest.record(job.name, job.key, row)
             elif job.landmarks_file is None and not job.auto_landmarks:
                 row = summary_row(job, {
                     "status": NEEDS_LANDMARKS,

@@ -156,3 +156,41 @@ def _resolve(job):
     from adapt.batch import _resolve as resolve
 
     return resolve(job)
+
+
+def ingest_job(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_landmarks=False, method=None):
+    """The real front of the pipeline — load_scan, build_target, read + lift landmarks — with a
+    small result folder. Used by the corpus test when :func:`adapt.pipeline.adapt_scan` is not
+    importable, so the real readers' errors are what the batch records either way."""
+    from adapt.meshing import build_target
+    from adapt.scan import load_scan
+    from landmarks.io import read_landmarks
+    from landmarks.lift import lift_landmarks
+
+    _log(Path(scan_dir).name, prototype)
+    scan = load_scan(scan_dir)
+    target = build_target(scan)
+    lm_path = landmarks_file or scan.files.get("landmarks")
+    if lm_path is None:
+        raise HeadfitError("no landmarks.json", path=scan_dir)
+    pts3d, warnings = lift_landmarks(target, read_landmarks(lm_path))
+    import adapt.atomic as atomic
+
+    report = {"landmarks3d": {k: [float(c) for c in v] for k, v in pts3d.items()}, "warnings": warnings,
+              "target": {k: v for k, v in target.report.items() if isinstance(v, (int, float, str))}}
+    with output_dir(out_dir) as tmp:
+        atomic.write_json(tmp / "landmarks3d.json", report["landmarks3d"])
+        atomic.write_json(tmp / "report.json", report)
+    return report
+
+
+def real_job():
+    """The job the corpus runs: the real adapt_scan once it exists, else :func:`ingest_job`."""
+    try:
+        from adapt.pipeline import adapt_scan  # noqa: F401
+        import prototype
+
+        prototype.load_default  # noqa: B018  (the default prototype must exist too)
+    except (ImportError, AttributeError):
+        return "batch_jobs:ingest_job", False
+    return "adapt.pipeline:adapt_scan", True
