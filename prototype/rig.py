@@ -533,11 +533,11 @@ def _muscle_table(pl: _Placer, side: str) -> list:
     xy = lambda p, dx=0.0, dy=0.0: (p[0] + s * dx, p[1] + dy)  # noqa: E731
     out = [
         # brows: the frontalis fibres run up from the brow to the galea near the hairline
-        mk("frontalis_inner", (brow_21[0], 0.85 * top), 0.05, xy(brow_21, dy=0.04), 0.015, 30, 1.0, 1.35, 0.22),
-        mk("frontalis_major", (brow_mid[0], 0.85 * top), 0.05, xy(brow_mid, dy=0.04), 0.015, 30, 1.0, 1.35, 0.22),
-        mk("frontalis_outer", (0.5 * (brow_out[0] + brow_19[0]), 0.8 * top), 0.05, xy(brow_out, dx=-0.02, dy=0.03),
-           0.015, 30, 1.0, 1.35, 0.22),
-        mk("secondary_frontalis", (brow_19[0], 0.6 * top), 0.05, xy(brow_19, dy=0.03), 0.015, 25, 1.0, 1.4, 0.2),
+        mk("frontalis_inner", (brow_21[0], 0.95 * top), 0.05, xy(brow_21, dy=0.02), 0.015, 30, 1.0, 1.6, 0.3),
+        mk("frontalis_major", (brow_mid[0], 0.95 * top), 0.05, xy(brow_mid, dy=0.02), 0.015, 30, 1.0, 1.6, 0.3),
+        mk("frontalis_outer", (0.5 * (brow_out[0] + brow_19[0]), 0.9 * top), 0.05, xy(brow_out, dx=-0.02, dy=0.02),
+           0.015, 30, 1.0, 1.6, 0.3),
+        mk("secondary_frontalis", (brow_19[0], 0.7 * top), 0.05, xy(brow_19, dy=0.02), 0.015, 25, 1.0, 1.6, 0.25),
         # corrugator: from the medial brow ridge, pulls the brow in and down (AU4)
         mk("lateral_corrugator", (s * 0.09, brow_in[1] - 0.05), 0.06, xy(brow_mid, dy=0.01), 0.01, 30, 1.0, 1.3,
            0.28),

@@ -5,10 +5,146 @@ HELP = "inspect, render or rebuild the prototype head"
 
 def register(sub):
     p = sub.add_parser("prototype", help=HELP, description=HELP[0].upper() + HELP[1:] + ".")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--json", action="store_true", help="print the prototype as one JSON object")
+    g.add_argument("--render", metavar="DIR", help="write neutral views, the six expressions and an AU sheet")
+    g.add_argument("--rebuild", action="store_true", help="regenerate the default prototype's assets")
+    p.add_argument("--byo", metavar="SPEC", help="use a bring-your-own prototype spec (prototype/README_BYO.md)")
+    p.add_argument("--size", type=int, default=400, help="rendered image height in pixels (default 400)")
     return p
 
 
-def run(args) -> int:
+def _load(args):
     from adapt.errors import HeadfitError
 
-    raise HeadfitError("not implemented yet", exit_code=3)
+    if args.byo:
+        from prototype.byo import load_byo
+
+        return load_byo(args.byo)
+    try:
+        from prototype import load_default
+    except ImportError:
+        raise HeadfitError("the default prototype is not available yet (prototype.load_default missing); "
+                           "use --byo SPEC") from None
+    proto = load_default()
+    if proto.rig is None:
+        from prototype.byo import landmark_positions
+        from prototype.rig import rig_from_landmarks
+
+        proto.rig = rig_from_landmarks(proto.vertices, proto.faces, landmark_positions(proto), proto.masks)
+    return proto
+
+
+def _summary(proto) -> dict:
+    from prototype import facs
+    from prototype.byo import landmark_positions
+
+    bound = proto.rig.bind(proto.vertices, proto.faces)
+    lm = landmark_positions(proto)
+    return {
+        "name": proto.name,
+        "units": "mm",
+        "vertices": int(len(proto.vertices)),
+        "triangles": int(len(proto.faces)),
+        "landmarks": {k: [round(float(x), 4) for x in p] for k, p in lm.items()},
+        "muscles": bound.muscle_summary(),
+        "controls": proto.rig.controls,
+        "expressions": list(facs.EXPRESSIONS),
+        "action_units": {au: {"name": facs.AU_NAMES.get(au, ""), "controls": w}
+                         for au, w in facs.ACTION_UNITS.items()},
+        "parts": sorted(getattr(proto, "parts", {}) or {}),
+    }
+
+
+def _meshes(proto, bound, weights):
+    import numpy as np
+
+    skin = {"vertices": bound.deform(weights), "faces": proto.faces}
+    tex = getattr(proto, "texture", None)
+    if tex is not None and getattr(proto, "uv", None) is not None:
+        skin.update(uv=proto.uv, texture=tex)
+    out = [skin]
+    tr = bound.part_transforms(weights)
+    for part in (getattr(proto, "parts", None) or {}).values():
+        T = tr.get(part.attach, np.eye(4))
+        v = np.asarray(part.vertices, float) @ T[:3, :3].T + T[:3, 3]
+        m = {"vertices": v, "faces": part.faces}
+        if getattr(part, "color", None) is not None:
+            m["color"] = part.color
+        out.append(m)
+    return out
+
+
+def render_sheets(proto, out_dir, size: int = 400) -> list:
+    """Write the PNGs of ``--render`` into ``out_dir`` (already existing); returns the names."""
+    import numpy as np
+
+    from prototype import facs
+    from prototype.byo import landmark_positions
+    from prototype.render import contact_sheet, orbit_camera, render, save_png
+
+    bound = proto.rig.bind(proto.vertices, proto.faces)
+    lm = landmark_positions(proto)
+    u = float(np.linalg.norm(lm["ibug46"] - lm["ibug37"]))
+    near = np.linalg.norm(proto.vertices - lm["ibug31"], axis=1) < 1.1 * u
+    wh = (int(size * 0.86), size)
+
+    def shot(weights, view="front"):
+        cam = orbit_camera(proto.vertices[near], view, margin=0.8)
+        return render(_meshes(proto, bound, weights), camera=cam, size=wh)
+
+    written = []
+    for view in ("front", "three_quarter", "profile"):
+        name = f"neutral_{view}.png"
+        save_png(out_dir / name, shot({}, view))
+        written.append(name)
+    imgs = []
+    for e in facs.UNIVERSAL:
+        img = shot(facs.controls_for(e))
+        save_png(out_dir / f"{e}.png", img)
+        written.append(f"{e}.png")
+        imgs.append(img)
+    save_png(out_dir / "expressions.png", contact_sheet(imgs, list(facs.UNIVERSAL), cols=3))
+    written.append("expressions.png")
+    aus = list(facs.ACTION_UNITS)
+    small = (wh[0] // 2, wh[1] // 2)
+    au_imgs = []
+    for au in aus:
+        cam = orbit_camera(proto.vertices[near], "front", margin=0.8)
+        au_imgs.append(render(_meshes(proto, bound, facs.controls_for({au: 1.0})), camera=cam, size=small))
+    labels = [f"{a} {facs.AU_NAMES.get(a, '')}"[:26] for a in aus]
+    save_png(out_dir / "action_units.png", contact_sheet(au_imgs, labels, cols=6))
+    written.append("action_units.png")
+    return written
+
+
+def run(args) -> int:
+    import json
+    import sys
+    from pathlib import Path
+
+    from adapt.errors import HeadfitError
+
+    if args.rebuild:
+        try:
+            from prototype import build
+        except ImportError:
+            raise HeadfitError("prototype.build is not available yet") from None
+        main = getattr(build, "main", None) or getattr(build, "build", None)
+        if main is None:
+            raise HeadfitError("prototype.build has no main()")
+        main()
+        return 0
+    proto = _load(args)
+    if args.json:
+        sys.stdout.write(json.dumps(_summary(proto)) + "\n")
+        return 0
+    from adapt.atomic import output_dir
+
+    out = Path(args.render)
+    if out.exists() and not out.is_dir():
+        raise HeadfitError("render target exists and is not a folder", path=out)
+    with output_dir(out) as tmp:
+        names = render_sheets(proto, Path(tmp), args.size)
+    print(f"wrote {len(names)} images to {out}")
+    return 0
