@@ -40,6 +40,8 @@ class Head:
         Eq.-20 texture coordinates into the scan's reflectance (None for the prototype).
     scan_texture : image or None
         The scan's reflectance that ``scan_uv`` points into.
+    fitted : (N,) bool or None
+        Skin vertices constrained to the scan by local adaptation (None for the prototype).
     """
 
     vertices: np.ndarray
@@ -56,6 +58,7 @@ class Head:
     name: str = "head"
     scan_uv: np.ndarray | None = None
     scan_texture: np.ndarray | None = None
+    fitted: np.ndarray | None = None
 
     @classmethod
     def from_prototype(cls, proto) -> "Head":

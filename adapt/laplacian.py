@@ -83,7 +83,7 @@ def cached_laplacian(faces, n: int):
     return k, _LAPL.get(k, make)
 
 
-def deform(V, faces, constrained, targets, weight: float = 10.0, rest=None) -> np.ndarray:
+def deform(V, faces, constrained, targets, weight: float = 10.0, rest=None, rest_weight: float = 0.0) -> np.ndarray:
     """Minimise eq 12: keep the Laplacian coordinates of ``rest`` while pulling constrained vertices.
 
     Parameters
@@ -95,8 +95,14 @@ def deform(V, faces, constrained, targets, weight: float = 10.0, rest=None) -> n
         Vertices with a positional constraint (the fitted ones).
     targets : (N, 3)
         Goal positions ``u_i`` (only rows of constrained vertices are read).
-    weight : float
-        ``w`` of the soft constraints (relative to the Laplacian's unit rows).
+    weight : float or (N,) array
+        ``w`` of the soft constraints (relative to the Laplacian's unit rows); per vertex to
+        feather them, e.g. towards the border of the scan's coverage.
+
+    rest_weight : float
+        A weak pull of the *unconstrained* vertices towards ``rest``. Eq 12 alone extends the
+        constraints' displacement gradient linearly into a large free region (the back of the
+        head); this makes it decay instead, over ``~ 1/sqrt(rest_weight)`` rings.
 
     Returns
     -------
@@ -110,13 +116,13 @@ def deform(V, faces, constrained, targets, weight: float = 10.0, rest=None) -> n
     lk, (L, LtL) = cached_laplacian(faces, n)
     if not c.any():
         return rest.copy()
-    w2 = float(weight) ** 2
+    w2 = np.broadcast_to(np.asarray(weight, float) ** 2, (n,))
     # A tiny pull to rest everywhere keeps components without any constraint non-singular.
-    diag = np.where(c, w2, 0.0) + 1e-8
-    key = (lk, _key(np.packbits(c)), w2)
+    diag = np.where(c, w2, float(rest_weight) ** 2) + 1e-8
+    key = (lk, _key(np.packbits(c), diag))
     solve = _FACT.get(key, lambda: spla.factorized((LtL + sp.diags(diag)).tocsc()))
     U = np.where(c[:, None], np.asarray(targets, float), 0.0)
     # Solve for the displacement from rest: better conditioned right-hand side, same system.
-    rhs = w2 * np.where(c[:, None], U - rest, 0.0)
+    rhs = w2[:, None] * np.where(c[:, None], U - rest, 0.0)
     D = np.column_stack([solve(np.ascontiguousarray(rhs[:, k])) for k in range(3)])
     return rest + D

@@ -150,7 +150,15 @@ def flipped_triangles(V, faces, ref_normals, cos_min: float = 0.0, area_min: flo
     a = np.linalg.norm(n, axis=1)
     ok = a > area_min
     cosang = np.einsum("ij,ij->i", n, ref_normals) / np.where(ok, a, 1)
-    return ~ok | (cosang <= cos_min)
+    valid_ref = np.linalg.norm(ref_normals, axis=1) > 0  # degenerate already in the reference: skip
+    return valid_ref & (~ok | (cosang <= cos_min))
+
+
+def _spread(mask, faces) -> np.ndarray:
+    """Vertices sharing a triangle with a vertex in ``mask`` (one ring)."""
+    out = np.zeros_like(mask)
+    out[faces[mask[faces].any(1)].ravel()] = True
+    return out
 
 
 class TargetIntersector:
@@ -186,7 +194,8 @@ class TargetIntersector:
 
 def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 1, 0)),
                 interior=None, free=None, max_distance: float = 25.0, normal_min: float = 0.2,
-                weight: float = 10.0, relax_iterations: int = 5) -> LocalFit:
+                weight: float = 10.0, relax_iterations: int = 5, feather: int = 3,
+                rest_weight: float = 0.02) -> LocalFit:
     """Fit the aligned prototype skin to F* (eqs 18–20) and blend what cannot be fitted.
 
     Parameters
@@ -211,6 +220,10 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
         Soft-constraint weight of eq 12.
     relax_iterations : int
         Rounds of fold-over relaxation.
+    feather : int
+        Rings over which constraint weights ramp up inside the border of the fitted region.
+    rest_weight : float
+        Weak pull of unfitted vertices to the aligned prototype (:func:`adapt.laplacian.deform`).
     """
     V0 = np.asarray(aligned, float)
     faces = np.asarray(faces, np.int64)
@@ -262,18 +275,35 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
     ref = face_normals(V0, faces)
     constrained = accept.copy()
     goals = np.where(accept[:, None], hit, V0)
-    V = laplacian.deform(V0, faces, constrained, goals, weight=weight)
+
+    def grow(mask, k):
+        for _ in range(k):
+            mask = mask | _spread(mask, faces)
+        return mask
+
+    def weights(c):
+        # feather the constraints over a few rings inside the border of what was fitted, so
+        # that noisy grazing hits at the edge of the scan cannot raise a ridge
+        w = np.full(n, float(weight))
+        out = ~c
+        for k in range(1, feather + 1):
+            ring = c & _spread(out, faces) & ~out
+            w[ring] = weight * k / (feather + 1)
+            out = out | ring
+        return w
+
+    V = laplacian.deform(V0, faces, constrained, goals, weight=weights(constrained), rest_weight=rest_weight)
     flipped0 = int(flipped_triangles(V, faces, ref).sum())
-    for _ in range(relax_iterations):
+    for it in range(relax_iterations):
         bad = flipped_triangles(V, faces, ref)
         if not bad.any():
             break
         drop = np.zeros(n, bool)
         drop[faces[bad].ravel()] = True
-        ring = np.zeros(n, bool)  # one ring more, so the relaxed patch has room to unfold
-        ring[faces[drop[faces].any(1)].ravel()] = True
-        constrained &= ~ring
-        V = laplacian.deform(V0, faces, constrained, goals, weight=weight)
+        # one ring more each round, so the relaxed patch has room to unfold (and reaches
+        # the constraints that cause a fold among free vertices)
+        constrained &= ~grow(drop, it + 1)
+        V = laplacian.deform(V0, faces, constrained, goals, weight=weights(constrained), rest_weight=rest_weight)
     still = int(flipped_triangles(V, faces, ref).sum())
     counts.update(fitted=int(constrained.sum()), relaxed=int((accept & ~constrained).sum()),
                   blended=int(n - constrained.sum()), flipped_before_relax=flipped0, flipped=still)

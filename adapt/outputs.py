@@ -1,0 +1,191 @@
+"""The output folder of ``headfit adapt`` — the contract other tools rely on.
+
+``OUT/`` (written into a temporary folder and swapped in whole, :func:`adapt.atomic.output_dir`):
+
+``head.glb``          glTF 2.0 binary: textured skin, eyes and teeth, metres, +Y up, looking +Z
+``head.obj``/``head.mtl``/``head_texture.png``  the same head for tools without glTF (mm)
+``rig.json``          the adapted rig (``format``/``version`` of :mod:`prototype.rig`) plus its
+                      points evaluated on the adapted skin (head frame, mm)
+``landmarks3d.json``  ``{"units", "frame": "scan", "points": {name: [x, y, z]}}``: every
+                      prototype landmark on the adapted skin, in the scan's own frame and units
+``report.json``       inputs, timings, residuals, counts, the 4×4 scan→head transform, warnings
+``preview.png``       front / three-quarter / profile and two expressions
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from adapt.atomic import output_dir, output_file, write_bytes, write_json, write_text
+
+LANDMARKS_FORMAT = "headfit-landmarks3d"
+PREVIEW_EXPRESSIONS = ("smile", "surprise")
+
+
+def landmarks_in_scan(head, units: str) -> dict:
+    """Every landmark of ``head`` mapped back into the scan's frame and units."""
+    inv = np.linalg.inv(np.asarray(head.scan_to_head, float))
+    pts = {}
+    for n, p in head.landmarks.items():
+        q = inv[:3, :3] @ np.asarray(p, float) + inv[:3, 3]
+        pts[n] = [float(x) for x in q]
+    return {"format": LANDMARKS_FORMAT, "version": 1, "units": units, "frame": "scan", "points": pts}
+
+
+def _png(image) -> bytes:
+    import cv2
+
+    img = np.asarray(image)
+    if img.dtype != np.uint8:
+        img = (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8)
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+    if not ok:  # pragma: no cover
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def write_obj(head, folder, stem: str = "head") -> list[str]:
+    """``head.obj`` + ``head.mtl`` (+ ``head_texture.png``): skin with the atlas, parts as objects."""
+    folder = Path(folder)
+    lines = [f"# headfit adapted head (head frame: +y up, looking +z, mm)", f"mtllib {stem}.mtl"]
+    mtl = []
+    files = [f"{stem}.obj", f"{stem}.mtl"]
+    tex = head.texture
+    mtl += ["newmtl skin", "Ka 0 0 0", "Kd 1 1 1", "Ks 0.05 0.05 0.05", "Ns 20", "illum 2"]
+    if tex is not None:
+        mtl.append(f"map_Kd {stem}_texture.png")
+        write_bytes(folder / f"{stem}_texture.png", _png(tex))
+        files.append(f"{stem}_texture.png")
+    off = 0
+    out = []
+
+    def block(name, V, F, uv=None, mat="skin"):
+        nonlocal off
+        out.append(f"o {name}")
+        out.append("\n".join(f"v {x:.5f} {y:.5f} {z:.5f}" for x, y, z in np.asarray(V, float)))
+        if uv is not None:
+            out.append("\n".join(f"vt {u:.6f} {v:.6f}" for u, v in np.asarray(uv, float)))
+        out.append(f"usemtl {mat}")
+        F = np.asarray(F, np.int64) + off + 1
+        if uv is not None:
+            out.append("\n".join(f"f {a}/{a} {b}/{b} {c}/{c}" for a, b, c in F))
+        else:
+            out.append("\n".join(f"f {a} {b} {c}" for a, b, c in F))
+        off += len(V)
+
+    block("skin", head.vertices, head.faces, head.uv if tex is not None else None)
+    # Parts carry no UVs in the OBJ: keep the vt index space aligned by writing them last with
+    # plain "f a b c" faces (vt indices are never referenced for them).
+    for name, p in head.parts.items():
+        c = tuple(p.color) if getattr(p, "color", None) is not None else (0.9, 0.9, 0.9)
+        mtl += ["", f"newmtl {name}", "Ka 0 0 0", "Kd {:.4f} {:.4f} {:.4f}".format(*c[:3]), "illum 2"]
+        block(name, p.vertices, p.faces, None, name)
+    write_text(folder / f"{stem}.obj", "\n".join(lines + out) + "\n")
+    write_text(folder / f"{stem}.mtl", "\n".join(mtl) + "\n")
+    return files
+
+
+def rig_json(head) -> dict:
+    """The rig (skin-relative, as :meth:`prototype.rig.Rig.to_json`) plus evaluated points."""
+    if head.rig is None:
+        return {"format": "headfit-rig", "version": 1, "rig": None}
+    d = head.rig.to_json()
+    br = head.bound_rig()
+    d["evaluated"] = {
+        "frame": "head", "units": "mm",
+        "jaw_pivot": [float(x) for x in br.jaw_pivot],
+        "jaw_axis": [float(x) for x in br.jaw_axis],
+        "eye_centres": {s: [float(x) for x in c] for s, c in br.eye_centres.items()},
+        "scale": float(br.scale),
+        "muscles": _jsonable(br.muscle_summary()),
+    }
+    return d
+
+
+def _jsonable(o):
+    if isinstance(o, dict):
+        return {str(k): _jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_jsonable(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    return o
+
+
+def preview_image(head, size: int = 180) -> np.ndarray:
+    """Front, three-quarter and profile of the adapted head, plus two expressions (uint8)."""
+    from prototype.render import contact_sheet, render
+
+    images, labels = [], []
+    for view in ("front", "three_quarter", "profile"):
+        images.append(render(head.meshes_for_render(), view=view, size=(size, size)))
+        labels.append(view.replace("_", "-"))
+    br = head.bound_rig() if head.rig is not None else None
+    if br is not None:
+        try:
+            from prototype.facs import controls_for
+        except ImportError:  # pragma: no cover - facs lands separately
+            controls_for = None
+        for ex in PREVIEW_EXPRESSIONS:
+            try:
+                w = controls_for(ex) if controls_for else {"jaw_open": 0.6}
+            except Exception:  # an expression name the FACS table does not know
+                w = {"jaw_open": 0.6}
+            v = br.deform(w)
+            images.append(render(head.meshes_for_render(v, br.part_transforms(w)), view="three_quarter",
+                                 size=(size, size)))
+            labels.append(ex)
+    return contact_sheet(images, labels, cols=len(images))
+
+
+def _glb(head, path) -> str:
+    try:
+        from adapt.gltf import write_glb
+    except ImportError:  # fallback: a plain textured glb through trimesh
+        write_glb = None
+    if write_glb is not None:
+        write_glb(head, path)
+        return "adapt.gltf"
+    import trimesh
+
+    scene = trimesh.Scene()
+    m = trimesh.Trimesh(np.asarray(head.vertices) / 1000.0, head.faces, process=False)
+    scene.add_geometry(m, node_name="skin")
+    with output_file(path) as tmp:
+        scene.export(tmp)
+    return "trimesh"
+
+
+def write_outputs(head, out_dir, units: str = "mm", timings: dict | None = None, t_start: float | None = None,
+                  preview: bool = True) -> dict:
+    """Write the output folder atomically; completes ``head.report`` (timings, files)."""
+    rep = head.report
+    timings = rep.setdefault("timings", {}) if timings is None else timings
+    rep["timings"] = timings
+    with output_dir(out_dir) as tmp:
+        t = time.perf_counter()
+        files = ["head.glb"]
+        rep["glb_writer"] = _glb(head, tmp / "head.glb")
+        timings["glb"] = time.perf_counter() - t
+        t = time.perf_counter()
+        files += write_obj(head, tmp)
+        write_json(tmp / "rig.json", rig_json(head), indent=None)
+        write_json(tmp / "landmarks3d.json", landmarks_in_scan(head, units))
+        files += ["rig.json", "landmarks3d.json"]
+        timings["files"] = time.perf_counter() - t
+        if preview:
+            t = time.perf_counter()
+            write_bytes(tmp / "preview.png", _png(preview_image(head)))
+            files.append("preview.png")
+            timings["preview"] = time.perf_counter() - t
+        files.append("report.json")
+        rep["files"] = files
+        if t_start is not None:
+            timings["total"] = time.perf_counter() - t_start
+        write_json(tmp / "report.json", _jsonable(rep))
+    return rep

@@ -1,0 +1,364 @@
+"""The adaptation pipeline: scan folder → textured, rigged head → the output folder.
+
+Stages (each timed in ``report["timings"]``): ``prototype`` (load, cached), ``load`` (scan
+folder), ``mesh`` (F*), ``landmarks`` (read/suggest + lift), ``global`` (section 4.2),
+``local`` (section 4.3 + blending), ``rig`` (rebinding, parts refit, landmarks), ``texture``
+(eq 20 + atlas bake), ``outputs`` (files). ``total`` is the sum measured in-process around the
+whole call (imports and interpreter start-up excluded).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from adapt.errors import HeadfitError
+from adapt.global_align import DEFAULT_METHOD, METHODS, align, apply, eye_centres
+from adapt.head import Head
+
+UNITS = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "dm": 100.0, "in": 25.4}
+#: Plausible distance between the eye centres of an adult, mm (for the unit check).
+EYE_DISTANCE_MM = (40.0, 90.0)
+
+_PROTO_CACHE: dict = {}
+
+
+def load_prototype(prototype=None):
+    """The prototype: an object is returned as is, a path is loaded (cached), None = the default."""
+    if prototype is not None and not isinstance(prototype, (str, Path)):
+        return prototype
+    key = "default" if prototype is None else str(Path(prototype).resolve())
+    if key in _PROTO_CACHE:
+        return _PROTO_CACHE[key]
+    import prototype as proto_mod
+
+    try:
+        p = proto_mod.load_default() if prototype is None else proto_mod.load(prototype)
+    except HeadfitError:
+        raise
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise HeadfitError(f"cannot read the prototype ({type(e).__name__}: {e})", path=prototype) from None
+    _PROTO_CACHE[key] = p
+    return p
+
+
+def mm_per_unit(units: str, where=None) -> float:
+    if units not in UNITS:
+        raise HeadfitError(f"unknown units {units!r} (expected one of {', '.join(UNITS)})", path=where)
+    return UNITS[units]
+
+
+def check_head_size(points3d: dict, units: str, where=None) -> None:
+    """Catch a scan whose declared units are wrong (metres given as mm and the like)."""
+    if not all(k in points3d for k in ("right_eye_outer", "right_eye_inner", "left_eye_inner", "left_eye_outer")):
+        return
+    le, re, _ = eye_centres(points3d)
+    d = float(np.linalg.norm(le - re)) * UNITS[units]
+    lo, hi = EYE_DISTANCE_MM
+    if lo <= d <= hi:
+        return
+    for u, f in UNITS.items():
+        if u != units and lo <= d / UNITS[units] * f <= hi:
+            raise HeadfitError(f"the eyes are {d:.3g} mm apart if the scan is in {units!r}; the head size says "
+                               f"the scan is in {u!r} (set \"units\": \"{u}\" in scan.json)", path=where)
+    raise HeadfitError(f"the eyes are {d:.3g} mm apart: not a plausible head at the scan's units {units!r}",
+                       path=where)
+
+
+def _timer(timings, name, t0):
+    t = time.perf_counter()
+    timings[name] = timings.get(name, 0.0) + (t - t0)
+    return t
+
+
+# --------------------------------------------------------------------------- parts and rig
+def place_parts(proto, head_vertices, to_head, bound=None, aligned_head=None) -> dict:
+    """Carry the prototype's eyes, teeth and mouth socket over to the adapted skin.
+
+    ``to_head`` maps prototype points to the globally aligned head (the global stage, no local
+    fit). Eyes are re-centred on the rig's eye centres evaluated on the adapted skin and scaled
+    by the adapted eye-contour size; teeth and the mouth socket follow the mean local
+    displacement of the lips, so they stay behind them.
+    """
+    from dataclasses import replace
+
+    parts = {}
+    if not getattr(proto, "parts", None):
+        return parts
+    V = np.asarray(head_vertices, float)
+    A = np.asarray(aligned_head, float) if aligned_head is not None else np.asarray(to_head(proto.vertices), float)
+    disp = V - A
+    masks = getattr(proto, "masks", {}) or {}
+    lm_new = proto.landmarks(V)
+    lm_old = proto.landmarks(np.asarray(proto.vertices, float))
+
+    def eye_size(lm, side):
+        idx = range(37, 43) if side == "R" else range(43, 49)
+        pts = [lm[f"ibug{i:02d}"] for i in idx if f"ibug{i:02d}" in lm]
+        if len(pts) < 2:
+            c = ("right_eye_outer", "right_eye_inner") if side == "R" else ("left_eye_outer", "left_eye_inner")
+            pts = [lm[k] for k in c if k in lm]
+        pts = np.asarray(pts, float)
+        return float(np.linalg.norm(pts - pts.mean(0), axis=1).mean()) if len(pts) >= 2 else 1.0
+
+    for name, p in proto.parts.items():
+        pv = np.asarray(p.vertices, float)
+        side = name[-1] if name.startswith("eye_") else None
+        if side in ("L", "R"):
+            c_old = pv.mean(0)
+            if bound is not None and side in getattr(bound, "eye_centres", {}):
+                c_new = np.asarray(bound.eye_centres[side], float)
+                if getattr(proto, "_bound_proto", None) is not None:
+                    c_old = np.asarray(proto._bound_proto.eye_centres[side], float)
+            else:
+                c_new = to_head(c_old[None])[0]
+            k = eye_size(lm_new, side) / max(eye_size(lm_old, side), 1e-9)
+            nv = c_new + k * (pv - c_old)
+        else:
+            m = None
+            if name == "teeth_upper":
+                m = masks.get("upper_lip")
+            elif name == "teeth_lower":
+                m = masks.get("lower_lip")
+            else:
+                a, b = masks.get("upper_lip"), masks.get("lower_lip")
+                m = None if a is None or b is None else (np.asarray(a) | np.asarray(b))
+            shift = disp[np.asarray(m, bool)].mean(0) if m is not None and np.any(m) else np.zeros(3)
+            nv = to_head(pv) + shift
+        parts[name] = replace(p, vertices=nv)
+    return parts
+
+
+def _bound_prototype(proto):
+    """The prototype's own rig bound to its own skin (cached on the object)."""
+    b = getattr(proto, "_bound_proto", None)
+    if b is None and getattr(proto, "rig", None) is not None:
+        b = proto.rig.bind(np.asarray(proto.vertices, float), np.asarray(proto.faces, np.int64))
+        try:
+            object.__setattr__(proto, "_bound_proto", b)
+        except (AttributeError, TypeError):
+            pass
+    return b
+
+
+# --------------------------------------------------------------------------- in memory
+def adapt_target(target, points3d: dict, prototype=None, method: str | None = None, *,
+                 texture: bool = True, timings: dict | None = None, warnings: list | None = None,
+                 max_distance: float | None = None) -> Head:
+    """Adapt the prototype to a target mesh F* with lifted landmarks (no files).
+
+    Parameters
+    ----------
+    target : TargetMesh
+        F* (scan frame and units).
+    points3d : dict
+        Landmarks on F* (scan frame and units), at least the paper's six or ≥ 4 iBUG points.
+    prototype : Prototype or path, optional
+    method : {"paper", "similarity", "rbf"}, optional
+        Global adaptation; default :data:`adapt.global_align.DEFAULT_METHOD`.
+    texture : bool
+        Bake the scan texture into the atlas (else the prototype's texture is kept).
+
+    Returns
+    -------
+    Head
+        In the head frame (mm); ``scan_to_head`` maps the scan onto it; ``report`` holds counts,
+        residuals and the method.
+    """
+    from adapt import local
+
+    timings = {} if timings is None else timings
+    warnings = [] if warnings is None else warnings
+    t = time.perf_counter()
+    proto = load_prototype(prototype)
+    t = _timer(timings, "prototype", t)
+    method = method or DEFAULT_METHOD
+    if method not in METHODS:
+        raise HeadfitError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    units = getattr(target, "units", "mm") or "mm"
+    k = mm_per_unit(units)
+    check_head_size(points3d, units)
+
+    lm_p = proto.landmarks()
+    pts = {n: np.asarray(p, float) for n, p in points3d.items() if n in lm_p}
+    ignored = sorted(set(points3d) - set(pts))
+    if ignored:
+        warnings.append(f"landmarks unknown to the prototype ignored: {', '.join(ignored)}")
+    from landmarks.names import PAPER_SIX
+
+    if method == "paper" and not all(n in pts for n in PAPER_SIX):
+        missing = [n for n in PAPER_SIX if n not in pts]
+        raise HeadfitError(f"method 'paper' needs the six paper landmarks; missing {', '.join(missing)}")
+    al = align(lm_p, pts, proto.vertices, method=method, mm_per_unit=k)
+    if al.params.get("outliers"):
+        warnings.append(f"landmarks rejected as outliers by the robust similarity: {', '.join(al.params['outliers'])}")
+    skin0 = np.asarray(proto.vertices, float)
+    faces = np.asarray(proto.faces, np.int64)
+    aligned = al.prototype_in_frame(skin0)
+    t = _timer(timings, "global", t)
+
+    tv = al.scan_in_frame(np.asarray(target.vertices, float))
+    tgt = local.TargetIntersector(tv, target.faces, getattr(target, "uv", None))
+    masks = getattr(proto, "masks", {}) or {}
+    interior = np.asarray(masks.get("interior", np.zeros(len(skin0), bool)), bool)
+    scale = float(np.linalg.norm(eye_centres(lm_p)[0] - eye_centres(lm_p)[1])) if "right_eye_outer" in lm_p else 60.0
+    s_head = float(np.linalg.norm(eye_centres({n: apply(al.proto_to_frame, lm_p[n]) for n in lm_p})[0]
+                                  - eye_centres({n: apply(al.proto_to_frame, lm_p[n]) for n in lm_p})[1])) / scale
+    md = max_distance if max_distance is not None else 0.3 * scale * s_head
+    fit = local.adapt_local(aligned, faces, tgt, al.axis, interior=interior, max_distance=md)
+    V = apply(al.frame_to_head, fit.vertices)
+    t = _timer(timings, "local", t)
+
+    # rig carry-over: rebinding the skin-relative rig, eyes/teeth refit, landmarks re-evaluated
+    def to_head(p):
+        return apply(al.frame_to_head, al.prototype_in_frame(np.asarray(p, float)))
+
+    rig = getattr(proto, "rig", None)
+    head = Head(vertices=V, faces=faces, uv=np.asarray(proto.uv, float), texture=getattr(proto, "texture", None),
+                parts={}, rig=rig, landmarks={}, masks=dict(masks), scan_to_head=al.scan_to_head,
+                units="mm", name=getattr(proto, "name", "head"), scan_uv=fit.scan_uv,
+                scan_texture=getattr(target, "texture", None), fitted=fit.fitted)
+    bound = head.bound_rig() if rig is not None else None
+    if bound is not None:
+        _bound_prototype(proto)
+    head.parts = place_parts(proto, V, to_head, bound, apply(al.frame_to_head, aligned))
+    head.landmarks = {n: np.asarray(p, float) for n, p in proto.landmarks(V).items()}
+    t = _timer(timings, "rig", t)
+
+    tex_info = {}
+    if texture and getattr(target, "texture", None) is not None:
+        from adapt import texture as tx
+
+        skin = None
+        if "face" in masks:
+            skin = np.asarray(masks["face"], bool) & ~interior
+        # trust the scan colour less where the scanner saw the skin at a grazing angle
+        fwd = np.linalg.inv(al.frame_to_head)[:3, :3] @ np.array([0.0, 0.0, 1.0])
+        ok = fit.tri >= 0
+        conf = np.zeros(len(V))
+        tn = tgt.normals[fit.tri[ok]]
+        facing = tn @ fwd
+        if np.median(facing) < 0:
+            facing = -facing
+        conf[ok] = np.clip((facing - 0.2) / 0.4, 0, 1)
+        head.texture, tex_info = tx.bake(proto.uv, faces, fit.scan_uv, target.texture,
+                                         getattr(proto, "texture", None), skin=skin, confidence=conf)
+    t = _timer(timings, "texture", t)
+
+    # residuals at the landmarks: adapted prototype landmark vs the lifted one (mm)
+    inv = np.linalg.inv(al.scan_to_head)
+    lres = {}
+    for n, p in pts.items():
+        q = apply(al.scan_to_head, p)
+        lres[n] = float(np.linalg.norm(head.landmarks[n] - q))
+    res = fit.residual if fit.residual is not None and len(fit.residual) else np.zeros(1)
+    head.report = {
+        "method": method,
+        "counts": {**fit.counts, "skin_vertices": int(len(V)), "skin_triangles": int(len(faces)),
+                   "target_vertices": int(len(target.vertices)), "target_triangles": int(len(target.faces))},
+        "landmark_residuals_mm": lres,
+        "landmark_residual_mean_mm": float(np.mean(list(lres.values()))) if lres else None,
+        "fit_residual_mm": {"mean": float(np.mean(res)), "median": float(np.median(res)),
+                            "p95": float(np.percentile(res, 95)), "max": float(np.max(res))},
+        "max_distance_mm": float(md),
+        "scan_to_head": al.scan_to_head.tolist(),
+        "head_to_scan": inv.tolist(),
+        "alignment": {"method": al.method, "inliers": al.inliers, **_jsonable(al.params)},
+        "texture": tex_info,
+        "warnings": warnings,
+    }
+    return head
+
+
+def _jsonable(o):
+    if isinstance(o, dict):
+        return {str(k): _jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_jsonable(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    return o
+
+
+# --------------------------------------------------------------------------- files
+def read_points(scan, target, landmarks_file=None, auto_landmarks=False, warnings=None):
+    """Landmarks of a scan: the given file, the folder's landmarks.json, or suggestions; lifted."""
+    from landmarks.io import read_landmarks
+    from landmarks.lift import lift_landmarks
+    from landmarks.names import PAPER_SIX
+
+    warnings = [] if warnings is None else warnings
+    if landmarks_file is not None:
+        lm = read_landmarks(landmarks_file)
+    elif auto_landmarks:
+        from landmarks import auto
+        from landmarks.io import Landmarks
+
+        sug = auto.suggest(scan.reflectance)
+        name = Path(scan.files.get("reflectance", "reflectance.png")).name
+        lm = Landmarks(image=name, points=dict(sug.points), extra={"suggested": True})
+        if sug.low_confidence:
+            warnings.append(f"low-confidence suggested landmarks: {', '.join(sug.low_confidence)}")
+    else:
+        f = scan.files.get("landmarks") or (Path(scan.folder) / "landmarks.json")
+        if not Path(f).exists():
+            raise HeadfitError("no landmarks.json in the scan folder (click them with `headfit click`, "
+                               "or pass --landmarks FILE or --auto-landmarks)", path=scan.folder)
+        lm = read_landmarks(f)
+    pts, w = lift_landmarks(target, lm, required=PAPER_SIX)
+    warnings.extend(w)
+    return pts, lm
+
+
+def adapt_scan(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_landmarks=False,
+               method=None, preview: bool = True) -> dict:
+    """Adapt the prototype to one scan folder and write ``out_dir`` atomically.
+
+    Writes ``head.glb``, ``head.obj`` + ``head.mtl`` + ``head_texture.png``, ``rig.json``,
+    ``landmarks3d.json``, ``report.json`` and ``preview.png`` (see :mod:`adapt.outputs`).
+
+    Returns
+    -------
+    dict
+        The report (also written to ``report.json``).
+
+    Raises
+    ------
+    HeadfitError
+        Bad scan, landmarks or prototype; nothing is written then.
+    """
+    from adapt import outputs
+    from adapt.meshing import build_target
+    from adapt.scan import load_scan
+
+    t_start = time.perf_counter()
+    timings: dict = {}
+    warnings: list = []
+    t = time.perf_counter()
+    proto = load_prototype(prototype)
+    t = _timer(timings, "prototype", t)
+    scan = load_scan(scan_dir)
+    t = _timer(timings, "load", t)
+    target = build_target(scan)
+    t = _timer(timings, "mesh", t)
+    pts, lm = read_points(scan, target, landmarks_file, auto_landmarks, warnings)
+    try:
+        check_head_size(pts, target.units or "mm")
+    except HeadfitError as e:
+        raise HeadfitError(e.message, path=scan.files.get("scan_json") or scan_dir) from None
+    t = _timer(timings, "landmarks", t)
+    head = adapt_target(target, pts, proto, method, timings=timings, warnings=warnings)
+    t = time.perf_counter()
+    rep = head.report
+    rep["inputs"] = {"scan": str(Path(scan_dir)), "landmarks": str(landmarks_file or lm.where()),
+                     "auto_landmarks": bool(auto_landmarks), "prototype": str(prototype or "default"),
+                     "method": rep["method"], "units": target.units,
+                     "landmark_names": sorted(pts)}
+    rep["target"] = _jsonable(getattr(target, "report", {}))
+    rep["timings"] = timings
+    outputs.write_outputs(head, out_dir, units=target.units, timings=timings, t_start=t_start, preview=preview)
+    return rep

@@ -1,0 +1,194 @@
+"""Texture carry-over: the scan's reflectance through the eq-20 coordinates, baked into the atlas.
+
+Zhang eq 20 gives every fitted vertex texture coordinates into the scan's reflectance image.
+Beyond the paper we bake that into the *prototype's own UV atlas*, so every adapted head shares
+one UV layout: each atlas texel is located in its prototype triangle (barycentric, via a
+rasterisation of the UV layout that is cached per prototype), its scan coordinates are the
+barycentric mix of the three vertices' eq-20 coordinates, and the reflectance is sampled there.
+Texels no scan pixel reaches get the prototype's skin texture tinted to the scan's mean skin
+tone; a feathered blend (with OpenCV inpainting of the scan layer just beyond its border) keeps
+the transition free of seams, and the atlas gutters are dilated so filtering does not bleed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+import cv2
+import numpy as np
+
+_TEXEL_CACHE: dict = {}
+
+
+def texel_map(uv, faces, size: tuple[int, int]):
+    """For every texel centre of an ``(H, W)`` atlas: the UV triangle containing it and ``β``.
+
+    Returns ``(tri, bary)`` with ``tri`` (H, W) int (−1 outside every triangle) and ``bary``
+    (H, W, 3). Cached per (uv, faces, size).
+    """
+    H, W = size
+    uv = np.asarray(uv, float)
+    faces = np.asarray(faces, np.int64)
+    h = hashlib.blake2b(digest_size=16)
+    for a in (uv, faces, np.array(size)):
+        h.update(np.ascontiguousarray(a).tobytes())
+    key = h.hexdigest()
+    if key in _TEXEL_CACHE:
+        return _TEXEL_CACHE[key]
+    import trimesh
+    from trimesh.ray.ray_pyembree import RayMeshIntersector
+
+    # The UV layout as a flat mesh in pixel units; one ray per texel centre (origin top-left).
+    P = np.column_stack([uv[:, 0] * W, (1 - uv[:, 1]) * H, np.zeros(len(uv))])
+    mesh = trimesh.Trimesh(P, faces, process=False, validate=False)
+    ys, xs = np.mgrid[0:H, 0:W]
+    o = np.column_stack([xs.ravel() + 0.5, ys.ravel() + 0.5, np.full(H * W, 1.0)])
+    d = np.tile([0.0, 0.0, -1.0], (H * W, 1))
+    # both facings: flip the layout's orientation if needed by casting from both sides
+    rays = RayMeshIntersector(mesh)
+    it, ir = rays.intersects_id(o, d, multiple_hits=False)
+    tri = np.full(H * W, -1, np.int64)
+    tri[ir] = it
+    bary = np.zeros((H * W, 3))
+    k = tri >= 0
+    a, b, c = (P[faces[tri[k], j], :2] for j in range(3))
+    p = o[k, :2]
+    v0, v1, v2 = b - a, c - a, p - a
+    den = v0[:, 0] * v1[:, 1] - v1[:, 0] * v0[:, 1]
+    den = np.where(np.abs(den) < 1e-20, 1e-20, den)
+    bv = (v2[:, 0] * v1[:, 1] - v1[:, 0] * v2[:, 1]) / den
+    bw = (v0[:, 0] * v2[:, 1] - v2[:, 0] * v0[:, 1]) / den
+    bary[k] = np.column_stack([1 - bv - bw, bv, bw])
+    out = (tri.reshape(H, W), bary.reshape(H, W, 3))
+    if len(_TEXEL_CACHE) > 4:
+        _TEXEL_CACHE.clear()
+    _TEXEL_CACHE[key] = out
+    return out
+
+
+def sample(image, uv) -> np.ndarray:
+    """Bilinear samples of ``image`` at texture coordinates ``uv`` (…, 2) (v = 1 − y/H)."""
+    img = np.asarray(image, np.float32)
+    H, W = img.shape[:2]
+    uv = np.asarray(uv, np.float32)
+    shp = uv.shape[:-1]
+    u = uv.reshape(-1, 2)
+    n = len(u)
+    if n == 0:
+        return np.zeros((*shp, img.shape[2]), np.float32)
+    cols = 1024  # cv2.remap wants maps smaller than 32767 in each dimension
+    rows = -(-n // cols)
+    mx = np.zeros(rows * cols, np.float32)
+    my = np.zeros(rows * cols, np.float32)
+    mx[:n] = u[:, 0] * W - 0.5
+    my[:n] = (1 - u[:, 1]) * H - 0.5
+    out = cv2.remap(img, mx.reshape(rows, cols), my.reshape(rows, cols), cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape(-1, img.shape[2])[:n].reshape(*shp, img.shape[2])
+
+
+def dilate_gutters(image, covered, iterations: int = 8) -> np.ndarray:
+    """Extend chart colours a few texels into the empty gutters (no bleeding when filtered)."""
+    img = image.copy()
+    cov = covered.copy()
+    k = np.ones((3, 3), np.uint8)
+    for _ in range(iterations):
+        grown = cv2.dilate(cov.astype(np.uint8), k).astype(bool) & ~cov
+        if not grown.any():
+            break
+        s = cv2.blur(img * cov[..., None], (3, 3))
+        w = cv2.blur(cov.astype(np.float32), (3, 3))
+        img[grown] = s[grown] / np.maximum(w[grown], 1e-6)[:, None]
+        cov = cov | grown
+    return img
+
+
+def bake(proto_uv, faces, scan_uv, scan_texture, proto_texture=None, size=None, feather: int = 24,
+         skin=None, confidence=None):
+    """Bake the scan's reflectance into the prototype's atlas.
+
+    Parameters
+    ----------
+    proto_uv : (N, 2)         prototype atlas coordinates
+    faces : (M, 3)
+    scan_uv : (N, 2)          eq-20 coordinates into ``scan_texture`` (NaN where not fitted)
+    scan_texture : (h, w, 3)  float32 reflectance
+    proto_texture : (H, W, 3), optional
+        The prototype's skin texture (the fallback, tinted to the scan's skin tone).
+    size : (H, W), optional   atlas size (default: the prototype texture's, at most 1024)
+    feather : int             width in texels of the blend from scan to fallback
+    skin : (N,) bool, optional
+        Vertices whose colour counts for the skin tone (default: all fitted ones).
+    confidence : (N,) float in [0, 1], optional
+        Per-vertex trust in the scan colour (e.g. low where the scanner saw the skin at a
+        grazing angle and the reflectance is dark); multiplies the blend weight.
+
+    Returns
+    -------
+    atlas : (H, W, 3) float32
+    info : dict               ``seen_fraction``, ``skin_tone``
+    """
+    if size is None:
+        if proto_texture is not None:
+            H, W = proto_texture.shape[:2]
+            f = min(1.0, 1024 / max(H, W))
+            size = (int(round(H * f)), int(round(W * f)))
+        else:
+            size = (512, 512)
+    H, W = size
+    faces = np.asarray(faces, np.int64)
+    scan_uv = np.asarray(scan_uv, float)
+    tri, bary = texel_map(proto_uv, faces, size)
+    covered = tri >= 0
+    ok_v = np.isfinite(scan_uv).all(1)
+    ok_t = np.zeros(H * W, bool)
+    t = tri.ravel()
+    cov = t >= 0
+    ok_t[cov] = ok_v[faces[t[cov]]].all(1)
+    seen = ok_t.reshape(H, W)
+    suv = np.zeros((H * W, 2))
+    tv = faces[t[ok_t]]
+    b = bary.reshape(-1, 3)[ok_t]
+    suv[ok_t] = np.einsum("ij,ijk->ik", b, np.nan_to_num(scan_uv)[tv])
+    scan_layer = np.zeros((H * W, 3), np.float32)
+    scan_layer[ok_t] = sample(scan_texture, suv[ok_t])
+    scan_layer = scan_layer.reshape(H, W, 3)
+
+    # skin tone from the vertices (robust: median of the fitted vertices' scan colours)
+    vm = ok_v if skin is None else ok_v & np.asarray(skin, bool)
+    if vm.sum() < 10:
+        vm = ok_v
+    tone = np.median(sample(scan_texture, scan_uv[vm]), axis=0) if vm.any() else np.array([0.8, 0.62, 0.52])
+    if proto_texture is not None:
+        base = cv2.resize(np.asarray(proto_texture, np.float32), (W, H), interpolation=cv2.INTER_AREA)
+        ref = np.median(base[seen], axis=0) if seen.any() else np.median(base[covered], axis=0)
+        base = np.clip(base * (tone / np.maximum(ref, 1e-3)), 0, 1).astype(np.float32)
+    else:
+        base = np.broadcast_to(tone.astype(np.float32), (H, W, 3)).copy()
+
+    # Extend the scan layer a little past its border (inpainting, at reduced size for speed),
+    # then blend with a feathered weight that is 1 well inside the seen region.
+    if seen.any() and not seen.all():
+        f = max(1, int(np.ceil(max(H, W) / 256)))
+        small = cv2.resize(scan_layer, (W // f, H // f), interpolation=cv2.INTER_AREA)
+        smask = cv2.resize(seen.astype(np.float32), (W // f, H // f), interpolation=cv2.INTER_AREA) > 0.99
+        fill = cv2.inpaint((np.clip(small, 0, 1) * 255).astype(np.uint8), (~smask).astype(np.uint8),
+                           3, cv2.INPAINT_TELEA).astype(np.float32) / 255
+        fill = cv2.resize(fill, (W, H), interpolation=cv2.INTER_LINEAR)
+        ext = np.where(seen[..., None], scan_layer, fill)
+        dist = cv2.distanceTransform(seen.astype(np.uint8), cv2.DIST_L2, 3)
+        alpha = np.clip(dist / float(feather), 0, 1)
+        if confidence is not None:
+            cv = np.nan_to_num(np.asarray(confidence, float))
+            ct = np.zeros(H * W)
+            ct[ok_t] = np.einsum("ij,ij->i", b, cv[tv])
+            alpha = alpha * cv2.GaussianBlur(ct.reshape(H, W).astype(np.float32), (0, 0), feather / 3)
+        alpha = alpha[..., None]
+        out = alpha * ext + (1 - alpha) * base
+    elif seen.all():
+        out = scan_layer
+    else:
+        out = base
+    out = dilate_gutters(np.asarray(out, np.float32), covered)
+    return np.clip(out, 0, 1).astype(np.float32), {"seen_fraction": float(seen[covered].mean()) if covered.any() else 0.0,
+                                                    "skin_tone": [float(x) for x in tone]}

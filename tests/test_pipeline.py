@@ -1,0 +1,171 @@
+"""The adaptation pipeline: similarity recovery, simulated scans with holes, bad input."""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+
+from adapt import local, testdata
+from adapt.errors import HeadfitError
+from adapt.global_align import apply
+
+
+@dataclass
+class StandinPrototype:
+    """A prototype-like head from :func:`adapt.testdata.face_mesh` (no rig, no parts)."""
+
+    name: str
+    vertices: np.ndarray
+    faces: np.ndarray
+    uv: np.ndarray
+    masks: dict
+    landmark_tri: dict
+    parts: dict = field(default_factory=dict)
+    rig: object = None
+    texture: np.ndarray = None
+    units: str = "mm"
+
+    def landmarks(self, vertices=None):
+        V = self.vertices if vertices is None else np.asarray(vertices, float)
+        return {k: np.asarray(b) @ V[self.faces[t]] for k, (t, b) in self.landmark_tri.items()}
+
+
+def standin(nose=1.0):
+    import trimesh
+
+    fm = testdata.face_mesh(80, 50, nose=nose)
+    m = trimesh.Trimesh(fm.vertices, fm.faces, process=False)
+    lt = {}
+    for k, p in fm.landmarks.items():
+        cp, _, t = trimesh.proximity.closest_point(m, p[None])
+        lt[k] = (int(t[0]), tuple(local.barycentric(cp, fm.vertices[fm.faces[t]])[0]))
+    interior = np.zeros(len(fm.vertices), bool)
+    return StandinPrototype("standin", fm.vertices, fm.faces, fm.uv, {"interior": interior}, lt,
+                            texture=fm.texture), fm
+
+
+@dataclass
+class Target:
+    vertices: np.ndarray
+    faces: np.ndarray
+    uv: np.ndarray
+    texture: np.ndarray
+    units: str = "mm"
+    synthetic: np.ndarray = None
+    report: dict = field(default_factory=dict)
+
+
+def rotation(rng):
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    w, x, y, z = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+@pytest.fixture(scope="module")
+def proto():
+    return standin()[0]
+
+
+@pytest.mark.parametrize("method", ["similarity", "rbf"])
+@pytest.mark.parametrize("units", ["mm", "m"])
+def test_similarity_copy_recovered(proto, method, units):
+    """Adapting the prototype to a transformed copy of itself recovers the copy (1e-6 relative)."""
+    from adapt.pipeline import adapt_target
+
+    rng = np.random.default_rng(1)
+    R = rotation(rng)
+    s, t = 1.08, np.array([20.0, -400.0, -900.0])
+    k = 1000.0 if units == "m" else 1.0
+    V = (s * proto.vertices @ R.T + t) / k
+    pts = {n: (s * R @ p + t) / k for n, p in proto.landmarks().items()}
+    tgt = Target(V, proto.faces, proto.uv, proto.texture, units=units)
+    head = adapt_target(tgt, pts, proto, method)
+    back = apply(np.linalg.inv(head.scan_to_head), head.vertices)
+    rel = np.abs(back - V).max() / np.ptp(V)
+    assert rel < 1e-6, rel
+    assert head.report["counts"]["flipped"] == 0
+    for n, p in head.landmarks.items():
+        np.testing.assert_allclose(apply(np.linalg.inv(head.scan_to_head), p[None])[0], pts[n], atol=1e-6 * np.ptp(V))
+    # head frame: the prototype's frame at the subject's size
+    np.testing.assert_allclose(head.vertices, s * proto.vertices, atol=1e-6 * np.ptp(head.vertices))
+
+
+def _simulated(tmp_path, proto_fm, nose=1.25, pose=None, holes=True):
+    from adapt.simulate import simulate_scan
+
+    _, fm2 = standin(nose)
+    S = np.array([1.05, 0.97, 1.02])
+    lm = {k: v * S for k, v in fm2.landmarks.items()}
+    return simulate_scan(fm2.vertices * S, fm2.faces, tmp_path / "scan", uv=fm2.uv, texture=fm2.texture,
+                         landmarks=lm, pose=pose or {"yaw": 5, "pitch": 3, "roll": 2}, seed=1, dropouts=holes)
+
+
+@pytest.mark.parametrize("method", ["paper", "rbf"])
+def test_simulated_scan_with_holes_no_flip_no_seam(tmp_path, proto, method):
+    import trimesh
+
+    from adapt.meshing import build_target
+    from adapt.pipeline import adapt_target, read_points
+    from adapt.scan import load_scan
+
+    scan = load_scan(_simulated(tmp_path, proto))
+    # punch an unfilled hole into the cheek of F*
+    tg = build_target(scan, fill_holes=False)
+    pts, _ = read_points(scan, tg)
+    c = pts["right_eye_outer"] + (pts["upper_lip_top"] - pts["right_eye_outer"]) * 0.5
+    d = np.linalg.norm(tg.vertices[tg.faces].mean(1) - c, axis=1)
+    tg.faces = tg.faces[d > 8.0]
+    head = adapt_target(tg, pts, proto, method)
+    cnt = head.report["counts"]
+    assert cnt["flipped"] == 0
+    assert cnt["fitted"] > 500 and cnt["blended"] > 0
+    assert head.report["landmark_residual_mean_mm"] < 3.0
+    # no seam: the local displacement from the aligned prototype is smooth across every edge
+    from adapt.global_align import align
+
+    al = align(proto.landmarks(), pts, proto.vertices, method=method)
+    aligned = apply(al.frame_to_head, al.prototype_in_frame(proto.vertices))
+    D = head.vertices - aligned
+    e = trimesh.Trimesh(proto.vertices, proto.faces, process=False).edges_unique
+    jump = np.linalg.norm(D[e[:, 0]] - D[e[:, 1]], axis=1)
+    f = head.fitted
+    border = f[e[:, 0]] != f[e[:, 1]]
+    inside = f[e[:, 0]] & f[e[:, 1]]
+    # a step at the border of coverage would make the displacement change there larger than
+    # anywhere the scan itself is followed
+    assert border.sum() > 20
+    assert jump[border].max() <= jump[inside].max(), (jump[border].max(), jump[inside].max())
+    el = np.median(np.linalg.norm(aligned[e[:, 0]] - aligned[e[:, 1]], axis=1))
+    assert np.percentile(jump[border], 95) < 0.4 * el
+    # texture: eq-20 coordinates for fitted vertices, a baked atlas of the prototype's layout
+    assert np.isfinite(head.scan_uv[f]).all() and np.isnan(head.scan_uv[~f]).all()
+    assert head.texture.shape[2] == 3 and np.isfinite(head.texture).all()
+
+
+def test_metres_given_as_mm(proto):
+    from adapt.pipeline import adapt_target
+
+    pts = {n: p / 1000.0 for n, p in proto.landmarks().items()}
+    tgt = Target(proto.vertices / 1000.0, proto.faces, proto.uv, proto.texture, units="mm")
+    with pytest.raises(HeadfitError, match="'m'"):
+        adapt_target(tgt, pts, proto)
+
+
+def test_unknown_method(proto):
+    from adapt.pipeline import adapt_target
+
+    tgt = Target(proto.vertices, proto.faces, proto.uv, proto.texture)
+    with pytest.raises(HeadfitError, match="unknown method"):
+        adapt_target(tgt, proto.landmarks(), proto, "magic")
+
+
+def test_paper_needs_six(proto):
+    from adapt.pipeline import adapt_target
+
+    tgt = Target(proto.vertices, proto.faces, proto.uv, proto.texture)
+    pts = {k: v for k, v in proto.landmarks().items() if k != "hairline"}
+    with pytest.raises(HeadfitError, match="hairline"):
+        adapt_target(tgt, pts, proto, "paper")
