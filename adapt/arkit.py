@@ -138,8 +138,11 @@ def _scale_add(acc: dict, weights: dict, k: float):
 
 
 def _gaussian(head, centre, radius):
+    """Gaussian fall-off cut to zero beyond 3σ, so the synthetic targets stay sparse."""
     v = np.asarray(head.vertices, float)
-    return np.exp(-np.sum((v - centre) ** 2, axis=1) / (2 * radius ** 2))
+    g = np.exp(-np.sum((v - centre) ** 2, axis=1) / (2 * radius ** 2))
+    g[g < np.exp(-4.5)] = 0.0
+    return g
 
 
 def _normals(head):
@@ -298,8 +301,8 @@ def arkit_shapes(head, bound, rx) -> dict:
     for name, s in list(shapes.items()):
         if isinstance(s, tuple):
             d, note = _synthetic(s[1], head, rx, jaw_open_delta)
-            ctrl = {c: 0.25 * w for c, w in jaw_open_w.items()} if s[1] == "tongue_out" else {}
-            shapes[name] = Shape(name, ctrl, d, "synthetic", note)
+            # no rig controls reproduce a synthetic shape: clients set its target directly
+            shapes[name] = Shape(name, {}, d, "synthetic", note)
     return shapes
 
 

@@ -619,6 +619,7 @@ def build_glb(head, morphs: bool = True, animations: bool = True, sparse: bool =
         "control_targets": rx.control_targets,
         "jaw_controls": rx.jaw_controls, "eye_controls": rx.eye_controls,
         "jaw_rotations": _jaw_samples(bound, rx) if bound is not None else [],
+        "eye_rotations": _eye_samples(bound, rx) if bound is not None else [],
         "pivots_m": {k: [float(x) for x in v] for k, v in pivots_m.items()},
         "nonlinear_controls_mm": rx.nonlinear,
         "action_units": rx.action_units, "expressions": rx.expressions,
@@ -627,6 +628,10 @@ def build_glb(head, morphs: bool = True, animations: bool = True, sparse: bool =
                 "include the jaw's skin motion at weight 1 for morph-only clients; clips drive "
                 "the per-control targets + the jaw joint — do not use both at once"),
         "sparse_targets": n_sparse,
+        # for re-export from the glb alone (headfit export/animate): landmarks and small masks
+        "landmarks": {k: [float(x) for x in np.asarray(p, float)] for k, p in (head.landmarks or {}).items()},
+        "masks": {k: np.flatnonzero(m).tolist() for k, m in (head.masks or {}).items()
+                  if 0 < np.count_nonzero(m) < 0.2 * len(rest)},
     })}
     for key in [k for k, v in g.items() if isinstance(v, list) and not v]:
         del g[key]  # glTF forbids empty arrays
@@ -642,6 +647,21 @@ def _jaw_samples(bound, rx: RigExport, steps: int = 11) -> list:
             _, nodes = frame_state(None, bound, rx, {c: float(w)})
             t, q = nodes["jaw"]
             poses.append({"w": float(w), "t": [float(x) for x in t], "q": [float(x) for x in q]})
+        out.append({"control": c, "poses": poses})
+    return out
+
+
+def _eye_samples(bound, rx: RigExport, steps: int = 21) -> list:
+    """Eye node quaternions for each eye control at −1 … 1 (for the viewer's sliders)."""
+    out = []
+    for c in rx.eye_controls:
+        poses = []
+        for w in np.linspace(-1, 1, steps):
+            T = _parts_T(bound, {c: float(w)})
+            pose = {"w": float(w)}
+            for eye in ("eye_L", "eye_R"):
+                pose[eye] = [float(x) for x in quat_from_matrix(T.get(eye, np.eye(4))[:3, :3])]
+            poses.append(pose)
         out.append({"control": c, "poses": poses})
     return out
 

@@ -13,14 +13,17 @@ from dataclasses import dataclass
 import numpy as np
 
 
-@dataclass
-class Part:
-    name: str
-    vertices: np.ndarray
-    faces: np.ndarray
-    uv: np.ndarray | None
-    color: tuple | None
-    attach: str
+try:
+    from prototype.model import Part
+except ImportError:  # before the prototype package has its model
+    @dataclass
+    class Part:
+        name: str
+        vertices: np.ndarray
+        faces: np.ndarray
+        uv: np.ndarray | None
+        color: tuple | None
+        attach: str
 
 
 @dataclass

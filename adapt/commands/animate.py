@@ -3,12 +3,53 @@
 HELP = "render expression or keyframe animations to frames or a movie"
 
 
+def _size(text):
+    import argparse
+
+    try:
+        parts = [int(x) for x in text.lower().split("x")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a size: {text!r} (use 512 or 640x480)") from None
+    if len(parts) == 1:
+        parts = parts * 2
+    if len(parts) != 2 or min(parts) < 16 or max(parts) > 4096:
+        raise argparse.ArgumentTypeError(f"size out of range: {text!r} (16 … 4096)")
+    return tuple(parts)
+
+
 def register(sub):
-    p = sub.add_parser("animate", help=HELP, description=HELP[0].upper() + HELP[1:] + ".")
+    p = sub.add_parser("animate", help=HELP, description=(
+        "Render an expression (neutral → expression → neutral) or a keyframe file (JSON, see "
+        "prototype.keyframes) of OUT/head.glb on the CPU to PNG frames (a folder), an .mp4 "
+        "(OpenCV) or a .gif (Pillow)."))
+    p.add_argument("out", metavar="OUT", help="an output folder with head.glb, or a .glb file")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--expression", metavar="NAME", help="happiness, sadness, surprise, fear, anger, disgust")
+    g.add_argument("--keyframes", metavar="FILE", help="keyframe JSON file")
+    p.add_argument("-o", "--output", required=True, metavar="FRAMES_DIR|movie.mp4|movie.gif")
+    p.add_argument("--fps", type=float, default=24.0)
+    p.add_argument("--size", type=_size, default=(512, 512), help="WIDTH[xHEIGHT] in pixels (default 512)")
+    p.add_argument("--seconds", type=float, default=None,
+                   help="length (default: 2 s for an expression, the last key for keyframes)")
+    p.add_argument("--view", default="front", help="front, three_quarter, profile or a yaw in degrees")
     return p
 
 
 def run(args) -> int:
+    from adapt.animate import animate, load_head
     from adapt.errors import HeadfitError
 
-    raise HeadfitError("not implemented yet", exit_code=3)
+    if args.fps <= 0 or args.fps > 240:
+        raise HeadfitError(f"--fps must be in (0, 240], got {args.fps}")
+    if args.seconds is not None and not (0 < args.seconds <= 600):
+        raise HeadfitError(f"--seconds must be in (0, 600], got {args.seconds}")
+    view = args.view
+    try:
+        view = float(view)
+    except ValueError:
+        pass
+    head = load_head(args.out)
+    info = animate(head, args.output, expression=args.expression, keyframes=args.keyframes,
+                   fps=args.fps, size=args.size, seconds=args.seconds, view=view)
+    print(f"headfit animate: {info['frames']} frames ({info['kind']}) -> {info['path']}")
+    return 0

@@ -1,14 +1,126 @@
-"""``headfit export``: re-export an adapted head (glb, obj, ...)."""
+"""``headfit export``: re-export an adapted head (glb, obj, ply)."""
 
-HELP = "re-export an adapted head (glb, obj, ...)"
+HELP = "re-export an adapted head (glb, obj, ply)"
 
 
 def register(sub):
-    p = sub.add_parser("export", help=HELP, description=HELP[0].upper() + HELP[1:] + ".")
+    p = sub.add_parser("export", help=HELP, description=(
+        "Re-export the head of OUT (read from OUT/head.glb, which holds the rest skin, UVs, "
+        "texture, parts, landmarks and the rig) as glb (rebuilt from the rig: morph targets, "
+        "jaw, eyes, clips), obj (+ mtl + texture png) or ply (vertex colours); optionally posed "
+        "with --expression."))
+    p.add_argument("out", metavar="OUT", help="an output folder with head.glb, or a .glb file")
+    p.add_argument("--format", choices=["glb", "obj", "ply"], default="glb")
+    p.add_argument("-o", "--output", metavar="PATH", help="output file (default OUT/head_export.<format>)")
+    p.add_argument("--expression", metavar="NAME", help="pose the mesh (obj/ply) with this expression")
+    p.add_argument("--no-morphs", action="store_true", help="glb: no morph targets")
+    p.add_argument("--no-animations", action="store_true", help="glb: no clips")
+    p.add_argument("--dense", action="store_true", help="glb: dense (not sparse) morph accessors")
     return p
 
 
 def run(args) -> int:
-    from adapt.errors import HeadfitError
+    from pathlib import Path
 
-    raise HeadfitError("not implemented yet", exit_code=3)
+    from adapt.animate import load_head
+    from adapt.errors import HeadfitError
+    from adapt.viewer import find_glb
+
+    src = find_glb(args.out)
+    out = Path(args.output) if args.output else src.parent / f"head_export.{args.format}"
+    if out.resolve() == src.resolve():
+        raise HeadfitError("refusing to overwrite the source glb; pick another -o", path=out)
+    if not out.parent.is_dir():
+        raise HeadfitError("output folder does not exist", path=out.parent)
+    head = load_head(src)
+    if args.format == "glb":
+        if args.expression:
+            raise HeadfitError("--expression poses obj/ply only (the glb carries the rig and clips)")
+        info = export_glb(head, out, morphs=not args.no_morphs, animations=not args.no_animations,
+                                 sparse=not args.dense)
+    else:
+        info = export_mesh(head, out, fmt=args.format, expression=args.expression)
+    print(f"headfit export: {info}")
+    return 0
+
+
+def export_glb(head, out, morphs=True, animations=True, sparse=True) -> str:
+    """Rebuild the glb from the head's rig (or without rig data when it has none)."""
+    from adapt.gltf import write_glb
+
+    if head.rig is None:
+        morphs = animations = False
+    s = write_glb(head, out, morphs=morphs, animations=animations, sparse=sparse)
+    sk = s["meshes"]["skin"]
+    return f"{out}: {sk['vertices']} vertices, {sk['targets']} morph targets, {len(s['animations'])} clips"
+
+
+def export_mesh(head, out, fmt="obj", expression=None) -> str:
+    """Skin + parts as OBJ (+ .mtl + texture PNG beside it) or PLY (vertex colours), in mm."""
+    import numpy as np
+
+    from adapt import atomic
+
+    v, T = head.vertices, {}
+    if expression:
+        from prototype.facs import controls_for
+
+        bound = head.bound_rig()
+        w = controls_for(expression, controls=head.rig.controls)
+        v, T = bound.deform(w), bound.part_transforms(w)
+    meshes = head.meshes_for_render(v, T)
+    names = ["skin"] + list(head.parts)
+    if fmt == "ply":
+        import trimesh
+
+        vs, fs, cs, off = [], [], [], 0
+        for m in meshes:
+            n = len(m["vertices"])
+            if m.get("texture") is not None:
+                tex = np.asarray(m["texture"])
+                h, w_ = tex.shape[:2]
+                x = np.clip((m["uv"][:, 0] * w_).astype(int), 0, w_ - 1)
+                y = np.clip(((1 - m["uv"][:, 1]) * h).astype(int), 0, h - 1)
+                col = tex[y, x]
+            else:
+                col = np.tile(np.asarray(m.get("color", (0.9, 0.9, 0.9)), float)[:3], (n, 1))
+            vs.append(m["vertices"])
+            fs.append(np.asarray(m["faces"]) + off)
+            cs.append(np.clip(np.rint(col * 255), 0, 255).astype(np.uint8))
+            off += n
+        mesh = trimesh.Trimesh(np.concatenate(vs), np.concatenate(fs), process=False,
+                               vertex_colors=np.concatenate(cs))
+        atomic.write_bytes(out, mesh.export(file_type="ply"))
+        return f"{out}: {off} vertices (mm, head frame)"
+    import cv2
+
+    out = __import__("pathlib").Path(out)
+    mtl, tex_name = out.with_suffix(".mtl"), out.stem + "_texture.png"
+    lines = [f"# headfit export of {head.name}: head frame, millimetres, +y up, looking along +z",
+             f"mtllib {mtl.name}"]
+    mlines = []
+    vo = to = 0
+    for name, m in zip(names, meshes):
+        lines.append(f"o {name}")
+        lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in m["vertices"]]
+        textured = m.get("texture") is not None and name == "skin"
+        if textured:
+            lines += [f"vt {a:.6f} {b:.6f}" for a, b in m["uv"]]
+        col = m.get("color", (0.9, 0.9, 0.9))
+        mlines += [f"newmtl {name}", f"Kd {col[0]:.4f} {col[1]:.4f} {col[2]:.4f}"]
+        if textured:
+            mlines += ["Kd 1 1 1", f"map_Kd {tex_name}"]
+        lines.append(f"usemtl {name}")
+        for a, b, c in np.asarray(m["faces"]) + 1:
+            if textured:
+                lines.append(f"f {a + vo}/{a + to} {b + vo}/{b + to} {c + vo}/{c + to}")
+            else:
+                lines.append(f"f {a + vo} {b + vo} {c + vo}")
+        vo += len(m["vertices"])
+        to += len(m["uv"]) if textured else 0
+    if head.texture is not None:
+        img = np.clip(np.rint(np.asarray(head.texture) * 255), 0, 255).astype(np.uint8)
+        atomic.write_bytes(out.with_name(tex_name), cv2.imencode(".png", img[..., ::-1])[1].tobytes())
+    atomic.write_text(mtl, "\n".join(mlines) + "\n")
+    atomic.write_text(out, "\n".join(lines) + "\n")
+    return f"{out}: {vo} vertices (mm, head frame), {mtl.name}" + (f", {tex_name}" if head.texture is not None else "")

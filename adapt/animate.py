@@ -1,0 +1,220 @@
+"""Offline animation: expression or keyframe tracks rendered on the CPU (prototype.render).
+
+Also :func:`head_from_glb`, which rebuilds a :class:`adapt.head.Head` (rest skin, UVs,
+texture, parts, landmarks, masks, rig) from one of our ``head.glb`` files — the single source
+``headfit animate`` and ``headfit export`` read, so they work on any OUT folder that has the
+glb, whatever else it holds.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+MOVIE_SUFFIXES = (".mp4", ".gif")
+
+
+# --------------------------------------------------------------------------- glb → Head
+
+def head_from_glb(path):
+    """Rebuild the head (head frame, mm) from a glb written by :func:`adapt.gltf.write_glb`."""
+    import cv2
+
+    from adapt import gltf
+    from adapt.errors import HeadfitError
+    from adapt.head import Head
+
+    g, b = gltf.read_glb(path)
+    nodes = g.get("nodes", [])
+    try:
+        skin_i = next(i for i, n in enumerate(nodes) if n.get("name") == "skin" and "mesh" in n)
+    except StopIteration:
+        raise HeadfitError("no 'skin' node: not a headfit glb", path=path) from None
+    extras = (nodes[skin_i].get("extras") or {}).get("headfit", {})
+
+    def mesh_arrays(mi):
+        p = g["meshes"][mi]["primitives"][0]
+        v = gltf.read_accessor(g, b, p["attributes"]["POSITION"]).astype(float) / gltf.MM_TO_M
+        f = gltf.read_accessor(g, b, p["indices"]).astype(np.int64).reshape(-1, 3)
+        uv = None
+        if "TEXCOORD_0" in p["attributes"]:
+            t = gltf.read_accessor(g, b, p["attributes"]["TEXCOORD_0"]).astype(float)
+            uv = np.column_stack([t[:, 0], 1.0 - t[:, 1]])  # back to v = 1 − y/H
+        mat = g["materials"][p["material"]]["pbrMetallicRoughness"] if "material" in p else {}
+        tex = None
+        if "baseColorTexture" in mat:
+            img_i = g["textures"][mat["baseColorTexture"]["index"]]["source"]
+            bv = g["bufferViews"][g["images"][img_i]["bufferView"]]
+            raw = np.frombuffer(b, np.uint8, bv["byteLength"], bv.get("byteOffset", 0))
+            im = cv2.imdecode(raw, cv2.IMREAD_COLOR)
+            if im is None:
+                raise HeadfitError("embedded texture cannot be decoded", path=path)
+            tex = (im[..., ::-1].astype(np.float32) / 255.0)
+        color = tuple(mat.get("baseColorFactor", [0.9, 0.9, 0.9, 1])[:3])
+        return v, f, uv, tex, color
+
+    v, f, uv, tex, _ = mesh_arrays(nodes[skin_i]["mesh"])
+    # parts: walk the skull hierarchy; rest transforms are translations only (our writer)
+    parts = {}
+
+    def walk(i, offset, holder):
+        n = nodes[i]
+        off = offset + np.asarray(n.get("translation", [0, 0, 0]), float) / gltf.MM_TO_M
+        name = n.get("name", f"node{i}")
+        if name in ("skull", "jaw", "eye_L", "eye_R"):
+            holder = name
+        if "mesh" in n and i != skin_i:
+            pv, pf, puv, ptex, col = mesh_arrays(n["mesh"])
+            pname = name[:-5] if name.endswith("_mesh") else name
+            parts[pname] = _part(pname, pv + off, pf, puv, col, holder, ptex)
+        for c in n.get("children", []):
+            walk(c, off, holder)
+
+    for i, n in enumerate(nodes):
+        if n.get("name") == "skull":
+            walk(i, np.zeros(3), "skull")
+    rig = None
+    if extras.get("rig"):
+        try:
+            from prototype.rig import Rig
+
+            rig = Rig.from_json(extras["rig"], path=path)
+        except (ImportError, HeadfitError):
+            rig = None
+    n = len(v)
+    masks = {}
+    for k, idx in (extras.get("masks") or {}).items():
+        m = np.zeros(n, bool)
+        m[np.asarray(idx, np.int64)] = True
+        masks[k] = m
+    lms = {k: np.asarray(p, float) for k, p in (extras.get("landmarks") or {}).items()}
+    scene = g.get("scenes", [{}])[g.get("scene", 0)]
+    return Head(vertices=v, faces=f, uv=uv, texture=tex, parts=parts, rig=rig, landmarks=lms, masks=masks,
+                name=scene.get("name", Path(path).stem))
+
+
+def _part(name, v, f, uv, color, attach, texture):
+    try:
+        from prototype.model import Part
+    except ImportError:
+        from dataclasses import make_dataclass
+
+        Part = make_dataclass("Part", ["name", "vertices", "faces", "uv", "color", "attach"])
+    p = Part(name=name, vertices=v, faces=f, uv=uv, color=color, attach=attach)
+    if texture is not None:
+        try:
+            p.texture = texture
+        except AttributeError:  # a slotted Part: untextured then
+            pass
+    return p
+
+
+def load_head(out):
+    """The head of an OUT folder (``OUT/head.glb``) or of a ``.glb`` path."""
+    from adapt.viewer import find_glb
+
+    return head_from_glb(find_glb(out))
+
+
+# --------------------------------------------------------------------------- tracks
+
+def expression_frames(head, name: str, seconds: float = 2.0, fps: float = 24.0):
+    """(times, control weights per frame): neutral → ``name`` → hold → neutral."""
+    from adapt.gltf import expression_track
+    from prototype.facs import controls_for
+
+    controls = getattr(head.rig, "controls", None)
+    return expression_track(controls_for(name, controls=controls), seconds=seconds, fps=fps)
+
+
+def keyframe_frames(head, path, fps: float = 24.0, seconds: float | None = None):
+    """(times, control weights per frame) of a keyframe file (prototype.keyframes format)."""
+    from prototype import keyframes as kfm
+
+    kf = kfm.read_keyframes(path, controls=getattr(head.rig, "controls", None))
+    end = kfm.duration(kf) if seconds is None else float(seconds)
+    times = np.arange(0.0, end + 1e-9, 1.0 / fps)
+    return times, [kfm.sample(kf, float(t)) for t in times]
+
+
+# --------------------------------------------------------------------------- rendering
+
+def render_frames(head, frames, size=(512, 512), view="front", pitch: float = 0.0, supersample: int = 1):
+    """Render each control-weight dict of ``frames``; yields uint8 (H, W, 3) images.
+
+    The camera is fixed from the rest pose so the head moves, not the framing.
+    """
+    from prototype.render import orbit_camera, render
+
+    bound = head.bound_rig()
+    cam = orbit_camera(np.concatenate([head.vertices] + [p.vertices for p in head.parts.values()]),
+                       view, pitch)
+    for w in frames:
+        v = bound.deform(w) if w else head.vertices
+        T = bound.part_transforms(w) if w else {}
+        yield render(head.meshes_for_render(v, T), camera=cam, size=tuple(size), supersample=supersample)
+
+
+def write_frames(images, output, fps: float = 24.0) -> dict:
+    """Write images as ``output/frame_0000.png``… or a movie (``.mp4`` via OpenCV, ``.gif`` via
+    Pillow), atomically. Returns ``{"frames", "path", "kind"}``."""
+    import cv2
+
+    from adapt import atomic
+    from adapt.errors import HeadfitError
+
+    output = Path(output)
+    suffix = output.suffix.lower()
+    if suffix == ".mp4":
+        with atomic.output_file(output) as tmp:
+            writer, n = None, 0
+            for img in images:
+                if writer is None:
+                    h, w = img.shape[:2]
+                    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (w, h))
+                    if not writer.isOpened():
+                        raise HeadfitError("OpenCV cannot encode mp4 here (mp4v); write .gif or a folder",
+                                           path=output)
+                writer.write(np.ascontiguousarray(img[..., ::-1]))
+                n += 1
+            if writer is not None:
+                writer.release()
+        return {"frames": n, "path": str(output), "kind": "mp4"}
+    if suffix == ".gif":
+        from PIL import Image
+
+        ims = [Image.fromarray(img) for img in images]
+        if not ims:
+            raise HeadfitError("no frames to write", path=output)
+        with atomic.output_file(output) as tmp:
+            ims[0].save(tmp, format="GIF", save_all=True, append_images=ims[1:],
+                        duration=int(round(1000 / fps)), loop=0)
+        return {"frames": len(ims), "path": str(output), "kind": "gif"}
+    if suffix:
+        raise HeadfitError(f"unknown movie format {suffix!r} (use .mp4, .gif or a folder name)", path=output)
+    with atomic.output_dir(output) as tmp:
+        n = 0
+        for i, img in enumerate(images):
+            ok, buf = cv2.imencode(".png", np.ascontiguousarray(img[..., ::-1]))
+            (tmp / f"frame_{i:04d}.png").write_bytes(buf.tobytes())
+            n += 1
+    return {"frames": n, "path": str(output), "kind": "png"}
+
+
+def animate(head, output, expression: str | None = None, keyframes=None, fps: float = 24.0,
+            size=(512, 512), seconds: float | None = None, view="front") -> dict:
+    """Render an expression (``neutral → it → neutral``) or a keyframe file to ``output``."""
+    from adapt.errors import HeadfitError
+
+    if head.rig is None:
+        raise HeadfitError("the head has no rig to animate")
+    if (expression is None) == (keyframes is None):
+        raise HeadfitError("give exactly one of an expression or a keyframe file")
+    if expression is not None:
+        times, frames = expression_frames(head, expression, seconds=seconds or 2.0, fps=fps)
+    else:
+        times, frames = keyframe_frames(head, keyframes, fps=fps, seconds=seconds)
+    info = write_frames(render_frames(head, frames, size=size, view=view), output, fps=fps)
+    info.update(fps=fps, seconds=float(times[-1]) if len(times) else 0.0, size=list(size))
+    return info

@@ -1,0 +1,123 @@
+"""Offline animation (frames, gif, mp4), the glb → Head reader, and the export/animate CLIs."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from standin_head import standin_head  # noqa: E402
+from test_gltf import EXPR, prototype_head  # noqa: E402
+
+from adapt import animate, gltf  # noqa: E402
+from adapt.cli import main  # noqa: E402
+from adapt.errors import HeadfitError  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def head():
+    return standin_head(subdiv=3)
+
+
+@pytest.fixture(scope="module")
+def keyfile(tmp_path_factory):
+    p = tmp_path_factory.mktemp("kf") / "smile.json"
+    p.write_text(json.dumps([{"t": 0.0, "expression": "neutral"},
+                             {"t": 0.25, "zygomatic_major_L": 1.0, "zygomatic_major_R": 1.0, "jaw": 0.6},
+                             {"t": 0.5, "expression": "neutral"}]))
+    return p
+
+
+def test_keyframe_frames_follow_the_file(head, keyfile):
+    times, frames = animate.keyframe_frames(head, keyfile, fps=8)
+    np.testing.assert_allclose(times, np.arange(5) / 8)
+    assert frames[2]["zygomatic_major_L"] == pytest.approx(1.0)
+    assert frames[2]["jaw_open"] == pytest.approx(0.6)  # "jaw" is jaw_open
+    assert frames[1]["zygomatic_major_L"] == pytest.approx(0.5)  # Tanguy eq. 6, linear
+    assert not any(frames[0].values())
+
+
+def test_png_frames_show_the_motion(head, keyfile, tmp_path):
+    info = animate.animate(head, tmp_path / "frames", keyframes=keyfile, fps=8, size=(96, 80))
+    files = sorted((tmp_path / "frames").glob("frame_*.png"))
+    assert info["frames"] == len(files) == 5
+    import cv2
+
+    imgs = [cv2.imread(str(f)) for f in files]
+    assert imgs[0].shape == (80, 96, 3)
+    assert np.abs(imgs[0].astype(int) - imgs[4]).max() <= 1      # neutral at both ends
+    assert np.abs(imgs[0].astype(int) - imgs[2]).sum() > 1000    # the peak differs
+
+
+def test_movies(head, keyfile, tmp_path):
+    import cv2
+    from PIL import Image
+
+    gif = animate.animate(head, tmp_path / "a.gif", keyframes=keyfile, fps=8, size=(64, 64))
+    assert gif["frames"] == Image.open(tmp_path / "a.gif").n_frames == 5
+    mp4 = animate.animate(head, tmp_path / "a.mp4", keyframes=keyfile, fps=8, size=(64, 64))
+    cap = cv2.VideoCapture(str(tmp_path / "a.mp4"))
+    n = 0
+    while cap.read()[0]:
+        n += 1
+    assert mp4["frames"] == n == 5
+
+
+def test_bad_inputs(head, tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text("[{\"t\": 0, ")
+    with pytest.raises(HeadfitError, match="bad.json"):
+        animate.animate(head, tmp_path / "f", keyframes=bad)
+    with pytest.raises(HeadfitError, match="movie format"):
+        animate.write_frames(iter([np.zeros((4, 4, 3), np.uint8)]), tmp_path / "x.avi")
+    assert not (tmp_path / "f").exists()
+
+
+def test_head_from_glb_round_trip(head, tmp_path):
+    p = tmp_path / "head.glb"
+    gltf.write_glb(head, p, expressions=EXPR)
+    back = animate.head_from_glb(p)
+    np.testing.assert_allclose(back.vertices, head.vertices, atol=1e-4)
+    np.testing.assert_array_equal(back.faces, head.faces)
+    np.testing.assert_allclose(back.uv, head.uv, atol=1e-6)
+    assert back.texture.shape == head.texture.shape
+    assert np.abs(back.texture - head.texture).max() < 1 / 255 + 1e-6
+    assert set(back.parts) == set(head.parts)
+    for k, part in head.parts.items():
+        assert back.parts[k].attach == part.attach
+        np.testing.assert_allclose(back.parts[k].vertices, part.vertices, atol=1e-4)
+
+
+def test_export_cli_obj_ply(head, tmp_path, capsys):
+    gltf.write_glb(head, tmp_path / "head.glb", expressions=EXPR)
+    assert main(["export", str(tmp_path), "--format", "obj", "-o", str(tmp_path / "x.obj")]) == 0
+    import trimesh
+
+    text = (tmp_path / "x.obj").read_text()
+    assert "o skin" in text and "o teeth_lower" in text and "map_Kd" in (tmp_path / "x.mtl").read_text()
+    assert (tmp_path / "x_texture.png").is_file()
+    assert main(["export", str(tmp_path), "--format", "ply", "-o", str(tmp_path / "x.ply")]) == 0
+    m = trimesh.load(tmp_path / "x.ply", process=False)
+    assert len(m.vertices) == len(head.vertices) + sum(len(p.vertices) for p in head.parts.values())
+    # a missing folder is a one-line error with exit code 2
+    assert main(["export", str(tmp_path / "nope")]) == 2
+    assert "no such folder" in capsys.readouterr().err
+
+
+def test_cli_on_prototype(tmp_path, capsys):
+    h = prototype_head()
+    if h is None:
+        pytest.skip("prototype.load_default() not available yet")
+    gltf.write_glb(h, tmp_path / "head.glb")
+    assert main(["animate", str(tmp_path), "--expression", "happiness", "-o", str(tmp_path / "f"),
+                 "--fps", "4", "--seconds", "1", "--size", "96"]) == 0
+    assert len(list((tmp_path / "f").glob("*.png"))) == 5
+    assert main(["export", str(tmp_path), "--format", "glb", "-o", str(tmp_path / "again.glb"),
+                 "--no-animations"]) == 0
+    s = gltf.read_glb_summary(tmp_path / "again.glb")
+    assert s["meshes"]["skin"]["targets"] == gltf.read_glb_summary(tmp_path / "head.glb")["meshes"]["skin"]["targets"]
+    assert main(["animate", str(tmp_path), "--expression", "nosuch", "-o", str(tmp_path / "g")]) == 2

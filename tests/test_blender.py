@@ -1,0 +1,57 @@
+"""Blender imports our glb: texture, shape keys named as the morph targets, jaw bone, teeth on it.
+
+Skips when Blender is absent (Debian: ``apt-get install -y blender python3-numpy``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from standin_head import standin_head  # noqa: E402
+from test_gltf import EXPR, prototype_head  # noqa: E402
+
+from adapt import gltf  # noqa: E402
+from adapt.arkit import ARKIT_NAMES  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+BLENDER = shutil.which("blender")
+
+
+@pytest.mark.skipif(BLENDER is None, reason="Blender not installed (apt-get install -y blender python3-numpy)")
+def test_blender_import(tmp_path):
+    h = prototype_head()
+    glb = tmp_path / "head.glb"
+    if h is None:
+        gltf.write_glb(standin_head(), glb, expressions=EXPR)
+    else:
+        gltf.write_glb(h, glb)
+    names = gltf.read_glb_summary(glb)["meshes"]["skin"]["target_names"]
+    out = tmp_path / "blender.json"
+    # Debian's Blender finds its Python home through PATH: keep a pyenv/venv python from
+    # shadowing the system one it was built against.
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("PYENV", "VIRTUAL_ENV", "PYTHONHOME"))}
+    env["PATH"] = "/usr/bin:/bin:" + env.get("PATH", "")
+    r = subprocess.run([BLENDER, "-b", "--factory-startup", "--python", str(ROOT / "tools" / "blender_import_check.py"),
+                        "--", str(glb), str(out)], capture_output=True, text=True, timeout=300, env=env)
+    assert out.is_file(), r.stdout[-2000:] + r.stderr[-2000:]
+    d = json.loads(out.read_text())
+    meshes = {k: v for k, v in d["objects"].items() if v["type"] == "MESH"}
+    skin = next(v for v in meshes.values() if v["shape_keys"])
+    assert skin["shape_keys"][0] == "Basis" and skin["shape_keys"][1:] == names
+    assert set(ARKIT_NAMES) <= set(skin["shape_keys"])
+    assert "ARMATURE" in skin["modifiers"]
+    arm = next(v for v in d["objects"].values() if v["type"] == "ARMATURE")
+    assert {"skull", "jaw"} <= set(arm["bones"])
+    assert meshes["teeth_lower"]["parent_bone"] == "jaw"
+    assert any(size[0] > 0 for size in d["images"].values()), d["images"]
+    assert any(a.startswith("happiness") for a in d["actions"])
+    # metres: a head is 0.1–0.3 m tall (Blender's z is glTF's +y)
+    assert 0.1 < skin["dimensions"][2] < 0.3

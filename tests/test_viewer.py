@@ -1,0 +1,134 @@
+"""``headfit view``: the server's security rules and a headless-Chromium end-to-end run."""
+
+from __future__ import annotations
+
+import http.client
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from standin_head import standin_head  # noqa: E402
+from test_gltf import EXPR, prototype_head  # noqa: E402
+
+from adapt import gltf, viewer  # noqa: E402
+from adapt.arkit import ARKIT_NAMES  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def out_dir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("view")
+    h = prototype_head()
+    if h is None:
+        gltf.write_glb(standin_head(), d / "head.glb", expressions=EXPR)
+    else:
+        gltf.write_glb(h, d / "head.glb")
+    return d
+
+
+@pytest.fixture()
+def server(out_dir):
+    with viewer.ViewerServer(viewer.find_glb(out_dir)) as srv:
+        yield srv
+
+
+def get(srv, path, host=None, method="GET"):
+    c = http.client.HTTPConnection("127.0.0.1", srv.port, timeout=10)
+    c.putrequest(method, path, skip_host=True)
+    c.putheader("Host", host or f"127.0.0.1:{srv.port}")
+    c.endheaders()
+    r = c.getresponse()
+    body = r.read()
+    c.close()
+    return r.status, dict(r.getheaders()), body
+
+
+def test_security_rules(server):
+    t = server.token
+    status, headers, body = get(server, f"/{t}/")
+    assert status == 200 and b"viewer.js" in body
+    assert "default-src 'none'" in headers["Content-Security-Policy"]
+    status, _, body = get(server, f"/{t}/head.glb")
+    assert status == 200 and body[:4] == b"glTF"
+    assert get(server, f"/{t}/static/vendor/three.module.min.js")[0] == 200
+    assert get(server, "/head.glb")[0] == 403                      # no token
+    assert get(server, f"/{t[:-1]}x/head.glb")[0] == 403           # wrong token
+    assert get(server, f"/{t}/head.glb", host="evil.example:80")[0] == 403   # DNS rebinding
+    assert get(server, f"/{t}/static/../../gltf.py")[0] in (400, 404)
+    assert get(server, f"/{t}/static/%2e%2e/%2e%2e/gltf.py")[0] in (400, 404)
+    assert get(server, f"/{t}/static/vendor/../../viewer.py")[0] in (400, 404)
+    assert get(server, f"/{t}/etc/passwd")[0] == 404
+    assert get(server, f"/{t}/head.glb", method="POST")[0] == 405
+    assert server.httpd.server_address[0] == "127.0.0.1"
+
+
+def test_addon_imports_rewritten(server):
+    _, _, body = get(server, f"/{server.token}/static/vendor/addons/loaders/GLTFLoader.js")
+    assert b"from 'three'" not in body and b"from '../../three.module.min.js'" in body
+
+
+def test_find_glb_errors(tmp_path):
+    from adapt.errors import HeadfitError
+
+    with pytest.raises(HeadfitError, match="no head.glb"):
+        viewer.find_glb(tmp_path)
+    with pytest.raises(HeadfitError, match="no such"):
+        viewer.find_glb(tmp_path / "missing")
+
+
+@pytest.mark.browser
+def test_viewer_end_to_end(browser, server):
+    # bypass_csp: Playwright's wait_for_function evaluates strings, which our CSP forbids
+    ctx = browser.new_context(viewport={"width": 1000, "height": 640}, bypass_csp=True)
+    page = ctx.new_page()
+    errors = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(server.url)
+    page.wait_for_function("window.headfitViewer && (window.headfitViewer.ready || window.headfitViewer.error)",
+                           timeout=30000)
+    api = "window.headfitViewer"
+    assert page.evaluate(f"{api}.error") is None, page.evaluate(f"{api}.error")
+    names = page.evaluate(f"{api}.targetNames")
+    assert set(ARKIT_NAMES) <= set(names)
+    clips = page.evaluate(f"{api}.clips")
+    assert "demo" in clips and "happiness" in clips
+
+    # an ARKit slider through the rig: jawOpen turns the jaw joint and drives the corrective
+    page.evaluate(f"{api}.setArkit('jawOpen', 1.0)")
+    q = page.evaluate(f"{api}.jawQuaternion()")
+    assert abs(q[3]) < 0.999
+    page.evaluate(f"{api}.setArkit('jawOpen', 0.0)")
+    # a synthetic shape sets its own target
+    page.evaluate(f"{api}.setArkit('cheekPuff', 0.7)")
+    infl = page.evaluate(f"{api}.influences()")
+    assert abs(infl[names.index("cheekPuff")] - 0.7) < 1e-6
+    page.evaluate(f"{api}.setArkit('cheekPuff', 0.0)")
+
+    # a clip plays: the mixer advances and the morph weights move
+    page.evaluate(f"{api}.playClip('happiness')")
+    t0 = page.evaluate(f"{api}.frames")
+    time.sleep(1.0)
+    assert page.evaluate(f"{api}.mixerTime()") > 0.2
+    assert page.evaluate(f"{api}.frames") > t0
+    infl = np.array(page.evaluate(f"{api}.influences()"))
+    assert infl.max() > 0.05
+    page.evaluate(f"{api}.stopClip()")
+    page.evaluate(f"{api}.setExpression('happiness')")
+    page.evaluate(f"{api}.setTurntable(false)")
+    time.sleep(0.8)
+    shot = ROOT / "scratch" / "viewer_e2e.png"
+    shot.parent.mkdir(exist_ok=True)
+    page.screenshot(path=str(shot))
+    assert not errors, errors
+    import cv2
+
+    img = cv2.imread(str(shot))[:, :600]  # the 3D stage (the panel is on the right)
+    bg = np.array([0xf0, 0xee, 0xec])  # BGR of the page background
+    fg = np.abs(img.astype(int) - bg).sum(2) > 40
+    assert fg.mean() > 0.1, "the head does not cover the stage"
+    ctx.close()

@@ -1,0 +1,41 @@
+"""Run inside Blender: import a glb and describe what Blender made of it, as JSON.
+
+    blender -b --factory-startup --python tools/blender_import_check.py -- IN.glb OUT.json
+"""
+import json
+import sys
+
+import bpy
+import numpy as np
+
+# Debian's Blender 3.4 glTF importer uses np.bool, removed in the NumPy 1.24 it ships with
+# (its default "NORMALS" shading path); restore the alias so the default import runs.
+if not hasattr(np, "bool") or np.bool is not bool:
+    try:
+        np.bool = bool
+    except Exception:
+        pass
+
+argv = sys.argv[sys.argv.index("--") + 1:]
+src, dst = argv[0], argv[1]
+bpy.ops.wm.read_factory_settings(use_empty=True)
+bpy.ops.import_scene.gltf(filepath=src)
+out = {"objects": {}, "images": {}, "actions": [], "blender": bpy.app.version_string}
+for ob in bpy.data.objects:
+    d = {"type": ob.type, "parent": ob.parent.name if ob.parent else None,
+         "parent_bone": ob.parent_bone or None}
+    if ob.type == "MESH":
+        me = ob.data
+        d["vertices"] = len(me.vertices)
+        d["shape_keys"] = [k.name for k in me.shape_keys.key_blocks] if me.shape_keys else []
+        d["materials"] = [m.name for m in me.materials if m]
+        d["modifiers"] = [m.type for m in ob.modifiers]
+        d["dimensions"] = list(ob.dimensions)
+    if ob.type == "ARMATURE":
+        d["bones"] = [b.name for b in ob.data.bones]
+    out["objects"][ob.name] = d
+for im in bpy.data.images:
+    out["images"][im.name] = list(im.size)
+out["actions"] = [a.name for a in bpy.data.actions]
+with open(dst, "w") as f:
+    json.dump(out, f)
