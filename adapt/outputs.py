@@ -100,16 +100,16 @@ def rig_json(head) -> dict:
         "jaw_axis": [float(x) for x in br.jaw_axis],
         "eye_centres": {s: [float(x) for x in c] for s, c in br.eye_centres.items()},
         "scale": float(br.scale),
-        "muscles": _jsonable(br.muscle_summary()),
+        "muscles": jsonable(br.muscle_summary()),
     }
     return d
 
 
-def _jsonable(o):
+def jsonable(o):
     if isinstance(o, dict):
-        return {str(k): _jsonable(v) for k, v in o.items()}
+        return {str(k): jsonable(v) for k, v in o.items()}
     if isinstance(o, (list, tuple)):
-        return [_jsonable(v) for v in o]
+        return [jsonable(v) for v in o]
     if isinstance(o, np.ndarray):
         return o.tolist()
     if isinstance(o, (np.floating, np.integer)):
@@ -187,5 +187,5 @@ def write_outputs(head, out_dir, units: str = "mm", timings: dict | None = None,
         rep["files"] = files
         if t_start is not None:
             timings["total"] = time.perf_counter() - t_start
-        write_json(tmp / "report.json", _jsonable(rep))
+        write_json(tmp / "report.json", jsonable(rep))
     return rep

@@ -168,6 +168,7 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
         residuals and the method.
     """
     from adapt import local
+    from adapt.outputs import jsonable
 
     timings = {} if timings is None else timings
     warnings = [] if warnings is None else warnings
@@ -265,23 +266,11 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
         "max_distance_mm": float(md),
         "scan_to_head": al.scan_to_head.tolist(),
         "head_to_scan": inv.tolist(),
-        "alignment": {"method": al.method, "inliers": al.inliers, **_jsonable(al.params)},
+        "alignment": {"method": al.method, "inliers": al.inliers, **jsonable(al.params)},
         "texture": tex_info,
         "warnings": warnings,
     }
     return head
-
-
-def _jsonable(o):
-    if isinstance(o, dict):
-        return {str(k): _jsonable(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_jsonable(v) for v in o]
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    return o
 
 
 # --------------------------------------------------------------------------- files
@@ -358,7 +347,7 @@ def adapt_scan(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_land
                      "auto_landmarks": bool(auto_landmarks), "prototype": str(prototype or "default"),
                      "method": rep["method"], "units": target.units,
                      "landmark_names": sorted(pts)}
-    rep["target"] = _jsonable(getattr(target, "report", {}))
+    rep["target"] = outputs.jsonable(getattr(target, "report", {}))
     rep["timings"] = timings
     outputs.write_outputs(head, out_dir, units=target.units, timings=timings, t_start=t_start, preview=preview)
     return rep
