@@ -428,9 +428,14 @@ def run_job(payload: dict, job_fn=None, prototype=None, warm=True) -> dict:
         )
         out["status"] = OK
         out["report"] = _jsonable(report) if report is not None else _read_report(payload["out_dir"])
-        if out["report"] is not None and "asymmetry_mm" not in out["report"]:
-            with contextlib.suppress(Exception):  # QC extra; never fails a finished scan
-                out["report"]["asymmetry_mm"] = result_asymmetry(payload["out_dir"], out["report"])
+        rep = out["report"]
+        if rep is not None:
+            with contextlib.suppress(Exception):  # QC extras; never fail a finished scan
+                if "asymmetry_mm" not in rep:
+                    rep["asymmetry_mm"] = result_asymmetry(payload["out_dir"], rep)
+                head = _head_landmarks(payload["out_dir"], rep)
+                if head:  # frontal (x, y) of each landmark, for the report's heat-map
+                    rep["qc_landmarks_xy"] = {k: [round(float(v[0]), 2), round(float(v[1]), 2)] for k, v in head.items()}
     except HeadfitError as e:
         # The same one line `headfit adapt` prints.
         out.update(status=FAILED, error=str(e), error_type="HeadfitError")
@@ -594,6 +599,20 @@ def mirror_pairs() -> list[tuple[str, str]]:
     return pairs
 
 
+def _head_landmarks(out_dir, report: dict | None) -> dict | None:
+    """The result's landmarks in the head frame (mm): landmarks3d.json mapped by scan_to_head."""
+    import numpy as np
+
+    try:
+        pts = json.loads((Path(out_dir) / "landmarks3d.json").read_text())["points"]
+        T = np.asarray(report["scan_to_head"], dtype=float)
+        if T.shape != (4, 4):
+            return None
+        return {k: T[:3, :3] @ np.asarray(v, float) + T[:3, 3] for k, v in pts.items()}
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
 def result_asymmetry(out_dir, report: dict | None) -> float | None:
     """Mean left/right mismatch (mm) of the adapted head's mirror landmark pairs.
 
@@ -603,14 +622,9 @@ def result_asymmetry(out_dir, report: dict | None) -> float | None:
     """
     import numpy as np
 
-    try:
-        pts = json.loads((Path(out_dir) / "landmarks3d.json").read_text())["points"]
-        T = np.asarray(report["scan_to_head"], dtype=float)
-        if T.shape != (4, 4):
-            return None
-    except (OSError, ValueError, KeyError, TypeError):
+    head = _head_landmarks(out_dir, report)
+    if head is None:
         return None
-    head = {k: T[:3, :3] @ np.asarray(v, float) + T[:3, 3] for k, v in pts.items()}
     pairs = [(a, b) for a, b in mirror_pairs() if a in head and b in head]
     if not pairs:
         return None
@@ -683,6 +697,8 @@ def summary_row(job: "Job", outcome: dict, thresholds: QCThresholds | None = Non
         "seconds": round(outcome.get("seconds") or 0.0, 3),
         "landmarks": "auto" if job.auto_landmarks else ("clicked" if job.landmarks_file else "none"),
         "landmark_residuals": metrics["landmark_residuals"],
+        "landmark_xy": {k: v for k, v in ((outcome.get("report") or {}).get("qc_landmarks_xy") or {}).items()
+                        if k in metrics["landmark_residuals"]},
         "flags": qc_flags(metrics, thresholds) if ok else [],
         "warnings": metrics["warnings"],
         "reused": False,

@@ -30,6 +30,7 @@ h1{font-size:20px;margin:0 0 4px}
 .thumb{width:128px;height:128px;flex:none;background:#eee;display:flex;align-items:center;
  justify-content:center;color:#999;font-size:12px;border-radius:3px;overflow:hidden}
 .thumb img{max-width:128px;max-height:128px}
+.heatsvg{flex:none}
 .name{font-weight:600;font-size:16px}
 .status{font-size:12px;padding:1px 6px;border-radius:8px;color:#fff;background:#3a3;margin-left:6px}
 .failed .status,.crashed .status{background:#c22}.needs_landmarks .status{background:#e90}
@@ -38,7 +39,7 @@ h1{font-size:20px;margin:0 0 4px}
  margin:2px 4px 2px 0;font-size:12px}
 .metrics{color:#555;font-size:12px;margin:3px 0}
 .heat{display:flex;flex-wrap:wrap;gap:2px;margin:4px 0}
-.heat div{width:46px;height:30px;font-size:9px;line-height:10px;color:#000;padding:1px;
+.heat div{width:52px;height:30px;font-size:9px;line-height:10px;color:#000;padding:1px;
  box-sizing:border-box;overflow:hidden;border-radius:2px}
 .files a{margin-right:8px;font-size:12px}
 .legend{font-size:12px;color:#555}
@@ -65,6 +66,42 @@ def _heat_colour(mm: float, limit: float) -> str:
     return f"hsl({120 * (1 - t):.0f},70%,60%)"
 
 
+def _short(name: str) -> str:
+    # Cell labels: "R eye out", "#37"
+    for a, b in (("right_", "R "), ("left_", "L "), ("_outer", " out"), ("_inner", " in"),
+                 ("upper_lip_top", "lip top"), ("ibug", "#"), ("_", " ")):
+        name = name.replace(a, b)
+    return name
+
+
+def _heat_svg(res: dict, xy: dict, limit: float, size: int = 128) -> str:
+    """Landmarks at their frontal head-frame position, coloured by residual (a face-shaped heat-map)."""
+    pts = {k: xy[k] for k in res if k in xy}
+    if len(pts) < 3:
+        return ""
+    xs = [p[0] for p in pts.values()]
+    ys = [p[1] for p in pts.values()]
+    x0, x1, y0, y1 = min(xs), max(xs), min(ys), max(ys)
+    span = max(x1 - x0, y1 - y0, 1e-6)
+    pad = 10
+
+    def tx(x):
+        return pad + (x - x0 + (span - (x1 - x0)) / 2) / span * (size - 2 * pad)
+
+    def ty(y):  # head frame y up, SVG y down
+        return pad + (y1 - y + (span - (y1 - y0)) / 2) / span * (size - 2 * pad)
+
+    dots = "".join(
+        f'<circle cx="{tx(p[0]):.1f}" cy="{ty(p[1]):.1f}" r="{4 if len(pts) < 20 else 3}" '
+        f'fill="{_heat_colour(res[k], limit)}" stroke="#333" stroke-width="0.5">'
+        f"<title>{_esc(k)}: {res[k]:.2f} mm</title></circle>"
+        for k, p in sorted(pts.items(), key=lambda kv: res[kv[0]])
+    )
+    return (f'<svg class="heatsvg" width="{size}" height="{size}" viewBox="0 0 {size} {size}" '
+            f'role="img" aria-label="residual per landmark, frontal view">'
+            f'<rect width="{size}" height="{size}" fill="#fafafa" stroke="#ddd"/>{dots}</svg>')
+
+
 def _fmt(v, unit="", digits=2):
     return "–" if v is None else f"{v:.{digits}f}{unit}"
 
@@ -85,7 +122,9 @@ def _card(row: dict, out_root: Path, flag_text: dict, limit: float) -> str:
         thumb = "no preview"
     parts = [
         f'<div class="card {cls}" data-problem="{int(problem)}" data-name="{_esc(name)}">',
-        f'<div class="thumb">{thumb}</div><div class="body">',
+        f'<div class="thumb">{thumb}</div>',
+        _heat_svg(row.get("landmark_residuals") or {}, row.get("landmark_xy") or {}, limit) if status == OK else "",
+        '<div class="body">',
         f'<div><span class="name">{_esc(name)}</span><span class="status">{_esc(status)}</span>'
         f' <span class="metrics">{_fmt(row.get("seconds"), " s", 1)}</span></div>',
     ]
@@ -109,7 +148,7 @@ def _card(row: dict, out_root: Path, flag_text: dict, limit: float) -> str:
         if res:
             cells = "".join(
                 f'<div style="background:{_heat_colour(v, limit)}" title="{_esc(k)}: {v:.2f} mm">'
-                f"{_esc(k)}<br><b>{v:.1f}</b></div>"
+                f"{_esc(_short(k))}<br><b>{v:.1f}</b></div>"
                 for k, v in sorted(res.items(), key=lambda kv: -kv[1])
             )
             parts.append(f'<div class="heat" data-heat="{len(res)}">{cells}</div>')

@@ -76,10 +76,30 @@ def fake_job(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_landma
     report.update(b.get("report", {}))
     with output_dir(out_dir) as tmp:
         (tmp / "head.obj").write_text("v 0 0 0\n")
+        if b.get("preview"):
+            _fake_preview(tmp / "preview.png", scan_dir.name)
+        if b.get("landmarks3d"):  # scan frame; the report then carries scan_to_head
+            (tmp / "landmarks3d.json").write_text(json.dumps({"units": "mm", "frame": "scan", "points": b["landmarks3d"]}))
         # Halfway: a kill here must not leave a visible, half-written result.
         time.sleep(b.get("sleep_inside", 0.0))
         (tmp / "report.json").write_text(json.dumps(report))
     return report
+
+
+def _fake_preview(path, name):
+    """A small picture of a 'head' (an ellipse whose colour depends on the name)."""
+    import zlib
+
+    import cv2
+    import numpy as np
+
+    h = zlib.crc32(name.encode())
+    img = np.full((160, 160, 3), 235, np.uint8)
+    colour = (int(h % 200), int((h >> 8) % 200), int((h >> 16) % 200))
+    cv2.ellipse(img, (80, 80), (48, 64), 0, 0, 360, colour, -1)
+    cv2.circle(img, (62, 68), 6, (30, 30, 30), -1)
+    cv2.circle(img, (98, 68), 6, (30, 30, 30), -1)
+    cv2.imwrite(str(path), img)
 
 
 class FaultyWrites:
