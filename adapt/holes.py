@@ -91,8 +91,13 @@ def grid_hole_labels(valid: np.ndarray, max_samples: int) -> tuple[np.ndarray, n
     return labels, np.concatenate([[0], sizes[keep]]), skipped
 
 
-def fill_grid_holes(points: np.ndarray, valid: np.ndarray, max_samples: int):
-    """Fill interior holes of a range grid by a biharmonic fill.
+def fill_grid_holes(points: np.ndarray, valid: np.ndarray, max_samples: int, rings: int = 3, data_weight: float = 3.0):
+    """Fill interior holes of a range grid by a biharmonic (thin-plate) fill.
+
+    Minimises ``sum (L x)^2`` over the holes and ``rings`` rings of measured samples around
+    them, plus ``data_weight · sum (x - measured)^2`` on those rings: a smoothing thin-plate
+    spline through the hole's surroundings, so the noise of the few samples next to the hole
+    does not tilt the patch. Only the hole samples are replaced; measured ones are kept.
 
     Parameters
     ----------
@@ -101,6 +106,10 @@ def fill_grid_holes(points: np.ndarray, valid: np.ndarray, max_samples: int):
     valid : (R, C) bool
     max_samples : int
         Largest hole (in samples) to fill; larger interior holes stay open.
+    rings : int
+        Rings of measured samples the fill fits to (softly).
+    data_weight : float
+        Weight of the measured samples against smoothness.
 
     Returns
     -------
@@ -114,17 +123,24 @@ def fill_grid_holes(points: np.ndarray, valid: np.ndarray, max_samples: int):
         return filled, labels, HoleReport([], skipped)
     U = labels > 0
     usable = valid | U
-    D = ndimage.binary_dilation(U) & usable  # hole + its first ring: where the Laplacian must vanish
+    ring = ndimage.binary_dilation(U, iterations=max(int(rings), 1)) & valid
+    X_ = U | ring  # unknowns: the holes and the rings they are fitted to
+    D = ndimage.binary_dilation(X_) & usable  # where the Laplacian must be small
     L = _grid_laplacian(usable, D).tocsc()
-    u_idx = np.flatnonzero(U.ravel())
+    x_idx = np.flatnonzero(X_.ravel())
     X0 = np.nan_to_num(filled.reshape(-1, 3), nan=0.0)
-    X0[u_idx] = 0.0
-    rhs = -(L @ X0)
-    Lu = L[:, u_idx]
-    A = (Lu.T @ Lu).tocsc()
-    # Tikhonov-free: the first ring's rows tie every hole to its fixed neighbours, so A is SPD.
-    x = splu(A).solve(np.asarray(Lu.T @ rhs))
-    filled.reshape(-1, 3)[u_idx] = x
+    X0[np.flatnonzero(U.ravel())] = 0.0
+    Xk = X0.copy()
+    Xk[x_idx] = 0.0
+    rhs = -(L @ Xk)
+    Lx = L[:, x_idx]
+    w = data_weight * ring.ravel()[x_idx].astype(np.float64)  # soft data term on ring samples
+    A = (Lx.T @ Lx + sp.diags(w)).tocsc()
+    b = np.asarray(Lx.T @ rhs) + w[:, None] * X0[x_idx]
+    # the rings' data terms tie every hole to measured samples, so A is SPD
+    x = splu(A).solve(b)
+    hole_in_x = U.ravel()[x_idx]
+    filled.reshape(-1, 3)[x_idx[hole_in_x]] = x[hole_in_x]
     return filled, labels, HoleReport([int(s) for s in sizes[1:]], skipped)
 
 
@@ -178,6 +194,7 @@ def _mesh_laplacian(n: int, faces: np.ndarray) -> sp.csr_matrix:
     i = np.concatenate([f[:, 0], f[:, 1], f[:, 2], f[:, 1], f[:, 2], f[:, 0]])
     j = np.concatenate([f[:, 1], f[:, 2], f[:, 0], f[:, 0], f[:, 1], f[:, 2]])
     W = sp.csr_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
+    W.sum_duplicates()
     W.data[:] = 1.0  # duplicates summed: back to adjacency
     return (W - sp.diags(np.asarray(W.sum(axis=1)).ravel())).tocsr()
 
@@ -191,6 +208,24 @@ def _inside_polygon(pts: np.ndarray, poly: np.ndarray) -> np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         xi = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
     return (cross & (x < xi)).sum(axis=1) % 2 == 1
+
+
+def _close_slivers(F: np.ndarray, outer_loops: int) -> np.ndarray:
+    """Close 3- and 4-edge gaps a patch leaves where Delaunay missed a loop edge.
+
+    The unconstrained Delaunay of a non-convex loop can miss a boundary edge; the centroid test
+    then leaves a tiny gap next to it. Loops are walked against the faces, so a fan in loop
+    order has the right orientation.
+    """
+    loops = [lp for lp in boundary_loops(F) if len(lp) <= 4]
+    if not loops or len(boundary_loops(F)) <= outer_loops:
+        return F
+    extra = []
+    for lp in loops:
+        extra.append([lp[0], lp[1], lp[2]])
+        if len(lp) == 4:
+            extra.append([lp[0], lp[2], lp[3]])
+    return np.vstack([F, np.asarray(extra, dtype=np.int64)])
 
 
 def fill_mesh_holes(vertices, faces, max_perimeter: float, uv=None):
@@ -270,13 +305,13 @@ def fill_mesh_holes(vertices, faces, max_perimeter: float, uv=None):
         idx = np.concatenate([lp, nV + np.arange(len(g))])
         fs = idx[s]
         # orient like the surrounding faces: the loop runs opposite to the faces' winding
-        a, b = q[s[:, 1]] - q[s[:, 0]], q[s[:, 2]] - q[s[:, 0]]
+        a, b = pts2[s[:, 1]] - pts2[s[:, 0]], pts2[s[:, 2]] - pts2[s[:, 0]]
         ccw = (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]) > 0
         fs[~ccw] = fs[~ccw][:, [0, 2, 1]]
-        # loop order in 2D: boundary_loops walks opposite to the faces, so a CCW loop means the
-        # surrounding faces are CW in this plane and the patch must be CW too
+        # boundary_loops walks each loop against the surrounding faces' edges, so the patch must
+        # traverse the loop in loop order: CCW triangles when the loop is CCW in this plane
         area = 0.5 * np.sum(q[:, 0] * np.roll(q[:, 1], -1) - np.roll(q[:, 0], -1) * q[:, 1])
-        if area > 0:
+        if area < 0:
             fs = fs[:, [0, 2, 1]]
         newV.append(c + g @ ax)
         newF.append(fs)
@@ -287,7 +322,7 @@ def fill_mesh_holes(vertices, faces, max_perimeter: float, uv=None):
     if not rep.filled:
         return V, F, uv, np.zeros(n0, bool), rep
     V2 = np.vstack(newV)
-    F2 = np.vstack(newF)
+    F2 = _close_slivers(np.vstack(newF), outer_loops=len(outer_ids))
     synth = np.zeros(len(V2), bool)
     synth[n0:] = True
     if synth.any():

@@ -77,28 +77,43 @@ def _neighbour_shifts(P: np.ndarray, dr: int, dc: int) -> np.ndarray:
 _N8 = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]
 
 
-def grid_spacing(points: np.ndarray) -> float:
+def _grid_edges_sq(points: np.ndarray):
+    """Squared lengths of the 4 forward lattice edges: (dr, dc) -> (R', C') arrays (NaN if invalid)."""
+    out = {}
+    for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        a = points[: points.shape[0] - dr, max(0, -dc) : points.shape[1] - max(0, dc)]
+        b = points[dr:, max(0, dc) : points.shape[1] - max(0, -dc) if dc < 0 else None]
+        d = a - b
+        out[(dr, dc)] = np.einsum("rck,rck->rc", d, d)
+    return out
+
+
+def grid_spacing(points: np.ndarray, edges_sq=None) -> float:
     """Median distance between horizontally/vertically adjacent valid samples."""
-    dh = np.linalg.norm(points[:, 1:] - points[:, :-1], axis=-1)
-    dv = np.linalg.norm(points[1:] - points[:-1], axis=-1)
-    d = np.concatenate([dh[np.isfinite(dh)], dv[np.isfinite(dv)]])
+    e = edges_sq or _grid_edges_sq(points)
+    d = np.concatenate([e[(0, 1)][::2].ravel(), e[(1, 0)][::2].ravel()])
+    d = d[np.isfinite(d)]
     if d.size == 0:
         return 1.0
-    s = float(np.median(d))
+    s = float(np.sqrt(np.median(d)))
     return s if s > 0 else 1.0
 
 
-def remove_spikes(points: np.ndarray, valid: np.ndarray, threshold: float) -> np.ndarray:
+def remove_spikes(points: np.ndarray, valid: np.ndarray, threshold: float, edges_sq=None) -> np.ndarray:
     """Valid mask without spikes: samples farther than ``threshold`` from all 8 neighbours.
 
     Isolated samples (no valid neighbour) go too. A sample on the edge of a depth jump keeps
     its neighbours on its own side, so real discontinuities survive.
     """
-    best = np.full(valid.shape, np.inf)
-    for dr, dc in _N8:
-        d = np.linalg.norm(_neighbour_shifts(points, dr, dc) - points, axis=-1)
-        np.fmin(best, d, out=best)
-    return valid & (best <= threshold)
+    e = edges_sq or _grid_edges_sq(points)
+    R, C = valid.shape
+    best = np.full((R, C), np.inf)
+    for (dr, dc), d in e.items():
+        d = np.where(np.isnan(d), np.inf, d)
+        c0, c1 = max(0, -dc), C - max(0, dc)  # columns of the first end
+        np.fmin(best[: R - dr, c0:c1], d, out=best[: R - dr, c0:c1])
+        np.fmin(best[dr:, c0 + dc : c1 + dc], d, out=best[dr:, c0 + dc : c1 + dc])
+    return valid & (best <= threshold * threshold)
 
 
 def smooth_along_rays(points, valid, view_dirs, sigma, iterations=1):
@@ -268,10 +283,11 @@ def build_target(scan: Scan, **options) -> TargetMesh:
     valid0 = scan.valid
     R, C = valid0.shape
     samples_in = int(valid0.sum())
-    spacing = grid_spacing(P0)
+    esq = _grid_edges_sq(P0)
+    spacing = grid_spacing(P0, esq)
     mm = UNITS.get(scan.units, 1.0)  # scan units → mm
 
-    valid = remove_spikes(P0, valid0, opt["spike"] * spacing)
+    valid = remove_spikes(P0, valid0, opt["spike"] * spacing, esq)
     removed_spikes = samples_in - int(valid.sum())
     P = P0
     if removed_spikes:
@@ -317,15 +333,18 @@ def build_target(scan: Scan, **options) -> TargetMesh:
             synth &= ~back
             touch = back.ravel()[faces].any(axis=1)
             bad |= touch
-            keep_ids = np.setdiff1d(np.unique(labels[labels > 0]), rejected)
-            hole_sizes = [int((labels == k).sum()) for k in keep_ids]
+            counts = np.bincount(labels.ravel())
+            counts[rejected] = 0
+            hole_sizes = [int(c) for c in counts[1:] if c > 0]
             holes_skipped += len(rejected)
     n_tri_all = len(faces)
     faces = faces[~bad]
     removed_tri = n_tri_all - len(faces)
     faces, removed_comp = drop_small_components(R * C, faces, opt["min_component"])
     removed_comp_tri = n_tri_all - removed_tri - len(faces)
-    used = np.unique(faces)
+    in_use = np.zeros(R * C, bool)
+    in_use[faces.ravel()] = True
+    used = np.flatnonzero(in_use)
     if len(used) == 0:
         raise HeadfitError("no triangles left after cleaning (scan too sparse or too noisy)", path=scan.files.get("range"))
     remap = np.full(R * C, -1, np.int64)

@@ -97,11 +97,16 @@ def parse_abs(data: bytes, path=None) -> tuple[np.ndarray, np.ndarray]:
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
-        vals = np.fromstring(body, dtype=np.float64, sep=" ")
+        try:
+            vals = np.fromstring(body, dtype=np.float64, sep=" ")
+        except ValueError:  # newer NumPy raises on a token it cannot parse
+            vals = np.zeros(0)
     if vals.size != 4 * n:
-        ntok = len(body.split())
-        if ntok == 4 * n:
-            raise HeadfitError("non-numeric value in the pixel lists", path)
+        tokens = body.split()
+        ntok = len(tokens)
+        bad = next((t for t in tokens if not _is_number(t)), None)
+        if bad is not None:
+            raise HeadfitError(f"non-numeric value {bad[:20].decode(errors='replace')!r} in the pixel lists", path)
         raise HeadfitError(
             f"inconsistent .abs: {rows} rows x {cols} columns needs 4 x {n} = {4 * n} values, found {ntok}"
             + (" (truncated?)" if ntok < 4 * n else ""),
@@ -117,6 +122,14 @@ def parse_abs(data: bytes, path=None) -> tuple[np.ndarray, np.ndarray]:
     points = xyz.copy()
     points[~valid] = np.nan
     return points, valid
+
+
+def _is_number(tok: bytes) -> bool:
+    try:
+        float(tok)
+        return True
+    except ValueError:
+        return False
 
 
 def read_abs(path) -> tuple[np.ndarray, np.ndarray]:
@@ -165,7 +178,10 @@ def read_float_image(path) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise HeadfitError("file not found", path=path)
-    inp = oiio.ImageInput.open(str(path))
+    # keep colour values as stored: OpenImageIO would otherwise premultiply RGBA by alpha
+    config = oiio.ImageSpec()
+    config.attribute("oiio:UnassociatedAlpha", 1)
+    inp = oiio.ImageInput.open(str(path), config)
     if inp is None:
         raise HeadfitError(f"cannot read image: {oiio.geterror().strip() or 'unknown format'}", path=path)
     try:

@@ -47,14 +47,20 @@ FACE_LANDMARKS = {
 }
 
 
-def _surface(theta, phi):
-    """Point on the face surface at longitude theta (0 = +z) and latitude phi."""
+def _surface(theta, phi, nose=1.0):
+    """Point on the face surface at longitude theta (0 = +z) and latitude phi.
+
+    ``nose`` scales the nose's height (1 = 24 mm); a large nose makes a strong depth
+    discontinuity (nose in front of the far cheek) in a three-quarter or profile view.
+    """
     dirs = np.stack([np.cos(phi) * np.sin(theta), np.sin(phi), np.cos(phi) * np.cos(theta)], axis=-1)
     base = dirs * _RADII
     n = dirs / _RADII
     n = n / np.linalg.norm(n, axis=-1, keepdims=True)
     h = np.zeros(np.shape(theta))
-    for t0, p0, a, st, sph in _BUMPS:
+    for k, (t0, p0, a, st, sph) in enumerate(_BUMPS):
+        if k == 0:
+            a = a * nose
         dt = np.angle(np.exp(1j * (theta - t0)))
         h = h + a * np.exp(-0.5 * ((dt / st) ** 2 + ((phi - p0) / sph) ** 2))
     return base + n * h[..., None]
@@ -88,23 +94,25 @@ class FaceMesh:
     texture: np.ndarray
     landmarks: dict = field(default_factory=dict)  # name -> (3,) point on the surface
 
+    nose: float = 1.0
+
     def surface(self, theta, phi):
-        return _surface(np.asarray(theta, float), np.asarray(phi, float))
+        return _surface(np.asarray(theta, float), np.asarray(phi, float), self.nose)
 
 
-def face_mesh(n_theta: int = 160, n_phi: int = 100, texture: bool = True) -> FaceMesh:
+def face_mesh(n_theta: int = 160, n_phi: int = 100, texture: bool = True, nose: float = 1.0) -> FaceMesh:
     """A textured face-like head (mm, head frame), open at the poles and along the back seam."""
     theta = np.linspace(-np.pi, np.pi, n_theta + 1)
     phi = np.linspace(-np.pi / 2 + 0.15, np.pi / 2 - 0.05, n_phi + 1)
     T, Ph = np.meshgrid(theta, phi)  # rows: latitude bottom -> top
-    V = _surface(T, Ph).reshape(-1, 3)
+    V = _surface(T, Ph, nose).reshape(-1, 3)
     uv = np.stack([(T + np.pi) / (2 * np.pi), (Ph + np.pi / 2) / np.pi], axis=-1).reshape(-1, 2)
     idx = np.arange(V.shape[0]).reshape(Ph.shape)
     a, b, c, d = idx[:-1, :-1], idx[:-1, 1:], idx[1:, :-1], idx[1:, 1:]
     # outward normals: theta increases towards +x when facing +z, phi upwards
     F = np.concatenate([np.stack([a, b, d], -1).reshape(-1, 3), np.stack([a, d, c], -1).reshape(-1, 3)])
-    lms = {k: _surface(np.array(t), np.array(p)) for k, (t, p) in FACE_LANDMARKS.items()}
-    return FaceMesh(V, F.astype(np.int64), uv, _texture() if texture else None, lms)
+    lms = {k: _surface(np.array(t), np.array(p), nose) for k, (t, p) in FACE_LANDMARKS.items()}
+    return FaceMesh(V, F.astype(np.int64), uv, _texture() if texture else None, lms, nose)
 
 
 def height_field(rows=200, cols=200, spacing=1.0, amplitude=15.0):
