@@ -533,11 +533,13 @@ def _muscle_table(pl: _Placer, side: str) -> list:
     xy = lambda p, dx=0.0, dy=0.0: (p[0] + s * dx, p[1] + dy)  # noqa: E731
     out = [
         # brows: the frontalis fibres run up from the brow to the galea near the hairline
-        mk("frontalis_inner", (brow_21[0], 0.95 * top), 0.05, xy(brow_21, dy=0.02), 0.015, 30, 1.0, 1.6, 0.3),
-        mk("frontalis_major", (brow_mid[0], 0.95 * top), 0.05, xy(brow_mid, dy=0.02), 0.015, 30, 1.0, 1.6, 0.3),
-        mk("frontalis_outer", (0.5 * (brow_out[0] + brow_19[0]), 0.9 * top), 0.05, xy(brow_out, dx=-0.02, dy=0.02),
-           0.015, 30, 1.0, 1.6, 0.3),
-        mk("secondary_frontalis", (brow_19[0], 0.7 * top), 0.05, xy(brow_19, dy=0.02), 0.015, 25, 1.0, 1.6, 0.25),
+        # (attached above the hairline so that the pull near the attachment, which Waters' model
+        # directs into the head, happens under the hair rather than denting the forehead)
+        mk("frontalis_inner", (brow_21[0], 1.3 * top), 0.05, xy(brow_21, dy=0.02), 0.015, 25, 1.0, 1.3, 0.16),
+        mk("frontalis_major", (brow_mid[0], 1.3 * top), 0.05, xy(brow_mid, dy=0.02), 0.015, 25, 1.0, 1.3, 0.16),
+        mk("frontalis_outer", (0.5 * (brow_out[0] + brow_19[0]), 1.25 * top), 0.05, xy(brow_out, dx=-0.02, dy=0.02),
+           0.015, 25, 1.0, 1.3, 0.16),
+        mk("secondary_frontalis", (brow_19[0], 1.1 * top), 0.05, xy(brow_19, dy=0.02), 0.015, 22, 1.0, 1.3, 0.14),
         # corrugator: from the medial brow ridge, pulls the brow in and down (AU4)
         mk("lateral_corrugator", (s * 0.09, brow_in[1] - 0.05), 0.06, xy(brow_mid, dy=0.01), 0.01, 30, 1.0, 1.3,
            0.28),
@@ -664,8 +666,9 @@ def _jaw_weights(pl: _Placer, lower, pivot_local, masks):
     a_go = np.arctan2(go[1] - pivot_local[1], go[2] - pivot_local[2])
     chin = pl.L(9)
     a_chin = np.arctan2(chin[1] - pivot_local[1], chin[2] - pivot_local[2])
-    a_min = min(a_go, a_chin - np.radians(10))
-    w_ang = M.cosine_ramp(ang, a_min - np.radians(3), a_min + np.radians(18))
+    lo = min(a_go, a_chin - np.radians(10)) - np.radians(2)
+    hi = max(lo + np.radians(8), a_chin - np.radians(3))  # the chin itself turns fully
+    w_ang = M.cosine_ramp(ang, lo, hi)
     w_piv = M.cosine_ramp(r, 0.12, 0.35)  # Edge: vertices near the pivot turn less
     w = lower * w_rad * w_ang * w_piv
     if masks is not None and "ear" in masks:
@@ -756,7 +759,7 @@ def rig_from_landmarks(vertices, faces, landmarks: dict, masks=None, eye_centres
     # procerus (one, on the midline): pulls the skin between the brows down (AU4, AU9)
     muscles.append(LinearMuscle("procerus", pl.skin((0.0, pl.L(29)[1]), 0.04),
                                 pl.skin((0.0, 0.5 * (pl.L(22)[1] + pl.L(23)[1]) + 0.06), 0.01),
-                                35, 1.0, 1.4, 0.2, EXTRA_LOD))
+                                22, 1.0, 1.3, 0.2, EXTRA_LOD))
     # jaw pivots: below the ears, inside the head (the condyles)
     pivots = {}
     for side in ("R", "L"):
