@@ -487,13 +487,18 @@ def _dask_task(payload: dict, job_fn, prototype, warm) -> dict:
 # ---------------------------------------------------------------------------------------------
 @dataclass
 class QCThresholds:
-    """Limits beyond which a result is flagged for a person to look at."""
+    """Limits beyond which a result is flagged for a person to look at.
 
-    landmark_residual_mm: float = 3.0  # max distance of a clicked landmark to the fitted head
-    coverage: float = 0.6  # fraction of the prototype's face covered by the scan
-    relaxed_fraction: float = 0.02  # fraction of vertices relaxed after fold-overs
-    relaxed_count: int = 100  # ... or this many, whichever is first
-    asymmetry_mm: float = 4.0  # left/right mismatch of the result
+    Calibrated on simulated VIVID-700 scans of ``adapt.testdata.face_mesh`` with the default
+    prototype (clean frontal scans: landmark residual max 3.0–4.8 mm, coverage 0.26, relaxed
+    fraction 0.019–0.030, asymmetry 0.6–2.8 mm; eye labels swapped: residual 7.5 mm, coverage 0.07).
+    """
+
+    landmark_residual_mm: float = 6.0  # max distance of a clicked landmark to the fitted head
+    coverage: float = 0.15  # fraction of the prototype's visible skin fitted to the scan
+    relaxed_fraction: float = 0.05  # fraction of skin vertices relaxed after fold-overs
+    relaxed_count: int = 250  # used when the fraction is unknown
+    asymmetry_mm: float = 5.0  # mean left/right mismatch of mirror landmark pairs
     auto_confidence: float = 0.5  # automatic landmarks below this are unreliable
 
 
@@ -667,7 +672,8 @@ def qc_flags(metrics: dict, thresholds: QCThresholds | None = None) -> list[str]
         flags.append("large_landmark_residual")
     if m.get("coverage") is not None and m["coverage"] < t.coverage:
         flags.append("low_coverage")
-    if (m.get("relaxed_fraction") or 0) > t.relaxed_fraction or (m.get("relaxed") or 0) > t.relaxed_count:
+    frac = m.get("relaxed_fraction")
+    if (frac is not None and frac > t.relaxed_fraction) or (frac is None and (m.get("relaxed") or 0) > t.relaxed_count):
         flags.append("many_relaxed")
     if (m.get("asymmetry_mm") or 0) > t.asymmetry_mm:
         flags.append("asymmetric")

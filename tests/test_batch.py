@@ -51,7 +51,7 @@ def mixed(tmp_path):
     make_fake_scan(root, "s02_bad_input", {"raise": "headfit"})
     make_fake_scan(root, "s03_bug", {"raise": "value"})
     make_fake_scan(root, "s04_segfault", {"crash": "segv"})
-    make_fake_scan(root, "s05_good", {"report": {"coverage": {"fraction": 0.3}}})
+    make_fake_scan(root, "s05_good", {"report": {"coverage": {"fraction": 0.1}}})
     make_fake_scan(root, "s06_no_landmarks", {}, landmarks=False)
     (root / "not_a_scan").mkdir()
     (root / "not_a_scan" / "photo.png").write_bytes(b"x")
@@ -130,7 +130,7 @@ def test_summary_files_have_one_row_per_scan_with_the_columns(mixed, tmp_path):
     by = {r["name"]: r for r in rows}
     assert by["s01_good"]["landmark_residual_max_mm"] == "1.1"
     assert float(by["s01_good"]["landmark_residual_mean_mm"]) == pytest.approx((0.4 + 0.6 + 1.1) / 3, abs=1e-3)
-    assert by["s05_good"]["coverage"] == "0.3" and by["s05_good"]["flags"] == "low_coverage"
+    assert by["s05_good"]["coverage"] == "0.1" and by["s05_good"]["flags"] == "low_coverage"
     assert float(by["s01_good"]["seconds"]) >= 0.05
     js = json.loads((out / "summary.json").read_text())
     assert js["counts"]["ok"] == 2 and len(js["scans"]) == 6
@@ -226,7 +226,7 @@ def test_qc_flags_from_report_fields():
     assert qc_flags(report_metrics(good)) == []
     bad = {
         "residuals": {"landmarks": {"a": 0.5, "b": 7.0}},
-        "coverage": {"fraction": 0.2},
+        "coverage": {"fraction": 0.1},
         "relaxed": {"count": 400, "fraction": 0.1},
         "asymmetry": {"mm": 9.0},
         "landmarks": {"auto": True, "confidence": 0.2},
@@ -237,6 +237,20 @@ def test_qc_flags_from_report_fields():
         "landmarks_swapped", "auto_landmarks", "auto_low_confidence",
     ]
     assert report_metrics(None)["landmark_residual_max_mm"] is None
+    # the field names adapt.pipeline.adapt_scan writes
+    pipe = {
+        "counts": {"vertices": 5000, "interior": 200, "fitted": 1200, "relaxed": 300},
+        "landmark_residuals_mm": {"right_eye_outer": 2.0, "hairline": 9.0},
+        "landmark_residual_mean_mm": 5.5,
+        "fit_residual_mm": {"mean": 0.02, "p95": 0.08},
+        "inputs": {"auto_landmarks": True},
+        "warnings": ["low-confidence suggested landmarks: hairline"],
+    }
+    m = report_metrics(pipe)
+    assert m["coverage"] == pytest.approx(1200 / 4800) and m["relaxed_fraction"] == pytest.approx(0.06)
+    assert (m["landmark_residual_mean_mm"], m["landmark_residual_max_mm"]) == (5.5, 9.0)
+    assert (m["fit_residual_mean_mm"], m["fit_residual_p95_mm"]) == (0.02, 0.08)
+    assert qc_flags(m) == ["large_landmark_residual", "many_relaxed", "auto_landmarks", "auto_low_confidence"]
     assert report_metrics({"residuals": {"landmarks": {"a": float("nan")}}})["landmark_residuals"] == {}
 
 

@@ -25,7 +25,7 @@ def batch_out(tmp_path):
     make_fake_scan(root, "anna", {"preview": True, "report": _res(right_eye_outer=0.3, left_eye_outer=0.5, hairline=1.0)})
     make_fake_scan(root, "bert", {
         "preview": True,
-        "report": {**_res(right_eye_outer=0.4, upper_lip_top=7.5, hairline=2.5), "coverage": {"fraction": 0.35},
+        "report": {**_res(right_eye_outer=0.4, upper_lip_top=7.5, hairline=2.5), "coverage": {"fraction": 0.1},
                    "scan_to_head": [[1, 0, 0, 10], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]},
         "landmarks3d": {"right_eye_outer": [-55, 30, 60], "left_eye_outer": [25, 30, 60],
                         "upper_lip_top": [-10, -40, 80], "hairline": [-10, 80, 70]},
@@ -67,11 +67,11 @@ def test_report_in_headless_chromium(batch_out, browser):
     # every thumbnail actually loaded from <scan>/preview.png
     sizes = page.eval_on_selector_all(".thumb img", "is => is.map(i => [i.naturalWidth, i.complete])")
     assert sizes == [[160, True]] * 3
-    # heat-map: one cell per landmark, the 7.5 mm one red-ish, worst first within the card
+    # heat-map: one cell per landmark, worst first; green at 0, red from twice the QC limit
     cells = page.eval_on_selector_all('.card[data-name="bert"] .heat div', "ds => ds.map(d => [d.title, getComputedStyle(d).backgroundColor])")
     assert [c[0].split(":")[0] for c in cells] == ["upper_lip_top", "hairline", "right_eye_outer"]
     r, g, _b = (int(x) for x in cells[0][1][4:-1].split(",")[:3])
-    assert r > 200 and g < 120, cells[0]
+    assert r > g + 30, cells[0]  # above the 6 mm QC limit: orange to red
     r, g, _b = (int(x) for x in cells[2][1][4:-1].split(",")[:3])
     assert g > r, cells[2]
     # ... and the same residuals on a frontal layout of the landmarks (head frame x right, y up)
