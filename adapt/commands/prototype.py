@@ -62,7 +62,13 @@ def _meshes(proto, bound, weights):
     skin = {"vertices": bound.deform(weights), "faces": proto.faces}
     tex = getattr(proto, "texture", None)
     if tex is not None and getattr(proto, "uv", None) is not None:
-        skin.update(uv=proto.uv, texture=tex)
+        # per-vertex colours from the atlas (cheaper than per-pixel texturing for these sheets)
+        t = np.asarray(tex, np.float32)
+        h, w = t.shape[:2]
+        uv = np.asarray(proto.uv, float)
+        x = np.clip((uv[:, 0] * w).astype(int), 0, w - 1)
+        y = np.clip(((1 - uv[:, 1]) * h).astype(int), 0, h - 1)
+        skin["colors"] = t[y, x, :3]
     out = [skin]
     tr = bound.part_transforms(weights)
     for part in (getattr(proto, "parts", None) or {}).values():
@@ -112,7 +118,7 @@ def render_sheets(proto, out_dir, size: int = 400) -> list:
     for au in aus:
         cam = orbit_camera(proto.vertices[near], "front", margin=0.8)
         au_imgs.append(render(_meshes(proto, bound, facs.controls_for({au: 1.0})), camera=cam, size=small))
-    labels = [f"{a} {facs.AU_NAMES.get(a, '')}"[:26] for a in aus]
+    labels = [f"{a} {facs.AU_NAMES.get(a, '')}"[:20] for a in aus]
     save_png(out_dir / "action_units.png", contact_sheet(au_imgs, labels, cols=6))
     written.append("action_units.png")
     return written
