@@ -194,14 +194,14 @@ def _synthetic(kind, head, rx, jaw_open_delta):
     s = geo["size"]
     jw = np.asarray(rx.jaw_weights, float) if rx.jaw_weights is not None else np.zeros(n)
     if kind == "cheek_puff":
-        # Cheek centres halfway between mouth corner and outer eye corner, pushed out ~6% of
+        # Cheek centres halfway between mouth corner and outer eye corner, pushed out ~10% of
         # the eye span along the normal (air pressure, which muscles cannot model).
         w = np.zeros(n)
         for side in ("L", "R"):
             centre = 0.55 * geo[f"mouth_{side}"] + 0.45 * geo[f"eye_{side}"]
             centre[0] += 0.08 * s * np.sign(centre[0] or 1)
             w = np.maximum(w, _gaussian(head, centre, 0.22 * s))
-        return _normals(head) * (0.06 * s * w * _not_interior(head))[:, None], \
+        return _normals(head) * (0.1 * s * w * _not_interior(head))[:, None], \
             "synthetic: cheeks pushed out along their normals (air pressure is outside the muscle model)"
     if kind == "tongue_out":
         w = _lip_weight(head, "lower", geo)
@@ -220,7 +220,7 @@ def _synthetic(kind, head, rx, jaw_open_delta):
     if kind.startswith("jaw_shift"):
         axis = {"z": [0, 0, 1.0], "x+": [1.0, 0, 0], "x-": [-1.0, 0, 0]}[kind.split("_")[-1]]
         return np.outer(jw, np.asarray(axis) * 0.05 * s), \
-            "synthetic: jaw-weighted skin translated (the rig's jaw only rotates open)"
+            "synthetic: jaw-weighted skin translated (the rig's jaw has no sideways motion)"
     raise KeyError(kind)
 
 

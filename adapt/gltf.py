@@ -525,7 +525,8 @@ def build_glb(head, morphs: bool = True, animations: bool = True, sparse: bool =
         if normals:
             nrm = vertex_normals(np.asarray(v_m, float), np.asarray(faces))
             attrs["NORMAL"] = b.accessor(nrm, FLOAT, "VEC3", ARRAY_BUFFER)
-        if uv is not None:
+        if uv is not None and np.ndim(uv) == 2 and len(uv) == len(v_m):
+            uv = np.asarray(uv, float)
             uvg = np.column_stack([uv[:, 0], 1.0 - uv[:, 1]])  # glTF's v points down the image
             attrs["TEXCOORD_0"] = b.accessor(uvg, FLOAT, "VEC2", ARRAY_BUFFER)
         idx = b.accessor(np.asarray(faces, np.int64).reshape(-1), UINT, "SCALAR", ELEMENT_ARRAY_BUFFER)
@@ -537,7 +538,8 @@ def build_glb(head, morphs: bool = True, animations: bool = True, sparse: bool =
 
     # --- skin mesh
     rest = np.asarray(head.vertices, float)
-    skin_mat = material("skin", (0.82, 0.66, 0.58), head.texture)
+    has_uv = head.uv is not None and np.ndim(head.uv) == 2 and len(head.uv) == len(rest)
+    skin_mat = material("skin", (0.82, 0.66, 0.58), head.texture if has_uv else None)
     prim = primitive(rest * MM_TO_M, head.faces, head.uv, skin_mat)
     n_sparse = 0
     if rx.names:
@@ -577,7 +579,7 @@ def build_glb(head, morphs: bool = True, animations: bool = True, sparse: bool =
     for name, p in head.parts.items():
         attach = p.attach if p.attach in holders else "skull"
         origin = pivots_m.get(attach, np.zeros(3)) if attach != "skull" else np.zeros(3)
-        tex = getattr(p, "texture", None)
+        tex = part_texture(p)
         mat = material(name, p.color or (0.9, 0.9, 0.9), tex if p.uv is not None else None,
                        rough=0.25 if attach.startswith("eye") else 0.5)
         pv = np.asarray(p.vertices, float) * MM_TO_M - origin
@@ -636,6 +638,21 @@ def build_glb(head, morphs: bool = True, animations: bool = True, sparse: bool =
     for key in [k for k, v in g.items() if isinstance(v, list) and not v]:
         del g[key]  # glTF forbids empty arrays
     return b.glb()
+
+
+def part_texture(part):
+    """A part's texture: its own ``texture`` attribute, else the default prototype's texture for
+    a part of that name when the part has UVs (the eyeballs' iris), else None."""
+    tex = getattr(part, "texture", None)
+    if tex is not None or getattr(part, "uv", None) is None:
+        return tex
+    try:
+        from prototype import DEFAULT_ASSETS
+        from prototype.model import part_texture as proto_part_texture
+
+        return proto_part_texture(DEFAULT_ASSETS, part.name)
+    except (ImportError, OSError, ValueError, KeyError):
+        return None
 
 
 def _jaw_samples(bound, rx: RigExport, steps: int = 11) -> list:

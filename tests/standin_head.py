@@ -151,3 +151,31 @@ def standin_head(subdiv: int = 4):
         tv, tf = _sphere(1, 6.0, np.array([0.0, y, 68.0]))
         parts[name] = Part(name, tv * [1, 0.5, 1] + [0, y * 0.5, 0], tf, None, (0.95, 0.93, 0.85), att)
     return Head(vertices=v, faces=f, uv=uv, texture=tex, parts=parts, rig=FakeRig(), name="standin")
+
+
+def rigged_face_head(subdiv: int = 4):
+    """A Head on ``test_rig.synthetic_face`` with the *real* rig (``prototype.rig``) placed by
+    ``rig_from_landmarks``, plus eyeballs at the rig's eye centres and two teeth rows."""
+    from adapt.head import Head
+    from prototype.rig import rig_from_landmarks
+    from test_rig import synthetic_face
+
+    v, f, lm = synthetic_face(subdiv)
+    rig = rig_from_landmarks(v, f, lm)
+    bound = rig.bind(v, f)
+    parts = {}
+    for s, c in bound.eye_centres.items():
+        ev, ef = _sphere(2, 10.0, np.asarray(c))
+        parts[f"eye_{s}"] = Part(f"eye_{s}", ev, ef, None, (0.95, 0.95, 0.95), f"eye_{s}")
+    mouth = 0.5 * (lm["ibug52"] + lm["ibug58"])
+    for name, dy, att in (("teeth_upper", 3.0, "skull"), ("teeth_lower", -3.0, "jaw")):
+        tv, tf = _sphere(1, 6.0, mouth + [0.0, dy, -12.0])
+        parts[name] = Part(name, tv, tf, None, (0.95, 0.93, 0.85), att)
+    u = 0.5 + np.arctan2(v[:, 0], v[:, 2]) / (2 * np.pi)
+    uv = np.column_stack([u, (v[:, 1] - v[:, 1].min()) / np.ptp(v[:, 1])])
+    tex = np.zeros((32, 32, 3), np.float32)
+    tex[...] = (0.84, 0.66, 0.57)
+    tex[:, ::4] = (0.7, 0.5, 0.45)
+    h = Head(vertices=v, faces=f, uv=uv, texture=tex, parts=parts, rig=rig, landmarks=lm, name="rigged_face")
+    object.__setattr__(h, "_bound", bound)
+    return h

@@ -218,3 +218,98 @@ def test_prototype_head_validates(tmp_path):
     assert any(n.startswith("AU") for n in skin["target_names"])
     for rep in validate(p):
         assert rep["errors"] == 0, rep["messages"]
+
+
+# ---------------------------------------------------------------- the real rig (prototype.rig)
+
+@pytest.fixture(scope="module")
+def real(tmp_path_factory):
+    from standin_head import rigged_face_head
+
+    h = rigged_face_head()
+    p = tmp_path_factory.mktemp("real") / "head.glb"
+    gltf.write_glb(h, p)
+    return h, p
+
+
+@pytest.mark.parametrize("mtype", ["linear", "sphincter"])
+def test_real_rig_muscle_morphs_exact(real, mtype):
+    h, p = real
+    bound = h.bound_rig()
+    rx = gltf.rig_export(h, bound)
+    g, b = gltf.read_glb(p)
+    names = g["meshes"][0]["extras"]["targetNames"]
+    targets = g["meshes"][0]["primitives"][0]["targets"]
+    muscles = [m for m in h.rig.muscles if m.type == mtype]
+    assert muscles
+    for m in muscles:
+        d = rx.deltas[rx.names.index(m.name)]
+        assert np.abs(d).max() > 0.1, m.name  # the muscle does move the skin
+        stored = gltf.read_accessor(g, b, targets[names.index(m.name)]["POSITION"]) * 1e3
+        for a in (0.25, 1.0, 1.5):
+            want = bound.deform({m.name: a})
+            assert np.abs(h.vertices + a * d - want).max() < 1e-6
+            assert np.abs(h.vertices + a * stored - want).max() < 1e-3
+
+
+def test_real_rig_all_targets_and_validator(real):
+    h, p = real
+    s = gltf.read_glb_summary(p)
+    names = s["meshes"]["skin"]["target_names"]
+    from prototype.facs import ACTION_UNITS, UNIVERSAL
+
+    assert {gltf.au_name(a) for a in ACTION_UNITS} <= set(names)
+    assert "AU01" in names and "AU45" in names
+    assert set(UNIVERSAL) | {"demo"} <= set(s["animations"])
+    g, _ = gltf.read_glb(p)
+    ark = g["nodes"][0]["extras"]["headfit"]["arkit"]
+    assert set(ark) == set(ARKIT_NAMES)
+    assert not [k for k, v in ark.items() if v["kind"] == "unavailable"]
+    synthetic = sorted(k for k, v in ark.items() if v["kind"] == "synthetic")
+    assert synthetic == sorted(["cheekPuff", "tongueOut", "mouthClose", "mouthRollLower", "mouthRollUpper",
+                                "jawLeft", "jawRight"])
+    assert all(v["note"] for v in ark.values())
+    for rep in validate(p):
+        assert rep["errors"] == 0 and rep["warnings"] == 0, rep["messages"]
+
+
+def test_real_rig_left_right_split(real):
+    """mouthSmileLeft + mouthSmileRight = AU12 (linear muscles), each on its own side."""
+    h, _ = real
+    rx = gltf.rig_export(h)
+    d = {n: rx.deltas[rx.names.index(n)] for n in ("mouthSmileLeft", "mouthSmileRight", "AU12")}
+    assert np.abs(d["mouthSmileLeft"] + d["mouthSmileRight"] - d["AU12"]).max() < 1e-9
+    mag = np.linalg.norm(d["mouthSmileLeft"], axis=1)
+    x = h.vertices[:, 0]
+    assert mag[x > 5].sum() > 20 * mag[x < -5].sum()  # subject's left is +x
+    # eyeBlinkLeft closes the left lid only
+    blink = np.linalg.norm(rx.deltas[rx.names.index("eyeBlinkLeft")], axis=1)
+    assert blink.max() > 2 and blink[x < 0].max() < 1e-9
+
+
+def test_real_rig_clips_follow_the_rig(real):
+    """Client-style evaluation of every clip vs BoundRig.deform at sampled frames. Muscles are
+    exact; the jaw (linear-blend skinning along the chord of each vertex's arc, corrected at
+    weight 1) and the lid rotations (morphs sampled at weight 1) are not linear, hence < 1 mm."""
+    h, p = real
+    g, b = gltf.read_glb(p)
+    bound = h.bound_rig()
+    rx = gltf.rig_export(h, bound)
+    for name in ("happiness", "surprise", "demo"):
+        frames = (gltf.demo_track(h, rx)[1] if name == "demo" else gltf.expression_track(rx.expressions[name])[1])
+        worst = 0.0
+        for f in range(0, len(frames), 7):
+            w, nodes = _clip_frame(g, b, name, f)
+            worst = max(worst, np.abs(_pose_from_file(g, b, h, w, nodes) - bound.deform(frames[f])).max())
+        assert worst < 1.0, (name, worst)
+
+
+def test_real_rig_round_trip_through_glb(real):
+    from adapt.animate import head_from_glb
+
+    h, p = real
+    back = head_from_glb(p)
+    assert back.rig is not None and back.rig.controls == h.rig.controls
+    w = {"zygomatic_major_L": 0.7, "jaw_open": 0.4, "blink_R": 1.0}
+    np.testing.assert_allclose(back.bound_rig().deform(w), h.bound_rig().deform(w), atol=1e-3)
+    assert set(back.landmarks) == set(h.landmarks)
