@@ -22,7 +22,7 @@ import numpy as np
 from adapt.atomic import output_dir, output_file, write_bytes, write_json, write_text
 
 LANDMARKS_FORMAT = "headfit-landmarks3d"
-PREVIEW_EXPRESSIONS = ("smile", "surprise")
+PREVIEW_EXPRESSIONS = ("happiness", "surprise")
 
 
 def landmarks_in_scan(head, units: str) -> dict:

@@ -23,8 +23,8 @@ _TEXEL_CACHE: dict = {}
 def texel_map(uv, faces, size: tuple[int, int]):
     """For every texel centre of an ``(H, W)`` atlas: the UV triangle containing it and ``β``.
 
-    Returns ``(tri, bary)`` with ``tri`` (H, W) int (−1 outside every triangle) and ``bary``
-    (H, W, 3). Cached per (uv, faces, size).
+    Returns ``(tri, bary, gutter)`` with ``tri`` (H, W) int (−1 outside every triangle),
+    ``bary`` (H, W, 3) and ``gutter`` (:func:`gutter_source`). Cached per (uv, faces, size).
     """
     H, W = size
     uv = np.asarray(uv, float)
@@ -59,7 +59,8 @@ def texel_map(uv, faces, size: tuple[int, int]):
     bv = (v2[:, 0] * v1[:, 1] - v1[:, 0] * v2[:, 1]) / den
     bw = (v0[:, 0] * v2[:, 1] - v2[:, 0] * v0[:, 1]) / den
     bary[k] = np.column_stack([1 - bv - bw, bv, bw])
-    out = (tri.reshape(H, W), bary.reshape(H, W, 3))
+    tri = tri.reshape(H, W)
+    out = (tri, bary.reshape(H, W, 3), gutter_source(tri >= 0))
     if len(_TEXEL_CACHE) > 4:
         _TEXEL_CACHE.clear()
     _TEXEL_CACHE[key] = out
@@ -87,20 +88,28 @@ def sample(image, uv) -> np.ndarray:
     return out.reshape(-1, img.shape[2])[:n].reshape(*shp, img.shape[2])
 
 
-def dilate_gutters(image, covered, iterations: int = 8) -> np.ndarray:
-    """Extend chart colours a few texels into the empty gutters (no bleeding when filtered)."""
-    img = image.copy()
-    cov = covered.copy()
-    k = np.ones((3, 3), np.uint8)
-    for _ in range(iterations):
-        grown = cv2.dilate(cov.astype(np.uint8), k).astype(bool) & ~cov
-        if not grown.any():
-            break
-        s = cv2.blur(img * cov[..., None], (3, 3))
-        w = cv2.blur(cov.astype(np.float32), (3, 3))
-        img[grown] = s[grown] / np.maximum(w[grown], 1e-6)[:, None]
-        cov = cov | grown
-    return img
+def gutter_source(covered) -> np.ndarray:
+    """For every texel, the flat index of the nearest covered texel (itself when covered)."""
+    cov = np.asarray(covered, bool)
+    H, W = cov.shape
+    if cov.all() or not cov.any():
+        return np.arange(H * W)
+    _, labels = cv2.distanceTransformWithLabels((~cov).astype(np.uint8), cv2.DIST_L2, 3,
+                                                labelType=cv2.DIST_LABEL_PIXEL)
+    # labels number the zero (covered) pixels in raster order, from 1
+    order = np.flatnonzero(cov.ravel())
+    src = order[np.clip(labels.ravel() - 1, 0, len(order) - 1)]
+    src[order] = order
+    return src
+
+
+def dilate_gutters(image, covered, source=None) -> np.ndarray:
+    """Fill the empty gutters between charts with the nearest chart colour (no bleeding when
+    the texture is filtered or mip-mapped)."""
+    img = np.asarray(image, np.float32)
+    H, W = img.shape[:2]
+    src = gutter_source(covered) if source is None else source
+    return img.reshape(H * W, -1)[src].reshape(img.shape)
 
 
 def bake(proto_uv, faces, scan_uv, scan_texture, proto_texture=None, size=None, feather: int = 24,
@@ -138,7 +147,7 @@ def bake(proto_uv, faces, scan_uv, scan_texture, proto_texture=None, size=None, 
     H, W = size
     faces = np.asarray(faces, np.int64)
     scan_uv = np.asarray(scan_uv, float)
-    tri, bary = texel_map(proto_uv, faces, size)
+    tri, bary, gutter = texel_map(proto_uv, faces, size)
     covered = tri >= 0
     ok_v = np.isfinite(scan_uv).all(1)
     ok_t = np.zeros(H * W, bool)
@@ -169,7 +178,7 @@ def bake(proto_uv, faces, scan_uv, scan_texture, proto_texture=None, size=None, 
     # Extend the scan layer a little past its border (inpainting, at reduced size for speed),
     # then blend with a feathered weight that is 1 well inside the seen region.
     if seen.any() and not seen.all():
-        f = max(1, int(np.ceil(max(H, W) / 256)))
+        f = max(1, int(np.ceil(max(H, W) / 128)))
         small = cv2.resize(scan_layer, (W // f, H // f), interpolation=cv2.INTER_AREA)
         smask = cv2.resize(seen.astype(np.float32), (W // f, H // f), interpolation=cv2.INTER_AREA) > 0.99
         fill = cv2.inpaint((np.clip(small, 0, 1) * 255).astype(np.uint8), (~smask).astype(np.uint8),
@@ -189,6 +198,6 @@ def bake(proto_uv, faces, scan_uv, scan_texture, proto_texture=None, size=None, 
         out = scan_layer
     else:
         out = base
-    out = dilate_gutters(np.asarray(out, np.float32), covered)
+    out = dilate_gutters(np.asarray(out, np.float32), covered, gutter)
     return np.clip(out, 0, 1).astype(np.float32), {"seen_fraction": float(seen[covered].mean()) if covered.any() else 0.0,
                                                     "skin_tone": [float(x) for x in tone]}

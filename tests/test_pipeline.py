@@ -10,26 +10,6 @@ from adapt.errors import HeadfitError
 from adapt.global_align import apply
 
 
-@dataclass
-class StandinPrototype:
-    """A prototype-like head from :func:`adapt.testdata.face_mesh` (no rig, no parts)."""
-
-    name: str
-    vertices: np.ndarray
-    faces: np.ndarray
-    uv: np.ndarray
-    masks: dict
-    landmark_tri: dict
-    parts: dict = field(default_factory=dict)
-    rig: object = None
-    texture: np.ndarray = None
-    units: str = "mm"
-
-    def landmarks(self, vertices=None):
-        V = self.vertices if vertices is None else np.asarray(vertices, float)
-        return {k: np.asarray(b) @ V[self.faces[t]] for k, (t, b) in self.landmark_tri.items()}
-
-
 def standin(nose=1.0):
     import trimesh
 
@@ -40,8 +20,10 @@ def standin(nose=1.0):
         cp, _, t = trimesh.proximity.closest_point(m, p[None])
         lt[k] = (int(t[0]), tuple(local.barycentric(cp, fm.vertices[fm.faces[t]])[0]))
     interior = np.zeros(len(fm.vertices), bool)
-    return StandinPrototype("standin", fm.vertices, fm.faces, fm.uv, {"interior": interior}, lt,
-                            texture=fm.texture), fm
+    from prototype.model import Prototype
+
+    # a prototype-like head without rig or parts
+    return Prototype("standin", fm.vertices, fm.faces, fm.uv, {"interior": interior}, lt, texture=fm.texture), fm
 
 
 @dataclass
