@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import sys
 import time
 from pathlib import Path
 
@@ -136,11 +137,20 @@ class FaultyWrites:
             with orig_file(path) as tmp:
                 yield tmp
 
-        atomic.write_bytes, atomic.output_file = failing, failing_file
+        # Modules bind these by name (`from adapt.atomic import write_bytes`): patch every binding.
+        import adapt.outputs  # noqa: F401  (imported now so that its bindings are patched, not created patched)
+
+        patched = []
+        for mod in list(sys.modules.values()):
+            for attr, val in list(getattr(mod, "__dict__", {}).items()):
+                if val is orig_bytes or val is orig_file:
+                    setattr(mod, attr, failing if val is orig_bytes else failing_file)
+                    patched.append((mod, attr, val))
         try:
             return _resolve(self.job)(scan_dir, out_dir, **kw)
         finally:
-            atomic.write_bytes, atomic.output_file = orig_bytes, orig_file
+            for mod, attr, val in patched:
+                setattr(mod, attr, val)
 
 
 class ReadOnlyOutput:
