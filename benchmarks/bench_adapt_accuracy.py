@@ -80,20 +80,32 @@ def skin_colors(vertices, seed=0):
     return np.clip(base + wob, 0, 1)
 
 
-def ict_cases(n, data):
-    ict = C.load_ict(data, expressions=False)
+NECK_BELOW_CHIN = 40.0   # mm of neck kept below the chin: a head scan, not a bust
+
+
+def ict_head(ict, seed):
+    """ICT identity ``seed`` cropped to the head (shoulders off, so the scanner frames the
+    head as an operator would); returns (vertices, faces, ICT vertex index, landmarks)."""
+    v = ict.identity(seed=1000 + seed)
+    lm = ict.landmarks(v)
+    keep = ict.neutral[:, 1] >= ict.neutral[ict.landmark_idx[8], 1] - NECK_BELOW_CHIN
+    cv, cf, index = C.crop_mesh(v, ict.faces, keep)
+    lm.update({"right_eye_outer": lm["ibug37"], "right_eye_inner": lm["ibug40"],
+               "left_eye_inner": lm["ibug43"], "left_eye_outer": lm["ibug46"],
+               "upper_lip_top": lm["ibug52"], "hairline": v[ICT_HAIRLINE_VERTEX]})
+    return cv, cf, index, lm
+
+
+def ict_cases(n, data, ict=None):
+    ict = ict or C.load_ict(data, expressions=False)
     cases = []
     six = ["right_eye_outer", "right_eye_inner", "left_eye_inner", "left_eye_outer",
            "upper_lip_top", "hairline"]
     for k in range(n):
-        v = ict.identity(seed=1000 + k)
-        lm = ict.landmarks(v)
-        lm.update({"right_eye_outer": lm["ibug37"], "right_eye_inner": lm["ibug40"],
-                   "left_eye_inner": lm["ibug43"], "left_eye_outer": lm["ibug46"],
-                   "upper_lip_top": lm["ibug52"], "hairline": v[ICT_HAIRLINE_VERTEX]})
+        v, f, index, lm = ict_head(ict, k)
         ibug = [f"ibug{i:02d}" for i in range(1, 69)]
-        cases.append(Case(f"ict_id{k}", "ict", v, ict.faces, lm,
-                          {"six": six, "68": six + ibug}, ibug, skin_colors(v, k)))
+        cases.append(Case(f"ict_id{k}", "ict", v, f, lm, {"six": six, "68": six + ibug}, ibug,
+                          skin_colors(v, k), meta={"ict_index": index}))
     return cases
 
 
@@ -124,8 +136,11 @@ def demoface_case(data, mm=None):
                "right_eye_inner": fit[sem["right_eye_inner"]],
                "left_eye_inner": fit[sem["left_eye_inner"]]})
     seven = sorted(mm.ibug) + ["upper_lip_top", "right_eye_inner", "left_eye_inner"]
-    return Case("DemoFace_10K", "demoface", D.vertices, D.faces, lm, {"seven": seven}, [],
-                skin_colors(D.vertices, 3))
+    # the bust scan cropped to the head, as for ICT
+    chin = lm["ibug09"][1]
+    keep = D.vertices[:, 1] >= chin - NECK_BELOW_CHIN
+    v, f, _ = C.crop_mesh(D.vertices, D.faces, keep)
+    return Case("DemoFace_10K", "demoface", v, f, lm, {"seven": seven}, [], skin_colors(v, 3))
 
 
 # ------------------------------------------------------------------------------------ scans
@@ -220,19 +235,25 @@ def peer_init(points, proto):
     return C.apply(to_scan, al.prototype_in_frame(proto.vertices))
 
 
-def peer_flags(proto):
-    """Vertices the peers may pull onto the scan: visible face skin (not inner lips etc.)."""
+def peer_flags(proto, v0=None, target=None, reach=15.0):
+    """Vertices the peers may pull onto the scan: the prototype's visible skin (not interior;
+    the face mask when it has one) that, after the initialisation ``v0``, lies within ``reach``
+    mm of F* — the usual cropping of a registration template to the scan's coverage (without
+    it MeshMonk drags the back of the head onto the face)."""
     m = getattr(proto, "masks", {}) or {}
     flags = np.ones(len(proto.vertices), bool)
     if "interior" in m:
         flags &= ~np.asarray(m["interior"], bool)
+    if v0 is not None and target is not None:
+        d = C.surface_distance(v0, target.vertices, target.faces)
+        flags &= d <= reach
     return flags
 
 
 def run_meshmonk(target, points, proto, init=None):
     v0 = peer_init(points, proto) if init is None else init
     v, dt = C.meshmonk_fit(v0, proto.faces, target.vertices, target.faces,
-                           src_flags=peer_flags(proto))
+                           src_flags=peer_flags(proto, v0, target))
     return Fit(v, proto.landmarks(v), dt)
 
 
@@ -317,6 +338,7 @@ def main(argv=None):
     ap.add_argument("--preset", default="vivid700")
     ap.add_argument("--noise", type=float, default=0.2, help="range noise sigma, mm")
     ap.add_argument("--yaw", type=float, default=8.0, help="max |yaw| of the mild pose, deg")
+    ap.add_argument("--click-jitter", type=float, default=0.5, help="click noise, reflectance px")
     ap.add_argument("--out", default=str(C.RESULTS / "adapt_accuracy.md"))
     ap.add_argument("--keep", default=None, help="keep the scans in this folder")
     args = ap.parse_args(argv)
@@ -335,7 +357,9 @@ def main(argv=None):
     if not args.no_demoface:
         cases.append(demoface_case(data, mmdata))
 
-    rows = []
+    base = C.mesh_validity(proto.vertices, proto.faces, proto.vertices)
+    rows = [{"scan": "(prototype at rest)", "set": "-", "method": "-", "flip": base["flipped"],
+             "degen": base["degenerate"], "selfx": base["self_intersections"]}]
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench_acc_"))
     rng = np.random.default_rng(7)
     for ci, case in enumerate(cases):
@@ -344,7 +368,8 @@ def main(argv=None):
         sd = work / case.name
         try:
             simulate(case, sd, preset=args.preset, seed=ci,
-                     pose={"yaw": yaw, "pitch": pitch}, noise=args.noise)
+                     pose={"yaw": yaw, "pitch": pitch}, noise=args.noise,
+                     click_jitter=args.click_jitter)
             target, points, warns = ingest(sd)
             gt_pts, src_to_scan, _ = read_gt(sd, case)
         except Exception as e:  # a broken case is reported, not hidden
@@ -395,7 +420,7 @@ def summarise(rows):
     for r in rows:
         if "lm_mean" not in r and "res_med" not in r:
             continue
-        src = r["scan"].split("_")[0]
+        src = r["scan"].split("_")[0].replace("SIMPOP", "simpop").replace("DemoFace", "demoface")
         key = (src, r["set"].split("(")[0], r["method"])
         out.setdefault(key, []).append(r)
     table = []
@@ -413,43 +438,50 @@ def summarise(rows):
 
 
 def verdicts(rows, noise):
-    """The issue's targets, checked per scan."""
-    lines = []
+    """The issue's targets, checked per scan, one row per method (``worst`` values in mm)."""
     by = {}
     for r in rows:
-        by.setdefault((r["scan"], r["set"].split("(")[0]), {})[r["method"]] = r
-    hf = sorted({r["method"] for r in rows if r["method"].startswith("headfit:")})
-    for m in hf:
-        six_ok, mm_ok, ok68, val_ok, res_ok, n6, n68 = True, True, True, True, True, 0, 0
-        worst6 = worst68 = 0.0
+        if r["method"] != "-":
+            by.setdefault((r["scan"], r["set"].split("(")[0]), {})[r["method"]] = r
+    methods = sorted({r["method"] for r in rows if r["method"] not in ("-", "scan failed")})
+    out = []
+    for m in methods:
+        w6, w7, w68, worse, res, gt, bad, failed, na = [], [], [], [], [], [], 0, 0, 0
         for (scan, s), d in by.items():
             r = d.get(m)
-            if r is None or "lm_mean" not in r and "res_med" not in r:
-                if r is not None:
-                    six_ok = ok68 = False
+            if r is None:
+                continue
+            if "sec" not in r:
+                if "needs the six paper landmarks" in r.get("note", ""):
+                    na += 1
+                else:
+                    failed += 1
                 continue
             lm = r.get("lm_mean", float("nan"))
-            if s in ("six", "seven") and np.isfinite(lm):
-                n6 += 1
-                worst6 = max(worst6, lm)
-                six_ok &= lm <= 3.0
+            if np.isfinite(lm):
+                {"six": w6, "seven": w7, "68": w68}.get(s, []).append(lm)
                 peer = d.get("meshmonk", {}).get("lm_mean")
-                if peer is not None and np.isfinite(peer):
-                    mm_ok &= lm <= peer
-            if s == "68" and np.isfinite(lm):
-                n68 += 1
-                worst68 = max(worst68, lm)
-                ok68 &= lm <= 2.0
-            val_ok &= r["flip"] == 0 and r["degen"] == 0 and r["selfx"] == 0
-            res_ok &= r["res_med"] <= noise
-        lines.append(
-            f"- {m}: sparse landmarks mean ≤ 3.0 mm on every scan: {'PASS' if six_ok else 'FAIL'} "
-            f"(worst {worst6:.2f} mm, {n6} scans); never worse than MeshMonk: "
-            f"{'PASS' if mm_ok else 'FAIL'}; 68 landmarks ≤ 2.0 mm: {'PASS' if ok68 else 'FAIL'} "
-            f"(worst {worst68:.2f} mm, {n68} scans); fitted residual (median) ≤ noise {noise} mm: "
-            f"{'PASS' if res_ok else 'FAIL'}; zero flipped/degenerate/self-intersecting: "
-            f"{'PASS' if val_ok else 'FAIL'}")
-    return lines
+                if s in ("six", "seven") and peer is not None and np.isfinite(peer):
+                    worse.append(lm - peer)
+            res.append(r["res_med"])
+            gt.append(r["gt_med"])
+            bad += r["flip"] + r["degen"] + r["selfx"]
+
+        def verdict(vals, lim):
+            if not vals:
+                return "–"
+            return f"{'PASS' if max(vals) <= lim else 'FAIL'} ({max(vals):.2f})"
+
+        out.append({"method": m,
+                    "ICT six ≤ 3.0 every scan": verdict(w6, 3.0),
+                    "SIMPOP seven ≤ 3.0": verdict(w7, 3.0),
+                    "≤ MeshMonk (worst diff)": verdict(worse, 0.0) if m != "meshmonk" else "–",
+                    "ICT 68 ≤ 2.0": verdict(w68, 2.0),
+                    f"res_med ≤ noise {noise}": verdict(res, noise),
+                    "gt_med (worst)": f"{max(gt):.2f}" if gt else "–",
+                    "0 invalid": ("PASS" if bad == 0 else f"FAIL ({bad})") if res else "–",
+                    "failed runs": failed, "n/a": na})
+    return out
 
 
 def recommend(summary):
@@ -457,7 +489,7 @@ def recommend(summary):
     ties broken by validity."""
     score = {}
     for r in summary:
-        if not r["method"].startswith("headfit:") or r["source"] == "DemoFace":
+        if not r["method"].startswith("headfit:") or r["source"] == "demoface":
             continue
         s = score.setdefault(r["method"], [0.0, 0, 0])
         if np.isfinite(r["lm_mean"]):
@@ -475,14 +507,16 @@ def report(rows, args, proto):
     out = [f"# Adaptation accuracy — {now}", "",
            f"`python benchmarks/bench_adapt_accuracy.py --ict {args.ict} --simpop {args.simpop}"
            f"{' --no-demoface' if args.no_demoface else ''}` · preset {args.preset}, range noise "
-           f"σ = {args.noise} mm, pose |yaw| ≤ {args.yaw}°, prototype `{proto.name}` "
+           f"σ = {args.noise} mm, pose |yaw| ≤ {args.yaw}°, clicks ±{args.click_jitter} px, prototype `{proto.name}` "
            f"({len(proto.vertices)} vertices). Errors in mm, scan frame.", "",
            "Columns: `lm_mean` mean landmark-transfer error (ICT: iBUG 18–68; SIMPOP: its 7 "
            "points), `eyes+lip` the five paper landmarks with iBUG equivalents, `jaw_mean` iBUG "
            "1–17, `res_*` fitted-vertex distance to F*, `gt_*` to the noiseless source surface, "
            "`flip/degen/selfx` mesh validity of the whole skin, `sec` registration time.", "",
            "## Summary", "", C.fmt_table(summary), "## Targets", ""]
-    out += verdicts(rows, args.noise)
+    out += ["PASS/FAIL with the worst scan's value in brackets; `n/a`: runs the method cannot do "
+            "(the paper's method needs the hairline and outer eye corners, which SIMPOP lacks).", "",
+            C.fmt_table(verdicts(rows, args.noise))]
     if ranked:
         out += ["", "## Recommended default method", "",
                 f"**{ranked[0][2].split(':')[1]}** — lowest mean landmark error over the scans "

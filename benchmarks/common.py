@@ -360,6 +360,19 @@ def mesh_validity(vertices, faces, reference_vertices=None, area_eps=1e-10) -> d
             "self_intersections": self_intersections(v, f)}
 
 
+def crop_mesh(vertices, faces, keep):
+    """Sub-mesh of the triangles whose three vertices are kept, compacted.
+
+    Returns ``(vertices, faces, index)`` with ``index`` the original vertex of each new one.
+    """
+    keep = np.asarray(keep, bool)
+    f = np.asarray(faces)[keep[np.asarray(faces)].all(1)]
+    index = np.unique(f)
+    remap = np.full(len(keep), -1, np.int64)
+    remap[index] = np.arange(len(index))
+    return np.asarray(vertices)[index], remap[f], index
+
+
 def barycentric_points(vertices, faces, tri_bary: dict) -> dict:
     """Evaluate ``name -> (triangle, barycentric)`` surface points on ``vertices``."""
     out = {}
