@@ -151,6 +151,7 @@ class RigExport:
     action_units: dict = field(default_factory=dict)
     expressions: dict = field(default_factory=dict)
     deltas_by_control: dict = field(default_factory=dict)
+    inbetween_targets: dict = field(default_factory=dict)
 
 
 def _part_centroid(head, attach):
@@ -258,18 +259,38 @@ def rig_export(head, bound=None, eps: float = 1e-9) -> RigExport:
     # Linear-blend skinning moves a jaw vertex along the chord of its arc, the rig along the
     # arc itself: a per-control corrective target (driven with the control's value) makes the
     # pose exact at 0 and 1.
-    for c, moved, T in jaw_moves:
+    def bind_space(moved, T):
+        # Morphs come before skinning, so a corrective x is skinned too:
+        # (I + w (R − I)) x = moved − LBS(rest), one 3x3 solve per vertex.
         w = out.jaw_weights
         lbs = rest + w[:, None] * (rest @ T[:3, :3].T + T[:3, 3] - rest)
-        # Morphs come before skinning, so the corrective c is skinned too:
-        # (I + w (R − I)) c = moved − LBS(rest), one 3x3 solve per vertex.
         Mi = np.eye(3)[None] + w[:, None, None] * (T[:3, :3] - np.eye(3))[None]
-        r = np.linalg.solve(Mi, (moved - lbs)[..., None])[..., 0]
+        return np.linalg.solve(Mi, (moved - lbs)[..., None])[..., 0]
+
+    for c, moved, T in jaw_moves:
+        r = bind_space(moved, T)
         if np.abs(r).max(initial=0.0) > eps:
             out.control_targets[c] = len(names)
             names.append(f"{c}_corrective")
             kinds.append("corrective")
             tcs.append({c: 1.0})
+            deltas.append(r)
+    # In-betweens for the rotations (lids, jaw): the residual at weight ½ of the linear scheme,
+    # driven with 4w(1 − w) so poses are exact at 0, ½ and 1 (the chord-vs-arc error of a
+    # rotation is close to that parabola in between).
+    for c in list(out.nonlinear) + [c for c, _, _ in jaw_moves]:
+        i = out.control_targets.get(c)
+        lin = 0.5 * deltas[i] if i is not None else 0.0
+        half = _deform(bound, rest, {c: 0.5})
+        if c in out.jaw_controls:
+            r = bind_space(half, _parts_T(bound, {c: 0.5})["jaw"]) - lin
+        else:
+            r = half - rest - lin
+        if np.abs(r).max(initial=0.0) > eps:
+            out.inbetween_targets[c] = len(names)
+            names.append(f"{c}_inbetween")
+            kinds.append("inbetween")
+            tcs.append({c: 0.5})
             deltas.append(r)
 
     aus, exprs, controls_for = facs_tables()
@@ -452,6 +473,11 @@ def _lerp_keys(rx: RigExport, t: float) -> dict:
     return {}
 
 
+def inbetween_weight(w):
+    """Weight of a control's in-between target: 4w(1 − w) on [0, 1], else 0."""
+    return 4.0 * w * (1.0 - w) if 0.0 < w < 1.0 else 0.0
+
+
 def frame_state(head, bound, rx: RigExport, weights: dict):
     """Morph weights (K,) and node (translation, rotation) in metres for one control-weight dict."""
     k = len(rx.names)
@@ -460,6 +486,9 @@ def frame_state(head, bound, rx: RigExport, weights: dict):
         i = rx.control_targets.get(c)
         if i is not None:
             mw[i] = w
+        i = rx.inbetween_targets.get(c)
+        if i is not None and 0.0 < w < 1.0:
+            mw[i] = inbetween_weight(w)
     nodes = {}
     T = _parts_T(bound, weights) if bound is not None else {}
     for key in ("jaw", "eye_L", "eye_R"):
@@ -500,6 +529,7 @@ def build_glb(head, morphs: bool = True, animations: bool = True, sparse: bool =
         rx.expressions = {k: dict(v) for k, v in expressions.items()}
     if not morphs:
         rx.names, rx.kinds, rx.target_controls, rx.control_targets = [], [], [], {}
+        rx.inbetween_targets = {}
         rx.deltas = rx.deltas[:0]
     rx.pivots.setdefault("jaw", np.asarray(head.vertices, float).mean(0))
 
@@ -619,6 +649,7 @@ def build_glb(head, morphs: bool = True, animations: bool = True, sparse: bool =
         "target_kinds": dict(zip(rx.names, rx.kinds)),
         "target_controls": dict(zip(rx.names, rx.target_controls)),
         "control_targets": rx.control_targets,
+        "inbetween_targets": rx.inbetween_targets,
         "jaw_controls": rx.jaw_controls, "eye_controls": rx.eye_controls,
         "jaw_rotations": _jaw_samples(bound, rx) if bound is not None else [],
         "eye_rotations": _eye_samples(bound, rx) if bound is not None else [],

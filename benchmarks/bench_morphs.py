@@ -29,28 +29,36 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
 
-def load_head():
+def load_heads():
+    """The default prototype (adapted heads share its topology) and a 10k-vertex stand-in."""
+    from standin_head import standin_head
+
+    out = []
     try:
         import prototype
         from adapt.head import Head
 
-        return Head.from_prototype(prototype.load_default()), "prototype"
+        out.append((Head.from_prototype(prototype.load_default()), "default prototype"))
     except (ImportError, AttributeError, FileNotFoundError):
-        from standin_head import standin_head
-
-        return standin_head(subdiv=5), "stand-in (no prototype.load_default yet)"
+        pass
+    out.append((standin_head(subdiv=5), "stand-in ellipsoid, subdivided (scaling check)"))
+    return out
 
 
 def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=2000)
+    a = ap.parse_args()
+    for head, label in load_heads():
+        bench(head, label, a.frames)
+
+
+def bench(head, label, frames):
     import scipy.sparse as sp
 
     from adapt import gltf
     from prototype.muscles import rotation_matrix
 
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=2000)
-    a = ap.parse_args()
-    head, label = load_head()
     rx = gltf.rig_export(head)
     n, k = len(head.vertices), len(rx.names)
     D = rx.deltas.reshape(k, 3 * n).astype(np.float32)  # (K, 3N)
@@ -64,8 +72,8 @@ def main():
     piv = rx.pivots["jaw"].astype(np.float32)
     axis = np.array([1.0, 0, 0])
     rng = np.random.default_rng(0)
-    W = rng.uniform(0, 1, (a.frames, k)).astype(np.float32)
-    angles = rng.uniform(0, 0.35, a.frames)
+    W = rng.uniform(0, 1, (frames, k)).astype(np.float32)
+    angles = rng.uniform(0, 0.35, frames)
 
     def skin(flat, theta):
         v = flat.reshape(-1, 3)
@@ -82,18 +90,18 @@ def main():
     ):
         fn(0)
         t = time.perf_counter()
-        for i in range(a.frames):
+        for i in range(frames):
             skin(fn(i), angles[i])
         dt = time.perf_counter() - t
-        rows.append((name, a.frames / dt, 1e3 * dt / a.frames))
+        rows.append((name, frames / dt, 1e3 * dt / frames))
     nnz = S.nnz / (3 * n * k)
     print(f"head: {label}; {n} skin vertices ({len(J)} jaw-weighted); {k} morph targets ({len(ctrl)} per-control); "
-          f"non-zero fraction {nnz:.3f}; {a.frames} frames, one core (OMP_NUM_THREADS=1)")
+          f"non-zero fraction {nnz:.3f}; {frames} frames, one core (OMP_NUM_THREADS=1)")
     print(f"{'method':40s} {'frames/s':>10s} {'ms/frame':>9s}")
     for name, fps, ms in rows:
         print(f"{name:40s} {fps:10.0f} {ms:9.3f}")
     print(f"target: >= 2000 frames/s -> {'met' if max(r[1] for r in rows[:2]) >= 2000 else 'NOT met'} "
-          f"(best all-target method)")
+          f"(best all-target method)\n")
 
 
 if __name__ == "__main__":

@@ -13,17 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 
-try:
-    from prototype.model import Part
-except ImportError:  # before the prototype package has its model
-    @dataclass
-    class Part:
-        name: str
-        vertices: np.ndarray
-        faces: np.ndarray
-        uv: np.ndarray | None
-        color: tuple | None
-        attach: str
+from prototype.model import Part  # noqa: E402
 
 
 @dataclass

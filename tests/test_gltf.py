@@ -288,9 +288,10 @@ def test_real_rig_left_right_split(real):
 
 
 def test_real_rig_clips_follow_the_rig(real):
-    """Client-style evaluation of every clip vs BoundRig.deform at sampled frames. Muscles are
-    exact; the jaw (linear-blend skinning along the chord of each vertex's arc, corrected at
-    weight 1) and the lid rotations (morphs sampled at weight 1) are not linear, hence < 1 mm."""
+    """Client-style evaluation of every clip vs BoundRig.deform at sampled frames. Each control
+    alone is exact at 0, ½ and 1 (muscles everywhere; jaw and lids through their corrective and
+    in-between targets) and within 0.05 mm in between; combined, the rig rotates the lids *after*
+    the muscles moved them while morphs add up, which leaves < 1 mm on the lids."""
     h, p = real
     g, b = gltf.read_glb(p)
     bound = h.bound_rig()
@@ -302,6 +303,22 @@ def test_real_rig_clips_follow_the_rig(real):
             w, nodes = _clip_frame(g, b, name, f)
             worst = max(worst, np.abs(_pose_from_file(g, b, h, w, nodes) - bound.deform(frames[f])).max())
         assert worst < 1.0, (name, worst)
+
+
+def test_real_rig_single_controls_nearly_exact(real):
+    h, _ = real
+    bound = h.bound_rig()
+    rx = gltf.rig_export(h, bound)
+    assert {"jaw_open", "blink_L", "lid_tighten_R"} <= set(rx.inbetween_targets)
+    for c in ("jaw_open", "blink_L", "lid_raise_R", "jaw_forward"):
+        for w in (0.3, 0.5, 0.8, 1.0):
+            mw, nodes = gltf.frame_state(h, bound, rx, {c: w})
+            v = h.vertices + np.tensordot(mw, rx.deltas, 1)
+            tau, q = nodes["jaw"]
+            moved = (v - rx.pivots["jaw"]) @ gltf.quat_to_matrix(q).T + tau * 1e3
+            got = v + rx.jaw_weights[:, None] * (moved - v)
+            err = np.abs(got - bound.deform({c: w})).max()
+            assert err < (1e-5 if w in (0.5, 1.0) else 0.05), (c, w, err)
 
 
 def test_real_rig_round_trip_through_glb(real):

@@ -77,6 +77,11 @@ function applyRig() {
   const infl = skin.morphTargetInfluences;
   infl.fill(0);
   for (const [c, i] of Object.entries(rig.control_targets)) if (w[c]) infl[i] = w[c];
+  // rotations (lids, jaw) have in-between targets driven with 4w(1 − w): exact at 0, ½, 1
+  for (const [c, i] of Object.entries(rig.inbetween_targets || {})) {
+    const x = w[c] || 0;
+    if (x > 0 && x < 1) infl[i] = 4 * x * (1 - x);
+  }
   for (const [name, a] of Object.entries(state.ark)) {
     const s = rig.arkit[name];
     if (a && s && s.kind === 'synthetic') infl[skin.morphTargetDictionary[name]] += a;
