@@ -391,12 +391,15 @@ def write_mesh_ply(path, vertices, faces, uv=None, colors=None) -> None:
     write_bytes(path, ("\n".join(head) + "\n").encode() + vert.tobytes() + face.tobytes())
 
 
-def write_mesh_obj(path, vertices, faces, uv=None, texture=None, colors=None, normals=None) -> None:
+def write_mesh_obj(path, vertices, faces, uv=None, texture=None, colors=None) -> None:
     """Write an OBJ (+ MTL + PNG texture beside it when ``texture`` is given), atomically.
 
+    All files are written under temporary names and renamed only when every one is complete.
     Vertex colours, when given and there is no texture, go on the ``v`` lines (x y z r g b).
     """
-    from adapt.atomic import write_text
+    import contextlib
+
+    from adapt.atomic import output_file
 
     path = Path(path)
     v = np.asarray(vertices, dtype=np.float64)
@@ -404,15 +407,9 @@ def write_mesh_obj(path, vertices, faces, uv=None, texture=None, colors=None, no
     parts = []
     stem = path.stem
     if texture is not None:
-        write_image(path.with_name(stem + ".png"), texture)
-        write_text(
-            path.with_name(stem + ".mtl"),
-            f"newmtl {stem}\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd {stem}.png\n",
-        )
         parts.append(f"mtllib {stem}.mtl\n")
     if colors is not None and texture is None:
-        vv = np.hstack([v, np.asarray(colors, dtype=np.float64)])
-        parts.append(_lines("v", vv, "%.6f"))
+        parts.append(_lines("v", np.hstack([v, np.asarray(colors, dtype=np.float64)]), "%.6f"))
     else:
         parts.append(_lines("v", v, "%.6f"))
     if uv is not None:
@@ -420,11 +417,18 @@ def write_mesh_obj(path, vertices, faces, uv=None, texture=None, colors=None, no
     if texture is not None:
         parts.append(f"usemtl {stem}\n")
     if uv is not None:
-        ff = np.repeat(f, 2, axis=1)  # i/i
-        parts.append(_lines("f", ff, "%d", pattern="{0}/{1} {2}/{3} {4}/{5}"))
+        parts.append(_lines("f", np.repeat(f, 2, axis=1), "%d", pattern="{0}/{1} {2}/{3} {4}/{5}"))
     else:
         parts.append(_lines("f", f, "%d"))
-    write_text(path, "".join(parts))
+    with contextlib.ExitStack() as stack:
+        if texture is not None:
+            # the temporaries are renamed in reverse order on exit: OBJ first, texture last
+            tpng = stack.enter_context(output_file(path.with_name(stem + ".png")))
+            tmtl = stack.enter_context(output_file(path.with_name(stem + ".mtl")))
+            write_image(tpng, texture)
+            tmtl.write_text(f"newmtl {stem}\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd {stem}.png\n")
+        tobj = stack.enter_context(output_file(path))
+        tobj.write_text("".join(parts))
 
 
 def _lines(tag, arr, fmt, pattern=None) -> str:

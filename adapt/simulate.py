@@ -72,6 +72,7 @@ class SimulatedScan:
     camera: dict  # range camera intrinsics and the reflectance's
     mesh_to_scan: np.ndarray  # (4, 4): mesh units → scanner frame, mm
     landmarks_3d: dict = field(default_factory=dict)  # name -> (3,) scanner frame
+    landmarks_mesh: dict = field(default_factory=dict)  # name -> (3,) the input mesh's frame and units
     landmarks_2d: dict = field(default_factory=dict)  # name -> (x, y) reflectance pixels (exact)
     clicks: dict = field(default_factory=dict)  # name -> (x, y) as clicked (jittered), visible ones
     visible: dict = field(default_factory=dict)
@@ -333,6 +334,7 @@ def simulate(
             vis = bool(len(r_) == 0 or np.linalg.norm(l_[0]) >= dist - max(1.0, 1e-3 * dist))
             vis = bool(vis and 0 <= x < W and 0 <= y < H)
             out.landmarks_3d[name] = pc
+            out.landmarks_mesh[name] = p
             out.landmarks_2d[name] = (float(x), float(y))
             out.visible[name] = vis
             if vis:
@@ -459,6 +461,7 @@ def simulate_scan(
                     "units": "mm",
                     "frame": SCAN_FRAME,
                     "points": {k: [float(x) for x in v] for k, v in sim.landmarks_3d.items()},
+                    "mesh_points": {k: [float(x) for x in v] for k, v in sim.landmarks_mesh.items()},
                     "pixels": {k: list(v) for k, v in sim.landmarks_2d.items()},
                     "visible": sim.visible,
                     "pose": {**sim.meta["pose"], "mesh_to_scan": sim.mesh_to_scan.tolist(), "units_in": sim.meta["units_in"]},

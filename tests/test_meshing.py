@@ -214,3 +214,17 @@ def test_vertex_coloured_ply_mesh_scan(tmp_path):
     # vertex colours become a palette texture: each vertex samples its own colour
     used = np.unique(F)
     np.testing.assert_allclose(got, col[used], atol=1 / 255 + 1e-6)
+
+
+def test_write_target_obj_leaves_nothing_when_a_write_fails(tmp_path, frontal, monkeypatch):
+    import adapt.rangeio as rio
+
+    t = build_target(load_scan(frontal))
+
+    def broken(path, image):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(rio, "write_image", broken)
+    with pytest.raises(OSError):
+        write_target(t, tmp_path / "t.obj")
+    assert list(tmp_path.iterdir()) == []

@@ -125,6 +125,7 @@ def test_landmarks_project_to_the_right_pixels(tmp_path, face):
     M = np.array(gt["pose"]["mesh_to_scan"])
     for name, q in face.landmarks.items():
         np.testing.assert_allclose(M[:3, :3] @ q + M[:3, 3], gt["points"][name], atol=1e-9)
+        np.testing.assert_allclose(gt["mesh_points"][name], q)
     # the texture under each clicked landmark: the pupils are dark in the reflectance
     from adapt.rangeio import read_image
 
