@@ -213,6 +213,13 @@ def rig_export(head, bound=None, eps: float = 1e-9) -> RigExport:
         return out
 
     deltas, names, kinds, tcs = [], [], [], []
+
+    def add(name, kind, weights, delta):
+        names.append(name)
+        kinds.append(kind)
+        tcs.append(weights)
+        deltas.append(delta)
+
     controls = _rig_controls(head)
     # The rig's own pivots and jaw weights when it exposes them (prototype.rig.BoundRig).
     if getattr(bound, "jaw_pivot", None) is not None:
@@ -251,10 +258,7 @@ def rig_export(head, bound=None, eps: float = 1e-9) -> RigExport:
             out.nonlinear[c] = dev
         out.control_targets[c] = len(names)
         out.deltas_by_control[c] = d
-        names.append(c)
-        kinds.append("control")
-        tcs.append({c: 1.0})
-        deltas.append(d)
+        add(c, "control", {c: 1.0}, d)
 
     # Linear-blend skinning moves a jaw vertex along the chord of its arc, the rig along the
     # arc itself: a per-control corrective target (driven with the control's value) makes the
@@ -271,10 +275,7 @@ def rig_export(head, bound=None, eps: float = 1e-9) -> RigExport:
         r = bind_space(moved, T)
         if np.abs(r).max(initial=0.0) > eps:
             out.control_targets[c] = len(names)
-            names.append(f"{c}_corrective")
-            kinds.append("corrective")
-            tcs.append({c: 1.0})
-            deltas.append(r)
+            add(f"{c}_corrective", "corrective", {c: 1.0}, r)
     # In-betweens for the rotations (lids, jaw): the residual at weight ½ of the linear scheme,
     # driven with 4w(1 − w) so poses are exact at 0, ½ and 1 (the chord-vs-arc error of a
     # rotation is close to that parabola in between).
@@ -288,18 +289,12 @@ def rig_export(head, bound=None, eps: float = 1e-9) -> RigExport:
             r = half - rest - lin
         if np.abs(r).max(initial=0.0) > eps:
             out.inbetween_targets[c] = len(names)
-            names.append(f"{c}_inbetween")
-            kinds.append("inbetween")
-            tcs.append({c: 0.5})
-            deltas.append(r)
+            add(f"{c}_inbetween", "inbetween", {c: 0.5}, r)
 
     aus, exprs, controls_for = facs_tables()
     for au, weights in aus.items():
         w = {k: float(v) for k, v in dict(weights).items() if k in controls}
-        names.append(au_name(au))
-        kinds.append("au")
-        tcs.append(w)
-        deltas.append(_deform(bound, rest, w) - rest)
+        add(au_name(au), "au", w, _deform(bound, rest, w) - rest)
     out.action_units = {au_name(k): {c: float(x) for c, x in dict(v).items()} for k, v in aus.items()}
     for e in exprs:
         try:
@@ -310,10 +305,7 @@ def rig_export(head, bound=None, eps: float = 1e-9) -> RigExport:
     shapes = arkit.arkit_shapes(head, bound, out)
     for name in arkit.ARKIT_NAMES:
         s = shapes[name]
-        names.append(name)
-        kinds.append("arkit")
-        tcs.append(s.controls)
-        deltas.append(s.delta)
+        add(name, "arkit", s.controls, s.delta)
         out.notes[name] = s.note
         out.arkit[name] = {"controls": s.controls, "kind": s.kind, "note": s.note,
                            "eye_rotation": {k: list(map(float, q)) for k, q in s.eye_rotation.items()}}
