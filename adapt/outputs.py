@@ -117,28 +117,41 @@ def jsonable(o):
     return o
 
 
-def preview_image(head, size: int = 180) -> np.ndarray:
+_SAFE_RENDER = []
+
+
+def _render(meshes, view, size):
+    import cv2
+
+    from prototype.render import render
+
+    if not _SAFE_RENDER:
+        try:
+            return render(meshes, view=view, size=(size, size))
+        except cv2.error:
+            # prototype.render samples textures with one cv2.remap over every textured hit,
+            # which OpenCV refuses beyond 32767 samples; one ray per pixel below that works.
+            _SAFE_RENDER.append(True)
+    s = min(size, 181)
+    return render(meshes, view=view, size=(s, s), supersample=1)
+
+
+def preview_image(head, size: int = 256) -> np.ndarray:
     """Front, three-quarter and profile of the adapted head, plus two expressions (uint8)."""
-    from prototype.render import contact_sheet, render
+    from prototype.render import contact_sheet
 
     images, labels = [], []
     for view in ("front", "three_quarter", "profile"):
-        images.append(render(head.meshes_for_render(), view=view, size=(size, size)))
+        images.append(_render(head.meshes_for_render(), view, size))
         labels.append(view.replace("_", "-"))
     br = head.bound_rig() if head.rig is not None else None
     if br is not None:
-        try:
-            from prototype.facs import controls_for
-        except ImportError:  # pragma: no cover - facs lands separately
-            controls_for = None
+        from prototype.facs import controls_for
+
         for ex in PREVIEW_EXPRESSIONS:
-            try:
-                w = controls_for(ex) if controls_for else {"jaw_open": 0.6}
-            except Exception:  # an expression name the FACS table does not know
-                w = {"jaw_open": 0.6}
+            w = controls_for(ex)
             v = br.deform(w)
-            images.append(render(head.meshes_for_render(v, br.part_transforms(w)), view="three_quarter",
-                                 size=(size, size)))
+            images.append(_render(head.meshes_for_render(v, br.part_transforms(w)), "three_quarter", size))
             labels.append(ex)
     return contact_sheet(images, labels, cols=len(images))
 

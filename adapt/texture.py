@@ -35,30 +35,28 @@ def texel_map(uv, faces, size: tuple[int, int]):
     key = h.hexdigest()
     if key in _TEXEL_CACHE:
         return _TEXEL_CACHE[key]
-    import trimesh
-    from trimesh.ray.ray_pyembree import RayMeshIntersector
-
-    # The UV layout as a flat mesh in pixel units; one ray per texel centre (origin top-left).
-    P = np.column_stack([uv[:, 0] * W, (1 - uv[:, 1]) * H, np.zeros(len(uv))])
-    mesh = trimesh.Trimesh(P, faces, process=False, validate=False)
+    # Rasterise the UV layout: each triangle writes its index into an int32 image (texel
+    # centres at integer coordinates after the −0.5 shift; 4 bits of sub-pixel precision).
+    # A texel on an edge goes to one of its triangles; its barycentrics are clipped to it.
+    P = np.column_stack([uv[:, 0] * W - 0.5, (1 - uv[:, 1]) * H - 0.5])
+    pts = np.round(P[faces] * 16).astype(np.int32)
+    img = np.full((H, W), -1, np.int32)
+    for k in range(len(faces)):
+        cv2.fillConvexPoly(img, pts[k], int(k), lineType=cv2.LINE_8, shift=4)
+    tri = img.ravel().astype(np.int64)
     ys, xs = np.mgrid[0:H, 0:W]
-    o = np.column_stack([xs.ravel() + 0.5, ys.ravel() + 0.5, np.full(H * W, 1.0)])
-    d = np.tile([0.0, 0.0, -1.0], (H * W, 1))
-    # both facings: flip the layout's orientation if needed by casting from both sides
-    rays = RayMeshIntersector(mesh)
-    it, ir = rays.intersects_id(o, d, multiple_hits=False)
-    tri = np.full(H * W, -1, np.int64)
-    tri[ir] = it
+    q = np.column_stack([xs.ravel(), ys.ravel()]).astype(float)
     bary = np.zeros((H * W, 3))
     k = tri >= 0
-    a, b, c = (P[faces[tri[k], j], :2] for j in range(3))
-    p = o[k, :2]
+    a, b, c = (P[faces[tri[k], j]] for j in range(3))
+    p = q[k]
     v0, v1, v2 = b - a, c - a, p - a
     den = v0[:, 0] * v1[:, 1] - v1[:, 0] * v0[:, 1]
     den = np.where(np.abs(den) < 1e-20, 1e-20, den)
     bv = (v2[:, 0] * v1[:, 1] - v1[:, 0] * v2[:, 1]) / den
     bw = (v0[:, 0] * v2[:, 1] - v2[:, 0] * v0[:, 1]) / den
-    bary[k] = np.column_stack([1 - bv - bw, bv, bw])
+    bb = np.clip(np.column_stack([1 - bv - bw, bv, bw]), 0, None)
+    bary[k] = bb / np.maximum(bb.sum(1, keepdims=True), 1e-12)
     tri = tri.reshape(H, W)
     out = (tri, bary.reshape(H, W, 3), gutter_source(tri >= 0))
     if len(_TEXEL_CACHE) > 4:

@@ -148,3 +148,38 @@ def test_paper_needs_six(proto):
     pts = {k: v for k, v in proto.landmarks().items() if k != "hairline"}
     with pytest.raises(HeadfitError, match="hairline"):
         adapt_target(tgt, pts, proto, "paper")
+
+
+# --------------------------------------------------------------------------- texture bake
+def test_texel_map_locates_texels(proto):
+    from adapt import texture
+
+    H, W = 128, 256
+    tri, bary, _ = texture.texel_map(proto.uv, proto.faces, (H, W))
+    k = tri >= 0
+    assert k.mean() > 0.5
+    uv = np.einsum("ij,ijk->ik", bary[k], proto.uv[proto.faces[tri[k]]])
+    ys, xs = np.nonzero(k)
+    # the interpolated uv of a texel is its own centre (to within a pixel at triangle edges)
+    assert np.abs(uv[:, 0] * W - (xs + 0.5)).max() < 1.0
+    assert np.abs((1 - uv[:, 1]) * H - (ys + 0.5)).max() < 1.0
+
+
+def test_bake_identity_and_seamless_fill(proto):
+    from adapt import texture
+
+    tex = proto.texture
+    # identity: the scan texture is the prototype's own, through its own uv
+    atlas, info = texture.bake(proto.uv, proto.faces, proto.uv, tex, tex, size=tex.shape[:2])
+    tri, _, _ = texture.texel_map(proto.uv, proto.faces, tex.shape[:2])
+    k = tri >= 0
+    assert info["seen_fraction"] > 0.99
+    assert np.median(np.abs(atlas[k] - tex[k])) < 0.02
+    # half the head unseen, scan of one flat colour: the fill takes its tone, without a step
+    scan_uv = proto.uv.copy()
+    scan_uv[proto.vertices[:, 0] < 0] = np.nan
+    flat = np.zeros((32, 32, 3), np.float32) + (0.6, 0.4, 0.3)
+    atlas, info = texture.bake(proto.uv, proto.faces, scan_uv, flat, None, size=(256, 512))
+    assert 0.3 < info["seen_fraction"] < 0.7
+    np.testing.assert_allclose(info["skin_tone"], (0.6, 0.4, 0.3), atol=1e-3)
+    np.testing.assert_allclose(atlas.reshape(-1, 3).mean(0), (0.6, 0.4, 0.3), atol=0.01)
