@@ -26,7 +26,8 @@ Controls (``Rig.controls``): one per muscle (contraction, 0 … 1, more exaggera
 =================  =====================================================================
 
 Muscle contractions are linear (``BoundRig.displacement``); the jaw, lids and eyes are
-rotations and are not.
+rotations and are not. ``BoundRig.relax`` optionally relaxes the displaced skin as the paper's
+mass-spring system (a point mass per vertex, a nonlinear spring per edge).
 """
 
 from __future__ import annotations
@@ -384,6 +385,50 @@ class BoundRig:
             out[idx] = d
             return out
         return self.deform({control: 1.0}) - self.rest
+
+    def relax(self, deformed, iterations: int = 20, stiffness: float = 0.5, nonlinear: float = 4.0,
+              follow: float = 0.6) -> np.ndarray:
+        """Mass-spring skin relaxation after the muscle displacement (Zhang et al., section 3).
+
+        Each vertex is a point mass and each edge a nonlinear spring whose rest length is the
+        rest-pose edge; its stiffness grows with the strain, ``k = stiffness · (1 + nonlinear ·
+        strain²)``, as skin stiffens when stretched. Vertices moved by the rig are also pulled
+        back towards their rig position with weight ``follow`` (the muscle forces), vertices
+        the rig does not move are fixed (bone). Jacobi iterations of the quasi-static balance,
+        vectorised over edges; the rest pose is a fixed point.
+        """
+        if iterations <= 0:
+            return deformed
+        if not hasattr(self, "_edges"):
+            f = self.faces
+            e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+            e = np.unique(np.sort(e, axis=1), axis=0)
+            self._edges = e
+            self._rest_len = np.linalg.norm(self.rest[e[:, 0]] - self.rest[e[:, 1]], axis=1)
+        e, l0 = self._edges, self._rest_len
+        target = np.asarray(deformed, float)
+        moved = np.linalg.norm(target - self.rest, axis=1) > 1e-9
+        # free vertices: those the rig moves and their one-ring (so creases can spread)
+        free = moved.copy()
+        free[e[moved[e[:, 0]], 1]] = True
+        free[e[moved[e[:, 1]], 0]] = True
+        x = target.copy()
+        n = len(x)
+        deg = np.bincount(e.ravel(), minlength=n).astype(float)  # pull scales with the valence
+        for _ in range(iterations):
+            d = x[e[:, 1]] - x[e[:, 0]]
+            length = np.maximum(np.linalg.norm(d, axis=1), 1e-12)
+            strain = length / np.maximum(l0, 1e-12) - 1.0
+            k = stiffness * (1.0 + nonlinear * strain ** 2)
+            fvec = (k * (length - l0) / length)[:, None] * d  # pulls the ends together when stretched
+            force = np.zeros_like(x)
+            for c in range(3):
+                force[:, c] = np.bincount(e[:, 0], fvec[:, c], n) - np.bincount(e[:, 1], fvec[:, c], n)
+            pull = follow * stiffness * deg * moved
+            force += pull[:, None] * (target - x)
+            diag = np.bincount(e[:, 0], k, n) + np.bincount(e[:, 1], k, n) + pull  # Jacobi: own stiffness
+            x[free] += 0.5 * (force / np.maximum(diag, 1e-12)[:, None])[free]
+        return x
 
     def is_linear(self, control: str) -> bool:
         """True for muscle contractions (exact morph targets), False for rotations."""

@@ -204,3 +204,26 @@ def test_bad_input(face):
         R.rig_from_landmarks(v * [1, 1, -1], f[:, ::-1], mirrored)
     with pytest.raises(HeadfitError, match="unknown rig control"):
         b.deform({"smile": 1.0})
+
+
+def test_mass_spring_relaxation(face):
+    v, f, lm, rig, b = face
+    np.testing.assert_array_equal(b.relax(v.copy(), 10), v)  # the rest pose is a fixed point
+    w = {"zygomatic_major_L": 1.5, "zygomatic_major_R": 1.5, "orbicularis_oris": 1.0}
+    x = b.deform(w)
+    y = b.relax(x, 30)
+    e = b._edges
+
+    def energy(p):
+        length = np.linalg.norm(p[e[:, 0]] - p[e[:, 1]], axis=1)
+        return float(((length - b._rest_len) ** 2).sum())
+
+    assert energy(y) < 0.9 * energy(x)
+    still = np.linalg.norm(x - v, axis=1) == 0
+    ring = np.zeros(len(v), bool)
+    moved = ~still
+    ring[e[moved[e[:, 0]], 1]] = True
+    ring[e[moved[e[:, 1]], 0]] = True
+    fixed = still & ~ring
+    np.testing.assert_array_equal(y[fixed], v[fixed])  # bone-fixed skin does not drift
+    assert np.abs(y - x).max() < np.abs(x - v).max()  # relaxation adjusts, it does not undo
