@@ -113,11 +113,14 @@ def test_cli_on_prototype(tmp_path, capsys):
     if h is None:
         pytest.skip("prototype.load_default() not available yet")
     gltf.write_glb(h, tmp_path / "head.glb")
+    # 400 px: the textured skin covers more than cv2.remap's 32767-sample limit (see _render)
     assert main(["animate", str(tmp_path), "--expression", "happiness", "-o", str(tmp_path / "f"),
-                 "--fps", "4", "--seconds", "1", "--size", "96"]) == 0
-    assert len(list((tmp_path / "f").glob("*.png"))) == 5
+                 "--fps", "2", "--seconds", "1", "--size", "400"]) == 0
+    assert len(list((tmp_path / "f").glob("*.png"))) == 3
     assert main(["export", str(tmp_path), "--format", "glb", "-o", str(tmp_path / "again.glb"),
                  "--no-animations"]) == 0
     s = gltf.read_glb_summary(tmp_path / "again.glb")
     assert s["meshes"]["skin"]["targets"] == gltf.read_glb_summary(tmp_path / "head.glb")["meshes"]["skin"]["targets"]
     assert main(["animate", str(tmp_path), "--expression", "nosuch", "-o", str(tmp_path / "g")]) == 2
+    sheet = animate.expression_sheet(h, size=(64, 64))
+    assert sheet.shape[1] == 4 * 64 + 5 * 6 and sheet.dtype == np.uint8
