@@ -132,3 +132,32 @@ def test_viewer_end_to_end(browser, server):
     fg = np.abs(img.astype(int) - bg).sum(2) > 40
     assert fg.mean() > 0.1, "the head does not cover the stage"
     ctx.close()
+
+
+def test_view_cli_prints_url_and_serves(out_dir):
+    """``headfit view OUT --no-browser`` prints a tokenised loopback URL that serves the page."""
+    import subprocess
+    import urllib.request
+
+    p = subprocess.Popen([sys.executable, "-m", "adapt.cli", "view", str(out_dir), "--no-browser"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    try:
+        line = p.stdout.readline()
+        assert line.startswith("headfit view: http://127.0.0.1:"), line + p.stderr.read()
+        url = line.split()[2]
+        with urllib.request.urlopen(url + "head.glb", timeout=10) as r:
+            assert r.read(4) == b"glTF"
+        bad = url.rsplit("/", 2)[0] + "/nottoken/head.glb"
+        with pytest.raises(urllib.error.HTTPError) as e:
+            urllib.request.urlopen(bad, timeout=10)
+        assert e.value.code == 403
+    finally:
+        p.terminate()
+        p.wait(timeout=10)
+
+
+def test_view_cli_bad_folder(tmp_path, capsys):
+    from adapt.cli import main
+
+    assert main(["view", str(tmp_path), "--no-browser"]) == 2
+    assert "no head.glb" in capsys.readouterr().err
