@@ -1,0 +1,191 @@
+"""Deterministic generation of the default prototype head.
+
+    python -m prototype.build [--out DIR]      # default: prototype/assets/default/
+
+Everything comes from the parametric model in code (``prototype.parametric*``); no file is read.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from prototype import parametric as pm
+from prototype import parametric_mesh as pmesh
+from prototype import parametric_parts as pparts
+from prototype.model import Part, Prototype, landmark_tri_from_points, save
+
+DEFAULT_OUT = Path(__file__).resolve().parent / "assets" / "default"
+
+
+def _mirror_pts(p):
+    q = np.array(p, float).copy()
+    q[..., 0] = -q[..., 0]
+    return q
+
+
+def _lerp_ring(points, t):
+    """Point at fractional index ``t`` along an ordered row of points."""
+    i = int(np.floor(t))
+    f = t - i
+    if i >= len(points) - 1:
+        return points[-1]
+    return (1 - f) * points[i] + f * points[i + 1]
+
+
+def landmark_points(skin) -> dict:
+    """3D positions of the named landmarks on the skin, by their topological definition."""
+    half = skin["half"]
+    eye = half["eye"]
+    p3 = eye["p3"]
+    r0 = p3[eye["ring"] == 0]                      # lateral corner, upper lid ..., medial corner, lower lid ...
+    n = pmesh.EYE_HALF
+    upper = r0[: n + 1]                            # lateral -> medial
+    lower = np.concatenate([r0[n:n + 1], r0[n + 1:], r0[:1]])   # medial -> lateral
+    P = {}
+    # right eye (subject's right, -x): 37 outer corner, 38/39 upper lid, 40 inner, 41/42 lower lid
+    P["ibug37"] = upper[0]
+    P["ibug38"] = _lerp_ring(upper, n / 3)
+    P["ibug39"] = _lerp_ring(upper, 2 * n / 3)
+    P["ibug40"] = upper[-1]
+    P["ibug41"] = _lerp_ring(lower, n / 3)
+    P["ibug42"] = _lerp_ring(lower, 2 * n / 3)
+    # left eye mirrored: 43 inner corner, 44/45 upper (inner -> outer), 46 outer, 47/48 lower
+    P["ibug43"] = _mirror_pts(P["ibug40"])
+    P["ibug44"] = _mirror_pts(P["ibug39"])
+    P["ibug45"] = _mirror_pts(P["ibug38"])
+    P["ibug46"] = _mirror_pts(P["ibug37"])
+    P["ibug47"] = _mirror_pts(P["ibug42"])
+    P["ibug48"] = _mirror_pts(P["ibug41"])
+
+    def surf(x, y):
+        x = np.atleast_1d(np.asarray(x, float))
+        y = np.atleast_1d(np.asarray(y, float))
+        return np.column_stack([x, y, pm.frontal_surface_z(x, y)])[0]
+
+    def side(alpha_deg, y):
+        return pm.surface_point(np.radians(alpha_deg), np.asarray(y, float))
+
+    # jawline 1..17 from the subject's right: cheek side in front of the ear, along the lower
+    # border of the mandible, round the chin (9 = gnathion) and up the left side
+    jaw_a = [64, 64, 63, 61, 55, 45, 32, 16, 0]
+    jaw_y = [2.0, -18.0, -38.0, -57.0]
+    for i in range(9):
+        a = jaw_a[i]
+        if i < 4:
+            y = jaw_y[i]
+        elif i < 8:
+            y = float(np.interp(np.radians(a), pm._JAW_A, pm._JAW_Y)) + 3.0
+        else:
+            y = pm.Y_GNATHION
+        P[f"ibug{i + 1:02d}"] = side(a, y)
+        if i < 8:
+            P[f"ibug{17 - i:02d}"] = _mirror_pts(P[f"ibug{i + 1:02d}"])
+    # brows 18..22 (right, lateral -> medial), 23..27 (left, medial -> lateral)
+    brow = [(-56.0, 19.0), (-47.0, 24.5), (-36.0, 27.0), (-25.0, 26.5), (-14.0, 24.0)]
+    for i, (x, y) in enumerate(brow):
+        P[f"ibug{18 + i:02d}"] = surf(x, y)
+        P[f"ibug{27 - i:02d}"] = surf(-x, y)
+    # nose 28..31 on the ridge (28 nasion, 31 pronasale), 32..36 along the base (34 subnasale)
+    for i, y in enumerate([pm.Y_NASION, -8.0, -20.0, -31.0]):
+        P[f"ibug{28 + i:02d}"] = surf(0.0, y)
+    for i, (x, y) in enumerate([(-9.5, -44.0), (-4.8, -46.6), (0.0, pm.Y_SUBNASALE)]):
+        P[f"ibug{32 + i:02d}"] = surf(x, y)
+        if x != 0:
+            P[f"ibug{36 - i:02d}"] = surf(-x, y)
+    # mouth: 49 / 55 the corners of the first visible lip ring, 61 / 65 the slit corners
+    k_lip = pmesh.MOUTH_INTERIOR
+    kv = pmesh.MOUTH_VERMILION
+    P["ibug49"] = pmesh.mouth_point(k_lip, np.array([-1.0]), True)[0]
+    P["ibug55"] = _mirror_pts(P["ibug49"])
+    for name, u in (("ibug50", -0.55), ("ibug51", -0.22), ("ibug52", 0.0), ("ibug53", 0.22), ("ibug54", 0.55)):
+        P[name] = pmesh.mouth_point(kv, np.array([u]), True)[0]
+    for name, u in (("ibug56", 0.55), ("ibug57", 0.25), ("ibug58", 0.0), ("ibug59", -0.25), ("ibug60", -0.55)):
+        P[name] = pmesh.mouth_point(kv, np.array([u]), False)[0]
+    P["ibug61"] = pmesh.mouth_point(0, np.array([-1.0]), True)[0]
+    P["ibug65"] = _mirror_pts(P["ibug61"])
+    ki = pmesh.MOUTH_INTERIOR - 1
+    for name, u in (("ibug62", -0.45), ("ibug63", 0.0), ("ibug64", 0.45)):
+        P[name] = pmesh.mouth_point(ki, np.array([u]), True)[0]
+    for name, u in (("ibug66", 0.45), ("ibug67", 0.0), ("ibug68", -0.45)):
+        P[name] = pmesh.mouth_point(ki, np.array([u]), False)[0]
+    out = {f"ibug{i:02d}": P[f"ibug{i:02d}"] for i in range(1, 69)}
+    # the paper's six and a few named anthropometric points
+    out["right_eye_outer"] = P["ibug37"]
+    out["right_eye_inner"] = P["ibug40"]
+    out["left_eye_inner"] = P["ibug43"]
+    out["left_eye_outer"] = P["ibug46"]
+    out["upper_lip_top"] = P["ibug52"]
+    out["hairline"] = surf(0.0, pm.Y_HAIRLINE)
+    out["alare_R"] = surf(-pm.ALARE_X, pm.Y_ALARE)
+    out["alare_L"] = surf(pm.ALARE_X, pm.Y_ALARE)
+    out["nasion"] = P["ibug28"]
+    out["pronasale"] = P["ibug31"]
+    out["subnasale"] = P["ibug34"]
+    out["gnathion"] = P["ibug09"]
+    out["stomion"] = 0.5 * (P["ibug63"] + P["ibug67"])
+    return out
+
+
+def build_parts() -> dict:
+    parts = {}
+    for side in ("R", "L"):
+        v, f, uv = pparts.eyeball(side)
+        parts[f"eye_{side}"] = Part(f"eye_{side}", v, f, uv, (0.93, 0.91, 0.88), f"eye_{side}")
+    v, f = pparts.teeth_row(True)
+    parts["teeth_upper"] = Part("teeth_upper", v, f, None, (0.93, 0.90, 0.80), "skull")
+    v, f = pparts.teeth_row(False)
+    parts["teeth_lower"] = Part("teeth_lower", v, f, None, (0.92, 0.89, 0.79), "jaw")
+    v, f = pparts.mouth_socket()
+    parts["mouth_socket"] = Part("mouth_socket", v, f, None, (0.22, 0.07, 0.07), "skull")
+    return parts
+
+
+def build_prototype(with_rig: bool = True):
+    """Generate the default prototype (deterministic). Returns (Prototype, textures, info)."""
+    t0 = time.perf_counter()
+    skin = pmesh.build_skin()
+    V, F, uv, masks = skin["vertices"], skin["faces"], skin["uv"], skin["masks"]
+    lm_pts = landmark_points(skin)
+    landmark_tri = landmark_tri_from_points(V, F, lm_pts)
+    parts = build_parts()
+    colors = pparts.skin_colors(V, masks)
+    texture = pparts.skin_texture(uv, F, colors, size=512)
+    proto = Prototype("default", V, F, uv, masks, landmark_tri, parts, None, texture, "mm")
+    rig = None
+    if with_rig:
+        try:
+            from prototype.rig import rig_from_landmarks
+        except ImportError:
+            rig_from_landmarks = None
+        if rig_from_landmarks is not None:
+            ec = {"R": parts["eye_R"].vertices.mean(axis=0), "L": parts["eye_L"].vertices.mean(axis=0)}
+            ec = {"R": np.array([pm.EYE_CENTRE[0], pm.EYE_CENTRE[1], pm.EYE_Z]),
+                  "L": np.array([-pm.EYE_CENTRE[0], pm.EYE_CENTRE[1], pm.EYE_Z])}
+            rig = rig_from_landmarks(V, F, proto.landmarks(), masks=masks, eye_centres=ec)
+    proto.rig = rig
+    info = {"generator": "prototype.build", "seconds": round(time.perf_counter() - t0, 2),
+            "half_vertices": int(skin["n_half"])}
+    return proto, {"eye": pparts.eye_texture()}, info
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m prototype.build", description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help="asset folder to (re)write")
+    ap.add_argument("--no-rig", action="store_true", help="do not place the muscle rig")
+    args = ap.parse_args(argv)
+    proto, textures, info = build_prototype(with_rig=not args.no_rig)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    save(proto, args.out, extra_textures=textures, build_info=info)
+    print(f"wrote {args.out}: {len(proto.vertices)} vertices, {len(proto.faces)} triangles, "
+          f"{len(proto.landmark_tri)} landmarks, rig={'yes' if proto.rig is not None else 'no'}, "
+          f"{info['seconds']} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
