@@ -388,8 +388,16 @@ def _parent_watchdog(parent_pid: int) -> None:
     threading.Thread(target=watch, daemon=True, name="headfit-parent-watchdog").start()
 
 
-def _pool_init(job_fn, prototype, warm, parent_pid) -> None:
+#: Thread-count variables of the numeric libraries, set in each worker before NumPy loads
+#: (what dask's nanny does too): N workers x all-core BLAS would oversubscribe the CPU.
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
+
+
+def _pool_init(job_fn, prototype, warm, parent_pid, threads=None) -> None:
     _parent_watchdog(parent_pid)
+    if threads:
+        for var in THREAD_VARS:
+            os.environ.setdefault(var, str(threads))
     _POOL_ARGS[:] = [job_fn, prototype, warm]
     _warm_up(job_fn, prototype, warm)
 
@@ -489,14 +497,15 @@ def _dask_task(payload: dict, job_fn, prototype, warm) -> dict:
 class QCThresholds:
     """Limits beyond which a result is flagged for a person to look at.
 
-    Calibrated on simulated VIVID-700 scans of ``adapt.testdata.face_mesh`` with the default
-    prototype (clean frontal scans: landmark residual max 3.0–4.8 mm, coverage 0.26, relaxed
-    fraction 0.019–0.030, asymmetry 0.6–2.8 mm; eye labels swapped: residual 7.5 mm, coverage 0.07).
+    Calibrated on simulated VIVID-700 scans of ``adapt.testdata.face_mesh`` through the real
+    pipeline with the default prototype (clean frontal scans: landmark residual max 3.0–4.8 mm,
+    coverage 0.26–0.39, relaxed fraction 0.02–0.07, asymmetry 0.6–2.8 mm; eye labels swapped:
+    residual 7.5 mm, coverage 0.07). The prototype and pipeline still change: recalibrate.
     """
 
     landmark_residual_mm: float = 6.0  # max distance of a clicked landmark to the fitted head
     coverage: float = 0.15  # fraction of the prototype's visible skin fitted to the scan
-    relaxed_fraction: float = 0.05  # fraction of skin vertices relaxed after fold-overs
+    relaxed_fraction: float = 0.12  # fraction of skin vertices relaxed after fold-overs
     relaxed_count: int = 250  # used when the fraction is unknown
     asymmetry_mm: float = 5.0  # mean left/right mismatch of mirror landmark pairs
     auto_confidence: float = 0.5  # automatic landmarks below this are unreliable
@@ -1014,7 +1023,7 @@ def _run_local(todo, workers, job_fn, prototype, warm, method, finished) -> None
             max_workers=n,
             mp_context=ctx,
             initializer=_pool_init,
-            initargs=(job_fn, prototype, warm, os.getpid()),
+            initargs=(job_fn, prototype, warm, os.getpid(), max(1, (os.cpu_count() or 1) // n)),
             max_tasks_per_child=None,
         )
 
