@@ -227,7 +227,7 @@ def test_qc_flags_from_report_fields():
     bad = {
         "residuals": {"landmarks": {"a": 0.5, "b": 7.0}},
         "coverage": {"fraction": 0.1},
-        "relaxed": {"count": 400, "fraction": 0.1},
+        "relaxed": {"count": 400, "fraction": 0.2},
         "asymmetry": {"mm": 9.0},
         "landmarks": {"auto": True, "confidence": 0.2},
         "warnings": ["landmarks probably swapped left/right"],
