@@ -109,6 +109,17 @@ def test_viewer_end_to_end(browser, server):
     assert abs(infl[names.index("cheekPuff")] - 0.7) < 1e-6
     page.evaluate(f"{api}.setArkit('cheekPuff', 0.0)")
 
+    # gaze: eyeLookUpLeft turns the left eye node up, the right one stays; eyeLookInRight
+    # turns the right eye towards the nose (+x: the subject's right eye is at −x)
+    page.evaluate(f"{api}.setArkit('eyeLookUpLeft', 1.0)")
+    fwd_l = gltf.quat_to_matrix(page.evaluate(f"{api}.eyeQuaternion('eye_L')")) @ [0, 0, 1.0]
+    fwd_r = gltf.quat_to_matrix(page.evaluate(f"{api}.eyeQuaternion('eye_R')")) @ [0, 0, 1.0]
+    assert fwd_l[1] > 0.2 and abs(fwd_r[1]) < 1e-6
+    page.evaluate(f"{api}.setArkit('eyeLookUpLeft', 0.0)")
+    page.evaluate(f"{api}.setArkit('eyeLookInRight', 1.0)")
+    assert (gltf.quat_to_matrix(page.evaluate(f"{api}.eyeQuaternion('eye_R')")) @ [0, 0, 1.0])[0] > 0.2
+    page.evaluate(f"{api}.setArkit('eyeLookInRight', 0.0)")
+
     # a clip plays: the mixer advances and the morph weights move
     page.evaluate(f"{api}.playClip('happiness')")
     t0 = page.evaluate(f"{api}.frames")
