@@ -67,6 +67,41 @@ def check_head_size(points3d: dict, units: str, where=None) -> None:
                        path=where)
 
 
+def validate_points(points3d: dict, target=None, where=None) -> None:
+    """Degenerate landmark sets, one line each: coinciding eyes, the mouth above the eyes.
+
+    "Above" is judged against the scan itself, so any pose works: for an upright face the eye
+    line × (eye midpoint → mouth) points into the head, against F*'s normals (which face the
+    scanner). A face clicked upside down, or with left and right swapped, points outwards.
+    """
+    eyes = ("right_eye_outer", "right_eye_inner", "left_eye_inner", "left_eye_outer")
+    if not all(k in points3d for k in eyes):
+        return
+    le, re, c = eye_centres(points3d)
+    e = float(np.linalg.norm(le - re))
+    m = points3d.get("upper_lip_top")
+    if m is None:
+        return
+    m = np.asarray(m, float)
+    if e < 0.1 * float(np.linalg.norm(m - c)) or e == 0:
+        raise HeadfitError("the eye centres (nearly) coincide: check the eye corner landmarks", path=where)
+    if target is None or not len(getattr(target, "faces", [])):
+        return
+    V = np.asarray(target.vertices, float)
+    F = np.asarray(target.faces, np.int64)
+    cen = V[F].mean(1)
+    near = np.linalg.norm(cen - c, axis=1) < max(e, 1e-9)
+    if near.sum() < 3:
+        return
+    n = np.cross(V[F[near, 1]] - V[F[near, 0]], V[F[near, 2]] - V[F[near, 0]]).sum(0)
+    if np.linalg.norm(n) == 0:
+        return
+    up_in = np.cross(le - re, m - c)
+    if up_in @ n > 0:
+        raise HeadfitError("the mouth is above the eyes for this scan (upside down, or left and right "
+                           "swapped): check the landmarks", path=where)
+
+
 def _timer(timings, name, t0):
     t = time.perf_counter()
     timings[name] = timings.get(name, 0.0) + (t - t0)
@@ -281,9 +316,7 @@ def read_points(scan, target, landmarks_file=None, auto_landmarks=False, warning
     from landmarks.names import PAPER_SIX
 
     warnings = [] if warnings is None else warnings
-    if landmarks_file is not None:
-        lm = read_landmarks(landmarks_file)
-    elif auto_landmarks:
+    if auto_landmarks and landmarks_file is None:
         from landmarks import auto
         from landmarks.io import Landmarks
 
@@ -293,10 +326,16 @@ def read_points(scan, target, landmarks_file=None, auto_landmarks=False, warning
         if sug.low_confidence:
             warnings.append(f"low-confidence suggested landmarks: {', '.join(sug.low_confidence)}")
     else:
-        f = scan.files.get("landmarks") or (Path(scan.folder) / "landmarks.json")
-        if not Path(f).exists():
+        from adapt.batch import duplicated_landmark_names
+
+        f = landmarks_file if landmarks_file is not None else (
+            scan.files.get("landmarks") or Path(scan.folder) / "landmarks.json")
+        if landmarks_file is None and not Path(f).exists():
             raise HeadfitError("no landmarks.json in the scan folder (click them with `headfit click`, "
                                "or pass --landmarks FILE or --auto-landmarks)", path=scan.folder)
+        dups = duplicated_landmark_names(f)
+        if dups:  # json keeps the last silently; a person clicked twice and may mean the first
+            raise HeadfitError(f"{', '.join(repr(d) for d in dups)} given more than once", path=f)
         lm = read_landmarks(f)
     pts, w = lift_landmarks(target, lm, required=PAPER_SIX)
     warnings.extend(w)
@@ -335,6 +374,7 @@ def adapt_scan(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_land
     target = build_target(scan)
     t = _timer(timings, "mesh", t)
     pts, lm = read_points(scan, target, landmarks_file, auto_landmarks, warnings)
+    validate_points(pts, target, where=lm.where())
     try:
         check_head_size(pts, target.units or "mm")
     except HeadfitError as e:

@@ -91,3 +91,71 @@ def test_bad_input_leaves_no_output(tmp_path):
     with pytest.raises(HeadfitError):
         adapt_scan(tmp_path / "nope", tmp_path / "OUT", prototype=proto)
     assert not (tmp_path / "OUT").exists()
+
+
+@pytest.fixture(scope="module")
+def bad_inputs(tmp_path_factory):
+    """A good simulated scan plus broken variants of its landmarks, units and prototype."""
+    import shutil
+
+    from adapt import rangeio
+
+    tmp = tmp_path_factory.mktemp("bad")
+    scan = _simulated(tmp, None)
+    lm = json.loads((scan / "landmarks.json").read_text())
+    pts = lm["points"]
+    files = {}
+    body = ", ".join(f'"{k}": {json.dumps(v)}' for k, v in pts.items())
+    files["twice"] = '{"image": "reflectance.png", "points": {' + body + f', "hairline": {json.dumps(pts["hairline"])}' + "}}"
+    up = dict(pts)
+    up["upper_lip_top"], up["hairline"] = pts["hairline"], pts["upper_lip_top"]
+    files["upside"] = json.dumps({"image": "reflectance.png", "points": up})
+    same = dict(pts)
+    same["left_eye_inner"], same["left_eye_outer"] = pts["right_eye_inner"], pts["right_eye_outer"]
+    files["eyes"] = json.dumps({"image": "reflectance.png", "points": same})
+    off = dict(pts)
+    off["upper_lip_top"] = [1.0, 1.0]
+    files["off"] = json.dumps({"image": "reflectance.png", "points": off})
+    missing = {k: v for k, v in pts.items() if k != "left_eye_inner"}
+    files["missing"] = json.dumps({"image": "reflectance.png", "points": missing})
+    paths = {}
+    for k, text in files.items():
+        paths[k] = tmp / f"{k}.json"
+        paths[k].write_text(text)
+    metres = tmp / "metres"
+    shutil.copytree(scan, metres)
+    rng = next(metres.glob("range.*"))
+    P, V = rangeio.read_abs(rng)
+    rangeio.write_abs(rng, P / 1000.0, V)
+    badproto = tmp / "proto"
+    badproto.mkdir()
+    (badproto / "prototype.json").write_text("{not json")
+    return tmp, scan, paths, metres, badproto
+
+
+@pytest.mark.parametrize("case,match", [
+    ("twice", "more than once"), ("upside", "above the eyes"), ("eyes", "coincide"),
+    ("off", "upper_lip_top"), ("missing", "left_eye_inner"), ("metres", "'m'"),
+    ("prototype", "prototype"), ("nofolder", "not found"),
+])
+def test_bad_input_cli(bad_inputs, case, match, capsys):
+    from adapt.cli import main
+
+    tmp, scan, paths, metres, badproto = bad_inputs
+    out = tmp / f"OUT_{case}"
+    args = ["adapt", str(scan), "-o", str(out)]
+    if case in paths:
+        args += ["--landmarks", str(paths[case])]
+    elif case == "metres":
+        args[1] = str(metres)
+    elif case == "prototype":
+        args += ["--prototype", str(badproto)]
+    elif case == "nofolder":
+        args[1] = str(tmp / "nope")
+    code = main(args)
+    err = capsys.readouterr().err
+    assert code == 2
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert match in err, err
+    assert not out.exists()
+    assert not [p for p in tmp.iterdir() if p.name.startswith(f".OUT_{case}")]
