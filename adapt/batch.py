@@ -792,6 +792,27 @@ class BatchResult:
     reused: int
     seconds: float
     needs_landmarks: list = field(default_factory=list)
+    scans_root: Path | None = None
+
+    @property
+    def auto_landmarks(self) -> list:
+        """Scans whose landmarks were detected automatically (to be reviewed)."""
+        return [r["name"] for r in self.rows if r.get("landmarks") == "auto" and r["status"] == OK]
+
+    def click_command(self) -> str | None:
+        """The ``headfit click`` command for the scans that need (or should get) clicks.
+
+        ``headfit click SCANS_ROOT`` takes the whole folder and visits only the scans without the
+        six landmarks; auto-detected ones are reviewed with ``--redo`` on their folders.
+        """
+        import shlex
+
+        if self.needs_landmarks:
+            return f"headfit click {shlex.quote(str(self.scans_root))}"
+        if self.auto_landmarks:
+            dirs = " ".join(shlex.quote(str(Path(self.scans_root) / n)) for n in self.auto_landmarks)
+            return f"headfit click --redo {dirs}"
+        return None
 
     @property
     def counts(self) -> dict:
@@ -999,6 +1020,7 @@ def run_batch(
             reused=reused,
             seconds=time.perf_counter() - t_start,
             needs_landmarks=[r["name"] for r in ordered if r["status"] == NEEDS_LANDMARKS],
+            scans_root=scans_root,
         )
     progress.finish(result)
     return result

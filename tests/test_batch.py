@@ -350,3 +350,31 @@ def test_second_batch_on_same_output_is_refused(tmp_path):
         fcntl.flock(f, fcntl.LOCK_EX)
         with pytest.raises(HeadfitError, match="another headfit batch"):
             run_batch(root, out, workers=1, job_fn=FAKE, warm=False)
+
+
+def test_rich_progress_bar_on_a_terminal(tmp_path, runlog):
+    import io
+
+    from rich.console import Console
+
+    from adapt.commands.batch import RichProgress
+
+    root = tmp_path / "scans"
+    make_fake_scan(root, "a")
+    make_fake_scan(root, "b [red]", {"raise": "headfit"})  # markup in names is shown, not interpreted
+    buf = io.StringIO()
+    console = Console(file=buf, force_terminal=True, width=100)
+    res = run_batch(root, tmp_path / "out", workers=1, job_fn=FAKE, warm=False, progress=RichProgress(console))
+    text = buf.getvalue()
+    assert res.exit_code == 1
+    assert "headfit batch" in text and "2/2" in text and "1 failed" in text
+    assert "b [red]" in text and "truncated" in text
+
+
+def test_click_command_for_missing_and_auto_landmarks(tmp_path, runlog):
+    root = tmp_path / "my scans"
+    make_fake_scan(root, "a", {}, landmarks=False)
+    res = run_batch(root, tmp_path / "o1", workers=1, job_fn=FAKE, warm=False)
+    assert res.click_command() == f"headfit click '{root}'"
+    res = run_batch(root, tmp_path / "o2", workers=1, job_fn=FAKE, warm=False, auto_landmarks=True)
+    assert res.auto_landmarks == ["a"] and res.click_command() == f"headfit click --redo '{root / 'a'}'"

@@ -101,22 +101,14 @@ class _Base:
                 lines.append(f"  {r['status']}: {r['name']}: {r['error']}")
         if result.needs_landmarks:
             lines.append(f"  no landmarks: {', '.join(result.needs_landmarks)}")
-            scans_root = result.rows and _scans_root(result)
-            lines.append(f"  click them with:  headfit click {scans_root}   (or rerun with --auto-landmarks)")
+            lines.append(f"  click them with:  {result.click_command()}   (or rerun with --auto-landmarks)")
+        elif result.auto_landmarks:
+            lines.append(f"  automatic landmarks, please review: {', '.join(result.auto_landmarks)}")
+            lines.append(f"  review them with:  {result.click_command()}")
         lines.append(f"summary: {result.summary_csv}")
         if result.report_html:
             lines.append(f"report:  {result.report_html}")
         return lines
-
-
-def _scans_root(result):
-    # The needs_landmarks error names the scan folder; its parent is SCANS_ROOT.
-    import os
-
-    for r in result.rows:
-        if r["status"] == "needs_landmarks":
-            return os.path.dirname(r["error"].split(": ", 1)[0])
-    return "SCANS_ROOT"
 
 
 def _fmt_eta(s):
@@ -171,12 +163,16 @@ class JsonProgress(_Base):
 class RichProgress(_Base):
     """A rich progress bar with counts, ETA and the latest failures (interactive terminals)."""
 
+    def __init__(self, console=None):
+        super().__init__()
+        self.console = console
+
     def start(self, total, reused, running):
         super().start(total, reused, running)
         from rich.console import Console
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-        self.console = Console()
+        self.console = self.console or Console()
         self.bar = Progress(
             TextColumn("[bold]headfit batch"),
             BarColumn(),
@@ -190,7 +186,9 @@ class RichProgress(_Base):
 
     def update(self, row, done, total, failures):
         if row["status"] != "ok":
-            self.console.print(f"[red]{row['status']}[/red] {row['name']}: {row['error']}")
+            from rich.markup import escape
+
+            self.console.print(f"[red]{row['status']}[/red] {escape(row['name'])}: {escape(row['error'])}")
         self.bar.update(self.task, completed=done,
                         failed=f"[red]{len(failures)} failed[/red]" if failures else "")
 
@@ -198,4 +196,4 @@ class RichProgress(_Base):
         if hasattr(self, "bar"):
             self.bar.stop()
         for line in self.final_lines(result):
-            print(line)
+            self.console.print(line, markup=False, highlight=False) if self.console else print(line)
