@@ -26,8 +26,9 @@ from scipy.sparse.linalg import splu
 class HoleReport:
     """What hole filling did."""
 
-    filled: list = field(default_factory=list)  # sizes (samples / new vertices) of filled holes
+    filled: list = field(default_factory=list)  # sizes: missing samples (grids), boundary vertices (meshes)
     skipped: int = 0  # interior holes left open (too large, or rejected afterwards)
+    areas: list = field(default_factory=list)  # areas of the filled holes, scan units²
 
     @property
     def count(self) -> int:
@@ -221,10 +222,20 @@ def _close_slivers(F: np.ndarray, outer_loops: int) -> np.ndarray:
     if not loops or len(boundary_loops(F)) <= outer_loops:
         return F
     extra = []
+    edges = None
     for lp in loops:
-        extra.append([lp[0], lp[1], lp[2]])
+        if len(set(lp.tolist())) < len(lp):
+            continue
         if len(lp) == 4:
+            if edges is None:
+                e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+                edges = set(map(tuple, np.sort(e, axis=1).tolist()))
+            if tuple(sorted((int(lp[0]), int(lp[2])))) in edges:  # the diagonal exists elsewhere
+                continue
             extra.append([lp[0], lp[2], lp[3]])
+        extra.append([lp[0], lp[1], lp[2]])
+    if not extra:
+        return F
     return np.vstack([F, np.asarray(extra, dtype=np.int64)])
 
 
@@ -268,10 +279,11 @@ def fill_mesh_holes(vertices, faces, max_perimeter: float, uv=None):
     mean_edge = float(np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1).mean())
     newV, newF, newUV = [V], [F], [None if uv is None else np.asarray(uv, dtype=np.float64)]
     nV = n0
+    existing = set(map(tuple, e.tolist()))  # directed edges already in the mesh
     for k, lp in enumerate(loops):
         if k in outer_ids:
             continue
-        if per[k] > max_perimeter:
+        if per[k] > max_perimeter or len(set(lp.tolist())) < len(lp):  # too big, or pinched
             rep.skipped += 1
             continue
         P = V[lp]
@@ -313,12 +325,21 @@ def fill_mesh_holes(vertices, faces, max_perimeter: float, uv=None):
         area = 0.5 * np.sum(q[:, 0] * np.roll(q[:, 1], -1) - np.roll(q[:, 0], -1) * q[:, 1])
         if area < 0:
             fs = fs[:, [0, 2, 1]]
+        # a patch must only add edges: in a non-simple projection (noisy borders, pinched
+        # loops) a triangle could reuse an existing edge and make the mesh non-manifold
+        loop_edges = set(zip(lp.tolist(), np.roll(lp, -1).tolist()))
+        pe = [(int(a), int(b)) for a, b in np.concatenate([fs[:, [0, 1]], fs[:, [1, 2]], fs[:, [2, 0]]]).tolist()]
+        if any(ed in existing or ((ed[1], ed[0]) in existing and ed not in loop_edges) for ed in pe):
+            rep.skipped += 1
+            continue
+        existing.update(pe)
         newV.append(c + g @ ax)
         newF.append(fs)
         if uv is not None:
             newUV.append(np.zeros((len(g), 2)))
         nV += len(g)
-        rep.filled.append(int(len(g)) if len(g) else kl)
+        rep.filled.append(kl)
+        rep.areas.append(float(abs(area)))
     if not rep.filled:
         return V, F, uv, np.zeros(n0, bool), rep
     V2 = np.vstack(newV)

@@ -412,6 +412,7 @@ def _build_from_mesh(scan: Scan, opt: dict, t0: float) -> TargetMesh:
     V, F, uv = V[used], remap[F], uv[used]
     synthetic = np.zeros(len(V), bool)
     sizes: list[int] = []
+    areas: list[float] = []
     skipped = 0
     if opt["fill_holes"] and len(F):
         from adapt.holes import fill_mesh_holes
@@ -420,13 +421,14 @@ def _build_from_mesh(scan: Scan, opt: dict, t0: float) -> TargetMesh:
         # a hole of area A has a perimeter of about 2·sqrt(pi·A)
         max_per = 2.0 * np.sqrt(np.pi * opt["max_hole_area"]) / mm
         V, F, uv, synthetic, hrep = fill_mesh_holes(V, F, max_per, uv=uv)
-        sizes, skipped = hrep.filled, hrep.skipped
+        sizes, skipped, areas = hrep.filled, hrep.skipped, hrep.areas
     report = {
         "samples_in": int(len(m.vertices)),
         "vertices": int(len(V)),
         "triangles": int(len(F)),
         "holes_filled": len(sizes),
         "largest_hole": max(sizes) if sizes else 0,
+        "largest_hole_area": max(areas) if areas else 0.0,
         "holes_left_open": int(skipped),
         "synthetic_vertices": int(synthetic.sum()),
         "removed_spikes": 0,

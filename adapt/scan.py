@@ -203,7 +203,10 @@ def load_scan(folder) -> Scan:
             refl, mesh.uv = _palette_texture(mesh.colors)
             meta = {**meta, "_texture": "vertex colours as a palette texture"}
         else:
-            raise HeadfitError("mesh scan has neither texture nor vertex colours, and the folder has no reflectance image", path=rng)
+            # geometry-only scans (e.g. decimated research scans): a flat grey stands in
+            refl = np.full((8, 8, 3), 0.7, np.float32)
+            mesh.uv = np.full((len(mesh.vertices), 2), 0.5)
+            meta = {**meta, "_texture": "none: the mesh scan has no colour; flat grey texture"}
         if mesh.uv is None:
             if mesh.colors is None:
                 raise HeadfitError("mesh scan has a reflectance image but no texture coordinates", path=rng)

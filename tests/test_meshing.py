@@ -228,3 +228,23 @@ def test_write_target_obj_leaves_nothing_when_a_write_fails(tmp_path, frontal, m
     with pytest.raises(OSError):
         write_target(t, tmp_path / "t.obj")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_demo_face_as_a_mesh_scan(shared_data, tmp_path):
+    """The real MeshMonk DemoFace (noisy borders, pinched holes, no colour) as a mesh-scan folder."""
+    import shutil
+
+    src = shared_data / "meshmonk" / "DemoFace_10K.obj"
+    if not src.is_file():
+        pytest.skip(f"{src} not present")
+    (tmp_path / "scan").mkdir()
+    shutil.copy(src, tmp_path / "scan" / "DemoFace_10K.obj")
+    s = load_scan(tmp_path / "scan")
+    assert s.mesh is not None and "none" in s.meta["_texture"]
+    t = build_target(s)
+    m = trimesh.Trimesh(t.vertices, t.faces, process=False)
+    assert m.is_winding_consistent
+    e = np.sort(np.concatenate([t.faces[:, [0, 1]], t.faces[:, [1, 2]], t.faces[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(e, axis=0, return_counts=True)
+    assert counts.max() <= 2  # filling never made an edge non-manifold
+    assert t.report["holes_filled"] >= 5 and t.report["vertices"] >= 10000
