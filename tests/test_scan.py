@@ -60,3 +60,62 @@ def test_scan_json_mapping_and_units(tmp_path):
     s = load_scan(tmp_path)
     assert s.units == "cm"
     np.testing.assert_allclose(s.pixel_coords([0], [0]), [[1.0, 11.0]])
+
+
+def _img(path, shape=(60, 80)):
+    write_image(path, np.full(shape + (3,), 0.5, np.float32))
+
+
+def test_exr_tiff_roles_from_names_and_scan_json(tmp_path):
+    from adapt.rangeio import write_range_image
+
+    P = height_field(30, 40)
+    P[..., 2] -= 500
+    d = tmp_path / "a"
+    d.mkdir()
+    write_range_image(d / "xyz_range.exr", P)
+    write_image(d / "texture.exr", np.full((60, 80, 3), 0.25, np.float32))
+    s = load_scan(d)
+    assert s.files["range"].name == "xyz_range.exr" and s.files["reflectance"].name == "texture.exr"
+    np.testing.assert_allclose(s.reflectance, 0.25)
+    # unhinted names: scan.json decides
+    d2 = tmp_path / "b"
+    d2.mkdir()
+    write_range_image(d2 / "one.tif", P)
+    write_image(d2 / "two.tif", np.full((60, 80, 3), 0.75, np.float32))
+    (d2 / "scan.json").write_text(json.dumps({"range": "one.tif", "reflectance": "two.tif"}))
+    s2 = load_scan(d2)
+    np.testing.assert_allclose(s2.points, P, rtol=1e-6, atol=1e-3)
+    np.testing.assert_allclose(s2.reflectance, 0.75)
+
+
+def test_several_reflectance_images_need_a_choice(tmp_path):
+    from adapt.errors import HeadfitError
+
+    write_abs(tmp_path / "face.abs", height_field(30, 40))
+    _img(tmp_path / "a.png")
+    _img(tmp_path / "b.png")
+    with pytest.raises(HeadfitError, match="several candidate reflectance images"):
+        load_scan(tmp_path)
+    (tmp_path / "scan.json").write_text(json.dumps({"reflectance": "b.png"}))
+    assert load_scan(tmp_path).files["reflectance"].name == "b.png"
+
+
+def test_landmarks_json_is_found_and_other_files_ignored(tmp_path):
+    write_abs(tmp_path / "face.abs", height_field(30, 40))
+    _img(tmp_path / "reflectance.png")
+    (tmp_path / "landmarks.json").write_text('{"image": "reflectance.png", "points": {}}')
+    (tmp_path / "notes.txt").write_text("scanned on Tuesday")
+    (tmp_path / ".hidden.abs").write_text("junk")
+    s = load_scan(tmp_path)
+    assert s.files["landmarks"].name == "landmarks.json" and s.files["scan_json"] is None
+
+
+def test_textured_obj_mesh_scan_folder(tmp_path, face):
+    from adapt.rangeio import write_mesh_obj
+
+    write_mesh_obj(tmp_path / "head.obj", face.vertices, face.faces, uv=face.uv, texture=face.texture)
+    s = load_scan(tmp_path)  # head.png (the OBJ's texture) is the reflectance
+    assert s.mesh is not None and s.points is None and s.valid is None
+    assert s.files["range"].name == "head.obj" and s.files["reflectance"].name == "head.png"
+    np.testing.assert_allclose(s.reflectance, face.texture, atol=0.5 / 255 + 1e-6)

@@ -232,3 +232,26 @@ def test_demo_face_scan(shared_data, tmp_path):
     back = (t.vertices - M[:3, 3]) @ M[:3, :3]  # M[:3,:3] is a rotation (mm in, mm out)
     _, d, _ = trimesh.proximity.closest_point(src, back[~t.synthetic][::7])
     assert np.median(d) < 0.2 and np.percentile(d, 99) < 1.0
+
+
+def test_bad_simulator_input(tmp_path, face):
+    from adapt.errors import HeadfitError
+
+    V, F = face.vertices, face.faces
+    with pytest.raises(HeadfitError, match="unknown preset"):
+        simulate(V, F, preset="kinect")
+    with pytest.raises(HeadfitError, match="bad pose"):
+        simulate(V, F, pose="ten,0,0")
+    with pytest.raises(HeadfitError, match="out of range"):
+        simulate(V, F, landmarks={"x": len(V) + 5})
+    with pytest.raises(HeadfitError, match=r"\[x, y, z\]"):
+        simulate(V, F, landmarks={"x": [1, 2]})
+    with pytest.raises(HeadfitError, match="not found"):
+        simulate_scan(tmp_path / "nope.obj", tmp_path / "out")
+    (tmp_path / "lm.json").write_text("{oops")
+    with pytest.raises(HeadfitError, match="invalid JSON"):
+        simulate(V, F, landmarks=tmp_path / "lm.json")
+    assert not (tmp_path / "out").exists()
+    r = subprocess.run([sys.executable, "-m", "adapt.cli", "simulate", str(tmp_path / "nope.obj"), "-o", str(tmp_path / "o")],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "Traceback" not in r.stderr and "nope.obj" in r.stderr
