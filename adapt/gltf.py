@@ -498,10 +498,11 @@ def frame_state(head, bound, rx: RigExport, weights: dict):
 
 def build_glb(head, morphs: bool = True, animations: bool = True, sparse: bool = True,
               eps: float = 1e-7, fps: float = 30.0, rx: RigExport | None = None,
-              expressions: dict | None = None) -> bytes:
+              expressions: dict | None = None, normal_morphs: bool = True) -> bytes:
     """The GLB bytes of ``head`` (see the module docstring for the layout).
 
-    ``expressions`` (name → control weights) replaces :data:`prototype.facs.EXPRESSIONS`.
+    ``expressions`` (name → control weights) replaces :data:`prototype.facs.EXPRESSIONS`;
+    ``normal_morphs`` adds NORMAL deltas to the targets (viewers shade the deformed skin).
     """
     b = _Builder()
     g = b.g
@@ -566,10 +567,18 @@ def build_glb(head, morphs: bool = True, animations: bool = True, sparse: bool =
     n_sparse = 0
     if rx.names:
         targets = []
+        if normal_morphs:
+            from prototype.muscles import vertex_normals
+
+            n0 = vertex_normals(rest, np.asarray(head.faces))
         for d in rx.deltas:
             a, was_sparse = b.morph_accessor(d * MM_TO_M, sparse, eps * MM_TO_M)
             n_sparse += was_sparse
             targets.append({"POSITION": a})
+            if normal_morphs:
+                # normal deltas, so viewers shade the deformed skin (a jaw drop, a puffed cheek)
+                dn = vertex_normals(rest + d, np.asarray(head.faces)) - n0
+                targets[-1]["NORMAL"] = b.morph_accessor(dn, sparse, 1e-4)[0]
         prim["targets"] = targets
     jw = np.clip(np.asarray(rx.jaw_weights, float), 0, 1)
     skinned = bool(jw.max(initial=0) > 0)
