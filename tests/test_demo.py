@@ -125,3 +125,37 @@ def test_adapted_head_animates(demo, proto):
     # teeth stay behind the lips
     upper = head.landmarks["ibug52"]
     assert head.parts["teeth_upper"].vertices[:, 2].max() < upper[2]
+
+
+def _gaps(V, slit, up, lo):
+    """Vertical opening between the upper and lower rim of a slit, across its middle part."""
+    u = np.flatnonzero(slit & up & ~lo)
+    lw = np.flatnonzero(slit & lo & ~up)
+    mid = np.median(V[u, 0])
+    half = np.ptp(V[u, 0]) / 2
+    out = []
+    for i in u[np.abs(V[u, 0] - mid) < 0.7 * half]:
+        j = lw[np.argmin(np.abs(V[lw, 0] - V[i, 0]))]
+        out.append(V[i, 1] - V[j, 1])
+    return np.array(out)
+
+
+@pytest.mark.parametrize("method", ["paper", "rbf"])
+def test_mouth_and_eyelids_stay_open(demo, proto, method):
+    from adapt.meshing import build_target
+    from adapt.pipeline import adapt_target, read_points
+    from adapt.scan import load_scan
+
+    _, out = demo
+    scan = load_scan(out / "scan")
+    tg = build_target(scan)
+    pts, _ = read_points(scan, tg)
+    head = adapt_target(tg, pts, proto, method, texture=False)
+    m = proto.masks
+    pairs = [("mouth_slit", "upper_lip", "lower_lip")]
+    pairs += [("eye_opening", f"upper_eyelid_{s}", f"lower_eyelid_{s}") for s in "LR"]
+    for slit, up, lo in pairs:
+        g0 = _gaps(proto.vertices, m[slit], m[up], m[lo])
+        g1 = _gaps(head.vertices, m[slit], m[up], m[lo])
+        assert len(g1) >= 3
+        assert g1.min() > 0.5 * g0.min() > 0, (slit, up, g1.min(), g0.min())
