@@ -206,6 +206,7 @@ def suggest(image, pad=(0.25, 0.0, 0.6)) -> Suggestion:
         The extra is not installed (with :data:`INSTALL_HINT`) or no face was found.
     """
     rgb = to_rgb8(image)
+    _detector()  # load the model outside the timing
     t0 = time.perf_counter()
     pts = mat = None
     for frac in pad:

@@ -143,3 +143,47 @@ def test_ibug_mirror_is_an_involution():
     for a, b in IBUG_MIRROR.items():
         assert IBUG_MIRROR[b] == a and a != b
     assert "ibug34" not in IBUG_MIRROR and IBUG_MIRROR["ibug37"] == "ibug46"
+
+
+# ------------------------------------------------------------------ headfit landmarks CLI
+
+
+def test_cli_convert_and_swap(tmp_path, capsys):
+    from adapt.cli import main
+
+    p = tmp_path / "face.pts"
+    p.write_text("version: 1\nn_points: 68\n{\n" + "\n".join(f"{10 + i} {20 + i}" for i in range(68)) + "\n}\n")
+    out = tmp_path / "landmarks.json"
+    assert main(["landmarks", "convert", str(p), "-o", str(out), "--image", "reflectance.png"]) == 0
+    lm = read_landmarks(out)
+    assert lm.image == "reflectance.png" and lm.points["ibug37"] == (45.5, 55.5)
+    assert main(["landmarks", "swap", str(out)]) == 0
+    assert read_landmarks(out).points["ibug46"] == (45.5, 55.5)
+    assert main(["landmarks", "convert", str(tmp_path / "nope.pts"), "-o", str(out)]) == 2
+    assert "pts file not found" in capsys.readouterr().err
+
+
+def test_cli_check_simulated_scan(tmp_path, capsys):
+    from adapt.cli import main
+    from adapt.simulate import simulate_scan
+    from adapt.testdata import face_mesh
+
+    fm = face_mesh()
+    d = simulate_scan(fm.vertices, fm.faces, tmp_path / "scan", uv=fm.uv, texture=fm.texture,
+                      landmarks=fm.landmarks, seed=1, dropouts=False)
+    assert main(["landmarks", "check", str(d)]) == 0
+    assert "ok" in capsys.readouterr().out
+    lm = read_landmarks(d)
+    lm.points.pop("hairline")
+    write_landmarks(d / "landmarks.json", lm)
+    assert main(["landmarks", "check", str(d)]) == 1
+    assert "required landmark hairline is missing" in capsys.readouterr().out
+
+
+def test_cli_suggest_without_extra(tmp_path, capsys, monkeypatch):
+    from adapt.cli import main
+    from landmarks import auto
+
+    monkeypatch.setattr(auto, "available", lambda: False)
+    assert main(["landmarks", "suggest", str(tmp_path)]) == 2
+    assert "pip install" in capsys.readouterr().err

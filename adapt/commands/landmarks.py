@@ -5,10 +5,105 @@ HELP = "suggest, convert or check landmark files"
 
 def register(sub):
     p = sub.add_parser("landmarks", help=HELP, description=HELP[0].upper() + HELP[1:] + ".")
+    acts = p.add_subparsers(dest="action", metavar="ACTION")
+    s = acts.add_parser("suggest", help="detect landmarks automatically (needs the 'auto' extra)")
+    s.add_argument("scans", nargs="+", metavar="SCAN_DIR")
+    s.add_argument("--force", action="store_true", help="overwrite the six landmarks of an existing landmarks.json")
+    s.add_argument("--ibug", action="store_true", help="also write ibug01..ibug68")
+    c = acts.add_parser("convert", help="convert an iBUG .pts file to landmarks.json (pixel convention fixed)")
+    c.add_argument("file", metavar="FILE.pts")
+    c.add_argument("-o", "--output", required=True, metavar="landmarks.json")
+    c.add_argument("--image", help="image file name to record (default: the .pts file's image)")
+    k = acts.add_parser("check", help="check landmarks.json of scans: present, inside, not on holes, sides")
+    k.add_argument("scans", nargs="+", metavar="SCAN_DIR")
+    k.add_argument("--method", choices=["cylindrical", "texture"], default="cylindrical")
+    k.add_argument("--snap-mm", type=float, default=3.0, help="snapping tolerance for landmarks on holes (mm)")
+    w = acts.add_parser("swap", help="exchange the subject's right and left landmark names in a file")
+    w.add_argument("file", metavar="landmarks.json")
+    p.set_defaults(_parser=p)
     return p
 
 
 def run(args) -> int:
-    from adapt.errors import HeadfitError
+    if not getattr(args, "action", None):
+        args._parser.print_help()
+        return 2
+    return {"suggest": _suggest, "convert": _convert, "check": _check, "swap": _swap}[args.action](args)
 
-    raise HeadfitError("not implemented yet", exit_code=3)
+
+def _convert(args) -> int:
+    from landmarks.io import read_pts, write_landmarks
+
+    lm = read_pts(args.file, image=args.image)
+    lm.path = None
+    write_landmarks(args.output, lm)
+    print(f"wrote {args.output}: {len(lm.points)} points on {lm.image} (iBUG 1-based pixel centres - 0.5)")
+    return 0
+
+
+def _swap(args) -> int:
+    from landmarks.checks import swap_left_right
+    from landmarks.io import read_landmarks, write_landmarks
+
+    lm = read_landmarks(args.file)
+    write_landmarks(args.file, swap_left_right(lm))
+    print(f"swapped right/left names in {args.file}")
+    return 0
+
+
+def _suggest(args) -> int:
+    from adapt.errors import HeadfitError
+    from adapt.rangeio import read_image
+    from landmarks import auto
+    from landmarks.io import Landmarks, read_landmarks, write_landmarks
+    from landmarks.names import IBUG68, PAPER_SIX
+    from landmarks.session import _reflectance_path, expand_scan_dirs
+
+    if not auto.available():
+        raise HeadfitError(auto.INSTALL_HINT)
+    failed = 0
+    for d in expand_scan_dirs(args.scans):
+        img_path = _reflectance_path(d)
+        try:
+            s = auto.suggest(read_image(img_path))
+        except HeadfitError as e:
+            print(f"{d}: {e.message}")
+            failed += 1
+            continue
+        f = d / "landmarks.json"
+        lm = read_landmarks(f) if f.is_file() else Landmarks(image=img_path.name)
+        names = list(PAPER_SIX) + (list(IBUG68) if args.ibug else [])
+        kept = [n for n in names if n in lm.points and not args.force]
+        for n in names:
+            if n not in kept:
+                lm.points[n] = s.points[n]
+        write_landmarks(f, lm)
+        low = ", ".join(f"{n} ({s.confidence[n]:.2f})" for n in s.low_confidence)
+        print(f"{f}: {len(names) - len(kept)} suggested in {s.seconds * 1000:.0f} ms"
+              + (f", kept {len(kept)} existing (--force to replace)" if kept else "")
+              + (f"; check first: {low}" if low else ""))
+    return 1 if failed else 0
+
+
+def _check(args) -> int:
+    from adapt.errors import HeadfitError
+    from adapt.meshing import build_target
+    from adapt.scan import load_scan
+    from landmarks.io import read_landmarks
+    from landmarks.lift import lift_landmarks
+    from landmarks.session import expand_scan_dirs
+
+    bad = 0
+    for d in expand_scan_dirs(args.scans):
+        try:
+            lm = read_landmarks(d / "landmarks.json")
+            target = build_target(load_scan(d))
+            pts, warns = lift_landmarks(target, lm, method=args.method, snap_mm=args.snap_mm)
+        except HeadfitError as e:
+            print(f"FAIL {e}")
+            bad += 1
+            continue
+        print(f"ok   {d}: {len(pts)} landmarks lifted ({args.method})")
+        for w in warns:
+            print(f"     warning: {w}")
+    return 1 if bad else 0
