@@ -122,5 +122,13 @@ def test_cli_on_prototype(tmp_path, capsys):
     s = gltf.read_glb_summary(tmp_path / "again.glb")
     assert s["meshes"]["skin"]["targets"] == gltf.read_glb_summary(tmp_path / "head.glb")["meshes"]["skin"]["targets"]
     assert main(["animate", str(tmp_path), "--expression", "nosuch", "-o", str(tmp_path / "g")]) == 2
+    kf = tmp_path / "kf.json"
+    kf.write_text(json.dumps([{"t": 0.0, "expression": "neutral"}, {"t": 0.5, "AU12": 0.8, "jaw": 0.2},
+                              {"t": 1.0, "expression": "surprise"}]))
+    assert main(["animate", str(tmp_path), "--keyframes", str(kf), "-o", str(tmp_path / "k.gif"),
+                 "--fps", "4", "--size", "64"]) == 0
+    from PIL import Image
+
+    assert Image.open(tmp_path / "k.gif").n_frames == 5
     sheet = animate.expression_sheet(h, size=(64, 64))
     assert sheet.shape[1] == 4 * 64 + 5 * 6 and sheet.dtype == np.uint8

@@ -129,8 +129,16 @@ def test_viewer_end_to_end(browser, server):
     infl = np.array(page.evaluate(f"{api}.influences()"))
     assert infl.max() > 0.05
     page.evaluate(f"{api}.stopClip()")
-    page.evaluate(f"{api}.setExpression('happiness')")
+    # turntable: the head turns while it is on, and stays when it is off
+    page.evaluate(f"{api}.setTurntable(true)")
+    a0 = page.evaluate(f"{api}.turntableAngle()")
+    time.sleep(0.6)
+    assert page.evaluate(f"{api}.turntableAngle()") > a0
     page.evaluate(f"{api}.setTurntable(false)")
+    a1 = page.evaluate(f"{api}.turntableAngle()")
+    time.sleep(0.3)
+    assert page.evaluate(f"{api}.turntableAngle()") == a1
+    page.evaluate(f"{api}.setExpression('happiness')")
     time.sleep(0.8)
     shot = ROOT / "scratch" / "viewer_e2e.png"
     shot.parent.mkdir(exist_ok=True)

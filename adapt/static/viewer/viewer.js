@@ -236,6 +236,7 @@ new GLTFLoader().load('head.glb', (gltf) => {
     setAU: (n, v) => { stopClip(); state.au[n] = v; applyRig(); },
     setExpression, playClip, stopClip,
     setTurntable: (on) => { $('turntable').checked = on; },
+    turntableAngle: () => turntable.rotation.y,
     mixerTime: () => mixer.time,
   });
 }, undefined, (err) => {
