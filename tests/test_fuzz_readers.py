@@ -79,10 +79,9 @@ def near_abs(draw):
 
 
 # Bugs these tests found in readers owned by other stages, reported to their owners. The
-# property tests let exactly these two signatures through (everything else still fails them);
+# property tests let exactly these signatures through (everything else still fails them);
 # the strict xfail regression tests below turn red once a fix lands, to remove the filter.
 KNOWN_BUGS = [
-    (ValueError, "could not be read to its end"),  # adapt.rangeio.parse_abs: np.fromstring on a bad token
     (ValueError, "could not convert string to float"),  # landmarks.io.read_pts: '1e9.5' passes the regex
 ]
 
@@ -91,8 +90,8 @@ def _known_bug(e: Exception) -> bool:
     return any(isinstance(e, t) and msg in str(e) for t, msg in KNOWN_BUGS)
 
 
-@pytest.mark.xfail(strict=True, raises=ValueError, reason="adapt.rangeio.parse_abs lets numpy's ValueError out")
 def test_abs_unparsable_token_is_a_headfit_error():
+    # found by this fuzzing (numpy's ValueError escaped parse_abs); fixed in adapt.rangeio
     with pytest.raises(HeadfitError):
         parse_abs(b"1 rows\n1 columns\npixels (flag X Y Z):\nx", "x.abs")
 
