@@ -23,12 +23,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def best(fn, repeat):
-    out, ts = None, []
+    """Best wall time and best CPU time of ``repeat`` runs (CPU time is what one core spends,
+    and barely moves when other processes share the machine)."""
+    out, ts, cs = None, [], []
     for _ in range(repeat):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         out = fn()
         ts.append(time.perf_counter() - t)
-    return min(ts), out
+        cs.append(time.process_time() - c)
+    return (min(ts), min(cs)), out
 
 
 def main(argv=None):
@@ -42,10 +45,6 @@ def main(argv=None):
     from adapt.simulate import simulate_scan
     from adapt.testdata import face_mesh
 
-    try:
-        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
-    except (AttributeError, OSError):
-        pass
     fm = face_mesh()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -82,11 +81,13 @@ def main(argv=None):
             rows.append(("mesh 480x640 DemoFace_10K (grid)", t, 0.25,
                          f"{r['samples_in']} samples -> {r['vertices']} v, {r['holes_filled']} holes"))
 
-    print(f"{'task':44s} {'time':>9s} {'target':>8s}  ok   notes")
-    for name, t, target, note in rows:
-        ok = "" if target is None else ("yes" if t <= target else "NO")
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; best of {args.repeat}; "
+          "'ok' compares the CPU time (one thread) with the target")
+    print(f"{'task':40s} {'wall':>9s} {'cpu':>9s} {'target':>7s}  ok   notes")
+    for name, (t, c), target, note in rows:
+        ok = "" if target is None else ("yes" if c <= target else "NO")
         tgt = "" if target is None else f"{target * 1000:.0f} ms"
-        print(f"{name:44s} {t * 1000:7.1f} ms {tgt:>8s}  {ok:4s} {note}")
+        print(f"{name:40s} {t * 1000:6.1f} ms {c * 1000:6.1f} ms {tgt:>7s}  {ok:4s} {note}")
 
 
 if __name__ == "__main__":

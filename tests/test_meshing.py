@@ -53,6 +53,15 @@ def test_target_mesh_is_clean_and_oriented(frontal):
     assert len(m.split(only_watertight=False)) == 1
 
 
+def test_target_vertices_lie_on_the_source_within_the_noise(frontal, face):
+    t = build_target(load_scan(frontal))
+    M = simulate(face.vertices, face.faces, noise=0.2, seed=11).mesh_to_scan
+    src = trimesh.Trimesh(face.vertices @ M[:3, :3].T + M[:3, 3], face.faces, process=False)
+    _, d, _ = trimesh.proximity.closest_point(src, t.vertices)
+    assert d[~t.synthetic].max() < 5 * 0.2  # measured: the noise along the ray
+    assert d[t.synthetic].max() < 0.5  # filled: the fairing's error
+
+
 def test_grid_and_delaunay_agree(frontal):
     s = load_scan(frontal)
     a = build_target(s, method="grid")
