@@ -100,6 +100,7 @@ def test_export_cli_obj_ply(head, tmp_path, capsys):
     text = (tmp_path / "x.obj").read_text()
     assert "o skin" in text and "o teeth_lower" in text and "map_Kd" in (tmp_path / "x.mtl").read_text()
     assert (tmp_path / "x_texture.png").is_file()
+    assert text.count("\nv ") == len(head.vertices) + sum(len(p.vertices) for p in head.parts.values())
     assert main(["export", str(tmp_path), "--format", "ply", "-o", str(tmp_path / "x.ply")]) == 0
     m = trimesh.load(tmp_path / "x.ply", process=False)
     assert len(m.vertices) == len(head.vertices) + sum(len(p.vertices) for p in head.parts.values())
@@ -117,6 +118,14 @@ def test_cli_on_prototype(tmp_path, capsys):
     assert main(["animate", str(tmp_path), "--expression", "happiness", "-o", str(tmp_path / "f"),
                  "--fps", "2", "--seconds", "1", "--size", "400"]) == 0
     assert len(list((tmp_path / "f").glob("*.png"))) == 3
+    # posed export: the jaw drops the lower teeth with it
+    assert main(["export", str(tmp_path), "--format", "obj", "-o", str(tmp_path / "s.obj"),
+                 "--expression", "surprise"]) == 0
+    from adapt.commands.export import posed_head
+
+    posed = posed_head(h, "surprise")
+    assert posed.parts["teeth_lower"].vertices[:, 1].mean() < h.parts["teeth_lower"].vertices[:, 1].mean() - 1
+    np.testing.assert_allclose(posed.parts["teeth_upper"].vertices, h.parts["teeth_upper"].vertices)
     assert main(["export", str(tmp_path), "--format", "glb", "-o", str(tmp_path / "again.glb"),
                  "--no-animations"]) == 0
     s = gltf.read_glb_summary(tmp_path / "again.glb")

@@ -55,72 +55,64 @@ def export_glb(head, out, morphs=True, animations=True, sparse=True) -> str:
     return f"{out}: {sk['vertices']} vertices, {sk['targets']} morph targets, {len(s['animations'])} clips"
 
 
+def posed_head(head, expression=None):
+    """A copy of ``head`` with the skin and parts in ``expression`` (unchanged when None)."""
+    import dataclasses
+
+    import numpy as np
+
+    if not expression:
+        return head
+    from prototype.facs import controls_for
+
+    bound = head.bound_rig()
+    w = controls_for(expression, controls=head.rig.controls)
+    T = bound.part_transforms(w)
+    parts = {}
+    for name, p in head.parts.items():
+        M = T.get(p.attach)
+        if M is not None:
+            p = dataclasses.replace(p, vertices=np.asarray(p.vertices, float) @ M[:3, :3].T + M[:3, 3])
+        parts[name] = p
+    posed = dataclasses.replace(head, vertices=bound.deform(w), parts=parts)
+    object.__setattr__(posed, "_bound", None)
+    return posed
+
+
 def export_mesh(head, out, fmt="obj", expression=None) -> str:
-    """Skin + parts as OBJ (+ .mtl + texture PNG beside it) or PLY (vertex colours), in mm."""
+    """Skin + parts as OBJ (the adapt command's writer: + .mtl + texture PNG) or PLY (vertex
+    colours), head frame in mm, optionally posed."""
+    from pathlib import Path
+
     import numpy as np
 
     from adapt import atomic
 
-    v, T = head.vertices, {}
-    if expression:
-        from prototype.facs import controls_for
+    head = posed_head(head, expression)
+    out = Path(out)
+    if fmt == "obj":
+        from adapt.outputs import write_obj
 
-        bound = head.bound_rig()
-        w = controls_for(expression, controls=head.rig.controls)
-        v, T = bound.deform(w), bound.part_transforms(w)
-    meshes = head.meshes_for_render(v, T)
-    names = ["skin"] + list(head.parts)
-    if fmt == "ply":
-        import trimesh
+        files = write_obj(head, out.parent, stem=out.stem)
+        return f"{out}: {', '.join(files[1:])} beside it (mm, head frame)"
+    import trimesh
 
-        vs, fs, cs, off = [], [], [], 0
-        for m in meshes:
-            n = len(m["vertices"])
-            if m.get("texture") is not None:
-                tex = np.asarray(m["texture"])
-                h, w_ = tex.shape[:2]
-                x = np.clip((m["uv"][:, 0] * w_).astype(int), 0, w_ - 1)
-                y = np.clip(((1 - m["uv"][:, 1]) * h).astype(int), 0, h - 1)
-                col = tex[y, x]
-            else:
-                col = np.tile(np.asarray(m.get("color", (0.9, 0.9, 0.9)), float)[:3], (n, 1))
-            vs.append(m["vertices"])
-            fs.append(np.asarray(m["faces"]) + off)
-            cs.append(np.clip(np.rint(col * 255), 0, 255).astype(np.uint8))
-            off += n
-        mesh = trimesh.Trimesh(np.concatenate(vs), np.concatenate(fs), process=False,
-                               vertex_colors=np.concatenate(cs))
-        atomic.write_bytes(out, mesh.export(file_type="ply"))
-        return f"{out}: {off} vertices (mm, head frame)"
-    import cv2
-
-    out = __import__("pathlib").Path(out)
-    mtl, tex_name = out.with_suffix(".mtl"), out.stem + "_texture.png"
-    lines = [f"# headfit export of {head.name}: head frame, millimetres, +y up, looking along +z",
-             f"mtllib {mtl.name}"]
-    mlines = []
-    vo = to = 0
-    for name, m in zip(names, meshes):
-        lines.append(f"o {name}")
-        lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in m["vertices"]]
-        textured = m.get("texture") is not None and name == "skin"
-        if textured:
-            lines += [f"vt {a:.6f} {b:.6f}" for a, b in m["uv"]]
-        col = m.get("color", (0.9, 0.9, 0.9))
-        mlines += [f"newmtl {name}", f"Kd {col[0]:.4f} {col[1]:.4f} {col[2]:.4f}"]
-        if textured:
-            mlines += ["Kd 1 1 1", f"map_Kd {tex_name}"]
-        lines.append(f"usemtl {name}")
-        for a, b, c in np.asarray(m["faces"]) + 1:
-            if textured:
-                lines.append(f"f {a + vo}/{a + to} {b + vo}/{b + to} {c + vo}/{c + to}")
-            else:
-                lines.append(f"f {a + vo} {b + vo} {c + vo}")
-        vo += len(m["vertices"])
-        to += len(m["uv"]) if textured else 0
-    if head.texture is not None:
-        img = np.clip(np.rint(np.asarray(head.texture) * 255), 0, 255).astype(np.uint8)
-        atomic.write_bytes(out.with_name(tex_name), cv2.imencode(".png", img[..., ::-1])[1].tobytes())
-    atomic.write_text(mtl, "\n".join(mlines) + "\n")
-    atomic.write_text(out, "\n".join(lines) + "\n")
-    return f"{out}: {vo} vertices (mm, head frame), {mtl.name}" + (f", {tex_name}" if head.texture is not None else "")
+    vs, fs, cs, off = [], [], [], 0
+    for m in head.meshes_for_render():
+        n = len(m["vertices"])
+        if m.get("texture") is not None:
+            tex = np.asarray(m["texture"])
+            h, w_ = tex.shape[:2]
+            x = np.clip((m["uv"][:, 0] * w_).astype(int), 0, w_ - 1)
+            y = np.clip(((1 - m["uv"][:, 1]) * h).astype(int), 0, h - 1)
+            col = tex[y, x]
+        else:
+            col = np.tile(np.asarray(m.get("color", (0.9, 0.9, 0.9)), float)[:3], (n, 1))
+        vs.append(m["vertices"])
+        fs.append(np.asarray(m["faces"]) + off)
+        cs.append(np.clip(np.rint(col * 255), 0, 255).astype(np.uint8))
+        off += n
+    mesh = trimesh.Trimesh(np.concatenate(vs), np.concatenate(fs), process=False,
+                           vertex_colors=np.concatenate(cs))
+    atomic.write_bytes(out, mesh.export(file_type="ply"))
+    return f"{out}: {off} vertices (mm, head frame)"
