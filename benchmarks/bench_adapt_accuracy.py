@@ -52,6 +52,7 @@ ICT_HAIRLINE_VERTEX = 976   # midline forehead vertex one nasion–subnasale len
 #                             rendering (benchmarks/README.md)
 
 INNER = [f"ibug{i:02d}" for i in range(18, 69)]
+GROUPS = {"brows": (18, 27), "nose": (28, 36), "eyes": (37, 48), "mouth": (49, 68)}
 JAW = [f"ibug{i:02d}" for i in range(1, 18)]
 
 
@@ -313,6 +314,9 @@ def evaluate(fit: Fit, case: Case, gt_pts, proto, target, src_scan_v):
         row["jaw_mean"] = float(np.mean(jaw)) if jaw else float("nan")
         six5 = [err[n] for n in ("ibug37", "ibug40", "ibug43", "ibug46", "ibug52") if n in err]
         row["eyes+lip"] = float(np.mean(six5)) if six5 else float("nan")
+        for g, (lo, hi) in GROUPS.items():
+            e = [err[f"ibug{i:02d}"] for i in range(lo, hi + 1) if f"ibug{i:02d}" in err]
+            row[g] = float(np.mean(e)) if e else float("nan")
     else:
         vals = list(err.values())
         row["lm_mean"] = float(np.mean(vals)) if vals else float("nan")
@@ -334,6 +338,8 @@ def main(argv=None):
     ap.add_argument("--no-demoface", action="store_true")
     ap.add_argument("--no-peers", action="store_true")
     ap.add_argument("--no-nricp", action="store_true")
+    ap.add_argument("--nricp-scans", type=int, default=1,
+                    help="run nricp_amberg (slow: 15-50 s a fit here) on the first N scans of each source")
     ap.add_argument("--methods", default=None, help="comma list (default: every method)")
     ap.add_argument("--preset", default="vivid700")
     ap.add_argument("--noise", type=float, default=0.2, help="range noise sigma, mm")
@@ -362,6 +368,7 @@ def main(argv=None):
              "degen": base["degenerate"], "selfx": base["self_intersections"]}]
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench_acc_"))
     rng = np.random.default_rng(7)
+    nricp_done = {}
     for ci, case in enumerate(cases):
         yaw = float(rng.uniform(-args.yaw, args.yaw))
         pitch = float(rng.uniform(-args.yaw / 2, args.yaw / 2))
@@ -380,6 +387,8 @@ def main(argv=None):
         src_scan_v = C.apply(src_to_scan, case.vertices)
         if case.source == "demoface":  # no independent ground truth: residuals + validity only
             gt_pts = {}
+        do_nricp = not args.no_nricp and nricp_done.get(case.source, 0) < args.nricp_scans
+        nricp_done[case.source] = nricp_done.get(case.source, 0) + 1
         for label, names in case.sets.items():
             pts = {n: points[n] for n in names if n in points}
             runs = [(f"headfit:{m}", lambda m=m: run_headfit(target, pts, proto, m)) for m in methods]
@@ -390,11 +399,13 @@ def main(argv=None):
                 except Exception:
                     traceback.print_exc()
                 runs.append(("meshmonk", lambda init=init: run_meshmonk(target, pts, proto, init)))
-                if not args.no_nricp:
+                if do_nricp:
                     runs.append(("nricp_amberg",
                                  lambda init=init: run_nricp(target, pts, proto, names, init)))
+            in_err = C.landmark_errors(pts, gt_pts)
             for mname, fn in runs:
-                row = {"scan": case.name, "set": f"{label}({len(pts)})", "method": mname}
+                row = {"scan": case.name, "set": f"{label}({len(pts)})", "method": mname,
+                       "input_err": float(np.mean(list(in_err.values()))) if in_err else float("nan")}
                 try:
                     fit = fn()
                     row.update(evaluate(fit, case, gt_pts, proto, target, src_scan_v))
@@ -409,7 +420,8 @@ def main(argv=None):
     return rows
 
 
-COLUMNS = ["scan", "set", "method", "lm_mean", "lm_max", "eyes+lip", "jaw_mean", "n_lm",
+COLUMNS = ["scan", "set", "method", "input_err", "lm_mean", "lm_max", "eyes+lip", "brows", "nose", "eyes",
+           "mouth", "jaw_mean", "n_lm",
            "res_med", "res_p95", "gt_med", "gt_p95", "n_fitted", "flip", "degen", "selfx", "sec",
            "note"]
 
@@ -429,6 +441,8 @@ def summarise(rows):
         table.append({"source": src, "set": s, "method": m, "scans": len(rs),
                       "lm_mean": float(np.nanmean(lm)) if np.isfinite(lm).any() else float("nan"),
                       "worst_scan": float(np.nanmax(lm)) if np.isfinite(lm).any() else float("nan"),
+                      **{g: float(np.nanmean([r.get(g, np.nan) for r in rs]))
+                         for g in ("brows", "nose", "eyes", "mouth", "jaw_mean")},
                       "gt_med": float(np.nanmean([r["gt_med"] for r in rs])),
                       "res_p95": float(np.nanmean([r["res_p95"] for r in rs])),
                       "flip": sum(r["flip"] for r in rs), "degen": sum(r["degen"] for r in rs),
@@ -509,8 +523,9 @@ def report(rows, args, proto):
            f"{' --no-demoface' if args.no_demoface else ''}` · preset {args.preset}, range noise "
            f"σ = {args.noise} mm, pose |yaw| ≤ {args.yaw}°, clicks ±{args.click_jitter} px, prototype `{proto.name}` "
            f"({len(proto.vertices)} vertices). Errors in mm, scan frame.", "",
-           "Columns: `lm_mean` mean landmark-transfer error (ICT: iBUG 18–68; SIMPOP: its 7 "
-           "points), `eyes+lip` the five paper landmarks with iBUG equivalents, `jaw_mean` iBUG "
+           "Columns: `input_err` mean error of the lifted input clicks, `lm_mean` mean "
+           "landmark-transfer error (ICT: iBUG 18–68; SIMPOP: its 7 points), `brows`/`nose`/`eyes`/"
+           "`mouth` iBUG 18–27/28–36/37–48/49–68, `eyes+lip` the five paper landmarks with iBUG equivalents, `jaw_mean` iBUG "
            "1–17, `res_*` fitted-vertex distance to F*, `gt_*` to the noiseless source surface, "
            "`flip/degen/selfx` mesh validity of the whole skin, `sec` registration time.", "",
            "## Summary", "", C.fmt_table(summary), "## Targets", ""]

@@ -35,6 +35,8 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+#: report.json stages that write the outputs rather than adapt (glTF, OBJ/JSON files, preview)
+OUTPUT_STAGES = {"glb", "files", "preview", "write", "outputs"}
 ROOT = HERE.parent
 ONE_CORE = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
             "NUMEXPR_NUM_THREADS": "1", "VECLIB_MAXIMUM_THREADS": "1"}
@@ -212,6 +214,12 @@ def main(argv=None):
                  "seconds": best, "target": "≤ 0.30", "verdict": ok(best, 0.3)})
     rows.append({"measurement": "adapt_scan in-process, first call", "seconds": first,
                  "target": "", "verdict": ""})
+    tb = inproc.get("timings_best") or {}
+    core = sum(float(v) for k, v in tb.items()
+               if isinstance(v, (int, float)) and k not in OUTPUT_STAGES and k != "total")
+    if tb:
+        rows.append({"measurement": "  of which adaptation stages (load → texture, no output files)",
+                     "seconds": core, "target": "(≤ 0.30)", "verdict": ok(core, 0.3)})
     cl = min(cli["cli_s"]) if cli["cli_s"] else float("nan")
     rows.append({"measurement": "cold `headfit adapt` (imports included), best of %d" % args.repeat,
                  "seconds": cl, "target": "≤ 2.0", "verdict": ok(cl, 2.0)})
@@ -221,8 +229,11 @@ def main(argv=None):
     rows.append({"measurement": "MeshMonk rigid + pyramid_register, same skin & target",
                  "seconds": mms, "target": "", "verdict": ""})
     ratio = mms / best if best == best and best > 0 else float("nan")
-    rows.append({"measurement": "speed-up headfit vs MeshMonk (in-process)", "seconds": ratio,
-                 "target": "≥ 10×", "verdict": ok(-ratio, -10.0)})
+    rows.append({"measurement": "speed-up: MeshMonk / adapt_scan (whole, with outputs)",
+                 "seconds": ratio, "target": "≥ 10×", "verdict": ok(-ratio, -10.0)})
+    if tb and core > 0:
+        rows.append({"measurement": "speed-up: MeshMonk / adaptation stages", "seconds": mms / core,
+                     "target": "(≥ 10×)", "verdict": ok(-mms / core, -10.0)})
     stages = [{"stage": k, "seconds": float(v)} for k, v in (inproc.get("timings_best") or {}).items()
               if isinstance(v, (int, float))]
     now = datetime.datetime.now().strftime("%Y-%m-%d %H:%M")

@@ -183,15 +183,20 @@ def main(argv=None):
 def advice(r):
     """One line of reading for the rig engineer."""
     out = []
-    if r["ratio"] < 0.5:
-        out.append(f"moves {r['ratio']:.2f}× as much as ICT: stronger contraction at weight 1")
+    peak = r["peak_rig"] / max(r["peak_ict"], 1e-9)
+    if r["ratio"] < 0.5 and peak >= 0.7:
+        out.append(f"peak {peak:.2f}× ICT's but only {r['ratio']:.2f}× its total motion: the motion "
+                   "is confined to too small an area (widen the influence zone / falloff)")
+    elif r["ratio"] < 0.5:
+        out.append(f"{r['ratio']:.2f}× ICT's total motion and {peak:.2f}× its peak: too weak at "
+                   "weight 1 (more contraction) and too local")
     elif r["ratio"] > 2.0:
-        out.append(f"moves {r['ratio']:.2f}× as much as ICT: weaker at weight 1")
+        out.append(f"{r['ratio']:.2f}× ICT's total motion: too strong or too wide at weight 1")
     if r["ict_motion_missed"] > 0.4:
-        out.append(f"{100 * r['ict_motion_missed']:.0f}% of ICT's motion is where the rig barely "
-                   "moves: the influence zone is too small or misplaced")
+        out.append(f"{100 * r['ict_motion_missed']:.0f}% of ICT's motion lies where the rig barely "
+                   "moves")
     if r["cos_global"] < 0.3 and r["ict_motion_missed"] <= 0.4:
-        out.append("overlapping region but different direction of pull")
+        out.append("same region, different direction of pull")
     return "; ".join(out) or "close"
 
 
