@@ -69,7 +69,7 @@ MP_PAPER = {
     "left_eye_outer": 263,
     "upper_lip_top": 0,
 }
-MP_GLABELLA, MP_SUBNASALE, MP_FOREHEAD_TOP = 9, 2, 10
+MP_NASION, MP_SUBNASALE = 168, 2
 
 # reliability of each kind of point (see module docstring)
 _KIND_CONF = {"corner": 0.9, "contour": 0.75, "jaw": 0.6, "hairline": 0.3}
@@ -148,6 +148,18 @@ def _detector():
     return _DETECTOR
 
 
+def close():
+    """Release the detector. Call it before the interpreter exits: MediaPipe's own clean-up in
+    ``__del__`` fails noisily at shutdown."""
+    global _DETECTOR
+    if _DETECTOR is not None:
+        try:
+            _DETECTOR.close()
+        except Exception:  # noqa: BLE001
+            pass
+        _DETECTOR = None
+
+
 def to_rgb8(image) -> np.ndarray:
     """Any image array (grey, RGB, RGBA; uint8, uint16 or float [0, 1]) -> contiguous uint8 RGB."""
     a = np.asarray(image)
@@ -190,7 +202,7 @@ def _detect(rgb, pad_frac):
     return pts, mat
 
 
-def suggest(image, pad=(0.25, 0.0, 0.6)) -> Suggestion:
+def suggest(image, pad=(0.0, 0.25, 0.6)) -> Suggestion:
     """Detect a face in ``image`` and suggest the paper's six and the iBUG-68 landmarks.
 
     Parameters
@@ -227,16 +239,16 @@ def suggestion_from_mesh(pts, mat=None, seconds=0.0) -> Suggestion:
         points[name] = pts[i, :2]
     for name, idx in zip(IBUG68, MP_TO_IBUG68):
         points[name] = pts[list(idx), :2].mean(0)
-    # hairline: facial thirds (trichion-glabella ~ glabella-subnasale), extrapolated upwards
-    # from the glabella along the face's midline; the model has no point on the hairline
-    g, s = pts[MP_GLABELLA, :2], pts[MP_SUBNASALE, :2]
-    points["hairline"] = g + (g - s)
+    # hairline: the neoclassical facial thirds (trichion-nasion ~ nasion-subnasale), extrapolated
+    # upwards from the nasion along the face's midline; the model has no point on the hairline
+    n, s = pts[MP_NASION, :2], pts[MP_SUBNASALE, :2]
+    points["hairline"] = n + (n - s)
     yaw = 0.0
     if mat is not None:
         r = mat[:3, :3] / np.cbrt(max(abs(np.linalg.det(mat[:3, :3])), 1e-12))
         yaw = float(np.degrees(np.arctan2(r[0, 2], r[2, 2])))
     # points on the half of the face turned away from the camera are less reliable
-    mid = pts[[MP_GLABELLA, MP_SUBNASALE], 0].mean()
+    mid = pts[[MP_NASION, MP_SUBNASALE], 0].mean()
     half = max(np.ptp(pts[:, 0]) / 2, 1e-6)
     conf = {}
     for name, xy in points.items():

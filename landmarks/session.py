@@ -180,6 +180,10 @@ class ClickSession:
             self.server.shutdown()
             self.thread = None
         self.server.server_close()
+        if self._suggest:
+            from landmarks import auto
+
+            auto.close()
 
     def serve(self, open_browser: bool = True, out=None):
         """Serve until the page says the session is over or Ctrl-C; returns the summary."""

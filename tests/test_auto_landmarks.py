@@ -24,7 +24,7 @@ def test_mapping_tables():
 def test_suggestion_from_mesh_names_and_confidence():
     rng = np.random.default_rng(0)
     pts = np.column_stack([rng.uniform(100, 300, 478), rng.uniform(100, 300, 478), rng.normal(0, 5, 478)])
-    pts[auto.MP_GLABELLA, :2] = (200, 150)
+    pts[auto.MP_NASION, :2] = (200, 150)
     pts[auto.MP_SUBNASALE, :2] = (200, 210)
     s = auto.suggestion_from_mesh(pts)
     assert set(PAPER_SIX) | set(IBUG68) == set(s.points)

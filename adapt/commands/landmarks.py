@@ -82,6 +82,7 @@ def _suggest(args) -> int:
         print(f"{f}: {len(names) - len(kept)} suggested in {s.seconds * 1000:.0f} ms"
               + (f", kept {len(kept)} existing (--force to replace)" if kept else "")
               + (f"; check first: {low}" if low else ""))
+    auto.close()
     return 1 if failed else 0
 
 
