@@ -11,7 +11,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 from standin_head import standin_head  # noqa: E402
-from test_gltf import EXPR, prototype_head  # noqa: E402
+from test_gltf import EXPR, assert_valid, prototype_head  # noqa: E402
 
 from adapt import animate, gltf  # noqa: E402
 from adapt.cli import main  # noqa: E402
@@ -80,6 +80,7 @@ def test_bad_inputs(head, tmp_path):
 def test_head_from_glb_round_trip(head, tmp_path):
     p = tmp_path / "head.glb"
     gltf.write_glb(head, p, expressions=EXPR)
+    assert_valid(p)
     back = animate.head_from_glb(p)
     np.testing.assert_allclose(back.vertices, head.vertices, atol=1e-4)
     np.testing.assert_array_equal(back.faces, head.faces)
@@ -94,6 +95,7 @@ def test_head_from_glb_round_trip(head, tmp_path):
 
 def test_export_cli_obj_ply(head, tmp_path, capsys):
     gltf.write_glb(head, tmp_path / "head.glb", expressions=EXPR)
+    assert_valid(tmp_path / "head.glb")
     assert main(["export", str(tmp_path), "--format", "obj", "-o", str(tmp_path / "x.obj")]) == 0
     import trimesh
 
@@ -128,6 +130,7 @@ def test_cli_on_prototype(tmp_path, capsys):
     np.testing.assert_allclose(posed.parts["teeth_upper"].vertices, h.parts["teeth_upper"].vertices)
     assert main(["export", str(tmp_path), "--format", "glb", "-o", str(tmp_path / "again.glb"),
                  "--no-animations"]) == 0
+    assert_valid(tmp_path / "head.glb", tmp_path / "again.glb")
     s = gltf.read_glb_summary(tmp_path / "again.glb")
     assert s["meshes"]["skin"]["targets"] == gltf.read_glb_summary(tmp_path / "head.glb")["meshes"]["skin"]["targets"]
     assert main(["animate", str(tmp_path), "--expression", "nosuch", "-o", str(tmp_path / "g")]) == 2

@@ -16,7 +16,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 from standin_head import standin_head  # noqa: E402
-from test_gltf import EXPR, prototype_head  # noqa: E402
+from test_gltf import EXPR, assert_valid, prototype_head  # noqa: E402
 
 from adapt import gltf  # noqa: E402
 from adapt.arkit import ARKIT_NAMES  # noqa: E402
@@ -33,6 +33,7 @@ def test_blender_import(tmp_path):
         gltf.write_glb(standin_head(), glb, expressions=EXPR)
     else:
         gltf.write_glb(h, glb)
+    assert_valid(glb)
     names = gltf.read_glb_summary(glb)["meshes"]["skin"]["target_names"]
     out = tmp_path / "blender.json"
     # Debian's Blender finds its Python home through PATH: keep a pyenv/venv python from

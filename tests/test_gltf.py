@@ -46,12 +46,27 @@ def glb(head, tmp_path_factory):
     return p
 
 
+def validator_missing():
+    """Why Khronos' glTF-Validator cannot run here, or None."""
+    if shutil.which("node") is None:
+        return "node not installed"
+    if not (ROOT / "node_modules" / "gltf-validator").is_dir():
+        return "npm package gltf-validator not installed (run `npm ci` at the repo root)"
+    return None
+
+
+def assert_valid(*paths):
+    """For tests whose main subject is something else: 0 validator errors when it can run."""
+    if validator_missing() is None:
+        for rep in validate(*paths):
+            assert rep["errors"] == 0, rep
+
+
 def validate(*paths):
     """Run Khronos' glTF-Validator; skip when node or the npm package is missing."""
-    if shutil.which("node") is None:
-        pytest.skip("node not installed")
-    if not (ROOT / "node_modules" / "gltf-validator").is_dir():
-        pytest.skip("npm package gltf-validator not installed (run `npm ci` at the repo root)")
+    why = validator_missing()
+    if why:
+        pytest.skip(why)
     r = subprocess.run(["node", str(ROOT / "tools" / "gltf_validate.mjs"), *map(str, paths)],
                        capture_output=True, text=True, timeout=120)
     reports = [json.loads(line) for line in r.stdout.splitlines() if line.startswith("{")]
@@ -189,6 +204,7 @@ def test_sparse_and_dense_decode_identically(head, tmp_path):
     a, c = tmp_path / "a.glb", tmp_path / "c.glb"
     gltf.write_glb(head, a, animations=False)
     gltf.write_glb(head, c, animations=False, sparse=False)
+    assert_valid(a, c)
     ga, ba = gltf.read_glb(a)
     gc, bc = gltf.read_glb(c)
     ta, tc = ga["meshes"][0]["primitives"][0]["targets"], gc["meshes"][0]["primitives"][0]["targets"]

@@ -12,7 +12,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 from standin_head import standin_head  # noqa: E402
-from test_gltf import EXPR, prototype_head  # noqa: E402
+from test_gltf import EXPR, assert_valid, prototype_head  # noqa: E402
 
 from adapt import gltf, viewer  # noqa: E402
 from adapt.arkit import ARKIT_NAMES  # noqa: E402
@@ -28,6 +28,7 @@ def out_dir(tmp_path_factory):
         gltf.write_glb(standin_head(), d / "head.glb", expressions=EXPR)
     else:
         gltf.write_glb(h, d / "head.glb")
+    assert_valid(d / "head.glb")
     return d
 
 
