@@ -71,7 +71,7 @@ class Jaw:
     weight: np.ndarray
     max_angle: float = 18.0  # degrees at jaw_open = 1
     thrust: float = 0.07  # jaw_forward = 1 moves the chin this many head sizes forwards
-    glide: float = 0.04  # condyle glide forwards at jaw_open = 1 (head sizes), as the real jaw does
+    glide: float = 0.05  # condyle glide forwards at jaw_open = 1 (head sizes), as the real jaw does
     lod: int = 1
 
 
@@ -696,25 +696,19 @@ def _jaw_weights(pl: _Placer, lower, pivot_local, masks):
     rel_z = q[:, 2] - pivot_local[2]
     r = np.hypot(rel_y, rel_z)
     ang = np.arctan2(rel_y, rel_z)
-    # mandible outline in the side view: jaw contour and lower lip, radius as a function of angle
-    pts = np.array([0.5 * (pl.L(i) + pl.L(i, "L")) for i in (4, 6, 8, 9, 58)])
-    pa = np.arctan2(pts[:, 1] - pivot_local[1], pts[:, 2] - pivot_local[2])
-    pr = np.hypot(pts[:, 1] - pivot_local[1], pts[:, 2] - pivot_local[2])
-    order = np.argsort(pa)
-    pa, pr = pa[order], pr[order]
-    # unique angles for interp (both sides give similar angles)
-    r_lim = np.interp(ang, pa, pr) + 0.03
-    w_rad = 1.0 - M.cosine_ramp(r - r_lim, -0.05, 0.45)  # neck below the jaw line stretches
-    # behind the gonion (seen from the pivot) the skin belongs to the neck: turning it would
-    # push it into the neck
-    go = 0.5 * (pl.L(4) + pl.L(4, "L"))
-    a_go = np.arctan2(go[1] - pivot_local[1], go[2] - pivot_local[2])
+    # The mandible reaches no further from the condyles than the chin: beyond that (the neck
+    # below the chin) the skin only stretches.
     chin = pl.L(9)
+    r_chin = float(np.hypot(chin[1] - pivot_local[1], chin[2] - pivot_local[2]))
+    w_rad = 1.0 - M.cosine_ramp(r, r_chin + 0.05, r_chin + 0.45)
     a_chin = np.arctan2(chin[1] - pivot_local[1], chin[2] - pivot_local[2])
-    lo = min(a_go, a_chin - np.radians(10)) - np.radians(2)
-    hi = max(lo + np.radians(8), a_chin - np.radians(3))  # the chin itself turns fully
+    # The chin itself turns fully. A vertex at angle a ends at a - w(a)·Θ, which folds the skin
+    # where dw/da > 1/Θ: with a cosine ramp (max slope π/2 / span) the ramp must span more than
+    # Θ·π/2 (28° at 18°), so it starts 32° below the chin (behind it: the neck).
+    hi = a_chin - np.radians(3)
+    lo = hi - np.radians(32)
     w_ang = M.cosine_ramp(ang, lo, hi)
-    w_piv = M.cosine_ramp(r, 0.12, 0.35)  # Edge: vertices near the pivot turn less
+    w_piv = M.cosine_ramp(r, 0.04, 0.14)  # at the condyle itself nothing turns (ear lobes nearby)
     w = lower * w_rad * w_ang * w_piv
     if masks is not None and "ear" in masks:
         w[np.asarray(masks["ear"], bool)] = 0.0

@@ -136,11 +136,10 @@ def run(args) -> int:
             from prototype import build
         except ImportError:
             raise HeadfitError("prototype.build is not available yet") from None
-        main = getattr(build, "main", None) or getattr(build, "build", None)
+        main = getattr(build, "main", None)
         if main is None:
             raise HeadfitError("prototype.build has no main()")
-        main()
-        return 0
+        return int(main([]) or 0)  # its own defaults, not our command line
     proto = _load(args)
     if args.json:
         sys.stdout.write(json.dumps(_summary(proto)) + "\n")
