@@ -8,8 +8,9 @@ Pieces
 ------
 * :func:`find_scans` — which subfolders are scans (a folder holding a range file).
 * :func:`hash_inputs`, :func:`prototype_identity`, :func:`job_key` — what a result depends on.
-* :class:`Manifest` — ``OUT_ROOT/manifest.json``, rewritten atomically after every job, so a
-  ``kill -9`` loses nothing finished; a rerun skips jobs whose key is unchanged.
+* :class:`Manifest` — ``OUT_ROOT/manifest.json`` (atomic snapshots) plus a journal line fsynced
+  after every job, so a ``kill -9`` loses nothing finished; a rerun skips jobs whose key is
+  unchanged.
 * local engine — :class:`concurrent.futures.ProcessPoolExecutor` (``spawn``) whose initializer
   loads the prototype and heavy modules once per worker ("warm" workers); a worker that dies
   (segfault, OOM kill) breaks the pool, the pool is rebuilt and the jobs that were in flight
@@ -216,37 +217,58 @@ def find_landmarks_file(scan_dir) -> Path | None:
 # Manifest
 # ---------------------------------------------------------------------------------------------
 class Manifest:
-    """``OUT_ROOT/manifest.json``: one entry per scan name, rewritten atomically after each job.
+    """``OUT_ROOT/manifest.json``: what finished, keyed by scan name, kill-safe.
 
     Entry: ``{"key", "status", "error", "seconds", "finished", "row"}``.
+
+    Each finished job is appended as one JSON line to ``manifest.journal.jsonl`` and fsynced
+    (O(1) per job however large the batch); ``manifest.json`` is a snapshot written atomically
+    (temporary file + rename) when a run starts, every :attr:`snapshot_every` seconds and when it
+    ends, after which the journal is emptied. Loading reads the snapshot and replays the journal;
+    a line torn by a kill is ignored (that one job is redone).
     """
+
+    snapshot_every = 30.0
 
     def __init__(self, path, entries=None):
         self.path = Path(path)
         self.entries: dict = dict(entries or {})
+        self._last_snapshot = time.monotonic()
+
+    @property
+    def journal(self) -> Path:
+        return self.path.with_name("manifest.journal.jsonl")
 
     @classmethod
     def load(cls, path) -> "Manifest":
         path = Path(path)
-        if not path.exists():
-            return cls(path)
-        try:
-            data = json.loads(path.read_text())
-            if data.get("version") != MANIFEST_VERSION or not isinstance(data.get("jobs"), dict):
-                raise ValueError("unknown manifest version")
-            return cls(path, data["jobs"])
-        except (ValueError, OSError, AttributeError):
-            # A manifest we cannot read only costs recomputation: start afresh, keep a copy.
-            with contextlib.suppress(OSError):
-                shutil.copy2(path, path.with_name(path.name + ".unreadable"))
-            return cls(path)
+        m = cls(path)
+        if path.exists():
+            try:
+                data = json.loads(path.read_text())
+                if data.get("version") != MANIFEST_VERSION or not isinstance(data.get("jobs"), dict):
+                    raise ValueError("unknown manifest version")
+                m.entries = dict(data["jobs"])
+            except (ValueError, OSError, AttributeError):
+                # A manifest we cannot read only costs recomputation: start afresh, keep a copy.
+                with contextlib.suppress(OSError):
+                    shutil.copy2(path, path.with_name(path.name + ".unreadable"))
+        with contextlib.suppress(OSError):
+            with open(m.journal, encoding="utf-8") as f:
+                for line in f:
+                    try:
+                        rec = json.loads(line)
+                        m.entries[rec["name"]] = rec["entry"]
+                    except (ValueError, KeyError, TypeError):
+                        break  # torn last line of a killed run
+        return m
 
     def is_done(self, name: str, key: str, out_dir: Path) -> bool:
         e = self.entries.get(name)
         return bool(e) and e.get("status") == OK and e.get("key") == key and Path(out_dir).is_dir()
 
     def record(self, name: str, key: str, row: dict) -> None:
-        self.entries[name] = {
+        entry = {
             "key": key,
             "status": row["status"],
             "error": row.get("error", ""),
@@ -254,10 +276,21 @@ class Manifest:
             "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             "row": row,
         }
-        self.save()
+        self.entries[name] = entry
+        line = json.dumps({"name": name, "entry": entry}, default=str) + "\n"
+        with open(self.journal, "a", encoding="utf-8") as f:
+            f.write(line)
+            f.flush()
+            os.fsync(f.fileno())
+        if time.monotonic() - self._last_snapshot > self.snapshot_every:
+            self.save()
 
     def save(self) -> None:
+        """Atomic snapshot of every entry, then the journal is emptied."""
         write_json(self.path, {"version": MANIFEST_VERSION, "headfit": __version__, "jobs": self.entries})
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(self.journal)
+        self._last_snapshot = time.monotonic()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -959,6 +992,7 @@ def run_batch(
         if not jobs:
             raise HeadfitError(f"no scan folders (folders with a {'/'.join(RANGE_SUFFIXES)} file)", path=scans_root)
         manifest = Manifest.load(out_root / MANIFEST_NAME)
+        manifest.save()  # fold a killed run's journal into the snapshot
         rows: dict[str, dict] = {}
         todo = []
         for job in jobs:
@@ -1002,6 +1036,7 @@ def run_batch(
                 _run_dask(todo, scheduler, job_fn, prototype, warm, method, finished)
             else:
                 _run_local(todo, workers, job_fn, prototype, warm, method, finished)
+        manifest.save()
         # Jobs are run and recorded; the summary lists the scans of this run, by name.
         ordered = [rows[j.name] for j in jobs]
         csv_path, json_path = write_summary(out_root, ordered)

@@ -173,6 +173,22 @@ def test_manifest_resume_skips_finished_and_redoes_changed(mixed, tmp_path, runl
     assert "s01_good" in runs(runlog)
 
 
+def test_manifest_journal_replays_and_ignores_a_torn_line(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    m = Manifest(out / "manifest.json")
+    m.save()
+    m.record("a", "k1", {"status": "ok", "name": "a"})
+    m.record("b", "k2", {"status": "failed", "name": "b", "error": "x"})
+    with open(m.journal, "a") as f:
+        f.write('{"name": "c", "entry": {"key": "k3", "sta')  # killed mid-write
+    m2 = Manifest.load(out / "manifest.json")
+    assert set(m2.entries) == {"a", "b"} and m2.entries["a"]["key"] == "k1"
+    m2.save()  # snapshot + empty journal
+    assert not m2.journal.exists()
+    assert set(json.loads((out / "manifest.json").read_text())["jobs"]) == {"a", "b"}
+
+
 def test_manifest_unreadable_is_rebuilt(tmp_path, runlog):
     root = tmp_path / "scans"
     make_fake_scan(root, "a")

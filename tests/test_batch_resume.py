@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+from adapt.batch import Manifest
 from batch_jobs import make_fake_scan
 
 TESTS = Path(__file__).resolve().parent
@@ -39,10 +40,9 @@ def start(root, out, env):
 
 def manifest_ok(out) -> set[str]:
     p = out / "manifest.json"
-    if not p.exists():
-        return set()
-    jobs = json.loads(p.read_text())["jobs"]  # must always parse: it is written atomically
-    return {k for k, v in jobs.items() if v["status"] == "ok"}
+    if p.exists():
+        json.loads(p.read_text())  # the snapshot must always parse: it is written atomically
+    return {k for k, v in Manifest.load(p).entries.items() if v["status"] == "ok"}
 
 
 def worker_pids(log: Path) -> set[int]:

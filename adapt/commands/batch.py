@@ -9,9 +9,10 @@ EPILOG = """\
 Every subfolder of SCANS_ROOT holding a range file (.abs, .abs.gz, .exr, .tif, .tiff, .pfm,
 .ply, .obj) is a scan; its head goes to OUT_ROOT/<scan name>/ exactly as `headfit adapt`
 writes it. One bad scan never stops the batch: its one-line error is recorded and the rest go
-on. OUT_ROOT/manifest.json (rewritten after every scan) makes the batch resumable: a rerun
-skips scans whose inputs, prototype, headfit version and options are unchanged and redoes the
-others; --force redoes all. Killing the batch (even kill -9) loses nothing finished.
+on. OUT_ROOT/manifest.json (and its journal, appended after every scan) makes the batch
+resumable: a rerun skips scans whose inputs, prototype, headfit version and options are
+unchanged, redoes changed and failed ones; --force redoes all. Killing the batch (even
+kill -9) loses nothing finished and leaves nothing half-written.
 
 Written: OUT_ROOT/summary.csv, OUT_ROOT/summary.json (one row per scan: status, error, time,
 residuals, coverage, QC flags) and OUT_ROOT/report.html (opens offline, worst first).
