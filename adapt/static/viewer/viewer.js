@@ -142,6 +142,7 @@ function playClip(name) {
   if (!clip) throw new Error(`no clip ${name}`);
   mixer.stopAllAction();
   state.playing = name;
+  $('clip').value = name;
   const action = mixer.clipAction(clip);
   action.reset().setLoop(THREE.LoopRepeat).play();
 }
