@@ -8,12 +8,13 @@ with ``x, y`` in pixels of that image: origin at the image's top-left *corner*, 
 covers ``[i, i+1) x [j, j+1)``, y down, so the centre of the top-left pixel is ``(0.5, 0.5)``.
 Any other top-level keys are kept in :attr:`Landmarks.extra` and written back unchanged.
 
-iBUG / menpo ``.pts`` files store 68 ``x y`` pairs whose origin is the *centre* of the
-top-left pixel, counted from 1 (Matlab style: the top-left pixel's centre is ``(1, 1)``).
-:func:`read_pts` converts them to our convention by subtracting 0.5 from both coordinates
-(``1.0 -> 0.5``). This was checked on the menpo sample photos (``takeo``, ``breakingbad``):
-drawn on the image, the converted eye-corner and lip points sit on the features; see
-``docs/landmarks.md``.
+iBUG / menpo ``.pts`` files store 68 ``x y`` pairs (x = column) whose origin is the *centre*
+of the top-left pixel, counted from 1 (Matlab style: the top-left pixel's centre is ``(1, 1)``;
+menpo's importer subtracts 1 to get 0-based pixel centres). :func:`read_pts` converts them to
+our corner-origin convention by subtracting 0.5 from both coordinates (``1.0 -> 0.5``). Drawn on
+the menpo sample photos (``takeo``, ``breakingbad``) the converted points sit on the features
+(no axis swap, no whole-pixel offset); a half-pixel shift cannot be seen on these images, so
+the −0.5 rests on the documented 1-based convention. See ``docs/landmarks.md``.
 """
 
 from __future__ import annotations
