@@ -23,8 +23,11 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 
 from adapt.errors import HeadfitError
+from adapt.holes import fill_grid_holes, fill_mesh_holes
 from adapt.scan import UNITS, Scan
 
 
@@ -227,9 +230,6 @@ def bad_triangles(P: np.ndarray, faces: np.ndarray, spacing: float, max_edge: fl
 
 def _components(nv: int, faces: np.ndarray) -> np.ndarray:
     """Connected-component label of each face (through shared vertices)."""
-    import scipy.sparse as sp
-    from scipy.sparse.csgraph import connected_components
-
     i = np.concatenate([faces[:, 0], faces[:, 1]])
     j = np.concatenate([faces[:, 1], faces[:, 2]])
     g = sp.coo_matrix((np.ones(len(i), np.int8), (i, j)), shape=(nv, nv)).tocsr()
@@ -307,8 +307,6 @@ def build_target(scan: Scan, **options) -> TargetMesh:
     hole_sizes: list[int] = []
     holes_skipped = 0
     if opt["fill_holes"]:
-        from adapt.holes import fill_grid_holes
-
         max_px = int(opt["max_hole_area"] / (mm * mm) / (spacing * spacing))
         P, labels, hrep = fill_grid_holes(P, valid, max_px)
         synth = labels > 0
@@ -415,8 +413,6 @@ def _build_from_mesh(scan: Scan, opt: dict, t0: float) -> TargetMesh:
     areas: list[float] = []
     skipped = 0
     if opt["fill_holes"] and len(F):
-        from adapt.holes import fill_mesh_holes
-
         mm = UNITS.get(scan.units, 1.0)
         # a hole of area A has a perimeter of about 2·sqrt(pi·A)
         max_per = 2.0 * np.sqrt(np.pi * opt["max_hole_area"]) / mm
