@@ -394,7 +394,7 @@ def check_landmarks(lm: dict, names, where="landmarks") -> None:
 
 def align(lm_proto: dict, lm_target: dict, proto_vertices, method: str = DEFAULT_METHOD,
           mm_per_unit: float = 1.0, target_depth: str = "estimate", level: bool = True,
-          rbf_sigma: float | None = None) -> Alignment:
+          rbf_sigma: float | None = None, proto_faces=None) -> Alignment:
     """Global adaptation of the prototype onto the target landmarks.
 
     Parameters
@@ -412,6 +412,12 @@ def align(lm_proto: dict, lm_target: dict, proto_vertices, method: str = DEFAULT
         Paper only: eq 16's ``p*c_z`` estimated (any scan frame) or the scan's own (literal).
     level : bool
         Paper only: also level the target's tilt (module notes).
+    rbf_sigma : float, optional
+        Width of the RBF pre-warp (default 0.6 × the eye distance).
+    proto_faces : (M, 3), optional
+        Prototype triangles: the RBF pre-warp is then smoothed (ridge ×10 per try) until it
+        folds no triangle — inconsistent landmarks (a wrong suggestion) cannot crumple the
+        prototype — and dropped if it still would.
 
     Returns
     -------
@@ -481,7 +487,20 @@ def align(lm_proto: dict, lm_target: dict, proto_vertices, method: str = DEFAULT
                 rbf_sigma = 0.6 * s * float(np.linalg.norm(p_le - p_re))
             except KeyError:
                 rbf_sigma = 0.15 * s * float(np.ptp(np.asarray(proto_vertices), axis=0).max())
-        warp = fit_rbf(a, b, rbf_sigma)
+        smoothing = 1e-3
+        warp = fit_rbf(a, b, rbf_sigma, smoothing)
+        if proto_faces is not None:
+            from adapt.local import face_normals, flipped_triangles
+
+            P = s * np.asarray(proto_vertices, float)
+            ref = face_normals(P, proto_faces)
+            while flipped_triangles(warp(P), proto_faces, ref).any():
+                smoothing *= 10
+                if smoothing > 10:
+                    warp = None
+                    break
+                warp = fit_rbf(a, b, rbf_sigma, smoothing)
+        rbf_smoothing = smoothing if warp is not None else None
     return Alignment(
         method=method,
         scan_to_frame=scan_to_head,
@@ -489,6 +508,7 @@ def align(lm_proto: dict, lm_target: dict, proto_vertices, method: str = DEFAULT
         proto_to_frame=proto,
         axis=(s * ax, NY.copy()),
         warp=warp,
-        params={"scale": float(s), "rbf_sigma": rbf_sigma, "outliers": [n for n, i in zip(names, inl) if not i]},
+        params={"scale": float(s), "rbf_sigma": rbf_sigma, "outliers": [n for n, i in zip(names, inl) if not i],
+                **({"rbf_smoothing": rbf_smoothing} if method == "rbf" else {})},
         inliers=[n for n, i in zip(names, inl) if i],
     )

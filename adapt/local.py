@@ -178,24 +178,52 @@ class TargetIntersector:
         self.rays = RayMeshIntersector(self.mesh)
         self.normals = face_normals(self.vertices, self.faces)
 
-    def first_hits(self, origins, directions):
-        """(tri, location) of each ray's first hit; tri = −1 for a miss."""
-        n = len(origins)
+    def first_hits(self, origins, directions, jitter: bool = True):
+        """(tri, location) of each ray's first hit; tri = −1 for a miss.
+
+        Embree works in single precision and is not watertight: a ray through a vertex or
+        along an edge of F* can slip through the crack. With ``jitter`` each ray is also cast
+        twice more, shifted sideways by a few micrometres, and the nearest hit wins; the hit is
+        then recomputed in double precision on the original ray (ray–plane intersection with
+        the hit triangle), so eq 19's ``β`` does not inherit Embree's rounding.
+        """
+        o = np.ascontiguousarray(origins, float)
+        d = np.ascontiguousarray(directions, float)
+        n = len(o)
         tri = np.full(n, -1, np.int64)
         loc = np.full((n, 3), np.nan)
         if n == 0:
             return tri, loc
-        it, ir, lo = self.rays.intersects_id(np.ascontiguousarray(origins), np.ascontiguousarray(directions),
-                                             multiple_hits=False, return_locations=True)
-        tri[ir] = it
-        loc[ir] = lo
+        best = np.full(n, np.inf)
+        shifts = [np.zeros(3)]
+        if jitter:
+            eps = 1e-6 * float(np.ptp(self.vertices, axis=0).max() or 1.0)
+            a = np.cross(d, np.where(np.abs(d[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
+            a /= np.linalg.norm(a, axis=1, keepdims=True)
+            b = np.cross(d, a)
+            shifts = [0.0, eps * a, eps * b]
+        for sh in shifts:
+            it, ir, lo = self.rays.intersects_id(np.ascontiguousarray(o + sh), d, multiple_hits=False,
+                                                 return_locations=True)
+            t = np.einsum("ij,ij->i", lo - o[ir], d[ir])
+            better = t < best[ir]
+            best[ir[better]] = t[better]
+            tri[ir[better]] = it[better]
+        k = tri >= 0
+        if k.any():
+            p0 = self.vertices[self.faces[tri[k], 0]]
+            nrm = self.normals[tri[k]]
+            den = np.einsum("ij,ij->i", d[k], nrm)
+            t = np.einsum("ij,ij->i", p0 - o[k], nrm) / np.where(np.abs(den) < 1e-12, 1e-12, den)
+            t = np.where(np.abs(den) < 1e-12, best[k], t)
+            loc[k] = o[k] + t[:, None] * d[k]
         return tri, loc
 
 
 def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 1, 0)),
                 interior=None, free=None, max_distance: float = 25.0, normal_min: float = 0.2,
                 weight: float = 10.0, relax_iterations: int = 5, feather: int = 3,
-                rest_weight: float = 0.02) -> LocalFit:
+                rest_weight: float = 0.02, ref_normals=None, occlusion_tol: float | None = 0.5) -> LocalFit:
     """Fit the aligned prototype skin to F* (eqs 18–20) and blend what cannot be fitted.
 
     Parameters
@@ -224,6 +252,11 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
         Rings over which constraint weights ramp up inside the border of the fitted region.
     rest_weight : float
         Weak pull of unfitted vertices to the aligned prototype (:func:`adapt.laplacian.deform`).
+    ref_normals : (M, 3), optional
+        Triangle normals a fold is judged against (default: the aligned prototype's).
+    occlusion_tol : float or None
+        A vertex whose ray meets the aligned prototype itself more than this (mm) before the
+        vertex is occluded in the projection and not fitted; None disables the test.
     """
     V0 = np.asarray(aligned, float)
     faces = np.asarray(faces, np.int64)
@@ -233,6 +266,18 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
 
     origins, dirs, ok = cylinder_rays(V0, *axis)
     cast = ~never & ok
+    # Vertices hidden from the cylinder by the prototype itself (under the upper lip's
+    # overhang, behind the alae) have no one-to-one projection: their ray would land on the
+    # occluding part of F*. They are blended instead of fitted.
+    occluded = np.zeros(n, bool)
+    if occlusion_tol is not None and cast.any():
+        own = TargetIntersector(V0, faces)
+        o_tri, o_loc = own.first_hits(origins[cast], dirs[cast])
+        t_own = np.einsum("ij,ij->i", np.nan_to_num(o_loc - origins[cast]), dirs[cast])
+        t_self = np.einsum("ij,ij->i", V0[cast] - origins[cast], dirs[cast])
+        occ = (o_tri >= 0) & (t_own < t_self - occlusion_tol)
+        occluded[np.flatnonzero(cast)[occ]] = True
+        cast &= ~occluded
     tri = np.full(n, -1, np.int64)
     hit = np.full((n, 3), np.nan)
     t_idx, t_loc = target.first_hits(origins[cast], dirs[cast])
@@ -244,7 +289,8 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
     hit[beyond] = np.nan
     got = tri >= 0
 
-    counts = {"vertices": n, "interior": int(interior.sum()), "missed": int((cast & ~got).sum())}
+    counts = {"vertices": n, "interior": int(interior.sum()), "occluded": int(occluded.sum()),
+              "missed": int((cast & ~got).sum())}
     # Front faces only: F*'s normals point towards the scanner, i.e. against the inward rays.
     tn = np.zeros((n, 3))
     tn[got] = target.normals[tri[got]]
@@ -272,7 +318,7 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
         scan_uv[accept] = np.einsum("ij,ijk->ik", bary[accept], target.uv[target.faces[tri[accept]]])  # eq 20
 
     # Blend (eq 12) and relax fold-overs.
-    ref = face_normals(V0, faces)
+    ref = face_normals(V0, faces) if ref_normals is None else np.asarray(ref_normals, float)
     constrained = accept.copy()
     goals = np.where(accept[:, None], hit, V0)
 

@@ -227,7 +227,9 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
     if method == "paper" and not all(n in pts for n in PAPER_SIX):
         missing = [n for n in PAPER_SIX if n not in pts]
         raise HeadfitError(f"method 'paper' needs the six paper landmarks; missing {', '.join(missing)}")
-    al = align(lm_p, pts, proto.vertices, method=method, mm_per_unit=k)
+    al = align(lm_p, pts, proto.vertices, method=method, mm_per_unit=k, proto_faces=proto.faces)
+    if method == "rbf" and al.warp is None:
+        warnings.append("the landmarks disagree too much for an RBF pre-warp without folds; similarity only")
     if al.params.get("outliers"):
         warnings.append(f"landmarks rejected as outliers by the robust similarity: {', '.join(al.params['outliers'])}")
     skin0 = np.asarray(proto.vertices, float)
@@ -243,7 +245,17 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
     s_head = float(np.linalg.norm(eye_centres({n: apply(al.proto_to_frame, lm_p[n]) for n in lm_p})[0]
                                   - eye_centres({n: apply(al.proto_to_frame, lm_p[n]) for n in lm_p})[1])) / scale
     md = max_distance if max_distance is not None else 0.3 * scale * s_head
-    fit = local.adapt_local(aligned, faces, tgt, al.axis, interior=interior, max_distance=md)
+    # folds are judged against the prototype under the affine part of the alignment
+    M = al.proto_to_frame[:3, :3]
+    ref = local.face_normals(skin0, faces) @ np.linalg.inv(M) * np.sign(np.linalg.det(M))
+    # the rims of the mouth slit and the eye openings are grazed by their rays, which may
+    # meet the opposite lip or lid: they follow their neighbours instead, so the slits stay open
+    rims = np.zeros(len(skin0), bool)
+    for name in ("mouth_slit", "eye_opening"):
+        if name in masks:
+            rims |= np.asarray(masks[name], bool)
+    fit = local.adapt_local(aligned, faces, tgt, al.axis, interior=interior, free=rims, max_distance=md,
+                            ref_normals=ref)
     V = apply(al.frame_to_head, fit.vertices)
     t = _timer(timings, "local", t)
 
@@ -296,6 +308,8 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
                    "target_vertices": int(len(target.vertices)), "target_triangles": int(len(target.faces))},
         "landmark_residuals_mm": lres,
         "landmark_residual_mean_mm": float(np.mean(list(lres.values()))) if lres else None,
+        "landmark_residual_inlier_mean_mm": float(np.mean([lres[n] for n in al.inliers if n in lres]))
+        if any(n in lres for n in al.inliers) else None,
         "fit_residual_mm": {"mean": float(np.mean(res)), "median": float(np.median(res)),
                             "p95": float(np.percentile(res, 95)), "max": float(np.max(res))},
         "max_distance_mm": float(md),
@@ -337,8 +351,29 @@ def read_points(scan, target, landmarks_file=None, auto_landmarks=False, warning
         if dups:  # json keeps the last silently; a person clicked twice and may mean the first
             raise HeadfitError(f"{', '.join(repr(d) for d in dups)} given more than once", path=f)
         lm = read_landmarks(f)
-    pts, w = lift_landmarks(target, lm, required=PAPER_SIX)
-    warnings.extend(w)
+    if not (auto_landmarks and landmarks_file is None):
+        pts, w = lift_landmarks(target, lm, required=PAPER_SIX)
+        warnings.extend(w)
+        return pts, lm
+    # Suggested points off the scan (the jaw line beyond the silhouette, say) are dropped with
+    # a warning rather than stopping the run; the paper's six must lift.
+    from landmarks.lift import Lifter
+
+    lifter = Lifter(target, where="suggested landmarks")
+    pts, dropped = {}, []
+    for name, xy in lm.points.items():
+        try:
+            P, w = lifter.lift(name, xy, "cylindrical")
+        except HeadfitError:
+            if name in PAPER_SIX:
+                raise
+            dropped.append(name)
+            continue
+        pts[name] = P
+        if w:
+            warnings.append(w)
+    if dropped:
+        warnings.append(f"{len(dropped)} suggested landmarks off the scan dropped: {', '.join(dropped)}")
     return pts, lm
 
 
