@@ -37,6 +37,7 @@ import sys
 import threading
 import time
 import traceback
+import uuid
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -752,6 +753,8 @@ def summary_row(job: "Job", outcome: dict, thresholds: QCThresholds | None = Non
         "reused": False,
         "out_dir": job.name if ok else "",
     }
+    if outcome.get("traceback"):  # unexpected exceptions: kept in summary.json for debugging
+        row["traceback"] = outcome["traceback"]
     for k in SUMMARY_COLUMNS:
         if k not in row:
             v = metrics.get(k)
@@ -1143,8 +1146,10 @@ def _run_dask(todo, scheduler, job_fn, prototype, warm, method, finished) -> Non
     try:
         futs = {}
         for job in todo:
+            # a fresh key per submission: a rerun on the same scheduler must not get a cached result
             fut = client.submit(_dask_task, job.payload(method), job_fn, prototype, warm,
-                                key=f"headfit-{job.name}-{job.key[:12]}", pure=False, retries=0)
+                                key=f"headfit-{job.name}-{job.key[:12]}-{uuid.uuid4().hex[:8]}",
+                                pure=False, retries=0)
             futs[fut] = job
         for fut in as_completed(list(futs)):
             job = futs[fut]

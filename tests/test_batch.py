@@ -104,6 +104,7 @@ def test_one_bad_scan_never_stops_the_batch(mixed, tmp_path, runlog):
     assert rows["s02_bad_input"]["error"] == f"{mixed / 's02_bad_input' / 'range.abs'}: truncated: expected 40000 values, found 12"
     assert rows["s03_bug"]["error"] == "ValueError: something unexpected"
     assert rows["s03_bug"]["error_type"] == "ValueError"
+    assert "raise ValueError" in rows["s03_bug"]["traceback"] and "traceback" not in rows["s02_bad_input"]
     # a segfault takes down its worker only; the culprit alone is recorded as crashed
     assert rows["s04_segfault"]["status"] == "crashed"
     assert "worker process died" in rows["s04_segfault"]["error"]
