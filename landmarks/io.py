@@ -188,9 +188,13 @@ def read_pts(path, image: str | None = None, names=IBUG68) -> Landmarks:
                 state = "done"
                 continue
             parts = s.split()
-            if len(parts) != 2 or not all(_PTS_NUM.match(p) for p in parts):
+            try:
+                xy = tuple(float(p) for p in parts) if all(_PTS_NUM.match(p) for p in parts) else ()
+            except ValueError:  # '1e9.5' matches the character class but is no number
+                xy = ()
+            if len(xy) != 2 or not all(math.isfinite(c) for c in xy):
                 raise HeadfitError(f"line {ln}: expected 'x y', found {s[:40]!r}", path=path)
-            body.append((float(parts[0]), float(parts[1])))
+            body.append(xy)
     if state != "done":
         raise HeadfitError("truncated: no closing '}'", path=path)
     try:

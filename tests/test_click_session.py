@@ -301,3 +301,61 @@ def test_cli_errors(tmp_path, capsys):
     assert "does not exist" in capsys.readouterr().err
     (tmp_path / "empty").mkdir()
     assert main(["click", str(tmp_path / "empty"), "--no-browser"]) == 2
+
+
+@pytest.mark.browser
+@pytest.mark.skipif(not __import__("landmarks.auto").auto.available(), reason="the 'auto' extra is not installed")
+def test_real_suggestions_accepted_with_enter(browser, fresh):
+    """With the extra, MediaPipe's suggestions are pre-placed; opening the page + Enter saves them."""
+    sess = ClickSession(fresh[:1], suggest=True).start()
+    try:
+        page = open_page(browser, sess)
+        st = page.evaluate("() => headfit.status")
+        assert st == {n: "suggested" for n in PAPER_SIX}
+        page.keyboard.press("Enter")
+        page.wait_for_selector("#summary:not([hidden])", timeout=10000)
+        assert page.evaluate("() => headfit.actions") + 1 <= 7
+        lm = read_landmarks(fresh[0] / "landmarks.json")
+        sug = sess._suggest[0]["points"]
+        for n in PAPER_SIX:
+            assert lm.points[n] == pytest.approx(tuple(sug[n]), abs=1e-6)
+        # the simulator's exact projections: the suggested eye corners are near them
+        gt = json.loads((fresh[0] / "gt.json").read_text())["pixels"]
+        io = abs(gt["left_eye_outer"][0] - gt["right_eye_outer"][0])
+        assert abs(lm.points["right_eye_outer"][0] - gt["right_eye_outer"][0]) < 0.15 * io
+    finally:
+        sess.close()
+
+
+def test_command_no_browser_prints_url_and_summary(fresh):
+    """`headfit click --no-browser` as a user runs it: URL on stdout, summary after the page quits."""
+    import os
+    import re
+    import subprocess
+    import sys
+    import urllib.request
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=str(root))
+    p = subprocess.Popen([sys.executable, "-m", "adapt.cli", "click", str(fresh[0]), "--no-browser", "--no-suggest"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=root)
+    try:
+        url = None
+        for _ in range(20):
+            line = p.stdout.readline()
+            m = re.search(r"(http://127\.0\.0\.1:\d+/\?token=[\w-]+)", line)
+            if m:
+                url = m.group(1)
+                break
+        assert url, "no URL printed"
+        base, token = url.split("/?token=")
+        req = urllib.request.Request(base + "/api/quit", data=b"{}", method="POST",
+                                     headers={"X-Headfit-Token": token, "Content-Type": "application/json"})
+        assert json.loads(urllib.request.urlopen(req, timeout=10).read())["total"] == 1
+        out, err = p.communicate(timeout=20)
+        assert p.returncode == 0, err
+        assert "0 of 1 scans have the six landmarks" in out
+    finally:
+        if p.poll() is None:
+            p.kill()

@@ -86,6 +86,8 @@ def test_pts_convention_and_roundtrip(tmp_path):
     ("version: 1\nn_points: 3\n{\n1 2\n3 4\n}\n", "n_points says 3"),
     ("version: 1\nn_points: 2\n{\n1 2\n3 4\n}\n", "expected 68 points"),
     ("version: 1\n{\n1 2 3\n}\n", "expected 'x y'"),
+    ("version: 1\n{\n1e9.5 2\n}\n", "expected 'x y'"),
+    ("version: 1\n{\n1e999 2\n}\n", "expected 'x y'"),
 ])
 def test_bad_pts(tmp_path, body, needle):
     p = tmp_path / "x.pts"

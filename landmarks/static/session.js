@@ -263,7 +263,11 @@
       const r = await api(`/api/lift/${idx}`, { points: S.points });
       if (!S.scan || S.scan.index !== idx) return;
       S.lift = r.available ? r.points : {};
-      if (!r.available) S.liftError = r.error;
+      if (!r.available) {
+        if (!S.liftError) message(`3D check unavailable: ${r.error}`);
+        S.liftError = r.error;
+        return;
+      }
       const bad = Object.entries(S.lift).filter(([, v]) => !v.ok || v.warning);
       if (bad.length) message(bad.map(([k, v]) => `${k}: ${v.error || v.warning}`).join("\n"));
       refresh();
@@ -276,6 +280,7 @@
     const img = new Image();
     await new Promise((ok, bad) => { img.onload = ok; img.onerror = bad; img.src = sc.image; });
     S.scan = sc; S.img = img; S.points = {}; S.status = {}; S.lift = {}; S.undo = []; S.cur = 0;
+    S.liftError = null;
     const sug = sc.suggestions && sc.suggestions.points || {};
     for (const n of S.names) {
       if (sc.saved[n]) { S.points[n] = sc.saved[n].slice(); S.status[n] = "placed"; }
