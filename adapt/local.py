@@ -199,7 +199,7 @@ class TargetIntersector:
         if jitter:
             eps = 1e-6 * float(np.ptp(self.vertices, axis=0).max() or 1.0)
             a = np.cross(d, np.where(np.abs(d[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
-            a /= np.linalg.norm(a, axis=1, keepdims=True)
+            a /= np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-12)
             b = np.cross(d, a)
             shifts = [0.0, eps * a, eps * b]
         for sh in shifts:

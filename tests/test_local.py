@@ -120,3 +120,35 @@ def test_scaled_copy_recovered(seed):
     fit = local.adapt_local(V, F, local.TargetIntersector(V, F))
     rel = np.abs(fit.vertices - V).max() / np.ptp(V)
     assert rel < 1e-6
+
+
+def test_self_occluded_vertices_are_not_fitted():
+    """Vertices hidden from the cylinder by the prototype itself (an overhang) are blended."""
+    V, F = ellipsoid(3)
+    flap = trimesh.creation.box(extents=(30, 6, 30))
+    flap.apply_translation((0, 0, 100))  # a plate in front of the face, like an overhang
+    PV = np.vstack([V, flap.vertices])
+    PF = np.vstack([F, flap.faces + len(V)])
+    # the target: the ellipsoid pushed out by 3 mm, and the same flap
+    T = np.vstack([V * (1 + 3 / np.linalg.norm(V, axis=1, keepdims=True)), flap.vertices])
+    fit = local.adapt_local(PV, PF, local.TargetIntersector(T, PF))
+    shadow = (np.abs(V[:, 1]) < 2) & (np.abs(np.arctan2(V[:, 0], V[:, 2])) < 0.08) & (V[:, 2] > 0)
+    assert shadow.any()
+    assert fit.counts["occluded"] >= shadow.sum()
+    assert not fit.fitted[:len(V)][shadow].any()
+    # without the test, the shadowed vertices would be pulled onto the flap
+    naive = local.adapt_local(PV, PF, local.TargetIntersector(T, PF), occlusion_tol=None, max_distance=60)
+    assert np.abs(naive.vertices[:len(V)][shadow] - V[shadow]).max() > 10
+    assert np.abs(fit.vertices[:len(V)][shadow] - V[shadow]).max() < 5
+
+
+def test_rays_through_vertices_do_not_slip():
+    """Rays aimed exactly at F*'s vertices hit them (Embree alone may slip through the crack)."""
+    V, F = ellipsoid(3)
+    tgt = local.TargetIntersector(V, F)
+    o, d, ok = local.cylinder_rays(V)
+    o, d, V = o[ok], d[ok], V[ok]  # the poles lie on the axis: no radial ray
+    tri, loc = tgt.first_hits(o, d)
+    assert (tri >= 0).all()
+    front = np.einsum("ij,ij->i", tgt.normals[tri], -d) > 0
+    assert np.abs(loc[front] - V[front]).max() < 1e-9
