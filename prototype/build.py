@@ -153,8 +153,7 @@ def build_prototype(with_rig: bool = True):
     lm_pts = landmark_points(skin)
     landmark_tri = landmark_tri_from_points(V, F, lm_pts)
     parts = build_parts()
-    colors = pparts.skin_colors(V, masks)
-    texture = pparts.skin_texture(uv, F, colors, size=512)
+    texture = pparts.skin_texture(uv, F, V, masks, size=1024)
     proto = Prototype("default", V, F, uv, masks, landmark_tri, parts, None, texture, "mm")
     rig = None
     if with_rig:

@@ -144,7 +144,7 @@ def ear_relief(y, alpha, radius):
     v = (a * sa + b * ca) / EAR_B
     e = np.sqrt(u * u + v * v)
     back = np.clip((u + 1.0) / 2.0, 0.0, 1.0)        # the helix stands out more at the back
-    height = 5.0 + 11.0 * back ** 1.2
+    height = 7.0 + 13.0 * back ** 1.2
     lobe = np.clip((-v - 0.45) / 0.55, 0.0, 1.0)     # lower part: a fleshy lobe, no bowl
     bowl = 0.32 + 0.68 * _smooth((e - 0.35) / 0.45) + 0.5 * lobe * (1 - _smooth((e - 0.35) / 0.45))
     rim = 1.0 - _smooth((e - 0.92) / 0.2)
@@ -203,19 +203,19 @@ def mouth_line(x):
 def vermilion_upper(u):
     """Height of the upper vermilion border above the slit at u = x / half-width (Cupid's bow)."""
     u = np.abs(u)
-    base = 8.5 * np.clip(1.0 - u * u, 0.0, None) ** 0.6
+    base = 8.5 * np.clip(1.0 - u * u, 0.0, None) ** 0.95
     bow = 1.0 + 0.12 * np.exp(-(((u - 0.22) / 0.12) ** 2)) - 0.07 * np.exp(-((u / 0.07) ** 2))
     return base * bow
 
 
 def vermilion_lower(u):
     u = np.abs(u)
-    return 9.5 * np.clip(1.0 - u * u, 0.0, None) ** 0.55
+    return 9.5 * np.clip(1.0 - u * u, 0.0, None) ** 0.85
 
 
 _NOSE_Y = np.array([10.0, 4.0, -5.0, -15.0, -25.0, -31.0, -36.0, -40.0, -44.0, -47.0, -49.0])
 _NOSE_H = np.array([0.0, 2.5, 6.5, 13.0, 19.5, 23.0, 21.5, 17.0, 10.0, 3.5, 0.0])
-_NOSE_W = np.array([6.0, 8.5, 9.0, 9.5, 10.5, 12.0, 12.5, 12.0, 11.0, 9.0, 8.0])
+_NOSE_W = np.array([6.0, 8.5, 9.0, 10.0, 11.5, 13.5, 14.0, 14.0, 12.5, 10.0, 8.5])
 NOSTRIL = (5.6, -45.3, 3.2, 1.7, 3.2)     # centre x, y, semi-axes, depth
 
 
@@ -224,10 +224,11 @@ def nose_offset(x, y):
     h = np.interp(-y, -_NOSE_Y, _NOSE_H)
     w = np.interp(-y, -_NOSE_Y, _NOSE_W)
     u = np.clip(ax / w, 0.0, 1.0)
-    ridge = h * (1.0 - u * u) ** 2.0
+    p = np.interp(-y, [-10.0, 5.0, 25.0, 33.0, 45.0], [2.2, 2.2, 1.6, 1.25, 1.4])   # rounder tip
+    ridge = h * (1.0 - u * u) ** p + 2.5 * _gauss(x, y, 0.0, -32.0, 7.0, 5.0)
     # alae: rounded wings whose lateral edge is the alare
-    r = np.sqrt(((ax - 11.0) / 6.0) ** 2 + ((y - Y_ALARE) / 5.0) ** 2)
-    ala = 8.0 * np.clip(1.0 - r * r, 0.0, None) ** 1.1
+    r = np.sqrt(((ax - 11.0) / 6.5) ** 2 + ((y - Y_ALARE) / 5.5) ** 2)
+    ala = 9.5 * np.clip(1.0 - r * r, 0.0, None) ** 1.0
     return (ridge**3 + ala**3) ** (1.0 / 3.0)      # smooth union of ridge and wings
 
 
@@ -240,18 +241,21 @@ def nostril_depth(x, y):
 def lips_offset(x, y):
     u = np.asarray(x, float) / (MOUTH_HALF + 2.0)
     v = y - mouth_line(x)
-    fade = np.clip(1.0 - u * u, 0.0, None) ** 0.3
+    fade = np.clip(1.0 - u * u, 0.0, None) ** 0.55
     bu = np.maximum(vermilion_upper(u), 0.4)
     bl = np.maximum(vermilion_lower(u), 0.4)
     su = np.clip(v, 0, None) / bu * 8.5
     sl = np.clip(-v, 0, None) / bl * 9.5
-    up = np.interp(su, [0, 3, 6, 8.5, 12, 16, 20, 24], [1.5, 4.0, 5.3, 5.6, 3.6, 1.8, 0.5, 0.0])
-    lo = np.interp(sl, [0, 3, 6, 9.5, 13, 17, 20], [1.5, 4.5, 6.0, 5.3, 2.2, 0.4, 0.0])
+    up = np.interp(su, [0, 3, 6, 8.5, 12, 16, 20, 24], [1.8, 4.4, 5.6, 5.8, 3.8, 1.7, 0.4, 0.0])
+    lo = np.interp(sl, [0, 3, 6, 9.5, 13, 17, 20], [1.8, 4.8, 6.2, 5.6, 2.2, 0.3, 0.0])
     out = np.where(v >= 0, up, lo) * fade
     # philtrum: a shallow groove between two low columns, from the bow to the nose
     ph = (np.exp(-((x / 2.8) ** 2)) * -0.8 + 0.4 * np.exp(-(((np.abs(x) - 5.0) / 1.8) ** 2)))
     ph = ph * _smooth((v - 8.0) / 3.0) * (1 - _smooth((y - (Y_SUBNASALE - 2.0)) / 2.0))
-    return out + ph
+    # the mouth follows the dental arch: corners set back, a small dimple (modiolus) beside them
+    arch = -4.5 * (np.clip(np.abs(x) / 27.0, 0.0, 1.3) ** 2) * np.exp(-(((y - Y_STOMION) / 16.0) ** 2))
+    modiolus = -1.0 * _gauss(np.abs(x), y, 30.0, Y_STOMION - 2.0, 3.5, 5.0)
+    return out + ph + arch + modiolus
 
 
 def face_offset(x, y):
@@ -262,16 +266,16 @@ def face_offset(x, y):
     dz = nose_offset(x, y) - nostril_depth(x, y)
     dz = dz + lips_offset(x, y)
     # chin (pogonion) and mentolabial sulcus
-    dz = dz + 4.5 * _gauss(x, y, 0, -101, 15, 9) - 2.4 * _gauss(x, y, 0, -88, 14, 4.0)
+    dz = dz + 8.0 * _gauss(x, y, 0, -101, 17, 9) - 3.2 * _gauss(x, y, 0, -88, 15, 4.0)
     # orbits: the eyes sit in a socket under the brow
     rr = ((ax - 31.0) / 14.0) ** 2 + ((y - 1.0) / 10.0) ** 2
-    dz = dz - 9.0 * np.exp(-(rr ** 1.3))
+    dz = dz - 8.2 * np.exp(-(rr ** 1.3)) * (1.0 - 0.3 * _smooth(-y / 9.0))
     # brow ridge along the brow arc, glabella
     yb = 19.0 + 5.0 * np.clip(1.0 - ((ax - 30.0) / 26.0) ** 2, 0.0, None)
     brow = 2.6 * np.exp(-(((y - yb) / 5.5) ** 2)) * _smooth((60.0 - ax) / 8.0)
     dz = dz + brow + 1.2 * _gauss(x, y, 0, 16, 8, 6)
     # cheekbones, cheeks, nasolabial fold, temples
-    dz = dz + 3.0 * _gauss(ax, y, 46, -18, 14, 10) + 1.5 * _gauss(ax, y, 40, -52, 14, 12)
+    dz = dz + 4.5 * _gauss(ax, y, 46, -18, 14, 10) + 3.0 * _gauss(ax, y, 40, -50, 14, 13)
     dz = dz - 1.2 * _fold(ax, y) - 1.5 * _gauss(ax, y, 64, 22, 10, 14)
     return dz
 

@@ -102,6 +102,8 @@ def spacing(p):
     h = 12.0 - 6.0 * front
     nose = np.exp(-((x / 13.0) ** 2 + ((y + 30.0) / 20.0) ** 2))
     h = h * (1.0 - nose) + 3.6 * nose
+    chin = np.exp(-((x / 45.0) ** 2 + ((y + 118.0) / 16.0) ** 2)) * pm._smooth((z + 50.0) / 20.0)
+    h = h * (1.0 - chin) + 5.0 * chin
     lips = np.exp(-((x / 34.0) ** 2 + ((y + 70.0) / 22.0) ** 2))
     h = h * (1.0 - lips) + 4.4 * lips
     alpha = np.arctan2(ax, z - pm.axis_z(y))
@@ -632,15 +634,20 @@ HAIR_A = np.radians([0, 30, 50, 70, 85, 100, 115, 130, 150, 180])
 HAIR_Y = np.array([pm.Y_HAIRLINE, 58, 50, 38, 26, 20, 8, -20, -55, -72])
 
 
+_UV_T = None
+
+
 def uv_of(f, rho):
     """Atlas coordinates from the chart: one disk, the vertex of the head at the centre, the
     neck cut on the rim, the face upright in the lower half and the subject's right on the left
     (like a photo). ``f`` is the fraction of the half section from the front (0) to the back
-    (1); ``rho`` the chart distance from the vertex. The front gets more angle than the back
-    (g'(0) = 1.79) so the face has more texels; g is monotone, so nothing overlaps."""
-    g = f + 0.25 * np.sin(np.pi * f)
-    beta = np.pi * g
-    r = rho / T_TOP
+    (1); ``rho`` the chart distance from the vertex. The radius is piecewise linear in ``rho``
+    and gives the face band (y from -125 to +75 mm) 70 % of it, so face texels are only ~1.7x
+    wider than tall; monotone maps, so nothing flips or overlaps."""
+    t_face_lo = T_TOP - t_of_y(-125.0)
+    t_face_hi = T_TOP - t_of_y(75.0)
+    r = np.interp(rho, [0.0, t_face_hi, t_face_lo, T_TOP], [0.0, 0.16, 0.86, 1.0])
+    beta = np.pi * f
     return np.stack([0.5 - 0.49 * r * np.sin(beta), 0.5 - 0.49 * r * np.cos(beta)], -1)
 
 

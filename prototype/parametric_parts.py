@@ -58,6 +58,7 @@ def teeth_row(upper: bool):
     else:
         y0, y1, zf, hw = ys - 8.5, ys - 1.3, 13.2, 23.0
     x, z, nrm, s = _arch(hw, 30.0, zf)
+    follow = pm.mouth_line(x) - pm.Y_STOMION      # the rows follow the slit's curve
     thick = 6.0 + 3.5 * np.abs(s) ** 2
     # scallop the biting edge a little per tooth so the row does not read as a plank
     k = np.linspace(0, 1, len(s))
@@ -65,8 +66,8 @@ def teeth_row(upper: bool):
     bottom = np.full_like(s, y0) + (edge if upper else -edge) * 0
     rings = []
     for yy in (bottom, np.full_like(s, y1)):
-        outer = np.column_stack([x, yy, z])
-        inner = np.column_stack([x - nrm[:, 0] * thick, yy, z - nrm[:, 1] * thick])
+        outer = np.column_stack([x, yy + follow, z])
+        inner = np.column_stack([x - nrm[:, 0] * thick, yy + follow, z - nrm[:, 1] * thick])
         rings.append((outer, inner))
     (ob, ib), (ot, it) = rings
     n = len(s)
@@ -146,8 +147,10 @@ def eye_texture(size=128):
     return np.clip(img, 0, 1)
 
 
-def skin_texture(uv, faces, colors, size=512):
-    """Rasterise per-vertex colours into the atlas (barycentric), then bleed into empty texels."""
+def skin_texture(uv, faces, vertices, masks, size=512):
+    """Paint the default skin into the atlas: every texel gets the 3D point it shows (barycentric
+    rasterisation of the UV triangles), coloured by smooth functions of that point, so brows and
+    hairline are not limited by the mesh resolution. Empty texels copy their nearest painted one."""
     import cv2
     from scipy import ndimage
 
@@ -158,43 +161,64 @@ def skin_texture(uv, faces, colors, size=512):
         poly = np.round(pix[f] * 16).astype(np.int32)
         cv2.fillConvexPoly(tri, poly, int(i), lineType=cv2.LINE_8, shift=4)
     yy, xx = np.mgrid[0:H, 0:W]
-    px = xx + 0.5
-    py = yy + 0.5
     valid = tri >= 0
     t = tri[valid]
     a, b, c = pix[faces[t, 0]], pix[faces[t, 1]], pix[faces[t, 2]]
-    p = np.column_stack([px[valid], py[valid]])
+    p = np.column_stack([xx[valid] + 0.5, yy[valid] + 0.5])
     v0, v1, v2 = b - a, c - a, p - a
     den = v0[:, 0] * v1[:, 1] - v1[:, 0] * v0[:, 1]
     den = np.where(np.abs(den) < 1e-12, 1e-12, den)
     l1 = (v2[:, 0] * v1[:, 1] - v1[:, 0] * v2[:, 1]) / den
     l2 = (v0[:, 0] * v2[:, 1] - v2[:, 0] * v0[:, 1]) / den
-    l0 = 1 - l1 - l2
-    w = np.clip(np.column_stack([l0, l1, l2]), 0, 1)
+    w = np.clip(np.column_stack([1 - l1 - l2, l1, l2]), 0, 1)
     w /= w.sum(1, keepdims=True)
+    P = (vertices[faces[t]] * w[:, :, None]).sum(1)
+    soft = {k: (masks[k][faces[t]].astype(float) * w).sum(1) for k in ("vermilion", "interior", "eyelid_rim")}
     img = np.zeros((H, W, 3), np.float32)
-    img[valid] = (colors[faces[t]] * w[:, :, None]).sum(1)
+    img[valid] = skin_colors(P, soft)
     _, (iy, ix) = ndimage.distance_transform_edt(~valid, return_indices=True)
-    img = img[iy, ix]
-    return img
+    return img[iy, ix]
 
 
-def skin_colors(V, masks):
-    """Per-vertex default colours: skin, darker lips and brows, dark hair on the scalp."""
-    from prototype.parametric import _smooth
+def skin_colors(P, soft):
+    """Default colours at skin points ``P``: skin, darker lips and brows, short dark hair.
+
+    ``soft`` holds interpolated (0..1) ``vermilion``, ``interior`` and ``eyelid_rim`` weights."""
+    from prototype.parametric import _JAW_A, _smooth, axis_z
+    from prototype.parametric_mesh import HAIR_A, HAIR_Y
 
     skin = np.array([0.80, 0.62, 0.52])
-    col = np.tile(skin, (len(V), 1))
-    x, y = np.abs(V[:, 0]), V[:, 1]
-    # brows: a band along the brow arc
-    yb = 19.0 + 5.0 * np.clip(1.0 - ((x - 30.0) / 26.0) ** 2, 0.0, None) + 2.0
-    brow = np.exp(-(((y - yb) / 3.2) ** 4)) * _smooth((x - 12.0) / 4.0) * _smooth((57.0 - x) / 6.0)
-    brow *= V[:, 2] > -30
-    col = col * (1 - 0.55 * brow[:, None]) + np.array([0.30, 0.22, 0.16]) * 0.55 * brow[:, None]
-    lips = masks["vermilion"].astype(float)
-    col[lips > 0] = [0.70, 0.42, 0.40]
-    col[masks["interior"]] = [0.45, 0.22, 0.22]
-    col[masks["eyelid_rim"]] = [0.72, 0.48, 0.45]
-    hair = masks["scalp"].astype(float)
+    col = np.tile(skin, (len(P), 1))
+    x, y, z = np.abs(P[:, 0]), P[:, 1], P[:, 2]
+    # a little colour variation: rosier cheeks and nose, paler forehead
+    cheek = np.exp(-(((x - 40) / 16) ** 2 + ((y + 30) / 14) ** 2)) + 0.6 * np.exp(-((x / 10) ** 2 + ((y + 32) / 10) ** 2))
+    col = col + 0.05 * cheek[:, None] * np.array([0.6, -0.4, -0.3])
+    # brows: a tapering band along the brow arc, only on the front
+    yb = 17.0 + 4.0 * np.clip(1.0 - ((x - 28.0) / 27.0) ** 2, 0.0, None)
+    thick = 4.4 * (1.0 - 0.5 * _smooth((x - 20.0) / 36.0))
+    brow = np.exp(-(((y - yb) / thick) ** 4)) * _smooth((x - 12.0) / 4.0) * _smooth((57.0 - x) / 5.0)
+    brow = brow * (z > -30)
+    col = col * (1 - 0.6 * brow[:, None]) + np.array([0.28, 0.20, 0.15]) * 0.6 * brow[:, None]
+    # vermilion: analytic, from the lip outline, so its border is as sharp as the texture allows
+    from prototype.parametric import MOUTH_HALF, mouth_line, vermilion_lower, vermilion_upper
+
+    u = P[:, 0] / (MOUTH_HALF + 1.0)
+    v = y - mouth_line(P[:, 0])
+    bu = vermilion_upper(np.clip(u, -1, 1))
+    bl = vermilion_lower(np.clip(u, -1, 1))
+    lips = np.where(v >= 0, _smooth((bu + 0.4 - v) / 0.9), _smooth((bl + 0.4 + v) / 0.9))
+    lips = lips * _smooth((1.04 - np.abs(u)) / 0.06) * (z > 0)
+    col = col * (1 - lips[:, None]) + np.array([0.72, 0.42, 0.40]) * lips[:, None]
+    inn = np.clip(soft["interior"] - soft["eyelid_rim"], 0, 1)
+    col = col * (1 - inn[:, None]) + np.array([0.42, 0.20, 0.20]) * inn[:, None]
+    rim = np.clip(soft["eyelid_rim"], 0, 1)
+    col = col * (1 - rim[:, None]) + np.array([0.74, 0.50, 0.46]) * rim[:, None]
+    # short hair above the hairline (soft 4 mm edge), never on the ears
+    alpha = np.arctan2(x, z - axis_z(y))
+    yh = np.interp(alpha, HAIR_A, HAIR_Y)
+    hair = _smooth((y - yh + 2.0) / 5.0)
+    ear = np.exp(-(((alpha - 1.71) * 80 / 20) ** 2 + ((y + 16) / 34) ** 2) * 4)
+    hair = hair * (1 - ear)
     col = col * (1 - hair[:, None]) + np.array([0.22, 0.16, 0.12]) * hair[:, None]
-    return col
+    del _JAW_A
+    return np.clip(col, 0, 1)
