@@ -28,7 +28,7 @@ h1{font-size:20px;margin:0 0 4px}
 .card.failed,.card.crashed{border-left-color:#c22}.card.needs_landmarks{border-left-color:#e90}
 .card.flagged{border-left-color:#e90}
 .thumb{width:128px;height:128px;flex:none;background:#eee;display:flex;align-items:center;
- justify-content:center;color:#999;font-size:12px;border-radius:3px;overflow:hidden}
+ justify-content:flex-start;color:#999;font-size:12px;border-radius:3px;overflow:hidden}
 .thumb img{max-width:128px;max-height:128px}
 .heatsvg{flex:none}
 .name{font-weight:600;font-size:16px}
@@ -54,6 +54,29 @@ document.getElementById('only-problems').addEventListener('change', function (e)
   });
 });
 """
+
+
+def _png_size(path: Path) -> tuple[int, int] | None:
+    # Width and height from the PNG header (IHDR), without decoding the image.
+    try:
+        with open(path, "rb") as f:
+            head = f.read(24)
+    except OSError:
+        return None
+    if len(head) < 24 or head[:8] != b"\x89PNG\r\n\x1a\n":
+        return None
+    return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+
+
+def _thumb_style(path: Path, box: int = 128) -> str:
+    """CSS that shows the first panel of a contact sheet (``preview.png`` is a row of views)."""
+    size = _png_size(path)
+    if not size or not size[1]:
+        return ""
+    w, h = size
+    panels = max(1, round(w / h))
+    scale = min(box / (w / panels), box / h)
+    return f"width:{w * scale:.0f}px;height:{h * scale:.0f}px;max-width:none;max-height:none"
 
 
 def _esc(x) -> str:
@@ -97,9 +120,13 @@ def _heat_svg(res: dict, xy: dict, limit: float, size: int = 128) -> str:
         f"<title>{_esc(k)}: {res[k]:.2f} mm</title></circle>"
         for k, p in sorted(pts.items(), key=lambda kv: res[kv[0]])
     )
+    # a faint outline of the face the points span, for orientation
+    cx, cy = tx((x0 + x1) / 2), ty((y0 + y1) / 2)
+    rx, ry = max(tx(x1) - tx(x0), 20) / 2 + 8, max(ty(y0) - ty(y1), 20) / 2 + 8
+    outline = f'<ellipse cx="{cx:.1f}" cy="{cy:.1f}" rx="{rx:.1f}" ry="{ry:.1f}" fill="none" stroke="#ccc"/>'
     return (f'<svg class="heatsvg" width="{size}" height="{size}" viewBox="0 0 {size} {size}" '
             f'role="img" aria-label="residual per landmark, frontal view">'
-            f'<rect width="{size}" height="{size}" fill="#fafafa" stroke="#ddd"/>{dots}</svg>')
+            f'<rect width="{size}" height="{size}" fill="#fafafa" stroke="#ddd"/>{outline}{dots}</svg>')
 
 
 def _fmt(v, unit="", digits=2):
@@ -117,9 +144,11 @@ def _card(row: dict, out_root: Path, flag_text: dict, limit: float) -> str:
     head = out_root / name
     rel = lambda f: _esc(f"{Path(name).as_posix()}/{f}")  # noqa: E731  relative links work offline
     if status == OK and (head / "preview.png").is_file():
-        thumb = f'<a href="{rel("preview.png")}"><img src="{rel("preview.png")}" alt="{_esc(name)}"></a>'
+        style = _thumb_style(head / "preview.png")
+        thumb = (f'<a href="{rel("preview.png")}" title="all views"><img src="{rel("preview.png")}" '
+                 f'alt="{_esc(name)}" style="{style}"></a>')
     else:
-        thumb = "no preview"
+        thumb = '<span style="margin:auto">no preview</span>'
     parts = [
         f'<div class="card {cls}" data-problem="{int(problem)}" data-name="{_esc(name)}">',
         f'<div class="thumb">{thumb}</div>',
