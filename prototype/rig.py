@@ -580,35 +580,38 @@ def _muscle_table(pl: _Placer, side: str) -> list:
         # brows: the frontalis fibres run up from the brow to the galea near the hairline
         # (attached above the hairline so that the pull near the attachment, which Waters' model
         # directs into the head, happens under the hair rather than denting the forehead)
-        mk("frontalis_inner", (brow_21[0], 1.3 * top), 0.05, xy(brow_21, dy=0.02), 0.015, 25, 1.0, 1.3, 0.16),
-        mk("frontalis_major", (brow_mid[0], 1.3 * top), 0.05, xy(brow_mid, dy=0.02), 0.015, 25, 1.0, 1.3, 0.16),
+        mk("frontalis_inner", (brow_21[0], 1.15 * top), 0.03, xy(brow_21, dy=-0.01), 0.015, 32, 1.05, 1.35, 0.18),
+        mk("frontalis_major", (brow_mid[0], 1.3 * top), 0.05, xy(brow_mid, dy=0.02), 0.015, 30, 1.0, 1.35, 0.16),
         mk("frontalis_outer", (0.5 * (brow_out[0] + brow_19[0]), 1.25 * top), 0.05, xy(brow_out, dx=-0.02, dy=0.02),
-           0.015, 25, 1.0, 1.3, 0.16),
+           0.015, 30, 1.0, 1.35, 0.16),
         mk("secondary_frontalis", (brow_19[0], 1.1 * top), 0.05, xy(brow_19, dy=0.02), 0.015, 22, 1.0, 1.3, 0.14),
         # corrugator: from the medial brow ridge, pulls the brow in and down (AU4)
-        mk("lateral_corrugator", (s * 0.09, brow_in[1] - 0.05), 0.06, xy(brow_mid, dy=0.01), 0.01, 30, 1.0, 1.3,
+        mk("lateral_corrugator", (s * 0.09, brow_in[1] - 0.05), 0.06, xy(brow_mid, dy=0.01), 0.01, 40, 1.0, 1.5,
            0.28),
+        # depressor supercilii: from the nasal bone by the inner eye corner, pulls the brow down (AU4)
+        mk("depressor_supercilii", (0.7 * e_in[0], e_in[1] + 0.02), 0.05, xy(brow_21, dy=0.0), 0.01, 35, 1.0, 1.5,
+           0.2),
         # upper lip elevators
         mk("levator_labii_superioris", xy(e_low, dx=-0.02, dy=-0.12), 0.06, (0.5 * (lip50[0] + lip51[0]),
-           lip50[1] + 0.04), 0.015, 22, 1.0, 1.3, 0.16, "upper"),
-        mk("levator_labii_superioris_alaeque_nasi", (0.55 * e_in[0], e_in[1] - 0.03), 0.05, xy(ala, dx=0.02),
-           0.015, 20, 1.0, 1.45, 0.16, "upper"),
-        mk("zygomatic_major", xy(e_out, dx=0.08, dy=-0.22), 0.08, xy(corner, dx=0.02), 0.02, 25, 1.0, 1.3, 0.2),
+           lip50[1] + 0.04), 0.015, 22, 1.0, 1.3, 0.11, "upper"),
+        mk("levator_labii_superioris_alaeque_nasi", (0.55 * e_in[0], e_in[1] - 0.03), 0.05, xy(ala, dx=0.02, dy=-0.03),
+           0.015, 25, 1.0, 1.6, 0.16, "upper"),
+        mk("zygomatic_major", xy(e_out, dx=0.08, dy=-0.22), 0.08, xy(corner, dx=0.02), 0.02, 30, 1.0, 1.5, 0.2),
         mk("zygomatic_minor", xy(e_low, dx=0.04, dy=-0.16), 0.07, xy(lip50, dy=0.03), 0.015, 20, 1.0, 1.3, 0.16,
            "upper"),
-        mk("risorius", (0.82 * L(4)[0], corner[1] + 0.02), 0.05, xy(corner, dx=0.01), 0.02, 20, 1.0, 1.3, 0.2),
+        mk("risorius", (0.82 * L(4)[0], corner[1] + 0.02), 0.05, xy(corner, dx=0.01), 0.02, 25, 1.0, 1.5, 0.2),
         # lower lip and corner depressors from the mandible
-        mk("depressor_anguli_oris", (L(7)[0], L(7)[1] + 0.04), 0.05, xy(corner, dy=-0.01), 0.02, 22, 1.0, 1.3,
+        mk("depressor_anguli_oris", (L(7)[0], L(7)[1] + 0.04), 0.05, xy(corner, dy=-0.01), 0.02, 28, 1.0, 1.5,
            0.22),
         mk("minor_angular_depressor", (L(8)[0], L(8)[1] + 0.05), 0.05, xy(L(60), dy=-0.01), 0.015, 20, 1.0, 1.3,
            0.18, "lower"),
         # extras the FACS table needs
-        mk("depressor_labii_inferioris", (0.6 * L(8)[0], L(8)[1] + 0.05), 0.05, xy(L(59), dy=-0.01), 0.015, 20,
-           1.0, 1.3, 0.2, "lower"),
+        mk("depressor_labii_inferioris", (0.6 * L(8)[0], L(8)[1] + 0.05), 0.05, xy(L(59), dy=-0.01), 0.015, 30,
+           1.0, 1.6, 0.25, "lower"),
         mk("mentalis", (s * 0.05, L(58)[1] - 0.25 * (L(58)[1] - L(9)[1])), 0.12,
-           (s * 0.05, L(58)[1] - 0.75 * (L(58)[1] - L(9)[1])), 0.01, 35, 1.0, 1.5, 0.3, "lower"),
+           (s * 0.05, L(58)[1] - 0.75 * (L(58)[1] - L(9)[1])), 0.01, 55, 1.0, 2.0, 0.3, "lower"),
         mk("orbicularis_oculi", xy(e_out, dx=0.03, dy=0.03), 0.05,
-           (0.5 * (e_out[0] + e_in[0]) + s * 0.05, e_low[1] - 0.17), 0.01, 35, 1.0, 1.5, 0.16),
+           (0.5 * (e_out[0] + e_in[0]) + s * 0.05, e_low[1] - 0.32), 0.01, 50, 1.0, 1.4, 0.22),
         mk("buccinator", (0.88 * L(3)[0], corner[1]), 0.15, xy(corner, dx=0.01), 0.03, 18, 1.0, 1.25, 0.14),
     ]
     return out
