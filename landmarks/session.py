@@ -41,6 +41,7 @@ from landmarks.names import DESCRIPTIONS, PAPER_SIX
 STATIC = Path(__file__).with_name("static")
 _TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
           ".css": "text/css; charset=utf-8", ".png": "image/png", ".svg": "image/svg+xml", ".json": "application/json"}
+_REFERENCES = {}  # guide pictures, rendered once per process (names -> reference)
 _CSP = ("default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self' blob: data:; "
         "connect-src 'self'; base-uri 'none'; form-action 'none'; frame-ancestors 'none'")
 
@@ -156,6 +157,8 @@ class ClickSession:
         self._lifters = {}
         self._suggest = {}
         self._reference = None
+        self._ref_lock = threading.Lock()
+        threading.Thread(target=self.reference, daemon=True).start()
         self.started = time.time()
         self.static = {p.name: p for p in STATIC.iterdir() if p.is_file() and p.suffix in _TYPES}
         self.server = ThreadingHTTPServer(("127.0.0.1", port), _handler(self))
@@ -351,8 +354,21 @@ class ClickSession:
         return {"saved": str(it.landmarks_file), "done": it.done, "warnings": check_left_right(lm),
                 "next": self.next_index(i)}
 
-    def reference(self):
-        """Guide picture: the prototype rendered from the front with its landmarks projected."""
+    def reference(self, wait: bool = True):
+        """Guide picture: the prototype rendered from the front with its landmarks projected.
+
+        Rendered in a background thread started with the session (it takes seconds); with
+        ``wait=False`` returns ``{"pending": True}`` until it is ready.
+        """
+        if self._reference is None and not wait:
+            return {"pending": True, "png": None}
+        with self._ref_lock:
+            return self._make_reference()
+
+    def _make_reference(self):
+        key = tuple(self.names)
+        if self._reference is None and key in _REFERENCES:
+            self._reference = _REFERENCES[key]
         if self._reference is None:
             try:
                 import cv2
@@ -363,10 +379,19 @@ class ClickSession:
 
                 proto = prototype.load_default()
                 size = (360, 420)
-                img, cam = render([{"vertices": proto.vertices, "faces": proto.faces,
-                                    **({"uv": proto.uv, "texture": proto.texture} if proto.texture is not None
-                                       else {"color": (0.85, 0.7, 0.6)})}],
-                                  view="front", size=size, return_camera=True)
+                # flat skin + the eyes and teeth: a shaded guide reads better than the atlas
+                meshes = [{"vertices": proto.vertices, "faces": proto.faces, "color": (0.86, 0.72, 0.62)}]
+                for part in proto.parts.values():
+                    meshes.append({"vertices": part.vertices, "faces": part.faces,
+                                   "color": tuple(part.color) if part.color is not None else (0.9, 0.9, 0.9)})
+                from prototype.render import orbit_camera
+
+                face = proto.masks.get("face") if proto.masks else None
+                frame = proto.vertices[face] if face is not None and face.any() else proto.vertices
+                lms = proto.landmarks()
+                frame = np.vstack([frame] + [np.asarray(lms[n])[None] for n in self.names if n in lms])
+                cam = orbit_camera(frame, view="front", margin=0.92)
+                img = render(meshes, size=size, camera=cam)
                 lms = proto.landmarks()
                 names = [n for n in self.names if n in lms]
                 xy, _ = cam.project(np.array([lms[n] for n in names]), *size)
@@ -375,6 +400,7 @@ class ClickSession:
                                    "points": {n: [float(a), float(b)] for n, (a, b) in zip(names, xy)}}
             except Exception:  # noqa: BLE001 - no prototype yet: the page draws a schematic
                 self._reference = {"png": None}
+            _REFERENCES[key] = self._reference
         return self._reference
 
     def summary(self):
@@ -504,7 +530,7 @@ def _handler(sess: ClickSession):
                 if path == "/api/summary":
                     return self._json(sess.summary())
                 if path == "/api/reference":
-                    ref = sess.reference()
+                    ref = sess.reference(wait=False)
                     return self._json({k: v for k, v in ref.items() if k != "png"} | {"image": bool(ref["png"])})
                 if path == "/api/reference.png":
                     ref = sess.reference()

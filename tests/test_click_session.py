@@ -101,6 +101,10 @@ def test_click_six_points_and_save(browser, fresh):
         page.wait_for_function("() => Object.keys(headfit.lift).length === 6", timeout=10000)
         lift = page.evaluate("() => headfit.lift")
         assert lift["upper_lip_top"]["ok"] and len(lift["upper_lip_top"]["point"]) == 3
+        # the guide shows the prototype's render once the server has it (else a schematic face)
+        if sess.reference()["png"]:
+            page.wait_for_function("() => headfit.guide === 'prototype'", timeout=20000)
+            assert set(sess.reference()["points"]) == set(PAPER_SIX)
         assert page.errors == []
     finally:
         sess.close()

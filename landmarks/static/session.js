@@ -465,19 +465,29 @@
   }, 200);
 
   // ------------------------------------------------------------------ start
+  // the prototype's guide picture is rendered by the server in the background: poll for it
+  async function loadReference(attempt) {
+    try {
+      const r = await api("/api/reference");
+      if (r.pending) {
+        if (attempt < 60) setTimeout(() => loadReference(attempt + 1), 1000);
+        return;
+      }
+      if (!r.image) return; // no prototype: keep the schematic
+      const im = new Image();
+      await new Promise((ok, bad) => { im.onload = ok; im.onerror = bad; im.src = "/api/reference.png"; });
+      S.reference = r;
+      S.refimg = im;
+      drawGuide();
+    } catch (e) { /* keep the schematic */ }
+  }
+
   async function start() {
     try {
       const st = await api("/api/state");
       S.names = st.names; S.desc = st.descriptions;
       if (!st.auto && st.auto_hint) S.autoHint = st.auto_hint;
-      try {
-        S.reference = await api("/api/reference");
-        if (S.reference.image) {
-          const im = new Image();
-          await new Promise((ok, bad) => { im.onload = ok; im.onerror = bad; im.src = "/api/reference.png"; });
-          S.refimg = im;
-        }
-      } catch (e) { S.refimg = null; }
+      loadReference(0);
       resize();
       if (st.next === null || st.next === undefined) return showSummary();
       await loadScan(st.next);
@@ -497,6 +507,7 @@
     get scale() { return S.scale; },
     get actions() { return S.actions; },
     get ready() { return !!S.img; },
+    get guide() { return S.refimg ? "prototype" : "schematic"; },
   };
   start();
 })();
