@@ -16,6 +16,8 @@ from pathlib import Path
 from adapt.atomic import write_text
 
 #: Files of an adapted head that the page links to, if present.
+#: Per-landmark cells shown before "+N more" (iBUG-68 results would need 68).
+MAX_CELLS = 16
 HEAD_FILES = ["head.glb", "head.obj", "rig.json", "landmarks3d.json", "report.json", "preview.png"]
 
 _CSS = """
@@ -41,6 +43,7 @@ h1{font-size:20px;margin:0 0 4px}
 .heat{display:flex;flex-wrap:wrap;gap:2px;margin:4px 0}
 .heat div{width:52px;height:30px;font-size:9px;line-height:10px;color:#000;padding:1px;
  box-sizing:border-box;overflow:hidden;border-radius:2px}
+.heat div.more{background:#eee;color:#555}
 .files a{margin-right:8px;font-size:12px}
 .legend{font-size:12px;color:#555}
 .legend i{display:inline-block;width:60px;height:10px;vertical-align:middle;
@@ -175,11 +178,15 @@ def _card(row: dict, out_root: Path, flag_text: dict, limit: float) -> str:
         )
         res = row.get("landmark_residuals") or {}
         if res:
+            worst = sorted(res.items(), key=lambda kv: -kv[1])
+            shown = worst if len(worst) <= MAX_CELLS else worst[: MAX_CELLS - 4]  # the chart shows them all
             cells = "".join(
                 f'<div style="background:{_heat_colour(v, limit)}" title="{_esc(k)}: {v:.2f} mm">'
                 f"{_esc(_short(k))}<br><b>{v:.1f}</b></div>"
-                for k, v in sorted(res.items(), key=lambda kv: -kv[1])
+                for k, v in shown
             )
+            if len(shown) < len(worst):
+                cells += f'<div class="more">+{len(worst) - len(shown)} more<br>in the chart</div>'
             parts.append(f'<div class="heat" data-heat="{len(res)}">{cells}</div>')
         links = [f'<a href="{rel(f)}">{_esc(f)}</a>' for f in HEAD_FILES if (head / f).is_file()]
         if links:

@@ -61,6 +61,9 @@ def timed(label, scans, out, **kw):
     wall = time.perf_counter() - t0
     ok = res.counts["ok"]
     per = statistics.mean(r["seconds"] for r in res.rows if r["status"] == "ok") if ok else float("nan")
+    for r in res.rows:
+        if r["status"] != "ok":
+            print(f"  {label}: {r['name']} {r['status']}: {r['error']}", flush=True)
     return {"label": label, "n": len(res.rows), "ok": ok, "wall": wall, "per_scan": per,
             "per_min": 60.0 * ok / wall if wall > 0 else float("nan"), "out": out}
 

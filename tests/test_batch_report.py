@@ -47,6 +47,12 @@ def test_report_sorted_worst_first_and_self_contained(batch_out):
     assert "&lt;&amp;&gt;" in html and "<&>" not in html.split("<body>")[1].split("<script")[0]
     rows = [{"name": "z", "status": "ok", "flags": [], "landmark_residuals": {"a": 1.0}}]
     assert 'data-heat="1"' in render_report(batch_out, rows)
+    # 68 auto landmarks: the worst 12 as cells (the chart has them all)
+    res = {f"ibug{i:02d}": i / 10 for i in range(1, 69)}
+    page = render_report(batch_out, [{"name": "z", "status": "ok", "flags": [], "landmark_residuals": res,
+                                      "landmark_xy": {k: [i, -i % 7] for i, k in enumerate(res)}}])
+    assert page.count('title="ibug') == 12 and "+56 more" in page and 'title="ibug68' in page
+    assert page.count("<circle") == 68
 
 
 def test_report_in_headless_chromium(batch_out, browser):
