@@ -20,6 +20,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import numpy as np  # noqa: E402
 
@@ -88,5 +89,39 @@ def main():
           " jaw rotation); direct = Waters' equations re-evaluated over the influence lists each frame.")
 
 
+def ict_agreement():
+    """Rig AU fields on the ICT head vs the toolkit's own AU shapes (same vertices, no fitting)."""
+    try:
+        import common as C
+
+        m = C.load_ict()
+    except Exception as e:  # noqa: BLE001 - shared data absent
+        print(f"(ICT comparison skipped: {e})")
+        return
+    from prototype.facs import ACTION_UNITS, controls_for
+    from prototype.rig import rig_from_landmarks
+
+    v, f = m.neutral, m.faces
+    rig = rig_from_landmarks(v, f, m.landmarks(v))
+    b = rig.bind(v, f)
+    print("\nRig (placed from the 68 landmarks) vs ICT-FaceKit AU shapes on the ICT neutral head")
+    print("| AU | cos_w | cos_global | ratio | rig max mm | ICT max mm |")
+    print("|---|---|---|---|---|---|")
+    for au, names in C.ICT_FACS.items():
+        if au not in ACTION_UNITS:
+            continue
+        a = b.deform(controls_for({au: 1.0}, rig.controls)) - v
+        t = m.au_shape(names)
+        na, nt = np.linalg.norm(a, axis=1), np.linalg.norm(t, axis=1)
+        w = na + nt
+        cos = (a * t).sum(1) / np.maximum(na * nt, 1e-12)
+        cw = float((w * cos).sum() / w.sum())
+        cg = float((a * t).sum() / np.sqrt((a * a).sum() * (t * t).sum()))
+        print(f"| {au} | {cw:.2f} | {cg:.2f} | {na.sum() / nt.sum():.2f} | {na.max():.1f} | {nt.max():.1f} |")
+    print("cos_w: magnitude-weighted per-vertex cosine (as benchmarks/bench_ict_expressions.py); "
+          "ratio: total rig motion / total ICT motion.")
+
+
 if __name__ == "__main__":
     main()
+    ict_agreement()

@@ -309,9 +309,10 @@ def rotate_about_axis(points, origin, axis, angles):
     c = np.cos(angles)[:, None]
     s = np.sin(angles)[:, None]
     k = np.asarray(axis, float)
-    kv = np.cross(k, v)
+    skew = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    kv = v @ skew.T  # k × v as one small product (np.cross is slower here)
     kd = (v @ k)[:, None]
-    return origin + v * c + kv * s + k * kd * (1.0 - c)
+    return origin + v * c + kv * s + kd * (1.0 - c) * k
 
 
 def rotation_matrix(axis, angle) -> np.ndarray:

@@ -810,7 +810,7 @@ def rig_from_landmarks(vertices, faces, landmarks: dict, masks=None, eye_centres
     pivot_mid = 0.5 * (pivots["R"] + pivots["L"])
     lower = _lip_side(pl, masks, pivot_mid)
     jw = _jaw_weights(pl, lower, pivot_mid, masks)
-    ji = np.flatnonzero(jw > 1e-4)
+    ji = np.flatnonzero(jw > 1e-3)  # below that a vertex moves < 0.1 µm per mm of lever
     jaw = Jaw(pl.exact(pivots["R"]), pl.exact(pivots["L"]), ji, jw[ji])
     eyes, lids = {}, {}
     for side, ids in (("R", (37, 38, 39, 40, 41, 42)), ("L", (43, 44, 45, 46, 47, 48))):
