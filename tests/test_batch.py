@@ -213,6 +213,22 @@ def test_workers_are_warm_one_load_per_worker(tmp_path, runlog):
     assert len(pids) == 6 and 1 <= len(set(pids)) <= 2
 
 
+def test_warm_workers_load_the_prototype_once_each(tmp_path, runlog):
+    pytest.importorskip("prototype").load_default  # noqa: B018
+    root = tmp_path / "scans"
+    for i in range(6):
+        make_fake_scan(root, f"s{i}", {"sleep": 0.05})
+    res = run_batch(root, tmp_path / "out", workers=2, job_fn=FAKE, warm=True)
+    assert res.exit_code == 0
+    seen: dict[str, set] = {}
+    for line in runlog.read_text().splitlines():
+        _name, pid, proto_id = line.split()
+        seen.setdefault(pid, set()).add(proto_id)
+    # every job got a prototype object, the same one for all jobs of a worker (loaded in the initializer)
+    assert all(len(ids) == 1 and "0" not in ids for ids in seen.values())
+    assert sum(1 for _ in runlog.read_text().splitlines()) == 6 and len(seen) <= 2
+
+
 def test_worker_crash_of_a_co_runner_is_not_blamed_on_others(tmp_path, runlog):
     root = tmp_path / "scans"
     make_fake_scan(root, "a_slow_good", {"sleep": 0.4})
