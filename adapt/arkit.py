@@ -102,11 +102,16 @@ def split_name(name: str):
 
 
 def control_sides(head, bound, rx) -> dict:
-    """Control → +1 (subject's left, +x), −1 (right) or 0 (midline), from its displacement."""
+    """Control → +1 (subject's left, +x), −1 (right) or 0 (midline): from the ``_L``/``_R``
+    suffix, else from where its displacement lies."""
     rest = np.asarray(head.vertices, float)
     scale = float(np.ptp(rest[:, 0])) or 1.0
     sides = {}
     for c in rx.deltas_by_control:
+        # a side suffix is authoritative (a muscle near the midline, e.g. mentalis, still has one)
+        if c.endswith(("_L", "_R")):
+            sides[c] = 1 if c.endswith("_L") else -1
+            continue
         d = np.linalg.norm(rx.deltas_by_control[c], axis=1)
         if d.sum() <= 0:
             sides[c] = 0
@@ -130,6 +135,16 @@ def _sided(weights: dict, side, sides: dict) -> dict:
         elif s == 0:
             out[c] = 0.5 * w
     return out
+
+
+def side_mask(head, side, width: float | None = None) -> np.ndarray:
+    """Per-vertex share of the subject's ``side`` ("L" = +x): 1 on that side, 0 on the other, a
+    smoothstep across ``|x| < width`` (default 8% of the eye span); the two sides sum to 1."""
+    x = np.asarray(head.vertices, float)[:, 0]
+    w = width if width is not None else 0.08 * _face_geometry(head)["size"]
+    t = np.clip((x / w + 1.0) / 2.0, 0.0, 1.0)
+    s = t * t * (3.0 - 2.0 * t)
+    return s if side == "L" else 1.0 - s
 
 
 def _scale_add(acc: dict, weights: dict, k: float):
@@ -284,13 +299,24 @@ def arkit_shapes(head, bound, rx) -> dict:
                     _scale_add(weights, {c: 1.0 for c in hits}, k)
                     how = "controls", f"from rig controls matching '{kw}'"
                     break
+        mid = {}
         if weights and side is not None:
+            mid = {c: w for c, w in weights.items() if sides.get(c, 0) == 0}
             weights = _sided(weights, side, sides)
         if base == "jawOpen" and weights:
             jaw_open_w = weights
         if weights:
-            d = deform(weights)
             side_txt = {None: "", "L": ", subject's left side", "R": ", subject's right side"}[side]
+            if mid:
+                # Midline controls (orbicularis oris, procerus) have no sides: their displacement
+                # is split by a smooth mask across the midline, so Left + Right = the AU.
+                lateral = {c: w for c, w in weights.items() if c not in mid}
+                mask = side_mask(head, side)
+                d = deform(lateral) + mask[:, None] * deform(mid)
+                side_txt += (f"; midline {', '.join(sorted(mid))} split by a smooth left/right mask "
+                             "(listed at half weight)")
+            else:
+                d = deform(weights)
             shapes[name] = Shape(name, weights, d, how[0], how[1] + side_txt)
         elif synth:
             shapes[name] = ("synthetic", synth)  # resolved below, once jawOpen is known

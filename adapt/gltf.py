@@ -152,6 +152,7 @@ class RigExport:
     expressions: dict = field(default_factory=dict)
     deltas_by_control: dict = field(default_factory=dict)
     inbetween_targets: dict = field(default_factory=dict)
+    cross_targets: dict = field(default_factory=dict)
 
 
 def _part_centroid(head, attach):
@@ -185,7 +186,7 @@ def au_name(name) -> str:
     return f"AU{int(digits):02d}{suffix}" if digits else s
 
 
-def rig_export(head, bound=None, eps: float = 1e-9) -> RigExport:
+def rig_export(head, bound=None, eps: float = 1e-9, cross_tol: float = 0.05) -> RigExport:
     """Derive morph targets, jaw weights and pivots from ``head``'s rig.
 
     Parameters
@@ -195,6 +196,8 @@ def rig_export(head, bound=None, eps: float = 1e-9) -> RigExport:
         Defaults to ``head.bound_rig()``.
     eps : float
         Displacements (mm) below this are treated as zero.
+    cross_tol : float
+        Lid × muscle cross terms (mm) smaller than this get no target.
     """
     from adapt import arkit
 
@@ -291,6 +294,24 @@ def rig_export(head, bound=None, eps: float = 1e-9) -> RigExport:
             out.inbetween_targets[c] = len(names)
             add(f"{c}_inbetween", "inbetween", {c: 0.5}, r)
 
+    # Cross terms: the rig turns the lids *after* the muscles moved them, so a lid rotation acts
+    # on muscle displacements too: deform({lid, m}) = rest + D_lid + D_m + X. X is linear in the
+    # muscle and close to linear in the lid weight: a target per overlapping pair, driven with
+    # w_lid · w_m (exact at lid weight 1).
+    lids = [c for c in out.nonlinear if c not in out.jaw_controls]
+    movers = [c for c in out.deltas_by_control if c not in out.nonlinear]
+    for c in lids:
+        dc = out.deltas_by_control[c]
+        touched = np.abs(dc).max(1) > eps
+        for m in movers:
+            dm = out.deltas_by_control[m]
+            if not (touched & (np.abs(dm).max(1) > eps)).any():
+                continue
+            x = _deform(bound, rest, {c: 1.0, m: 1.0}) - rest - dc - dm
+            if np.abs(x).max(initial=0.0) > cross_tol:
+                out.cross_targets[len(names)] = (c, m)
+                add(f"{c}_x_{m}", "cross", {c: 1.0, m: 1.0}, x)
+
     aus, exprs, controls_for = facs_tables()
     for au, weights in aus.items():
         w = {k: float(v) for k, v in dict(weights).items() if k in controls}
@@ -298,7 +319,7 @@ def rig_export(head, bound=None, eps: float = 1e-9) -> RigExport:
     out.action_units = {au_name(k): {c: float(x) for c, x in dict(v).items()} for k, v in aus.items()}
     for e in exprs:
         try:
-            out.expressions[e] = {k: float(v) for k, v in controls_for(e).items()}
+            out.expressions[e] = {k: float(v) for k, v in controls_for(e).items() if k in controls}
         except Exception:  # an expression the table cannot resolve is left out, not fatal
             continue
 
@@ -481,6 +502,8 @@ def frame_state(head, bound, rx: RigExport, weights: dict):
         i = rx.inbetween_targets.get(c)
         if i is not None and 0.0 < w < 1.0:
             mw[i] = inbetween_weight(w)
+    for i, (c, m) in rx.cross_targets.items():
+        mw[i] = weights.get(c, 0.0) * weights.get(m, 0.0)
     nodes = {}
     T = _parts_T(bound, weights) if bound is not None else {}
     for key in ("jaw", "eye_L", "eye_R"):
@@ -522,7 +545,7 @@ def build_glb(head, morphs: bool = True, animations: bool = True, sparse: bool =
         rx.expressions = {k: dict(v) for k, v in expressions.items()}
     if not morphs:
         rx.names, rx.kinds, rx.target_controls, rx.control_targets = [], [], [], {}
-        rx.inbetween_targets = {}
+        rx.inbetween_targets, rx.cross_targets = {}, {}
         rx.deltas = rx.deltas[:0]
     rx.pivots.setdefault("jaw", np.asarray(head.vertices, float).mean(0))
 
@@ -651,6 +674,7 @@ def build_glb(head, morphs: bool = True, animations: bool = True, sparse: bool =
         "target_controls": dict(zip(rx.names, rx.target_controls)),
         "control_targets": rx.control_targets,
         "inbetween_targets": rx.inbetween_targets,
+        "cross_targets": [[c, m, i] for i, (c, m) in rx.cross_targets.items()],
         "jaw_controls": rx.jaw_controls, "eye_controls": rx.eye_controls,
         "jaw_rotations": _jaw_samples(bound, rx) if bound is not None else [],
         "eye_rotations": _eye_samples(bound, rx) if bound is not None else [],

@@ -306,19 +306,20 @@ def test_real_rig_left_right_split(real):
 def test_real_rig_clips_follow_the_rig(real):
     """Client-style evaluation of every clip vs BoundRig.deform at sampled frames. Each control
     alone is exact at 0, ½ and 1 (muscles everywhere; jaw and lids through their corrective and
-    in-between targets) and within 0.05 mm in between; combined, the rig rotates the lids *after*
-    the muscles moved them while morphs add up, which leaves < 1 mm on the lids."""
+    in-between targets) and within 0.05 mm in between; lid × muscle cross targets account for
+    the rig turning the lids after the muscles moved them (without them: 2.4 mm on surprise)."""
     h, p = real
     g, b = gltf.read_glb(p)
     bound = h.bound_rig()
     rx = gltf.rig_export(h, bound)
-    for name in ("happiness", "surprise", "demo"):
+    assert rx.cross_targets
+    for name in ("happiness", "surprise", "anger", "demo"):
         frames = (gltf.demo_track(h, rx)[1] if name == "demo" else gltf.expression_track(rx.expressions[name])[1])
         worst = 0.0
         for f in range(0, len(frames), 7):
             w, nodes = _clip_frame(g, b, name, f)
             worst = max(worst, np.abs(_pose_from_file(g, b, h, w, nodes) - bound.deform(frames[f])).max())
-        assert worst < 1.0, (name, worst)
+        assert worst < 0.3, (name, worst)
 
 
 def test_real_rig_single_controls_nearly_exact(real):

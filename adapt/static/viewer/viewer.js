@@ -82,6 +82,8 @@ function applyRig() {
     const x = w[c] || 0;
     if (x > 0 && x < 1) infl[i] = 4 * x * (1 - x);
   }
+  // lid × muscle cross terms (the rig turns the lids after the muscles moved them)
+  for (const [c, m, i] of rig.cross_targets || []) infl[i] = (w[c] || 0) * (w[m] || 0);
   for (const [name, a] of Object.entries(state.ark)) {
     const s = rig.arkit[name];
     if (a && s && s.kind === 'synthetic') infl[skin.morphTargetDictionary[name]] += a;

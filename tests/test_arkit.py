@@ -1,0 +1,113 @@
+"""ARKit's 52 blendshapes: exact names, mapping to the rig, sides, gaze, documented approximations."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from standin_head import rigged_face_head, standin_head  # noqa: E402
+
+from adapt import arkit, gltf  # noqa: E402
+
+# Apple's ARFaceAnchor.BlendShapeLocation raw values, typed out independently of adapt.arkit.
+APPLE = """eyeBlinkLeft eyeLookDownLeft eyeLookInLeft eyeLookOutLeft eyeLookUpLeft eyeSquintLeft eyeWideLeft
+eyeBlinkRight eyeLookDownRight eyeLookInRight eyeLookOutRight eyeLookUpRight eyeSquintRight eyeWideRight
+jawForward jawLeft jawRight jawOpen mouthClose mouthFunnel mouthPucker mouthLeft mouthRight
+mouthSmileLeft mouthSmileRight mouthFrownLeft mouthFrownRight mouthDimpleLeft mouthDimpleRight
+mouthStretchLeft mouthStretchRight mouthRollLower mouthRollUpper mouthShrugLower mouthShrugUpper
+mouthPressLeft mouthPressRight mouthLowerDownLeft mouthLowerDownRight mouthUpperUpLeft mouthUpperUpRight
+browDownLeft browDownRight browInnerUp browOuterUpLeft browOuterUpRight cheekPuff cheekSquintLeft
+cheekSquintRight noseSneerLeft noseSneerRight tongueOut""".split()
+
+
+def test_names_are_apples():
+    assert len(APPLE) == 52
+    assert sorted(arkit.ARKIT_NAMES) == sorted(APPLE)
+
+
+@pytest.mark.parametrize("name, base, side", [("mouthSmileLeft", "mouthSmile", "L"),
+                                              ("mouthLeft", "mouthSide", "L"), ("jawLeft", "jawLeft", None),
+                                              ("browInnerUp", "browInnerUp", None),
+                                              ("eyeLookInRight", "eyeLookIn", "R")])
+def test_split_name(name, base, side):
+    assert arkit.split_name(name) == (base, side)
+
+
+@pytest.fixture(scope="module")
+def real():
+    h = standin = rigged_face_head()
+    rx = gltf.rig_export(h)
+    return standin, rx
+
+
+def test_every_shape_maps_to_the_rig(real):
+    h, rx = real
+    x = h.vertices[:, 0]
+    for name in arkit.ARKIT_NAMES:
+        info = rx.arkit[name]
+        d = np.linalg.norm(rx.deltas[rx.names.index(name)], axis=1)
+        assert info["note"], name
+        if info["kind"] == "gaze":
+            assert info["eye_rotation"], name  # turns an eye node instead of the skin
+            continue
+        assert d.max() > 0.3, (name, d.max())  # every other shape moves the skin visibly
+        if info["kind"] != "synthetic":
+            assert info["controls"] and set(info["controls"]) <= set(h.rig.controls), name
+        if name.endswith("Left") and name not in ("jawLeft", "mouthLeft"):
+            assert (d * (x > 0)).sum() > 3 * (d * (x < 0)).sum(), name  # subject's left = +x
+        if name.endswith("Right") and name not in ("jawRight", "mouthRight"):
+            assert (d * (x < 0)).sum() > 3 * (d * (x > 0)).sum(), name
+
+
+def test_jaw_and_lid_shapes_use_those_controls(real):
+    _, rx = real
+    assert rx.arkit["jawOpen"]["controls"].get("jaw_open", 0) == pytest.approx(1.0)
+    assert rx.arkit["eyeBlinkLeft"]["controls"] == {"blink_L": 1.0}
+    assert rx.arkit["eyeBlinkRight"]["controls"] == {"blink_R": 1.0}
+    assert "jaw_forward" in rx.arkit["jawForward"]["controls"]
+    smile = rx.arkit["mouthSmileLeft"]["controls"]
+    assert "zygomatic_major_L" in smile and "zygomatic_major_R" not in smile
+
+
+def test_gaze_directions(real):
+    _, rx = real
+
+    def forward(name, eye):
+        return gltf.quat_to_matrix(rx.arkit[name]["eye_rotation"][eye]) @ [0, 0, 1.0]
+
+    assert forward("eyeLookUpLeft", "eye_L")[1] > 0.2
+    assert forward("eyeLookDownRight", "eye_R")[1] < -0.2
+    assert forward("eyeLookInLeft", "eye_L")[0] < -0.2   # towards the nose
+    assert forward("eyeLookOutLeft", "eye_L")[0] > 0.2
+    assert forward("eyeLookInRight", "eye_R")[0] > 0.2
+    assert forward("eyeLookOutRight", "eye_R")[0] < -0.2
+    assert set(rx.arkit["eyeLookUpLeft"]["eye_rotation"]) == {"eye_L"}  # one eye per shape
+
+
+def test_synthetic_shapes_are_documented(real):
+    _, rx = real
+    for name in ("cheekPuff", "tongueOut", "mouthClose", "mouthRollLower", "mouthRollUpper"):
+        info = rx.arkit[name]
+        assert info["kind"] == "synthetic" and info["note"].startswith("synthetic:"), name
+    assert "tongue" in rx.arkit["tongueOut"]["note"]
+    # the cheeks go outwards (along the normals, away from the midline)
+    d = rx.deltas[rx.names.index("cheekPuff")]
+    h, _ = real
+    moving = (np.linalg.norm(d, axis=1) > 0.5) & (np.abs(h.vertices[:, 0]) > 1)
+    assert np.all(np.sign(d[moving, 0]) == np.sign(h.vertices[moving, 0]))
+
+
+def test_a_poor_rig_still_has_all_52_with_reasons():
+    """A rig without a FACS table or most muscles: nothing silently missing."""
+    h = standin_head(subdiv=3)
+    rx = gltf.rig_export(h)
+    assert [n for n in rx.names if n in arkit.ARKIT_NAMES] == arkit.ARKIT_NAMES
+    missing = [n for n, v in rx.arkit.items() if v["kind"] == "unavailable"]
+    assert missing  # this stand-in really lacks muscles ...
+    for n in missing:  # ... and says so for each shape
+        assert rx.arkit[n]["note"].startswith("unavailable:")
+        assert np.abs(rx.deltas[rx.names.index(n)]).max() == 0
