@@ -993,6 +993,9 @@ def run_batch(
         clean_leftovers(out_root)
         jobs = plan_jobs(scans_root, out_root, auto_landmarks, prototype, method, job_fn)
         if not jobs:
+            if is_scan_folder(scans_root):
+                raise HeadfitError("is itself a scan folder: run `headfit adapt` on it, or `headfit batch` on "
+                                   "the folder that holds it", path=scans_root)
             raise HeadfitError(f"no scan folders (folders with a {'/'.join(RANGE_SUFFIXES)} file)", path=scans_root)
         manifest = Manifest.load(out_root / MANIFEST_NAME)
         manifest.save()  # fold a killed run's journal into the snapshot

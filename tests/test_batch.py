@@ -348,6 +348,7 @@ def test_cli_usage_errors_exit_2(tmp_path, fake_cli, capsys):
     ]
     (tmp_path / "empty").mkdir()
     cases.append(([str(tmp_path / "empty"), "-o", str(tmp_path / "o")], "no scan folders"))
+    cases.append(([str(tmp_path / "scans" / "a"), "-o", str(tmp_path / "o")], "is itself a scan folder"))
     for argv, msg in cases:
         assert main(["batch", *argv]) == 2, argv
         err = capsys.readouterr().err
