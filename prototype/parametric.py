@@ -123,7 +123,7 @@ def base_radius(y, alpha):
     yj = np.interp(alpha, _JAW_A, _JAW_Y)
     wj = np.interp(alpha, _JAW_A, _JAW_W)
     s = np.clip((y - (yj - wj)) / wj, 0.0, 1.0)
-    b = 1.0 - (1.0 - s) ** 2          # rounds under the chin, meets the neck at an angle
+    b = _smooth(s) ** 0.7                # rounds under the chin, meets the neck without a crease
     r = rn + (rf - rn) * b
     return np.where(y > Y_DOME, rf, r)
 

@@ -53,15 +53,24 @@ def _tables():
         f = np.maximum.accumulate(frac[i])
         f = f + np.arange(len(f)) * 1e-12
         inv[i] = np.interp(fgrid, f, _TA)
-    return frac, length, t, fgrid, inv
+    # vertical chart coordinate: arc length up every column (fixed alpha), scaled so that every
+    # column reaches T_CAP at Y_CAP; this keeps the steep parts (under the jaw) unsquashed
+    col = np.concatenate([np.zeros((1, len(_TA))),
+                          np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=-1), axis=0)], axis=0)
+    return frac, length, t, fgrid, inv, col
 
 
-_FRAC, _LEN, _T, _FG, _INV = _tables()
+_FRAC, _LEN, _T, _FG, _INV, _COL = _tables()
 L_REF = float(np.interp(0.0, _TY, _LEN))
 _frac_i = RegularGridInterpolator((_TY, _TA), _FRAC, bounds_error=False, fill_value=None)
 _inv_i = RegularGridInterpolator((_TY, _FG), _INV, bounds_error=False, fill_value=None)
 T_TOP = float(_T[-1])
 T_CAP = float(np.interp(Y_CAP, _TY, _T))
+_COL = _COL / np.array([np.interp(Y_CAP, _TY, _COL[:, j]) for j in range(len(_TA))])[None] * T_CAP
+_col_i = RegularGridInterpolator((_TY, _TA), _COL, bounds_error=False, fill_value=None)
+_TG = np.linspace(0.0, T_CAP, 1201)
+_YCOL = np.stack([np.interp(_TG, _COL[:, j], _TY) for j in range(len(_TA))])
+_ycol_i = RegularGridInterpolator((_TA, _TG), _YCOL, bounds_error=False, fill_value=None)
 
 
 def t_of_y(y):
@@ -76,8 +85,20 @@ def chart_of(alpha, y):
     """Cylinder-chart coordinates (sigma, t) of section parameters (alpha, y)."""
     alpha = np.clip(np.abs(alpha), 0.0, np.pi)
     y = np.clip(y, pm.Y_NECK, pm.Y_TOP)
-    f = np.clip(_frac_i(np.stack([y, alpha], -1)), 0.0, 1.0)
-    return np.stack([f * L_REF, t_of_y(y)], -1)
+    q = np.stack([y, alpha], -1)
+    f = np.clip(_frac_i(q), 0.0, 1.0)
+    return np.stack([f * L_REF, _col_i(q)], -1)
+
+
+def params_of_chart(sigma, t, iters=6):
+    """Inverse of :func:`chart_of`: section parameters (alpha, y) of cylinder-chart points."""
+    sigma = np.asarray(sigma, float)
+    t = np.clip(np.asarray(t, float), 0.0, T_CAP)
+    y = y_of_t(t)
+    for _ in range(iters):
+        a = alpha_of(sigma, y)
+        y = np.clip(_ycol_i(np.stack([a, t], -1)), pm.Y_NECK, Y_CAP)
+    return alpha_of(sigma, y), y
 
 
 def alpha_of(sigma, y):
@@ -104,6 +125,9 @@ def spacing(p):
     h = h * (1.0 - nose) + 3.6 * nose
     chin = np.exp(-((x / 45.0) ** 2 + ((y + 118.0) / 16.0) ** 2)) * pm._smooth((z + 50.0) / 20.0)
     h = h * (1.0 - chin) + 5.0 * chin
+    # under the jaw the skin turns sharply from face to neck: keep triangles short there
+    jaw = np.exp(-(((y + 124.0) / 16.0) ** 2)) * pm._smooth((z + 100.0) / 25.0)
+    h = np.minimum(h, h * (1.0 - jaw) + 5.5 * jaw)
     lips = np.exp(-((x / 34.0) ** 2 + ((y + 70.0) / 22.0) ** 2))
     h = h * (1.0 - lips) + 4.4 * lips
     alpha = np.arctan2(ax, z - pm.axis_z(y))
@@ -185,9 +209,8 @@ def _blend_rings(C2, P3):
     for k in range(1, nk - 1):
         lam = k / (nk - 1)
         C2[k] = (1 - lam) * C2[0] + lam * C2[-1]
-    out = C2[-1]
-    y = y_of_t(out[:, 1])
-    P3[-1] = pm.surface_point(alpha_of(out[:, 0], y), y)
+    a, y = params_of_chart(C2[-1][:, 0], C2[-1][:, 1])
+    P3[-1] = pm.surface_point(a, y)
 
 
 def eye_rings():
@@ -280,7 +303,7 @@ def mouth_rings():
     uall = U[0]
     lens = C2[0].copy()
     ys = pm.mouth_line(uall * MOUTH_X[0])
-    lens[:, 1] = t_of_y(ys) + B[0] * CHART_SLIT * np.clip(1 - uall**2, 0, None) ** 0.35
+    lens[:, 1] = chart_of(pm.alpha_for_x(uall * MOUTH_X[0], ys), ys)[:, 1] + B[0] * CHART_SLIT * np.clip(1 - uall**2, 0, None) ** 0.35
     C2[0] = lens
     _blend_rings(C2, P3)
     P3[-1][np.abs(U[-1]) < 1e-12, 0] = 0.0
@@ -412,8 +435,7 @@ def build_half():
     excl = _points_in_polygon(cand, eye["outer"])
     excl |= _points_in_polygon(cand, _half_polygon(mouth["outer"]))
     cand = cand[~excl]
-    cy = y_of_t(cand[:, 1])
-    ca = alpha_of(cand[:, 0], cy)
+    ca, cy = params_of_chart(cand[:, 0], cand[:, 1])
     cand3 = pm.surface_point(ca, cy)
     rho_cap = T_TOP - T_CAP
     xg, yg = np.meshgrid(np.arange(-rho_cap + step, 0.0, step), np.arange(-rho_cap, rho_cap, step), indexing="ij")
