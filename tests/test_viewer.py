@@ -104,6 +104,15 @@ def test_viewer_end_to_end(browser, server):
     q = page.evaluate(f"{api}.jawQuaternion()")
     assert abs(q[3]) < 0.999
     page.evaluate(f"{api}.setArkit('jawOpen', 0.0)")
+    # a shape without jaw/eyes sets the file's own target; one with the jaw goes through the rig
+    page.evaluate(f"{api}.setArkit('mouthPressLeft', 0.5)")
+    infl = page.evaluate(f"{api}.influences()")
+    assert abs(infl[names.index("mouthPressLeft")] - 0.5) < 1e-6
+    page.evaluate(f"{api}.setArkit('mouthPressLeft', 0.0)")
+    page.evaluate(f"{api}.setAU('AU27', 1.0)")
+    assert page.evaluate(f"{api}.influences()")[names.index("AU27")] == 0
+    assert abs(page.evaluate(f"{api}.jawQuaternion()")[3]) < 0.999
+    page.evaluate(f"{api}.setAU('AU27', 0.0)")
     # a synthetic shape sets its own target
     page.evaluate(f"{api}.setArkit('cheekPuff', 0.7)")
     infl = page.evaluate(f"{api}.influences()")

@@ -59,13 +59,21 @@ function addWeights(acc, weights, k) {
   for (const [c, w] of Object.entries(weights || {})) acc[c] = (acc[c] || 0) + k * w;
 }
 
+// AU / ARKit sliders set the file's own target (what any glTF client shows) unless the shape
+// moves the jaw or the eyes: those go through the rig controls so the teeth and eyeballs follow.
+function throughRig(controls) {
+  return Object.keys(controls || {}).some((c) => rig.jaw_controls.includes(c) || rig.eye_controls.includes(c));
+}
+
 function controlWeights() {
   const w = {};
   addWeights(w, state.ctrl, 1);
-  for (const [au, a] of Object.entries(state.au)) if (a) addWeights(w, rig.action_units[au], a);
+  for (const [au, a] of Object.entries(state.au)) {
+    if (a && throughRig(rig.action_units[au])) addWeights(w, rig.action_units[au], a);
+  }
   for (const [name, a] of Object.entries(state.ark)) {
     const s = rig.arkit[name];
-    if (a && s && s.kind !== 'synthetic') addWeights(w, s.controls, a);
+    if (a && s && s.kind !== 'synthetic' && throughRig(s.controls)) addWeights(w, s.controls, a);
   }
   if (state.expr && state.exprAmount) addWeights(w, rig.expressions[state.expr], state.exprAmount);
   return w;
@@ -86,7 +94,10 @@ function applyRig() {
   for (const [c, m, i] of rig.cross_targets || []) infl[i] = (w[c] || 0) * (w[m] || 0);
   for (const [name, a] of Object.entries(state.ark)) {
     const s = rig.arkit[name];
-    if (a && s && s.kind === 'synthetic') infl[skin.morphTargetDictionary[name]] += a;
+    if (a && s && (s.kind === 'synthetic' || !throughRig(s.controls))) infl[skin.morphTargetDictionary[name]] += a;
+  }
+  for (const [au, a] of Object.entries(state.au)) {
+    if (a && !throughRig(rig.action_units[au])) infl[skin.morphTargetDictionary[au]] += a;
   }
   // jaw: each jaw control's sampled pose, composed (translations add, rotations multiply)
   const pos = restJaw.clone(), quat = new THREE.Quaternion();
