@@ -43,12 +43,12 @@ def make_scans(folder: Path, n: int) -> Path:
     return folder
 
 
-def make_fake(folder: Path, n: int) -> Path:
+def make_fake(folder: Path, n: int, behaviour=None) -> Path:
     from batch_jobs import make_fake_scan
 
     shutil.rmtree(folder, ignore_errors=True)
     for i in range(n):
-        make_fake_scan(folder, f"scan{i:03d}", {})
+        make_fake_scan(folder, f"scan{i:03d}", behaviour or {})
     return folder
 
 
@@ -90,6 +90,23 @@ def main(argv=None):
     fake = make_fake(work / "fake_scans", args.n_fake)
     rows.append(timed("engine only (no-op job), -j 2", fake, work / "out_fake", workers=2,
                       job_fn="batch_jobs:fake_job", warm=False, report=True))
+    # scheduling scales when the CPU is not the limit: a job that sleeps 0.25 s
+    sleepy = make_fake(work / "sleep_scans", 24, {"sleep": 0.25})
+    fake_kw = dict(job_fn="batch_jobs:fake_job", warm=False)
+    for j in (1, 2):
+        rows.append(timed(f"sleep-0.25s job, -j {j}", sleepy, work / f"out_sleep{j}", workers=j, **fake_kw))
+    if not args.skip_dask:
+        import os
+
+        from distributed import LocalCluster
+
+        # the workers import the fake job from tests/
+        os.environ["PYTHONPATH"] = str(ROOT / "tests") + os.pathsep + os.environ.get("PYTHONPATH", "")
+        for nw in (1, 2):
+            with LocalCluster(n_workers=nw, processes=True, threads_per_worker=1, dashboard_address=None,
+                              host="127.0.0.1", silence_logs=40) as cluster:
+                rows.append(timed(f"sleep-0.25s job, dask {nw} worker{'s' if nw > 1 else ''}", sleepy,
+                                  work / f"out_sleep_dask{nw}", scheduler=cluster.scheduler_address, **fake_kw))
 
     if not args.skip_real:
         t0 = time.perf_counter()
@@ -113,7 +130,9 @@ def main(argv=None):
     for r in rows:
         print(f"{r['label']:<34} {r['n']:>5} {r['ok']:>4} {r['wall']:>8.2f} {r['per_scan']:>17.3f} {r['per_min']:>10.1f}")
     by = {r["label"]: r for r in rows}
-    for a, b in (("local -j 1", "local -j 2"), ("dask LocalCluster, 1 worker", "dask LocalCluster, 2 workers")):
+    for a, b in (("local -j 1", "local -j 2"), ("dask LocalCluster, 1 worker", "dask LocalCluster, 2 workers"),
+                 ("sleep-0.25s job, -j 1", "sleep-0.25s job, -j 2"),
+                 ("sleep-0.25s job, dask 1 worker", "sleep-0.25s job, dask 2 workers")):
         if a in by and b in by:
             print(f"scaling {a} -> {b}: x{by[b]['per_min'] / by[a]['per_min']:.2f}")
     if "local -j 2" in by:
