@@ -503,7 +503,7 @@ class _Projected:
     synthetic: None = None
 
 
-def mark_from_render(vertices, faces, points2d, camera, size, method: str = "cylindrical",
+def mark_from_render(vertices, faces, points2d, camera, size, method: str = "texture",
                      required=(), units: str = "mm"):
     """Lift landmarks clicked on a rendered image of a mesh (a bring-your-own prototype).
 
@@ -512,6 +512,11 @@ def mark_from_render(vertices, faces, points2d, camera, size, method: str = "cyl
     (cylindrical projection + barycentric interpolation, eqs 1–2) gives the 3D points. Only the
     triangles facing the camera and in front are considered (the hidden back of the head also
     projects onto the image).
+
+    The default ``method="texture"`` looks the click up in the camera's own projection, which is
+    what the image shows; ``"cylindrical"`` (the paper's eqs 1–2) agrees except at folds the
+    cylinder sees differently from the camera: on the default prototype's outer eye corners,
+    which sit on a fold vertex, it lands 0.2–0.6 mm away; elsewhere within 0.001 mm.
 
     Parameters
     ----------

@@ -213,3 +213,29 @@ def test_simulated_scan_both_methods_agree_and_hit_truth(tmp_path):
         # noise-free range: the scan's sampling (~1 mm grid) and the mesher's smoothing limit
         # the lifted point; the inner eye corners sit in a crease (measured 0.9 mm off)
         assert np.linalg.norm(cyl[k] - np.asarray(gt[k])) < 1.5, k
+
+
+def test_mark_default_prototype_from_its_render():
+    """Bring-your-own path on the real prototype: its own landmarks, clicked on a front view
+    (projected with the rendering camera), lift back onto its skin."""
+    prototype = pytest.importorskip("prototype")
+    from prototype.render import orbit_camera
+
+    try:
+        proto = prototype.load_default()
+    except Exception as e:  # noqa: BLE001 - prototype assets not built in this checkout
+        pytest.skip(f"no default prototype: {e}")
+    lms = proto.landmarks()
+    names = [n for n in PAPER_SIX if n in lms]
+    cam = orbit_camera(proto.vertices, view="front")
+    size = (512, 512)
+    xy, _ = cam.project(np.array([lms[n] for n in names]), *size)
+    clicks = {n: tuple(p) for n, p in zip(names, xy)}
+    got, _ = mark_from_render(proto.vertices, proto.faces, clicks, cam, size)
+    for n in names:
+        assert np.linalg.norm(got[n] - lms[n]) < 0.1, n
+    # the cylinder sees the fold at the outer eye corners differently from the camera (measured
+    # 0.2-0.6 mm there, ~0 elsewhere)
+    cyl, _ = mark_from_render(proto.vertices, proto.faces, clicks, cam, size, method="cylindrical")
+    for n in names:
+        assert np.linalg.norm(cyl[n] - lms[n]) < (1.0 if n.endswith("eye_outer") else 0.1), n

@@ -15,7 +15,7 @@
   const ref = $("ref"), rctx = ref.getContext("2d");
 
   const S = {
-    names: [], desc: {}, scan: null, img: null, points: {}, status: {}, lift: {},
+    names: [], desc: {}, conf: {}, scan: null, img: null, points: {}, status: {}, lift: {},
     cur: 0, undo: [], scale: 1, ox: 0, oy: 0, t0: performance.now(), saving: false,
     hover: null, drag: null, pan: null, space: false, reference: null, refimg: null, actions: 0,
   };
@@ -209,6 +209,10 @@
       if (l && !l.ok) { st = "on a hole!"; cls = "hole"; }
       else if (l && l.warning) { st = "snapped"; cls = "snapped"; }
       else if (l && l.ok && S.status[n] === "placed") st = "3D ok";
+      else if (S.status[n] === "suggested" && S.conf[n] !== undefined) {
+        st = `suggested ${S.conf[n].toFixed(2)}`;
+        if (S.conf[n] < 0.5) { st = `check! ${S.conf[n].toFixed(2)}`; cls = "snapped"; }
+      }
       li.className = (k === S.cur ? "cur " : "") + (cls || "");
       li.title = l ? (l.error || l.warning || (l.point ? `3D ${l.point.join(", ")}` : "")) : "";
       li.innerHTML = `<span class="key">${k + 1}</span><span></span><span class="st"></span>`;
@@ -269,7 +273,13 @@
         return;
       }
       const bad = Object.entries(S.lift).filter(([, v]) => !v.ok || v.warning);
-      if (bad.length) message(bad.map(([k, v]) => `${k}: ${v.error || v.warning}`).join("\n"));
+      if (bad.length) {
+        message(bad.map(([k, v]) => `${k}: ${v.error || v.warning}`).join("\n"));
+        S.liftMsg = true;
+      } else if (S.liftMsg) { // the problem is gone: clear its message
+        message("3D check: all on the surface", true);
+        S.liftMsg = false;
+      }
       refresh();
     } catch (e) { /* lifting is advisory; saving still works */ }
   }
@@ -282,6 +292,7 @@
     S.scan = sc; S.img = img; S.points = {}; S.status = {}; S.lift = {}; S.undo = []; S.cur = 0;
     S.liftError = null;
     const sug = sc.suggestions && sc.suggestions.points || {};
+    S.conf = sc.suggestions && sc.suggestions.confidence || {};
     for (const n of S.names) {
       if (sc.saved[n]) { S.points[n] = sc.saved[n].slice(); S.status[n] = "placed"; }
       else if (sug[n]) { S.points[n] = sug[n].slice(); S.status[n] = "suggested"; }
@@ -293,7 +304,10 @@
     $("scanname").title = sc.folder;
     let msg = sc.warnings.join("\n");
     if (sc.suggestions && sc.suggestions.error) msg += `suggestions: ${sc.suggestions.error}`;
-    else if (Object.keys(sug).length && !Object.keys(sc.saved).length) msg += "suggestions placed: drag to correct, Enter to accept";
+    else if (Object.keys(sug).length && !Object.keys(sc.saved).length) {
+      const low = S.names.filter((n) => sug[n] && S.conf[n] < 0.5);
+      msg += "suggestions placed: drag to correct, Enter to accept" + (low.length ? `\ncheck first: ${low.join(", ")} (low confidence)` : "");
+    }
     message(msg);
     S.t0 = performance.now();
     fit();
