@@ -13,17 +13,38 @@ rotations.
 so the default prototype and a user's own head (:mod:`prototype.byo`) are rigged by the same
 code.
 
+Muscles (``_L``/``_R`` for the subject's left/right; LoD level after Tanguy's table)::
+
+    name                                       LoD  attachment → insertion (from the landmarks)
+    frontalis_inner / _major / _outer          4/1/4  above the hairline → inner / middle / outer brow
+    secondary_frontalis                        3    upper forehead → brow between middle and outer
+    lateral_corrugator                         4    medial brow ridge → middle of the brow (in, down)
+    levator_labii_superioris (labii nasi)      3    infraorbital rim → upper lip (upper side only)
+    levator_labii_superioris_alaeque_nasi      4    side of the nasal bridge → nose wing (inner labii nasi)
+    zygomatic_major                            2    zygomatic bone → modiolus beside the lip corner
+    zygomatic_minor                            3    below the eye → lateral upper lip
+    risorius                                   3    lateral cheek at mouth height → lip corner
+    depressor_anguli_oris (major ang. depr.)   2    mandible below the corner → lip corner
+    minor_angular_depressor                    3    mandible near the chin → lateral lower lip
+    depressor_labii_inferioris                 5    mandible → lower lip (lower side only)
+    mentalis                                   5    incisive fossa (deep) → chin pad
+    orbicularis_oculi                          5    outer orbital rim → infraorbital cheek (cheek raise)
+    depressor_supercilii                       5    nasal bone by the inner canthus → inner brow
+    buccinator                                 5    deep posterior cheek → lip corner
+    procerus (midline)                         5    nasal bone → glabella
+    orbicularis_oris (sphincter)               2    ellipse around the mouth
+
 Controls (``Rig.controls``): one per muscle (contraction, 0 … 1, more exaggerates), and
 
-=================  =====================================================================
-``jaw_open``       jaw rotation about the pivot below the ears, 1 = :attr:`Jaw.max_angle`
-``jaw_forward``    jaw thrust (AU29), 1 = :attr:`Jaw.thrust` × head size
-``blink_L/R``      upper lid closes over the eyeball, 1 = closed
-``lid_raise_L/R``  levator palpebrae: upper lid raised (AU5)
-``lid_tighten_L/R`` orbicularis oculi, palpebral part: lower lid raised, upper lowered (AU7)
-``gaze_yaw``       both eyes turn to the subject's left (+) / right (−), 1 = 30°
-``gaze_pitch``     both eyes look up (+) / down (−), 1 = 25°
-=================  =====================================================================
+===================  =====================================================================
+``jaw_open``         jaw rotation about the pivot below the ears, 1 = :attr:`Jaw.max_angle`
+``jaw_forward``      jaw thrust (AU29), 1 = :attr:`Jaw.thrust` × head size
+``blink_L/R``        upper lid closes over the eyeball, 1 = closed
+``lid_raise_L/R``    levator palpebrae: upper lid raised (AU5)
+``lid_tighten_L/R``  orbicularis oculi, palpebral part: lower lid raised, upper lowered (AU7)
+``gaze_yaw``         both eyes turn to the subject's left (+) / right (−), 1 = 30°
+``gaze_pitch``       both eyes look up (+) / down (−), 1 = 25°
+===================  =====================================================================
 
 Muscle contractions are linear (``BoundRig.displacement``); the jaw, lids and eyes are
 rotations and are not. ``BoundRig.relax`` optionally relaxes the displaced skin as the paper's
@@ -231,6 +252,7 @@ class BoundRig:
         lower = np.zeros(n)
         if rig.lip_side is not None:
             lower[rig.lip_side[0]] = rig.lip_side[1]
+        self._lower = lower
         self.points = {}  # muscle name -> dict of evaluated points (mm)
         self.fields = {}  # muscle name -> (index, disp) at contraction 1
         for m in rig.muscles:
@@ -346,9 +368,7 @@ class BoundRig:
         vertices every call instead of using the precomputed fields (for checks and benchmarks)."""
         a = self._vector(weights)
         out = self.rest.copy()
-        lower = np.zeros(len(self.rest))
-        if self.rig.lip_side is not None:
-            lower[self.rig.lip_side[0]] = self.rig.lip_side[1]
+        lower = self._lower
         for k, m in enumerate(self.rig.muscles):
             if not a[k] or m.lod > lod:
                 continue
