@@ -4,7 +4,7 @@ A frame is what a glTF client computes: ``v = rest + Σ_k w_k · D_k`` over *all
 morph targets (per control, AU, ARKit), then linear-blend skinning of the jaw joint. Timed
 three ways on one core: a dense float32 (K, 3N) matrix product, a scipy CSR product (most
 muscle targets touch few vertices), and the clip recipe (only the per-control targets are
-non-zero, so only those columns are used).
+non-zero — per control, in-betweens, cross terms — so only those columns are used).
 
     python benchmarks/bench_morphs.py [--frames 2000]
 
@@ -64,7 +64,8 @@ def bench(head, label, frames):
     D = rx.deltas.reshape(k, 3 * n).astype(np.float32)  # (K, 3N)
     Dt = np.ascontiguousarray(D.T)
     S = sp.csr_matrix(Dt)  # (3N, K)
-    ctrl = sorted(rx.control_targets.values())
+    # the targets the clips drive: per control, in-betweens and lid x muscle cross terms
+    ctrl = sorted(set(rx.control_targets.values()) | set(rx.inbetween_targets.values()) | set(rx.cross_targets))
     Dc = np.ascontiguousarray(Dt[:, ctrl])
     rest = head.vertices.reshape(-1).astype(np.float32)
     J = np.flatnonzero(rx.jaw_weights > 0)  # only jaw-weighted vertices need skinning
@@ -86,7 +87,7 @@ def bench(head, label, frames):
     for name, fn in (
         ("dense (K,3N) product, all targets", lambda i: rest + Dt @ W[i]),
         ("sparse CSR product, all targets", lambda i: rest + S @ W[i]),
-        ("per-control targets only (clips)", lambda i: rest + Dc @ W[i, :len(ctrl)]),
+        ("clip targets only (dense)", lambda i: rest + Dc @ W[i, :len(ctrl)]),
     ):
         fn(0)
         t = time.perf_counter()
