@@ -96,7 +96,7 @@ def bench(head, label, frames):
         dt = time.perf_counter() - t
         rows.append((name, frames / dt, 1e3 * dt / frames))
     nnz = S.nnz / (3 * n * k)
-    print(f"head: {label}; {n} skin vertices ({len(J)} jaw-weighted); {k} morph targets ({len(ctrl)} per-control); "
+    print(f"head: {label}; {n} skin vertices ({len(J)} jaw-weighted); {k} morph targets ({len(ctrl)} driven by clips); "
           f"non-zero fraction {nnz:.3f}; {frames} frames, one core (OMP_NUM_THREADS=1)")
     print(f"{'method':40s} {'frames/s':>10s} {'ms/frame':>9s}")
     for name, fps, ms in rows:
