@@ -33,7 +33,6 @@ import math
 import os
 import re
 import shutil
-import sys
 import threading
 import time
 import traceback

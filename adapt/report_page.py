@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import html
 import json
-import os
 from pathlib import Path
 
 from adapt.atomic import write_text
@@ -240,4 +239,3 @@ if __name__ == "__main__":  # python -m adapt.report_page OUT_ROOT: rebuild from
 
     root = Path(sys.argv[1])
     print(write_report(root, json.loads((root / "summary.json").read_text())["scans"]))
-    os._exit(0)
