@@ -9,6 +9,8 @@ NME = mean point error / distance between the outer eye corners (iBUG 37-46), pe
   VIVID 700 preset's 400x400 image) of ICT-FaceKit identities; ground truth = the simulator's
   exact 2D projections of the 68 landmark vertices and of our hairline vertex; points hidden
   from the camera are left out.
+* ``ict range grey``: the same scans' range data alone, meshed (F*) and rendered grey from the
+  front (a scan without colour); ground truth = the 3D landmarks projected by that camera.
 
 Also the detection time per image (model loaded beforehand). Needs the ``auto`` extra.
 
@@ -76,17 +78,33 @@ def photo_rows(data):
 
 
 def ict_rows(data, n):
-    from adapt.simulate import simulate
+    import json
+    import tempfile
+
+    from adapt.meshing import build_target
+    from adapt.scan import load_scan
+    from adapt.simulate import simulate_scan
     from bench_adapt_accuracy import ict_head
+    from prototype.render import render
 
     ict = C.load_ict(data, expressions=False)
-    rows = []
-    for k in range(n):
-        v, f, _, lm = ict_head(ict, k)
-        sim = simulate(v, f, landmarks=lm, seed=k, pose=(10 * (k % 3) - 10, 0, 0))
-        gt = {n_: sim.landmarks_2d[n_] for n_ in sim.landmarks_2d if sim.visible.get(n_, True)}
-        rows.append(score("ict sim", f"identity {k}", sim.reflectance, gt))
-    return rows
+    rows, grey = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for k in range(n):
+            v, f, _, lm = ict_head(ict, k)
+            d = simulate_scan(v, f, Path(tmp) / f"ict{k}", landmarks=lm, seed=k, pose=(10 * (k % 3) - 10, 0, 0))
+            g = json.loads((d / "gt.json").read_text())
+            gt = {n_: g["pixels"][n_] for n_ in g["pixels"] if g["visible"].get(n_, True)}
+            rows.append(score("ict sim", f"identity {k}", load_scan(d).reflectance, gt))
+            # a grey shaded render of the range data alone (what a scan without colour offers)
+            target = build_target(load_scan(d))
+            img, cam = render([{"vertices": target.vertices, "faces": target.faces, "color": (0.7, 0.7, 0.7)}],
+                              view="front", size=(400, 400), return_camera=True)
+            names = [n_ for n_ in g["points"] if g["visible"].get(n_, True)]
+            xy, _ = cam.project(np.array([g["points"][n_] for n_ in names]), 400, 400)
+            grey.append(score("ict range grey", f"identity {k}", img.mean(axis=2).astype(np.uint8),
+                              dict(zip(names, xy))))
+    return rows + grey
 
 
 def main(argv=None):
