@@ -281,9 +281,10 @@ def test_real_rig_all_targets_and_validator(real):
     ark = g["nodes"][0]["extras"]["headfit"]["arkit"]
     assert set(ark) == set(ARKIT_NAMES)
     assert not [k for k, v in ark.items() if v["kind"] == "unavailable"]
-    synthetic = sorted(k for k, v in ark.items() if v["kind"] == "synthetic")
-    assert synthetic == sorted(["cheekPuff", "tongueOut", "mouthClose", "mouthRollLower", "mouthRollUpper",
-                                "jawLeft", "jawRight"])
+    synthetic = {k for k, v in ark.items() if v["kind"] == "synthetic"}
+    # outside any muscle model: always approximated; the others only while the table lacks them
+    assert {"cheekPuff", "tongueOut"} <= synthetic <= {"cheekPuff", "tongueOut", "mouthClose", "mouthRollLower",
+                                                       "mouthRollUpper", "jawLeft", "jawRight"}
     assert all(v["note"] for v in ark.values())
     for rep in validate(p):
         assert rep["errors"] == 0 and rep["warnings"] == 0, rep["messages"]
