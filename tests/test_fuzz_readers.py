@@ -78,16 +78,8 @@ def near_abs(draw):
     return ("\n".join(header[: draw(st.integers(0, 3))] + [body])).encode()
 
 
-# Bugs these tests found in readers owned by other stages, reported to their owners. The
-# property tests let exactly these signatures through (everything else still fails them);
-# the strict xfail regression tests below turn red once a fix lands, to remove the filter.
-KNOWN_BUGS = [
-    (ValueError, "could not convert string to float"),  # landmarks.io.read_pts: '1e9.5' passes the regex
-]
-
-
-def _known_bug(e: Exception) -> bool:
-    return any(isinstance(e, t) and msg in str(e) for t, msg in KNOWN_BUGS)
+# Two bugs these tests found in readers of other stages (numpy's ValueError escaping parse_abs;
+# '1e9.5' passing read_pts' number check) were fixed by their owners; kept as regressions.
 
 
 def test_abs_unparsable_token_is_a_headfit_error():
@@ -96,7 +88,6 @@ def test_abs_unparsable_token_is_a_headfit_error():
         parse_abs(b"1 rows\n1 columns\npixels (flag X Y Z):\nx", "x.abs")
 
 
-@pytest.mark.xfail(strict=True, raises=ValueError, reason="landmarks.io.read_pts: malformed number passes its regex")
 def test_pts_malformed_number_is_a_headfit_error():
     p = TMP / "bad_number.pts"
     p.write_text(_valid_pts().replace("10.5 20.25", "1e9.5 20.25"))
@@ -115,10 +106,7 @@ def _abs_property(data: bytes, gz: bool = False):
         _check_abs_result(*parse_abs(data, "fuzz.abs"))
     except HeadfitError:
         pass
-    except Exception as e:
-        if not _known_bug(e):
-            raise
-        return
+
     # the file path: plain and gzip
     p = TMP / ("f.abs.gz" if gz else "f.abs")
     p.write_bytes(gzip.compress(data) if gz else data)
@@ -126,9 +114,7 @@ def _abs_property(data: bytes, gz: bool = False):
         _check_abs_result(*read_abs(p))
     except HeadfitError as e:
         assert str(e).startswith(str(p))
-    except Exception as e:
-        if not _known_bug(e):
-            raise
+
 
 
 @SETTINGS
@@ -184,10 +170,7 @@ def _pts_property(data: bytes):
     except HeadfitError as e:
         assert str(e).startswith(str(p))
         return
-    except Exception as e:
-        if not _known_bug(e):
-            raise
-        return
+
     assert list(lm.points) == list(IBUG68)
     assert all(isinstance(x, float) and isinstance(y, float) for x, y in lm.points.values())
 
