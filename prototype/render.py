@@ -114,10 +114,15 @@ def _sample_texture(tex, uv):
 
     tex = np.asarray(tex, np.float32)
     h, w = tex.shape[:2]
-    mx = (uv[:, 0] * w - 0.5).astype(np.float32).reshape(-1, 1)
-    my = ((1 - uv[:, 1]) * h - 0.5).astype(np.float32).reshape(-1, 1)
+    n = len(uv)
+    # cv2.remap limits map sides to 32767: lay the samples out as rows of 1024
+    cols = 1024
+    pad = (-n) % cols
+    mx = np.pad(uv[:, 0] * w - 0.5, (0, pad)).astype(np.float32).reshape(-1, cols)
+    my = np.pad((1 - uv[:, 1]) * h - 0.5, (0, pad)).astype(np.float32).reshape(-1, cols)
     out = cv2.remap(tex, mx, my, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
-    return out.reshape(-1, tex.shape[2] if tex.ndim == 3 else 1)[:, :3]
+    out = out.reshape(-1, tex.shape[2] if tex.ndim == 3 else 1)[:n]
+    return np.repeat(out, 3, axis=1) if out.shape[1] == 1 else out[:, :3]
 
 
 def raycast(meshes, camera: Camera, width: int, height: int):

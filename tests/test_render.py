@@ -41,3 +41,14 @@ def test_contact_sheet_tiles():
     ims = [np.zeros((10, 12, 3), np.uint8)] * 5
     sheet = contact_sheet(ims, labels=list("abcde"), cols=3)
     assert sheet.shape[1] == 3 * 12 + 4 * 6
+
+
+def test_large_textured_render_over_remap_limit():
+    # more than 32767 textured hits: cv2.remap's map-size limit must not bite
+    v = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], float) * 10
+    f = np.array([[0, 1, 2], [0, 2, 3]])
+    uv = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
+    tex = np.full((4, 4), 0.5, np.float32)  # grey single channel
+    img = render([{"vertices": v, "faces": f, "uv": uv, "texture": tex, "specular": 0}], size=(200, 200),
+                 supersample=2)
+    assert img[100, 100].std() < 1 and img[100, 100, 0] > 60
