@@ -86,7 +86,8 @@ def landmark_points(skin) -> dict:
         if i < 8:
             P[f"ibug{17 - i:02d}"] = _mirror_pts(P[f"ibug{i + 1:02d}"])
     # brows 18..22 (right, lateral -> medial), 23..27 (left, medial -> lateral)
-    brow = [(-56.0, 19.0), (-47.0, 24.5), (-36.0, 27.0), (-25.0, 26.5), (-14.0, 24.0)]
+    # on the upper edge of the painted brow band (parametric_parts.skin_colors)
+    brow = [(x, 18.5 + 4.0 * max(0.0, 1.0 - ((abs(x) - 28.0) / 27.0) ** 2)) for x in (-56.0, -46.0, -35.0, -24.0, -14.0)]
     for i, (x, y) in enumerate(brow):
         P[f"ibug{18 + i:02d}"] = surf(x, y)
         P[f"ibug{27 - i:02d}"] = surf(-x, y)
