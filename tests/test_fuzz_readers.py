@@ -106,7 +106,6 @@ def _abs_property(data: bytes, gz: bool = False):
         _check_abs_result(*parse_abs(data, "fuzz.abs"))
     except HeadfitError:
         pass
-
     # the file path: plain and gzip
     p = TMP / ("f.abs.gz" if gz else "f.abs")
     p.write_bytes(gzip.compress(data) if gz else data)
@@ -114,7 +113,6 @@ def _abs_property(data: bytes, gz: bool = False):
         _check_abs_result(*read_abs(p))
     except HeadfitError as e:
         assert str(e).startswith(str(p))
-
 
 
 @SETTINGS
