@@ -158,7 +158,10 @@ class ClickSession:
         self._suggest = {}
         self._reference = None
         self._ref_lock = threading.Lock()
+        self._sug_lock = threading.Lock()
         threading.Thread(target=self.reference, daemon=True).start()
+        if suggest and self.todo:  # load the detector and suggest for the first scan meanwhile
+            threading.Thread(target=self._warm, daemon=True).start()
         self.started = time.time()
         self.static = {p.name: p for p in STATIC.iterdir() if p.is_file() and p.suffix in _TYPES}
         self.server = ThreadingHTTPServer(("127.0.0.1", port), _handler(self))
@@ -273,6 +276,12 @@ class ClickSession:
                 "suggestions": sug, "position": pos, "of": len(self.todo), "done": it.done,
                 "warnings": list(it.warnings)}
 
+    def _warm(self):
+        try:
+            self.suggestions(self.todo[0])
+        except Exception:  # noqa: BLE001 - the request will report it
+            pass
+
     def suggestions(self, i):
         if not self.want_suggest:
             return None
@@ -280,6 +289,12 @@ class ClickSession:
 
         if not auto.available():
             return None
+        with self._sug_lock:
+            return self._suggestions(i)
+
+    def _suggestions(self, i):
+        from landmarks import auto
+
         if i not in self._suggest:
             _, img = self._image(i)
             try:

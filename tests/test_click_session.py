@@ -161,7 +161,7 @@ def test_keyboard_flow(browser, fresh):
 @pytest.mark.browser
 def test_accept_suggestions_in_few_actions(browser, fresh):
     """Suggestions pre-placed: open + Enter saves all six (2 actions; the goal is <= 7)."""
-    sess = ClickSession(fresh[:2], suggest=True)
+    sess = ClickSession(fresh[:2], suggest=False)  # no warm-up thread: the fake below stays
     # deterministic suggestions (the real detector is tested in test_auto_landmarks.py)
     fake = {n: [TARGETS[n][0] + 1.0, TARGETS[n][1] - 1.0] for n in PAPER_SIX}
     sess.want_suggest = True
