@@ -96,8 +96,13 @@ def skin_texture(proto, seed: int = 0, size: int = 512) -> np.ndarray:
     return np.clip(out, 0, 1).astype(np.float32)
 
 
-def make_demo_scan(scan_dir, seed: int = 0, prototype=None, landmark_names=None, pose=None) -> Path:
-    """Simulate a scan of a varied head into ``scan_dir`` (written atomically). Returns the folder."""
+def make_demo_scan(scan_dir, seed: int = 0, prototype=None, landmark_names=None, pose=None,
+                   dropouts: bool = False) -> Path:
+    """Simulate a scan of a varied head into ``scan_dir`` (written atomically). Returns the folder.
+
+    ``dropouts`` (off by default, so the demo's clicks never land on a hole) turns on the
+    simulator's grazing, dark-region and blob dropouts.
+    """
     from adapt.pipeline import load_prototype
     from adapt.simulate import simulate_scan
 
@@ -132,7 +137,7 @@ def make_demo_scan(scan_dir, seed: int = 0, prototype=None, landmark_names=None,
     landmarks = {n: lm[i] for i, n in enumerate(names) if n in want}
     return simulate_scan(allv, allf, scan_dir, uv=alluv, texture=tex, landmarks=landmarks, seed=seed,
                          pose=pose if pose is not None else {"yaw": 8.0, "pitch": -4.0, "roll": 2.0},
-                         click_jitter=0.7)
+                         click_jitter=0.7, dropouts=dropouts)
 
 
 def run_demo(out_dir, seed: int = 0, prototype=None, method=None) -> dict:

@@ -512,3 +512,65 @@ def align(lm_proto: dict, lm_target: dict, proto_vertices, method: str = DEFAULT
                 **({"rbf_smoothing": rbf_smoothing} if method == "rbf" else {})},
         inliers=[n for n, i in zip(names, inl) if i],
     )
+
+
+# --------------------------------------------------------------------------- midline profile
+PROFILE_POINTS = ("profile_nasion", "profile_pronasale", "profile_subnasale", "profile_pogonion")
+
+
+def profile_points(vertices, faces, lm: dict, bins: int = 160) -> dict:
+    """Points of the midline profile found from the geometry alone (head frame: +y up, +z forwards).
+
+    Rays cast backwards (−z) along the sagittal line through the eye midpoint give the
+    frontmost surface at every height: the nose tip (most forward between the eyes and the
+    upper lip), the nasion (deepest above it, up to just over the eye line), the subnasale
+    (deepest between the tip and the upper lip) and the pogonion (most forward on the chin).
+    The same function runs on the prototype and on the scan, so the pairs correspond by
+    construction; with only the six clicked landmarks they let the pre-warp place the nose and
+    chin too. Returns {} when the profile is implausible (a hole on the midline, no nose).
+    The sampling is relative to the eye–lip height, so a scaled head gives scaled points.
+    """
+    from adapt.local import TargetIntersector
+
+    V = np.asarray(vertices, float)
+    try:
+        _, _, c = eye_centres(lm)
+        m = np.asarray(lm["upper_lip_top"], float)
+    except KeyError:
+        return {}
+    d = c[1] - m[1]  # eye–lip height
+    if d <= 0 or len(faces) == 0:
+        return {}
+    ys = m[1] - 1.3 * d + 2.6 * d * (np.arange(bins) + 0.5) / bins
+    front = float(V[:, 2].max()) + 10.0
+    o = np.column_stack([np.full(len(ys), c[0]), ys, np.full(len(ys), front)])
+    dirs = np.tile([0.0, 0.0, -1.0], (len(ys), 1))
+    tri, loc = TargetIntersector(V, faces).first_hits(o, dirs)
+    ok = tri >= 0
+    if ok.mean() < 0.8:
+        return {}
+    z = np.interp(ys, ys[ok], loc[ok, 2])  # bridge small holes
+    k = max(1, bins // 100)
+    z = np.convolve(np.pad(z, k, mode="edge"), np.ones(2 * k + 1) / (2 * k + 1), mode="valid")
+
+    def pick(lo, hi, best):
+        s = (ys >= lo) & (ys <= hi)
+        if not s.any():
+            return None
+        i = np.flatnonzero(s)[np.argmax(z[s]) if best == "max" else np.argmin(z[s])]
+        return np.array([c[0], ys[i], z[i]])
+
+    tip = pick(m[1] + 0.2 * d, c[1] - 0.2 * d, "max")
+    if tip is None:
+        return {}
+    nas = pick(tip[1] + 0.15 * d, c[1] + 0.25 * d, "min")
+    sub = pick(m[1] + 0.02 * d, tip[1] - 0.05 * d, "min")
+    pog = pick(m[1] - 1.1 * d, m[1] - 0.45 * d, "max")
+    out = {}
+    for name, p in zip(PROFILE_POINTS, (nas, tip, sub, pog)):
+        if p is not None:
+            out[name] = p
+    # a nose must stand out of the face by a plausible amount, else the profile is not a face
+    if "profile_nasion" in out and tip[2] - out["profile_nasion"][2] < 0.1 * d:
+        return {}
+    return out

@@ -223,7 +223,8 @@ class TargetIntersector:
 def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 1, 0)),
                 interior=None, free=None, max_distance: float = 25.0, normal_min: float = 0.2,
                 weight: float = 10.0, relax_iterations: int = 5, feather: int = 3,
-                rest_weight: float = 0.02, ref_normals=None, occlusion_tol: float | None = 0.5) -> LocalFit:
+                rest_weight: float = 0.02, ref_normals=None, occlusion_tol: float | None = 0.5,
+                fold_cos: float = 0.15) -> LocalFit:
     """Fit the aligned prototype skin to F* (eqs 18–20) and blend what cannot be fitted.
 
     Parameters
@@ -254,6 +255,10 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
         Weak pull of unfitted vertices to the aligned prototype (:func:`adapt.laplacian.deform`).
     ref_normals : (M, 3), optional
         Triangle normals a fold is judged against (default: the aligned prototype's).
+    fold_cos : float
+        A triangle counts as folding (and is relaxed) when its normal turns to within this
+        cosine of perpendicular to its reference, so near-flips are caught too; ``counts
+        ["flipped"]`` reports the true flips (cosine ≤ 0) left at the end.
     occlusion_tol : float or None
         A vertex whose ray meets the aligned prototype itself more than this (mm) before the
         vertex is occluded in the projection and not fitted; None disables the test.
@@ -338,21 +343,33 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
             out = out | ring
         return w
 
-    V = laplacian.deform(V0, faces, constrained, goals, weight=weights(constrained), rest_weight=rest_weight)
+    pinned = np.zeros(n, bool)  # free vertices held at the aligned prototype (fold-free)
+
+    def solve():
+        c = constrained | pinned
+        g = np.where(pinned[:, None], V0, goals)
+        return laplacian.deform(V0, faces, c, g, weight=weights(c), rest_weight=rest_weight)
+
+    V = solve()
     flipped0 = int(flipped_triangles(V, faces, ref).sum())
     for it in range(relax_iterations):
-        bad = flipped_triangles(V, faces, ref)
+        bad = flipped_triangles(V, faces, ref, cos_min=fold_cos)
         if not bad.any():
             break
         drop = np.zeros(n, bool)
         drop[faces[bad].ravel()] = True
         # one ring more each round, so the relaxed patch has room to unfold (and reaches
         # the constraints that cause a fold among free vertices)
-        constrained &= ~grow(drop, it + 1)
-        V = laplacian.deform(V0, faces, constrained, goals, weight=weights(constrained), rest_weight=rest_weight)
+        region = grow(drop, it + 1)
+        if (constrained & region).any():
+            constrained &= ~region
+        else:  # a fold far from any fit: keep that patch as the aligned prototype has it
+            pinned |= drop & ~constrained
+        V = solve()
     still = int(flipped_triangles(V, faces, ref).sum())
     counts.update(fitted=int(constrained.sum()), relaxed=int((accept & ~constrained).sum()),
-                  blended=int(n - constrained.sum()), flipped_before_relax=flipped0, flipped=still)
+                  pinned=int(pinned.sum()), blended=int(n - constrained.sum()), flipped_before_relax=flipped0,
+                  flipped=still)
     scan_uv[~constrained] = np.nan
     res = np.linalg.norm(V - np.where(constrained[:, None], hit, V), axis=1)[constrained]
     return LocalFit(vertices=V, fitted=constrained, hit=hit, tri=tri, bary=bary, scan_uv=scan_uv,

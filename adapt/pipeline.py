@@ -166,6 +166,20 @@ def place_parts(proto, head_vertices, to_head, bound=None, aligned_head=None) ->
     return parts
 
 
+def _proto_profile(proto) -> dict:
+    """The prototype's midline profile points (cached on the object)."""
+    from adapt.global_align import profile_points
+
+    pp = getattr(proto, "_profile_points", None)
+    if pp is None:
+        pp = profile_points(proto.vertices, proto.faces, proto.landmarks())
+        try:
+            object.__setattr__(proto, "_profile_points", pp)
+        except (AttributeError, TypeError):
+            pass
+    return pp
+
+
 def _bound_prototype(proto):
     """The prototype's own rig bound to its own skin (cached on the object)."""
     b = getattr(proto, "_bound_proto", None)
@@ -181,7 +195,7 @@ def _bound_prototype(proto):
 # --------------------------------------------------------------------------- in memory
 def adapt_target(target, points3d: dict, prototype=None, method: str | None = None, *,
                  texture: bool = True, timings: dict | None = None, warnings: list | None = None,
-                 max_distance: float | None = None) -> Head:
+                 max_distance: float | None = None, profile: bool = True) -> Head:
     """Adapt the prototype to a target mesh F* with lifted landmarks (no files).
 
     Parameters
@@ -195,6 +209,9 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
         Global adaptation; default :data:`adapt.global_align.DEFAULT_METHOD`.
     texture : bool
         Bake the scan texture into the atlas (else the prototype's texture is kept).
+    profile : bool
+        ``rbf`` only: add midline-profile points (:func:`adapt.global_align.profile_points`)
+        for nose and chin when no click covers them.
 
     Returns
     -------
@@ -228,6 +245,26 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
         missing = [n for n in PAPER_SIX if n not in pts]
         raise HeadfitError(f"method 'paper' needs the six paper landmarks; missing {', '.join(missing)}")
     al = align(lm_p, pts, proto.vertices, method=method, mm_per_unit=k, proto_faces=proto.faces)
+    clicked = dict(pts)
+    used_profile = []
+    if method == "rbf" and profile:
+        # Beyond the clicks: midline profile points (nasion, nose tip, subnasale, chin) found by
+        # the same geometric rule on prototype and scan, for the features no click covers.
+        from adapt.global_align import PROFILE_POINTS, profile_points
+
+        cover = {"profile_nasion": "ibug28", "profile_pronasale": "ibug31", "profile_subnasale": "ibug34",
+                 "profile_pogonion": "ibug09"}
+        pp = _proto_profile(proto)
+        S2H = al.scan_to_head
+        lt_h = {n: apply(S2H, p) for n, p in pts.items()}
+        tp = profile_points(apply(S2H, np.asarray(target.vertices, float)), target.faces, lt_h)
+        H2S = np.linalg.inv(S2H)
+        extra = {n: apply(H2S, tp[n]) for n in PROFILE_POINTS if n in tp and n in pp and cover[n] not in pts}
+        if extra:
+            used_profile = sorted(extra)
+            lm_p = {**lm_p, **{n: pp[n] for n in extra}}
+            pts = {**pts, **extra}
+            al = align(lm_p, pts, proto.vertices, method=method, mm_per_unit=k, proto_faces=proto.faces)
     if method == "rbf" and al.warp is None:
         warnings.append("the landmarks disagree too much for an RBF pre-warp without folds; similarity only")
     if al.params.get("outliers"):
@@ -290,7 +327,7 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
         facing = tn @ fwd
         if np.median(facing) < 0:
             facing = -facing
-        conf[ok] = np.clip((facing - 0.2) / 0.4, 0, 1)
+        conf[ok] = np.clip((facing - 0.45) / 0.4, 0, 1)
         head.texture, tex_info = tx.bake(proto.uv, faces, fit.scan_uv, target.texture,
                                          getattr(proto, "texture", None), skin=skin, confidence=conf)
     t = _timer(timings, "texture", t)
@@ -298,7 +335,7 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
     # residuals at the landmarks: adapted prototype landmark vs the lifted one (mm)
     inv = np.linalg.inv(al.scan_to_head)
     lres = {}
-    for n, p in pts.items():
+    for n, p in clicked.items():
         q = apply(al.scan_to_head, p)
         lres[n] = float(np.linalg.norm(head.landmarks[n] - q))
     res = fit.residual if fit.residual is not None and len(fit.residual) else np.zeros(1)
@@ -315,7 +352,8 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
         "max_distance_mm": float(md),
         "scan_to_head": al.scan_to_head.tolist(),
         "head_to_scan": inv.tolist(),
-        "alignment": {"method": al.method, "inliers": al.inliers, **jsonable(al.params)},
+        "alignment": {"method": al.method, "inliers": al.inliers, "profile_points": used_profile,
+                      **jsonable(al.params)},
         "texture": tex_info,
         "warnings": warnings,
     }
