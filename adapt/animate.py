@@ -145,7 +145,7 @@ def render_frames(head, frames, size=(512, 512), view="front", pitch: float = 0.
 
     The camera is fixed from the rest pose so the head moves, not the framing.
     """
-    from prototype.render import orbit_camera
+    from prototype.render import orbit_camera, render
 
     bound = head.bound_rig()
     cam = orbit_camera(np.concatenate([head.vertices] + [p.vertices for p in head.parts.values()]),
@@ -153,39 +153,7 @@ def render_frames(head, frames, size=(512, 512), view="front", pitch: float = 0.
     for w in frames:
         v = bound.deform(w) if w else head.vertices
         T = bound.part_transforms(w) if w else {}
-        yield _render(head.meshes_for_render(v, T), camera=cam, size=tuple(size), supersample=supersample)
-
-
-def _render(meshes, **kw):
-    """prototype.render.render, working around its texture lookup's size limit.
-
-    prototype.render samples a texture with one ``cv2.remap`` over an (n, 1) map, and OpenCV
-    refuses maps of 32767 rows or more — i.e. any textured mesh covering more samples than that
-    (a skin at 512 px). Until the renderer chunks it, retry with a chunked lookup swapped in for
-    the duration of the call.
-    """
-    import contextlib
-
-    import cv2
-
-    from prototype import render as R
-
-    try:
-        return R.render(meshes, **kw)
-    except cv2.error as e:
-        if "SHRT_MAX" not in str(e):
-            raise
-    original = R._sample_texture
-
-    def chunked(tex, uv):
-        step = 30000
-        return np.concatenate([original(tex, uv[i:i + step]) for i in range(0, len(uv), step)] or
-                              [np.zeros((0, 3), np.float32)])
-
-    with contextlib.ExitStack() as stack:
-        R._sample_texture = chunked
-        stack.callback(setattr, R, "_sample_texture", original)
-        return R.render(meshes, **kw)
+        yield render(head.meshes_for_render(v, T), camera=cam, size=tuple(size), supersample=supersample)
 
 
 def write_frames(images, output, fps: float = 24.0) -> dict:

@@ -117,23 +117,10 @@ def jsonable(o):
     return o
 
 
-_SAFE_RENDER = []
-
-
 def _render(meshes, view, size):
-    import cv2
-
     from prototype.render import render
 
-    if not _SAFE_RENDER:
-        try:
-            return render(meshes, view=view, size=(size, size))
-        except cv2.error:
-            # prototype.render samples textures with one cv2.remap over every textured hit,
-            # which OpenCV refuses beyond 32767 samples; one ray per pixel below that works.
-            _SAFE_RENDER.append(True)
-    s = min(size, 181)
-    return render(meshes, view=view, size=(s, s), supersample=1)
+    return render(meshes, view=view, size=(size, size))
 
 
 def preview_image(head, size: int = 256) -> np.ndarray:
