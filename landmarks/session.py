@@ -270,6 +270,10 @@ class ClickSession:
             except HeadfitError as e:
                 it.warnings.append(str(e))
         sug = self.suggestions(i)
+        nxt = self.next_index(i)
+        if sug is not None and nxt is not None and nxt not in self._suggest:
+            # detect on the next scan now, so Enter shows it with its suggestions at once
+            threading.Thread(target=self._prefetch, args=(nxt,), daemon=True).start()
         pos = self.todo.index(i) + 1 if i in self.todo else None
         return {"index": i, "name": it.folder.name, "folder": str(it.folder), "image": f"/api/image/{i}",
                 "width": w, "height": h, "saved": saved, "other_saved": extra_names,
@@ -277,9 +281,12 @@ class ClickSession:
                 "warnings": list(it.warnings)}
 
     def _warm(self):
+        self._prefetch(self.todo[0])
+
+    def _prefetch(self, i):
         try:
-            self.suggestions(self.todo[0])
-        except Exception:  # noqa: BLE001 - the request will report it
+            self.suggestions(i)
+        except Exception:  # noqa: BLE001 - the request for that scan will report it
             pass
 
     def suggestions(self, i):
