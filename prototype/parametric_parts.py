@@ -54,12 +54,12 @@ def teeth_row(upper: bool):
     """A closed band of crowns following the dental arch behind the lips."""
     ys = pm.Y_STOMION
     if upper:
-        y0, y1, zf, hw = ys + 0.8, ys + 9.0, 15.0, 25.0
+        y0, y1, zf, hw = ys - 0.8, ys + 9.0, 15.0, 25.0   # edge shows when the lips part
     else:
-        y0, y1, zf, hw = ys - 8.5, ys - 1.3, 13.2, 23.0
+        y0, y1, zf, hw = ys - 8.5, ys - 1.3, 10.6, 23.0   # behind the upper row (overbite)
     x, z, nrm, s = _arch(hw, 30.0, zf)
     follow = pm.mouth_line(x) - pm.Y_STOMION      # the rows follow the slit's curve
-    thick = 6.0 + 3.5 * np.abs(s) ** 2
+    thick = 4.0 + 5.0 * np.abs(s) ** 2
     # scallop the biting edge a little per tooth so the row does not read as a plank
     k = np.linspace(0, 1, len(s))
     edge = 0.6 * np.abs(np.sin(np.pi * 6 * k))
