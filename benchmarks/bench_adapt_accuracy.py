@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
+import os
 import sys
 import tempfile
 import time
@@ -177,7 +178,7 @@ def read_gt(scan_dir: Path, case: Case):
     return pts, m, gt
 
 
-def ingest(scan_dir: Path):
+def ingest(scan_dir: Path, lift="cylindrical"):
     """Scan folder → (TargetMesh, lifted 3D points of every clicked landmark, warnings)."""
     from adapt.meshing import build_target
     from adapt.scan import load_scan
@@ -194,7 +195,7 @@ def ingest(scan_dir: Path):
     pts, warns = {}, []
     for name, xy in lm.points.items():
         try:
-            p, w = lifter.lift(name, xy)
+            p, w = lifter.lift(name, xy, lift)
         except HeadfitError as e:
             warns.append(f"dropped {name}: {e}")
             continue
@@ -342,12 +343,15 @@ def main(argv=None):
                     help="run nricp_amberg (slow: 15-50 s a fit here) on the first N scans of each source")
     ap.add_argument("--methods", default=None, help="comma list (default: every method)")
     ap.add_argument("--preset", default="vivid700")
+    ap.add_argument("--lift", default="cylindrical", choices=["cylindrical", "texture"],
+                    help="2D→3D landmark lifting (the pipeline's default is cylindrical)")
     ap.add_argument("--noise", type=float, default=0.2, help="range noise sigma, mm")
     ap.add_argument("--yaw", type=float, default=8.0, help="max |yaw| of the mild pose, deg")
     ap.add_argument("--click-jitter", type=float, default=0.5, help="click noise, reflectance px")
     ap.add_argument("--out", default=str(C.RESULTS / "adapt_accuracy.md"))
     ap.add_argument("--keep", default=None, help="keep the scans in this folder")
     args = ap.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)
 
     data = C.require_shared()
     import prototype
@@ -377,7 +381,7 @@ def main(argv=None):
             simulate(case, sd, preset=args.preset, seed=ci,
                      pose={"yaw": yaw, "pitch": pitch}, noise=args.noise,
                      click_jitter=args.click_jitter)
-            target, points, warns = ingest(sd)
+            target, points, warns = ingest(sd, args.lift)
             gt_pts, src_to_scan, _ = read_gt(sd, case)
         except Exception as e:  # a broken case is reported, not hidden
             rows.append({"scan": case.name, "set": "-", "method": "scan failed",
@@ -519,10 +523,10 @@ def report(rows, args, proto):
     summary = summarise(rows)
     ranked = recommend(summary)
     out = [f"# Adaptation accuracy — {now}", "",
-           f"`python benchmarks/bench_adapt_accuracy.py --ict {args.ict} --simpop {args.simpop}"
-           f"{' --no-demoface' if args.no_demoface else ''}` · preset {args.preset}, range noise "
-           f"σ = {args.noise} mm, pose |yaw| ≤ {args.yaw}°, clicks ±{args.click_jitter} px, prototype `{proto.name}` "
-           f"({len(proto.vertices)} vertices). Errors in mm, scan frame.", "",
+           f"`python benchmarks/bench_adapt_accuracy.py {' '.join(args.argv)}` · preset {args.preset}, range noise "
+           f"σ = {args.noise} mm, pose |yaw| ≤ {args.yaw}°, clicks ±{args.click_jitter} px lifted {args.lift}, prototype `{proto.name}` "
+           f"({len(proto.vertices)} vertices). Errors in mm, scan frame. Load average at the end "
+           f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} shared cores (times are wall-clock).", "",
            "Columns: `input_err` mean error of the lifted input clicks, `lm_mean` mean "
            "landmark-transfer error (ICT: iBUG 18–68; SIMPOP: its 7 points), `brows`/`nose`/`eyes`/"
            "`mouth` iBUG 18–27/28–36/37–48/49–68, `eyes+lip` the five paper landmarks with iBUG equivalents, `jaw_mean` iBUG "

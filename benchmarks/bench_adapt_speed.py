@@ -197,6 +197,7 @@ def main(argv=None):
     sys.path.insert(0, str(HERE))
     import common as C
 
+    load0 = os.getloadavg()[0]
     work = Path(tempfile.mkdtemp(prefix="bench_speed_scan_"))
     scan = work / "scan"
     src = make_scan(scan)
@@ -240,7 +241,8 @@ def main(argv=None):
     text = "\n".join([
         f"# Adaptation speed — {now}", "",
         f"Scan: {src['scanner']} 200×200 range of {src['source']}; one core (CPU 0, BLAS/OpenMP "
-        f"threads = 1); machine: {os.cpu_count()} shared cores. Method: "
+        f"threads = 1); machine: {os.cpu_count()} shared cores, load average {load0:.1f} at the start "
+        f"and {os.getloadavg()[0]:.1f} at the end (other sessions' work inflates every figure). Method: "
         f"{inproc.get('method') or args.method or 'pipeline default'}. MeshMonk target F* has "
         f"{mm.get('target_vertices', '?')} vertices, prototype skin {mm.get('prototype_vertices', '?')}.", "",
         C.fmt_table(rows), "",

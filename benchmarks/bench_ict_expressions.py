@@ -136,6 +136,13 @@ def evaluate_head(head, ict, case, mesh_to_scan, max_dist=3.0):
         na, nb = np.linalg.norm(a, axis=1), np.linalg.norm(b, axis=1)
         still = na < 0.1 * max(na.max(initial=0), 1e-12)
         r["ict_motion_missed"] = float(nb[still].sum() / max(nb.sum(), 1e-12))
+        # where each field's motion is centred, head frame, mirrored to one side (|x|): tells
+        # the rig which way to move a muscle's zone
+        hp = np.asarray(head.vertices, float)[keep]
+        hp = np.column_stack([np.abs(hp[:, 0]), hp[:, 1], hp[:, 2]])
+        ca = (na[:, None] * hp).sum(0) / max(na.sum(), 1e-12)
+        cb = (nb[:, None] * hp).sum(0) / max(nb.sum(), 1e-12)
+        r["d_lat"], r["d_up"], r["d_fwd"] = (float(x) for x in ca - cb)
         r["n"] = int(keep.sum())
         rows.append(r)
     return rows
@@ -168,7 +175,8 @@ def main(argv=None):
     for au in aus:
         rs = [r for rows in per_id for r in rows if r["AU"] == au and "cos_w" in r]
         row = {"AU": au, "ICT shapes": rs[0]["ict"]}
-        for k in ("cos_w", "cos_global", "ratio", "peak_rig", "peak_ict", "ict_motion_missed"):
+        for k in ("cos_w", "cos_global", "ratio", "peak_rig", "peak_ict", "ict_motion_missed",
+                  "d_lat", "d_up", "d_fwd"):
             row[k] = float(np.mean([r[k] for r in rs]))
         if au in TARGET_AUS:
             row["target ≥ 0.6"] = "PASS" if row["cos_w"] >= 0.6 else "FAIL"
@@ -197,6 +205,14 @@ def advice(r):
                    "moves")
     if r["cos_global"] < 0.3 and r["ict_motion_missed"] <= 0.4:
         out.append("same region, different direction of pull")
+    off = {"lat": r["d_lat"], "up": r["d_up"], "fwd": r["d_fwd"]}
+    words = {"lat": ("more lateral", "more medial"), "up": ("higher", "lower"),
+             "fwd": ("more forward", "further back")}
+    big = {k: v for k, v in off.items() if abs(v) >= 5.0}
+    if big:
+        out.append("rig's motion centred " + ", ".join(
+            f"{abs(v):.0f} mm {words[k][0] if v > 0 else words[k][1]}"
+            for k, v in big.items()) + " than ICT's")
     return "; ".join(out) or "close"
 
 
@@ -212,7 +228,8 @@ def report(summary, per_id, missing, args):
              "`cos_w` magnitude-weighted cosine (target ≥ 0.6), `cos_global` cosine of the stacked "
              "fields, `ratio` Σ|rig| / Σ|ICT|, `peak_*` largest displacement (mm), "
              "`ict_motion_missed` share of ICT's motion on vertices where the rig moves < 10 % of its "
-             "peak.", "", C.fmt_table(summary), "## Reading, per AU (for the rig)", ""]
+             "peak, `d_lat`/`d_up`/`d_fwd` offset (mm, head frame, mirrored to one side) of the "
+             "rig's motion-weighted centre from ICT's (+ = more lateral / higher / more forward).", "", C.fmt_table(summary), "## Reading, per AU (for the rig)", ""]
     for r in summary:
         tag = f" **{r['target ≥ 0.6']}**" if "target ≥ 0.6" in r else ""
         lines.append(f"- {r['AU']} ({r['ICT shapes']}): cos_w {r['cos_w']:.2f}{tag} — {advice(r)}")
@@ -221,7 +238,8 @@ def report(summary, per_id, missing, args):
     lines += ["", "## Per identity", ""]
     for rows in per_id:
         lines.append(C.fmt_table(rows, ["head", "AU", "cos_w", "cos_global", "ratio", "peak_rig",
-                                        "peak_ict", "ict_motion_missed", "n", "note"]))
+                                        "peak_ict", "ict_motion_missed", "d_lat", "d_up", "d_fwd",
+                                        "n", "note"]))
     return "\n".join(lines) + "\n"
 
 
