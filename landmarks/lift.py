@@ -514,9 +514,11 @@ def mark_from_render(vertices, faces, points2d, camera, size, method: str = "tex
     projects onto the image).
 
     The default ``method="texture"`` looks the click up in the camera's own projection, which is
-    what the image shows; ``"cylindrical"`` (the paper's eqs 1–2) agrees except at folds the
-    cylinder sees differently from the camera: on the default prototype's outer eye corners,
-    which sit on a fold vertex, it lands 0.2–0.6 mm away; elsewhere within 0.001 mm.
+    what the image shows; ``"cylindrical"`` (the paper's eqs 1–2) agrees except where skin folds
+    over itself (the lids at the outer eye corners): there the cylinder's outermost layer is not
+    the one the camera saw, and the point lands up to a few mm away (2.5 mm on the default
+    prototype's outer eye corners; elsewhere within 0.001 mm). Range scans have no such folds
+    (one surface per scanner ray), so for them both methods agree.
 
     Parameters
     ----------
