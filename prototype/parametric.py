@@ -136,21 +136,35 @@ EAR_TILT = np.radians(12.0)    # long axis leans back
 
 
 def ear_relief(y, alpha, radius):
-    """Lateral relief of the (simplified) ear, mm along the horizontal radius."""
+    """Lateral relief of the (simplified) ear, mm along the horizontal radius.
+
+    In the ear's own frame (u front -> back, v bottom -> top, both ~[-1, 1]) the relief is a
+    plate that stands out more at the back, with a C-shaped helix rim open at the front-bottom,
+    the scapha groove and antihelix ridge inside it, the concha bowl in front of the centre, a
+    fleshy lobe below and the tragus at the front."""
     a = (np.abs(alpha) - EAR_ALPHA) * radius         # along the surface, + backwards
     b = y - EAR_Y
     ca, sa = np.cos(EAR_TILT), np.sin(EAR_TILT)
-    u = (a * ca - b * sa) / EAR_A
     v = (a * sa + b * ca) / EAR_B
+    u = (a * ca - b * sa) / (EAR_A * (1.0 + 0.15 * np.clip(v, -1, 1)))   # wider at the top
     e = np.sqrt(u * u + v * v)
-    back = np.clip((u + 1.0) / 2.0, 0.0, 1.0)        # the helix stands out more at the back
-    height = 7.0 + 13.0 * back ** 1.2
-    lobe = np.clip((-v - 0.45) / 0.55, 0.0, 1.0)     # lower part: a fleshy lobe, no bowl
-    bowl = 0.32 + 0.68 * _smooth((e - 0.35) / 0.45) + 0.5 * lobe * (1 - _smooth((e - 0.35) / 0.45))
-    rim = 1.0 - _smooth((e - 0.92) / 0.2)
-    tragus = 3.0 * np.exp(-(((u + 0.95) / 0.22) ** 2 + ((v + 0.05) / 0.18) ** 2))
-    out = height * np.minimum(bowl, 1.0) * rim + tragus
-    return np.where(e < 1.2, out, 0.0)
+    ang = np.arctan2(v, u)                            # 0 = back, pi/2 = top, pi = front
+    back = np.clip((u + 1.0) / 2.0, 0.0, 1.0)
+    height = 6.0 + 11.0 * back ** 1.3
+    # helix: a rim from the back-bottom (-60 deg) over the top to the front-top (150 deg)
+    helix_on = _smooth((ang + np.radians(70)) / 0.5) * _smooth((np.radians(160) - ang) / 0.4)
+    helix = helix_on * np.exp(-(((e - 0.86) / 0.11) ** 2))
+    antihelix = 0.75 * np.exp(-(((e - 0.56) / 0.12) ** 2)) * _smooth((ang + np.radians(40)) / 0.5) \
+        * _smooth((np.radians(120) - ang) / 0.5)
+    plate = 0.55 + 0.45 * np.maximum(helix, antihelix)
+    concha = np.exp(-(((u + 0.2) / 0.36) ** 2 + ((v + 0.08) / 0.42) ** 2))
+    plate = plate * (1.0 - 0.7 * concha)
+    lobe = _smooth((-v - 0.5) / 0.3)
+    plate = plate * (1.0 - lobe) + 0.65 * lobe
+    rim = 1.0 - _smooth((e - 0.88) / (0.22 + 0.2 * back))   # no cliffs the sampling would notch
+    tragus = 4.0 * np.exp(-(((u + 0.92) / 0.2) ** 2 + ((v + 0.02) / 0.17) ** 2))
+    out = height * plate * rim + tragus
+    return np.where(e < 1.4, out, 0.0)
 
 
 def _smooth(t):

@@ -38,7 +38,7 @@ _TA = np.linspace(0.0, np.pi, 721)
 
 def _tables():
     yy, aa = np.meshgrid(_TY, _TA, indexing="ij")
-    p = pm.section_point(aa, yy, with_ears=False)
+    p = pm.section_point(aa, yy, with_ears=True)      # ears in the metric: no slivers on them
     seg = np.linalg.norm(np.diff(p, axis=1), axis=-1)
     s = np.concatenate([np.zeros((len(_TY), 1)), np.cumsum(seg, axis=1)], axis=1)
     length = s[:, -1]
@@ -131,8 +131,8 @@ def spacing(p):
     lips = np.exp(-((x / 34.0) ** 2 + ((y + 70.0) / 22.0) ** 2))
     h = h * (1.0 - lips) + 4.4 * lips
     alpha = np.arctan2(ax, z - pm.axis_z(y))
-    ear = np.exp(-(((alpha - pm.EAR_ALPHA) * 80.0 / 26.0) ** 2 + ((y - pm.EAR_Y) / 40.0) ** 2))
-    h = h * (1.0 - ear) + 5.0 * ear
+    ear = np.exp(-((((alpha - pm.EAR_ALPHA) * 80.0 / 24.0) ** 2 + ((y - pm.EAR_Y) / 38.0) ** 2) ** 2))
+    h = h * (1.0 - ear) + 3.2 * ear
     return h
 
 
