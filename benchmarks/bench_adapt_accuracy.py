@@ -304,9 +304,29 @@ def residuals(fit_v, proto, target, src_scan_v, src_faces):
             "gt_p95": float(np.percentile(d_src, 95)) if len(d_src) else float("nan")}
 
 
-def evaluate(fit: Fit, case: Case, gt_pts, proto, target, src_scan_v):
+def region_offsets(pred, gt, scan_to_src):
+    """Mean signed offset (adapted − truth) per iBUG region in the source's head-like frame
+    (ICT: +y up, +z forward), lateral component mirrored so + = away from the midline."""
+    R = np.asarray(scan_to_src, float)[:3, :3]
+    out = {}
+    for g, (lo, hi) in {"jaw": (1, 17), **GROUPS}.items():
+        d = []
+        for i in range(lo, hi + 1):
+            n = f"ibug{i:02d}"
+            if n in pred and n in gt:
+                v = R @ (np.asarray(pred[n]) - np.asarray(gt[n]))
+                side = np.sign((np.asarray(scan_to_src)[:3, :3] @ gt[n] + scan_to_src[:3, 3])[0])
+                d.append([v[0] * side, v[1], v[2]])
+        if d:
+            out[g] = np.mean(d, axis=0)
+    return out
+
+
+def evaluate(fit: Fit, case: Case, gt_pts, proto, target, src_scan_v, scan_to_src=None):
     row = {"sec": fit.seconds}
     err = C.landmark_errors(fit.landmarks, gt_pts, case.eval_names)
+    if case.source == "ict" and scan_to_src is not None:
+        row["_offsets"] = region_offsets(fit.landmarks, gt_pts, scan_to_src)
     if case.source == "ict":
         inner = [err[n] for n in INNER if n in err]
         jaw = [err[n] for n in JAW if n in err]
@@ -412,7 +432,8 @@ def main(argv=None):
                        "input_err": float(np.mean(list(in_err.values()))) if in_err else float("nan")}
                 try:
                     fit = fn()
-                    row.update(evaluate(fit, case, gt_pts, proto, target, src_scan_v))
+                    row.update(evaluate(fit, case, gt_pts, proto, target, src_scan_v,
+                                        np.linalg.inv(src_to_scan)))
                 except Exception as e:
                     row["note"] = f"{type(e).__name__}: {str(e)[:80]}"
                 rows.append(row)
@@ -518,6 +539,19 @@ def recommend(summary):
     return ranked
 
 
+def offsets_table(rows):
+    acc = {}
+    for r in rows:
+        for g, v in (r.get("_offsets") or {}).items():
+            acc.setdefault((r["set"].split("(")[0], r["method"], g), []).append(v)
+    out = []
+    for (s, m, g), vs in sorted(acc.items()):
+        v = np.mean(vs, axis=0)
+        out.append({"set": s, "method": m, "region": g, "lateral": float(v[0]), "up": float(v[1]),
+                    "forward": float(v[2]), "scans": len(vs)})
+    return out
+
+
 def report(rows, args, proto):
     now = datetime.datetime.now().strftime("%Y-%m-%d %H:%M")
     summary = summarise(rows)
@@ -541,6 +575,12 @@ def report(rows, args, proto):
                 f"**{ranked[0][2].split(':')[1]}** — lowest mean landmark error over the scans "
                 "with ground truth: " + ", ".join(f"{k.split(':')[1]} {m:.2f} mm ({bad} invalid)"
                                                   for m, bad, k in ranked)]
+    off = offsets_table(rows)
+    if off:
+        out += ["", "## Where the landmarks land (ICT, mean signed offset adapted − truth, mm)", "",
+                "Source frame (+y up, +z forward), lateral mirrored (+ = away from the midline); "
+                "a consistent offset across identities is a difference between the prototype's "
+                "landmark placement/proportions and ICT's, not noise.", "", C.fmt_table(off)]
     out += ["", "## Every scan", "", C.fmt_table(rows, COLUMNS)]
     return "\n".join(out) + "\n"
 
