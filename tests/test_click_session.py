@@ -363,3 +363,38 @@ def test_command_no_browser_prints_url_and_summary(fresh):
     finally:
         if p.poll() is None:
             p.kill()
+
+
+@pytest.mark.browser
+def test_zoom_pan_and_subpixel_click(browser, fresh):
+    sess = ClickSession(fresh[:1], suggest=False).start()
+    try:
+        page = open_page(browser, sess)
+        target = (176.3, 171.6)
+        x, y = client_xy(page, *target)
+        s0 = page.evaluate("() => headfit.scale")
+        page.mouse.move(x, y)
+        for _ in range(6):
+            page.mouse.wheel(0, -300)  # zoom in around the cursor
+        # every wheel event applied (each zooms by exp(300 * 0.0015))
+        page.wait_for_function("(s) => Math.abs(headfit.scale / s - Math.exp(6 * 0.45)) < 1e-6", arg=s0)
+        # the image point under the cursor stays under it (Chromium reports wheel positions in
+        # whole CSS pixels: half a CSS pixel at the first zoom level)
+        ix, iy = page.evaluate("([x, y]) => headfit.toImage(x, y)", [x, y])
+        tol = 0.5 / s0 + 0.01
+        assert abs(ix - target[0]) < tol and abs(iy - target[1]) < tol
+        # pan with the right button: the image moves with the mouse
+        bx, by = client_xy(page, *target)
+        page.mouse.down(button="right")
+        page.mouse.move(x - 100, y - 50, steps=4)
+        page.mouse.up(button="right")
+        nx, ny = client_xy(page, *target)
+        assert abs(nx - (bx - 100)) < 1 and abs(ny - (by - 50)) < 1
+        page.mouse.click(nx, ny)  # at this zoom a click is good to a small fraction of a pixel
+        p = page.evaluate("() => headfit.points")["right_eye_outer"]
+        assert abs(p[0] - target[0]) < 0.15 and abs(p[1] - target[1]) < 0.15
+        page.keyboard.press("0")  # fit again
+        assert page.evaluate("() => headfit.scale") == pytest.approx(s0)
+        assert page.errors == []
+    finally:
+        sess.close()

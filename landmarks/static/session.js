@@ -413,9 +413,18 @@
       draw();
     } else drawLoupe();
   });
-  canvas.addEventListener("pointerup", () => {
-    if (S.pan) { S.pan = null; view.classList.remove("panning"); return; }
+  canvas.addEventListener("pointerup", (e) => {
+    // apply the release position too: the browser may coalesce the last moves into it
+    if (S.pan) {
+      S.ox = S.pan.ox + e.clientX - S.pan.x;
+      S.oy = S.pan.oy + e.clientY - S.pan.y;
+      S.pan = null;
+      view.classList.remove("panning");
+      return draw();
+    }
     if (S.drag) {
+      const [x, y] = toImage(e.clientX, e.clientY);
+      setPoint(S.drag.name, x + S.drag.dx, y + S.drag.dy);
       const fresh = S.drag.fresh;
       S.drag = null;
       if (fresh) S.cur = nextMissing(S.cur);
