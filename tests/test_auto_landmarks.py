@@ -92,3 +92,27 @@ def test_simulated_scan_reflectance(tmp_path):
     # model does not see, is extrapolated and not checked here)
     for n in PAPER_SIX[:5]:
         assert np.linalg.norm(np.subtract(s.points[n], sim.landmarks_2d[n])) / io < 0.15, n
+
+
+@needs_extra
+def test_cli_suggest_writes_and_keeps(tmp_path, capsys):
+    import json
+
+    from adapt.cli import main
+    from adapt.simulate import simulate_scan
+    from adapt.testdata import face_mesh
+
+    fm = face_mesh()
+    d = simulate_scan(fm.vertices, fm.faces, tmp_path / "scan", uv=fm.uv, texture=fm.texture,
+                      landmarks=fm.landmarks, seed=0)
+    raw = json.loads((d / "landmarks.json").read_text())
+    raw["operator"] = "x"
+    (d / "landmarks.json").write_text(json.dumps(raw))
+    assert main(["landmarks", "suggest", str(d)]) == 0
+    out = capsys.readouterr().out
+    assert "kept 6 existing" in out  # clicked points are never overwritten without --force
+    assert json.loads((d / "landmarks.json").read_text())["points"] == raw["points"]
+    assert main(["landmarks", "suggest", str(d), "--force", "--ibug"]) == 0
+    new = json.loads((d / "landmarks.json").read_text())
+    assert new["operator"] == "x" and len(new["points"]) == 6 + 68 + 1  # + the simulator's nose_tip
+    assert new["points"]["right_eye_outer"] != raw["points"]["right_eye_outer"]
