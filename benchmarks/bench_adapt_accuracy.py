@@ -362,6 +362,7 @@ def main(argv=None):
     ap.add_argument("--nricp-scans", type=int, default=1,
                     help="run nricp_amberg (slow: 15-50 s a fit here) on the first N scans of each source")
     ap.add_argument("--methods", default=None, help="comma list (default: every method)")
+    ap.add_argument("--sets", default=None, help="landmark sets to run, e.g. six,68 (default: all)")
     ap.add_argument("--preset", default="vivid700")
     ap.add_argument("--lift", default="cylindrical", choices=["cylindrical", "texture"],
                     help="2D→3D landmark lifting (the pipeline's default is cylindrical)")
@@ -414,6 +415,8 @@ def main(argv=None):
         do_nricp = not args.no_nricp and nricp_done.get(case.source, 0) < args.nricp_scans
         nricp_done[case.source] = nricp_done.get(case.source, 0) + 1
         for label, names in case.sets.items():
+            if args.sets and label not in args.sets.split(","):
+                continue
             pts = {n: points[n] for n in names if n in points}
             runs = [(f"headfit:{m}", lambda m=m: run_headfit(target, pts, proto, m)) for m in methods]
             if not args.no_peers:

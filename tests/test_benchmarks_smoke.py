@@ -111,7 +111,7 @@ def test_accuracy_harness_one_tiny_case(shared_data, tmp_path):
     from adapt.global_align import DEFAULT_METHOD
 
     rows = B.main(["--ict", "1", "--simpop", "0", "--no-demoface", "--no-nricp",
-                   "--methods", DEFAULT_METHOD, "--out", str(tmp_path / "acc.md"),
+                   "--methods", DEFAULT_METHOD, "--sets", "six", "--out", str(tmp_path / "acc.md"),
                    "--keep", str(tmp_path / "scans")])
     by = {(r["set"].split("(")[0], r["method"]): r for r in rows}
     hf = by[("six", f"headfit:{DEFAULT_METHOD}")]
@@ -119,3 +119,19 @@ def test_accuracy_harness_one_tiny_case(shared_data, tmp_path):
     assert np.isfinite(hf["lm_mean"]) and hf["lm_mean"] < 20.0   # a sane fit, not a target
     assert hf["n_fitted"] > 100
     assert ("six", "meshmonk") in by and np.isfinite(by[("six", "meshmonk")]["lm_mean"])
+
+
+@pytest.mark.slow
+def test_ict_expression_harness_one_head(shared_data, tmp_path):
+    pytest.importorskip("adapt.pipeline")
+    pytest.importorskip("prototype.facs")
+    import bench_ict_expressions as E
+
+    out = tmp_path / "ict.md"
+    summary = E.main(["--identities", "1", "--out", str(out)])
+    by = {r["AU"]: r for r in summary}
+    assert "AU27" in by and np.isfinite(by["AU27"]["cos_w"])
+    # jaw opening moves the chin down in both fields: whatever the tuning, not opposite
+    assert by["AU27"]["cos_global"] > 0
+    assert all(-1.0 <= r["cos_w"] <= 1.0 for r in summary)
+    assert "AU27" in out.read_text()
