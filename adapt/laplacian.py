@@ -18,19 +18,27 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 
-def adjacency(faces, n: int) -> sp.csr_matrix:
-    """Eq 9: symmetric 0/1 vertex adjacency of a triangle mesh."""
+def adjacency(faces, n: int, extra_edges=None) -> sp.csr_matrix:
+    """Eq 9: symmetric 0/1 vertex adjacency of a triangle mesh (plus ``extra_edges`` (K, 2))."""
     f = np.asarray(faces, np.int64)
     i = np.concatenate([f[:, 0], f[:, 1], f[:, 2], f[:, 1], f[:, 2], f[:, 0]])
     j = np.concatenate([f[:, 1], f[:, 2], f[:, 0], f[:, 0], f[:, 1], f[:, 2]])
+    if extra_edges is not None and len(extra_edges):
+        e = np.asarray(extra_edges, np.int64)
+        i = np.concatenate([i, e[:, 0], e[:, 1]])
+        j = np.concatenate([j, e[:, 1], e[:, 0]])
     A = sp.coo_matrix((np.ones(len(i)), (i, j)), shape=(n, n)).tocsr()
     A.data[:] = 1.0  # duplicate edges (shared by two faces) count once
     return A
 
 
-def uniform_laplacian(faces, n: int) -> sp.csr_matrix:
-    """Eq 10: ``L = I − D⁻¹A`` (an isolated vertex keeps its identity row, so it stays put)."""
-    A = adjacency(faces, n)
+def uniform_laplacian(faces, n: int, extra_edges=None) -> sp.csr_matrix:
+    """Eq 10: ``L = I − D⁻¹A`` (an isolated vertex keeps its identity row, so it stays put).
+
+    ``extra_edges`` bridge gaps the mesh leaves open (across the mouth slit and the eye
+    openings), so both sides of a slit move together instead of crossing each other.
+    """
+    A = adjacency(faces, n, extra_edges)
     d = np.asarray(A.sum(1)).ravel()  # eq 8's degrees d_i
     inv = np.divide(1.0, d, out=np.zeros_like(d), where=d > 0)
     return (sp.identity(n, format="csr") - sp.diags(inv) @ A).tocsr()
@@ -72,18 +80,20 @@ def _key(*arrays) -> str:
     return h.hexdigest()
 
 
-def cached_laplacian(faces, n: int):
+def cached_laplacian(faces, n: int, extra_edges=None):
     """``(L, LᵀL)`` for a topology, cached."""
-    k = _key(np.asarray(faces, np.int64), np.array([n]))
+    ee = np.zeros((0, 2), np.int64) if extra_edges is None else np.asarray(extra_edges, np.int64)
+    k = _key(np.asarray(faces, np.int64), np.array([n]), ee)
 
     def make():
-        L = uniform_laplacian(faces, n)
+        L = uniform_laplacian(faces, n, ee)
         return L, (L.T @ L).tocsc()
 
     return k, _LAPL.get(k, make)
 
 
-def deform(V, faces, constrained, targets, weight: float = 10.0, rest=None, rest_weight: float = 0.0) -> np.ndarray:
+def deform(V, faces, constrained, targets, weight: float = 10.0, rest=None, rest_weight: float = 0.0,
+           extra_edges=None) -> np.ndarray:
     """Minimise eq 12: keep the Laplacian coordinates of ``rest`` while pulling constrained vertices.
 
     Parameters
@@ -104,6 +114,9 @@ def deform(V, faces, constrained, targets, weight: float = 10.0, rest=None, rest
         constraints' displacement gradient linearly into a large free region (the back of the
         head); this makes it decay instead, over ``~ 1/sqrt(rest_weight)`` rings.
 
+    extra_edges : (K, 2) int, optional
+        Edges added to the Laplacian's neighbourhoods (:func:`uniform_laplacian`).
+
     Returns
     -------
     (N, 3) array
@@ -113,7 +126,7 @@ def deform(V, faces, constrained, targets, weight: float = 10.0, rest=None, rest
     n = len(V)
     c = np.asarray(constrained, bool)
     rest = V if rest is None else np.asarray(rest, float)
-    lk, (L, LtL) = cached_laplacian(faces, n)
+    lk, (L, LtL) = cached_laplacian(faces, n, extra_edges)
     if not c.any():
         return rest.copy()
     w2 = np.broadcast_to(np.asarray(weight, float) ** 2, (n,))

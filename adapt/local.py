@@ -222,9 +222,9 @@ class TargetIntersector:
 
 def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 1, 0)),
                 interior=None, free=None, max_distance: float = 25.0, normal_min: float = 0.2,
-                weight: float = 10.0, relax_iterations: int = 5, feather: int = 3,
+                weight: float = 10.0, relax_iterations: int = 8, feather: int = 3,
                 rest_weight: float = 0.02, ref_normals=None, occlusion_tol: float | None = 0.5,
-                fold_cos: float = 0.15) -> LocalFit:
+                fold_cos: float = 0.15, bridges=None) -> LocalFit:
     """Fit the aligned prototype skin to F* (eqs 18–20) and blend what cannot be fitted.
 
     Parameters
@@ -259,9 +259,13 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
         A triangle counts as folding (and is relaxed) when its normal turns to within this
         cosine of perpendicular to its reference, so near-flips are caught too; ``counts
         ["flipped"]`` reports the true flips (cosine ≤ 0) left at the end.
+    bridges : (K, 2) int, optional
+        Vertex pairs across slits (mouth, eyes) coupled in the Laplacian so the two sides of a
+        slit move together and cannot cross.
     occlusion_tol : float or None
-        A vertex whose ray meets the aligned prototype itself more than this (mm) before the
-        vertex is occluded in the projection and not fitted; None disables the test.
+        A vertex whose ray first meets the aligned prototype itself farther than this (mm) from
+        the vertex (an occluder in front, or a grazing ray that slips past a silhouette) has no
+        one-to-one cylindrical projection and is not fitted; None disables the test.
     """
     V0 = np.asarray(aligned, float)
     faces = np.asarray(faces, np.int64)
@@ -278,9 +282,9 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
     if occlusion_tol is not None and cast.any():
         own = TargetIntersector(V0, faces)
         o_tri, o_loc = own.first_hits(origins[cast], dirs[cast])
-        t_own = np.einsum("ij,ij->i", np.nan_to_num(o_loc - origins[cast]), dirs[cast])
-        t_self = np.einsum("ij,ij->i", V0[cast] - origins[cast], dirs[cast])
-        occ = (o_tri >= 0) & (t_own < t_self - occlusion_tol)
+        # visible iff the ray's first hit on the prototype is the vertex itself: a hit before
+        # it is an occluder, a hit behind it means the ray grazed past (a silhouette vertex)
+        occ = (o_tri < 0) | ~(np.linalg.norm(np.nan_to_num(o_loc - V0[cast], nan=np.inf), axis=1) <= occlusion_tol)
         occluded[np.flatnonzero(cast)[occ]] = True
         cast &= ~occluded
     tri = np.full(n, -1, np.int64)
@@ -348,7 +352,7 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
     def solve():
         c = constrained | pinned
         g = np.where(pinned[:, None], V0, goals)
-        return laplacian.deform(V0, faces, c, g, weight=weights(c), rest_weight=rest_weight)
+        return laplacian.deform(V0, faces, c, g, weight=weights(c), rest_weight=rest_weight, extra_edges=bridges)
 
     V = solve()
     flipped0 = int(flipped_triangles(V, faces, ref).sum())
@@ -360,11 +364,12 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
         drop[faces[bad].ravel()] = True
         # one ring more each round, so the relaxed patch has room to unfold (and reaches
         # the constraints that cause a fold among free vertices)
-        region = grow(drop, it + 1)
-        if (constrained & region).any():
+        region = grow(drop, min(it, 3) + 1)
+        if (constrained & region).any() and it < 3:
             constrained &= ~region
-        else:  # a fold far from any fit: keep that patch as the aligned prototype has it
-            pinned |= drop & ~constrained
+        else:  # a fold that freeing the fit did not undo: hold that patch as aligned
+            constrained &= ~region
+            pinned |= grow(drop, 1)
         V = solve()
     still = int(flipped_triangles(V, faces, ref).sum())
     counts.update(fitted=int(constrained.sum()), relaxed=int((accept & ~constrained).sum()),

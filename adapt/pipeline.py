@@ -166,6 +166,43 @@ def place_parts(proto, head_vertices, to_head, bound=None, aligned_head=None) ->
     return parts
 
 
+SLITS = (("mouth_slit", "upper_lip", "lower_lip"),
+         ("eye_opening", "upper_eyelid_L", "lower_eyelid_L"),
+         ("eye_opening", "upper_eyelid_R", "lower_eyelid_R"))
+
+
+def slit_bridges(proto) -> np.ndarray:
+    """(K, 2) vertex pairs across the mouth slit and the eye openings (cached on the object).
+
+    Each rim vertex of one side is paired with the nearest rim vertex of the other side, so the
+    Laplacian ties the lips (and lids) together and they keep their opening instead of
+    crossing when the fitted skin around them moves.
+    """
+    b = getattr(proto, "_slit_bridges", None)
+    if b is not None:
+        return b
+    m = getattr(proto, "masks", {}) or {}
+    V = np.asarray(proto.vertices, float)
+    pairs = []
+    for slit, up, lo in SLITS:
+        if not all(k in m for k in (slit, up, lo)):
+            continue
+        s = np.asarray(m[slit], bool)
+        a = np.flatnonzero(s & np.asarray(m[up], bool) & ~np.asarray(m[lo], bool))
+        c = np.flatnonzero(s & np.asarray(m[lo], bool) & ~np.asarray(m[up], bool))
+        if not len(a) or not len(c):
+            continue
+        d = np.linalg.norm(V[a][:, None] - V[c][None], axis=2)
+        pairs += [(i, c[j]) for i, j in zip(a, d.argmin(1))]
+        pairs += [(a[i], j) for j, i in zip(c, d.argmin(0))]
+    b = np.unique(np.array(pairs, np.int64).reshape(-1, 2), axis=0) if pairs else np.zeros((0, 2), np.int64)
+    try:
+        object.__setattr__(proto, "_slit_bridges", b)
+    except (AttributeError, TypeError):
+        pass
+    return b
+
+
 def _proto_profile(proto) -> dict:
     """The prototype's midline profile points (cached on the object)."""
     from adapt.global_align import profile_points
@@ -178,6 +215,41 @@ def _proto_profile(proto) -> dict:
         except (AttributeError, TypeError):
             pass
     return pp
+
+
+EYE_CONTOURS = {"R": tuple(f"ibug{i:02d}" for i in range(37, 43)),
+                "L": tuple(f"ibug{i:02d}" for i in range(43, 49))}
+
+
+def refit_eyes(rig, proto, vertices, faces):
+    """A copy of ``rig`` whose eyeball centres sit in the adapted eye openings.
+
+    The prototype's eye centre keeps its place relative to the eye contour (iBUG 37–42 /
+    43–48): ``c = mean(new contour) + k (c_proto − mean(prototype contour))`` with ``k`` the
+    contour's size ratio; it is re-attached to the adapted skin so that the glTF writer, the
+    previews and ``rig.json`` all pivot the eyes (gaze, lids) about the same point.
+    """
+    import copy
+
+    from prototype import muscles as M
+
+    bp = _bound_prototype(proto)
+    if bp is None or not getattr(rig, "eyes", None):
+        return rig
+    lm_old = proto.landmarks()
+    lm_new = proto.landmarks(vertices)
+    out = copy.deepcopy(rig)
+    scale = rig.bind(vertices, faces).scale
+    for s, eye in out.eyes.items():
+        names = [n for n in EYE_CONTOURS.get(s, ()) if n in lm_old]
+        if len(names) < 3 or s not in bp.eye_centres:
+            continue
+        P0 = np.array([lm_old[n] for n in names])
+        P1 = np.array([lm_new[n] for n in names])
+        k = np.sqrt(((P1 - P1.mean(0)) ** 2).sum(1).mean() / max(((P0 - P0.mean(0)) ** 2).sum(1).mean(), 1e-12))
+        c = P1.mean(0) + k * (np.asarray(bp.eye_centres[s], float) - P0.mean(0))
+        eye.centre = M.embed_points(c[None], vertices, faces, scale=scale)[0]
+    return out
 
 
 def _bound_prototype(proto):
@@ -292,7 +364,7 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
         if name in masks:
             rims |= np.asarray(masks[name], bool)
     fit = local.adapt_local(aligned, faces, tgt, al.axis, interior=interior, free=rims, max_distance=md,
-                            ref_normals=ref)
+                            ref_normals=ref, bridges=slit_bridges(proto))
     V = apply(al.frame_to_head, fit.vertices)
     t = _timer(timings, "local", t)
 
@@ -305,9 +377,9 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
                 parts={}, rig=rig, landmarks={}, masks=dict(masks), scan_to_head=al.scan_to_head,
                 units="mm", name=getattr(proto, "name", "head"), scan_uv=fit.scan_uv,
                 scan_texture=getattr(target, "texture", None), fitted=fit.fitted)
-    bound = head.bound_rig() if rig is not None else None
-    if bound is not None:
-        _bound_prototype(proto)
+    if rig is not None:
+        head.rig = refit_eyes(rig, proto, V, faces)
+    bound = head.bound_rig() if head.rig is not None else None
     head.parts = place_parts(proto, V, to_head, bound, apply(al.frame_to_head, aligned))
     head.landmarks = {n: np.asarray(p, float) for n, p in proto.landmarks(V).items()}
     t = _timer(timings, "rig", t)
