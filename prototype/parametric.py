@@ -69,8 +69,20 @@ _JAW_Y = np.array([-112.0, -110, -104, -96, -86, -72, -64, -62])
 _JAW_W = np.array([24.0, 22, 17, 12, 10, 14, 22, 25])
 
 
+_PCHIP: dict = {}
+
+
 def _interp(y, ys, vs):
-    return np.interp(y, ys, vs)
+    """Shape-preserving C1 interpolation of a profile table (no creases at the knots), held
+    constant beyond its ends."""
+    key = (id(ys), id(vs)) if isinstance(vs, np.ndarray) else (id(ys), tuple(vs))
+    f = _PCHIP.get(key)
+    if f is None:
+        from scipy.interpolate import PchipInterpolator
+
+        f = _PCHIP[key] = PchipInterpolator(np.asarray(ys, float), np.asarray(vs, float))
+    ys = np.asarray(ys, float)
+    return f(np.clip(y, ys[0], ys[-1]))
 
 
 def _superellipse(alpha, w, a, n):
@@ -120,8 +132,8 @@ def base_radius(y, alpha):
     alpha = np.abs(np.asarray(alpha, float))
     rf = _face_section(y, alpha)
     rn = _neck_section(y, alpha)
-    yj = np.interp(alpha, _JAW_A, _JAW_Y)
-    wj = np.interp(alpha, _JAW_A, _JAW_W)
+    yj = _interp(alpha, _JAW_A, _JAW_Y)
+    wj = _interp(alpha, _JAW_A, _JAW_W)
     s = np.clip((y - (yj - wj)) / wj, 0.0, 1.0)
     b = _smooth(s) ** 0.7                # rounds under the chin, meets the neck without a crease
     r = rn + (rf - rn) * b
@@ -230,13 +242,14 @@ def vermilion_lower(u):
 _NOSE_Y = np.array([10.0, 4.0, -5.0, -15.0, -25.0, -31.0, -36.0, -40.0, -44.0, -47.0, -49.0])
 _NOSE_H = np.array([0.0, 2.5, 6.5, 13.0, 19.5, 23.0, 21.5, 17.0, 10.0, 3.5, 0.0])
 _NOSE_W = np.array([6.0, 8.5, 9.0, 10.0, 11.5, 13.5, 14.0, 14.0, 12.5, 10.0, 8.5])
+_NOSE_NY = -_NOSE_Y
 NOSTRIL = (5.6, -45.3, 3.2, 1.7, 3.2)     # centre x, y, semi-axes, depth
 
 
 def nose_offset(x, y):
     ax = np.abs(x)
-    h = np.interp(-y, -_NOSE_Y, _NOSE_H)
-    w = np.interp(-y, -_NOSE_Y, _NOSE_W)
+    h = _interp(-y, _NOSE_NY, _NOSE_H)
+    w = _interp(-y, _NOSE_NY, _NOSE_W)
     u = np.clip(ax / w, 0.0, 1.0)
     p = np.interp(-y, [-10.0, 5.0, 25.0, 33.0, 45.0], [2.2, 2.2, 1.6, 1.25, 1.4])   # rounder tip
     ridge = h * (1.0 - u * u) ** p + 2.5 * _gauss(x, y, 0.0, -32.0, 7.0, 5.0)

@@ -126,11 +126,16 @@ def spacing(p):
     chin = np.exp(-((x / 45.0) ** 2 + ((y + 118.0) / 16.0) ** 2)) * pm._smooth((z + 50.0) / 20.0)
     h = h * (1.0 - chin) + 5.0 * chin
     # under the jaw the skin turns sharply from face to neck: keep triangles short there
-    jaw = np.exp(-(((y + 124.0) / 16.0) ** 2)) * pm._smooth((z + 100.0) / 25.0)
-    h = np.minimum(h, h * (1.0 - jaw) + 5.5 * jaw)
+    alpha = np.arctan2(ax, z - pm.axis_z(y))
+    yj = pm._interp(alpha, pm._JAW_A, pm._JAW_Y)
+    wj = pm._interp(alpha, pm._JAW_A, pm._JAW_W)
+    jaw = np.exp(-(((y - (yj - 0.5 * wj)) / (0.8 * wj)) ** 2)) * pm._smooth((np.radians(100.0) - alpha) / 0.3)
+    h = np.minimum(h, h * (1.0 - jaw) + 4.2 * jaw)
+    # the neck bends into the jaw: medium triangles all round it (long chords would cut through)
+    neck = pm._smooth((-95.0 - y) / 15.0)
+    h = np.minimum(h, h * (1.0 - neck) + 8.0 * neck)
     lips = np.exp(-((x / 34.0) ** 2 + ((y + 70.0) / 22.0) ** 2))
     h = h * (1.0 - lips) + 4.4 * lips
-    alpha = np.arctan2(ax, z - pm.axis_z(y))
     ear = np.exp(-((((alpha - pm.EAR_ALPHA) * 80.0 / 24.0) ** 2 + ((y - pm.EAR_Y) / 38.0) ** 2) ** 2))
     h = h * (1.0 - ear) + 3.2 * ear
     return h
