@@ -55,8 +55,11 @@ def _tables():
         inv[i] = np.interp(fgrid, f, _TA)
     # vertical chart coordinate: arc length up every column (fixed alpha), scaled so that every
     # column reaches T_CAP at Y_CAP; this keeps the steep parts (under the jaw) unsquashed
+    # (columns without the ears: a column through an ear would be longer than its neighbours
+    # and, scaled to the common top, shear the chart below the ear)
+    q = pm.section_point(aa, yy, with_ears=False)
     col = np.concatenate([np.zeros((1, len(_TA))),
-                          np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=-1), axis=0)], axis=0)
+                          np.cumsum(np.linalg.norm(np.diff(q, axis=0), axis=-1), axis=0)], axis=0)
     return frac, length, t, fgrid, inv, col
 
 

@@ -455,3 +455,17 @@ def test_parametric_model_is_symmetric_and_smooth():
     p = pm.surface_point(a, y)
     assert np.all(np.isfinite(p)) and (p[:, 0] <= 0).all()
     assert np.allclose(pm.face_offset(p[:, 0], p[:, 1]), pm.face_offset(-p[:, 0], p[:, 1]))
+
+
+def test_cylinder_chart_does_not_fold():
+    """The chart -> section-parameter map is one-to-one (positive Jacobian everywhere), which is
+    what keeps chart triangulations from folding on the skin."""
+    from prototype import parametric_mesh as pmesh
+
+    A, Y = np.meshgrid(np.radians(np.linspace(1, 179, 179)), np.linspace(pm.Y_NECK + 3, pmesh.Y_CAP - 1, 263))
+    c = pmesh.chart_of(A.ravel(), Y.ravel()).reshape(A.shape + (2,))
+    det = (np.gradient(c[..., 0], axis=1) * np.gradient(c[..., 1], axis=0)
+           - np.gradient(c[..., 0], axis=0) * np.gradient(c[..., 1], axis=1))
+    assert det.min() > 0
+    a, y = pmesh.params_of_chart(c[..., 0].ravel(), c[..., 1].ravel())
+    assert np.allclose(pmesh.chart_of(a, y), c.reshape(-1, 2), atol=0.05)
