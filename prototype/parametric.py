@@ -243,7 +243,7 @@ _NOSE_Y = np.array([10.0, 4.0, -5.0, -15.0, -25.0, -31.0, -36.0, -40.0, -44.0, -
 _NOSE_H = np.array([0.0, 2.5, 6.5, 13.0, 19.5, 23.0, 21.5, 17.0, 10.0, 3.5, 0.0])
 _NOSE_W = np.array([6.0, 8.5, 9.0, 10.0, 11.5, 13.5, 14.0, 14.0, 12.5, 10.0, 8.5])
 _NOSE_NY = -_NOSE_Y
-NOSTRIL = (5.6, -45.3, 3.2, 1.7, 3.2)     # centre x, y, semi-axes, depth
+NOSTRIL = (5.8, -45.0, 3.6, 2.0, 4.5)     # centre x, y, semi-axes, depth
 
 
 def nose_offset(x, y):

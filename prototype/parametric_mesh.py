@@ -126,6 +126,8 @@ def spacing(p):
     h = 12.0 - 6.0 * front
     nose = np.exp(-((x / 13.0) ** 2 + ((y + 30.0) / 20.0) ** 2))
     h = h * (1.0 - nose) + 3.6 * nose
+    nostril = np.exp(-(((ax - pm.NOSTRIL[0]) / 5.0) ** 2 + ((y - pm.NOSTRIL[1]) / 3.5) ** 2))
+    h = h * (1.0 - nostril) + 2.2 * nostril
     chin = np.exp(-((x / 45.0) ** 2 + ((y + 118.0) / 16.0) ** 2)) * pm._smooth((z + 50.0) / 20.0)
     h = h * (1.0 - chin) + 5.0 * chin
     # under the jaw the skin turns sharply from face to neck: keep triangles short there
