@@ -8,9 +8,11 @@ coordinates; the textured mesh is projected onto a cylinder around a vertical ax
 head; the landmark is found in that *cylindrical landmark image* and located inside a triangle
 of the projected mesh with barycentric coordinates ``alpha`` (eq 1); its 3D position is the
 same combination of the triangle's 3D vertices (eq 2). We render the cylindrical image by ray
-casting (Embree) from the cylinder towards its axis, find the pixel showing the landmark (the
-paper detects a coloured mark), then refine to sub-pixel precision by Newton steps inside the
-projected triangle so the result does not depend on the image resolution.
+casting (Embree) from the cylinder towards its axis, find the pixels showing the landmark (the
+paper detects a coloured mark), zoom in with a finer local ray-cast patch, then refine to
+sub-pixel precision by damped Newton steps inside the projected triangle so the result does not
+depend on the image resolution. If the mark shows in several places (overlapping layers, e.g. a
+rendered closed head) the point nearest the viewer (along ``front``) is kept.
 
 ``"texture"`` — a direct lookup in texture space: the triangle whose uv triangle contains the
 landmark's uv, interpolated in 3D with the uv barycentric coordinates.
@@ -389,44 +391,98 @@ class Lifter:
         w = self.sh[self.f[t]]
         return int(t), barycentric_2d(q, w[0], w[1], w[2])
 
-    def lift_cylindrical(self, name, p, iterations: int = 30):
-        """The paper's lifting (eqs 1–2) of resolved pixel ``p`` through the cylindrical image."""
-        grid, pix, tri = self.cylindrical_image()
-        p = np.asarray(p, float)
-        d = np.linalg.norm(pix - p, axis=-1)
-        if not np.isfinite(d).any():
-            raise HeadfitError(f"landmark {name}: the cylindrical projection shows no surface", path=self.where)
-        # "detect the mark": the cylindrical pixel whose texture lookup is nearest the landmark
-        r, c = np.unravel_index(np.nanargmin(d), d.shape)
-        q = grid[r, c].copy()
-        t = int(tri[r, c])
+    def _newton(self, p, q, t, iterations=30):
+        """Refine cylindrical point ``q`` (seen triangle ``t``) until the texture-mapped projection
+        shows landmark pixel ``p`` there; returns (triangle, alpha, residual in pixels)."""
         for _ in range(iterations):
             t, alpha = self._locate_projected(q, t)
             fv = self.f[t]
             w, uvp = self.sh[fv], self.px[fv]
-            cur = alpha @ uvp  # the landmark image pixel seen at q (texture-mapped projection)
-            res = p - cur
+            res = p - alpha @ uvp  # the landmark image pixel seen at q (texture-mapped projection)
+            if np.linalg.norm(res) < 1e-7:
+                break
             jq = np.column_stack([w[1] - w[0], w[2] - w[0]])
             ju = np.column_stack([uvp[1] - uvp[0], uvp[2] - uvp[0]])
             try:
                 dq = jq @ np.linalg.solve(ju, res)
             except np.linalg.LinAlgError:
                 break
-            if np.linalg.norm(res) < 1e-7:
-                break
-            q = q + dq
-            hit = self._cast(q[None])[0]
-            if hit < 0:
-                break  # stepped off the surface; the last triangle is kept
-            t = int(hit)
+            # damped: where the texture map folds, a full step can jump to another layer
+            for _ in range(6):
+                hit = int(self._cast((q + dq)[None])[0])
+                if hit >= 0:
+                    t2, a2 = self._locate_projected(q + dq, hit)
+                    if np.linalg.norm(p - a2 @ self.px[self.f[t2]]) < np.linalg.norm(res):
+                        break
+                dq = dq / 2
+            else:
+                break  # no step improves: the last point is kept
+            q, t = q + dq, hit
         t, alpha = self._locate_projected(q, t)
-        if np.linalg.norm(p - alpha @ self.px[self.f[t]]) > max(0.05, 1e-3 * self.width):
+        if not np.all(alpha >= -1e-6):  # not inside any projected triangle: no valid point
+            return t, alpha, np.inf
+        return t, alpha, float(np.linalg.norm(p - alpha @ self.px[self.f[t]]))
+
+    def lift_cylindrical(self, name, p, iterations: int = 30):
+        """The paper's lifting (eqs 1–2) of resolved pixel ``p`` through the cylindrical image."""
+        from scipy import ndimage
+
+        grid, pix, tri = self.cylindrical_image()
+        p = np.asarray(p, float)
+        d = np.linalg.norm(pix - p, axis=-1)
+        if not np.isfinite(d).any():
+            raise HeadfitError(f"landmark {name}: the cylindrical projection shows no surface", path=self.where)
+        # "detect the mark": cylindrical pixels whose texture lookup is near the landmark. Where
+        # layers overlap in the landmark image (a rendered closed head: lids over the socket) the
+        # mark shows in several places; each is refined and the one nearest the viewer is kept,
+        # as the image showed it. A range scan has one layer, so one mark.
+        dmin = float(np.nanmin(d))
+        near = np.nan_to_num(d, nan=np.inf) <= dmin + 2.0 * max(self._cyl_px_footprint(), 1e-9)
+        labels, nlab = ndimage.label(near)
+        seeds = [np.unravel_index(np.nanargmin(np.where(labels == k, d, np.nan)), d.shape) for k in range(1, nlab + 1)]
+        best, tol = None, max(0.05, 1e-3 * self.width)
+        for r, c in seeds[:8]:
+            q0, t0 = self._zoom_mark(p, grid[r, c])
+            if t0 < 0:
+                continue
+            t, alpha, res = self._newton(p, q0, t0, iterations)
+            if res > tol:
+                continue
+            # Zhang eq. 2: P = sum_i alpha_i W_i
+            P = alpha @ self.v[self.f[t]]
+            if best is None or P @ self.cyl.front > best @ self.cyl.front:
+                best = P
+        if best is None:
             # the surface under the landmark is hidden behind another layer in the cylinder
             raise HeadfitError(
                 f"landmark {name} at ({p[0]:.1f}, {p[1]:.1f}) is not visible in the cylindrical projection "
                 "(occluded surface)", path=self.where)
-        # Zhang eq. 2: P = sum_i alpha_i W_i
-        return alpha @ self.v[self.f[t]]
+        return best
+
+    def _zoom_mark(self, p, q, n: int = 24, span: float = 2.0):
+        """A finer cylindrical image (n x n pixels over +-span coarse pixels) around ``q``: the
+        pixel showing the mark there, so that Newton starts close where the map folds."""
+        step = self.cyl_step
+        off = (np.arange(n) + 0.5) / n * 2 * span * step - span * step
+        gx, gy = np.meshgrid(q[0] + off, q[1] - off)
+        g = np.stack([gx, gy], -1).reshape(-1, 2)
+        tri = self._cast(g)
+        hit = tri >= 0
+        if not hit.any():
+            return q, -1
+        w = self.sh[self.f[tri[hit]]]
+        b = barycentric_2d(g[hit], w[:, 0], w[:, 1], w[:, 2])
+        pix = np.einsum("ki,kij->kj", b, self.px[self.f[tri[hit]]])
+        k = int(np.argmin(np.linalg.norm(pix - p, axis=1)))
+        return g[hit][k].copy(), int(tri[hit][k])
+
+    def _cyl_px_footprint(self):
+        """Typical size, in landmark-image pixels, of one cylindrical image pixel."""
+        if not hasattr(self, "_footprint"):
+            grid, pix, tri = self.cylindrical_image()
+            dx = np.linalg.norm(np.diff(pix, axis=1), axis=-1)
+            self._footprint = float(np.nanmedian(dx)) if np.isfinite(dx).any() else 1.0
+        return self._footprint
 
     def lift(self, name, xy, method="cylindrical"):
         """Lift one landmark: returns ``(point3d, warning or None)``."""
@@ -514,11 +570,10 @@ def mark_from_render(vertices, faces, points2d, camera, size, method: str = "tex
     projects onto the image).
 
     The default ``method="texture"`` looks the click up in the camera's own projection, which is
-    what the image shows; ``"cylindrical"`` (the paper's eqs 1–2) agrees except where skin folds
-    over itself (the lids at the outer eye corners): there the cylinder's outermost layer is not
-    the one the camera saw, and the point lands up to a few mm away (2.5 mm on the default
-    prototype's outer eye corners; elsewhere within 0.001 mm). Range scans have no such folds
-    (one surface per scanner ray), so for them both methods agree.
+    what the image shows. ``"cylindrical"`` (the paper's eqs 1–2) gives the same points (tested
+    on the default prototype from the front and at 35°); where layers overlap in the image (lids
+    over the eye socket) the mark shows several times in the cylinder and the layer nearest the
+    viewer wins, as the image showed it.
 
     Parameters
     ----------
@@ -542,16 +597,15 @@ def mark_from_render(vertices, faces, points2d, camera, size, method: str = "tex
     w, h = size
     xy, depth = camera.project(v, w, h)
     r, u, fwd = camera.basis()
-    # keep the visible layer: faces towards the camera whose vertices are not hidden by a
-    # nearer surface (a per-vertex ray test), so the uv map is one-to-one where we look
+    # keep the layer the image shows: faces towards the camera that a pixel ray of the image
+    # hits first, or whose centre the camera sees (triangles smaller than a pixel), so the uv
+    # map is one-to-one where we look (the hidden back of the head projects there too)
     to_cam = -np.asarray(fwd, float)
     n = face_normals(v, f)
     cen = v[f].mean(1)
-    facing = np.einsum("ij,ij->i", n, np.asarray(camera.eye, float) - cen) > 0
-    vis = _visible_vertices(v, f, np.asarray(camera.eye, float))
-    keep = facing & vis[f].all(axis=1)
-    if not keep.any():
-        raise HeadfitError("no visible triangle in the rendered view")
+    eye = np.asarray(camera.eye, float)
+    facing = np.einsum("ij,ij->i", n, eye - cen) > 0
+    keep = facing & _seen_faces(v, f, camera, w, h)
     uv = np.column_stack([xy[:, 0] / w, 1 - xy[:, 1] / h])
     proj = _Projected(vertices=v, faces=f[keep], uv=uv, image_size=(w, h), front=to_cam, up=np.asarray(u, float),
                       units=units)
@@ -559,8 +613,8 @@ def mark_from_render(vertices, faces, points2d, camera, size, method: str = "tex
                           required=required)
 
 
-def _visible_vertices(v, f, eye):
-    """Vertices not hidden from ``eye`` by another part of the mesh (one ray each)."""
+def _seen_faces(v, f, camera, w, h):
+    """Faces hit first by a pixel ray of the camera, or whose centre the camera sees."""
     import trimesh
 
     mesh = trimesh.Trimesh(v, f, process=False, validate=False)
@@ -568,12 +622,16 @@ def _visible_vertices(v, f, eye):
         from trimesh.ray.ray_pyembree import RayMeshIntersector
     except Exception:  # pragma: no cover
         from trimesh.ray.ray_triangle import RayMeshIntersector
-    d = v - eye
-    dist = np.linalg.norm(d, axis=1)
-    d = d / dist[:, None]
-    _, idx, loc = RayMeshIntersector(mesh).intersects_id(np.broadcast_to(eye, v.shape).copy(), d,
-                                                         multiple_hits=False, return_locations=True)
-    first = np.full(len(v), np.inf)
-    first[idx] = np.linalg.norm(loc - eye, axis=1)
-    scale = float(np.ptp(v, axis=0).max())
-    return first >= dist - 1e-4 * scale
+    ray = RayMeshIntersector(mesh)
+    seen = np.zeros(len(f), bool)
+    o, d = camera.rays(int(w), int(h))
+    tri, _ = ray.intersects_id(o, d, multiple_hits=False, return_locations=False)
+    seen[tri] = True
+    eye = np.asarray(camera.eye, float)
+    cen = v[f].mean(1)
+    dc = cen - eye
+    dc /= np.linalg.norm(dc, axis=1, keepdims=True)
+    tri, idx = ray.intersects_id(np.broadcast_to(eye, dc.shape).copy(), dc, multiple_hits=False,
+                                 return_locations=False)
+    seen[idx[tri == idx]] = True
+    return seen

@@ -159,7 +159,7 @@ class ClickSession:
         self._reference = None
         self._ref_lock = threading.Lock()
         self._sug_lock = threading.Lock()
-        threading.Thread(target=self.reference, daemon=True).start()
+        self._ref_started = False
         if suggest and self.todo:  # load the detector and suggest for the first scan meanwhile
             threading.Thread(target=self._warm, daemon=True).start()
         self.started = time.time()
@@ -376,10 +376,16 @@ class ClickSession:
         return {"saved": str(it.landmarks_file), "done": it.done, "warnings": check_left_right(lm),
                 "next": self.next_index(i)}
 
+    def start_reference(self):
+        """Render the guide picture in the background (once the page is opened)."""
+        if not self._ref_started:
+            self._ref_started = True
+            threading.Thread(target=self.reference, daemon=True).start()
+
     def reference(self, wait: bool = True):
         """Guide picture: the prototype rendered from the front with its landmarks projected.
 
-        Rendered in a background thread started with the session (it takes seconds); with
+        Rendered in a background thread started when the page is opened (it takes seconds); with
         ``wait=False`` returns ``{"pending": True}`` until it is ready.
         """
         if self._reference is None and not wait:
@@ -538,6 +544,7 @@ def _handler(sess: ClickSession):
             path, query = g
             try:
                 if path in ("/", "/index.html"):
+                    sess.start_reference()
                     body = (STATIC / "session.html").read_bytes()
                     cookie = f"headfit_token={sess.token}; HttpOnly; SameSite=Strict; Path=/"
                     return self._send(200, body, _TYPES[".html"], headers=[("Set-Cookie", cookie)])

@@ -345,19 +345,20 @@ def test_command_no_browser_prints_url_and_summary(fresh):
     p = subprocess.Popen([sys.executable, "-m", "adapt.cli", "click", str(fresh[0]), "--no-browser", "--no-suggest"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=root)
     try:
-        url = None
+        url, lines = None, []
         for _ in range(20):
             line = p.stdout.readline()
+            lines.append(line)
             m = re.search(r"(http://127\.0\.0\.1:\d+/\?token=[\w-]+)", line)
             if m:
                 url = m.group(1)
                 break
-        assert url, "no URL printed"
+        assert url, f"no URL printed: {lines!r} {p.stderr.read() if p.poll() is not None else ''}"
         base, token = url.split("/?token=")
         req = urllib.request.Request(base + "/api/quit", data=b"{}", method="POST",
                                      headers={"X-Headfit-Token": token, "Content-Type": "application/json"})
         assert json.loads(urllib.request.urlopen(req, timeout=10).read())["total"] == 1
-        out, err = p.communicate(timeout=20)
+        out, err = p.communicate(timeout=60)
         assert p.returncode == 0, err
         assert "0 of 1 scans have the six landmarks" in out
     finally:

@@ -234,9 +234,17 @@ def test_mark_default_prototype_from_its_render():
     got, _ = mark_from_render(proto.vertices, proto.faces, clicks, cam, size)
     for n in names:
         assert np.linalg.norm(got[n] - lms[n]) < 0.1, n
-    # the cylinder sees the lid fold at the outer eye corners differently from the camera (2.5 mm
-    # there on the current prototype); elsewhere it agrees with the camera's projection
+    # the paper's cylindrical method agrees (the eye corners sit where the lids overlap the
+    # socket in the image: the mark shows in several places, the layer nearest the viewer wins)
     cyl, _ = mark_from_render(proto.vertices, proto.faces, clicks, cam, size, method="cylindrical")
     for n in names:
-        if not n.endswith("eye_outer"):
-            assert np.linalg.norm(cyl[n] - lms[n]) < 0.1, n
+        assert np.linalg.norm(cyl[n] - lms[n]) < 0.1, n
+    # an oblique view: both methods give the same visible point (the far inner eye corner is
+    # hidden by the nose there, so both land on the nose: what the image shows)
+    cam = orbit_camera(proto.vertices, view="three_quarter")
+    xy, _ = cam.project(np.array([lms[n] for n in names]), *size)
+    clicks = {n: tuple(p) for n, p in zip(names, xy)}
+    tex, _ = mark_from_render(proto.vertices, proto.faces, clicks, cam, size)
+    cyl, _ = mark_from_render(proto.vertices, proto.faces, clicks, cam, size, method="cylindrical")
+    for n in names:
+        assert np.linalg.norm(cyl[n] - tex[n]) < 0.1, n
