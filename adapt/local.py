@@ -223,7 +223,7 @@ class TargetIntersector:
 def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 1, 0)),
                 interior=None, free=None, max_distance: float = 25.0, normal_min: float = 0.2,
                 weight: float = 10.0, relax_iterations: int = 8, feather: int = 3,
-                rest_weight: float = 0.02, ref_normals=None, occlusion_tol: float | None = 0.5,
+                rest_weight: float = 0.02, ref_normals=None, occlusion_tol: float | None = 0.01,
                 fold_cos: float = 0.15, bridges=None) -> LocalFit:
     """Fit the aligned prototype skin to F* (eqs 18–20) and blend what cannot be fitted.
 
