@@ -533,7 +533,12 @@ def build_half():
         strips.append(_strip(V, a, a + m_mo, closed=False))
     Fs = np.concatenate(strips)
     Fs = _orient_chart(c2, Fs)
-    F1 = cyl_idx[np.concatenate([Fd, Fs])]
+    Floc = np.concatenate([Fd, Fs])
+    movable = np.arange(len(c2) - len(acc_cyl), len(c2))
+    c2 = _relax_chart(c2, Floc, movable)
+    ca, cy = params_of_chart(c2[movable, 0], c2[movable, 1])
+    V[cyl_grid] = pm.surface_point(ca, cy)
+    F1 = cyl_idx[Floc]
 
     # cap triangulation
     cap_idx = np.concatenate([offs["top"], offs["capf"], offs["capb"], offs["apex"], cap_grid])
@@ -546,7 +551,14 @@ def build_half():
         np.zeros((1, 2)),
         capc[acc_cap],
     ])
-    F2 = cap_idx[_delaunay(cc)]
+    Fc = _delaunay(cc)
+    movable = np.arange(len(cc) - len(acc_cap), len(cc))
+    cc = _relax_chart(cc, Fc, movable)
+    rr = np.hypot(cc[movable, 0], cc[movable, 1])
+    beta = np.arctan2(np.abs(cc[movable, 0]), cc[movable, 1])
+    cap_y = y_of_t(T_TOP - rr)
+    V[cap_grid] = pm.surface_point(alpha_of(beta / np.pi * L_REF, cap_y), cap_y)
+    F2 = cap_idx[Fc]
     # chart position of every vertex as (fraction of the half section, distance from the vertex)
     cf = np.zeros(len(V))
     crho = np.zeros(len(V))
@@ -560,6 +572,36 @@ def build_half():
     F1 = _orient_out(V, F1)
     F2 = _orient_out(V, F2)
     return V, np.concatenate([F1, F2]), info
+
+
+def _relax_chart(c2, F, movable, iters=3, step=0.5):
+    """A few damped Laplacian steps of the sampled (non-structural) vertices in the chart: evens
+    out the Poisson scatter so shading is less noisy. Steps that would turn a triangle over are
+    undone for the vertices of that triangle."""
+    import scipy.sparse as sp
+
+    n = len(c2)
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    A = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
+    A = ((A + A.T) > 0).astype(float)
+    deg = np.asarray(A.sum(axis=1)).ravel()
+    mov = np.zeros(n, bool)
+    mov[movable] = True
+    ref = _signed_area(c2, F)
+    c = c2.copy()
+    for _ in range(iters):
+        mean = (A @ c) / np.maximum(deg, 1)[:, None]
+        new = c.copy()
+        new[mov] = c[mov] + step * (mean[mov] - c[mov])
+        for _ in range(8):
+            area = _signed_area(new, F)
+            bad = (area * np.sign(ref) <= 0.05 * np.abs(ref))
+            if not bad.any():
+                break
+            vb = np.unique(F[bad])
+            new[vb] = c[vb]
+        c = new
+    return c
 
 
 def _delaunay(c2):
