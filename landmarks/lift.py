@@ -27,7 +27,9 @@ surface's median depth, i.e. roughly through the middle of the head. Objects tha
 
 Landmarks on a hole of the scan (no measured triangle under the point, or only hole-fill
 triangles) are snapped to the nearest measured surface within ``snap_mm`` with a warning; farther
-away they fail naming the landmark and the file.
+away they fail naming the landmark and the file. On a filled hole the distance is measured in
+3D from the fill surface; off the scan, a click whose nearest surfaces differ in depth by more
+than :data:`EDGE_MM` (a silhouette) fails instead of snapping onto the wrong surface.
 """
 
 from __future__ import annotations
@@ -43,6 +45,8 @@ from landmarks.names import PAPER_SIX
 HEAD_RADIUS_MM = 80.0
 #: Default snapping tolerance for landmarks on holes, in millimetres.
 SNAP_MM = 3.0
+#: Depth jump (mm) beside a landmark off the scan above which snapping is refused (silhouette).
+EDGE_MM = 10.0
 #: Resolution of the cylindrical landmark image (the paper uses 512 x 512).
 CYL_IMAGE_SIZE = 256
 
@@ -234,6 +238,9 @@ class Lifter:
         self.units_per_px = float(np.median(np.sqrt(area3[ok] / area_px[ok]))) if ok.any() else 1.0
         self.snap = mm_to_units(snap_mm, self.units)
         self.snap_mm = snap_mm
+        # a depth jump this large beside a landmark off the scan is a silhouette, not a hole's rim
+        # (an eye socket's rim varies by ~5 mm within the tolerance disc; jaw over ear by 30-100)
+        self.edge = mm_to_units(max(EDGE_MM, 3 * snap_mm), self.units)
         self.cyl = estimate_cylinder(self.v, self.f, self.uv, self.units,
                                      up=getattr(target, "up", None), front=getattr(target, "front", None),
                                      axis_point=getattr(target, "axis_point", None))
@@ -288,19 +295,40 @@ class Lifter:
         t = self.tri_px[idx]
         q, d = closest_point_on_triangle_2d(np.broadcast_to(p, (len(idx), 2)), t[:, 0], t[:, 1], t[:, 2])
         j = int(np.argmin(d))
-        dist = float(d[j]) * self.units_per_px
-        dist_mm = dist * _UNIT_MM.get(self.units, 1.0)
+        mm = _UNIT_MM.get(self.units, 1.0)
+        where = f"landmark {name} at ({p[0]:.1f}, {p[1]:.1f})"
+        img_dist = float(d[j]) * self.units_per_px
+        if img_dist > self.snap:
+            raise HeadfitError(
+                f"{where} lies on a hole of the scan, {img_dist * mm:.1f} mm from the nearest measured surface "
+                f"(tolerance {self.snap_mm:g} mm): move it onto the face", path=self.where)
+        # nudge a hair inside the triangle so the point location below is unambiguous
+        qj = q[j] + 1e-6 * (t[j].mean(0) - q[j])
+        Q = self.lift_texture(name, qj)
+        # judge the jump in 3D, not only in the image: at a silhouette a small step in the image
+        # can land on a surface far behind (the ear behind the jaw line)
+        allc, allb = self._containing(p)
+        if len(allc):  # on a filled hole: the fill surface says where the point would be
+            _, _, F = self._pick_front(allc, allb)
+            dist = float(np.linalg.norm(Q - F))
+        else:  # off the scan: refuse where surfaces about as near in the image differ in depth
+            sel = d <= d[j] + mm_to_units(1.0, self.units) / self.units_per_px
+            ts = idx[sel]
+            b = barycentric_2d(q[sel], t[sel, 0], t[sel, 1], t[sel, 2])
+            depth = np.einsum("ki,kij->kj", np.clip(b, 0, 1), self.v[self.f[ts]]) @ self.cyl.front
+            spread = float(np.ptp(depth)) if len(depth) else 0.0
+            if spread > self.edge:
+                raise HeadfitError(
+                    f"{where} lies off the scan at a depth edge (the nearest surfaces are {spread * mm:.0f} mm "
+                    "apart in depth): move it onto the face", path=self.where)
+            dist = img_dist
         if dist > self.snap:
             raise HeadfitError(
-                f"landmark {name} at ({p[0]:.1f}, {p[1]:.1f}) lies on a hole of the scan, {dist_mm:.1f} mm "
-                f"from the nearest measured surface (tolerance {self.snap_mm:g} mm): move it onto the face",
-                path=self.where)
-        # nudge a hair inside the triangle so the point location below is unambiguous
-        c = t[j].mean(0)
-        q = q[j] + 1e-6 * (c - q[j])
-        warn = (f"{name} at ({p[0]:.1f}, {p[1]:.1f}) lies on a hole of the scan; snapped {dist_mm:.2f} mm "
+                f"{where} lies on a hole of the scan; the nearest measured surface is {dist * mm:.1f} mm away "
+                f"in 3D (tolerance {self.snap_mm:g} mm): move it onto the face", path=self.where)
+        warn = (f"{name} at ({p[0]:.1f}, {p[1]:.1f}) lies on a hole of the scan; snapped {dist * mm:.2f} mm "
                 f"({d[j]:.1f} px) to the nearest measured surface")
-        return q, warn
+        return qj, warn
 
     def lift_texture(self, name, p):
         """Direct lookup in texture space: 3D point of pixel ``p`` (already resolved)."""

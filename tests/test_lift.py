@@ -248,3 +248,31 @@ def test_mark_default_prototype_from_its_render():
     cyl, _ = mark_from_render(proto.vertices, proto.faces, clicks, cam, size, method="cylindrical")
     for n in names:
         assert np.linalg.norm(cyl[n] - tex[n]) < 0.1, n
+
+
+def _two_sheets(z_left, z_right, gap=(0.0, 1.0)):
+    """Two flat sheets side by side in the image with a gap between them (mm; uv orthographic)."""
+    def sheet(x0, x1, z):
+        xs, ys = np.linspace(x0, x1, 6), np.linspace(-20, 20, 21)
+        gx, gy = np.meshgrid(xs, ys)
+        v = np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, z)])
+        i, j = np.meshgrid(np.arange(len(ys) - 1), np.arange(len(xs) - 1), indexing="ij")
+        a = (i * len(xs) + j).ravel()
+        nx = len(xs)
+        return v, np.concatenate([np.column_stack([a, a + 1, a + nx + 1]), np.column_stack([a, a + nx + 1, a + nx])])
+    v1, f1 = sheet(-20, gap[0], z_left)
+    v2, f2 = sheet(gap[1], 20, z_right)
+    v = np.vstack([v1, v2])
+    f = np.vstack([f1, f2 + len(v1)])
+    uv = np.column_stack([(v[:, 0] + 20) / 40, (v[:, 1] + 20) / 40])  # 1 px = 0.1 mm at 400 px
+    return SimpleNamespace(vertices=v, faces=f, uv=uv, texture=np.zeros((400, 400, 3), np.float32), units="mm")
+
+
+def test_snap_refused_at_a_depth_edge():
+    """A click in the gap at a silhouette (face in front, something 60 mm behind) is refused;
+    the same gap between two surfaces at about the same depth snaps with a warning."""
+    click = {"p": (205.0, 200.0)}  # x = 0.5 mm: in the 1 mm gap, 0.5 mm from both sheets
+    with pytest.raises(HeadfitError, match="depth edge"):
+        lift_landmarks(_two_sheets(60.0, 0.0), Landmarks(points=click), required=())
+    pts, warns = lift_landmarks(_two_sheets(60.0, 59.0), Landmarks(points=click), required=())
+    assert len(warns) == 1 and "snapped" in warns[0] and abs(pts["p"][2] - 59.5) <= 0.5
