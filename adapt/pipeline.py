@@ -228,18 +228,21 @@ def refit_eyes(rig, proto, vertices, faces):
     43–48): ``c = mean(new contour) + k (c_proto − mean(prototype contour))`` with ``k`` the
     contour's size ratio; it is re-attached to the adapted skin so that the glTF writer, the
     previews and ``rig.json`` all pivot the eyes (gaze, lids) about the same point.
+
+    Returns ``(rig, bound)``: the new rig and it bound to ``vertices`` (one binding only).
     """
     import copy
 
     from prototype import muscles as M
 
     bp = _bound_prototype(proto)
+    bound = rig.bind(vertices, faces)
     if bp is None or not getattr(rig, "eyes", None):
-        return rig
+        return rig, bound
     lm_old = proto.landmarks()
     lm_new = proto.landmarks(vertices)
     out = copy.deepcopy(rig)
-    scale = rig.bind(vertices, faces).scale
+    scale = bound.scale
     for s, eye in out.eyes.items():
         names = [n for n in EYE_CONTOURS.get(s, ()) if n in lm_old]
         if len(names) < 3 or s not in bp.eye_centres:
@@ -249,7 +252,10 @@ def refit_eyes(rig, proto, vertices, faces):
         k = np.sqrt(((P1 - P1.mean(0)) ** 2).sum(1).mean() / max(((P0 - P0.mean(0)) ** 2).sum(1).mean(), 1e-12))
         c = P1.mean(0) + k * (np.asarray(bp.eye_centres[s], float) - P0.mean(0))
         eye.centre = M.embed_points(c[None], vertices, faces, scale=scale)[0]
-    return out
+    # the binding depends on the eyes only through their centres: update it in place
+    bound.rig = out
+    bound.eye_centres = {s: bound._eval([e.centre])[0] for s, e in out.eyes.items()}
+    return out, bound
 
 
 def _bound_prototype(proto):
@@ -377,9 +383,10 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
                 parts={}, rig=rig, landmarks={}, masks=dict(masks), scan_to_head=al.scan_to_head,
                 units="mm", name=getattr(proto, "name", "head"), scan_uv=fit.scan_uv,
                 scan_texture=getattr(target, "texture", None), fitted=fit.fitted)
+    bound = None
     if rig is not None:
-        head.rig = refit_eyes(rig, proto, V, faces)
-    bound = head.bound_rig() if head.rig is not None else None
+        head.rig, bound = refit_eyes(rig, proto, V, faces)
+        object.__setattr__(head, "_bound", bound)
     head.parts = place_parts(proto, V, to_head, bound, apply(al.frame_to_head, aligned))
     head.landmarks = {n: np.asarray(p, float) for n, p in proto.landmarks(V).items()}
     t = _timer(timings, "rig", t)

@@ -18,6 +18,8 @@ import cv2
 import numpy as np
 
 _TEXEL_CACHE: dict = {}
+#: Largest side of the baked atlas (a 400×400 reflectance has less detail than this).
+MAX_ATLAS = 512
 
 
 def texel_map(uv, faces, size: tuple[int, int]):
@@ -122,7 +124,8 @@ def bake(proto_uv, faces, scan_uv, scan_texture, proto_texture=None, size=None, 
     scan_texture : (h, w, 3)  float32 reflectance
     proto_texture : (H, W, 3), optional
         The prototype's skin texture (the fallback, tinted to the scan's skin tone).
-    size : (H, W), optional   atlas size (default: the prototype texture's, at most 1024)
+    size : (H, W), optional   atlas size (default: the prototype texture's, at most
+                              :data:`MAX_ATLAS` — the scan's reflectance rarely has more detail)
     feather : int             width in texels of the blend from scan to fallback
     skin : (N,) bool, optional
         Vertices whose colour counts for the skin tone (default: all fitted ones).
@@ -138,7 +141,7 @@ def bake(proto_uv, faces, scan_uv, scan_texture, proto_texture=None, size=None, 
     if size is None:
         if proto_texture is not None:
             H, W = proto_texture.shape[:2]
-            f = min(1.0, 1024 / max(H, W))
+            f = min(1.0, MAX_ATLAS / max(H, W))
             size = (int(round(H * f)), int(round(W * f)))
         else:
             size = (512, 512)

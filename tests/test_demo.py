@@ -104,6 +104,10 @@ def test_adapted_head_animates(demo, proto):
     pts, _ = read_points(scan, tg)
     head = adapt_target(tg, pts, proto, texture=False)
     br = head.bound_rig()
+    # the rig as written to rig.json, bound afresh, pivots the eyes where the head's binding does
+    fresh = head.rig.bind(head.vertices, head.faces)
+    for s in ("L", "R"):
+        np.testing.assert_allclose(fresh.eye_centres[s], br.eye_centres[s], atol=1e-9)
     for ex in ("happiness", "surprise", "anger"):
         v = br.deform(controls_for(ex))
         assert np.isfinite(v).all()
