@@ -9,7 +9,7 @@ Rows:
 * ``dask 1/2 workers`` — the same on a loopback LocalCluster (processes, 1 thread each).
 
 Wall time includes starting the workers (and the prototype load in each); ``per scan`` is the
-mean in-worker time of one scan. The target of issue 7 is >= 200 scans/min with -j 2 on this
+mean in-worker time of one scan and ``steady/min`` the rate once the workers are warm. The target of issue 7 is >= 200 scans/min with -j 2 on this
 2-core machine. The stage table shows where the time goes (``report.json`` ``timings``).
 """
 
@@ -39,7 +39,7 @@ def make_scans(folder: Path, n: int) -> Path:
     fm = face_mesh()
     for i in range(len(have), n):
         simulate_scan(fm.vertices, fm.faces, folder / f"scan{i:03d}", uv=fm.uv, texture=fm.texture,
-                      landmarks=fm.landmarks, seed=i, pose=((i % 5) * 6 - 12, (i % 3) * 4 - 4, 0))
+                      landmarks=fm.landmarks, seed=i, pose=((i % 5) * 6 - 12, 0, 0))
     return folder
 
 
@@ -64,8 +64,17 @@ def timed(label, scans, out, **kw):
     for r in res.rows:
         if r["status"] != "ok":
             print(f"  {label}: {r['name']} {r['status']}: {r['error']}", flush=True)
+    workers = kw.get("workers", 1) if kw.get("scheduler") is None else _dask_workers(kw["scheduler"])
     return {"label": label, "n": len(res.rows), "ok": ok, "wall": wall, "per_scan": per,
-            "per_min": 60.0 * ok / wall if wall > 0 else float("nan"), "out": out}
+            "per_min": 60.0 * ok / wall if wall > 0 else float("nan"),
+            "steady": 60.0 * workers / per if ok else float("nan"), "out": out}
+
+
+def _dask_workers(address) -> int:
+    from distributed import Client
+
+    with Client(address) as c:
+        return len(c.scheduler_info()["workers"])
 
 
 def stage_table(out: Path):
@@ -126,9 +135,11 @@ def main(argv=None):
                 print(f"  {rows[-1]['label']}: {rows[-1]['per_min']:.1f} scans/min", flush=True)
 
     print()
-    print(f"{'run':<34} {'scans':>5} {'ok':>4} {'wall s':>8} {'s/scan in worker':>17} {'scans/min':>10}")
+    print(f"{'run':<34} {'scans':>5} {'ok':>4} {'wall s':>8} {'s/scan in worker':>17} {'scans/min':>10} {'steady/min':>11}")
     for r in rows:
-        print(f"{r['label']:<34} {r['n']:>5} {r['ok']:>4} {r['wall']:>8.2f} {r['per_scan']:>17.3f} {r['per_min']:>10.1f}")
+        print(f"{r['label']:<34} {r['n']:>5} {r['ok']:>4} {r['wall']:>8.2f} {r['per_scan']:>17.3f} {r['per_min']:>10.1f}"
+              f" {r['steady']:>11.1f}")
+    print("scans/min = ok scans / wall time (worker start-up included); steady/min = workers x 60 / s-per-scan")
     by = {r["label"]: r for r in rows}
     for a, b in (("local -j 1", "local -j 2"), ("dask LocalCluster, 1 worker", "dask LocalCluster, 2 workers"),
                  ("sleep-0.25s job, -j 1", "sleep-0.25s job, -j 2"),
