@@ -168,8 +168,8 @@ def build_prototype(with_rig: bool = True):
                   "L": np.array([-pm.EYE_CENTRE[0], pm.EYE_CENTRE[1], pm.EYE_Z])}
             rig = rig_from_landmarks(V, F, proto.landmarks(), masks=masks, eye_centres=ec)
     proto.rig = rig
-    info = {"generator": "prototype.build", "seconds": round(time.perf_counter() - t0, 2),
-            "half_vertices": int(skin["n_half"])}
+    info = {"generator": "prototype.build", "half_vertices": int(skin["n_half"]),
+            "seconds": round(time.perf_counter() - t0, 2)}
     return proto, {"eye": pparts.eye_texture()}, info
 
 
@@ -180,7 +180,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     proto, textures, info = build_prototype(with_rig=not args.no_rig)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    save(proto, args.out, extra_textures=textures, build_info=info)
+    # the timing is printed, not stored, so a rebuild reproduces the assets byte for byte
+    save(proto, args.out, extra_textures=textures,
+         build_info={k: v for k, v in info.items() if k != "seconds"})
     print(f"wrote {args.out}: {len(proto.vertices)} vertices, {len(proto.faces)} triangles, "
           f"{len(proto.landmark_tri)} landmarks, rig={'yes' if proto.rig is not None else 'no'}, "
           f"{info['seconds']} s")

@@ -75,13 +75,14 @@ _PCHIP: dict = {}
 def _interp(y, ys, vs):
     """Shape-preserving C1 interpolation of a profile table (no creases at the knots), held
     constant beyond its ends."""
-    key = (id(ys), id(vs)) if isinstance(vs, np.ndarray) else (id(ys), tuple(vs))
+    ys = np.asarray(ys, float)
+    vs = np.asarray(vs, float)
+    key = (ys.tobytes(), vs.tobytes())      # by value: tables are small
     f = _PCHIP.get(key)
     if f is None:
         from scipy.interpolate import PchipInterpolator
 
-        f = _PCHIP[key] = PchipInterpolator(np.asarray(ys, float), np.asarray(vs, float))
-    ys = np.asarray(ys, float)
+        f = _PCHIP[key] = PchipInterpolator(ys, vs)
     return f(np.clip(y, ys[0], ys[-1]))
 
 
