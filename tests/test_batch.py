@@ -92,6 +92,23 @@ def test_input_hash_and_key_follow_every_input(tmp_path):
     assert k != job_key(h2, proto, {"auto_landmarks": False})
 
 
+def test_prototype_identity_follows_its_files(tmp_path):
+    from adapt.batch import prototype_identity
+
+    d = tmp_path / "proto"
+    d.mkdir()
+    (d / "prototype.json").write_text(json.dumps({"name": "mine", "version": 3}))
+    (d / "arrays.npz").write_bytes(b"1")
+    a = prototype_identity(d)
+    assert (a["name"], a["version"]) == ("mine", 3) and len(a["hash"]) == 64
+    (d / "arrays.npz").write_bytes(b"2")
+    assert prototype_identity(d)["hash"] != a["hash"]
+    default = prototype_identity(None)
+    assert default["name"] and default["hash"]  # the committed default asset folder
+    with pytest.raises(HeadfitError, match="prototype not found"):
+        prototype_identity(tmp_path / "missing")
+
+
 def test_one_bad_scan_never_stops_the_batch(mixed, tmp_path, runlog):
     out = tmp_path / "out"
     res = run_batch(mixed, out, workers=2, job_fn=FAKE, warm=False)
@@ -348,6 +365,8 @@ def test_cli_usage_errors_exit_2(tmp_path, fake_cli, capsys):
     (tmp_path / "empty").mkdir()
     cases.append(([str(tmp_path / "empty"), "-o", str(tmp_path / "o")], "no scan folders"))
     cases.append(([str(tmp_path / "scans" / "a"), "-o", str(tmp_path / "o")], "is itself a scan folder"))
+    cases.append(([str(tmp_path / "scans"), "-o", str(tmp_path / "o"), "--prototype", str(tmp_path / "nope")],
+                  "prototype not found"))
     for argv, msg in cases:
         assert main(["batch", *argv]) == 2, argv
         err = capsys.readouterr().err
