@@ -224,7 +224,7 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
                 interior=None, free=None, max_distance: float = 25.0, normal_min: float = 0.2,
                 weight: float = 10.0, relax_iterations: int = 8, feather: int = 3,
                 rest_weight: float = 0.02, ref_normals=None, occlusion_tol: float | None = 0.01,
-                fold_cos: float = 0.15, bridges=None) -> LocalFit:
+                fold_cos: float = 0.15, bridges=None, anchors=None) -> LocalFit:
     """Fit the aligned prototype skin to F* (eqs 18–20) and blend what cannot be fitted.
 
     Parameters
@@ -259,6 +259,9 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
         A triangle counts as folding (and is relaxed) when its normal turns to within this
         cosine of perpendicular to its reference, so near-flips are caught too; ``counts
         ["flipped"]`` reports the true flips (cosine ≤ 0) left at the end.
+    anchors : (index (K,), goals (K, 3)), optional
+        Vertices held at given positions whatever their rays hit: the corners of the clicked
+        landmarks' triangles, so the adapted landmarks stay on the clicks.
     bridges : (K, 2) int, optional
         Vertex pairs across slits (mouth, eyes) coupled in the Laplacian so the two sides of a
         slit move together and cannot cross.
@@ -330,6 +333,11 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
     ref = face_normals(V0, faces) if ref_normals is None else np.asarray(ref_normals, float)
     constrained = accept.copy()
     goals = np.where(accept[:, None], hit, V0)
+    if anchors is not None and len(anchors[0]):
+        ai = np.asarray(anchors[0], np.int64)
+        goals[ai] = np.asarray(anchors[1], float)
+        constrained[ai] = True
+        counts["anchored"] = int(len(np.unique(ai)))
 
     def grow(mask, k):
         for _ in range(k):

@@ -369,8 +369,19 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
     for name in ("mouth_slit", "eye_opening"):
         if name in masks:
             rims |= np.asarray(masks[name], bool)
+    # the clicked landmarks stay on the clicks: their triangles' corners are anchored where the
+    # aligned prototype puts them, shifted by what is left between landmark and click
+    lt_frame = {n: al.scan_in_frame(np.asarray(p, float)[None])[0] for n, p in clicked.items()}
+    lm_aligned = proto.landmarks(aligned)
+    a_idx, a_goal = [], []
+    for n, q in lt_frame.items():
+        if n in proto.landmark_tri and n in lm_aligned:
+            tri_v = faces[proto.landmark_tri[n][0]]
+            a_idx += list(tri_v)
+            a_goal += list(aligned[tri_v] + (q - lm_aligned[n]))
+    anchors = (np.array(a_idx, np.int64), np.array(a_goal, float).reshape(-1, 3))
     fit = local.adapt_local(aligned, faces, tgt, al.axis, interior=interior, free=rims, max_distance=md,
-                            ref_normals=ref, bridges=slit_bridges(proto))
+                            ref_normals=ref, bridges=slit_bridges(proto), anchors=anchors)
     V = apply(al.frame_to_head, fit.vertices)
     t = _timer(timings, "local", t)
 
