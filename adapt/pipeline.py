@@ -374,8 +374,10 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
     lt_frame = {n: al.scan_in_frame(np.asarray(p, float)[None])[0] for n, p in clicked.items()}
     lm_aligned = proto.landmarks(aligned)
     a_idx, a_goal = [], []
+    # (the six of the paper only, and not for the paper's own method: anchoring every iBUG
+    # click fights the fit and crumples the skin between close clicks)
     for n, q in lt_frame.items():
-        if n in proto.landmark_tri and n in lm_aligned:
+        if method != "paper" and n in PAPER_SIX and n in proto.landmark_tri and n in lm_aligned:
             tri_v = faces[proto.landmark_tri[n][0]]
             a_idx += list(tri_v)
             a_goal += list(aligned[tri_v] + (q - lm_aligned[n]))
