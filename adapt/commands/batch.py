@@ -197,4 +197,4 @@ class RichProgress(_Base):
         if hasattr(self, "bar"):
             self.bar.stop()
         for line in self.final_lines(result):
-            self.console.print(line, markup=False, highlight=False) if self.console else print(line)
+            self.console.print(line, markup=False, highlight=False, soft_wrap=True) if self.console else print(line)
