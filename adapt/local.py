@@ -380,10 +380,12 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
             pinned |= grow(drop, 1)
         V = solve()
     still = int(flipped_triangles(V, faces, ref).sum())
-    counts.update(fitted=int(constrained.sum()), relaxed=int((accept & ~constrained).sum()),
-                  pinned=int(pinned.sum()), blended=int(n - constrained.sum()), flipped_before_relax=flipped0,
+    # "fitted" = held to a ray hit on F* (anchors without a hit are not on the scan)
+    on_scan = constrained & accept
+    counts.update(fitted=int(on_scan.sum()), relaxed=int((accept & ~constrained).sum()),
+                  pinned=int(pinned.sum()), blended=int(n - on_scan.sum()), flipped_before_relax=flipped0,
                   flipped=still)
-    scan_uv[~constrained] = np.nan
-    res = np.linalg.norm(V - np.where(constrained[:, None], hit, V), axis=1)[constrained]
-    return LocalFit(vertices=V, fitted=constrained, hit=hit, tri=tri, bary=bary, scan_uv=scan_uv,
+    scan_uv[~on_scan] = np.nan
+    res = np.linalg.norm(V[on_scan] - hit[on_scan], axis=1)
+    return LocalFit(vertices=V, fitted=on_scan, hit=hit, tri=tri, bary=bary, scan_uv=scan_uv,
                     counts=counts, residual=res)

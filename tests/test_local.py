@@ -57,7 +57,7 @@ def test_partial_scan_with_hole_no_flip_no_seam():
     c = fit.counts
     assert c["flipped"] == 0
     assert c["fitted"] > 0.2 * len(V) and c["missed"] > 0.3 * len(V)
-    assert c["fitted"] + c["blended"] == len(V)
+    assert c["fitted"] + c["blended"] == len(V)  # every vertex is one or the other
     # fitted vertices lie on the scan surface
     assert np.percentile(fit.residual, 95) < 0.5
     # vertices over the hole were not fitted, yet follow the surrounding displacement

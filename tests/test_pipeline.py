@@ -183,3 +183,19 @@ def test_bake_identity_and_seamless_fill(proto):
     assert 0.3 < info["seen_fraction"] < 0.7
     np.testing.assert_allclose(info["skin_tone"], (0.6, 0.4, 0.3), atol=1e-3)
     np.testing.assert_allclose(atlas.reshape(-1, 3).mean(0), (0.6, 0.4, 0.3), atol=0.01)
+
+
+def test_report_residuals_finite(tmp_path, proto):
+    """Fit residual statistics are finite numbers (anchored vertices without a hit excluded)."""
+    from adapt.meshing import build_target
+    from adapt.pipeline import adapt_target, read_points
+    from adapt.scan import load_scan
+
+    scan = load_scan(_simulated(tmp_path, proto))
+    tg = build_target(scan)
+    pts, _ = read_points(scan, tg)
+    head = adapt_target(tg, pts, proto, "rbf", texture=False)
+    r = head.report
+    assert all(np.isfinite(v) for v in r["fit_residual_mm"].values())
+    assert all(np.isfinite(v) for v in r["landmark_residuals_mm"].values())
+    assert np.isfinite(head.scan_uv[head.fitted]).all()
