@@ -38,6 +38,7 @@ class Part:
     uv: np.ndarray | None
     color: tuple | None
     attach: str                    # "skull" | "jaw" | "eye_L" | "eye_R"
+    texture: np.ndarray | None = None  # e.g. the eyeballs' iris and pupil, in the part's UVs
 
 
 @dataclass
@@ -139,6 +140,10 @@ def save(proto: Prototype, folder, extra_textures: dict | None = None, build_inf
             if key == name or (key == "eye" and name.startswith("eye_")):
                 tex = f"{key}.png"
                 tex_files[tex] = img
+        if tex is None and getattr(p, "texture", None) is not None:
+            # a loaded part keeps its own image; parts sharing one array share one file
+            tex = next((f for f, im in tex_files.items() if im is p.texture), f"part_{name}.png")
+            tex_files[tex] = p.texture
         parts_meta[name] = {"attach": p.attach, "color": list(p.color) if p.color is not None else None,
                             "texture": tex}
     rig_json = None
@@ -211,6 +216,7 @@ def load(folder, with_textures: bool = True, with_rig: bool = True) -> Prototype
         raise HeadfitError("landmark table does not match the arrays", path=npz)
     landmark_tri = {n: (int(lt[i]), tuple(float(b) for b in lb[i])) for i, n in enumerate(names)}
     parts = {}
+    part_images = {}  # both eyeballs share one image: decode it once
     for name, pm in meta.get("parts", {}).items():
         try:
             pv = arr[f"part_{name}_vertices"].astype(np.float64)
@@ -218,8 +224,13 @@ def load(folder, with_textures: bool = True, with_rig: bool = True) -> Prototype
         except KeyError as e:
             raise HeadfitError(f"arrays.npz lacks {e}", path=npz) from None
         puv = arr.get(f"part_{name}_uv")
+        ptex = None
+        if with_textures and pm.get("texture") and puv is not None:
+            if pm["texture"] not in part_images:
+                part_images[pm["texture"]] = _read_png(folder / pm["texture"])
+            ptex = part_images[pm["texture"]]
         parts[name] = Part(name, pv, pf, None if puv is None else puv.astype(np.float64),
-                           tuple(pm["color"]) if pm.get("color") is not None else None, pm["attach"])
+                           tuple(pm["color"]) if pm.get("color") is not None else None, pm["attach"], ptex)
     texture = None
     if with_textures and meta.get("texture"):
         texture = _read_png(folder / meta["texture"])
