@@ -80,13 +80,20 @@ def orbit_camera(vertices, view="front", pitch: float = 0.0, fov: float = 18.0, 
     v = np.asarray(vertices, float)
     lo, hi = v.min(0), v.max(0)
     c = (lo + hi) / 2 if target is None else np.asarray(target, float)
-    radius = 0.5 * np.linalg.norm(hi - lo)
-    dist = margin * radius / np.sin(np.radians(fov) / 2)
     up = np.asarray(up, float)
     fwd = np.asarray(forward, float)
     side = np.cross(up, fwd)
     a, b = np.radians(yaw), np.radians(pitch)
     d = np.cos(b) * (np.cos(a) * fwd + np.sin(a) * side) + np.sin(b) * up
+    # Fit the points' extent as seen from this direction (a bounding sphere leaves a tall head
+    # small in the frame): the nearest points must still fit inside the view cone.
+    cam = Camera(eye=c + d, target=c, up=up, fov=fov)
+    r_, u_, f_ = cam.basis()
+    p = v - c
+    x, y, z = p @ r_, p @ u_, -(p @ f_)  # z: towards the camera
+    t = np.tan(np.radians(fov) / 2)
+    dist = margin * np.max(np.maximum(np.abs(x), np.abs(y)) / t + z)
+    dist = max(dist, 1e-6 + np.max(z) * 1.01)
     return Camera(eye=c + dist * d, target=c, up=up, fov=fov)
 
 
