@@ -276,7 +276,7 @@ def test_qc_flags_from_report_fields():
     bad = {
         "residuals": {"landmarks": {"a": 0.5, "b": 7.0}},
         "coverage": {"fraction": 0.1},
-        "relaxed": {"count": 400, "fraction": 0.2},
+        "relaxed": {"count": 400, "fraction": 0.3},
         "asymmetry": {"mm": 9.0},
         "landmarks": {"auto": True, "confidence": 0.2},
         "warnings": ["landmarks probably swapped left/right"],
@@ -288,7 +288,7 @@ def test_qc_flags_from_report_fields():
     assert report_metrics(None)["landmark_residual_max_mm"] is None
     # the field names adapt.pipeline.adapt_scan writes
     pipe = {
-        "counts": {"vertices": 5000, "interior": 200, "fitted": 1200, "relaxed": 700},
+        "counts": {"vertices": 5000, "interior": 200, "fitted": 1200, "relaxed": 1200},
         "landmark_residuals_mm": {"right_eye_outer": 2.0, "hairline": 9.0},
         "landmark_residual_mean_mm": 5.5,
         "fit_residual_mm": {"mean": 0.02, "p95": 0.08},
@@ -296,7 +296,7 @@ def test_qc_flags_from_report_fields():
         "warnings": ["low-confidence suggested landmarks: hairline"],
     }
     m = report_metrics(pipe)
-    assert m["coverage"] == pytest.approx(1200 / 4800) and m["relaxed_fraction"] == pytest.approx(0.14)
+    assert m["coverage"] == pytest.approx(1200 / 4800) and m["relaxed_fraction"] == pytest.approx(0.24)
     assert (m["landmark_residual_mean_mm"], m["landmark_residual_max_mm"]) == (5.5, 9.0)
     assert (m["fit_residual_mean_mm"], m["fit_residual_p95_mm"]) == (0.02, 0.08)
     assert qc_flags(m) == ["large_landmark_residual", "many_relaxed", "auto_landmarks", "auto_low_confidence"]

@@ -136,7 +136,8 @@ def test_every_broken_scan_is_a_clear_row_and_the_batch_goes_on(good_scan, tmp_p
     if warm:  # the real adapt_scan: a complete head, and the prototype came warm from the worker
         assert {"head.glb", "head.obj", "rig.json", "landmarks3d.json", "preview.png"} <= {p.name for p in (out / "a_good").iterdir()}
         assert rep["timings"]["prototype"] < 0.05
-        assert rows["a_good"]["landmark_residual_max_mm"] is not None and rows["a_good"]["coverage"] > 0.15
+        assert rows["a_good"]["landmark_residual_max_mm"] is not None and rows["a_good"]["coverage"] > 0.2
+        assert "low_coverage" not in rows["a_good"]["flags"]
     assert res.exit_code == 1
     assert not [p.name for p in out.iterdir() if p.name.startswith(".") and p.name != ".headfit-batch.lock"]
     # the summary says it all, one row each
