@@ -763,6 +763,22 @@ def summary_row(job: "Job", outcome: dict, thresholds: QCThresholds | None = Non
     return row
 
 
+def refresh_flags(row: dict, thresholds: QCThresholds | None = None) -> dict:
+    """Recompute a stored row's QC flags with the current thresholds (rows reused from the manifest)."""
+    if row.get("status") != OK:
+        return row
+    warnings = row.get("warnings") or []
+    m = {k: row.get(k) for k in ("landmark_residual_max_mm", "coverage", "relaxed", "relaxed_fraction",
+                                 "asymmetry_mm", "auto_confidence")}
+    m.update(
+        warnings=warnings,
+        auto=row.get("landmarks") == "auto",
+        auto_low_confidence=any("low-confidence" in w or "low confidence" in w for w in warnings),
+        swapped="landmarks_swapped" in (row.get("flags") or []),
+    )
+    return {**row, "flags": qc_flags(m, thresholds)}
+
+
 def write_summary(out_root, rows: list[dict]) -> tuple[Path, Path]:
     """Write ``summary.csv`` and ``summary.json`` (atomically); returns their paths."""
     out_root = Path(out_root)
@@ -1003,7 +1019,7 @@ def run_batch(
         todo = []
         for job in jobs:
             if not force and manifest.is_done(job.name, job.key, job.out_dir):
-                row = dict(manifest.entries[job.name]["row"])
+                row = refresh_flags(dict(manifest.entries[job.name]["row"]), thresholds)
                 row["reused"] = True
                 rows[job.name] = row
             elif job.precheck_error:

@@ -303,6 +303,17 @@ def test_qc_flags_from_report_fields():
     assert report_metrics({"residuals": {"landmarks": {"a": float("nan")}}})["landmark_residuals"] == {}
 
 
+def test_reused_rows_get_flags_of_the_current_thresholds(tmp_path, runlog):
+    from adapt.batch import QCThresholds
+
+    root = tmp_path / "scans"
+    make_fake_scan(root, "a", {"report": {"coverage": {"fraction": 0.5}}})
+    out = tmp_path / "out"
+    assert run_batch(root, out, workers=1, job_fn=FAKE, warm=False).rows[0]["flags"] == []
+    res = run_batch(root, out, workers=1, job_fn=FAKE, warm=False, thresholds=QCThresholds(coverage=0.6))
+    assert res.rows[0]["reused"] and res.rows[0]["flags"] == ["low_coverage"]
+
+
 def test_swapped_clicks_are_flagged(tmp_path, runlog):
     pts = dict(LANDMARKS["points"])
     assert not landmarks_look_swapped(pts)
