@@ -81,23 +81,43 @@ def fixed_point(T, near) -> np.ndarray:
     return np.linalg.solve(lhs, rhs)
 
 
+def rowmax_abs(d) -> np.ndarray:
+    """``np.abs(d).max(1)`` for an (N, 3) array, without numpy's slow short-axis reduction."""
+    a = np.abs(np.asarray(d))
+    return np.maximum(np.maximum(a[:, 0], a[:, 1]), a[:, 2])
+
+
+def quats_from_matrices(Rs) -> np.ndarray:
+    """Unit quaternions (K, 4) (x, y, z, w) of K rotation matrices, batched (see
+    :func:`quat_from_matrix`); exact identities skip the SVD and give (0, 0, 0, 1)."""
+    Rs = np.asarray(Rs, float).reshape(-1, 3, 3)
+    out = np.zeros((len(Rs), 4))
+    out[:, 3] = 1.0
+    todo = np.flatnonzero(~(Rs == np.eye(3)).all(axis=(1, 2)))
+    if not len(todo):
+        return out
+    # Project to the nearest rotation first: a blended matrix may be slightly off.
+    U, _, Vt = np.linalg.svd(Rs[todo])
+    R = U @ Vt
+    flip = np.linalg.det(R) < 0
+    if flip.any():
+        R[flip] = U[flip] @ np.diag([1.0, 1.0, -1.0]) @ Vt[flip]
+    d0, d1, d2 = R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]
+    w = np.sqrt(np.maximum(0.0, 1 + d0 + d1 + d2)) / 2
+    x = np.sqrt(np.maximum(0.0, 1 + d0 - d1 - d2)) / 2
+    y = np.sqrt(np.maximum(0.0, 1 - d0 + d1 - d2)) / 2
+    z = np.sqrt(np.maximum(0.0, 1 - d0 - d1 + d2)) / 2
+    x = np.copysign(x, R[:, 2, 1] - R[:, 1, 2])
+    y = np.copysign(y, R[:, 0, 2] - R[:, 2, 0])
+    z = np.copysign(z, R[:, 1, 0] - R[:, 0, 1])
+    q = np.stack([x, y, z, w], axis=1)
+    out[todo] = q / np.linalg.norm(q, axis=1, keepdims=True)
+    return out
+
+
 def quat_from_matrix(R) -> np.ndarray:
     """Unit quaternion (x, y, z, w) of a rotation matrix (glTF order)."""
-    R = np.asarray(R, float)
-    # Project to the nearest rotation first: a blended matrix may be slightly off.
-    U, _, Vt = np.linalg.svd(R)
-    R = U @ Vt
-    if np.linalg.det(R) < 0:
-        R = U @ np.diag([1, 1, -1]) @ Vt
-    w = np.sqrt(max(0.0, 1 + R[0, 0] + R[1, 1] + R[2, 2])) / 2
-    x = np.sqrt(max(0.0, 1 + R[0, 0] - R[1, 1] - R[2, 2])) / 2
-    y = np.sqrt(max(0.0, 1 - R[0, 0] + R[1, 1] - R[2, 2])) / 2
-    z = np.sqrt(max(0.0, 1 - R[0, 0] - R[1, 1] + R[2, 2])) / 2
-    x = np.copysign(x, R[2, 1] - R[1, 2])
-    y = np.copysign(y, R[0, 2] - R[2, 0])
-    z = np.copysign(z, R[1, 0] - R[0, 1])
-    q = np.array([x, y, z, w])
-    return q / np.linalg.norm(q)
+    return quats_from_matrices(R)[0]
 
 
 def quat_to_matrix(q) -> np.ndarray:
@@ -300,12 +320,13 @@ def rig_export(head, bound=None, eps: float = 1e-9, cross_tol: float = 0.05) -> 
     # w_lid · w_m (exact at lid weight 1).
     lids = [c for c in out.nonlinear if c not in out.jaw_controls]
     movers = [c for c in out.deltas_by_control if c not in out.nonlinear]
+    moves = {m: np.flatnonzero(rowmax_abs(out.deltas_by_control[m]) > eps) for m in movers}
     for c in lids:
         dc = out.deltas_by_control[c]
-        touched = np.abs(dc).max(1) > eps
+        touched = rowmax_abs(dc) > eps
         for m in movers:
             dm = out.deltas_by_control[m]
-            if not (touched & (np.abs(dm).max(1) > eps)).any():
+            if not touched[moves[m]].any():
                 continue
             x = _deform(bound, rest, {c: 1.0, m: 1.0}) - rest - dc - dm
             if np.abs(x).max(initial=0.0) > cross_tol:
@@ -333,6 +354,47 @@ def rig_export(head, bound=None, eps: float = 1e-9, cross_tol: float = 0.05) -> 
     out.names, out.kinds, out.target_controls = names, kinds, tcs
     out.deltas = np.stack(deltas) if deltas else np.zeros((0, n, 3))
     return out
+
+
+class NormalDeltas:
+    """``vertex_normals(rest + d) − vertex_normals(rest)`` for many morph deltas ``d``.
+
+    Same area-weighted normals as :func:`prototype.muscles.vertex_normals`, but only the faces
+    around the vertices a target moves are recomputed (most targets touch a few hundred of the
+    skin's vertices), so a glb's ~180 normal morphs cost a fraction of full recomputations.
+    """
+
+    def __init__(self, rest, faces):
+        self.v = np.asarray(rest, float)
+        self.f = np.asarray(faces, np.int64)
+        f, v = self.f, self.v
+        self.fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+        self.vn = self._scatter(np.arange(len(f)), self.fn)
+        self.n0 = self.vn / np.maximum(np.linalg.norm(self.vn, axis=1, keepdims=True), 1e-300)
+
+    def _scatter(self, fi, fn):
+        idx = self.f[fi].reshape(-1)
+        vals = np.repeat(fn, 3, axis=0)
+        n = len(self.v)
+        return np.stack([np.bincount(idx, vals[:, c], n) for c in range(3)], axis=1)
+
+    def __call__(self, d) -> np.ndarray:
+        d = np.asarray(d, float)
+        out = np.zeros_like(self.v)
+        moved = rowmax_abs(d) > 0
+        if not moved.any():
+            return out
+        f = self.f
+        fi = np.flatnonzero(moved[f].any(1))
+        v = self.v + d
+        t = f[fi]
+        fn = np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]])
+        mark = np.zeros(len(v), bool)
+        mark[t.reshape(-1)] = True
+        vi = np.flatnonzero(mark)
+        vn = (self.vn + self._scatter(fi, fn - self.fn[fi]))[vi]
+        out[vi] = vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300) - self.n0[vi]
+        return out
 
 
 # --------------------------------------------------------------------------- GLB builder
@@ -376,7 +438,8 @@ class _Builder:
         """A VEC3 float accessor for one morph target; sparse when that is smaller."""
         d = np.asarray(delta, np.float32)
         n = len(d)
-        nz = np.flatnonzero(np.abs(d).max(1) > eps)
+        big = rowmax_abs(d) > eps
+        nz = np.flatnonzero(big)
         if len(nz) == 0:
             # No bufferView and no sparse: glTF defines the accessor as all zeros.
             acc = {"componentType": FLOAT, "count": n, "type": "VEC3",
@@ -396,7 +459,7 @@ class _Builder:
             self.g["accessors"].append(acc)
             return len(self.g["accessors"]) - 1, True
         d = d.copy()
-        d[np.abs(d).max(1) <= eps] = 0
+        d[~big] = 0
         return self.accessor(d, FLOAT, "VEC3", ARRAY_BUFFER, minmax=True), False
 
     def glb(self) -> bytes:
@@ -493,28 +556,49 @@ def inbetween_weight(w):
 
 def frame_state(head, bound, rx: RigExport, weights: dict):
     """Morph weights (K,) and node (translation, rotation) in metres for one control-weight dict."""
+    return frame_states(head, bound, rx, [weights])[0]
+
+
+def frame_states(head, bound, rx: RigExport, frames, cache: dict | None = None) -> list:
+    """:func:`frame_state` of many control-weight dicts (one batched quaternion conversion).
+
+    ``cache`` (weights → node transforms) is shared between calls, so frames that repeat
+    (holds, neutral ends of the clips) are evaluated once.
+    """
     k = len(rx.names)
-    mw = np.zeros(k)
-    for c, w in weights.items():
-        i = rx.control_targets.get(c)
-        if i is not None:
-            mw[i] = w
-        i = rx.inbetween_targets.get(c)
-        if i is not None and 0.0 < w < 1.0:
-            mw[i] = inbetween_weight(w)
-    for i, (c, m) in rx.cross_targets.items():
-        mw[i] = weights.get(c, 0.0) * weights.get(m, 0.0)
-    nodes = {}
-    T = _parts_T(bound, weights) if bound is not None else {}
-    for key in ("jaw", "eye_L", "eye_R"):
-        if key not in rx.pivots:
-            continue
-        M = T.get(key, np.eye(4))
-        R, t = M[:3, :3], M[:3, 3]
-        # Node matrix Trans(τ)·Rot(R) acting on pivot-relative vertices: τ = t + R p.
-        tau = (t + R @ rx.pivots[key]) * MM_TO_M
-        nodes[key] = (tau, quat_from_matrix(R))
-    return mw, nodes
+    keys = [key for key in ("jaw", "eye_L", "eye_R") if key in rx.pivots]
+    cache = {} if cache is None else cache
+    mws, Ts = [], []
+    for weights in frames:
+        mw = np.zeros(k)
+        for c, w in weights.items():
+            i = rx.control_targets.get(c)
+            if i is not None:
+                mw[i] = w
+            i = rx.inbetween_targets.get(c)
+            if i is not None and 0.0 < w < 1.0:
+                mw[i] = inbetween_weight(w)
+        for i, (c, m) in rx.cross_targets.items():
+            mw[i] = weights.get(c, 0.0) * weights.get(m, 0.0)
+        mws.append(mw)
+        ck = tuple(weights.items())
+        T = cache.get(ck)
+        if T is None:
+            T = cache[ck] = _parts_T(bound, weights) if bound is not None else {}
+        Ts.append(T)
+    if not keys:
+        return [(mw, {}) for mw in mws]
+    M = np.stack([T.get(key, np.eye(4)) for T in Ts for key in keys])
+    R, t = M[:, :3, :3], M[:, :3, 3]
+    P = np.stack([rx.pivots[key] for key in keys] * len(Ts))
+    # Node matrix Trans(τ)·Rot(R) acting on pivot-relative vertices: τ = t + R p.
+    tau = (t + np.einsum("kij,kj->ki", R, P)) * MM_TO_M
+    q = quats_from_matrices(R)
+    out = []
+    for f, mw in enumerate(mws):
+        j = f * len(keys)
+        out.append((mw, {key: (tau[j + i], q[j + i]) for i, key in enumerate(keys)}))
+    return out
 
 
 # --------------------------------------------------------------------------- writer
@@ -590,18 +674,14 @@ def build_glb(head, morphs: bool = True, animations: bool = True, sparse: bool =
     n_sparse = 0
     if rx.names:
         targets = []
-        if normal_morphs:
-            from prototype.muscles import vertex_normals
-
-            n0 = vertex_normals(rest, np.asarray(head.faces))
+        nd = NormalDeltas(rest, head.faces) if normal_morphs else None
         for d in rx.deltas:
             a, was_sparse = b.morph_accessor(d * MM_TO_M, sparse, eps * MM_TO_M)
             n_sparse += was_sparse
             targets.append({"POSITION": a})
-            if normal_morphs:
+            if nd is not None:
                 # normal deltas, so viewers shade the deformed skin (a jaw drop, a puffed cheek)
-                dn = vertex_normals(rest + d, np.asarray(head.faces)) - n0
-                targets[-1]["NORMAL"] = b.morph_accessor(dn, sparse, 1e-4)[0]
+                targets[-1]["NORMAL"] = b.morph_accessor(nd(d), sparse, 1e-4)[0]
         prim["targets"] = targets
     jw = np.clip(np.asarray(rx.jaw_weights, float), 0, 1)
     skinned = bool(jw.max(initial=0) > 0)
@@ -660,9 +740,10 @@ def build_glb(head, morphs: bool = True, animations: bool = True, sparse: bool =
                  if e in rx.expressions]
         if rx.expressions:
             clips.append(("demo", *demo_track(head, rx, fps)))
+        cache = {}
         for name, times, frames in clips:
             _add_clip(b, head, bound, rx, name, times, frames, skin_node,
-                      {k: holders[k] for k in ("jaw", "eye_L", "eye_R") if k in holders})
+                      {k: holders[k] for k in ("jaw", "eye_L", "eye_R") if k in holders}, cache)
 
     # --- extras
     rig = head.rig
@@ -716,10 +797,10 @@ def _jaw_samples(bound, rx: RigExport, steps: int = 11) -> list:
     out = []
     for c in rx.jaw_controls:
         poses = []
-        for w in np.linspace(0, 1, steps):
-            _, nodes = frame_state(None, bound, rx, {c: float(w)})
+        ws = [float(w) for w in np.linspace(0, 1, steps)]
+        for w, (_, nodes) in zip(ws, frame_states(None, bound, rx, [{c: w} for w in ws])):
             t, q = nodes["jaw"]
-            poses.append({"w": float(w), "t": [float(x) for x in t], "q": [float(x) for x in q]})
+            poses.append({"w": w, "t": [float(x) for x in t], "q": [float(x) for x in q]})
         out.append({"control": c, "poses": poses})
     return out
 
@@ -739,9 +820,9 @@ def _eye_samples(bound, rx: RigExport, steps: int = 21) -> list:
     return out
 
 
-def _add_clip(b, head, bound, rx, name, times, frames, skin_node, nodes):
+def _add_clip(b, head, bound, rx, name, times, frames, skin_node, nodes, cache=None):
     g = b.g
-    states = [frame_state(head, bound, rx, w) for w in frames]
+    states = frame_states(head, bound, rx, frames, cache)
     t_acc = b.accessor(np.asarray(times, np.float32), FLOAT, "SCALAR", minmax=True)
     samplers, channels = [], []
     if rx.names:
@@ -750,8 +831,8 @@ def _add_clip(b, head, bound, rx, name, times, frames, skin_node, nodes):
                          "interpolation": "LINEAR"})
         channels.append({"sampler": 0, "target": {"node": skin_node, "path": "weights"}})
     for key, nd in nodes.items():
-        moving = any(not np.allclose(s[1][key][1], [0, 0, 0, 1]) for s in states if key in s[1])
-        if not moving:
+        qs = [s[1][key][1] for s in states if key in s[1]]
+        if not qs or np.isclose(np.stack(qs), [0, 0, 0, 1]).all():  # allclose, all frames at once
             continue
         tr = np.stack([s[1][key][0] for s in states])
         q = np.stack([s[1][key][1] for s in states])

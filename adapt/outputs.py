@@ -62,18 +62,23 @@ def write_obj(head, folder, stem: str = "head") -> list[str]:
     off = 0
     out = []
 
+    def rows(fmt, arr):
+        # one %-format over the whole array: ~10x faster than a per-row f-string, same text
+        arr = np.asarray(arr)
+        return ("\n".join([fmt] * len(arr))) % tuple(arr.reshape(-1).tolist()) if len(arr) else ""
+
     def block(name, V, F, uv=None, mat="skin"):
         nonlocal off
         out.append(f"o {name}")
-        out.append("\n".join(f"v {x:.5f} {y:.5f} {z:.5f}" for x, y, z in np.asarray(V, float)))
+        out.append(rows("v %.5f %.5f %.5f", np.asarray(V, float)))
         if uv is not None:
-            out.append("\n".join(f"vt {u:.6f} {v:.6f}" for u, v in np.asarray(uv, float)))
+            out.append(rows("vt %.6f %.6f", np.asarray(uv, float)))
         out.append(f"usemtl {mat}")
         F = np.asarray(F, np.int64) + off + 1
         if uv is not None:
-            out.append("\n".join(f"f {a}/{a} {b}/{b} {c}/{c}" for a, b, c in F))
+            out.append(rows("f %d/%d %d/%d %d/%d", np.repeat(F, 2, axis=1)))
         else:
-            out.append("\n".join(f"f {a} {b} {c}" for a, b, c in F))
+            out.append(rows("f %d %d %d", F))
         off += len(V)
 
     block("skin", head.vertices, head.faces, head.uv if tex is not None else None)
@@ -117,10 +122,20 @@ def jsonable(o):
     return o
 
 
+#: Preview tiles are ray cast at this multiple of their size, one ray per pixel, and area-
+#: averaged down: 1.56 rays per output pixel antialias the silhouettes about as well as the
+#: renderer's 2×2 supersampling (4 rays) at 40 % of its cost.
+PREVIEW_OVERSAMPLE = 1.25
+
+
 def _render(meshes, view, size):
+    import cv2
+
     from prototype.render import render
 
-    return render(meshes, view=view, size=(size, size))
+    big = int(round(size * PREVIEW_OVERSAMPLE))
+    img = render(meshes, view=view, size=(big, big), supersample=1)
+    return img if big == size else cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA)
 
 
 def preview_image(head, size: int = 256) -> np.ndarray:
