@@ -26,3 +26,39 @@ class HeadfitError(Exception):
 
     def __str__(self) -> str:
         return f"{self.path}: {self.message}" if self.path else self.message
+
+
+def read_json(path, what: str = "file"):
+    """Read a JSON file for the user, turning every failure into one :class:`HeadfitError` line.
+
+    Parameters
+    ----------
+    path : path-like
+    what : str
+        What the file is, for the message ("landmark file", "keyframe file", ...).
+
+    Examples
+    --------
+    >>> read_json("/nonexistent.json", "landmark file")
+    Traceback (most recent call last):
+    ...
+    adapt.errors.HeadfitError: /nonexistent.json: landmark file not found
+    """
+    import json
+    from pathlib import Path
+
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise HeadfitError(f"{what} not found", path=path) from None
+    except IsADirectoryError:
+        raise HeadfitError(f"{what} expected, found a folder", path=path) from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise HeadfitError(f"cannot read {what} ({e.__class__.__name__})", path=path) from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as e:
+        raise HeadfitError(f"invalid JSON at line {e.lineno} column {e.colno}: {e.msg}", path=path) from None
+    except RecursionError:
+        raise HeadfitError("invalid JSON: nested too deeply", path=path) from None

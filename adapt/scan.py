@@ -8,7 +8,6 @@ See ``docs/scan_folder.md`` for the format. Everything wrong with a folder is a 
 
 from __future__ import annotations
 
-import json
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -16,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from adapt import rangeio
-from adapt.errors import HeadfitError
+from adapt.errors import HeadfitError, read_json
 from adapt.rangeio import RawMesh
 
 UNITS = {"mm": 1.0, "cm": 10.0, "m": 1000.0}  # scan unit -> millimetres
@@ -66,12 +65,7 @@ def default_range_to_image(rows: int, cols: int, height: int, width: int) -> np.
 
 
 def _read_meta(path: Path) -> dict:
-    try:
-        meta = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as e:
-        raise HeadfitError(f"cannot read: {e}", path=path) from None
-    except json.JSONDecodeError as e:
-        raise HeadfitError(f"invalid JSON: {e.msg} at line {e.lineno}", path=path) from None
+    meta = read_json(path, "scan.json")
     if not isinstance(meta, dict):
         raise HeadfitError("must be a JSON object", path=path)
     return meta

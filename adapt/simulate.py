@@ -19,14 +19,13 @@ What real scanners do to the data, and the simulator too:
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from adapt.errors import HeadfitError
+from adapt.errors import HeadfitError, read_json
 
 PRESETS = {
     # Minolta VIVID 700 (the paper's scanner): 200x200 range, 400x400 registered colour image.
@@ -347,12 +346,7 @@ def _landmark_points(landmarks, V) -> dict:
     """name -> (3,) point in mesh units, from vertex indices or points (dict or JSON file)."""
     if isinstance(landmarks, (str, os.PathLike)):
         p = Path(landmarks)
-        try:
-            landmarks = json.loads(p.read_text())
-        except FileNotFoundError:
-            raise HeadfitError("landmark file not found", path=p) from None
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise HeadfitError(f"invalid JSON: {e}", path=p) from None
+        landmarks = read_json(p, "landmark file")
     if isinstance(landmarks, dict):
         for key in ("vertices", "points"):  # {"vertices": {...}} as MeshMonk's file, or ours
             if key in landmarks and isinstance(landmarks[key], dict):

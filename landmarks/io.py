@@ -26,7 +26,7 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from adapt.errors import HeadfitError
+from adapt.errors import HeadfitError, read_json
 from landmarks.names import IBUG68
 
 #: Shift from the iBUG/menpo pts convention (1-based pixel centres) to ours (0-based corners).
@@ -109,17 +109,7 @@ def read_landmarks(path) -> Landmarks:
         path = path / "landmarks.json"
     if path.suffix.lower() == ".pts":
         return read_pts(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise HeadfitError("landmark file not found", path=path) from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise HeadfitError(f"cannot read landmark file ({e.__class__.__name__})", path=path) from None
-    try:
-        obj = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise HeadfitError(f"invalid JSON at line {e.lineno} column {e.colno}: {e.msg}", path=path) from None
-    return landmarks_from_json(obj, path)
+    return landmarks_from_json(read_json(path, "landmark file"), path)
 
 
 def write_landmarks(path, lm: Landmarks) -> None:

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from adapt.errors import HeadfitError
+from adapt.errors import HeadfitError, read_json
 
 FORMAT = "headfit-byo-prototype"
 VERSION = 1
@@ -112,12 +112,7 @@ def load_byo(spec_path):
     from prototype.rig import Rig, rig_from_landmarks
 
     sp = Path(spec_path)
-    try:
-        spec = json.loads(sp.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise HeadfitError("prototype spec not found", path=sp) from None
-    except json.JSONDecodeError as e:
-        raise HeadfitError(f"not valid JSON: {e.msg} at line {e.lineno}", path=sp) from None
+    spec = read_json(sp, "prototype spec")
     if not isinstance(spec, dict) or spec.get("format") != FORMAT:
         raise HeadfitError(f"not a {FORMAT} spec (missing \"format\": \"{FORMAT}\")", path=sp)
     if int(spec.get("version", 0)) > VERSION:

@@ -26,11 +26,10 @@ the last.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from adapt.errors import HeadfitError
+from adapt.errors import HeadfitError, read_json
 from prototype.facs import EXPRESSIONS, controls_for
 
 EASES = ("linear", "ease")
@@ -102,17 +101,7 @@ def parse_keyframes(data, path=None, controls=None) -> list:
 def read_keyframes(path, controls=None) -> list:
     """Read and validate a keyframe JSON file; :class:`HeadfitError` names the file on problems."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise HeadfitError("keyframe file not found", path=p) from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise HeadfitError(f"cannot read keyframes: {e}", path=p) from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise HeadfitError(f"not valid JSON: {e.msg} at line {e.lineno} column {e.colno}", path=p) from None
-    return parse_keyframes(data, path=p, controls=controls)
+    return parse_keyframes(read_json(p, "keyframe file"), path=p, controls=controls)
 
 
 def _ease(s: float, kind: str) -> float:

@@ -41,7 +41,7 @@ def test_ease_and_expressions():
 
 
 @pytest.mark.parametrize("content,match", [
-    ("{not json", "not valid JSON"),
+    ("{not json", "invalid JSON"),
     ([], "non-empty list"),
     ({"frames": []}, "keyframes"),
     ([{"t": 0}, {"t": 0}], "times must increase"),
