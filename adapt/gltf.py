@@ -385,7 +385,7 @@ class NormalDeltas:
         if not moved.any():
             return out
         f = self.f
-        fi = np.flatnonzero(moved[f].any(1))
+        fi = np.flatnonzero(moved[f[:, 0]] | moved[f[:, 1]] | moved[f[:, 2]])
         v = self.v + d
         t = f[fi]
         fn = np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]])
@@ -568,6 +568,11 @@ def frame_states(head, bound, rx: RigExport, frames, cache: dict | None = None) 
     k = len(rx.names)
     keys = [key for key in ("jaw", "eye_L", "eye_R") if key in rx.pivots]
     cache = {} if cache is None else cache
+    # Only the controls that move the jaw or the eyes (found by rig_export) reach the part
+    # transforms: keying the cache on them makes every frame with the same jaw/gaze one call.
+    # Names the rig does not list as controls (aliases such as "jaw") are kept, to be safe.
+    movers = set(rx.jaw_controls) | set(rx.eye_controls)
+    known = set(getattr(getattr(bound, "rig", None), "controls", None) or ())
     mws, Ts = [], []
     for weights in frames:
         mw = np.zeros(k)
@@ -581,10 +586,11 @@ def frame_states(head, bound, rx: RigExport, frames, cache: dict | None = None) 
         for i, (c, m) in rx.cross_targets.items():
             mw[i] = weights.get(c, 0.0) * weights.get(m, 0.0)
         mws.append(mw)
-        ck = tuple(weights.items())
+        part_w = {c: w for c, w in weights.items() if w and (c in movers or c not in known)} if known else weights
+        ck = tuple(part_w.items())
         T = cache.get(ck)
         if T is None:
-            T = cache[ck] = _parts_T(bound, weights) if bound is not None else {}
+            T = cache[ck] = _parts_T(bound, part_w) if bound is not None else {}
         Ts.append(T)
     if not keys:
         return [(mw, {}) for mw in mws]
