@@ -243,6 +243,7 @@ def refit_eyes(rig, proto, vertices, faces):
     lm_new = proto.landmarks(vertices)
     out = copy.deepcopy(rig)
     scale = bound.scale
+    sides, centres = [], []
     for s, eye in out.eyes.items():
         names = [n for n in EYE_CONTOURS.get(s, ()) if n in lm_old]
         if len(names) < 3 or s not in bp.eye_centres:
@@ -250,8 +251,11 @@ def refit_eyes(rig, proto, vertices, faces):
         P0 = np.array([lm_old[n] for n in names])
         P1 = np.array([lm_new[n] for n in names])
         k = np.sqrt(((P1 - P1.mean(0)) ** 2).sum(1).mean() / max(((P0 - P0.mean(0)) ** 2).sum(1).mean(), 1e-12))
-        c = P1.mean(0) + k * (np.asarray(bp.eye_centres[s], float) - P0.mean(0))
-        eye.centre = M.embed_points(c[None], vertices, faces, scale=scale)[0]
+        sides.append(s)
+        centres.append(P1.mean(0) + k * (np.asarray(bp.eye_centres[s], float) - P0.mean(0)))
+    if sides:  # both eyes in one call: one proximity index of the skin, not one per eye
+        for s, sp in zip(sides, M.embed_points(np.array(centres), vertices, faces, scale=scale)):
+            out.eyes[s].centre = sp
     # the binding depends on the eyes only through their centres: update it in place
     bound.rig = out
     bound.eye_centres = {s: bound._eval([e.centre])[0] for s, e in out.eyes.items()}
@@ -507,6 +511,14 @@ def read_points(scan, target, landmarks_file=None, auto_landmarks=False, warning
     return pts, lm
 
 
+def _prototype_label(prototype) -> str:
+    """How report.json names the prototype: its path, "default", or an object's name (not its
+    repr, which prints every array and costs more than the adaptation)."""
+    if prototype is None or isinstance(prototype, (str, Path)):
+        return str(prototype or "default")
+    return str(getattr(prototype, "name", None) or type(prototype).__name__)
+
+
 def adapt_scan(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_landmarks=False,
                method=None, preview: bool = True) -> dict:
     """Adapt the prototype to one scan folder and write ``out_dir`` atomically.
@@ -549,7 +561,7 @@ def adapt_scan(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_land
     t = time.perf_counter()
     rep = head.report
     rep["inputs"] = {"scan": str(Path(scan_dir)), "landmarks": str(landmarks_file or lm.where()),
-                     "auto_landmarks": bool(auto_landmarks), "prototype": str(prototype or "default"),
+                     "auto_landmarks": bool(auto_landmarks), "prototype": _prototype_label(prototype),
                      "method": rep["method"], "units": target.units,
                      "landmark_names": sorted(pts)}
     rep["target"] = outputs.jsonable(getattr(target, "report", {}))
