@@ -28,6 +28,10 @@ class HeadfitError(Exception):
         return f"{self.path}: {self.message}" if self.path else self.message
 
 
+class _Duplicate(Exception):
+    pass
+
+
 def read_json(path, what: str = "file"):
     """Read a JSON file for the user, turning every failure into one :class:`HeadfitError` line.
 
@@ -56,8 +60,20 @@ def read_json(path, what: str = "file"):
         raise HeadfitError(f"{what} expected, found a folder", path=path) from None
     except (OSError, UnicodeDecodeError) as e:
         raise HeadfitError(f"cannot read {what} ({e.__class__.__name__})", path=path) from None
+    def no_duplicates(pairs):
+        # json keeps the last of duplicated keys silently; for a hand-edited file that hides a
+        # mistake (two "hairline" clicks), so it is an error here
+        seen = {}
+        for k, v in pairs:
+            if k in seen:
+                raise _Duplicate(k)
+            seen[k] = v
+        return seen
+
     try:
-        return json.loads(text)
+        return json.loads(text, object_pairs_hook=no_duplicates)
+    except _Duplicate as e:
+        raise HeadfitError(f"duplicated key {e.args[0]!r}", path=path) from None
     except json.JSONDecodeError as e:
         raise HeadfitError(f"invalid JSON at line {e.lineno} column {e.colno}: {e.msg}", path=path) from None
     except RecursionError:

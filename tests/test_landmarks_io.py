@@ -189,3 +189,13 @@ def test_cli_suggest_without_extra(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(auto, "available", lambda: False)
     assert main(["landmarks", "suggest", str(tmp_path)]) == 2
     assert "pip install" in capsys.readouterr().err
+
+
+def test_duplicated_landmark_names_are_an_error(tmp_path):
+    from adapt.errors import HeadfitError
+    from landmarks.io import read_landmarks
+
+    p = tmp_path / "landmarks.json"
+    p.write_text('{"image": "r.png", "points": {"hairline": [1, 2], "hairline": [3, 4]}}')
+    with pytest.raises(HeadfitError, match="duplicated key 'hairline'"):
+        read_landmarks(p)
