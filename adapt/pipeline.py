@@ -98,8 +98,9 @@ def validate_points(points3d: dict, target=None, where=None) -> None:
         return
     up_in = np.cross(le - re, m - c)
     if up_in @ n > 0:
+        fix = f"; if left and right are swapped: headfit landmarks swap {where}" if where else ""
         raise HeadfitError("the mouth is above the eyes for this scan (upside down, or left and right "
-                           "swapped): check the landmarks", path=where)
+                           f"swapped): check the landmarks{fix}", path=where)
 
 
 def _timer(timings, name, t0):
