@@ -112,6 +112,21 @@ def dilate_gutters(image, covered, source=None) -> np.ndarray:
     return img.reshape(H * W, -1)[src].reshape(img.shape)
 
 
+_RESIZED: dict = {}
+
+
+def _resized(image, wh) -> np.ndarray:
+    """``image`` area-resized to ``wh`` as float32 — a fresh copy, the resize cached per image
+    object (the prototype's texture is resized for every head)."""
+    key = (id(image), tuple(wh))
+    hit = _RESIZED.get(key)
+    if hit is None or hit[0] is not image:  # the reference held in the cache keeps ids unique
+        if len(_RESIZED) > 4:
+            _RESIZED.clear()
+        hit = _RESIZED[key] = (image, cv2.resize(np.asarray(image, np.float32), wh, interpolation=cv2.INTER_AREA))
+    return hit[1].copy()
+
+
 def bake(proto_uv, faces, scan_uv, scan_texture, proto_texture=None, size=None, feather: int = 24,
          skin=None, confidence=None):
     """Bake the scan's reflectance into the prototype's atlas.
@@ -154,7 +169,8 @@ def bake(proto_uv, faces, scan_uv, scan_texture, proto_texture=None, size=None, 
     ok_t = np.zeros(H * W, bool)
     t = tri.ravel()
     cov = t >= 0
-    ok_t[cov] = ok_v[faces[t[cov]]].all(1)
+    ok_f = ok_v[faces].all(1)  # per face first: 7.5k lookups instead of one per texel corner
+    ok_t[cov] = ok_f[t[cov]]
     seen = ok_t.reshape(H, W)
     suv = np.zeros((H * W, 2))
     tv = faces[t[ok_t]]
@@ -170,7 +186,7 @@ def bake(proto_uv, faces, scan_uv, scan_texture, proto_texture=None, size=None, 
         vm = ok_v
     tone = np.median(sample(scan_texture, scan_uv[vm]), axis=0) if vm.any() else np.array([0.8, 0.62, 0.52])
     if proto_texture is not None:
-        base = cv2.resize(np.asarray(proto_texture, np.float32), (W, H), interpolation=cv2.INTER_AREA)
+        base = _resized(proto_texture, (W, H))
         ref = np.median(base[seen], axis=0) if seen.any() else np.median(base[covered], axis=0)
         base = np.clip(base * (tone / np.maximum(ref, 1e-3)), 0, 1).astype(np.float32)
     else:
