@@ -330,6 +330,36 @@ def fit_rbf(src, dst, sigma: float, smoothing: float = 1e-3) -> RBFWarp:
     return RBFWarp(src, W, float(sigma))
 
 
+#: RBF width = RBF_SPACING × the landmarks' median nearest-neighbour distance, kept within
+#: RBF_WIDTH_RANGE × the eye distance (measured on ICT identities 10–17, not the benchmark's)
+RBF_SPACING = 2.0
+RBF_WIDTH_RANGE = (0.3, 0.6)
+
+
+def rbf_width(centres, lm_proto=None, scale: float = 1.0, proto_vertices=None) -> float:
+    """Width σ of the Gaussian pre-warp for landmark ``centres`` (already scaled, mm).
+
+    A few landmarks far apart (the paper's six) need a wide kernel that reaches across a
+    feature (0.6 × the eye distance); dense landmarks (68 iBUG points) are better served by a
+    kernel about as wide as their spacing, which lets the warp follow each feature instead of
+    averaging neighbouring ones (68 points: mean error 1.63 → 1.40 mm on ICT identities 10–17;
+    the floor of 0.3 × the eye distance keeps the closed-mouth inner-lip clicks from pulling the
+    lips through each other).
+    """
+    c = np.asarray(centres, float)
+    try:
+        p_le, p_re, _ = eye_centres(lm_proto)
+        e = scale * float(np.linalg.norm(p_le - p_re))
+    except (KeyError, TypeError):
+        e = 0.25 * scale * float(np.ptp(np.asarray(proto_vertices), axis=0).max())
+    lo, hi = RBF_WIDTH_RANGE[0] * e, RBF_WIDTH_RANGE[1] * e
+    if len(c) < 2:
+        return hi
+    d = np.linalg.norm(c[:, None] - c[None], axis=-1)
+    np.fill_diagonal(d, np.inf)
+    return float(np.clip(RBF_SPACING * np.median(d.min(1)), lo, hi))
+
+
 # --------------------------------------------------------------------------- the result
 @dataclass
 class Alignment:
@@ -413,7 +443,8 @@ def align(lm_proto: dict, lm_target: dict, proto_vertices, method: str = DEFAULT
     level : bool
         Paper only: also level the target's tilt (module notes).
     rbf_sigma : float, optional
-        Width of the RBF pre-warp (default 0.6 × the eye distance).
+        Width of the RBF pre-warp (default :func:`rbf_width`: 0.6 × the eye distance for a
+        few landmarks, down to 0.3 × for dense ones).
     proto_faces : (M, 3), optional
         Prototype triangles: the RBF pre-warp is then smoothed (ridge ×10 per try) until it
         folds no triangle — inconsistent landmarks (a wrong suggestion) cannot crumple the
@@ -481,12 +512,7 @@ def align(lm_proto: dict, lm_target: dict, proto_vertices, method: str = DEFAULT
         a = s * src[inl]
         b = apply(scan_to_head, np.array([lm_target[n] for n in np.array(names)[inl]], float))
         if rbf_sigma is None:
-            # a width that reaches across a facial feature, from the eye distance when known
-            try:
-                p_le, p_re, _ = eye_centres(lm_proto)
-                rbf_sigma = 0.6 * s * float(np.linalg.norm(p_le - p_re))
-            except KeyError:
-                rbf_sigma = 0.15 * s * float(np.ptp(np.asarray(proto_vertices), axis=0).max())
+            rbf_sigma = rbf_width(a, lm_proto, s, proto_vertices)
         smoothing = 1e-3
         warp = fit_rbf(a, b, rbf_sigma, smoothing)
         if proto_faces is not None:

@@ -187,6 +187,24 @@ def test_rbf_warp_interpolates_and_decays():
     np.testing.assert_allclose(w(far), far, atol=1e-9)
 
 
+def test_rbf_width_follows_landmark_spacing():
+    p_le, p_re, _ = ga.eye_centres(FACE)
+    e = float(np.linalg.norm(p_le - p_re))
+    six = np.array([FACE[k] for k in sorted(FACE)])
+    # the six are far apart: the widest kernel, scaled with the head
+    assert ga.rbf_width(six, FACE) == pytest.approx(ga.RBF_WIDTH_RANGE[1] * e)
+    assert ga.rbf_width(2 * six, FACE, scale=2.0) == pytest.approx(2 * ga.RBF_WIDTH_RANGE[1] * e)
+    # a dense grid 5 mm apart: 2 × spacing = 10 mm, below the floor of 0.3 × eye distance
+    g = np.stack(np.meshgrid(*[np.arange(0, 40, 5.0)] * 2), -1).reshape(-1, 2)
+    dense = np.column_stack([g, np.zeros(len(g))])
+    assert ga.rbf_width(dense, FACE) == pytest.approx(ga.RBF_WIDTH_RANGE[0] * e)
+    # in between: proportional to the spacing
+    mid = dense * (0.22 * e / 5.0)
+    assert ga.rbf_width(mid, FACE) == pytest.approx(ga.RBF_SPACING * 0.22 * e)
+    al = ga.align(FACE, FACE, np.array([[-80, -120, -100], [80, 150, 100.0]]), method="rbf")
+    assert al.params["rbf_sigma"] == pytest.approx(ga.RBF_WIDTH_RANGE[1] * e * al.params["scale"])
+
+
 def test_degenerate_landmarks():
     verts = np.array([[-80, -120, -100], [80, 150, 100.0]])
     bad = dict(FACE)
