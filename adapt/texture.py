@@ -46,12 +46,12 @@ def texel_map(uv, faces, size: tuple[int, int]):
     for k in range(len(faces)):
         cv2.fillConvexPoly(img, pts[k], int(k), lineType=cv2.LINE_8, shift=4)
     tri = img.ravel().astype(np.int64)
-    ys, xs = np.mgrid[0:H, 0:W]
-    q = np.column_stack([xs.ravel(), ys.ravel()]).astype(float)
     bary = np.zeros((H * W, 3))
     k = tri >= 0
-    a, b, c = (P[faces[tri[k], j]] for j in range(3))
-    p = q[k]
+    ft = faces[tri[k]]
+    a, b, c = (P[ft[:, j]] for j in range(3))
+    flat = np.flatnonzero(k)
+    p = np.column_stack([flat % W, flat // W]).astype(float)  # texel centres (x, y)
     v0, v1, v2 = b - a, c - a, p - a
     den = v0[:, 0] * v1[:, 1] - v1[:, 0] * v0[:, 1]
     den = np.where(np.abs(den) < 1e-20, 1e-20, den)

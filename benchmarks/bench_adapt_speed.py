@@ -97,20 +97,37 @@ def worker_inprocess(scan_dir: str, repeat: int, method: str | None) -> dict:
 
     proto = prototype.load_default()
     t_import = time.perf_counter() - t0
-    calls = []
+    calls, cpus = [], []
     reports = []
     for i in range(repeat):
         out = Path(tempfile.mkdtemp(prefix="bench_speed_")) / "out"
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         rep = adapt_scan(scan_dir, out, prototype=proto, method=method)
         calls.append(time.perf_counter() - t)
+        cpus.append(time.process_time() - c)
         try:
             reports.append(json.loads((out / "report.json").read_text()))
         except OSError:
             reports.append(rep if isinstance(rep, dict) else {})
         shutil.rmtree(out.parent, ignore_errors=True)
     best = min(range(repeat), key=lambda i: calls[i])
-    return {"imports_and_prototype_s": t_import, "calls_s": calls,
+    # The same calls with the pipeline's stage clock (time.perf_counter) switched to this
+    # process's CPU time: per-stage CPU seconds, which other sessions' load inflates far less
+    # than wall-clock seconds on a shared machine.
+    wall_clock = time.perf_counter
+    cpu_timings = []
+    try:
+        time.perf_counter = time.process_time
+        for i in range(repeat):
+            out = Path(tempfile.mkdtemp(prefix="bench_speed_")) / "out"
+            rep = adapt_scan(scan_dir, out, prototype=proto, method=method)
+            cpu_timings.append(dict(rep.get("timings", {})))
+            shutil.rmtree(out.parent, ignore_errors=True)
+    finally:
+        time.perf_counter = wall_clock
+    cpu_best = min(cpu_timings, key=lambda t: t.get("total", float("inf"))) if cpu_timings else {}
+    return {"imports_and_prototype_s": t_import, "calls_s": calls, "calls_cpu_s": cpus,
+            "timings_cpu_best": cpu_best,
             "timings_best": reports[best].get("timings", {}),
             "method": reports[best].get("method") or (reports[best].get("inputs") or {}).get("method"),
             "vertices": (reports[best].get("counts") or reports[best].get("vertex_counts") or {})}
@@ -153,25 +170,32 @@ def time_cli(scan_dir: Path, repeat: int, method: str | None) -> dict:
     exe = shutil.which("headfit")
     base = [exe] if exe else [sys.executable, "-m", "adapt"]
     taskset = ["taskset", "-c", "0"] if shutil.which("taskset") else []
-    times, err = [], None
+    import resource
+
+    def children_cpu():
+        r = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return r.ru_utime + r.ru_stime
+
+    times, cpus, err = [], [], None
     for i in range(repeat):
         out = Path(tempfile.mkdtemp(prefix="bench_cli_")) / "out"
         cmd = taskset + base + ["adapt", str(scan_dir), "-o", str(out)]
         if method:
             cmd += ["--method", method]
-        t = time.perf_counter()
+        t, c = time.perf_counter(), children_cpu()
         p = subprocess.run(cmd, env=child_env(), capture_output=True, text=True)
-        dt = time.perf_counter() - t
+        dt, dc = time.perf_counter() - t, children_cpu() - c
         shutil.rmtree(out.parent, ignore_errors=True)
         if p.returncode != 0:
             err = f"exit {p.returncode}: " + (p.stderr.strip().splitlines() or ["?"])[-1]
             break
         times.append(dt)
+        cpus.append(dc)
     # import-only baseline: what start-up alone costs
     t = time.perf_counter()
     subprocess.run(taskset + base + ["--help"], env=child_env(), capture_output=True)
     help_s = time.perf_counter() - t
-    return {"cli_s": times, "error": err, "help_s": help_s, "command": " ".join(
+    return {"cli_s": times, "cli_cpu_s": cpus, "error": err, "help_s": help_s, "command": " ".join(
         taskset + [Path(base[0]).name] + base[1:] + ["adapt", "SCAN", "-o", "OUT"])}
 
 
@@ -208,22 +232,32 @@ def main(argv=None):
     shutil.rmtree(work, ignore_errors=True)
 
     rows = []
-    best = min(inproc["calls_s"]) if inproc.get("calls_s") else float("nan")
-    first = inproc["calls_s"][0] if inproc.get("calls_s") else float("nan")
+    nan = float("nan")
+    best = min(inproc["calls_s"]) if inproc.get("calls_s") else nan
+    first = inproc["calls_s"][0] if inproc.get("calls_s") else nan
+    cpus = inproc.get("calls_cpu_s") or []
     ok = lambda x, lim: "PASS" if x == x and x <= lim else "FAIL"  # noqa: E731 (nan fails)
     rows.append({"measurement": "adapt_scan in-process, best of %d" % args.repeat,
-                 "seconds": best, "target": "≤ 0.30", "verdict": ok(best, 0.3)})
+                 "seconds": best, "cpu_s": min(cpus) if cpus else nan, "target": "≤ 0.30",
+                 "verdict": ok(best, 0.3)})
     rows.append({"measurement": "adapt_scan in-process, first call", "seconds": first,
-                 "target": "", "verdict": ""})
+                 "cpu_s": cpus[0] if cpus else nan, "target": "", "verdict": ""})
     tb = inproc.get("timings_best") or {}
-    core = sum(float(v) for k, v in tb.items()
-               if isinstance(v, (int, float)) and k not in OUTPUT_STAGES and k != "total")
+    tc = inproc.get("timings_cpu_best") or {}
+
+    def adaptation(t):
+        return sum(float(v) for k, v in t.items()
+                   if isinstance(v, (int, float)) and k not in OUTPUT_STAGES and k != "total")
+
+    core = adaptation(tb)
     if tb:
         rows.append({"measurement": "  of which adaptation stages (load → texture, no output files)",
-                     "seconds": core, "target": "(≤ 0.30)", "verdict": ok(core, 0.3)})
-    cl = min(cli["cli_s"]) if cli["cli_s"] else float("nan")
+                     "seconds": core, "cpu_s": adaptation(tc) if tc else nan, "target": "(≤ 0.30)",
+                     "verdict": ok(core, 0.3)})
+    cl = min(cli["cli_s"]) if cli["cli_s"] else nan
     rows.append({"measurement": "cold `headfit adapt` (imports included), best of %d" % args.repeat,
-                 "seconds": cl, "target": "≤ 2.0", "verdict": ok(cl, 2.0)})
+                 "seconds": cl, "cpu_s": min(cli.get("cli_cpu_s") or [nan]), "target": "≤ 2.0",
+                 "verdict": ok(cl, 2.0)})
     rows.append({"measurement": "`headfit --help` (start-up only)", "seconds": cli["help_s"],
                  "target": "", "verdict": ""})
     mms = mm.get("meshmonk_s", float("nan"))
@@ -235,8 +269,8 @@ def main(argv=None):
     if tb and core > 0:
         rows.append({"measurement": "speed-up: MeshMonk / adaptation stages", "seconds": mms / core,
                      "target": "(≥ 10×)", "verdict": ok(-mms / core, -10.0)})
-    stages = [{"stage": k, "seconds": float(v)} for k, v in (inproc.get("timings_best") or {}).items()
-              if isinstance(v, (int, float))]
+    stages = [{"stage": k, "seconds": float(v), "cpu_s": float(tc.get(k, nan))}
+              for k, v in (inproc.get("timings_best") or {}).items() if isinstance(v, (int, float))]
     now = datetime.datetime.now().strftime("%Y-%m-%d %H:%M")
     text = "\n".join([
         f"# Adaptation speed — {now}", "",
@@ -246,11 +280,14 @@ def main(argv=None):
         f"{inproc.get('method') or args.method or 'pipeline default'}. MeshMonk target F* has "
         f"{mm.get('target_vertices', '?')} vertices, prototype skin {mm.get('prototype_vertices', '?')}.", "",
         C.fmt_table(rows), "",
-        "Per-stage timings of the best in-process call (`report.json` `timings`):", "",
+        "Per-stage timings of the best in-process call (`report.json` `timings`; `cpu_s`: the best "
+        "of the same calls with the stage clock on process CPU time):", "",
         C.fmt_table(stages) if stages else "(report.json had no timings)", "",
         f"Imports + prototype load in the worker: {inproc.get('imports_and_prototype_s', float('nan')):.2f} s. "
-        f"All in-process calls: {', '.join(f'{x:.3f}' for x in inproc.get('calls_s', []))} s. "
-        f"CLI runs: {', '.join(f'{x:.2f}' for x in cli['cli_s'])} s (`{cli['command']}`).",
+        f"All in-process calls: {', '.join(f'{x:.3f}' for x in inproc.get('calls_s', []))} s "
+        f"(CPU {', '.join(f'{x:.3f}' for x in cpus)} s). "
+        f"CLI runs: {', '.join(f'{x:.2f}' for x in cli['cli_s'])} s "
+        f"(CPU {', '.join(f'{x:.2f}' for x in cli.get('cli_cpu_s', []))} s; `{cli['command']}`).",
         *(["", f"Errors: in-process: {inproc.get('error')}; CLI: {cli.get('error')}; "
            f"MeshMonk: {mm.get('error')}"] if inproc.get("error") or cli.get("error") or mm.get("error") else []),
     ]) + "\n"
