@@ -348,3 +348,66 @@ def test_real_rig_round_trip_through_glb(real):
     w = {"zygomatic_major_L": 0.7, "jaw_open": 0.4, "blink_R": 1.0}
     np.testing.assert_allclose(back.bound_rig().deform(w), h.bound_rig().deform(w), atol=1e-3)
     assert set(back.landmarks) == set(h.landmarks)
+
+
+# --- the writer's fast paths agree with the plain computations they replace
+
+def test_normal_deltas_match_full_recomputation():
+    from prototype.muscles import vertex_normals
+
+    h = prototype_head()
+    if h is None:
+        pytest.skip("no default prototype")
+    rest, faces = np.asarray(h.vertices, float), np.asarray(h.faces)
+    nd = gltf.NormalDeltas(rest, faces)
+    rng = np.random.default_rng(0)
+    n0 = vertex_normals(rest, faces)
+    for k in (0, 1, 40, len(rest)):  # nothing moved, one vertex, a patch, everything
+        d = np.zeros_like(rest)
+        idx = rng.choice(len(rest), k, replace=False)
+        d[idx] = rng.normal(scale=2.0, size=(k, 3))
+        want = vertex_normals(rest + d, faces) - n0
+        got = nd(d)
+        assert np.abs(got - want).max(initial=0) < 1e-12
+        ring = np.zeros(len(rest), bool)
+        ring[faces[np.isin(faces, idx).any(1)].ravel()] = True
+        assert not got[~ring].any()  # beyond the moved vertices' faces: exactly zero
+
+
+def test_batched_quaternions_match_single_and_identity():
+    rng = np.random.default_rng(1)
+    Rs = [np.eye(3)]
+    for _ in range(20):
+        q = rng.normal(size=4)
+        Rs.append(gltf.quat_to_matrix(q / np.linalg.norm(q)))
+    Rs.append(np.diag([1.0, 1.0, -1.0]) @ Rs[1])  # a reflection: projected to a rotation
+    Q = gltf.quats_from_matrices(np.stack(Rs))
+    assert np.array_equal(Q[0], [0, 0, 0, 1])
+    for R, q in zip(Rs, Q):
+        assert np.allclose(q, gltf.quat_from_matrix(R), atol=1e-15)
+        assert abs(np.linalg.norm(q) - 1) < 1e-12
+    for R, q in zip(Rs[1:-1], Q[1:-1]):
+        assert np.allclose(gltf.quat_to_matrix(q), R, atol=1e-9)
+
+
+def test_cached_frame_states_match_one_by_one(real):
+    h, _ = real
+    bound = h.bound_rig()
+    rx = gltf.rig_export(h, bound)
+    frames = [{}, {"jaw_open": 0.5}, {"jaw_open": 0.5, "zygomatic_major_L": 0.7}, {"gaze_yaw": -0.3},
+              {"jaw_open": 0.5}, {"jaw": 0.25}]
+    frames = [{k: v for k, v in f.items() if k in rx.control_targets or k in rx.jaw_controls
+               or k in rx.eye_controls or k == "jaw"} for f in frames]
+    cache = {}
+    batch = gltf.frame_states(h, bound, rx, frames, cache)
+    for f, (mw, nodes) in zip(frames, batch):
+        mw1, nodes1 = gltf.frame_state(h, bound, rx, f)
+        assert np.array_equal(mw, mw1)
+        for key in nodes1:
+            assert np.allclose(nodes[key][0], nodes1[key][0], atol=1e-15)
+            assert np.allclose(nodes[key][1], nodes1[key][1], atol=1e-15)
+        T = gltf._parts_T(bound, f)
+        if "jaw" in T and "jaw" in nodes:  # the node pose is the rig's own transform
+            R = gltf.quat_to_matrix(nodes["jaw"][1])
+            assert np.allclose(R, T["jaw"][:3, :3], atol=1e-7)  # the sqrt formula: ~1e-8
+    assert len(cache) < len(frames)  # repeated / jaw-free frames share one evaluation
