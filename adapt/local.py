@@ -161,6 +161,46 @@ def _spread(mask, faces) -> np.ndarray:
     return out
 
 
+def self_intersecting(V, faces, tol: float = 1e-6) -> np.ndarray:
+    """Vertices of triangles that pass through other (non-adjacent) triangles of the same mesh.
+
+    Two triangles intersect (non-coplanarly) exactly when an edge of one crosses the other, so
+    every edge is cast as a segment against the mesh (Embree) and hits strictly inside it on a
+    triangle that shares no vertex with the edge are kept. Returns an (N,) bool mask of the
+    crossing edges' ends and the crossed triangles' corners.
+    """
+    import trimesh
+
+    V = np.asarray(V, float)
+    f = np.asarray(faces, np.int64)
+    bad = np.zeros(len(V), bool)
+    if not len(f):
+        return bad
+    e = np.unique(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1), axis=0)
+    o = V[e[:, 0]]
+    d = V[e[:, 1]] - o
+    ln = np.linalg.norm(d, axis=1)
+    ok = ln > 0
+    e, o, d, ln = e[ok], o[ok], d[ok] / ln[ok, None], ln[ok]
+    mesh = trimesh.Trimesh(V, f, process=False, validate=False)
+    try:
+        from trimesh.ray.ray_pyembree import RayMeshIntersector
+    except ImportError:  # pragma: no cover - embreex is a core dependency
+        from trimesh.ray.ray_triangle import RayMeshIntersector
+    it, ir, loc = RayMeshIntersector(mesh).intersects_id(o, d, multiple_hits=True, return_locations=True)
+    if not len(it):
+        return bad
+    t = np.einsum("ij,ij->i", loc - o[ir], d[ir])
+    inside = (t > tol * ln[ir] + 1e-9) & (t < ln[ir] * (1 - tol) - 1e-9)
+    ft = f[it]
+    ee = e[ir]
+    shares = (ft == ee[:, :1]).any(1) | (ft == ee[:, 1:]).any(1)
+    k = inside & ~shares
+    bad[ee[k].ravel()] = True
+    bad[ft[k].ravel()] = True
+    return bad
+
+
 class TargetIntersector:
     """F* with an Embree intersector, built once per target."""
 
@@ -224,7 +264,7 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
                 interior=None, free=None, max_distance: float = 25.0, normal_min: float = 0.2,
                 weight: float = 10.0, relax_iterations: int = 8, feather: int = 3,
                 rest_weight: float = 0.02, ref_normals=None, occlusion_tol: float | None = 0.01,
-                fold_cos: float = 0.15, bridges=None, anchors=None) -> LocalFit:
+                fold_cos: float = 0.15, bridges=None, anchors=None, untangle_iterations: int = 3) -> LocalFit:
     """Fit the aligned prototype skin to F* (eqs 18–20) and blend what cannot be fitted.
 
     Parameters
@@ -265,6 +305,8 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
     bridges : (K, 2) int, optional
         Vertex pairs across slits (mouth, eyes) coupled in the Laplacian so the two sides of a
         slit move together and cannot cross.
+    untangle_iterations : int
+        Rounds of freeing the constraints around self-intersections (0 disables the check).
     occlusion_tol : float or None
         A vertex whose ray first meets the aligned prototype itself farther than this (mm) from
         the vertex (an occluder in front, or a grazing ray that slips past a silhouette) has no
@@ -379,7 +421,23 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
             constrained &= ~region
             pinned |= grow(drop, 1)
         V = solve()
+    # Self-intersections (lips or lids pushed through each other by constraints on both
+    # sides of a slit, skin folded under the chin without flipping): free the constraints
+    # around them, a wider patch each round (the aligned prototype there is untangled).
+    crossed = []
+    for it in range(untangle_iterations + 1 if untangle_iterations > 0 else 0):
+        cross = self_intersecting(V, faces)
+        crossed.append(int(cross.sum()))
+        if it > 0:  # what untangling freed may fold: relaxed the same way
+            bad = flipped_triangles(V, faces, ref, cos_min=fold_cos)
+            cross[faces[bad].ravel()] = True
+        if not cross.any() or it == untangle_iterations:
+            break
+        constrained &= ~grow(cross, it + 2)
+        V = solve()
     still = int(flipped_triangles(V, faces, ref).sum())
+    if crossed:
+        counts.update(self_intersecting_before_relax=crossed[0], self_intersecting=crossed[-1])
     # "fitted" = held to a ray hit on F* (anchors without a hit are not on the scan)
     on_scan = constrained & accept
     counts.update(fitted=int(on_scan.sum()), relaxed=int((accept & ~constrained).sum()),

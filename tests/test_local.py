@@ -136,8 +136,10 @@ def test_self_occluded_vertices_are_not_fitted():
     assert shadow.any()
     assert fit.counts["occluded"] >= shadow.sum()
     assert not fit.fitted[:len(V)][shadow].any()
-    # without the test, the shadowed vertices would be pulled onto the flap
-    naive = local.adapt_local(PV, PF, local.TargetIntersector(T, PF), occlusion_tol=None, max_distance=60)
+    # without the test (and without the later untangling, which would catch the crossing
+    # of flap and face as a last resort), the shadowed vertices would be pulled onto the flap
+    naive = local.adapt_local(PV, PF, local.TargetIntersector(T, PF), occlusion_tol=None, max_distance=60,
+                              untangle_iterations=0)
     assert np.abs(naive.vertices[:len(V)][shadow] - V[shadow]).max() > 10
     assert np.abs(fit.vertices[:len(V)][shadow] - V[shadow]).max() < 5
 
@@ -152,3 +154,42 @@ def test_rays_through_vertices_do_not_slip():
     assert (tri >= 0).all()
     front = np.einsum("ij,ij->i", tgt.normals[tri], -d) > 0
     assert np.abs(loc[front] - V[front]).max() < 1e-9
+
+
+def test_self_intersecting_detects_crossing_triangles():
+    V, F = ellipsoid(3)
+    assert not local.self_intersecting(V, F).any()
+    tri = np.array([[0, 0, 0], [10, 0, 0], [0, 10, 0.0], [2, 2, -5], [2, 2, 5], [12, 2, 0.0]])
+    bad = local.self_intersecting(tri, np.array([[0, 1, 2], [3, 4, 5]]))
+    assert bad.all()
+
+
+def sheets(step=2.0, gap=2.0):
+    """Two parallel sheets (a closed 'mouth': upper at y = +gap/2, lower at −gap/2), normals +y."""
+    xs, zs = np.arange(0, 41, step), np.arange(0, 21, step)
+    X, Z = np.meshgrid(xs, zs)
+    nx, nz = len(xs), len(zs)
+    idx = np.arange(nx * nz).reshape(nz, nx)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
+    f = np.concatenate([np.column_stack([a, c, b]), np.column_stack([b, c, d])])
+    P = np.column_stack([X.ravel() - 20, np.zeros(X.size), Z.ravel() + 60])
+    up, lo = P + [0, gap / 2, 0], P - [0, gap / 2, 0]
+    return np.vstack([up, lo]), np.vstack([f, f + len(P)]), len(P)
+
+
+def test_untangling_frees_constraints_that_push_one_sheet_through_the_other():
+    V, F, n = sheets()
+    far = local.TargetIntersector(np.array([[900, 900, 900], [901, 900, 900], [900, 901, 900.0]]),
+                                  np.array([[0, 1, 2]]))
+    # a smooth dimple pulls the middle of the upper sheet 4 mm down, through the lower one
+    r2 = (V[:n, 0] ** 2 + (V[:n, 2] - 70) ** 2)
+    sel = np.flatnonzero(r2 < 8.0 ** 2)
+    goals = V[sel] - [0, 4.0, 0] * np.exp(-r2[sel] / 2 / 4.0 ** 2)[:, None]
+    kw = dict(axis=((0, 0, 0), (0, 0, 1.0)), anchors=(sel, goals), occlusion_tol=None)
+    tangled = local.adapt_local(V, F, far, untangle_iterations=0, **kw)
+    assert local.self_intersecting(tangled.vertices, F).any()
+    fit = local.adapt_local(V, F, far, **kw)
+    assert fit.counts["self_intersecting_before_relax"] > 0
+    assert fit.counts["self_intersecting"] == 0
+    assert not local.self_intersecting(fit.vertices, F).any()
+    assert fit.counts["flipped"] == 0
