@@ -85,9 +85,11 @@ def landmark_points(skin) -> dict:
         P[f"ibug{i + 1:02d}"] = side(a, y)
         if i < 8:
             P[f"ibug{17 - i:02d}"] = _mirror_pts(P[f"ibug{i + 1:02d}"])
-    # brows 18..22 (right, lateral -> medial), 23..27 (left, medial -> lateral)
-    # on the upper edge of the painted brow band (parametric_parts.skin_colors)
-    brow = [(x, 18.5 + 4.0 * max(0.0, 1.0 - ((abs(x) - 28.0) / 27.0) ** 2)) for x in (-56.0, -46.0, -35.0, -24.0, -14.0)]
+    # brows 18..22 (right, lateral -> medial), 23..27 (left, medial -> lateral), on the upper
+    # margin of the eyebrow (iBUG convention): lateral distance and height above the eye-corner
+    # midpoint from pm.BROW_IBUG (measured on the average ICT head, see there)
+    y0 = 0.5 * (pm.EX[1] + pm.EN[1])  # height of the eye-corner midpoint
+    brow = [(-lat, y0 + h) for lat, h in pm.BROW_IBUG]
     for i, (x, y) in enumerate(brow):
         P[f"ibug{18 + i:02d}"] = surf(x, y)
         P[f"ibug{27 - i:02d}"] = surf(-x, y)

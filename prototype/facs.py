@@ -10,7 +10,7 @@ AU    FACS name                controls (weight)
 ====  =======================  ====================================================================
 AU1   inner brow raiser        frontalis_inner_LR 1.0, secondary_frontalis_LR 0.3
 AU2   outer brow raiser        frontalis_outer_LR 1.0, frontalis_major_LR 0.6
-AU4   brow lowerer             lateral_corrugator_LR 1.0, depressor_supercilii_LR 0.8, procerus 0.8
+AU4   brow lowerer             lateral_corrugator_LR 1.0, depressor_supercilii_LR 0.8, procerus 1.0
 AU5   upper lid raiser         lid_raise_LR 1.0 (levator palpebrae)
 AU6   cheek raiser             orbicularis_oculi_LR 1.0, lid_tighten_LR 0.2
 AU7   lid tightener            lid_tighten_LR 1.0
@@ -71,7 +71,7 @@ def _merge(*parts):
 ACTION_UNITS = {
     "AU1": _merge(_lr("frontalis_inner", 1.0), _lr("secondary_frontalis", 0.3)),
     "AU2": _merge(_lr("frontalis_outer", 1.0), _lr("frontalis_major", 0.6)),
-    "AU4": _merge(_lr("lateral_corrugator", 1.0), _lr("depressor_supercilii", 0.8), {"procerus": 0.8}),
+    "AU4": _merge(_lr("lateral_corrugator", 1.0), _lr("depressor_supercilii", 0.8), {"procerus": 1.0}),
     "AU5": _lr("lid_raise", 1.0),
     "AU6": _merge(_lr("orbicularis_oculi", 1.0), _lr("lid_tighten", 0.2)),
     "AU7": _lr("lid_tighten", 1.0),

@@ -44,6 +44,15 @@ Y_TOP = 110.0                # vertex of the head (ICT: 111 above the eye line)
 Y_NECK = -188.0              # bottom cut of the neck
 Y_HAIRLINE = Y_NASION + 1.1 * (Y_NASION - Y_SUBNASALE)   # trichion, Farkas' face thirds
 
+# Brows, iBUG 18..22 (subject's right, lateral -> medial) on the upper margin of the eyebrow:
+# (distance from the midline, height above the eye-corner midpoint), mm. Our own measurement of
+# the ICT-FaceKit generic neutral head (its iBUG landmark vertices, vertex_indices.json, cm -> mm,
+# left and right averaged, relative to the mean of the four eye corners), lateral distances
+# scaled by our ex-ex / ICT's (90 / 89.2). The same measurement gives their depth in front of
+# the outer eye corners (22: 21.3, 21: 18.8, 20: 12.3, 19: 3.9, 18: -6.9 mm), which the brow
+# ridge in face_offset is set to.
+BROW_IBUG = ((58.7, 18.6), (49.7, 26.3), (38.2, 29.1), (24.3, 28.5), (11.8, 25.7))
+
 # ----------------------------------------------------------------------------- sections
 # ICT measurements (mm, relative to the outer-eye-corner midpoint): midline front depth of the
 # smooth face (no nose/lips/chin), back depth, half-width, depth of the widest point and the
@@ -299,9 +308,13 @@ def face_offset(x, y):
     rr = ((ax - 31.0) / 14.0) ** 2 + ((y - 1.0) / 10.0) ** 2
     dz = dz - 8.2 * np.exp(-(rr ** 1.3)) * (1.0 - 0.3 * _smooth(-y / 9.0))
     # brow ridge along the brow arc, glabella
-    yb = 19.0 + 5.0 * np.clip(1.0 - ((ax - 30.0) / 26.0) ** 2, 0.0, None)
-    brow = 2.6 * np.exp(-(((y - yb) / 5.5) ** 2)) * _smooth((60.0 - ax) / 8.0)
-    dz = dz + brow + 1.2 * _gauss(x, y, 0, 16, 8, 6)
+    # (the ridge runs a few mm below the brows' upper margin, BROW_IBUG; the midline profile
+    # _ZF already holds the glabella, so only a small ridge is added, and laterally the brow
+    # is set back: ICT's lateral brow points lie 5-6 mm further back than our sections give)
+    yb = 20.0 + 7.0 * np.clip(1.0 - ((ax - 35.0) / 30.0) ** 2, 0.0, None)
+    brow = 1.2 * np.exp(-(((y - yb) / 5.5) ** 2)) * _smooth((60.0 - ax) / 8.0)
+    dz = dz + brow - 3.0 * _gauss(ax, y, 56, 22, 11, 11) - 2.5 * _gauss(x, y, 0, 25, 30, 10)
+    dz = dz - 3.0 * _gauss(ax, y, 42, 27, 14, 9)
     # cheekbones, cheeks, nasolabial fold, temples
     dz = dz + 4.5 * _gauss(ax, y, 46, -18, 14, 10) + 3.0 * _gauss(ax, y, 40, -50, 14, 13)
     dz = dz - 1.2 * _fold(ax, y) - 1.5 * _gauss(ax, y, 64, 22, 10, 14)

@@ -184,7 +184,7 @@ def skin_colors(P, soft):
     """Default colours at skin points ``P``: skin, darker lips and brows, short dark hair.
 
     ``soft`` holds interpolated (0..1) ``vermilion``, ``interior`` and ``eyelid_rim`` weights."""
-    from prototype.parametric import _JAW_A, _smooth, axis_z
+    from prototype.parametric import _JAW_A, BROW_IBUG, EN, EX, _smooth, axis_z
     from prototype.parametric_mesh import HAIR_A, HAIR_Y
 
     skin = np.array([0.80, 0.62, 0.52])
@@ -194,9 +194,11 @@ def skin_colors(P, soft):
     cheek = np.exp(-(((x - 40) / 16) ** 2 + ((y + 30) / 14) ** 2)) + 0.6 * np.exp(-((x / 10) ** 2 + ((y + 32) / 10) ** 2))
     col = col + 0.05 * cheek[:, None] * np.array([0.6, -0.4, -0.3])
     # brows: a tapering band along the brow arc, only on the front
-    yb = 17.0 + 4.0 * np.clip(1.0 - ((x - 28.0) / 27.0) ** 2, 0.0, None)
+    # (its upper margin through the iBUG brow points, BROW_IBUG, as the iBUG convention puts them)
     thick = 4.4 * (1.0 - 0.5 * _smooth((x - 20.0) / 36.0))
-    brow = np.exp(-(((y - yb) / thick) ** 4)) * _smooth((x - 12.0) / 4.0) * _smooth((57.0 - x) / 5.0)
+    lat, h = np.array(BROW_IBUG).T
+    yb = np.interp(x, lat[::-1], h[::-1]) + 0.5 * (EX[1] + EN[1]) - 0.75 * thick
+    brow = np.exp(-(((y - yb) / thick) ** 4)) * _smooth((x - 10.0) / 4.0) * _smooth((60.0 - x) / 5.0)
     brow = brow * (z > -30)
     col = col * (1 - 0.6 * brow[:, None]) + np.array([0.28, 0.20, 0.15]) * 0.6 * brow[:, None]
     # vermilion: analytic, from the lip outline, so its border is as sharp as the texture allows

@@ -600,14 +600,22 @@ def _muscle_table(pl: _Placer, side: str) -> list:
         # brows: the frontalis fibres run up from the brow to the galea near the hairline
         # (attached above the hairline so that the pull near the attachment, which Waters' model
         # directs into the head, happens under the hair rather than denting the forehead)
-        mk("frontalis_inner", (brow_21[0], 1.15 * top), 0.03, xy(brow_21, dy=-0.01), 0.015, 32, 1.05, 1.35, 0.18),
+        # frontalis_inner: a wide, low-peaked fan (tuned against ICT's browInnerUp with
+        # benchmarks/bench_ict_expressions.py: the scan-derived AU1 lifts the whole medial
+        # forehead, the inner brow and the skin just below it, right up to the midline)
+        mk("frontalis_inner", (1.1 * brow_21[0], 0.95 * top), 0.02, (0.5 * (brow_21[0] + brow_in[0]),
+           brow_21[1] - 0.07), 0.015, 52, 0.65, 2.2, 0.152),
         mk("frontalis_major", (brow_mid[0], 1.3 * top), 0.05, xy(brow_mid, dy=0.02), 0.015, 30, 1.0, 1.35, 0.16),
         mk("frontalis_outer", (0.5 * (brow_out[0] + brow_19[0]), 1.25 * top), 0.05, xy(brow_out, dx=-0.02, dy=0.02),
            0.015, 30, 1.0, 1.35, 0.16),
         mk("secondary_frontalis", (brow_19[0], 1.1 * top), 0.05, xy(brow_19, dy=0.02), 0.015, 22, 1.0, 1.3, 0.14),
         # corrugator: from the medial brow ridge, pulls the brow in and down (AU4)
-        mk("lateral_corrugator", (s * 0.09, brow_in[1] - 0.05), 0.06, xy(brow_mid, dy=0.01), 0.01, 40, 1.0, 1.5,
-           0.28),
+        # (attached low by the nasal root and inserted between the middle and outer brow, with its
+        # fall-off reaching past the insertion: ICT's browDown moves the whole brow, most at its
+        # middle, medially, down and — sliding over the brow ridge — forwards; tuned with
+        # benchmarks/bench_ict_expressions.py)
+        mk("lateral_corrugator", (0.5 * brow_in[0], 0.3 * brow_in[1]), 0.02,
+           (0.5 * (brow_19[0] + brow_mid[0]), brow_mid[1] + 0.02), 0.01, 38, 1.25, 2.2, 0.228),
         # depressor supercilii: from the nasal bone by the inner eye corner, pulls the brow down (AU4)
         mk("depressor_supercilii", (0.7 * e_in[0], e_in[1] + 0.02), 0.05, xy(brow_21, dy=0.0), 0.01, 35, 1.0, 1.5,
            0.2),
@@ -621,8 +629,10 @@ def _muscle_table(pl: _Placer, side: str) -> list:
            "upper"),
         mk("risorius", (0.82 * L(4)[0], corner[1] + 0.02), 0.05, xy(corner, dx=0.01), 0.02, 25, 1.0, 1.5, 0.2),
         # lower lip and corner depressors from the mandible
-        mk("depressor_anguli_oris", (L(7)[0], L(7)[1] + 0.04), 0.05, xy(corner, dy=-0.01), 0.02, 28, 1.0, 1.5,
-           0.22),
+        # (a wider fan with its fall-off reaching past the corner, as ICT's mouthFrown moves the
+        # corner and the lower lip beside it; tuned with benchmarks/bench_ict_expressions.py)
+        mk("depressor_anguli_oris", (0.88 * L(7)[0], L(7)[1] + 0.033), 0.02, xy(corner, dy=-0.01), 0.02, 38, 1.26,
+           2.2, 0.18),
         mk("minor_angular_depressor", (L(8)[0], L(8)[1] + 0.05), 0.05, xy(L(60), dy=-0.01), 0.015, 20, 1.0, 1.3,
            0.18, "lower"),
         # extras the FACS table needs
