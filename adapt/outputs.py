@@ -130,12 +130,34 @@ PREVIEW_OVERSAMPLE = 1.125
 
 
 def _render(meshes, view, size):
+    """One square preview tile.
+
+    A head is taller than wide and the camera frames its larger extent, so the columns left and
+    right of the head's projection only hold background: only the central strip of columns the
+    head covers is ray cast (same camera and pixel pitch — a narrower image of a pinhole camera
+    is the centre crop of the wider one) and the rest is filled with the background colour.
+    """
     import cv2
 
-    from prototype.render import render
+    from prototype.render import BACKGROUND, orbit_camera, render
 
     big = int(round(size * PREVIEW_OVERSAMPLE))
-    img = render(meshes, view=view, size=(big, big), supersample=1)
+    meshes = [m for m in meshes if len(m["faces"])]
+    pts = np.concatenate([np.asarray(m["vertices"], float) for m in meshes])
+    cam = orbit_camera(pts, view)  # the camera render() would choose
+    xy, z = cam.project(pts, big, big)
+    k = 0
+    if (z > 0).all():  # every point in front of the camera: its projection bounds every hit
+        k = int(np.floor(min(xy[:, 0].min(), big - xy[:, 0].max()))) - 2  # 2 px to spare
+        k = max(0, min(k, big // 2 - 1))
+    strip = render(meshes, camera=cam, size=(big - 2 * k, big), supersample=1)
+    if k:
+        bg = (np.clip(np.asarray(BACKGROUND, float), 0, 1) * 255 + 0.5).astype(np.uint8)  # as render()
+        img = np.empty((big, big, 3), np.uint8)
+        img[:] = bg
+        img[:, k:big - k] = strip
+    else:
+        img = strip
     return img if big == size else cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA)
 
 
