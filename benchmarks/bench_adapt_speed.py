@@ -60,8 +60,10 @@ def pin():
 # ------------------------------------------------------------------------------------ workers
 
 
-def make_scan(out_dir: Path, seed: int = 0) -> dict:
-    """Simulate the 200×200 benchmark scan; returns what it was made from."""
+def make_scan(out_dir: Path, seed: int = 0, identity: int = 0) -> dict:
+    """Simulate the 200×200 benchmark scan (of ICT identity ``identity`` when ``../shared`` is
+    present; the synthetic face otherwise, turned by ``identity`` degrees more); returns what it
+    was made from."""
     import numpy as np
 
     import common as C
@@ -71,25 +73,25 @@ def make_scan(out_dir: Path, seed: int = 0) -> dict:
     if d.is_dir():
         import bench_adapt_accuracy as B
 
-        case = B.ict_cases(1, d)[0]
+        case = B.ict_cases(identity + 1, d)[identity]
         simulate_scan(case.vertices, case.faces, out_dir, colors=case.colors,
                       landmarks={k: case.landmarks[k] for k in case.sets["six"]},
                       preset="vivid700", pose={"yaw": 6.0, "pitch": 3.0}, seed=seed,
                       click_jitter=0.5)
-        src = "ICT identity 0"
+        src = f"ICT identity {identity}"
     else:
         from adapt import testdata
 
         fm = testdata.face_mesh()
         simulate_scan(fm.vertices, fm.faces, out_dir, uv=fm.uv, texture=fm.texture,
-                      landmarks=fm.landmarks, preset="vivid700", pose=(6, 3, 0), seed=seed)
+                      landmarks=fm.landmarks, preset="vivid700", pose=(6 + identity, 3, 0), seed=seed)
         src = "synthetic face (adapt.testdata)"
     meta = json.loads((out_dir / "scan.json").read_text())
     return {"source": src, "preset": "vivid700", "scanner": meta.get("scanner"),
             "noise": float(meta.get("simulated", {}).get("noise", np.nan))}
 
 
-def worker_inprocess(scan_dir: str, repeat: int, method: str | None) -> dict:
+def worker_inprocess(scan_dir: str, repeat: int, method: str | None, scan2: str | None = None) -> dict:
     pin()
     t0 = time.perf_counter()
     import prototype
@@ -126,7 +128,18 @@ def worker_inprocess(scan_dir: str, repeat: int, method: str | None) -> dict:
     finally:
         time.perf_counter = wall_clock
     cpu_best = min(cpu_timings, key=lambda t: t.get("total", float("inf"))) if cpu_timings else {}
-    return {"imports_and_prototype_s": t_import, "calls_s": calls, "calls_cpu_s": cpus,
+    # Repeating one scan flatters the warm figure: the local fit's factorisations are cached per
+    # constraint set, and the same scan gives the same set. A second scan (another seed) adapted
+    # once in this warm process is what a batch or a server pays per new scan.
+    fresh = {}
+    if scan2:
+        out = Path(tempfile.mkdtemp(prefix="bench_speed_")) / "out"
+        t, c = time.perf_counter(), time.process_time()
+        rep = adapt_scan(scan2, out, prototype=proto, method=method)
+        fresh = {"wall_s": time.perf_counter() - t, "cpu_s": time.process_time() - c,
+                 "timings": dict(rep.get("timings", {}))}
+        shutil.rmtree(out.parent, ignore_errors=True)
+    return {"fresh_scan": fresh, "imports_and_prototype_s": t_import, "calls_s": calls, "calls_cpu_s": cpus,
             "timings_cpu_best": cpu_best,
             "timings_best": reports[best].get("timings", {}),
             "method": reports[best].get("method") or (reports[best].get("inputs") or {}).get("method"),
@@ -209,9 +222,10 @@ def main(argv=None):
     ap.add_argument("--out", default=str(HERE / "results" / "adapt_speed.md"))
     ap.add_argument("--worker", choices=["inprocess", "meshmonk"], help=argparse.SUPPRESS)
     ap.add_argument("--scan", help=argparse.SUPPRESS)
+    ap.add_argument("--scan2", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.worker == "inprocess":
-        print(json.dumps(worker_inprocess(args.scan, args.repeat, args.method)))
+        print(json.dumps(worker_inprocess(args.scan, args.repeat, args.method, args.scan2)))
         return None
     if args.worker == "meshmonk":
         print(json.dumps(worker_meshmonk(args.scan, args.method)))
@@ -225,8 +239,11 @@ def main(argv=None):
     work = Path(tempfile.mkdtemp(prefix="bench_speed_scan_"))
     scan = work / "scan"
     src = make_scan(scan)
+    scan2 = work / "scan2"
+    src2 = make_scan(scan2, seed=1, identity=1)
     extra = ["--method", args.method] if args.method else []
-    inproc = run_child("--worker", "inprocess", "--scan", scan, "--repeat", args.repeat, *extra)
+    inproc = run_child("--worker", "inprocess", "--scan", scan, "--scan2", scan2, "--repeat", args.repeat,
+                       *extra)
     cli = time_cli(scan, args.repeat, args.method)
     mm = run_child("--worker", "meshmonk", "--scan", scan, *extra)
     shutil.rmtree(work, ignore_errors=True)
@@ -254,6 +271,14 @@ def main(argv=None):
         rows.append({"measurement": "  of which adaptation stages (load → texture, no output files)",
                      "seconds": core, "cpu_s": adaptation(tc) if tc else nan, "target": "(≤ 0.30)",
                      "verdict": ok(core, 0.3)})
+    fr = inproc.get("fresh_scan") or {}
+    if fr:
+        fcore = adaptation(fr.get("timings") or {})
+        rows.append({"measurement": f"adapt_scan in-process, a new scan ({src2['source']}) in the warm process",
+                     "seconds": fr["wall_s"], "cpu_s": fr["cpu_s"], "target": "≤ 0.30",
+                     "verdict": ok(fr["wall_s"], 0.3)})
+        rows.append({"measurement": "  of which adaptation stages", "seconds": fcore, "cpu_s": "",
+                     "target": "(≤ 0.30)", "verdict": ok(fcore, 0.3)})
     cl = min(cli["cli_s"]) if cli["cli_s"] else nan
     rows.append({"measurement": "cold `headfit adapt` (imports included), best of %d" % args.repeat,
                  "seconds": cl, "cpu_s": min(cli.get("cli_cpu_s") or [nan]), "target": "≤ 2.0",
@@ -269,7 +294,9 @@ def main(argv=None):
     if tb and core > 0:
         rows.append({"measurement": "speed-up: MeshMonk / adaptation stages", "seconds": mms / core,
                      "target": "(≥ 10×)", "verdict": ok(-mms / core, -10.0)})
-    stages = [{"stage": k, "seconds": float(v), "cpu_s": float(tc.get(k, nan))}
+    tf = (inproc.get("fresh_scan") or {}).get("timings") or {}
+    stages = [{"stage": k, "seconds": float(v), "cpu_s": float(tc.get(k, nan)),
+               "new scan, seconds": float(tf.get(k, nan))}
               for k, v in (inproc.get("timings_best") or {}).items() if isinstance(v, (int, float))]
     now = datetime.datetime.now().strftime("%Y-%m-%d %H:%M")
     text = "\n".join([
@@ -281,7 +308,8 @@ def main(argv=None):
         f"{mm.get('target_vertices', '?')} vertices, prototype skin {mm.get('prototype_vertices', '?')}.", "",
         C.fmt_table(rows), "",
         "Per-stage timings of the best in-process call (`report.json` `timings`; `cpu_s`: the best "
-        "of the same calls with the stage clock on process CPU time):", "",
+        "of the same calls with the stage clock on process CPU time; `new scan`: the other scan, "
+        "once, in the same warm process — the local fit's factorisations are not cached for it):", "",
         C.fmt_table(stages) if stages else "(report.json had no timings)", "",
         f"Imports + prototype load in the worker: {inproc.get('imports_and_prototype_s', float('nan')):.2f} s. "
         f"All in-process calls: {', '.join(f'{x:.3f}' for x in inproc.get('calls_s', []))} s "
