@@ -43,8 +43,9 @@ def texel_map(uv, faces, size: tuple[int, int]):
     P = np.column_stack([uv[:, 0] * W - 0.5, (1 - uv[:, 1]) * H - 0.5])
     pts = np.round(P[faces] * 16).astype(np.int32)
     img = np.full((H, W), -1, np.int32)
-    for k in range(len(faces)):
-        cv2.fillConvexPoly(img, pts[k], int(k), lineType=cv2.LINE_8, shift=4)
+    fill = cv2.fillConvexPoly
+    for k, q in enumerate(list(pts)):  # (a list of row views: half the loop's overhead)
+        fill(img, q, k, cv2.LINE_8, 4)
     tri = img.ravel().astype(np.int64)
     bary = np.zeros((H * W, 3))
     k = tri >= 0
