@@ -3,7 +3,9 @@
 Muscle names are those of :func:`prototype.rig.rig_from_landmarks`; ``_LR`` below means both
 sides (``name_L`` and ``name_R``). Values are contractions / control values at AU intensity 1
 ("E" in FACS terms). The table was tuned by rendering each AU on the default prototype and the
-ICT head and looking at it.
+ICT head and looking at it, and the brow, cheek, chin and lip-corner muscles' placement against
+ICT-FaceKit's scan-derived shapes (``benchmarks/bench_ict_expressions.py``: magnitude-weighted
+cosine AU1 0.77, AU2 0.70, AU4 0.78, AU6 0.66, AU12 0.70, AU15 0.76, AU17 0.62, AU27 0.86, AU45 0.78).
 
 ====  =======================  ====================================================================
 AU    FACS name                controls (weight)

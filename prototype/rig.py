@@ -18,7 +18,7 @@ Muscles (``_L``/``_R`` for the subject's left/right; LoD level after Tanguy's ta
     name                                       LoD  attachment → insertion (from the landmarks)
     frontalis_inner / _major / _outer          4/1/4  above the hairline → inner / middle / outer brow
     secondary_frontalis                        3    upper forehead → brow between middle and outer
-    lateral_corrugator                         4    medial brow ridge → middle of the brow (in, down)
+    lateral_corrugator                         4    nasal root → between middle and outer brow (in, down)
     levator_labii_superioris (labii nasi)      3    infraorbital rim → upper lip (upper side only)
     levator_labii_superioris_alaeque_nasi      4    side of the nasal bridge → nose wing (inner labii nasi)
     zygomatic_major                            2    zygomatic bone → modiolus beside the lip corner
@@ -27,8 +27,8 @@ Muscles (``_L``/``_R`` for the subject's left/right; LoD level after Tanguy's ta
     depressor_anguli_oris (major ang. depr.)   2    mandible below the corner → lip corner
     minor_angular_depressor                    3    mandible near the chin → lateral lower lip
     depressor_labii_inferioris                 5    mandible → lower lip (lower side only)
-    mentalis                                   5    incisive fossa (deep) → chin pad
-    orbicularis_oculi                          5    outer orbital rim → infraorbital cheek (cheek raise)
+    mentalis                                   5    incisive fossa (under the lower lip) → under the chin
+    orbicularis_oculi                          5    below the lower lid → lateral cheek (cheek raise)
     depressor_supercilii                       5    nasal bone by the inner canthus → inner brow
     buccinator                                 5    deep posterior cheek → lip corner
     procerus (midline)                         5    nasal bone → glabella
@@ -638,10 +638,16 @@ def _muscle_table(pl: _Placer, side: str) -> list:
         # extras the FACS table needs
         mk("depressor_labii_inferioris", (0.6 * L(8)[0], L(8)[1] + 0.05), 0.05, xy(L(59), dy=-0.01), 0.015, 30,
            1.0, 1.6, 0.25, "lower"),
-        mk("mentalis", (s * 0.05, L(58)[1] - 0.25 * (L(58)[1] - L(9)[1])), 0.12,
-           (s * 0.05, L(58)[1] - 0.75 * (L(58)[1] - L(9)[1])), 0.01, 55, 1.0, 2.0, 0.3, "lower"),
-        mk("orbicularis_oculi", xy(e_out, dx=0.03, dy=0.03), 0.05,
-           (0.5 * (e_out[0] + e_in[0]) + s * 0.05, e_low[1] - 0.32), 0.01, 50, 1.0, 1.4, 0.22),
+        # (from the incisive fossa, under the lower lip, down to the skin under the chin: a
+        # wide fan that raises the whole chin boss and the lower lip, as ICT's mouthShrugLower;
+        # tuned with bench_ict_expressions.py)
+        mk("mentalis", (s * 0.08, L(58)[1] - 0.015), 0.04, (s * 0.16, L(9)[1] - 0.195), 0.015, 60, 0.5, 2.2,
+           0.115, "lower"),
+        # (orbital part as one linear pull: from just below the lower lid, lateral, it draws the
+        # cheek up towards the eye over a wide fan — ICT's cheekSquint moves the whole cheek up
+        # and forwards, centred well below the eye; tuned with bench_ict_expressions.py)
+        mk("orbicularis_oculi", xy(e_low, dx=0.105, dy=-0.0325), 0.017, (0.88 * L(4)[0], L(4)[1] - 0.055), 0.015,
+           60, 0.56, 1.675, 0.18),
         mk("buccinator", (0.88 * L(3)[0], corner[1]), 0.15, xy(corner, dx=0.01), 0.03, 18, 1.0, 1.25, 0.14),
     ]
     return out
