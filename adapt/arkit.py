@@ -108,11 +108,14 @@ def control_sides(head, bound, rx) -> dict:
     scale = float(np.ptp(rest[:, 0])) or 1.0
     sides = {}
     for c in rx.deltas_by_control:
-        # a side suffix is authoritative (a muscle near the midline, e.g. mentalis, still has one)
-        if c.endswith(("_L", "_R")):
-            sides[c] = 1 if c.endswith("_L") else -1
-            continue
         d = np.linalg.norm(rx.deltas_by_control[c], axis=1)
+        if c.endswith(("_L", "_R")):
+            s = 1 if c.endswith("_L") else -1
+            own, other = (d * (s * rest[:, 0] > 0)).sum(), (d * (s * rest[:, 0] < 0)).sum()
+            # the suffix decides, unless the field straddles the midline (mentalis pulls the
+            # whole chin): then it is split by the smooth left/right mask like a midline muscle
+            sides[c] = s if own > 3 * other else 0
+            continue
         if d.sum() <= 0:
             sides[c] = 0
             continue

@@ -57,28 +57,11 @@ def _summary(proto) -> dict:
 
 
 def _meshes(proto, bound, weights):
-    import numpy as np
+    from adapt.head import Head
 
-    skin = {"vertices": bound.deform(weights), "faces": proto.faces}
-    tex = getattr(proto, "texture", None)
-    if tex is not None and getattr(proto, "uv", None) is not None:
-        # per-vertex colours from the atlas (cheaper than per-pixel texturing for these sheets)
-        t = np.asarray(tex, np.float32)
-        h, w = t.shape[:2]
-        uv = np.asarray(proto.uv, float)
-        x = np.clip((uv[:, 0] * w).astype(int), 0, w - 1)
-        y = np.clip(((1 - uv[:, 1]) * h).astype(int), 0, h - 1)
-        skin["colors"] = t[y, x, :3]
-    out = [skin]
-    tr = bound.part_transforms(weights)
-    for part in (getattr(proto, "parts", None) or {}).values():
-        T = tr.get(part.attach, np.eye(4))
-        v = np.asarray(part.vertices, float) @ T[:3, :3].T + T[:3, 3]
-        m = {"vertices": v, "faces": part.faces}
-        if getattr(part, "color", None) is not None:
-            m["color"] = part.color
-        out.append(m)
-    return out
+    # the same scene every other picture uses: textured skin, textured eyeballs, teeth, socket
+    head = Head.from_prototype(proto)
+    return head.meshes_for_render(bound.deform(weights), bound.part_transforms(weights))
 
 
 def render_sheets(proto, out_dir, size: int = 400) -> list:
