@@ -594,8 +594,11 @@ def _handler(sess: ClickSession):
                 return self._error(400, "expected a JSON object")
             try:
                 if path == "/api/quit":
+                    # answer first: once `finished` is set the process may exit mid-response
+                    self._json(sess.summary())
+                    self.wfile.flush()
                     sess.finished.set()
-                    return self._json(sess.summary())
+                    return None
                 i = self._index(path, len(sess.items))
                 if i is None:
                     return self._error(404, "no such scan")
