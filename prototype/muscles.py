@@ -121,6 +121,43 @@ def _tangents(v, corners, n):
     return t1, np.cross(n, t1)
 
 
+def _closest_surface_points(points, v, f):
+    """Closest point on the triangle mesh ``(v, f)`` to each of a few ``points``: (closest, tri).
+
+    Same answer as ``trimesh.proximity.closest_point`` (including its tie-break between two
+    faces sharing the closest point: the face whose normal looks most towards the point), but
+    without building an R-tree of the whole skin to attach a handful of points. Candidates:
+    the nearest vertex bounds the distance ``d``; any triangle with a point within ``d`` has
+    its centroid within ``d + R`` (``R`` = the largest centroid-to-corner distance). A point
+    exactly on a vertex may get another face around that vertex (the same surface point).
+    """
+    from trimesh.triangles import closest_point as on_triangles
+
+    tris = v[f]
+    cen = tris.mean(1)
+    R = float(np.sqrt(((tris - cen[:, None]) ** 2).sum(2).max())) if len(f) else 0.0
+    used = v[np.unique(f)]
+    merge = 1e-8  # trimesh.tol.merge
+    closest = np.empty((len(points), 3))
+    tri = np.empty(len(points), np.int64)
+    for k, x in enumerate(points):  # brute force: a few points against ~10k vertices is cheap
+        d = np.sqrt(((used - x) ** 2).sum(1).min())
+        c = np.flatnonzero(((cen - x) ** 2).sum(1) <= ((d + R) * (1 + 1e-9)) ** 2)
+        q = on_triangles(tris[c], np.broadcast_to(x, (len(c), 3)))
+        vec = x - q
+        dist = np.einsum("ij,ij->i", vec, vec)
+        two = dist.argsort()[:2] if len(c) > 1 else np.array([0, 0])
+        best = two[0]
+        if np.ptp(dist[two]) < merge and np.all(np.abs(dist[two]) > merge):
+            e = tris[c[two]]
+            fn = np.cross(e[:, 1] - e[:, 0], e[:, 2] - e[:, 0])
+            fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
+            dots = np.einsum("ij,ij->i", fn, x - q[two])
+            best = two[np.argmax(dots / np.sqrt(dist[two]))]
+        closest[k], tri[k] = q[best], c[best]
+    return closest, tri
+
+
 def embed_points(targets, vertices, faces, depths=None, scale: float = 1.0, mesh=None):
     """Attach 3D ``targets`` to the skin at their nearest surface point.
 
@@ -132,9 +169,11 @@ def embed_points(targets, vertices, faces, depths=None, scale: float = 1.0, mesh
     import trimesh
 
     targets = np.atleast_2d(np.asarray(targets, float))
-    if mesh is None:
+    if mesh is None:  # a one-off skin: no index of the whole surface for a few points
         mesh = trimesh.Trimesh(np.asarray(vertices, float), np.asarray(faces, np.int64), process=False)
-    closest, _, tri = trimesh.proximity.closest_point(mesh, targets)
+        closest, tri = _closest_surface_points(targets, np.asarray(mesh.vertices), np.asarray(mesh.faces))
+    else:  # a cached mesh (many calls on one skin): its proximity index pays off
+        closest, _, tri = trimesh.proximity.closest_point(mesh, targets)
     bary = trimesh.triangles.points_to_barycentric(mesh.vertices[mesh.faces[tri]], closest)
     bary = np.clip(bary, 0.0, None)
     bary /= bary.sum(1, keepdims=True)
