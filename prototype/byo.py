@@ -66,30 +66,6 @@ def read_mesh(path):
     return v, f
 
 
-def _prototype_class():
-    try:
-        from prototype.model import Prototype  # the geometry engineer's dataclass
-
-        return Prototype
-    except ImportError:  # pragma: no cover - fallback until prototype.model exists
-        from dataclasses import dataclass, field
-
-        @dataclass
-        class Prototype:  # same fields as DEVELOPERS.md documents
-            name: str
-            vertices: np.ndarray
-            faces: np.ndarray
-            uv: np.ndarray | None
-            masks: dict
-            landmark_tri: dict
-            parts: dict = field(default_factory=dict)
-            rig: object = None
-            texture: np.ndarray | None = None
-            units: str = "mm"
-
-        return Prototype
-
-
 def _landmark_tri(vertices, faces, index: dict):
     """name → (triangle, barycentric) with the landmark at a corner of one of its triangles."""
     first = {}
@@ -164,7 +140,7 @@ def load_byo(spec_path):
             raise HeadfitError(f"cannot read rig: {e}", path=rp) from None
     else:
         rig = rig_from_landmarks(v, f, lm, masks or None)
-    P = _prototype_class()
+    from prototype.model import Prototype as P
     kw = dict(name=str(spec.get("name", sp.stem)), vertices=v, faces=f, uv=None, masks=masks, landmark_tri=lt,
               parts={}, rig=rig, texture=None, units="mm")
     try:
