@@ -73,7 +73,7 @@ def read_json(path, what: str = "file"):
     try:
         return json.loads(text, object_pairs_hook=no_duplicates)
     except _Duplicate as e:
-        raise HeadfitError(f"duplicated key {e.args[0]!r}", path=path) from None
+        raise HeadfitError(f"key {e.args[0]!r} given more than once", path=path) from None
     except json.JSONDecodeError as e:
         raise HeadfitError(f"invalid JSON at line {e.lineno} column {e.colno}: {e.msg}", path=path) from None
     except RecursionError:

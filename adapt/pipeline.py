@@ -475,17 +475,12 @@ def read_points(scan, target, landmarks_file=None, auto_landmarks=False, warning
         if sug.low_confidence:
             warnings.append(f"low-confidence suggested landmarks: {', '.join(sug.low_confidence)}")
     else:
-        from adapt.batch import duplicated_landmark_names
-
         f = landmarks_file if landmarks_file is not None else (
             scan.files.get("landmarks") or Path(scan.folder) / "landmarks.json")
         if landmarks_file is None and not Path(f).exists():
             raise HeadfitError("no landmarks.json in the scan folder (click them with `headfit click`, "
                                "or pass --landmarks FILE or --auto-landmarks)", path=scan.folder)
-        dups = duplicated_landmark_names(f)
-        if dups:  # json keeps the last silently; a person clicked twice and may mean the first
-            raise HeadfitError(f"{', '.join(repr(d) for d in dups)} given more than once", path=f)
-        lm = read_landmarks(f)
+        lm = read_landmarks(f)  # refuses names given twice (json would keep the last silently)
     if not (auto_landmarks and landmarks_file is None):
         pts, w = lift_landmarks(target, lm, required=PAPER_SIX)
         warnings.extend(w)

@@ -197,5 +197,5 @@ def test_duplicated_landmark_names_are_an_error(tmp_path):
 
     p = tmp_path / "landmarks.json"
     p.write_text('{"image": "r.png", "points": {"hairline": [1, 2], "hairline": [3, 4]}}')
-    with pytest.raises(HeadfitError, match="duplicated key 'hairline'"):
+    with pytest.raises(HeadfitError, match="'hairline' given more than once"):
         read_landmarks(p)
