@@ -14,13 +14,14 @@ Routes (after ``/<token>``): ``/`` and ``/index.html`` the page, ``/head.glb`` t
 
 from __future__ import annotations
 
-import hmac
 import mimetypes
 import secrets
 import threading
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from urllib.parse import unquote, urlsplit
+
+from adapt import localhttp
 
 STATIC = Path(__file__).parent / "static" / "viewer"
 # three's addons import the bare specifier 'three'; rewriting it to a relative path at serve
@@ -111,15 +112,14 @@ def _handler(srv: ViewerServer):
                 self.wfile.write(body)
 
         def _route(self):
-            host = self.headers.get("Host", "")
-            if host not in (f"127.0.0.1:{srv.port}", f"localhost:{srv.port}"):
+            if not localhttp.loopback_host_ok(self.headers, srv.port):
                 return self._refuse(403, "bad Host header")
             raw = urlsplit(self.path).path
             if "%2e" in raw.lower() or "%2f" in raw.lower() or "%5c" in raw.lower():
                 return self._refuse(400, "encoded path separators")
             path = unquote(raw)
             segs = path.split("/", 2)  # "", token, rest
-            if len(segs) < 2 or not hmac.compare_digest(segs[1].encode(), srv.token.encode()):
+            if len(segs) < 2 or not localhttp.token_ok(segs[1], srv.token):
                 return self._refuse(403, "missing or wrong token")
             if len(segs) == 2:  # /<token> → /<token>/ so relative URLs resolve under the token
                 self.send_response(301)
@@ -142,16 +142,7 @@ def _handler(srv: ViewerServer):
             ctype = {".js": "text/javascript", ".mjs": "text/javascript", ".glb": "model/gltf-binary",
                      ".html": "text/html; charset=utf-8", ".css": "text/css"}.get(
                 f.suffix, mimetypes.guess_type(f.name)[0] or "application/octet-stream")
-            self.send_response(200)
-            self.send_header("Content-Type", ctype)
-            self.send_header("Content-Length", str(len(data)))
-            self.send_header("Cache-Control", "no-store")
-            self.send_header("X-Content-Type-Options", "nosniff")
-            self.send_header("Referrer-Policy", "no-referrer")
-            self.send_header("Content-Security-Policy", CSP)
-            self.end_headers()
-            if self.command != "HEAD":
-                self.wfile.write(data)
+            localhttp.send(self, 200, data, ctype, CSP)
             return None
 
         def do_GET(self):

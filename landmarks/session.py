@@ -25,7 +25,6 @@ refused; nothing outside the static list and the listed scans' images is served.
 
 from __future__ import annotations
 
-import hmac
 import json
 import secrets
 import threading
@@ -35,6 +34,7 @@ from dataclasses import dataclass, field
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
+from adapt import localhttp
 from adapt.errors import HeadfitError
 from landmarks.names import DESCRIPTIONS, PAPER_SIX
 
@@ -466,18 +466,7 @@ def _handler(sess: ClickSession):
 
         # ---------------------------------------------------------- plumbing
         def _send(self, code, body: bytes, ctype="application/json", headers=()):
-            self.send_response(code)
-            self.send_header("Content-Type", ctype)
-            self.send_header("Content-Length", str(len(body)))
-            self.send_header("Cache-Control", "no-store")
-            self.send_header("X-Content-Type-Options", "nosniff")
-            self.send_header("Referrer-Policy", "no-referrer")
-            self.send_header("Content-Security-Policy", _CSP)
-            for k, v in headers:
-                self.send_header(k, v)
-            self.end_headers()
-            if self.command != "HEAD":
-                self.wfile.write(body)
+            localhttp.send(self, code, body, ctype, _CSP, headers)
 
         def _json(self, obj, code=200):
             self._send(code, json.dumps(obj).encode())
@@ -486,8 +475,7 @@ def _handler(sess: ClickSession):
             self._json({"error": msg}, code)
 
         def _host_ok(self):
-            host = (self.headers.get("Host") or "").strip().lower()
-            return host in (f"127.0.0.1:{sess.port}", f"localhost:{sess.port}")
+            return localhttp.loopback_host_ok(self.headers, sess.port)
 
         def _token(self, query):
             t = self.headers.get("X-Headfit-Token")
@@ -499,8 +487,7 @@ def _handler(sess: ClickSession):
                     k, _, v = part.strip().partition("=")
                     if k == "headfit_token":
                         t, src = v, "cookie"
-            ok = bool(t) and hmac.compare_digest(t.encode(), sess.token.encode())
-            return ok, src
+            return localhttp.token_ok(t, sess.token), src
 
         def _guard(self, post=False):
             raw = self.path
