@@ -95,19 +95,9 @@ def head_from_glb(path):
 
 
 def _part(name, v, f, uv, color, attach, texture):
-    try:
-        from prototype.model import Part
-    except ImportError:
-        from dataclasses import make_dataclass
+    from prototype.model import Part
 
-        Part = make_dataclass("Part", ["name", "vertices", "faces", "uv", "color", "attach"])
-    p = Part(name=name, vertices=v, faces=f, uv=uv, color=color, attach=attach)
-    if texture is not None:
-        try:
-            p.texture = texture
-        except AttributeError:  # a slotted Part: untextured then
-            pass
-    return p
+    return Part(name=name, vertices=v, faces=f, uv=uv, color=color, attach=attach, texture=texture)
 
 
 def load_head(out):

@@ -719,7 +719,7 @@ def build_glb(head, morphs: bool = True, animations: bool = True, sparse: bool =
     for name, p in head.parts.items():
         attach = p.attach if p.attach in holders else "skull"
         origin = pivots_m.get(attach, np.zeros(3)) if attach != "skull" else np.zeros(3)
-        tex = part_texture(p)
+        tex = getattr(p, "texture", None)
         mat = material(name, p.color or (0.9, 0.9, 0.9), tex if p.uv is not None else None,
                        rough=0.25 if attach.startswith("eye") else 0.5)
         pv = np.asarray(p.vertices, float) * MM_TO_M - origin
@@ -781,21 +781,6 @@ def build_glb(head, morphs: bool = True, animations: bool = True, sparse: bool =
     for key in [k for k, v in g.items() if isinstance(v, list) and not v]:
         del g[key]  # glTF forbids empty arrays
     return b.glb()
-
-
-def part_texture(part):
-    """A part's texture: its own ``texture`` attribute, else the default prototype's texture for
-    a part of that name when the part has UVs (the eyeballs' iris), else None."""
-    tex = getattr(part, "texture", None)
-    if tex is not None or getattr(part, "uv", None) is None:
-        return tex
-    try:
-        from prototype import DEFAULT_ASSETS
-        from prototype.model import part_texture as proto_part_texture
-
-        return proto_part_texture(DEFAULT_ASSETS, part.name)
-    except (ImportError, OSError, ValueError, KeyError):
-        return None
 
 
 def _jaw_samples(bound, rx: RigExport, steps: int = 11) -> list:

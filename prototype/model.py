@@ -244,11 +244,3 @@ def load(folder, with_textures: bool = True, with_rig: bool = True) -> Prototype
             rig = Rig.from_json(meta["rig"], path=jp)
     return Prototype(meta.get("name", folder.name), V, F, uv, masks, landmark_tri, parts, rig, texture,
                      meta.get("units", "mm"))
-
-
-def part_texture(folder, part_name: str) -> np.ndarray | None:
-    """The texture image of a part (e.g. the eyeballs' iris and pupil), or None."""
-    folder = Path(folder)
-    meta = json.loads((folder / "prototype.json").read_text())
-    fn = meta.get("parts", {}).get(part_name, {}).get("texture")
-    return _read_png(folder / fn) if fn else None
