@@ -161,7 +161,7 @@ def _spread(mask, faces) -> np.ndarray:
     return out
 
 
-def self_intersecting(V, faces, tol: float = 1e-6) -> np.ndarray:
+def self_intersecting(V, faces, tol: float = 1e-6, rounds: int = 16) -> np.ndarray:
     """Vertices of triangles that pass through other (non-adjacent) triangles of the same mesh.
 
     Two triangles intersect (non-coplanarly) exactly when an edge of one crosses the other, so
@@ -169,7 +169,7 @@ def self_intersecting(V, faces, tol: float = 1e-6) -> np.ndarray:
     triangle that shares no vertex with the edge are kept. Returns an (N,) bool mask of the
     crossing edges' ends and the crossed triangles' corners.
     """
-    import trimesh
+    from adapt.rays import RayScene
 
     V = np.asarray(V, float)
     f = np.asarray(faces, np.int64)
@@ -182,40 +182,44 @@ def self_intersecting(V, faces, tol: float = 1e-6) -> np.ndarray:
     ln = np.linalg.norm(d, axis=1)
     ok = ln > 0
     e, o, d, ln = e[ok], o[ok], d[ok] / ln[ok, None], ln[ok]
-    mesh = trimesh.Trimesh(V, f, process=False, validate=False)
-    try:
-        from trimesh.ray.ray_pyembree import RayMeshIntersector
-    except ImportError:  # pragma: no cover - embreex is a core dependency
-        from trimesh.ray.ray_triangle import RayMeshIntersector
-    it, ir, loc = RayMeshIntersector(mesh).intersects_id(o, d, multiple_hits=True, return_locations=True)
-    if not len(it):
-        return bad
-    t = np.einsum("ij,ij->i", loc - o[ir], d[ir])
-    inside = (t > tol * ln[ir] + 1e-9) & (t < ln[ir] * (1 - tol) - 1e-9)
-    ft = f[it]
-    ee = e[ir]
-    shares = (ft == ee[:, :1]).any(1) | (ft == ee[:, 1:]).any(1)
-    k = inside & ~shares
-    bad[ee[k].ravel()] = True
-    bad[ft[k].ravel()] = True
+    scene = RayScene(V, f)
+    # Segments start just past their first vertex (the triangles around it touch the segment
+    # there) and stop just before the last; a hit on a triangle sharing a vertex with the edge
+    # (grazing along it) is stepped over and the segment cast on from there.
+    lo, hi = tol * ln + 1e-9, ln * (1 - tol) - 1e-9
+    start = lo.copy()
+    live = np.flatnonzero(hi > lo)
+    for _ in range(rounds):
+        if not len(live):
+            break
+        tri, t, _ = scene.first(o[live] + start[live, None] * d[live], d[live], max_dist=hi[live] - start[live])
+        hit = tri >= 0
+        live, tri, t = live[hit], tri[hit], t[hit]
+        if not len(live):
+            break
+        ft = f[tri]
+        ee = e[live]
+        shares = (ft == ee[:, :1]).any(1) | (ft == ee[:, 1:]).any(1)
+        k = ~shares
+        bad[ee[k].ravel()] = True
+        bad[ft[k].ravel()] = True
+        # go on past this hit (a segment can cross several triangles)
+        start[live] = start[live] + t + np.maximum(1e-6 * ln[live], 1e-9)
+        live = live[start[live] < hi[live]]
     return bad
 
 
 class TargetIntersector:
-    """F* with an Embree intersector, built once per target."""
+    """F* with an Embree scene, built once per target."""
 
     def __init__(self, vertices, faces, uv=None):
-        import trimesh
+        from adapt.rays import RayScene
 
         self.vertices = np.asarray(vertices, float)
         self.faces = np.asarray(faces, np.int64)
         self.uv = None if uv is None else np.asarray(uv, float)
-        self.mesh = trimesh.Trimesh(self.vertices, self.faces, process=False, validate=False)
-        try:
-            from trimesh.ray.ray_pyembree import RayMeshIntersector
-        except ImportError:  # pragma: no cover - embreex is a core dependency
-            from trimesh.ray.ray_triangle import RayMeshIntersector
-        self.rays = RayMeshIntersector(self.mesh)
+        # robust traversal: radial rays aim straight at vertices, where cracks let them slip
+        self.scene = RayScene(self.vertices, self.faces, robust=True)
         self.normals = face_normals(self.vertices, self.faces)
 
     def first_hits(self, origins, directions, jitter: bool = True):
@@ -243,19 +247,14 @@ class TargetIntersector:
             b = np.cross(d, a)
             shifts = [0.0, eps * a, eps * b]
         for sh in shifts:
-            it, ir, lo = self.rays.intersects_id(np.ascontiguousarray(o + sh), d, multiple_hits=False,
-                                                 return_locations=True)
-            t = np.einsum("ij,ij->i", lo - o[ir], d[ir])
-            better = t < best[ir]
-            best[ir[better]] = t[better]
-            tri[ir[better]] = it[better]
+            it, t, _ = self.scene.first(o + sh, d)
+            better = t < best
+            best[better] = t[better]
+            tri[better] = it[better]
         k = tri >= 0
         if k.any():
-            p0 = self.vertices[self.faces[tri[k], 0]]
-            nrm = self.normals[tri[k]]
-            den = np.einsum("ij,ij->i", d[k], nrm)
-            t = np.einsum("ij,ij->i", p0 - o[k], nrm) / np.where(np.abs(den) < 1e-12, 1e-12, den)
-            t = np.where(np.abs(den) < 1e-12, best[k], t)
+            t, _ = self.scene.refine(o[k], d[k], tri[k])
+            t = np.where(np.isfinite(t), t, best[k])
             loc[k] = o[k] + t[:, None] * d[k]
         return tri, loc
 

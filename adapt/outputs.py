@@ -129,7 +129,7 @@ def jsonable(o):
 PREVIEW_OVERSAMPLE = 1.125
 
 
-def _render(meshes, view, size):
+def _render(meshes, view, size, prepared=None):
     """One square preview tile.
 
     A head is taller than wide and the camera frames its larger extent, so the columns left and
@@ -139,10 +139,11 @@ def _render(meshes, view, size):
     """
     import cv2
 
-    from prototype.render import BACKGROUND, orbit_camera, render
+    from prototype.render import BACKGROUND, orbit_camera, prepare, render
 
     big = int(round(size * PREVIEW_OVERSAMPLE))
-    meshes = [m for m in meshes if len(m["faces"])]
+    prepared = prepare(meshes) if prepared is None else prepared
+    meshes = prepared["meshes"]
     pts = np.concatenate([np.asarray(m["vertices"], float) for m in meshes])
     cam = orbit_camera(pts, view)  # the camera render() would choose
     xy, z = cam.project(pts, big, big)
@@ -150,7 +151,7 @@ def _render(meshes, view, size):
     if (z > 0).all():  # every point in front of the camera: its projection bounds every hit
         k = int(np.floor(min(xy[:, 0].min(), big - xy[:, 0].max()))) - 2  # 2 px to spare
         k = max(0, min(k, big // 2 - 1))
-    strip = render(meshes, camera=cam, size=(big - 2 * k, big), supersample=1)
+    strip = render(meshes, camera=cam, size=(big - 2 * k, big), supersample=1, prepared=prepared)
     if k:
         bg = (np.clip(np.asarray(BACKGROUND, float), 0, 1) * 255 + 0.5).astype(np.uint8)  # as render()
         img = np.empty((big, big, 3), np.uint8)
@@ -163,11 +164,12 @@ def _render(meshes, view, size):
 
 def preview_image(head, size: int = 256) -> np.ndarray:
     """Front, three-quarter and profile of the adapted head, plus two expressions (uint8)."""
-    from prototype.render import contact_sheet
+    from prototype.render import contact_sheet, prepare
 
     images, labels = [], []
+    neutral = prepare(head.meshes_for_render())  # one Embree scene for the three views
     for view in ("front", "three_quarter", "profile"):
-        images.append(_render(head.meshes_for_render(), view, size))
+        images.append(_render(None, view, size, neutral))
         labels.append(view.replace("_", "-"))
     br = head.bound_rig() if head.rig is not None else None
     if br is not None:

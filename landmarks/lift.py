@@ -341,14 +341,9 @@ class Lifter:
     # ------------------------------------------------------------------ cylindrical (eqs 1-2)
     def _raycaster(self):
         if self._ray is None:
-            import trimesh
+            from adapt.rays import RayScene
 
-            mesh = trimesh.Trimesh(self.v, self.f, process=False, validate=False)
-            try:
-                from trimesh.ray.ray_pyembree import RayMeshIntersector
-            except Exception:  # pragma: no cover - embreex is a core dependency
-                from trimesh.ray.ray_triangle import RayMeshIntersector
-            self._ray = RayMeshIntersector(mesh)
+            self._ray = RayScene(self.v, self.f)
             sh, r = self.cyl.project(self.v)
             self.sh = sh
             self.outside = float(r.max()) * 1.5 + self.cyl.radius
@@ -358,10 +353,7 @@ class Lifter:
         """First hit (outermost surface) of radial rays at cylindrical coords ``sh`` -> triangle ids."""
         ray = self._raycaster()
         o, d = self.cyl.rays(sh, self.outside)
-        tri, idx = ray.intersects_id(o, d, multiple_hits=False, return_locations=False)
-        out = np.full(len(o), -1, np.int64)
-        out[idx] = tri
-        return out
+        return ray.first(o, d)[0]
 
     def cylindrical_image(self, size: int = CYL_IMAGE_SIZE):
         """The cylindrical landmark image as texture coordinates (paper Fig. 3 (f)).

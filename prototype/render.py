@@ -110,9 +110,9 @@ def _merge(meshes):
 
 def _vertex_normals(v, f):
     n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    vn = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(vn, f[:, k], n)
+    idx = f.ravel()
+    w = np.repeat(n, 3, axis=0)
+    vn = np.column_stack([np.bincount(idx, w[:, k], minlength=len(v)) for k in range(3)])
     return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12), n
 
 
@@ -132,24 +132,22 @@ def _sample_texture(tex, uv):
     return np.repeat(out, 3, axis=1) if out.shape[1] == 1 else out[:, :3]
 
 
-def raycast(meshes, camera: Camera, width: int, height: int):
-    """Cast one ray per pixel; returns (mesh index, face index within mesh, barycentric, hit mask)."""
-    import trimesh
+def prepare(meshes):
+    """Merge meshes and build their Embree scene once, for several :func:`render` calls of the
+    same geometry (views from different sides)."""
+    from adapt.rays import RayScene
 
+    meshes = [m for m in meshes if len(m["faces"])]
     v, f, offsets = _merge(meshes)
-    mesh = trimesh.Trimesh(v, f, process=False, validate=False)
+    return {"meshes": meshes, "v": v, "f": f, "offsets": offsets, "scene": RayScene(v, f)}
+
+
+def raycast(meshes, camera: Camera, width: int, height: int, prepared=None):
+    """Cast one ray per pixel; returns (mesh index, face index within mesh, barycentric, hit mask)."""
+    pre = prepare(meshes) if prepared is None else prepared
+    v, f, offsets = pre["v"], pre["f"], pre["offsets"]
     o, d = camera.rays(width, height)
-    try:
-        from trimesh.ray.ray_pyembree import RayMeshIntersector
-    except Exception:  # pragma: no cover - embreex is a core dependency
-        from trimesh.ray.ray_triangle import RayMeshIntersector
-    tri, ray, loc = RayMeshIntersector(mesh).intersects_id(o, d, multiple_hits=False, return_locations=True)
-    n = width * height
-    face = np.full(n, -1, np.int64)
-    face[ray] = tri
-    bary = np.zeros((n, 3))
-    if len(tri):
-        bary[ray] = trimesh.triangles.points_to_barycentric(v[f[tri]], loc)
+    face, _, bary = pre["scene"].first(o, d)
     hit = face >= 0
     which = np.searchsorted(offsets, np.where(hit, face, 0), side="right") - 1
     return v, f, offsets, face, which, bary, hit, d
@@ -157,7 +155,7 @@ def raycast(meshes, camera: Camera, width: int, height: int):
 
 def render(meshes, view="front", size=(512, 512), pitch: float = 0.0, camera: Camera | None = None,
            supersample: int = 2, light=(0.35, 0.45, 1.0), background=BACKGROUND, fov: float = 18.0,
-           specular: float = 0.08, return_camera: bool = False):
+           specular: float = 0.08, return_camera: bool = False, prepared=None):
     """Render meshes to an RGB image.
 
     Parameters
@@ -173,6 +171,8 @@ def render(meshes, view="front", size=(512, 512), pitch: float = 0.0, camera: Ca
         Overrides ``view``/``pitch``; otherwise the camera frames all meshes.
     supersample : int
         Rays per pixel along each axis (anti-aliasing).
+    prepared : dict, optional
+        :func:`prepare` of the same ``meshes``, to reuse its Embree scene across views.
 
     Returns
     -------
@@ -181,11 +181,11 @@ def render(meshes, view="front", size=(512, 512), pitch: float = 0.0, camera: Ca
     import cv2
 
     w, h = size
-    meshes = [m for m in meshes if len(m["faces"])]
+    meshes = [m for m in meshes if len(m["faces"])] if prepared is None else prepared["meshes"]
     if camera is None:
         camera = orbit_camera(np.concatenate([np.asarray(m["vertices"]) for m in meshes]), view, pitch, fov)
     W, H = w * supersample, h * supersample
-    v, f, offsets, face, which, bary, hit, d = raycast(meshes, camera, W, H)
+    v, f, offsets, face, which, bary, hit, d = raycast(meshes, camera, W, H, prepared)
     img = np.empty((W * H, 3))
     img[:] = background
     # light in camera space (right, up, towards viewer) -> world
@@ -199,7 +199,12 @@ def render(meshes, view="front", size=(512, 512), pitch: float = 0.0, camera: Ca
         fi = face[idx]
         wi = which[idx]
         b = bary[idx]
-        vn, fn = _vertex_normals(v, f)
+        if prepared is not None and "normals" in prepared:
+            vn, fn = prepared["normals"]
+        else:
+            vn, fn = _vertex_normals(v, f)
+            if prepared is not None:
+                prepared["normals"] = (vn, fn)
         flat = np.array([bool(m.get("flat", False)) for m in meshes])[wi]
         n = np.einsum("kj,kji->ki", b, vn[f[fi]])
         n[flat] = fn[fi[flat]]

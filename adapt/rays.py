@@ -1,0 +1,119 @@
+"""First-hit ray queries against one triangle mesh, straight through embreex.
+
+Every ray cast in headfit (the local fit's radial rays, the paper's cylindrical landmark image,
+the self-intersection check, the renderer's pixels) is a first-hit query. trimesh's Embree
+wrapper answers them too, but recomputes each hit point in Python from the triangle's plane and
+rebuilds nothing we could reuse; asking Embree for its own ``tfar`` and barycentric ``(u, v)``
+halves the cost of a query, and one :class:`RayScene` can serve many queries.
+
+Embree works in single precision. The mesh is re-centred on its bounding-box centre before it
+is handed over (a head in millimetres then keeps ~1e-5 mm resolution), and
+:meth:`RayScene.refine` recomputes hits in double precision where exactness matters.
+
+Examples
+--------
+>>> import numpy as np, trimesh
+>>> from adapt.rays import RayScene
+>>> s = trimesh.creation.icosphere(2, radius=10.0)
+>>> scene = RayScene(s.vertices, s.faces)
+>>> tri, t, bary = scene.first([[0, 0, 50.0]], [[0, 0, -1.0]])
+>>> round(float(t[0]), 1), bool(tri[0] >= 0)
+(40.0, True)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class RayScene:
+    """An Embree scene of one triangle mesh, built once and queried many times.
+
+    Parameters
+    ----------
+    vertices : (N, 3) array
+    faces : (M, 3) int array
+    robust : bool
+        Embree's robust (watertight-leaning) traversal: slower, fewer rays slipping through the
+        crack between two triangles.
+    """
+
+    def __init__(self, vertices, faces, robust: bool = False):
+        from embreex import rtcore_scene
+        from embreex.mesh_construction import TriangleMesh
+
+        self.vertices = np.asarray(vertices, float)
+        self.faces = np.asarray(faces, np.int64)
+        lo, hi = self.vertices.min(0), self.vertices.max(0)
+        self.centre = (lo + hi) / 2 if len(self.vertices) else np.zeros(3)
+        self.scene = rtcore_scene.EmbreeScene(robust=robust)
+        self._keep = (np.ascontiguousarray(self.vertices - self.centre, np.float32),
+                      np.ascontiguousarray(self.faces, np.int32))
+        TriangleMesh(scene=self.scene, vertices=self._keep[0], indices=self._keep[1])
+
+    def first(self, origins, directions, max_dist=None):
+        """First hit of each ray.
+
+        Parameters
+        ----------
+        origins, directions : (K, 3) arrays
+            Directions need not be unit; ``t`` is in units of their length.
+        max_dist : float or (K,) array, optional
+            Hits beyond this ``t`` are ignored (a segment query).
+
+        Returns
+        -------
+        tri : (K,) int64
+            Hit triangle, -1 for a miss.
+        t : (K,) float
+            Ray parameter of the hit (``inf`` for a miss).
+        bary : (K, 3) float
+            Barycentric coordinates of the hit in ``tri`` (Embree's single precision).
+        """
+        o = np.asarray(origins, float).reshape(-1, 3)
+        d = np.asarray(directions, float).reshape(-1, 3)
+        k = len(o)
+        if k == 0 or not len(self.faces):
+            return np.full(k, -1, np.int64), np.full(k, np.inf), np.zeros((k, 3))
+        o32 = np.ascontiguousarray(o - self.centre, np.float32)
+        d32 = np.ascontiguousarray(d, np.float32)
+        if max_dist is None:
+            r = self.scene.run(o32, d32, output=1)
+        else:
+            dist = np.ascontiguousarray(np.broadcast_to(np.asarray(max_dist, float), (k,)), np.float32)
+            r = self.scene.run(o32, d32, dists=dist, output=1)
+        tri = r["primID"].astype(np.int64)
+        hit = tri >= 0
+        t = np.where(hit, r["tfar"].astype(float), np.inf)
+        u, v = r["u"].astype(float), r["v"].astype(float)
+        bary = np.where(hit[:, None], np.column_stack([1 - u - v, u, v]), 0.0)
+        return tri, t, bary
+
+    def refine(self, origins, directions, tri):
+        """Double-precision ray parameter and barycentrics of given hits (ray–plane intersection
+        with each hit triangle; rows with ``tri < 0`` give ``inf`` and zeros)."""
+        o = np.asarray(origins, float).reshape(-1, 3)
+        d = np.asarray(directions, float).reshape(-1, 3)
+        tri = np.asarray(tri, np.int64)
+        t = np.full(len(o), np.inf)
+        bary = np.zeros((len(o), 3))
+        k = tri >= 0
+        if not k.any():
+            return t, bary
+        p = self.vertices[self.faces[tri[k]]]
+        e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+        n = np.cross(e1, e2)
+        den = np.einsum("ij,ij->i", d[k], n)
+        ok = np.abs(den) > 1e-300
+        tk = np.einsum("ij,ij->i", p[:, 0] - o[k], n) / np.where(ok, den, 1.0)
+        x = o[k] + tk[:, None] * d[k] - p[:, 0]
+        # barycentrics of the plane point (least squares in the triangle's own 2D basis)
+        g11, g12, g22 = (e1 * e1).sum(1), (e1 * e2).sum(1), (e2 * e2).sum(1)
+        r1, r2 = (x * e1).sum(1), (x * e2).sum(1)
+        det = g11 * g22 - g12 * g12
+        det = np.where(np.abs(det) > 0, det, 1.0)
+        b1 = (g22 * r1 - g12 * r2) / det
+        b2 = (g11 * r2 - g12 * r1) / det
+        t[k] = np.where(ok, tk, np.inf)
+        bary[k] = np.column_stack([1 - b1 - b2, b1, b2])
+        return t, bary
