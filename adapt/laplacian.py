@@ -147,3 +147,49 @@ def deform(V, faces, constrained, targets, weight: float = 10.0, rest=None, rest
     rhs = w2[:, None] * np.where(c[:, None], U - rest, 0.0)
     D = np.column_stack([solve(np.ascontiguousarray(rhs[:, k])) for k in range(3)])
     return rest + D
+
+
+def resolve_region(current, region, V, faces, constrained, targets, weight: float = 10.0, rest=None,
+                   rest_weight: float = 0.0, extra_edges=None) -> np.ndarray:
+    """Re-solve eq 12 for the vertices in ``region`` only, every other vertex held at ``current``.
+
+    The block of the global normal equations belonging to ``region``, with the rest of the
+    solution moved to the right-hand side (one block Gauss–Seidel step). After a change of the
+    constraints confined to a small patch (the local fit's fold-over relaxation), a region a few
+    rings wider than the patch gives the global solution to within what those rings let through,
+    for the price of factoring a system the size of the region instead of the whole mesh.
+
+    Parameters
+    ----------
+    current : (N, 3)
+        The solution so far (held outside ``region``).
+    region : (N,) bool
+        The vertices solved for.
+    V, faces, constrained, targets, weight, rest, rest_weight, extra_edges
+        As in :func:`deform` (the new constraints).
+
+    Returns
+    -------
+    (N, 3) array
+    """
+    V = np.asarray(V, float)
+    n = len(V)
+    rest = V if rest is None else np.asarray(rest, float)
+    c = np.asarray(constrained, bool)
+    g = np.flatnonzero(region)
+    out = np.array(current, float, copy=True)
+    if not len(g):
+        return out
+    _, (L, LtL) = cached_laplacian(faces, n, extra_edges)
+    w2 = np.broadcast_to(np.asarray(weight, float) ** 2, (n,))
+    diag = np.where(c, w2, float(rest_weight) ** 2) + 1e-8
+    rows = LtL[:, g].T.tocsr()  # LᵀL is symmetric: its columns are its rows
+    D = out - rest
+    held = D.copy()
+    held[g] = 0.0
+    U = np.asarray(targets, float)
+    rhs = w2[g, None] * np.where(c[g, None], U[g] - rest[g], 0.0) - rows @ held
+    A = (rows[:, g] + sp.diags(diag[g])).tocsc()
+    solve = _factor_spd(A)
+    out[g] = rest[g] + np.column_stack([solve(np.ascontiguousarray(rhs[:, k])) for k in range(3)])
+    return out

@@ -209,6 +209,13 @@ def self_intersecting(V, faces, tol: float = 1e-6, rounds: int = 16) -> np.ndarr
     return bad
 
 
+#: Rings around a patch whose constraints changed that are re-solved with it (the rest held);
+#: a change is felt a few rings into the fitted region, whose constraints hold it there.
+LOCAL_MARGIN = 8
+#: Above this fraction of the skin the changed patch is re-solved globally instead.
+LOCAL_MAX_FRACTION = 0.5
+
+
 class TargetIntersector:
     """F* with an Embree scene, built once per target."""
 
@@ -398,10 +405,26 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
 
     pinned = np.zeros(n, bool)  # free vertices held at the aligned prototype (fold-free)
 
+    last = {}
+
     def solve():
         c = constrained | pinned
         g = np.where(pinned[:, None], V0, goals)
-        return laplacian.deform(V0, faces, c, g, weight=weights(c), rest_weight=rest_weight, extra_edges=bridges)
+        w = weights(c)
+        if last:
+            # Only the constraints of a patch changed since the last solve: re-solve that patch
+            # and a margin of rings around it, the rest held (adapt.laplacian.resolve_region);
+            # the whole system again only when the change is not local.
+            changed = (c != last["c"]) | (w != last["w"]) | (np.abs(g - last["g"]).max(1) > 0)
+            region = grow(changed, LOCAL_MARGIN)
+            if region.sum() <= LOCAL_MAX_FRACTION * n:
+                out = laplacian.resolve_region(last["V"], region, V0, faces, c, g, weight=w,
+                                               rest_weight=rest_weight, extra_edges=bridges)
+                last.update(c=c, g=g, w=w, V=out)
+                return out
+        out = laplacian.deform(V0, faces, c, g, weight=w, rest_weight=rest_weight, extra_edges=bridges)
+        last.update(c=c, g=g, w=w, V=out)
+        return out
 
     V = solve()
     flipped0 = int(flipped_triangles(V, faces, ref).sum())

@@ -26,6 +26,19 @@ from __future__ import annotations
 import numpy as np
 
 
+_DEVICE = None
+
+
+def _device():
+    """One Embree device per process: creating one per scene starts a thread pool each time."""
+    global _DEVICE
+    if _DEVICE is None:
+        from embreex import rtcore
+
+        _DEVICE = rtcore.EmbreeDevice()
+    return _DEVICE
+
+
 class RayScene:
     """An Embree scene of one triangle mesh, built once and queried many times.
 
@@ -46,7 +59,7 @@ class RayScene:
         self.faces = np.asarray(faces, np.int64)
         lo, hi = self.vertices.min(0), self.vertices.max(0)
         self.centre = (lo + hi) / 2 if len(self.vertices) else np.zeros(3)
-        self.scene = rtcore_scene.EmbreeScene(robust=robust)
+        self.scene = rtcore_scene.EmbreeScene(_device(), robust=robust)
         self._keep = (np.ascontiguousarray(self.vertices - self.centre, np.float32),
                       np.ascontiguousarray(self.faces, np.int32))
         TriangleMesh(scene=self.scene, vertices=self._keep[0], indices=self._keep[1])

@@ -48,7 +48,7 @@ SNAP_MM = 3.0
 #: Depth jump (mm) beside a landmark off the scan above which snapping is refused (silhouette).
 EDGE_MM = 10.0
 #: Resolution of the cylindrical landmark image (the paper uses 512 x 512).
-CYL_IMAGE_SIZE = 256
+CYL_IMAGE_SIZE = 128
 
 _UNIT_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "dm": 100.0, "in": 25.4}
 

@@ -62,3 +62,30 @@ def test_factorisation_is_cached():
     n = len(lp._FACT.items)
     lp.deform(V + 5, F, c, V + 2)  # same topology and constraint set: no new factorisation
     assert len(lp._FACT.items) == n
+
+
+def test_resolve_region_is_the_global_block_solve():
+    """Re-solving a patch with the rest held: exact when the patch is everything, and close to
+    the global solution when a margin of rings surrounds the changed constraints."""
+    V, F = sphere(3)
+    n = len(V)
+    rng = np.random.default_rng(3)
+    c = V[:, 2] > -10  # the "fitted" cap
+    goals = V + rng.normal(0, 0.5, (n, 3))
+    kw = dict(weight=10.0, rest_weight=0.02)
+    first = lp.deform(V, F, c, goals, **kw)
+    # drop the constraints of a small patch (a fold being relaxed)
+    patch = np.linalg.norm(V - V[np.argmax(V[:, 2])], axis=1) < 12
+    c2 = c & ~patch
+    exact = lp.deform(V, F, c2, goals, **kw)
+    everything = lp.resolve_region(first, np.ones(n, bool), V, F, c2, goals, **kw)
+    np.testing.assert_allclose(everything, exact, atol=1e-9)
+    A = lp.adjacency(F, n)
+    region = patch.copy()
+    for _ in range(8):
+        region = region | (A @ region.astype(float) > 0)
+    local = lp.resolve_region(first, region, V, F, c2, goals, **kw)
+    change = np.abs(exact - first).max()
+    assert change > 0.1  # the patch really moved
+    assert np.abs(local - exact).max() < 1e-6 * change  # inside the fitted cap a change stays local
+    np.testing.assert_array_equal(local[~region], first[~region])  # the rest held
