@@ -219,14 +219,20 @@ LOCAL_MAX_FRACTION = 0.5
 class TargetIntersector:
     """F* with an Embree scene, built once per target."""
 
-    def __init__(self, vertices, faces, uv=None):
+    def __init__(self, vertices, faces, uv=None, scene=None, to_scene=None):
+        """``scene``: an :class:`adapt.rays.RayScene` of the same triangles in other coordinates
+        (F* in the scan frame, already built for lifting the landmarks), ``to_scene`` the 4×4
+        similarity from ``vertices``' frame into it; rays are mapped instead of the mesh."""
         from adapt.rays import RayScene
 
         self.vertices = np.asarray(vertices, float)
         self.faces = np.asarray(faces, np.int64)
         self.uv = None if uv is None else np.asarray(uv, float)
-        # robust traversal: radial rays aim straight at vertices, where cracks let them slip
-        self.scene = RayScene(self.vertices, self.faces, robust=True)
+        if scene is None:
+            # robust traversal: radial rays aim straight at vertices, where cracks let them slip
+            scene, to_scene = RayScene(self.vertices, self.faces, robust=True), None
+        self.scene = scene
+        self.to_scene = None if to_scene is None else np.asarray(to_scene, float)
         self.normals = face_normals(self.vertices, self.faces)
 
     def first_hits(self, origins, directions, jitter: bool = True):
@@ -253,14 +259,19 @@ class TargetIntersector:
             a /= np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-12)
             b = np.cross(d, a)
             shifts = [0.0, eps * a, eps * b]
+        os, ds = o, d
+        if self.to_scene is not None:  # a point o + t·d maps to os + t·ds: t carries over
+            M = self.to_scene
+            os, ds = o @ M[:3, :3].T + M[:3, 3], d @ M[:3, :3].T
+            shifts = [np.atleast_1d(np.asarray(sh, float)) @ M[:3, :3].T if np.ndim(sh) else sh for sh in shifts]
         for sh in shifts:
-            it, t, _ = self.scene.first(o + sh, d)
+            it, t, _ = self.scene.first(os + sh, ds)
             better = t < best
             best[better] = t[better]
             tri[better] = it[better]
         k = tri >= 0
         if k.any():
-            t, _ = self.scene.refine(o[k], d[k], tri[k])
+            t, _ = self.scene.refine(os[k], ds[k], tri[k])
             t = np.where(np.isfinite(t), t, best[k])
             loc[k] = o[k] + t[:, None] * d[k]
         return tri, loc

@@ -44,6 +44,17 @@ class TargetMesh:
     report: dict = field(default_factory=dict)
     grid_index: np.ndarray | None = None  # (N, 2) int (row, col) of each vertex in the range grid
 
+    def ray_scene(self):
+        """Embree scene of this mesh (scan frame), built on first use and kept: landmark lifting
+        and the local fit cast against the same F* (:class:`adapt.rays.RayScene`)."""
+        s = self.__dict__.get("_ray_scene")
+        if s is None or s[0] is not self.vertices or s[1] is not self.faces:
+            from adapt.rays import RayScene
+
+            s = (self.vertices, self.faces, RayScene(self.vertices, self.faces, robust=True))
+            self.__dict__["_ray_scene"] = s
+        return s[2]
+
     def face_normals(self) -> np.ndarray:
         v = self.vertices[self.faces]
         n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])

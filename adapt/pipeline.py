@@ -358,7 +358,10 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
     t = _timer(timings, "global", t)
 
     tv = al.scan_in_frame(np.asarray(target.vertices, float))
-    tgt = local.TargetIntersector(tv, target.faces, getattr(target, "uv", None))
+    own = getattr(target, "ray_scene", None)  # F*'s scene from lifting, reused (rays mapped)
+    tgt = local.TargetIntersector(tv, target.faces, getattr(target, "uv", None),
+                                  scene=own() if own is not None else None,
+                                  to_scene=np.linalg.inv(al.scan_to_frame) if own is not None else None)
     masks = getattr(proto, "masks", {}) or {}
     interior = np.asarray(masks.get("interior", np.zeros(len(skin0), bool)), bool)
     scale = float(np.linalg.norm(eye_centres(lm_p)[0] - eye_centres(lm_p)[1])) if "right_eye_outer" in lm_p else 60.0

@@ -209,6 +209,7 @@ class Lifter:
 
     def __init__(self, target, snap_mm: float = SNAP_MM, where: str | None = None,
                  image_size: tuple[int, int] | None = None):
+        self._target = target
         self.v = np.asarray(target.vertices, float)
         self.f = np.asarray(target.faces, np.int64)
         self.uv = np.asarray(target.uv, float)
@@ -343,7 +344,9 @@ class Lifter:
         if self._ray is None:
             from adapt.rays import RayScene
 
-            self._ray = RayScene(self.v, self.f)
+            own = getattr(self._target, "ray_scene", None)
+            same = own is not None and self.v is self._target.vertices and np.array_equal(self.f, self._target.faces)
+            self._ray = own() if same else RayScene(self.v, self.f)
             sh, r = self.cyl.project(self.v)
             self.sh = sh
             self.outside = float(r.max()) * 1.5 + self.cyl.radius
