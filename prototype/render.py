@@ -49,10 +49,11 @@ class Camera:
         aspect = width / height
         xs = ((np.arange(width) + 0.5) / width * 2 - 1) * t * aspect
         ys = (1 - (np.arange(height) + 0.5) / height * 2) * t
-        gx, gy = np.meshgrid(xs, ys)
-        d = gx[..., None] * r + gy[..., None] * u + f
+        # single precision: what Embree takes, and half the memory traffic of a pixel grid
+        gx, gy = np.meshgrid(xs.astype(np.float32), ys.astype(np.float32))
+        d = gx[..., None] * r.astype(np.float32) + gy[..., None] * u.astype(np.float32) + f.astype(np.float32)
         d = d.reshape(-1, 3)
-        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        d /= np.sqrt(np.einsum("ij,ij->i", d, d))[:, None]
         o = np.broadcast_to(self.eye, d.shape)
         return np.ascontiguousarray(o), d
 
@@ -114,6 +115,14 @@ def _vertex_normals(v, f):
     w = np.repeat(n, 3, axis=0)
     vn = np.column_stack([np.bincount(idx, w[:, k], minlength=len(v)) for k in range(3)])
     return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12), n
+
+
+def _interp(b, values, tri_vertices):
+    """Barycentric interpolation of per-vertex ``values`` (V, C) at hits in triangles given by
+    their corner indices (K, 3), single precision."""
+    a = np.asarray(values, np.float32)
+    return (b[:, :1] * a[tri_vertices[:, 0]] + b[:, 1:2] * a[tri_vertices[:, 1]]
+            + b[:, 2:3] * a[tri_vertices[:, 2]])
 
 
 def _sample_texture(tex, uv):
@@ -206,9 +215,10 @@ def render(meshes, view="front", size=(512, 512), pitch: float = 0.0, camera: Ca
             if prepared is not None:
                 prepared["normals"] = (vn, fn)
         flat = np.array([bool(m.get("flat", False)) for m in meshes])[wi]
-        n = np.einsum("kj,kji->ki", b, vn[f[fi]])
+        b = b.astype(np.float32)
+        n = _interp(b, vn, f[fi])
         n[flat] = fn[fi[flat]]
-        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+        n /= np.maximum(np.sqrt(np.einsum("ij,ij->i", n, n)), 1e-12)[:, None]
         back = np.einsum("ki,ki->k", n, d[idx]) > 0
         n[back] *= -1
         col = np.empty((len(idx), 3))
@@ -219,17 +229,19 @@ def render(meshes, view="front", size=(512, 512), pitch: float = 0.0, camera: Ca
             lf = fi[sel] - offsets[k]
             mf = np.asarray(m["faces"], np.int64)[lf]
             if m.get("texture") is not None and m.get("uv") is not None:
-                uvk = np.einsum("kj,kji->ki", b[sel], np.asarray(m["uv"], float)[mf])
-                col[sel] = _sample_texture(m["texture"], uvk)
+                col[sel] = _sample_texture(m["texture"], _interp(b[sel], np.asarray(m["uv"], float), mf))
             elif m.get("colors") is not None:
-                col[sel] = np.einsum("kj,kji->ki", b[sel], np.asarray(m["colors"], float)[mf])
+                col[sel] = _interp(b[sel], np.asarray(m["colors"], float), mf)
             else:
                 col[sel] = m.get("color", (0.78, 0.62, 0.54))
         diff = np.clip(n @ L, 0, None)
         dfill = np.clip(n @ fill, 0, None)
-        hvec = L - d[idx]
-        hvec /= np.linalg.norm(hvec, axis=1, keepdims=True)
-        spec = np.clip(np.einsum("ki,ki->k", n, hvec), 0, None) ** 40
+        hvec = L.astype(np.float32) - d[idx]
+        hvec /= np.sqrt(np.einsum("ij,ij->i", hvec, hvec))[:, None]
+        spec = np.clip(np.einsum("ki,ki->k", n, hvec), 0, None)
+        for _ in range(3):  # ** 8 by squaring, then ** 5: ** 40 without the slow general power
+            spec *= spec
+        spec = spec * spec * spec * spec * spec
         ks = np.array([m.get("specular", specular) for m in meshes])[wi]
         shade = 0.22 + 0.78 * diff + 0.25 * dfill
         c = col * shade[:, None] + (ks * spec)[:, None]
