@@ -6,8 +6,8 @@ one UV layout: each atlas texel is located in its prototype triangle (barycentri
 rasterisation of the UV layout that is cached per prototype), its scan coordinates are the
 barycentric mix of the three vertices' eq-20 coordinates, and the reflectance is sampled there.
 Texels no scan pixel reaches get the prototype's skin texture tinted to the scan's mean skin
-tone; a feathered blend (with OpenCV inpainting of the scan layer just beyond its border) keeps
-the transition free of seams, and the atlas gutters are dilated so filtering does not bleed.
+tone; a feathered blend across the border of what the scan saw (the scan layer continued past
+it by OpenCV inpainting) keeps the transition free of seams, and the atlas gutters are dilated so filtering does not bleed.
 """
 
 from __future__ import annotations
@@ -193,23 +193,34 @@ def bake(proto_uv, faces, scan_uv, scan_texture, proto_texture=None, size=None, 
     else:
         base = np.broadcast_to(tone.astype(np.float32), (H, W, 3)).copy()
 
-    # Extend the scan layer a little past its border (inpainting, at reduced size for speed),
-    # then blend with a feathered weight that is 1 well inside the seen region.
+    # The blend ramps from the tinted prototype skin to the scan over ``feather`` texels centred
+    # on the border of what the scan saw; the outer half of the ramp lies where the scan shows
+    # nothing, so the scan layer is continued there by OpenCV inpainting (Telea) — only in that
+    # band, the rest of the atlas held at the base skin, so the inpainting blends the scan's
+    # border colour into the base rather than smearing it across the unseen head.
     if seen.any() and not seen.all():
+        d_in = cv2.distanceTransform(seen.astype(np.uint8), cv2.DIST_L2, 3)
+        d_out = cv2.distanceTransform((~seen).astype(np.uint8), cv2.DIST_L2, 3)
+        band = ~seen & (d_out <= feather / 2)
         f = max(1, int(np.ceil(max(H, W) / 128)))
-        small = cv2.resize(scan_layer, (W // f, H // f), interpolation=cv2.INTER_AREA)
-        smask = cv2.resize(seen.astype(np.float32), (W // f, H // f), interpolation=cv2.INTER_AREA) > 0.99
-        fill = cv2.inpaint((np.clip(small, 0, 1) * 255).astype(np.uint8), (~smask).astype(np.uint8),
+        known = np.where(seen[..., None], scan_layer, base)
+        small = cv2.resize(known, (W // f, H // f), interpolation=cv2.INTER_AREA)
+        smask = cv2.resize(band.astype(np.float32), (W // f, H // f), interpolation=cv2.INTER_AREA) > 0
+        fill = cv2.inpaint((np.clip(small, 0, 1) * 255).astype(np.uint8), smask.astype(np.uint8),
                            3, cv2.INPAINT_TELEA).astype(np.float32) / 255
         fill = cv2.resize(fill, (W, H), interpolation=cv2.INTER_LINEAR)
         ext = np.where(seen[..., None], scan_layer, fill)
-        dist = cv2.distanceTransform(seen.astype(np.uint8), cv2.DIST_L2, 3)
-        alpha = np.clip(dist / float(feather), 0, 1)
+        alpha = np.clip((d_in - d_out + feather / 2) / float(feather), 0, 1)
         if confidence is not None:
             cv = np.nan_to_num(np.asarray(confidence, float))
             ct = np.zeros(H * W)
             ct[ok_t] = np.einsum("ij,ij->i", b, cv[tv])
-            alpha = alpha * cv2.GaussianBlur(ct.reshape(H, W).astype(np.float32), (0, 0), feather / 3)
+            ct = ct.reshape(H, W).astype(np.float32)
+            # normalised convolution: the band outside the seen region takes the confidence of
+            # the border it continues, not a fade to the zero of "unseen"
+            wsum = cv2.GaussianBlur(seen.astype(np.float32), (0, 0), feather / 3)
+            cblur = cv2.GaussianBlur(ct, (0, 0), feather / 3) / np.maximum(wsum, 1e-3)
+            alpha = alpha * np.clip(cblur, 0, 1)
         alpha = alpha[..., None]
         out = alpha * ext + (1 - alpha) * base
     elif seen.all():

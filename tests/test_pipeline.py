@@ -199,3 +199,32 @@ def test_report_residuals_finite(tmp_path, proto):
     assert all(np.isfinite(v) for v in r["fit_residual_mm"].values())
     assert all(np.isfinite(v) for v in r["landmark_residuals_mm"].values())
     assert np.isfinite(head.scan_uv[head.fitted]).all()
+
+
+def test_bake_ramps_across_the_border_with_inpainted_band(proto):
+    """The blend from scan to prototype skin is centred on the border of what the scan saw: just
+    outside it the (inpainted) scan colour still dominates, far outside only the base is left."""
+    import cv2
+
+    from adapt import texture
+
+    size = (256, 512)
+    scan_uv = proto.uv.copy()
+    scan_uv[proto.vertices[:, 0] < 0] = np.nan
+    flat = np.zeros((32, 32, 3), np.float32) + (0.6, 0.4, 0.3)
+    checker = (np.indices((64, 128)).sum(0) // 8 % 2).astype(np.float32)[..., None] * [0.5, 0.3, 0.6] + 0.2
+    checker = checker.astype(np.float32)
+    atlas, _ = texture.bake(proto.uv, proto.faces, scan_uv, flat, checker, size=size, feather=24)
+    tri, bary, _ = texture.texel_map(proto.uv, proto.faces, size)
+    ok_v = np.isfinite(scan_uv).all(1)
+    seen = (tri >= 0) & ok_v[proto.faces[np.maximum(tri, 0)]].all(-1)
+    d_out = cv2.distanceTransform((~seen).astype(np.uint8), cv2.DIST_L2, 3)
+    d_in = cv2.distanceTransform(seen.astype(np.uint8), cv2.DIST_L2, 3)
+    covered = tri >= 0
+    err = np.abs(atlas - np.array([0.6, 0.4, 0.3], np.float32)).sum(-1)
+    assert err[seen & (d_in > 14)].max() < 1e-3  # well inside: the scan
+    near_out = covered & ~seen & (d_out >= 1) & (d_out <= 5)
+    far_out = covered & ~seen & (d_out > 16)
+    assert near_out.sum() > 50 and far_out.sum() > 50
+    # just outside the border the scan colour is continued (much closer than the base there)
+    assert err[near_out].mean() < 0.75 * err[far_out].mean()
