@@ -55,6 +55,9 @@ DEFAULT_JOB = "adapt.pipeline:adapt_scan"
 DEFAULT_WARM = True
 #: Seconds to wait for a Dask scheduler to answer before giving up (usage error).
 SCHEDULER_TIMEOUT = 10
+#: Seconds one scan may take in a local worker before the worker is stopped and the scan
+#: recorded as failed (a 640×480 scan takes a few seconds; a hang must not stall a night's run).
+JOB_TIMEOUT = 300.0
 
 #: Row statuses. Only "ok" counts as finished (skipped on rerun); the others are retried.
 OK, FAILED, CRASHED, NEEDS_LANDMARKS = "ok", "failed", "crashed", "needs_landmarks"
@@ -955,6 +958,7 @@ def run_batch(
     progress: Progress | None = None,
     thresholds: QCThresholds | None = None,
     report: bool = True,
+    timeout: float | None = JOB_TIMEOUT,
 ) -> BatchResult:
     """Adapt every scan folder under ``scans_root`` into ``out_root/<scan name>/``.
 
@@ -982,6 +986,11 @@ def run_batch(
         turn off for fake jobs).
     progress : Progress, optional
         Receives start/update/finish callbacks.
+    timeout : float or None
+        Seconds a scan may run in a local worker; past it the worker is stopped (its process
+        killed, a fresh one started) and the scan recorded as failed with ``error_type``
+        ``"Timeout"``; scans running beside it are restarted. None or 0: no limit. On a Dask
+        cluster, limit tasks with the workers' own settings instead.
 
     Returns
     -------
@@ -1057,7 +1066,7 @@ def run_batch(
             if scheduler is not None:
                 _run_dask(todo, scheduler, job_fn, prototype, warm, method, finished)
             else:
-                _run_local(todo, workers, job_fn, prototype, warm, method, finished)
+                _run_local(todo, workers, job_fn, prototype, warm, method, finished, timeout)
         manifest.save()
         # Jobs are run and recorded; the summary lists the scans of this run, by name.
         ordered = [rows[j.name] for j in jobs]
@@ -1086,8 +1095,21 @@ def run_batch(
 CRASH_MESSAGE = "worker process died while adapting this scan (crash, out-of-memory kill or signal)"
 
 
-def _run_local(todo, workers, job_fn, prototype, warm, method, finished) -> None:
-    """Warm process pool; survives worker deaths (see module docstring)."""
+def _timeout_outcome(timeout: float) -> dict:
+    return {"status": FAILED, "error": f"took longer than {timeout:g} s (--timeout); its worker was stopped",
+            "error_type": "Timeout", "seconds": float(timeout)}
+
+
+def _stop_workers(pool) -> None:
+    """Kill a pool's worker processes (the only way to stop a job stuck in native code)."""
+    for proc in list(getattr(pool, "_processes", {}).values()):
+        with contextlib.suppress(Exception):
+            proc.kill()
+
+
+def _run_local(todo, workers, job_fn, prototype, warm, method, finished, timeout=None) -> None:
+    """Warm process pool; survives worker deaths and stops jobs past ``timeout`` (see module
+    docstring)."""
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
@@ -1111,17 +1133,37 @@ def _run_local(todo, workers, job_fn, prototype, warm, method, finished) -> None
         while source:
             pool = make_pool(n)
             inflight = {}
+            started = {}
             broken = False
             try:
                 while (source or inflight) and not broken:
                     while source and len(inflight) < n:
                         job = source.popleft()
                         try:
-                            inflight[pool.submit(_pool_task, job.payload(method))] = job
+                            fut = pool.submit(_pool_task, job.payload(method))
                         except BrokenProcessPool:  # broke before we noticed: not this job's fault
                             source.appendleft(job)
                             break
-                    done, _ = wait(inflight, return_when=FIRST_COMPLETED)
+                        inflight[fut] = job
+                        # at most n jobs for n workers: a job starts when it is submitted
+                        started[fut] = time.monotonic()
+                    left = None
+                    if timeout and inflight:
+                        left = max(0.0, min(started[f] for f in inflight) + timeout - time.monotonic())
+                    done, _ = wait(inflight, timeout=left, return_when=FIRST_COMPLETED)
+                    if not done and timeout:
+                        now = time.monotonic()
+                        late = [f for f in inflight if now - started[f] >= timeout]
+                        if late:
+                            # Which worker runs the late job is not known: stop them all; the
+                            # jobs beside it are innocent and start again on a fresh pool.
+                            _stop_workers(pool)
+                            for f in late:
+                                finished(inflight.pop(f), _timeout_outcome(timeout))
+                            source.extendleft(reversed(list(inflight.values())))
+                            inflight.clear()
+                            broken = True
+                        continue
                     for fut in done:
                         job = inflight.pop(fut)
                         try:

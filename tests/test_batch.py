@@ -255,6 +255,28 @@ def test_worker_crash_of_a_co_runner_is_not_blamed_on_others(tmp_path, runlog):
     assert st == {"a_slow_good": "ok", "b_exit": "crashed", "c_good": "ok"}
 
 
+def test_a_hanging_scan_is_stopped_at_the_timeout_and_the_rest_finish(tmp_path, runlog):
+    import time
+
+    root = tmp_path / "scans"
+    make_fake_scan(root, "a_good", {"sleep": 0.2})
+    make_fake_scan(root, "b_hangs", {"sleep": 600})
+    make_fake_scan(root, "c_good", {"sleep": 0.2})
+    make_fake_scan(root, "d_good", {})
+    t = time.perf_counter()
+    res = run_batch(root, tmp_path / "out", workers=2, job_fn=FAKE, warm=False, timeout=4)
+    assert time.perf_counter() - t < 60
+    rows = {r["name"]: r for r in res.rows}
+    assert {n: r["status"] for n, r in rows.items()} == {"a_good": "ok", "b_hangs": "failed", "c_good": "ok",
+                                                         "d_good": "ok"}
+    assert rows["b_hangs"]["error_type"] == "Timeout" and "longer than 4 s" in rows["b_hangs"]["error"]
+    assert not (tmp_path / "out" / "b_hangs").exists()  # nothing half-written
+    assert res.exit_code == 1
+    # a rerun retries the timed-out scan (only "ok" counts as finished)
+    res2 = run_batch(root, tmp_path / "out", workers=1, job_fn=FAKE, warm=False, timeout=1)
+    assert {r["name"]: r.get("reused", False) for r in res2.rows}["b_hangs"] is False
+
+
 def test_clean_leftovers_removes_temporaries_and_restores_mid_swap(tmp_path):
     out = tmp_path / "out"
     (out / ".s1.abc123.tmp").mkdir(parents=True)

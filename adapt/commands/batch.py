@@ -17,6 +17,9 @@ kill -9) loses nothing finished and leaves nothing half-written.
 Written: OUT_ROOT/summary.csv, OUT_ROOT/summary.json (one row per scan: status, error, time,
 residuals, coverage, QC flags) and OUT_ROOT/report.html (opens offline, worst first).
 
+A scan that runs longer than --timeout (300 s by default) has its worker stopped and is
+recorded as failed (error type Timeout); the scans beside it start again on a fresh worker.
+
 Scans without landmarks.json are listed (status needs_landmarks) with the `headfit click`
 command that clicks the whole folder, unless --auto-landmarks detects them (flagged for review).
 
@@ -44,6 +47,9 @@ def register(sub):
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="run on a Dask cluster, e.g. tcp://host:8786 (paths must be shared)")
     p.add_argument("--prototype", metavar="PATH", help="prototype folder (default: the built-in head)")
+    p.add_argument("--timeout", type=float, default=None, metavar="SECONDS",
+                   help="stop a scan that runs longer than this and record it as failed "
+                        "(default 300; 0: no limit; local workers only)")
     p.add_argument("--json", action="store_true", help="machine-readable progress: one JSON object per line")
     return p
 
@@ -66,6 +72,7 @@ def run(args) -> int:
         scheduler=args.scheduler,
         prototype=args.prototype,
         progress=progress,
+        **({} if args.timeout is None else {"timeout": args.timeout or None}),
     )
     return result.exit_code
 
