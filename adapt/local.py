@@ -161,6 +161,14 @@ def _spread(mask, faces) -> np.ndarray:
     return out
 
 
+def _edges(f, n) -> np.ndarray:
+    """Unique undirected edges (K, 2) of a triangle list, smaller index first (one 1D unique
+    of ``a·n + b`` keys: several times faster than a row-wise unique)."""
+    e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    key = np.unique(e[:, 0] * np.int64(max(n, 1)) + e[:, 1])
+    return np.column_stack([key // max(n, 1), key % max(n, 1)])
+
+
 def self_intersecting(V, faces, tol: float = 1e-6, rounds: int = 16) -> np.ndarray:
     """Vertices of triangles that pass through other (non-adjacent) triangles of the same mesh.
 
@@ -176,7 +184,7 @@ def self_intersecting(V, faces, tol: float = 1e-6, rounds: int = 16) -> np.ndarr
     bad = np.zeros(len(V), bool)
     if not len(f):
         return bad
-    e = np.unique(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1), axis=0)
+    e = _edges(f, len(V))
     o = V[e[:, 0]]
     d = V[e[:, 1]] - o
     ln = np.linalg.norm(d, axis=1)
