@@ -544,7 +544,7 @@ def align(lm_proto: dict, lm_target: dict, proto_vertices, method: str = DEFAULT
 PROFILE_POINTS = ("profile_nasion", "profile_pronasale", "profile_subnasale", "profile_pogonion")
 
 
-def profile_points(vertices, faces, lm: dict, bins: int = 160) -> dict:
+def profile_points(vertices, faces, lm: dict, bins: int = 160, intersector=None) -> dict:
     """Points of the midline profile found from the geometry alone (head frame: +y up, +z forwards).
 
     Rays cast backwards (−z) along the sagittal line through the eye midpoint give the
@@ -555,6 +555,8 @@ def profile_points(vertices, faces, lm: dict, bins: int = 160) -> dict:
     construction; with only the six clicked landmarks they let the pre-warp place the nose and
     chin too. Returns {} when the profile is implausible (a hole on the midline, no nose).
     The sampling is relative to the eye–lip height, so a scaled head gives scaled points.
+    ``intersector``: an :class:`adapt.local.TargetIntersector` of the same mesh, to reuse its
+    Embree scene.
     """
     from adapt.local import TargetIntersector
 
@@ -571,7 +573,7 @@ def profile_points(vertices, faces, lm: dict, bins: int = 160) -> dict:
     front = float(V[:, 2].max()) + 10.0
     o = np.column_stack([np.full(len(ys), c[0]), ys, np.full(len(ys), front)])
     dirs = np.tile([0.0, 0.0, -1.0], (len(ys), 1))
-    tri, loc = TargetIntersector(V, faces).first_hits(o, dirs)
+    tri, loc = (intersector or TargetIntersector(V, faces)).first_hits(o, dirs)
     ok = tri >= 0
     if ok.mean() < 0.8:
         return {}

@@ -340,7 +340,11 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
         pp = _proto_profile(proto)
         S2H = al.scan_to_head
         lt_h = {n: apply(S2H, p) for n, p in pts.items()}
-        tp = profile_points(apply(S2H, np.asarray(target.vertices, float)), target.faces, lt_h)
+        tv_h = apply(S2H, np.asarray(target.vertices, float))
+        own = getattr(target, "ray_scene", None)  # F*'s scene from lifting, rays mapped into it
+        isect = local.TargetIntersector(tv_h, target.faces, scene=own(), to_scene=np.linalg.inv(S2H)) \
+            if own is not None else None
+        tp = profile_points(tv_h, target.faces, lt_h, intersector=isect)
         H2S = np.linalg.inv(S2H)
         extra = {n: apply(H2S, tp[n]) for n in PROFILE_POINTS if n in tp and n in pp and cover[n] not in pts}
         if extra:
