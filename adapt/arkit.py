@@ -242,14 +242,13 @@ def _synthetic(kind, head, rx, jaw_open_delta):
     raise KeyError(kind)
 
 
-def _gaze_controls(bound, rx):
+def _gaze_controls(poses, rx):
     """For each eye: (control, sign) → ((dx, dy) of the forward direction, 4x4) at ``sign``."""
-    from adapt.gltf import _parts_T
-
     out = {"eye_L": {}, "eye_R": {}}
+    poses.prefetch_parts([{c: sign} for c in rx.eye_controls for sign in (1.0, -1.0)])
     for c in rx.eye_controls:
         for sign in (1.0, -1.0):
-            T = _parts_T(bound, {c: sign})
+            T = poses.parts({c: sign})
             for eye in out:
                 if eye in T:
                     f = T[eye][:3, :3] @ np.array([0.0, 0.0, 1.0])
@@ -264,23 +263,29 @@ def _rot(axis, deg):
     return np.concatenate([a * np.sin(h), [np.cos(h)]])
 
 
-def arkit_shapes(head, bound, rx) -> dict:
+def arkit_shapes(head, bound, rx, poses=None) -> dict:
     """Resolve all 52 ARKit shapes for ``head`` (see the module docstring).
 
     ``rx`` is the partly built :class:`adapt.gltf.RigExport` (control targets, AU table, jaw
     controls and weights); control deltas are read from ``rx`` or recomputed from ``bound``.
+    ``poses`` (an ``adapt.gltf._Poses`` of ``bound``) shares evaluated poses with the caller.
     """
+    from adapt.gltf import _Poses
+
     rest = np.asarray(head.vertices, float)
     n = len(rest)
+    poses = _Poses(bound, rest) if poses is None else poses
 
     def deform(w):
-        return (np.asarray(bound.deform(dict(w)), float) - rest) if w else np.zeros((n, 3))
+        return poses.delta(w) if w else np.zeros((n, 3))
 
     sides = control_sides(head, bound, rx)
     controls = list(getattr(head.rig, "controls", []))
     jaw_open_w = {}
     shapes = {}
-    gaze = _gaze_controls(bound, rx)
+    gaze = _gaze_controls(poses, rx)
+    poses.prefetch([{c: sign} for c in rx.eye_controls for sign in (1.0, -1.0)])
+    pending = {}  # name -> (weights, lateral, mid, kind, note): deformed below, in one batch
 
     for name in ARKIT_NAMES:
         base, side = split_name(name)
@@ -310,22 +315,28 @@ def arkit_shapes(head, bound, rx) -> dict:
             jaw_open_w = weights
         if weights:
             side_txt = {None: "", "L": ", subject's left side", "R": ", subject's right side"}[side]
+            lateral = None
             if mid:
                 # Midline controls (orbicularis oris, procerus) have no sides: their displacement
                 # is split by a smooth mask across the midline, so Left + Right = the AU.
                 lateral = {c: w for c, w in weights.items() if c not in mid}
-                mask = side_mask(head, side)
-                d = deform(lateral) + mask[:, None] * deform(mid)
                 side_txt += (f"; midline {', '.join(sorted(mid))} split by a smooth left/right mask "
                              "(listed at half weight)")
-            else:
-                d = deform(weights)
-            shapes[name] = Shape(name, weights, d, how[0], how[1] + side_txt)
+            pending[name] = (weights, lateral, mid, side, how[0], how[1] + side_txt)
+            shapes[name] = None
         elif synth:
             shapes[name] = ("synthetic", synth)  # resolved below, once jawOpen is known
         else:
             shapes[name] = Shape(name, {}, np.zeros((n, 3)), "unavailable",
                                  f"unavailable: the rig has no control or AU for {base}; zero shape")
+    poses.prefetch([w for p in pending.values() for w in ((p[1], p[2]) if p[1] is not None else (p[0],))]
+                   + [jaw_open_w])
+    for name, (weights, lateral, mid, side, kind, note) in pending.items():
+        if lateral is not None:
+            d = deform(lateral) + side_mask(head, side)[:, None] * deform(mid)
+        else:
+            d = deform(weights)
+        shapes[name] = Shape(name, weights, d, kind, note)
     jaw_open_delta = deform(jaw_open_w)
     for name, s in list(shapes.items()):
         if isinstance(s, tuple):

@@ -31,6 +31,7 @@ Morph deltas that touch few vertices are written as sparse accessors.
 from __future__ import annotations
 
 import io
+import itertools
 import json
 import struct
 from dataclasses import dataclass, field
@@ -46,8 +47,12 @@ UNIVERSAL = ["happiness", "anger", "fear", "surprise", "disgust", "sadness"]
 
 # --------------------------------------------------------------------------- rig queries
 
+_EYE4 = np.eye(4)
+
+
 def _identity_like(T, tol=1e-9) -> bool:
-    return T is None or np.allclose(np.asarray(T, float), np.eye(4), atol=tol)
+    # np.allclose(T, I, atol=tol) (rtol 1e-5), without its generic overhead
+    return T is None or bool((np.abs(np.asarray(T, float) - _EYE4) <= tol + 1e-5 * _EYE4).all())
 
 
 def _rig_controls(head) -> list[str]:
@@ -64,6 +69,71 @@ def _parts_T(bound, weights) -> dict:
     if f is None or not weights:
         return {}
     return {k: np.asarray(v, float) for k, v in (f(dict(weights)) or {}).items()}
+
+
+class _Poses:
+    """:func:`_deform` and :func:`_parts_T` of one bound rig, memoised by the weights.
+
+    ``prefetch``/``prefetch_parts`` evaluate many weight dicts in one batch when the rig offers
+    ``deform_many``/``part_transforms_many`` (:class:`prototype.rig.BoundRig`, bit for bit the
+    same as one call per dict); other rigs are asked one dict at a time. Returned arrays are
+    shared: callers must not modify them.
+    """
+
+    def __init__(self, bound, rest):
+        self.bound, self.rest = bound, rest
+        self._moved, self._delta, self._parts = {}, {}, {}
+
+    @staticmethod
+    def _todo(cache, weights_list):
+        todo = {}
+        for w in weights_list:
+            if w:
+                key = tuple(w.items())
+                if key not in cache:
+                    todo.setdefault(key, w)
+        return todo
+
+    def prefetch(self, weights_list):
+        many = getattr(self.bound, "deform_many", None)
+        todo = self._todo(self._moved, weights_list)
+        if many is not None and todo:
+            moved = many([dict(w) for w in todo.values()])
+            for key, v, d in zip(todo, moved, moved - self.rest):
+                self._moved[key] = v
+                self._delta[key] = d
+
+    def prefetch_parts(self, weights_list):
+        many = getattr(self.bound, "part_transforms_many", None)
+        todo = self._todo(self._parts, weights_list)
+        if many is not None and todo:
+            for key, T in zip(todo, many([dict(w) for w in todo.values()])):
+                self._parts[key] = {k: np.asarray(v, float) for k, v in (T or {}).items()}
+
+    def moved(self, weights):
+        """``_deform(bound, rest, weights)``."""
+        if not weights:
+            return self.rest
+        key = tuple(weights.items())
+        v = self._moved.get(key)
+        if v is None:
+            v = self._moved[key] = _deform(self.bound, self.rest, weights)
+        return v
+
+    def delta(self, weights):
+        """``moved(weights) − rest``."""
+        d = self._delta.get(tuple(weights.items())) if weights else None
+        return self.moved(weights) - self.rest if d is None else d
+
+    def parts(self, weights):
+        """``_parts_T(bound, weights)``."""
+        if not weights:
+            return {}
+        key = tuple(weights.items())
+        T = self._parts.get(key)
+        if T is None:
+            T = self._parts[key] = _parts_T(self.bound, weights)
+        return T
 
 
 def fixed_point(T, near) -> np.ndarray:
@@ -254,11 +324,16 @@ def rig_export(head, bound=None, eps: float = 1e-9, cross_tol: float = 0.05) -> 
     if jaw is not None and getattr(jaw, "index", None) is not None:
         rig_jw = np.zeros(n)
         rig_jw[np.asarray(jaw.index)] = np.asarray(jaw.weight, float)
+    poses = _Poses(bound, rest)
+    # Every control at 1 and at ½ (the linearity check, the in-betweens), in two batches.
+    ones, halves = [{c: 1.0} for c in controls], [{c: 0.5} for c in controls]
+    poses.prefetch(ones + halves)
+    poses.prefetch_parts(ones + halves)
     jaw_moves = []
     for c in controls:
-        T = _parts_T(bound, {c: 1.0})
-        moved = _deform(bound, rest, {c: 1.0})
-        d = moved - rest
+        T = poses.parts({c: 1.0})
+        moved = poses.moved({c: 1.0})
+        d = poses.delta({c: 1.0})
         if not _identity_like(T.get("jaw")):
             out.jaw_controls.append(c)
             jaw_moves.append((c, moved, T["jaw"]))
@@ -275,7 +350,7 @@ def rig_export(head, bound=None, eps: float = 1e-9, cross_tol: float = 0.05) -> 
                     out.pivots[eye] = fixed_point(T[eye], out.pivots[eye])
         if np.abs(d).max(initial=0.0) <= eps:
             continue
-        half = _deform(bound, rest, {c: 0.5}) - rest
+        half = poses.delta({c: 0.5})
         dev = float(np.abs(half - 0.5 * d).max())
         if dev > 1e-6:
             out.nonlinear[c] = dev
@@ -305,9 +380,9 @@ def rig_export(head, bound=None, eps: float = 1e-9, cross_tol: float = 0.05) -> 
     for c in list(out.nonlinear) + [c for c, _, _ in jaw_moves]:
         i = out.control_targets.get(c)
         lin = 0.5 * deltas[i] if i is not None else 0.0
-        half = _deform(bound, rest, {c: 0.5})
+        half = poses.moved({c: 0.5})
         if c in out.jaw_controls:
-            r = bind_space(half, _parts_T(bound, {c: 0.5})["jaw"]) - lin
+            r = bind_space(half, poses.parts({c: 0.5})["jaw"]) - lin
         else:
             r = half - rest - lin
         if np.abs(r).max(initial=0.0) > eps:
@@ -321,22 +396,23 @@ def rig_export(head, bound=None, eps: float = 1e-9, cross_tol: float = 0.05) -> 
     lids = [c for c in out.nonlinear if c not in out.jaw_controls]
     movers = [c for c in out.deltas_by_control if c not in out.nonlinear]
     moves = {m: np.flatnonzero(rowmax_abs(out.deltas_by_control[m]) > eps) for m in movers}
+    pairs = []
     for c in lids:
-        dc = out.deltas_by_control[c]
-        touched = rowmax_abs(dc) > eps
-        for m in movers:
-            dm = out.deltas_by_control[m]
-            if not touched[moves[m]].any():
-                continue
-            x = _deform(bound, rest, {c: 1.0, m: 1.0}) - rest - dc - dm
-            if np.abs(x).max(initial=0.0) > cross_tol:
-                out.cross_targets[len(names)] = (c, m)
-                add(f"{c}_x_{m}", "cross", {c: 1.0, m: 1.0}, x)
+        touched = rowmax_abs(out.deltas_by_control[c]) > eps
+        pairs += [(c, m) for m in movers if touched[moves[m]].any()]
+    poses.prefetch([{c: 1.0, m: 1.0} for c, m in pairs])
+    for c, m in pairs:
+        dc, dm = out.deltas_by_control[c], out.deltas_by_control[m]
+        x = poses.delta({c: 1.0, m: 1.0}) - dc - dm
+        if np.abs(x).max(initial=0.0) > cross_tol:
+            out.cross_targets[len(names)] = (c, m)
+            add(f"{c}_x_{m}", "cross", {c: 1.0, m: 1.0}, x)
 
     aus, exprs, controls_for = facs_tables()
-    for au, weights in aus.items():
-        w = {k: float(v) for k, v in dict(weights).items() if k in controls}
-        add(au_name(au), "au", w, _deform(bound, rest, w) - rest)
+    au_w = [{k: float(v) for k, v in dict(weights).items() if k in controls} for weights in aus.values()]
+    poses.prefetch(au_w)
+    for au, w in zip(aus, au_w):
+        add(au_name(au), "au", w, poses.delta(w))
     out.action_units = {au_name(k): {c: float(x) for c, x in dict(v).items()} for k, v in aus.items()}
     for e in exprs:
         try:
@@ -344,7 +420,7 @@ def rig_export(head, bound=None, eps: float = 1e-9, cross_tol: float = 0.05) -> 
         except Exception:  # an expression the table cannot resolve is left out, not fatal
             continue
 
-    shapes = arkit.arkit_shapes(head, bound, out)
+    shapes = arkit.arkit_shapes(head, bound, out, poses)
     for name in arkit.ARKIT_NAMES:
         s = shapes[name]
         add(name, "arkit", s.controls, s.delta)
@@ -381,20 +457,45 @@ class NormalDeltas:
     def __call__(self, d) -> np.ndarray:
         d = np.asarray(d, float)
         out = np.zeros_like(self.v)
-        moved = rowmax_abs(d) > 0
-        if not moved.any():
-            return out
-        f = self.f
-        fi = np.flatnonzero(moved[f[:, 0]] | moved[f[:, 1]] | moved[f[:, 2]])
-        v = self.v + d
-        t = f[fi]
-        fn = np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]])
-        mark = np.zeros(len(v), bool)
-        mark[t.reshape(-1)] = True
-        vi = np.flatnonzero(mark)
-        vn = (self.vn + self._scatter(fi, fn - self.fn[fi]))[vi]
-        out[vi] = vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300) - self.n0[vi]
+        _, vi, vals = self.many(d[None])
+        out[vi] = vals
         return out
+
+    def many(self, deltas, moved=None):
+        """The normal deltas of K morph deltas (K, N, 3) at once, as rows.
+
+        Returns ``(k, v, values)``: target index and vertex of each nonzero-able row (sorted by
+        target, then vertex) and its normal delta. Bit for bit what one call per target gives:
+        each target's faces and corners are summed in the same order.
+        ``moved`` is ``rowmax_abs(deltas) > 0`` when the caller has it.
+        """
+        D = np.asarray(deltas, float)
+        K, n = D.shape[:2]
+        if moved is None:
+            moved = _rowmax_abs3(D) > 0
+        f = self.f
+        touched = moved[:, f[:, 0]] | moved[:, f[:, 1]] | moved[:, f[:, 2]]
+        kf, fi = np.nonzero(touched)
+        t = f[fi]
+        v = self.v[t] + D[kf[:, None], t]  # (self.v + d)[t], one target per face row
+        fn = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+        key = (kf[:, None] * n + t).reshape(-1)
+        mark = np.zeros(K * n, bool)
+        mark[key] = True
+        rows = np.flatnonzero(mark)
+        local = (np.cumsum(mark) - 1)[key]
+        vals = np.repeat(fn - self.fn[fi], 3, axis=0)
+        sums = np.stack([np.bincount(local, vals[:, c], len(rows)) for c in range(3)], axis=1)
+        vi = rows % n
+        vn = self.vn[vi] + sums
+        out = vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300) - self.n0[vi]
+        return rows // n, vi, out
+
+
+def _rowmax_abs3(d) -> np.ndarray:
+    """:func:`rowmax_abs` over the last axis of a (..., 3) array."""
+    a = np.abs(d)
+    return np.maximum(np.maximum(a[..., 0], a[..., 1]), a[..., 2])
 
 
 # --------------------------------------------------------------------------- GLB builder
@@ -429,17 +530,23 @@ class _Builder:
             acc["normalized"] = True
         if minmax:
             a2 = arr.reshape(len(arr), -1)
-            acc["min"] = [_num(x) for x in a2.min(0)]
-            acc["max"] = [_num(x) for x in a2.max(0)]
+            lo, hi = a2.min(0), a2.max(0)
+            if dt is np.float32:  # tolist() of float32 is _num's float(np.float32(x)), faster
+                acc["min"], acc["max"] = lo.tolist(), hi.tolist()
+            else:
+                acc["min"], acc["max"] = [_num(x) for x in lo], [_num(x) for x in hi]
         self.g["accessors"].append(acc)
         return len(self.g["accessors"]) - 1
 
     def morph_accessor(self, delta, sparse: bool, eps: float) -> tuple[int, bool]:
         """A VEC3 float accessor for one morph target; sparse when that is smaller."""
         d = np.asarray(delta, np.float32)
-        n = len(d)
-        big = rowmax_abs(d) > eps
-        nz = np.flatnonzero(big)
+        nz = np.flatnonzero(rowmax_abs(d) > eps)
+        return self.morph_rows(nz, d[nz], len(d), sparse)
+
+    def morph_rows(self, nz, vals, n: int, sparse: bool) -> tuple[int, bool]:
+        """:meth:`morph_accessor` of a delta that is zero but for rows ``nz`` (ascending, each
+        above the threshold) = ``vals`` (float32)."""
         if len(nz) == 0:
             # No bufferView and no sparse: glTF defines the accessor as all zeros.
             acc = {"componentType": FLOAT, "count": n, "type": "VEC3",
@@ -447,19 +554,18 @@ class _Builder:
             self.g["accessors"].append(acc)
             return len(self.g["accessors"]) - 1, True
         if sparse and len(nz) * 16 < n * 12:
-            vals = d[nz]
             lo = np.minimum(vals.min(0), 0) if len(nz) < n else vals.min(0)
             hi = np.maximum(vals.max(0), 0) if len(nz) < n else vals.max(0)
             acc = {"componentType": FLOAT, "count": n, "type": "VEC3",
-                   "min": [_num(x) for x in lo], "max": [_num(x) for x in hi],
+                   "min": lo.tolist(), "max": hi.tolist(),  # float32: exact, as _num
                    "sparse": {"count": int(len(nz)),
                               "indices": {"bufferView": self.view(nz.astype(np.uint32).tobytes()),
                                           "componentType": UINT},
                               "values": {"bufferView": self.view(vals.tobytes())}}}
             self.g["accessors"].append(acc)
             return len(self.g["accessors"]) - 1, True
-        d = d.copy()
-        d[~big] = 0
+        d = np.zeros((n, 3), np.float32)
+        d[nz] = vals
         return self.accessor(d, FLOAT, "VEC3", ARRAY_BUFFER, minmax=True), False
 
     def glb(self) -> bytes:
@@ -473,6 +579,17 @@ class _Builder:
         return b"".join([struct.pack("<4sII", b"glTF", 2, total),
                          struct.pack("<I4s", len(js), b"JSON"), js,
                          struct.pack("<I4s", len(data), b"BIN\0"), data])
+
+
+def _target_rows(k, v, values, eps: float, K: int) -> list:
+    """Per target ``(rows, float32 values)`` of the rows above ``eps`` (what
+    :meth:`_Builder.morph_accessor` keeps), from row lists sorted by target then vertex.
+    ``values`` is the (R, 3) array of those rows or a function ``(k, v) -> array``."""
+    vals = np.asarray(values(k, v) if callable(values) else values, np.float32)
+    keep = rowmax_abs(vals) > eps
+    k, v, vals = k[keep], v[keep], vals[keep]
+    cut = np.searchsorted(k, np.arange(K + 1))
+    return [(v[a:b], vals[a:b]) for a, b in itertools.pairwise(cut)]
 
 
 def _num(x) -> float:
@@ -565,46 +682,69 @@ def frame_states(head, bound, rx: RigExport, frames, cache: dict | None = None) 
     ``cache`` (weights → node transforms) is shared between calls, so frames that repeat
     (holds, neutral ends of the clips) are evaluated once.
     """
-    k = len(rx.names)
+    mw, keys, tau, q = _frame_arrays(bound, rx, frames, cache)
+    return [(mw[f], {key: (tau[f, i], q[f, i]) for i, key in enumerate(keys)}) for f in range(len(frames))]
+
+
+def _frame_arrays(bound, rx: RigExport, frames, cache: dict | None = None):
+    """:func:`frame_states` as arrays: morph weights (F, K), the node keys, their translations
+    (F, len(keys), 3) in metres and quaternions (F, len(keys), 4)."""
+    k, F = len(rx.names), len(frames)
     keys = [key for key in ("jaw", "eye_L", "eye_R") if key in rx.pivots]
     cache = {} if cache is None else cache
+    # The frames' control weights as columns: morph weights are column copies and products.
+    cols = {}
+    for weights in frames:
+        for c in weights:
+            cols.setdefault(c, len(cols))
+    W = np.zeros((F, len(cols)))
+    for f, weights in enumerate(frames):
+        for c, w in weights.items():
+            W[f, cols[c]] = w
+    zero = np.zeros(F)
+    col = lambda c: W[:, cols[c]] if c in cols else zero  # noqa: E731
+    mw = np.zeros((F, k))
+    for c, i in rx.control_targets.items():
+        if c in cols:
+            mw[:, i] = W[:, cols[c]]
+    for c, i in rx.inbetween_targets.items():
+        if c in cols:
+            w = W[:, cols[c]]
+            on = (w > 0.0) & (w < 1.0)
+            mw[on, i] = 4.0 * w[on] * (1.0 - w[on])  # inbetween_weight
+    for i, (c, m) in rx.cross_targets.items():
+        mw[:, i] = col(c) * col(m)
     # Only the controls that move the jaw or the eyes (found by rig_export) reach the part
     # transforms: keying the cache on them makes every frame with the same jaw/gaze one call.
     # Names the rig does not list as controls (aliases such as "jaw") are kept, to be safe.
     movers = set(rx.jaw_controls) | set(rx.eye_controls)
     known = set(getattr(getattr(bound, "rig", None), "controls", None) or ())
-    mws, Ts = [], []
+    uniq, inverse, todo = {}, [], {}
     for weights in frames:
-        mw = np.zeros(k)
-        for c, w in weights.items():
-            i = rx.control_targets.get(c)
-            if i is not None:
-                mw[i] = w
-            i = rx.inbetween_targets.get(c)
-            if i is not None and 0.0 < w < 1.0:
-                mw[i] = inbetween_weight(w)
-        for i, (c, m) in rx.cross_targets.items():
-            mw[i] = weights.get(c, 0.0) * weights.get(m, 0.0)
-        mws.append(mw)
         part_w = {c: w for c, w in weights.items() if w and (c in movers or c not in known)} if known else weights
         ck = tuple(part_w.items())
-        T = cache.get(ck)
-        if T is None:
-            T = cache[ck] = _parts_T(bound, part_w) if bound is not None else {}
-        Ts.append(T)
+        inverse.append(uniq.setdefault(ck, len(uniq)))
+        if ck not in cache and part_w:
+            todo.setdefault(ck, part_w)
+    many = getattr(bound, "part_transforms_many", None) if bound is not None else None
+    if many is not None and todo:
+        for ck, T in zip(todo, many(list(todo.values()))):
+            cache[ck] = {name: np.asarray(v, float) for name, v in (T or {}).items()}
+    for ck in uniq:
+        if ck not in cache:
+            cache[ck] = _parts_T(bound, dict(ck)) if bound is not None else {}
     if not keys:
-        return [(mw, {}) for mw in mws]
-    M = np.stack([T.get(key, np.eye(4)) for T in Ts for key in keys])
+        return mw, keys, np.zeros((F, 0, 3)), np.zeros((F, 0, 4))
+    # Each distinct pose once (frames repeat: holds, neutral ends, jaw-free frames).
+    eye4 = np.eye(4)
+    M = np.stack([cache[ck].get(key, eye4) for ck in uniq for key in keys])
     R, t = M[:, :3, :3], M[:, :3, 3]
-    P = np.stack([rx.pivots[key] for key in keys] * len(Ts))
+    P = np.stack([rx.pivots[key] for key in keys] * len(uniq))
     # Node matrix Trans(τ)·Rot(R) acting on pivot-relative vertices: τ = t + R p.
-    tau = (t + np.einsum("kij,kj->ki", R, P)) * MM_TO_M
-    q = quats_from_matrices(R)
-    out = []
-    for f, mw in enumerate(mws):
-        j = f * len(keys)
-        out.append((mw, {key: (tau[j + i], q[j + i]) for i, key in enumerate(keys)}))
-    return out
+    tau = ((t + np.einsum("kij,kj->ki", R, P)) * MM_TO_M).reshape(len(uniq), len(keys), 3)
+    q = quats_from_matrices(R).reshape(len(uniq), len(keys), 4)
+    inverse = np.asarray(inverse, np.int64)
+    return mw, keys, tau[inverse], q[inverse]
 
 
 # --------------------------------------------------------------------------- writer
@@ -680,14 +820,20 @@ def build_glb(head, morphs: bool = True, animations: bool = True, sparse: bool =
     n_sparse = 0
     if rx.names:
         targets = []
-        nd = NormalDeltas(rest, head.faces) if normal_morphs else None
-        for d in rx.deltas:
-            a, was_sparse = b.morph_accessor(d * MM_TO_M, sparse, eps * MM_TO_M)
+        D = np.asarray(rx.deltas, float)
+        K, n = D.shape[:2]
+        moved = _rowmax_abs3(D) > 0
+        # All targets' rows at once (a row that does not move is zero in every output).
+        pos = _target_rows(*np.nonzero(moved), lambda k, v: D[k, v] * MM_TO_M, eps * MM_TO_M, K)
+        # normal deltas, so viewers shade the deformed skin (a jaw drop, a puffed cheek)
+        nrm = (_target_rows(*NormalDeltas(rest, head.faces).many(D, moved), 1e-4, K)
+               if normal_morphs else None)
+        for k in range(K):
+            a, was_sparse = b.morph_rows(*pos[k], n, sparse)
             n_sparse += was_sparse
             targets.append({"POSITION": a})
-            if nd is not None:
-                # normal deltas, so viewers shade the deformed skin (a jaw drop, a puffed cheek)
-                targets[-1]["NORMAL"] = b.morph_accessor(nd(d), sparse, 1e-4)[0]
+            if nrm is not None:
+                targets[-1]["NORMAL"] = b.morph_rows(*nrm[k], n, sparse)[0]
         prim["targets"] = targets
     jw = np.clip(np.asarray(rx.jaw_weights, float), 0, 1)
     skinned = bool(jw.max(initial=0) > 0)
@@ -799,34 +945,40 @@ def _jaw_samples(bound, rx: RigExport, steps: int = 11) -> list:
 def _eye_samples(bound, rx: RigExport, steps: int = 21) -> list:
     """Eye node quaternions for each eye control at −1 … 1 (for the viewer's sliders)."""
     out = []
-    for c in rx.eye_controls:
+    eyes = ("eye_L", "eye_R")
+    ws = [float(w) for w in np.linspace(-1, 1, steps)]
+    frames = [{c: w} for c in rx.eye_controls for w in ws]
+    rig_poses = _Poses(bound, None)
+    rig_poses.prefetch_parts(frames)
+    Ts = [rig_poses.parts(f) for f in frames]
+    eye4 = np.eye(4)
+    q = quats_from_matrices(np.stack([T.get(eye, eye4)[:3, :3] for T in Ts for eye in eyes])).tolist()
+    for i, c in enumerate(rx.eye_controls):
         poses = []
-        for w in np.linspace(-1, 1, steps):
-            T = _parts_T(bound, {c: float(w)})
-            pose = {"w": float(w)}
-            for eye in ("eye_L", "eye_R"):
-                pose[eye] = [float(x) for x in quat_from_matrix(T.get(eye, np.eye(4))[:3, :3])]
-            poses.append(pose)
+        for j, w in enumerate(ws):
+            f = 2 * (i * steps + j)
+            poses.append({"w": w, "eye_L": q[f], "eye_R": q[f + 1]})
         out.append({"control": c, "poses": poses})
     return out
 
 
 def _add_clip(b, head, bound, rx, name, times, frames, skin_node, nodes, cache=None):
     g = b.g
-    states = frame_states(head, bound, rx, frames, cache)
+    mws, keys, taus, qs = _frame_arrays(bound, rx, frames, cache)
     t_acc = b.accessor(np.asarray(times, np.float32), FLOAT, "SCALAR", minmax=True)
     samplers, channels = [], []
     if rx.names:
-        mw = np.stack([s[0] for s in states]).reshape(-1)
-        samplers.append({"input": t_acc, "output": b.accessor(mw, FLOAT, "SCALAR"),
+        samplers.append({"input": t_acc, "output": b.accessor(mws.reshape(-1), FLOAT, "SCALAR"),
                          "interpolation": "LINEAR"})
         channels.append({"sampler": 0, "target": {"node": skin_node, "path": "weights"}})
     for key, nd in nodes.items():
-        qs = [s[1][key][1] for s in states if key in s[1]]
-        if not qs or np.isclose(np.stack(qs), [0, 0, 0, 1]).all():  # allclose, all frames at once
+        if key not in keys or not len(frames):
             continue
-        tr = np.stack([s[1][key][0] for s in states])
-        q = np.stack([s[1][key][1] for s in states])
+        j = keys.index(key)
+        if np.isclose(qs[:, j], [0, 0, 0, 1]).all():  # allclose, all frames at once
+            continue
+        tr = taus[:, j]
+        q = qs[:, j].copy()
         q *= np.sign(q[:, 3:4] + 1e-12)  # keep quaternions in one hemisphere for LINEAR slerp
         for path, arr in (("translation", tr), ("rotation", q)):
             samplers.append({"input": t_acc, "output": b.accessor(arr, FLOAT, None),
@@ -836,7 +988,15 @@ def _add_clip(b, head, bound, rx, name, times, frames, skin_node, nodes, cache=N
         g["animations"].append({"name": name, "samplers": samplers, "channels": channels})
 
 
+_PLAIN = frozenset((str, int, float, bool, type(None)))
+
+
 def _json_safe(o):
+    t = type(o)
+    if t in _PLAIN:
+        return o
+    if t is list and all(type(v) in _PLAIN for v in o):
+        return list(o)  # the common leaf: a list of numbers (tolist() output)
     if isinstance(o, dict):
         return {str(k): _json_safe(v) for k, v in o.items()}
     if isinstance(o, (list, tuple)):

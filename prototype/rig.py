@@ -336,6 +336,26 @@ class BoundRig:
         out = self.rest + (self._lod_ops[lod] @ a[:nm]).reshape(-1, 3) if lod > 0 else self.rest.copy()
         return self._rotations(out, a, lod)
 
+    def deform_many(self, weights_list, lod: int = LOD_MAX) -> np.ndarray:
+        """``np.stack([deform(w) for w in weights_list])`` (K, N, 3), bit for bit, faster.
+
+        One sparse product with all the contraction vectors at once (scipy sums each row in the
+        same order as for one vector), then the jaw and lid rotations of the frames that have them.
+        """
+        K, n = len(weights_list), len(self.rest)
+        if K == 0:
+            return np.zeros((0, n, 3))
+        A = np.stack([self._vector(w) for w in weights_list])
+        nm = len(self.rig.muscles)
+        if lod > 0:
+            out = self.rest + (self._lod_ops[lod] @ A[:, :nm].T).T.reshape(K, n, 3)
+        else:
+            out = np.repeat(self.rest[None], K, axis=0)
+        rot = np.flatnonzero(A[:, nm:].any(axis=1))
+        for k in rot:
+            self._rotations(out[k], A[k], lod)  # in place on the frame's view
+        return out
+
     def _rotations(self, out, a, lod):
         c = self._ctrl
         jaw = self.rig.jaw
@@ -473,6 +493,34 @@ class BoundRig:
             out[f"eye_{s}"] = _affine(r, ctr - r @ ctr)
         return out
 
+    def part_transforms_many(self, weights_list) -> list:
+        """``[part_transforms(w) for w in weights_list]``, bit for bit, as stacked products."""
+        K = len(weights_list)
+        if K == 0:
+            return []
+        A = np.stack([self._vector(w) for w in weights_list])
+        c = self._ctrl
+        jaw = self.rig.jaw
+        eye3 = np.eye(3)
+
+        def rotations(axis, angles):  # rotation_matrix for many angles about one axis
+            k = np.asarray(axis, float)
+            kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+            return eye3 + np.sin(angles)[:, None, None] * kx + (1 - np.cos(angles))[:, None, None] * (kx @ kx)
+
+        a_open, a_fwd = A[:, c["jaw_open"]], A[:, c["jaw_forward"]]
+        r = rotations(self.jaw_axis, np.radians(jaw.max_angle) * a_open)
+        fwd = a_fwd * jaw.thrust + a_open * jaw.glide
+        t = self.jaw_pivot - r @ self.jaw_pivot + (fwd * self.scale)[:, None] * self.frame[2]
+        mats = {"jaw": _affines(r, t)}
+        for s, e in self.rig.eyes.items():
+            yaw = np.radians(e.max_yaw) * A[:, c["gaze_yaw"]]
+            pitch = np.radians(e.max_pitch) * A[:, c["gaze_pitch"]]
+            r = rotations(self.frame[1], yaw) @ rotations(self.frame[0], -pitch)
+            ctr = self.eye_centres[s]
+            mats[f"eye_{s}"] = _affines(r, ctr - r @ ctr)
+        return [{k: m[i] for k, m in mats.items()} for i in range(K)]
+
     def muscle_summary(self) -> list:
         """One dict per muscle with its evaluated points in mm (for ``headfit prototype --json``)."""
         out = []
@@ -492,6 +540,14 @@ class BoundRig:
                             "lx_mm": round(p["lx"], 4), "ly_mm": round(p["ly"], 4), "r0_mm": round(p["r0"], 4),
                             "forward": m.forward, "strength": m.strength, "vertices": int(len(idx))})
         return out
+
+
+def _affines(r, t):
+    a = np.zeros((len(r), 4, 4))
+    a[:, :3, :3] = r
+    a[:, :3, 3] = t
+    a[:, 3, 3] = 1.0
+    return a
 
 
 def _affine(r, t):
