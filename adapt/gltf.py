@@ -443,6 +443,7 @@ class NormalDeltas:
     def __init__(self, rest, faces):
         self.v = np.asarray(rest, float)
         self.f = np.asarray(faces, np.int64)
+        self.fT = np.ascontiguousarray(self.f.T)
         f, v = self.f, self.v
         self.fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
         self.vn = self._scatter(np.arange(len(f)), self.fn)
@@ -461,35 +462,66 @@ class NormalDeltas:
         out[vi] = vals
         return out
 
-    def many(self, deltas, moved=None):
-        """The normal deltas of K morph deltas (K, N, 3) at once, as rows.
+    def many(self, deltas, moved=None, targets=None):
+        """The normal deltas of morph deltas (K, N, 3) at once, as rows.
 
-        Returns ``(k, v, values)``: target index and vertex of each nonzero-able row (sorted by
-        target, then vertex) and its normal delta. Bit for bit what one call per target gives:
-        each target's faces and corners are summed in the same order.
-        ``moved`` is ``rowmax_abs(deltas) > 0`` when the caller has it.
+        Returns ``(k, v, values)``: position in ``targets`` (default: all K) and vertex of each
+        row that may be nonzero (sorted by target, then vertex) and its normal delta. Bit for
+        bit what one call per target gives: each target's faces and corners are summed in the
+        same order. ``moved`` is ``rowmax_abs(deltas) > 0`` when the caller has it.
         """
         D = np.asarray(deltas, float)
-        K, n = D.shape[:2]
+        n = D.shape[1]
         if moved is None:
             moved = _rowmax_abs3(D) > 0
+        targets = np.arange(len(D)) if targets is None else np.asarray(targets, np.int64)
+        K = len(targets)
         f = self.f
-        touched = moved[:, f[:, 0]] | moved[:, f[:, 1]] | moved[:, f[:, 2]]
-        kf, fi = np.nonzero(touched)
-        t = f[fi]
-        v = self.v[t] + D[kf[:, None], t]  # (self.v + d)[t], one target per face row
-        fn = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
-        key = (kf[:, None] * n + t).reshape(-1)
+        m = moved[targets]
+        touched = np.take(m, f[:, 0], axis=1)
+        touched |= np.take(m, f[:, 1], axis=1)
+        touched |= np.take(m, f[:, 2], axis=1)
+        kf, fi = np.divmod(np.flatnonzero(touched), len(f))
+        # (self.v + d)[corner] of each (target, face) row; np.take: numpy's fast gather
+        kb = kf * n
+        base = targets[kf] * n
+        Dr = D.reshape(-1, 3)
+        t = [np.take(self.fT[c], fi) for c in range(3)]
+        p = [np.take(self.v, tc, axis=0) + np.take(Dr, base + tc, axis=0) for tc in t]
+        fn = np.cross(p[1] - p[0], p[2] - p[0])
+        key = np.stack([kb + tc for tc in t], axis=1).reshape(-1)  # corners in face order
         mark = np.zeros(K * n, bool)
         mark[key] = True
         rows = np.flatnonzero(mark)
-        local = (np.cumsum(mark) - 1)[key]
-        vals = np.repeat(fn - self.fn[fi], 3, axis=0)
-        sums = np.stack([np.bincount(local, vals[:, c], len(rows)) for c in range(3)], axis=1)
+        local = np.take(np.cumsum(mark, dtype=np.int64) - 1, key)
+        dfn = fn - np.take(self.fn, fi, axis=0)
+        # each face's change goes to its three corners, in the order one target's scatter adds them
+        sums = np.stack([np.bincount(local, np.repeat(dfn[:, c], 3), len(rows)) for c in range(3)], axis=1)
         vi = rows % n
-        vn = self.vn[vi] + sums
-        out = vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300) - self.n0[vi]
+        vn = np.take(self.vn, vi, axis=0) + sums
+        x, y, z = vn[:, 0], vn[:, 1], vn[:, 2]
+        norm = np.sqrt(x * x + y * y + z * z)[:, None]  # = np.linalg.norm(vn, axis=1), same sums
+        out = vn / np.maximum(norm, 1e-300) - np.take(self.n0, vi, axis=0)
         return rows // n, vi, out
+
+
+def _duplicates(D, moved) -> np.ndarray:
+    """For each of K arrays ``D[k]``, the first ``j <= k`` with ``D[j]`` equal to it bit for bit
+    (AU and ARKit targets often repeat a control's)."""
+    K = len(D)
+    flat = D.reshape(K, -1)
+    sig = flat.sum(1)  # equal arrays: equal sums (row by row, no BLAS blocking)
+    count = moved.sum(1)
+    first = np.arange(K)
+    seen = {}
+    for k in range(K):
+        for j in seen.get((count[k], sig[k]), ()):
+            if np.array_equal(flat[j], flat[k]):
+                first[k] = j
+                break
+        else:
+            seen.setdefault((count[k], sig[k]), []).append(k)
+    return first
 
 
 def _rowmax_abs3(d) -> np.ndarray:
@@ -573,7 +605,7 @@ class _Builder:
         self.bin.write(b"\0" * pad)
         data = self.bin.getvalue()
         self.g["buffers"] = [{"byteLength": len(data)}]
-        js = json.dumps(self.g, separators=(",", ":")).encode("utf-8")
+        js = json.dumps(self.g, separators=(",", ":"), check_circular=False).encode("utf-8")
         js += b" " * ((-len(js)) % 4)
         total = 12 + 8 + len(js) + 8 + len(data)
         return b"".join([struct.pack("<4sII", b"glTF", 2, total),
@@ -596,12 +628,29 @@ def _num(x) -> float:
     return float(np.float32(x))
 
 
+_PNG_CACHE: dict = {}  # small images (the prototype's eye textures): content → PNG bytes
+_PNG_CACHE_MAX_BYTES, _PNG_CACHE_ENTRIES = 1 << 20, 8
+
+
 def _png_bytes(image) -> bytes:
+    img = np.asarray(image)
+    if img.nbytes > _PNG_CACHE_MAX_BYTES:
+        return _encode_png(img)
+    key = (img.shape, img.dtype.str, img.tobytes())
+    data = _PNG_CACHE.get(key)
+    if data is None:
+        if len(_PNG_CACHE) >= _PNG_CACHE_ENTRIES:
+            _PNG_CACHE.pop(next(iter(_PNG_CACHE)))
+        data = _PNG_CACHE[key] = _encode_png(img)
+    return data
+
+
+def _encode_png(img) -> bytes:
     import cv2
 
-    img = np.asarray(image)
     if img.dtype != np.uint8:
-        img = np.clip(np.rint(np.asarray(img, float) * 255), 0, 255).astype(np.uint8)
+        x = np.multiply(img, 255, dtype=float)  # = np.asarray(img, float) * 255, one pass
+        img = np.clip(np.rint(x, out=x), 0, 255, out=x).astype(np.uint8)
     if img.ndim == 2:
         img = np.repeat(img[..., None], 3, axis=2)
     ok, buf = cv2.imencode(".png", np.ascontiguousarray(img[..., 2::-1]))
@@ -757,6 +806,13 @@ def build_glb(head, morphs: bool = True, animations: bool = True, sparse: bool =
     ``expressions`` (name → control weights) replaces :data:`prototype.facs.EXPRESSIONS`;
     ``normal_morphs`` adds NORMAL deltas to the targets (viewers shade the deformed skin).
     """
+    return _build(head, morphs, animations, sparse, eps, fps, rx, expressions, normal_morphs).glb()
+
+
+def _build(head, morphs: bool = True, animations: bool = True, sparse: bool = True,
+           eps: float = 1e-7, fps: float = 30.0, rx: RigExport | None = None,
+           expressions: dict | None = None, normal_morphs: bool = True) -> "_Builder":
+    """:func:`build_glb` up to the GLB bytes: the filled :class:`_Builder`."""
     b = _Builder()
     g = b.g
     g["asset"]["extras"] = {
@@ -826,8 +882,14 @@ def build_glb(head, morphs: bool = True, animations: bool = True, sparse: bool =
         # All targets' rows at once (a row that does not move is zero in every output).
         pos = _target_rows(*np.nonzero(moved), lambda k, v: D[k, v] * MM_TO_M, eps * MM_TO_M, K)
         # normal deltas, so viewers shade the deformed skin (a jaw drop, a puffed cheek)
-        nrm = (_target_rows(*NormalDeltas(rest, head.faces).many(D, moved), 1e-4, K)
-               if normal_morphs else None)
+        nrm = None
+        if normal_morphs:
+            first = _duplicates(D, moved)
+            uniq = np.flatnonzero(first == np.arange(K))
+            rows = _target_rows(*NormalDeltas(rest, head.faces).many(D, moved, uniq), 1e-4, len(uniq))
+            where = np.zeros(K, np.int64)
+            where[uniq] = np.arange(len(uniq))
+            nrm = [rows[where[first[k]]] for k in range(K)]
         for k in range(K):
             a, was_sparse = b.morph_rows(*pos[k], n, sparse)
             n_sparse += was_sparse
@@ -926,7 +988,7 @@ def build_glb(head, morphs: bool = True, animations: bool = True, sparse: bool =
     })}
     for key in [k for k, v in g.items() if isinstance(v, list) and not v]:
         del g[key]  # glTF forbids empty arrays
-    return b.glb()
+    return b
 
 
 def _jaw_samples(bound, rx: RigExport, steps: int = 11) -> list:
@@ -1035,9 +1097,10 @@ def write_glb(head, path, morphs: bool = True, animations: bool = True, sparse: 
     """
     from adapt import atomic
 
-    data = build_glb(head, morphs=morphs, animations=animations, sparse=sparse, **options)
+    b = _build(head, morphs=morphs, animations=animations, sparse=sparse, **options)
+    data = b.glb()
     atomic.write_bytes(path, data)
-    return summarize(*parse_glb(data, path))
+    return summarize(b.g, b.bin.getbuffer())  # what parse_glb(data) would give back, unparsed
 
 
 # --------------------------------------------------------------------------- reading
