@@ -107,11 +107,15 @@ def control_sides(head, bound, rx) -> dict:
     rest = np.asarray(head.vertices, float)
     scale = float(np.ptp(rest[:, 0])) or 1.0
     sides = {}
+    x = rest[:, 0]
+    half = {1: (x > 0, x < 0), -1: (-x > 0, -x < 0)}  # (own side, other side) masks
     for c in rx.deltas_by_control:
-        d = np.linalg.norm(rx.deltas_by_control[c], axis=1)
+        v = rx.deltas_by_control[c]
+        v0, v1, v2 = v[:, 0], v[:, 1], v[:, 2]
+        d = np.sqrt(v0 * v0 + v1 * v1 + v2 * v2)  # np.linalg.norm(v, axis=1), the same sums
         if c.endswith(("_L", "_R")):
             s = 1 if c.endswith("_L") else -1
-            own, other = (d * (s * rest[:, 0] > 0)).sum(), (d * (s * rest[:, 0] < 0)).sum()
+            own, other = (d * half[s][0]).sum(), (d * half[s][1]).sum()
             # the suffix decides, unless the field straddles the midline (mentalis pulls the
             # whole chin): then it is split by the smooth left/right mask like a midline muscle
             sides[c] = s if own > 3 * other else 0
@@ -144,10 +148,15 @@ def side_mask(head, side, width: float | None = None) -> np.ndarray:
     """Per-vertex share of the subject's ``side`` ("L" = +x): 1 on that side, 0 on the other, a
     smoothstep across ``|x| < width`` (default 8% of the eye span); the two sides sum to 1."""
     x = np.asarray(head.vertices, float)[:, 0]
-    w = width if width is not None else 0.08 * _face_geometry(head)["size"]
+    w = width if width is not None else side_width(head)
     t = np.clip((x / w + 1.0) / 2.0, 0.0, 1.0)
     s = t * t * (3.0 - 2.0 * t)
     return s if side == "L" else 1.0 - s
+
+
+def side_width(head, geo=None) -> float:
+    """:func:`side_mask`'s default width: 8% of the eye span."""
+    return 0.08 * (geo or _face_geometry(head))["size"]
 
 
 def _scale_add(acc: dict, weights: dict, k: float):
@@ -177,7 +186,8 @@ def _lm(head, name, default):
 def _face_geometry(head):
     """Landmark-based sizes: mouth corners, eye corners, lips; with bounding-box defaults."""
     v = np.asarray(head.vertices, float)
-    lo, hi = v.min(0), v.max(0)
+    lo = np.array([v[:, k].min() for k in range(3)])  # = v.min(0), without the short-axis reduction
+    hi = np.array([v[:, k].max() for k in range(3)])
     c, size = (lo + hi) / 2, hi - lo
     front = hi[2]
     g = {
@@ -205,9 +215,10 @@ def _not_interior(head):
     return 1.0 if m is None else (~np.asarray(m, bool)).astype(float)
 
 
-def _synthetic(kind, head, rx, jaw_open_delta):
-    """Geometric approximations for shapes outside the muscle model (mm deltas)."""
-    geo = _face_geometry(head)
+def _synthetic(kind, head, rx, jaw_open_delta, geo=None, normals=None):
+    """Geometric approximations for shapes outside the muscle model (mm deltas); ``geo`` is
+    :func:`_face_geometry` and ``normals`` the skin's vertex normals, when the caller has them."""
+    geo = geo or _face_geometry(head)
     n = len(head.vertices)
     s = geo["size"]
     jw = np.asarray(rx.jaw_weights, float) if rx.jaw_weights is not None else np.zeros(n)
@@ -219,7 +230,8 @@ def _synthetic(kind, head, rx, jaw_open_delta):
             centre = 0.55 * geo[f"mouth_{side}"] + 0.45 * geo[f"eye_{side}"]
             centre[0] += 0.08 * s * np.sign(centre[0] or 1)
             w = np.maximum(w, _gaussian(head, centre, 0.22 * s))
-        return _normals(head) * (0.1 * s * w * _not_interior(head))[:, None], \
+        nrm = _normals(head) if normals is None else normals
+        return nrm * (0.1 * s * w * _not_interior(head))[:, None], \
             "synthetic: cheeks pushed out along their normals (air pressure is outside the muscle model)"
     if kind == "tongue_out":
         w = _lip_weight(head, "lower", geo)
@@ -286,6 +298,8 @@ def arkit_shapes(head, bound, rx, poses=None) -> dict:
     gaze = _gaze_controls(poses, rx)
     poses.prefetch([{c: sign} for c in rx.eye_controls for sign in (1.0, -1.0)])
     pending = {}  # name -> (weights, lateral, mid, kind, note): deformed below, in one batch
+    geo = _face_geometry(head)
+    width = side_width(head, geo)
 
     for name in ARKIT_NAMES:
         base, side = split_name(name)
@@ -333,14 +347,19 @@ def arkit_shapes(head, bound, rx, poses=None) -> dict:
                    + [jaw_open_w])
     for name, (weights, lateral, mid, side, kind, note) in pending.items():
         if lateral is not None:
-            d = deform(lateral) + side_mask(head, side)[:, None] * deform(mid)
+            d = deform(lateral) + side_mask(head, side, width)[:, None] * deform(mid)
         else:
             d = deform(weights)
         shapes[name] = Shape(name, weights, d, kind, note)
     jaw_open_delta = deform(jaw_open_w)
+    # the rig's own normals of this skin when it was bound to exactly these vertices
+    nrm = getattr(bound, "normals", None)
+    if nrm is not None and not (np.array_equal(getattr(bound, "rest", None), rest)
+                                and np.array_equal(getattr(bound, "faces", None), head.faces)):
+        nrm = None
     for name, s in list(shapes.items()):
         if isinstance(s, tuple):
-            d, note = _synthetic(s[1], head, rx, jaw_open_delta)
+            d, note = _synthetic(s[1], head, rx, jaw_open_delta, geo, nrm)
             # no rig controls reproduce a synthetic shape: clients set its target directly
             shapes[name] = Shape(name, {}, d, "synthetic", note)
     return shapes

@@ -50,6 +50,22 @@ UNIVERSAL = ["happiness", "anger", "fear", "surprise", "disgust", "sadness"]
 _EYE4 = np.eye(4)
 
 
+def _absmax(x) -> float:
+    """``np.abs(x).max(initial=0.0)`` as a float, without the temporary."""
+    hi, lo = x.max(initial=0.0), x.min(initial=0.0)
+    return float(hi if hi >= -lo else -lo)
+
+
+def _identity_flags(Ts, tol=1e-9) -> np.ndarray:
+    """``[_identity_like(T, tol) for T in Ts]`` in one comparison."""
+    out = np.ones(len(Ts), bool)
+    have = [i for i, T in enumerate(Ts) if T is not None]
+    if have:
+        M = np.stack([np.asarray(Ts[i], float) for i in have])
+        out[have] = (np.abs(M - _EYE4) <= tol + 1e-5 * _EYE4).all(axis=(1, 2))
+    return out
+
+
 def _identity_like(T, tol=1e-9) -> bool:
     # np.allclose(T, I, atol=tol) (rtol 1e-5), without its generic overhead
     return T is None or bool((np.abs(np.asarray(T, float) - _EYE4) <= tol + 1e-5 * _EYE4).all())
@@ -325,16 +341,21 @@ def rig_export(head, bound=None, eps: float = 1e-9, cross_tol: float = 0.05) -> 
         rig_jw = np.zeros(n)
         rig_jw[np.asarray(jaw.index)] = np.asarray(jaw.weight, float)
     poses = _Poses(bound, rest)
-    # Every control at 1 and at ½ (the linearity check, the in-betweens), in two batches.
-    ones, halves = [{c: 1.0} for c in controls], [{c: 0.5} for c in controls]
+    # Every control at 1 and at ½ (the linearity check, the in-betweens), in one batch. A
+    # Waters muscle is linear (prototype.rig.BoundRig.is_linear): its ½ pose differs from half
+    # its 1 pose by rounding only (~1e-14 mm, far below the 1e-6 mm test), so it is not asked.
+    is_linear = getattr(bound, "is_linear", lambda c: False)
+    ones, halves = [{c: 1.0} for c in controls], [{c: 0.5} for c in controls if not is_linear(c)]
     poses.prefetch(ones + halves)
     poses.prefetch_parts(ones + halves)
     jaw_moves = []
-    for c in controls:
-        T = poses.parts({c: 1.0})
+    Ts = [poses.parts(w) for w in ones]
+    ident = {key: _identity_flags([T.get(key) for T in Ts]) for key in ("jaw", "eye_L", "eye_R")}
+    for i, c in enumerate(controls):
+        T = Ts[i]
         moved = poses.moved({c: 1.0})
         d = poses.delta({c: 1.0})
-        if not _identity_like(T.get("jaw")):
+        if not ident["jaw"][i]:
             out.jaw_controls.append(c)
             jaw_moves.append((c, moved, T["jaw"]))
             if rig_jw is None and getattr(bound, "jaw_pivot", None) is None:
@@ -343,17 +364,18 @@ def rig_export(head, bound=None, eps: float = 1e-9, cross_tol: float = 0.05) -> 
                                else np.maximum(out.jaw_weights, _fit_jaw_weights(rest, moved, T["jaw"])))
             continue
         for eye in ("eye_L", "eye_R"):
-            if not _identity_like(T.get(eye)):
+            if not ident[eye][i]:
                 if c not in out.eye_controls:
                     out.eye_controls.append(c)
                 if eye in out.pivots:
                     out.pivots[eye] = fixed_point(T[eye], out.pivots[eye])
-        if np.abs(d).max(initial=0.0) <= eps:
+        if _absmax(d) <= eps:
             continue
-        half = poses.delta({c: 0.5})
-        dev = float(np.abs(half - 0.5 * d).max())
-        if dev > 1e-6:
-            out.nonlinear[c] = dev
+        if not is_linear(c):
+            dev = 0.5 * d
+            dev = _absmax(np.subtract(poses.delta({c: 0.5}), dev, out=dev))  # |half − d/2|
+            if dev > 1e-6:
+                out.nonlinear[c] = dev
         out.control_targets[c] = len(names)
         out.deltas_by_control[c] = d
         add(c, "control", {c: 1.0}, d)
@@ -366,12 +388,15 @@ def rig_export(head, bound=None, eps: float = 1e-9, cross_tol: float = 0.05) -> 
         # (I + w (R − I)) x = moved − LBS(rest), one 3x3 solve per vertex.
         w = out.jaw_weights
         lbs = rest + w[:, None] * (rest @ T[:3, :3].T + T[:3, 3] - rest)
-        Mi = np.eye(3)[None] + w[:, None, None] * (T[:3, :3] - np.eye(3))[None]
-        return np.linalg.solve(Mi, (moved - lbs)[..., None])[..., 0]
+        x = moved - lbs
+        on = np.flatnonzero(w)  # elsewhere the matrix is I (x stays): solve only the jaw's rows
+        Mi = np.eye(3)[None] + w[on, None, None] * (T[:3, :3] - np.eye(3))[None]
+        x[on] = np.linalg.solve(Mi, x[on][..., None])[..., 0]
+        return x
 
     for c, moved, T in jaw_moves:
         r = bind_space(moved, T)
-        if np.abs(r).max(initial=0.0) > eps:
+        if _absmax(r) > eps:
             out.control_targets[c] = len(names)
             add(f"{c}_corrective", "corrective", {c: 1.0}, r)
     # In-betweens for the rotations (lids, jaw): the residual at weight ½ of the linear scheme,
@@ -385,7 +410,7 @@ def rig_export(head, bound=None, eps: float = 1e-9, cross_tol: float = 0.05) -> 
             r = bind_space(half, poses.parts({c: 0.5})["jaw"]) - lin
         else:
             r = half - rest - lin
-        if np.abs(r).max(initial=0.0) > eps:
+        if _absmax(r) > eps:
             out.inbetween_targets[c] = len(names)
             add(f"{c}_inbetween", "inbetween", {c: 0.5}, r)
 
@@ -403,8 +428,9 @@ def rig_export(head, bound=None, eps: float = 1e-9, cross_tol: float = 0.05) -> 
     poses.prefetch([{c: 1.0, m: 1.0} for c, m in pairs])
     for c, m in pairs:
         dc, dm = out.deltas_by_control[c], out.deltas_by_control[m]
-        x = poses.delta({c: 1.0, m: 1.0}) - dc - dm
-        if np.abs(x).max(initial=0.0) > cross_tol:
+        x = poses.delta({c: 1.0, m: 1.0}) - dc
+        x -= dm
+        if _absmax(x) > cross_tol:
             out.cross_targets[len(names)] = (c, m)
             add(f"{c}_x_{m}", "cross", {c: 1.0, m: 1.0}, x)
 
@@ -522,6 +548,15 @@ def _duplicates(D, moved) -> np.ndarray:
         else:
             seen.setdefault((count[k], sig[k]), []).append(k)
     return first
+
+
+def _moved_rows(D) -> np.ndarray:
+    """``_rowmax_abs3(D) > 0`` for (K, N, 3) ``D``: rows with a nonzero component."""
+    nz = D != 0
+    out = nz[..., 0] | nz[..., 1] | nz[..., 2]
+    if np.isnan(D[out]).any():  # NaN != 0, but rowmax_abs(NaN) > 0 is False: the exact way
+        out = _rowmax_abs3(D) > 0
+    return out
 
 
 def _rowmax_abs3(d) -> np.ndarray:
@@ -811,7 +846,7 @@ def build_glb(head, morphs: bool = True, animations: bool = True, sparse: bool =
 
 def _build(head, morphs: bool = True, animations: bool = True, sparse: bool = True,
            eps: float = 1e-7, fps: float = 30.0, rx: RigExport | None = None,
-           expressions: dict | None = None, normal_morphs: bool = True) -> "_Builder":
+           expressions: dict | None = None, normal_morphs: bool = True) -> _Builder:
     """:func:`build_glb` up to the GLB bytes: the filled :class:`_Builder`."""
     b = _Builder()
     g = b.g
@@ -878,9 +913,10 @@ def _build(head, morphs: bool = True, animations: bool = True, sparse: bool = Tr
         targets = []
         D = np.asarray(rx.deltas, float)
         K, n = D.shape[:2]
-        moved = _rowmax_abs3(D) > 0
+        moved = _moved_rows(D)
         # All targets' rows at once (a row that does not move is zero in every output).
-        pos = _target_rows(*np.nonzero(moved), lambda k, v: D[k, v] * MM_TO_M, eps * MM_TO_M, K)
+        k, v = np.divmod(np.flatnonzero(moved), n)
+        pos = _target_rows(k, v, np.take(D.reshape(-1, 3), k * n + v, axis=0) * MM_TO_M, eps * MM_TO_M, K)
         # normal deltas, so viewers shade the deformed skin (a jaw drop, a puffed cheek)
         nrm = None
         if normal_morphs:

@@ -348,7 +348,8 @@ class BoundRig:
         A = np.stack([self._vector(w) for w in weights_list])
         nm = len(self.rig.muscles)
         if lod > 0:
-            out = self.rest + (self._lod_ops[lod] @ A[:, :nm].T).T.reshape(K, n, 3)
+            out = (self._lod_ops[lod] @ A[:, :nm].T).T.reshape(K, n, 3)  # a copy: C order
+            out += self.rest
         else:
             out = np.repeat(self.rest[None], K, axis=0)
         rot = np.flatnonzero(A[:, nm:].any(axis=1))
