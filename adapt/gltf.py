@@ -53,7 +53,7 @@ _EYE4 = np.eye(4)
 def _absmax(x) -> float:
     """``np.abs(x).max(initial=0.0)`` as a float, without the temporary."""
     hi, lo = x.max(initial=0.0), x.min(initial=0.0)
-    return float(hi if hi >= -lo else -lo)
+    return float(max(hi, -lo))
 
 
 def _identity_flags(Ts, tol=1e-9) -> np.ndarray:
@@ -738,6 +738,17 @@ def demo_track(head, rx: RigExport, fps: float = 30.0):
     return times, frames
 
 
+def _demo_key(rx: RigExport):
+    """What :func:`demo_track` depends on: the resolved demo keys (or, without
+    prototype.keyframes, the expressions it interpolates)."""
+    try:
+        from prototype import keyframes as kfm
+        kf = kfm.parse_keyframes(DEMO_KEYS)
+        return tuple((k.t, k.ease, tuple(sorted(k.weights.items()))) for k in kf)
+    except (ImportError, AttributeError):
+        return tuple((e, tuple(sorted(w.items()))) for e, w in sorted(rx.expressions.items()))
+
+
 def _lerp_keys(rx: RigExport, t: float) -> dict:
     """Local fallback: linear interpolation of expression keys (before prototype.keyframes)."""
     keys = DEMO_KEYS
@@ -770,21 +781,67 @@ def frame_states(head, bound, rx: RigExport, frames, cache: dict | None = None) 
     return [(mw[f], {key: (tau[f, i], q[f, i]) for i, key in enumerate(keys)}) for f in range(len(frames))]
 
 
-def _frame_arrays(bound, rx: RigExport, frames, cache: dict | None = None):
+class _FrameTable:
+    """What a list of frames (control-weight dicts) gives whatever the head: the weights as
+    columns ``W`` (F, C) and, per set of pose-moving controls, each frame's pose key."""
+
+    def __init__(self, frames):
+        self.frames = frames
+        cols = {}
+        for weights in frames:
+            for c in weights:
+                cols.setdefault(c, len(cols))
+        self.cols = cols
+        self.W = np.zeros((len(frames), len(cols)))
+        for f, weights in enumerate(frames):
+            for c, w in weights.items():
+                self.W[f, cols[c]] = w
+        self._keys = {}
+
+    def pose_keys(self, movers, known):
+        """``(unique {key: part weights}, inverse)``: the frames' pose keys (see frame_states)."""
+        memo = (frozenset(movers), frozenset(known))
+        hit = self._keys.get(memo)
+        if hit is None:
+            uniq, index, inverse = {}, {}, []
+            for weights in self.frames:
+                part_w = ({c: w for c, w in weights.items() if w and (c in movers or c not in known)}
+                          if known else weights)
+                ck = tuple(part_w.items())
+                if ck not in index:
+                    index[ck] = len(index)
+                    uniq[ck] = part_w
+                inverse.append(index[ck])
+            inverse = np.asarray(inverse, np.int64)
+            hit = self._keys[memo] = (uniq, inverse)
+        return hit
+
+
+_TRACKS: dict = {}  # clip tracks, identical for every head of a prototype: key -> (times, table)
+
+
+def _track(key, make):
+    """``make()``'s ``(times, frames)`` as ``(times, _FrameTable)``, computed once per key."""
+    hit = _TRACKS.get(key)
+    if hit is None:
+        if len(_TRACKS) >= 64:
+            _TRACKS.clear()
+        times, frames = make()
+        hit = _TRACKS[key] = (times, _FrameTable(frames))
+    return hit
+
+
+def _frame_arrays(bound, rx: RigExport, frames, cache: dict | None = None, table=None):
     """:func:`frame_states` as arrays: morph weights (F, K), the node keys, their translations
-    (F, len(keys), 3) in metres and quaternions (F, len(keys), 4)."""
+    (F, len(keys), 3) in metres and quaternions (F, len(keys), 4). ``table`` is the frames'
+    :class:`_FrameTable` when the caller has it."""
+    table = _FrameTable(frames) if table is None else table
+    frames = table.frames
     k, F = len(rx.names), len(frames)
     keys = [key for key in ("jaw", "eye_L", "eye_R") if key in rx.pivots]
     cache = {} if cache is None else cache
     # The frames' control weights as columns: morph weights are column copies and products.
-    cols = {}
-    for weights in frames:
-        for c in weights:
-            cols.setdefault(c, len(cols))
-    W = np.zeros((F, len(cols)))
-    for f, weights in enumerate(frames):
-        for c, w in weights.items():
-            W[f, cols[c]] = w
+    cols, W = table.cols, table.W
     zero = np.zeros(F)
     col = lambda c: W[:, cols[c]] if c in cols else zero  # noqa: E731
     mw = np.zeros((F, k))
@@ -803,20 +860,15 @@ def _frame_arrays(bound, rx: RigExport, frames, cache: dict | None = None):
     # Names the rig does not list as controls (aliases such as "jaw") are kept, to be safe.
     movers = set(rx.jaw_controls) | set(rx.eye_controls)
     known = set(getattr(getattr(bound, "rig", None), "controls", None) or ())
-    uniq, inverse, todo = {}, [], {}
-    for weights in frames:
-        part_w = {c: w for c, w in weights.items() if w and (c in movers or c not in known)} if known else weights
-        ck = tuple(part_w.items())
-        inverse.append(uniq.setdefault(ck, len(uniq)))
-        if ck not in cache and part_w:
-            todo.setdefault(ck, part_w)
+    uniq, inverse = table.pose_keys(movers, known)
+    todo = {ck: w for ck, w in uniq.items() if w and ck not in cache}
     many = getattr(bound, "part_transforms_many", None) if bound is not None else None
     if many is not None and todo:
         for ck, T in zip(todo, many(list(todo.values()))):
             cache[ck] = {name: np.asarray(v, float) for name, v in (T or {}).items()}
     for ck in uniq:
         if ck not in cache:
-            cache[ck] = _parts_T(bound, dict(ck)) if bound is not None else {}
+            cache[ck] = _parts_T(bound, uniq[ck]) if bound is not None else {}
     if not keys:
         return mw, keys, np.zeros((F, 0, 3)), np.zeros((F, 0, 4))
     # Each distinct pose once (frames repeat: holds, neutral ends, jaw-free frames).
@@ -827,7 +879,6 @@ def _frame_arrays(bound, rx: RigExport, frames, cache: dict | None = None):
     # Node matrix Trans(τ)·Rot(R) acting on pivot-relative vertices: τ = t + R p.
     tau = ((t + np.einsum("kij,kj->ki", R, P)) * MM_TO_M).reshape(len(uniq), len(keys), 3)
     q = quats_from_matrices(R).reshape(len(uniq), len(keys), 4)
-    inverse = np.asarray(inverse, np.int64)
     return mw, keys, tau[inverse], q[inverse]
 
 
@@ -986,14 +1037,16 @@ def _build(head, morphs: bool = True, animations: bool = True, sparse: bool = Tr
 
     # --- clips
     if animations and bound is not None:
-        clips = [(e, *expression_track(rx.expressions[e], fps=fps)) for e in UNIVERSAL
-                 if e in rx.expressions]
+        # The tracks depend only on the expression table and fps: made once per process.
+        clips = [(e, *_track(("expression", tuple(rx.expressions[e].items()), fps),
+                             lambda e=e: expression_track(rx.expressions[e], fps=fps)))
+                 for e in UNIVERSAL if e in rx.expressions]
         if rx.expressions:
-            clips.append(("demo", *demo_track(head, rx, fps)))
+            clips.append(("demo", *_track(("demo", _demo_key(rx), fps), lambda: demo_track(head, rx, fps))))
         cache = {}
-        for name, times, frames in clips:
-            _add_clip(b, head, bound, rx, name, times, frames, skin_node,
-                      {k: holders[k] for k in ("jaw", "eye_L", "eye_R") if k in holders}, cache)
+        for name, times, table in clips:
+            _add_clip(b, head, bound, rx, name, times, table.frames, skin_node,
+                      {k: holders[k] for k in ("jaw", "eye_L", "eye_R") if k in holders}, cache, table)
 
     # --- extras
     rig = head.rig
@@ -1060,9 +1113,9 @@ def _eye_samples(bound, rx: RigExport, steps: int = 21) -> list:
     return out
 
 
-def _add_clip(b, head, bound, rx, name, times, frames, skin_node, nodes, cache=None):
+def _add_clip(b, head, bound, rx, name, times, frames, skin_node, nodes, cache=None, table=None):
     g = b.g
-    mws, keys, taus, qs = _frame_arrays(bound, rx, frames, cache)
+    mws, keys, taus, qs = _frame_arrays(bound, rx, frames, cache, table)
     t_acc = b.accessor(np.asarray(times, np.float32), FLOAT, "SCALAR", minmax=True)
     samplers, channels = [], []
     if rx.names:
@@ -1070,7 +1123,7 @@ def _add_clip(b, head, bound, rx, name, times, frames, skin_node, nodes, cache=N
                          "interpolation": "LINEAR"})
         channels.append({"sampler": 0, "target": {"node": skin_node, "path": "weights"}})
     for key, nd in nodes.items():
-        if key not in keys or not len(frames):
+        if key not in keys or not len(mws):
             continue
         j = keys.index(key)
         if np.isclose(qs[:, j], [0, 0, 0, 1]).all():  # allclose, all frames at once
