@@ -611,9 +611,10 @@ class _Builder:
         nz = np.flatnonzero(rowmax_abs(d) > eps)
         return self.morph_rows(nz, d[nz], len(d), sparse)
 
-    def morph_rows(self, nz, vals, n: int, sparse: bool) -> tuple[int, bool]:
+    def morph_rows(self, nz, vals, n: int, sparse: bool, vmin=None, vmax=None) -> tuple[int, bool]:
         """:meth:`morph_accessor` of a delta that is zero but for rows ``nz`` (ascending, each
-        above the threshold) = ``vals`` (float32)."""
+        above the threshold) = ``vals`` (float32); ``vmin``/``vmax``: ``vals.min(0)``/``.max(0)``
+        when the caller has them."""
         if len(nz) == 0:
             # No bufferView and no sparse: glTF defines the accessor as all zeros.
             acc = {"componentType": FLOAT, "count": n, "type": "VEC3",
@@ -621,12 +622,14 @@ class _Builder:
             self.g["accessors"].append(acc)
             return len(self.g["accessors"]) - 1, True
         if sparse and len(nz) * 16 < n * 12:
-            lo = np.minimum(vals.min(0), 0) if len(nz) < n else vals.min(0)
-            hi = np.maximum(vals.max(0), 0) if len(nz) < n else vals.max(0)
+            lo = vals.min(0) if vmin is None else vmin
+            hi = vals.max(0) if vmax is None else vmax
+            if len(nz) < n:
+                lo, hi = np.minimum(lo, 0), np.maximum(hi, 0)
             acc = {"componentType": FLOAT, "count": n, "type": "VEC3",
                    "min": lo.tolist(), "max": hi.tolist(),  # float32: exact, as _num
                    "sparse": {"count": int(len(nz)),
-                              "indices": {"bufferView": self.view(nz.astype(np.uint32).tobytes()),
+                              "indices": {"bufferView": self.view(np.asarray(nz, np.uint32).tobytes()),
                                           "componentType": UINT},
                               "values": {"bufferView": self.view(vals.tobytes())}}}
             self.g["accessors"].append(acc)
@@ -654,9 +657,23 @@ def _target_rows(k, v, values, eps: float, K: int) -> list:
     ``values`` is the (R, 3) array of those rows or a function ``(k, v) -> array``."""
     vals = np.asarray(values(k, v) if callable(values) else values, np.float32)
     keep = rowmax_abs(vals) > eps
-    k, v, vals = k[keep], v[keep], vals[keep]
+    k, v, vals = k[keep], v[keep].astype(np.uint32), vals[keep]
     cut = np.searchsorted(k, np.arange(K + 1))
-    return [(v[a:b], vals[a:b]) for a, b in itertools.pairwise(cut)]
+    # Each target's column minima and maxima at once. min/max are exact, but which zero a
+    # tie of +0 and −0 gives may depend on the order: zeros are taken again target by target.
+    full = np.flatnonzero(cut[1:] > cut[:-1])
+    lo = hi = None
+    if len(full):
+        lo = np.minimum.reduceat(vals, cut[full], axis=0)
+        hi = np.maximum.reduceat(vals, cut[full], axis=0)
+    out = [(v[a:b], vals[a:b], None, None) for a, b in itertools.pairwise(cut)]
+    for i, t in enumerate(full):
+        a, b = cut[t], cut[t + 1]
+        l, h = lo[i], hi[i]
+        if not (l.all() and h.all()):
+            l, h = vals[a:b].min(0), vals[a:b].max(0)
+        out[t] = (v[a:b], vals[a:b], l, h)
+    return out
 
 
 def _num(x) -> float:
@@ -978,11 +995,13 @@ def _build(head, morphs: bool = True, animations: bool = True, sparse: bool = Tr
             where[uniq] = np.arange(len(uniq))
             nrm = [rows[where[first[k]]] for k in range(K)]
         for k in range(K):
-            a, was_sparse = b.morph_rows(*pos[k], n, sparse)
+            nz, vals, lo, hi = pos[k]
+            a, was_sparse = b.morph_rows(nz, vals, n, sparse, lo, hi)
             n_sparse += was_sparse
             targets.append({"POSITION": a})
             if nrm is not None:
-                targets[-1]["NORMAL"] = b.morph_rows(*nrm[k], n, sparse)[0]
+                nz, vals, lo, hi = nrm[k]
+                targets[-1]["NORMAL"] = b.morph_rows(nz, vals, n, sparse, lo, hi)[0]
         prim["targets"] = targets
     jw = np.clip(np.asarray(rx.jaw_weights, float), 0, 1)
     skinned = bool(jw.max(initial=0) > 0)
