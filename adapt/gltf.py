@@ -474,6 +474,8 @@ class NormalDeltas:
         self.fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
         self.vn = self._scatter(np.arange(len(f)), self.fn)
         self.n0 = self.vn / np.maximum(np.linalg.norm(self.vn, axis=1, keepdims=True), 1e-300)
+        # coordinate-major copies for many()
+        self.vT, self.fnT, self.vnT = (np.ascontiguousarray(a.T) for a in (self.v, self.fn, self.vn))
 
     def _scatter(self, fi, fn):
         idx = self.f[fi].reshape(-1)
@@ -508,35 +510,38 @@ class NormalDeltas:
         touched |= np.take(m, f[:, 1], axis=1)
         touched |= np.take(m, f[:, 2], axis=1)
         kf, fi = np.divmod(np.flatnonzero(touched), len(f))
-        # (self.v + d)[corner] of each (target, face) row; np.take: numpy's fast gather
+        # (self.v + d)[corner] of each (target, face) row, coordinate by coordinate (1-D
+        # gathers and products are numpy's fastest; np.cross does these same operations)
         kb = kf * n
-        base = targets[kf] * n
-        Dr = D.reshape(-1, 3)
+        Df = D.reshape(-1)
         t = [np.take(self.fT[c], fi) for c in range(3)]
-        p = [np.take(self.v, tc, axis=0) + np.take(Dr, base + tc, axis=0) for tc in t]
-        fn = np.cross(p[1] - p[0], p[2] - p[0])
+        at = [3 * (targets[kf] * n + tc) for tc in t]
+        p = [[np.take(self.vT[x], tc) + np.take(Df, a + x) for x in range(3)] for tc, a in zip(t, at)]
+        e1 = [p[1][x] - p[0][x] for x in range(3)]
+        e2 = [p[2][x] - p[0][x] for x in range(3)]
+        fn = [e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]]
         key = np.stack([kb + tc for tc in t], axis=1).reshape(-1)  # corners in face order
         mark = np.zeros(K * n, bool)
         mark[key] = True
         rows = np.flatnonzero(mark)
-        local = np.take(np.cumsum(mark, dtype=np.int64) - 1, key)
-        dfn = fn - np.take(self.fn, fi, axis=0)
+        pos = np.empty(K * n, np.int64)  # row number of each marked (target, vertex); only those are read
+        pos[rows] = np.arange(len(rows))
+        local = np.take(pos, key)
         # each face's change goes to its three corners, in the order one target's scatter adds them
-        sums = np.stack([np.bincount(local, np.repeat(dfn[:, c], 3), len(rows)) for c in range(3)], axis=1)
         vi = rows % n
-        vn = np.take(self.vn, vi, axis=0) + sums
-        x, y, z = vn[:, 0], vn[:, 1], vn[:, 2]
-        norm = np.sqrt(x * x + y * y + z * z)[:, None]  # = np.linalg.norm(vn, axis=1), same sums
-        out = vn / np.maximum(norm, 1e-300) - np.take(self.n0, vi, axis=0)
+        vn = [np.take(self.vnT[x], vi) + np.bincount(local, np.repeat(fn[x] - np.take(self.fnT[x], fi), 3), len(rows))
+              for x in range(3)]
+        norm = np.maximum(np.sqrt(vn[0] * vn[0] + vn[1] * vn[1] + vn[2] * vn[2]), 1e-300)  # np.linalg.norm's sums
+        out = np.stack([vn[x] / norm for x in range(3)], axis=1) - np.take(self.n0, vi, axis=0)
         return rows // n, vi, out
 
 
-def _duplicates(D, moved) -> np.ndarray:
+def _duplicates(D, moved, sums=None) -> np.ndarray:
     """For each of K arrays ``D[k]``, the first ``j <= k`` with ``D[j]`` equal to it bit for bit
-    (AU and ARKit targets often repeat a control's)."""
+    (AU and ARKit targets often repeat a control's); ``sums`` as for :func:`_moved_rows`."""
     K = len(D)
     flat = D.reshape(K, -1)
-    sig = flat.sum(1)  # equal arrays: equal sums (row by row, no BLAS blocking)
+    sig = flat.sum(1) if sums is None else sums  # equal arrays: equal sums (row by row)
     count = moved.sum(1)
     first = np.arange(K)
     seen = {}
@@ -550,13 +555,18 @@ def _duplicates(D, moved) -> np.ndarray:
     return first
 
 
-def _moved_rows(D) -> np.ndarray:
-    """``_rowmax_abs3(D) > 0`` for (K, N, 3) ``D``: rows with a nonzero component."""
-    nz = D != 0
-    out = nz[..., 0] | nz[..., 1] | nz[..., 2]
-    if np.isnan(D[out]).any():  # NaN != 0, but rowmax_abs(NaN) > 0 is False: the exact way
-        out = _rowmax_abs3(D) > 0
-    return out
+def _moved_rows(D, sums=None) -> np.ndarray:
+    """``_rowmax_abs3(D) > 0`` for (K, N, 3) ``D``: rows with a nonzero component. ``sums``:
+    ``D.reshape(K, -1).sum(1)`` when the caller has it (a NaN there means a NaN in ``D``)."""
+    sums = D.reshape(len(D), -1).sum(1) if sums is None else sums
+    if np.isnan(sums).any():  # NaN is nonzero, but rowmax_abs(NaN) > 0 is False: the exact way
+        return _rowmax_abs3(D) > 0
+    # nonzero ⇔ some bit other than the sign is set: one pass over the bits, no temporaries
+    u = np.ascontiguousarray(D).view(np.uint64).reshape(-1, 3)
+    x = u[:, 0] | u[:, 1]
+    x |= u[:, 2]
+    x <<= np.uint64(1)
+    return (x != 0).reshape(D.shape[:2])
 
 
 def _rowmax_abs3(d) -> np.ndarray:
@@ -981,14 +991,15 @@ def _build(head, morphs: bool = True, animations: bool = True, sparse: bool = Tr
         targets = []
         D = np.asarray(rx.deltas, float)
         K, n = D.shape[:2]
-        moved = _moved_rows(D)
+        sums = D.reshape(K, -1).sum(1)
+        moved = _moved_rows(D, sums)
         # All targets' rows at once (a row that does not move is zero in every output).
         k, v = np.divmod(np.flatnonzero(moved), n)
         pos = _target_rows(k, v, np.take(D.reshape(-1, 3), k * n + v, axis=0) * MM_TO_M, eps * MM_TO_M, K)
         # normal deltas, so viewers shade the deformed skin (a jaw drop, a puffed cheek)
         nrm = None
         if normal_morphs:
-            first = _duplicates(D, moved)
+            first = _duplicates(D, moved, sums)
             uniq = np.flatnonzero(first == np.arange(K))
             rows = _target_rows(*NormalDeltas(rest, head.faces).many(D, moved, uniq), 1e-4, len(uniq))
             where = np.zeros(K, np.int64)
