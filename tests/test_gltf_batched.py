@@ -1,0 +1,139 @@
+"""The glTF writer's batched shortcuts give, bit for bit, what their one-at-a-time forms give."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from standin_head import standin_head  # noqa: E402
+
+from adapt import gltf  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def real():
+    try:
+        import prototype
+        from adapt.head import Head
+
+        h = Head.from_prototype(prototype.load_default())
+    except (ImportError, AttributeError, FileNotFoundError):
+        pytest.skip("no default prototype")
+    return h, h.bound_rig()
+
+
+def _random_weights(controls, count, seed=0):
+    rng = np.random.default_rng(seed)
+    out = [{}, {"jaw": 0.4}, {"blink_L": 1.0, "jaw_open": 1.0, controls[0]: 0.7}]
+    for _ in range(count):
+        cs = rng.choice(controls, size=rng.integers(1, 6), replace=False)
+        out.append({str(c): float(rng.uniform(-1.0, 1.5)) for c in cs})
+    return out
+
+
+def test_deform_many_is_deform_bit_for_bit(real):
+    h, b = real
+    W = _random_weights(h.rig.controls, 80)
+    for lod in (5, 2, 0):
+        D = b.deform_many(W, lod=lod)
+        assert D.shape == (len(W), len(h.vertices), 3)
+        for i, w in enumerate(W):
+            assert np.array_equal(D[i], b.deform(w, lod=lod)), (lod, w)
+    assert b.deform_many([]).shape == (0, len(h.vertices), 3)
+
+
+def test_part_transforms_many_is_part_transforms_bit_for_bit(real):
+    h, b = real
+    W = _random_weights(h.rig.controls, 80, seed=1)
+    for w, T in zip(W, b.part_transforms_many(W)):
+        ref = b.part_transforms(w)
+        assert T.keys() == ref.keys()
+        for k in ref:
+            assert np.array_equal(T[k], ref[k]), (k, w)
+
+
+def test_normal_deltas_many_is_one_call_per_target(real):
+    h, _ = real
+    rest, faces = np.asarray(h.vertices, float), np.asarray(h.faces)
+    nd = gltf.NormalDeltas(rest, faces)
+    rng = np.random.default_rng(2)
+    D = np.zeros((6, len(rest), 3))
+    for k, count in enumerate((0, 1, 30, 400, len(rest), 30)):
+        idx = rng.choice(len(rest), count, replace=False)
+        D[k, idx] = rng.normal(scale=1.5, size=(count, 3))
+    D[5, idx[:5], 1] = -0.0  # signed zeros do not move a row
+    for targets in (None, [4, 1, 3]):
+        ks = range(len(D)) if targets is None else targets
+        k, v, vals = nd.many(D, targets=targets)
+        for pos, t in enumerate(ks):
+            # the one-target form, written out as before the batched version existed
+            d = D[t]
+            moved = gltf.rowmax_abs(d) > 0
+            want = np.zeros_like(rest)
+            if moved.any():
+                fi = np.flatnonzero(moved[faces[:, 0]] | moved[faces[:, 1]] | moved[faces[:, 2]])
+                vv = rest + d
+                tri = faces[fi]
+                fn = np.cross(vv[tri[:, 1]] - vv[tri[:, 0]], vv[tri[:, 2]] - vv[tri[:, 0]])
+                vi = np.unique(tri)
+                vn = (nd.vn + nd._scatter(fi, fn - nd.fn[fi]))[vi]
+                want[vi] = vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300) - nd.n0[vi]
+            got = np.zeros_like(rest)
+            got[v[k == pos]] = vals[k == pos]
+            assert np.array_equal(got, want), t
+
+
+def test_moved_rows_and_duplicates():
+    rng = np.random.default_rng(3)
+    D = np.zeros((5, 50, 3))
+    D[0, 3] = [0.0, -0.0, 0.0]  # signed zeros: not moved
+    D[1, 4, 2] = 1e-300
+    D[2, 7] = rng.normal(size=3)
+    D[3] = D[2]  # a duplicate
+    D[4, 9, 0] = -2.0
+    want = gltf._rowmax_abs3(D) > 0
+    assert np.array_equal(gltf._moved_rows(D), want)
+    assert list(gltf._duplicates(D, want)) == [0, 1, 2, 2, 4]
+    D[4, 10] = [np.nan, 0.0, 0.0]  # NaN: what rowmax_abs says (not moved), not "nonzero"
+    assert np.array_equal(gltf._moved_rows(D), gltf._rowmax_abs3(D) > 0)
+
+
+def test_frame_arrays_match_frame_state_one_by_one(real):
+    h, b = real
+    rx = gltf.rig_export(h, b)
+    frames = [{c: float(w) for c, w in f.items() if c in h.rig.controls}
+              for f in gltf.expression_track(rx.expressions["surprise"])[1][::5]]
+    frames += [{"jaw_open": 0.3, "gaze_yaw": -0.4}, {}, {"jaw_open": 0.3, "gaze_yaw": -0.4}]
+    table = gltf._FrameTable(frames)
+    mw, keys, tau, q = gltf._frame_arrays(b, rx, frames, {}, table)
+    for f, w in enumerate(frames):
+        mw1, nodes = gltf.frame_state(h, b, rx, w)
+        assert np.array_equal(mw[f], mw1)
+        for i, key in enumerate(keys):
+            assert np.array_equal(tau[f, i], nodes[key][0]) and np.array_equal(q[f, i], nodes[key][1])
+
+
+def test_write_glb_summary_is_the_files(tmp_path):
+    h = standin_head()
+    p = tmp_path / "h.glb"
+    assert gltf.write_glb(h, p) == gltf.read_glb_summary(p)
+
+
+def test_png_cache_gives_the_encoding_of_the_content():
+    img = np.zeros((8, 8, 3), np.float32)
+    img[2:5] = (0.2, 0.5, 0.9)
+    a = gltf._png_bytes(img)
+    assert a == gltf._encode_png(img)
+    img[0, 0] = 1.0  # the same array, changed: a new encoding
+    b = gltf._png_bytes(img)
+    assert b != a and b == gltf._encode_png(img)
+
+
+def test_writer_is_deterministic_and_repeatable_in_one_process():
+    # second write of the same head in a warm process (tracks and PNGs cached): same bytes
+    h = standin_head()
+    assert gltf.build_glb(h) == gltf.build_glb(h)
