@@ -297,7 +297,7 @@ def arkit_shapes(head, bound, rx, poses=None) -> dict:
     shapes = {}
     gaze = _gaze_controls(poses, rx)
     poses.prefetch([{c: sign} for c in rx.eye_controls for sign in (1.0, -1.0)])
-    pending = {}  # name -> (weights, lateral, mid, kind, note): deformed below, in one batch
+    pending = {}  # name -> (weights, lateral, mid, side, kind, note): deformed below, in one batch
     geo = _face_geometry(head)
     width = side_width(head, geo)
 
