@@ -110,14 +110,16 @@ class _Poses:
                     todo.setdefault(key, w)
         return todo
 
-    def prefetch(self, weights_list):
+    def prefetch(self, weights_list, deltas: bool = True):
         many = getattr(self.bound, "deform_many", None)
         todo = self._todo(self._moved, weights_list)
         if many is not None and todo:
             moved = many([dict(w) for w in todo.values()])
-            for key, v, d in zip(todo, moved, moved - self.rest):
+            for key, v in zip(todo, moved):
                 self._moved[key] = v
-                self._delta[key] = d
+            if deltas:
+                for key, d in zip(todo, moved - self.rest):
+                    self._delta[key] = d
 
     def prefetch_parts(self, weights_list):
         many = getattr(self.bound, "part_transforms_many", None)
@@ -425,11 +427,23 @@ def rig_export(head, bound=None, eps: float = 1e-9, cross_tol: float = 0.05) -> 
     for c in lids:
         touched = rowmax_abs(out.deltas_by_control[c]) > eps
         pairs += [(c, m) for m in movers if touched[moves[m]].any()]
-    poses.prefetch([{c: 1.0, m: 1.0} for c, m in pairs])
+    poses.prefetch([{c: 1.0, m: 1.0} for c, m in pairs], deltas=False)
+    # Off the lid's own rows the pair's pose is the muscle's, so X is 0 there: evaluated on the
+    # lid rows only when the rig says which they are (BoundRig.rotated_rows).
+    rotated = getattr(bound, "rotated_rows", None)
+    lid_rows = {c: rotated({c: 1.0}) for c in lids} if rotated is not None else {}
     for c, m in pairs:
         dc, dm = out.deltas_by_control[c], out.deltas_by_control[m]
-        x = poses.delta({c: 1.0, m: 1.0}) - dc
-        x -= dm
+        L = lid_rows.get(c)
+        if L is None:
+            x = poses.delta({c: 1.0, m: 1.0}) - dc
+            x -= dm
+        else:
+            x = np.zeros_like(rest)
+            xl = poses.moved({c: 1.0, m: 1.0})[L] - rest[L]
+            xl -= dc[L]
+            xl -= dm[L]
+            x[L] = xl
         if _absmax(x) > cross_tol:
             out.cross_targets[len(names)] = (c, m)
             add(f"{c}_x_{m}", "cross", {c: 1.0, m: 1.0}, x)

@@ -475,6 +475,20 @@ class BoundRig:
         """True for muscle contractions (exact morph targets), False for rotations."""
         return control in self.fields
 
+    def rotated_rows(self, weights: dict, lod: int = LOD_MAX) -> np.ndarray:
+        """Sorted vertices that :meth:`deform`'s jaw and lid rotations move for ``weights``
+        (the other vertices get the muscles' displacement only)."""
+        a = self._vector(weights)
+        c = self._ctrl
+        jaw = self.rig.jaw
+        parts = []
+        if jaw.lod <= lod and (a[c["jaw_open"]] or a[c["jaw_forward"]]):
+            parts.append(jaw.index)
+        for s, lid in self.rig.eyelids.items():
+            if lid.lod <= lod and (a[c[f"blink_{s}"]] or a[c[f"lid_raise_{s}"]] or a[c[f"lid_tighten_{s}"]]):
+                parts += [lid.upper_index, lid.lower_index]
+        return np.unique(np.concatenate(parts)) if parts else np.zeros(0, np.int64)
+
     def part_transforms(self, weights: dict) -> dict:
         """4x4 transforms (head frame, acting on column vectors) for ``"jaw"``, ``"eye_L"``, ``"eye_R"``."""
         a = self._vector(weights)

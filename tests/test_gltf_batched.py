@@ -137,3 +137,15 @@ def test_writer_is_deterministic_and_repeatable_in_one_process():
     # second write of the same head in a warm process (tracks and PNGs cached): same bytes
     h = standin_head()
     assert gltf.build_glb(h) == gltf.build_glb(h)
+
+
+def test_rotated_rows_are_all_the_rotations_move(real):
+    # the cross terms are evaluated on these rows only: elsewhere a pose is its muscles' pose
+    h, b = real
+    muscles = {m.name for m in h.rig.muscles}
+    for w in _random_weights(h.rig.controls, 60, seed=4):
+        rows = b.rotated_rows(w)
+        off = np.ones(len(h.vertices), bool)
+        off[rows] = False
+        only_muscles = {c: v for c, v in w.items() if c in muscles}
+        assert np.array_equal(b.deform(w)[off], b.deform(only_muscles)[off]), w
