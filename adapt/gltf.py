@@ -57,18 +57,14 @@ def _absmax(x) -> float:
 
 
 def _identity_flags(Ts, tol=1e-9) -> np.ndarray:
-    """``[_identity_like(T, tol) for T in Ts]`` in one comparison."""
+    """For each 4x4 (or None) of ``Ts``: None or ``np.allclose(T, I, atol=tol)`` (rtol 1e-5),
+    all in one comparison."""
     out = np.ones(len(Ts), bool)
     have = [i for i, T in enumerate(Ts) if T is not None]
     if have:
         M = np.stack([np.asarray(Ts[i], float) for i in have])
         out[have] = (np.abs(M - _EYE4) <= tol + 1e-5 * _EYE4).all(axis=(1, 2))
     return out
-
-
-def _identity_like(T, tol=1e-9) -> bool:
-    # np.allclose(T, I, atol=tol) (rtol 1e-5), without its generic overhead
-    return T is None or bool((np.abs(np.asarray(T, float) - _EYE4) <= tol + 1e-5 * _EYE4).all())
 
 
 def _rig_controls(head) -> list[str]:
@@ -629,16 +625,10 @@ class _Builder:
         self.g["accessors"].append(acc)
         return len(self.g["accessors"]) - 1
 
-    def morph_accessor(self, delta, sparse: bool, eps: float) -> tuple[int, bool]:
-        """A VEC3 float accessor for one morph target; sparse when that is smaller."""
-        d = np.asarray(delta, np.float32)
-        nz = np.flatnonzero(rowmax_abs(d) > eps)
-        return self.morph_rows(nz, d[nz], len(d), sparse)
-
     def morph_rows(self, nz, vals, n: int, sparse: bool, vmin=None, vmax=None) -> tuple[int, bool]:
-        """:meth:`morph_accessor` of a delta that is zero but for rows ``nz`` (ascending, each
-        above the threshold) = ``vals`` (float32); ``vmin``/``vmax``: ``vals.min(0)``/``.max(0)``
-        when the caller has them."""
+        """A VEC3 float accessor for one morph target that is zero but for rows ``nz``
+        (ascending, each above the threshold) = ``vals`` (float32); sparse when that is
+        smaller. ``vmin``/``vmax``: ``vals.min(0)``/``.max(0)`` when the caller has them."""
         if len(nz) == 0:
             # No bufferView and no sparse: glTF defines the accessor as all zeros.
             acc = {"componentType": FLOAT, "count": n, "type": "VEC3",
@@ -676,10 +666,10 @@ class _Builder:
 
 
 def _target_rows(k, v, values, eps: float, K: int) -> list:
-    """Per target ``(rows, float32 values)`` of the rows above ``eps`` (what
-    :meth:`_Builder.morph_accessor` keeps), from row lists sorted by target then vertex.
-    ``values`` is the (R, 3) array of those rows or a function ``(k, v) -> array``."""
-    vals = np.asarray(values(k, v) if callable(values) else values, np.float32)
+    """Per target ``(rows, float32 values, column min, column max)`` of the rows above ``eps``
+    (what a morph accessor keeps; min/max None for none), from rows ``(k, v)`` sorted by target
+    then vertex and their (R, 3) ``values``."""
+    vals = np.asarray(values, np.float32)
     keep = rowmax_abs(vals) > eps
     k, v, vals = k[keep], v[keep].astype(np.uint32), vals[keep]
     cut = np.searchsorted(k, np.arange(K + 1))
@@ -716,7 +706,7 @@ def _png_bytes(image) -> bytes:
     data = _PNG_CACHE.get(key)
     if data is None:
         if len(_PNG_CACHE) >= _PNG_CACHE_ENTRIES:
-            _PNG_CACHE.pop(next(iter(_PNG_CACHE)))
+            _PNG_CACHE.clear()  # (one call: safe with threads)
         data = _PNG_CACHE[key] = _encode_png(img)
     return data
 
