@@ -107,11 +107,15 @@ def control_sides(head, bound, rx) -> dict:
     rest = np.asarray(head.vertices, float)
     scale = float(np.ptp(rest[:, 0])) or 1.0
     sides = {}
+    x = rest[:, 0]
+    half = {1: (x > 0, x < 0), -1: (-x > 0, -x < 0)}  # (own side, other side) masks
     for c in rx.deltas_by_control:
-        d = np.linalg.norm(rx.deltas_by_control[c], axis=1)
+        v = rx.deltas_by_control[c]
+        v0, v1, v2 = v[:, 0], v[:, 1], v[:, 2]
+        d = np.sqrt(v0 * v0 + v1 * v1 + v2 * v2)  # np.linalg.norm(v, axis=1), the same sums
         if c.endswith(("_L", "_R")):
             s = 1 if c.endswith("_L") else -1
-            own, other = (d * (s * rest[:, 0] > 0)).sum(), (d * (s * rest[:, 0] < 0)).sum()
+            own, other = (d * half[s][0]).sum(), (d * half[s][1]).sum()
             # the suffix decides, unless the field straddles the midline (mentalis pulls the
             # whole chin): then it is split by the smooth left/right mask like a midline muscle
             sides[c] = s if own > 3 * other else 0
@@ -144,10 +148,15 @@ def side_mask(head, side, width: float | None = None) -> np.ndarray:
     """Per-vertex share of the subject's ``side`` ("L" = +x): 1 on that side, 0 on the other, a
     smoothstep across ``|x| < width`` (default 8% of the eye span); the two sides sum to 1."""
     x = np.asarray(head.vertices, float)[:, 0]
-    w = width if width is not None else 0.08 * _face_geometry(head)["size"]
+    w = width if width is not None else side_width(head)
     t = np.clip((x / w + 1.0) / 2.0, 0.0, 1.0)
     s = t * t * (3.0 - 2.0 * t)
     return s if side == "L" else 1.0 - s
+
+
+def side_width(head, geo=None) -> float:
+    """:func:`side_mask`'s default width: 8% of the eye span."""
+    return 0.08 * (geo or _face_geometry(head))["size"]
 
 
 def _scale_add(acc: dict, weights: dict, k: float):
@@ -177,7 +186,8 @@ def _lm(head, name, default):
 def _face_geometry(head):
     """Landmark-based sizes: mouth corners, eye corners, lips; with bounding-box defaults."""
     v = np.asarray(head.vertices, float)
-    lo, hi = v.min(0), v.max(0)
+    lo = np.array([v[:, k].min() for k in range(3)])  # = v.min(0), without the short-axis reduction
+    hi = np.array([v[:, k].max() for k in range(3)])
     c, size = (lo + hi) / 2, hi - lo
     front = hi[2]
     g = {
@@ -205,9 +215,10 @@ def _not_interior(head):
     return 1.0 if m is None else (~np.asarray(m, bool)).astype(float)
 
 
-def _synthetic(kind, head, rx, jaw_open_delta):
-    """Geometric approximations for shapes outside the muscle model (mm deltas)."""
-    geo = _face_geometry(head)
+def _synthetic(kind, head, rx, jaw_open_delta, geo=None, normals=None):
+    """Geometric approximations for shapes outside the muscle model (mm deltas); ``geo`` is
+    :func:`_face_geometry` and ``normals`` the skin's vertex normals, when the caller has them."""
+    geo = geo or _face_geometry(head)
     n = len(head.vertices)
     s = geo["size"]
     jw = np.asarray(rx.jaw_weights, float) if rx.jaw_weights is not None else np.zeros(n)
@@ -219,7 +230,8 @@ def _synthetic(kind, head, rx, jaw_open_delta):
             centre = 0.55 * geo[f"mouth_{side}"] + 0.45 * geo[f"eye_{side}"]
             centre[0] += 0.08 * s * np.sign(centre[0] or 1)
             w = np.maximum(w, _gaussian(head, centre, 0.22 * s))
-        return _normals(head) * (0.1 * s * w * _not_interior(head))[:, None], \
+        nrm = _normals(head) if normals is None else normals
+        return nrm * (0.1 * s * w * _not_interior(head))[:, None], \
             "synthetic: cheeks pushed out along their normals (air pressure is outside the muscle model)"
     if kind == "tongue_out":
         w = _lip_weight(head, "lower", geo)
@@ -242,14 +254,13 @@ def _synthetic(kind, head, rx, jaw_open_delta):
     raise KeyError(kind)
 
 
-def _gaze_controls(bound, rx):
+def _gaze_controls(poses, rx):
     """For each eye: (control, sign) → ((dx, dy) of the forward direction, 4x4) at ``sign``."""
-    from adapt.gltf import _parts_T
-
     out = {"eye_L": {}, "eye_R": {}}
+    poses.prefetch_parts([{c: sign} for c in rx.eye_controls for sign in (1.0, -1.0)])
     for c in rx.eye_controls:
         for sign in (1.0, -1.0):
-            T = _parts_T(bound, {c: sign})
+            T = poses.parts({c: sign})
             for eye in out:
                 if eye in T:
                     f = T[eye][:3, :3] @ np.array([0.0, 0.0, 1.0])
@@ -264,23 +275,31 @@ def _rot(axis, deg):
     return np.concatenate([a * np.sin(h), [np.cos(h)]])
 
 
-def arkit_shapes(head, bound, rx) -> dict:
+def arkit_shapes(head, bound, rx, poses=None) -> dict:
     """Resolve all 52 ARKit shapes for ``head`` (see the module docstring).
 
     ``rx`` is the partly built :class:`adapt.gltf.RigExport` (control targets, AU table, jaw
     controls and weights); control deltas are read from ``rx`` or recomputed from ``bound``.
+    ``poses`` (an ``adapt.gltf._Poses`` of ``bound``) shares evaluated poses with the caller.
     """
+    from adapt.gltf import _Poses
+
     rest = np.asarray(head.vertices, float)
     n = len(rest)
+    poses = _Poses(bound, rest) if poses is None else poses
 
     def deform(w):
-        return (np.asarray(bound.deform(dict(w)), float) - rest) if w else np.zeros((n, 3))
+        return poses.delta(w) if w else np.zeros((n, 3))
 
     sides = control_sides(head, bound, rx)
     controls = list(getattr(head.rig, "controls", []))
     jaw_open_w = {}
     shapes = {}
-    gaze = _gaze_controls(bound, rx)
+    gaze = _gaze_controls(poses, rx)
+    poses.prefetch([{c: sign} for c in rx.eye_controls for sign in (1.0, -1.0)])
+    pending = {}  # name -> (weights, lateral, mid, side, kind, note): deformed below, in one batch
+    geo = _face_geometry(head)
+    width = side_width(head, geo)
 
     for name in ARKIT_NAMES:
         base, side = split_name(name)
@@ -310,26 +329,37 @@ def arkit_shapes(head, bound, rx) -> dict:
             jaw_open_w = weights
         if weights:
             side_txt = {None: "", "L": ", subject's left side", "R": ", subject's right side"}[side]
+            lateral = None
             if mid:
                 # Midline controls (orbicularis oris, procerus) have no sides: their displacement
                 # is split by a smooth mask across the midline, so Left + Right = the AU.
                 lateral = {c: w for c, w in weights.items() if c not in mid}
-                mask = side_mask(head, side)
-                d = deform(lateral) + mask[:, None] * deform(mid)
                 side_txt += (f"; midline {', '.join(sorted(mid))} split by a smooth left/right mask "
                              "(listed at half weight)")
-            else:
-                d = deform(weights)
-            shapes[name] = Shape(name, weights, d, how[0], how[1] + side_txt)
+            pending[name] = (weights, lateral, mid, side, how[0], how[1] + side_txt)
+            shapes[name] = None
         elif synth:
             shapes[name] = ("synthetic", synth)  # resolved below, once jawOpen is known
         else:
             shapes[name] = Shape(name, {}, np.zeros((n, 3)), "unavailable",
                                  f"unavailable: the rig has no control or AU for {base}; zero shape")
+    poses.prefetch([w for p in pending.values() for w in ((p[1], p[2]) if p[1] is not None else (p[0],))]
+                   + [jaw_open_w])
+    for name, (weights, lateral, mid, side, kind, note) in pending.items():
+        if lateral is not None:
+            d = deform(lateral) + side_mask(head, side, width)[:, None] * deform(mid)
+        else:
+            d = deform(weights)
+        shapes[name] = Shape(name, weights, d, kind, note)
     jaw_open_delta = deform(jaw_open_w)
+    # the rig's own normals of this skin when it was bound to exactly these vertices
+    nrm = getattr(bound, "normals", None)
+    if nrm is not None and not (np.array_equal(getattr(bound, "rest", None), rest)
+                                and np.array_equal(getattr(bound, "faces", None), head.faces)):
+        nrm = None
     for name, s in list(shapes.items()):
         if isinstance(s, tuple):
-            d, note = _synthetic(s[1], head, rx, jaw_open_delta)
+            d, note = _synthetic(s[1], head, rx, jaw_open_delta, geo, nrm)
             # no rig controls reproduce a synthetic shape: clients set its target directly
             shapes[name] = Shape(name, {}, d, "synthetic", note)
     return shapes

@@ -31,6 +31,7 @@ Morph deltas that touch few vertices are written as sparse accessors.
 from __future__ import annotations
 
 import io
+import itertools
 import json
 import struct
 from dataclasses import dataclass, field
@@ -46,8 +47,24 @@ UNIVERSAL = ["happiness", "anger", "fear", "surprise", "disgust", "sadness"]
 
 # --------------------------------------------------------------------------- rig queries
 
-def _identity_like(T, tol=1e-9) -> bool:
-    return T is None or np.allclose(np.asarray(T, float), np.eye(4), atol=tol)
+_EYE4 = np.eye(4)
+
+
+def _absmax(x) -> float:
+    """``np.abs(x).max(initial=0.0)`` as a float, without the temporary."""
+    hi, lo = x.max(initial=0.0), x.min(initial=0.0)
+    return float(max(hi, -lo))
+
+
+def _identity_flags(Ts, tol=1e-9) -> np.ndarray:
+    """For each 4x4 (or None) of ``Ts``: None or ``np.allclose(T, I, atol=tol)`` (rtol 1e-5),
+    all in one comparison."""
+    out = np.ones(len(Ts), bool)
+    have = [i for i, T in enumerate(Ts) if T is not None]
+    if have:
+        M = np.stack([np.asarray(Ts[i], float) for i in have])
+        out[have] = (np.abs(M - _EYE4) <= tol + 1e-5 * _EYE4).all(axis=(1, 2))
+    return out
 
 
 def _rig_controls(head) -> list[str]:
@@ -64,6 +81,73 @@ def _parts_T(bound, weights) -> dict:
     if f is None or not weights:
         return {}
     return {k: np.asarray(v, float) for k, v in (f(dict(weights)) or {}).items()}
+
+
+class _Poses:
+    """:func:`_deform` and :func:`_parts_T` of one bound rig, memoised by the weights.
+
+    ``prefetch``/``prefetch_parts`` evaluate many weight dicts in one batch when the rig offers
+    ``deform_many``/``part_transforms_many`` (:class:`prototype.rig.BoundRig`, bit for bit the
+    same as one call per dict); other rigs are asked one dict at a time. Returned arrays are
+    shared: callers must not modify them.
+    """
+
+    def __init__(self, bound, rest):
+        self.bound, self.rest = bound, rest
+        self._moved, self._delta, self._parts = {}, {}, {}
+
+    @staticmethod
+    def _todo(cache, weights_list):
+        todo = {}
+        for w in weights_list:
+            if w:
+                key = tuple(w.items())
+                if key not in cache:
+                    todo.setdefault(key, w)
+        return todo
+
+    def prefetch(self, weights_list, deltas: bool = True):
+        many = getattr(self.bound, "deform_many", None)
+        todo = self._todo(self._moved, weights_list)
+        if many is not None and todo:
+            moved = many([dict(w) for w in todo.values()])
+            for key, v in zip(todo, moved):
+                self._moved[key] = v
+            if deltas:
+                for key, d in zip(todo, moved - self.rest):
+                    self._delta[key] = d
+
+    def prefetch_parts(self, weights_list):
+        many = getattr(self.bound, "part_transforms_many", None)
+        todo = self._todo(self._parts, weights_list)
+        if many is not None and todo:
+            for key, T in zip(todo, many([dict(w) for w in todo.values()])):
+                self._parts[key] = {k: np.asarray(v, float) for k, v in (T or {}).items()}
+
+    def moved(self, weights):
+        """``_deform(bound, rest, weights)``."""
+        if not weights:
+            return self.rest
+        key = tuple(weights.items())
+        v = self._moved.get(key)
+        if v is None:
+            v = self._moved[key] = _deform(self.bound, self.rest, weights)
+        return v
+
+    def delta(self, weights):
+        """``moved(weights) − rest``."""
+        d = self._delta.get(tuple(weights.items())) if weights else None
+        return self.moved(weights) - self.rest if d is None else d
+
+    def parts(self, weights):
+        """``_parts_T(bound, weights)``."""
+        if not weights:
+            return {}
+        key = tuple(weights.items())
+        T = self._parts.get(key)
+        if T is None:
+            T = self._parts[key] = _parts_T(self.bound, weights)
+        return T
 
 
 def fixed_point(T, near) -> np.ndarray:
@@ -254,12 +338,22 @@ def rig_export(head, bound=None, eps: float = 1e-9, cross_tol: float = 0.05) -> 
     if jaw is not None and getattr(jaw, "index", None) is not None:
         rig_jw = np.zeros(n)
         rig_jw[np.asarray(jaw.index)] = np.asarray(jaw.weight, float)
+    poses = _Poses(bound, rest)
+    # Every control at 1 and at ½ (the linearity check, the in-betweens), in one batch. A
+    # Waters muscle is linear (prototype.rig.BoundRig.is_linear): its ½ pose differs from half
+    # its 1 pose by rounding only (~1e-14 mm, far below the 1e-6 mm test), so it is not asked.
+    is_linear = getattr(bound, "is_linear", lambda c: False)
+    ones, halves = [{c: 1.0} for c in controls], [{c: 0.5} for c in controls if not is_linear(c)]
+    poses.prefetch(ones + halves)
+    poses.prefetch_parts(ones + halves)
     jaw_moves = []
-    for c in controls:
-        T = _parts_T(bound, {c: 1.0})
-        moved = _deform(bound, rest, {c: 1.0})
-        d = moved - rest
-        if not _identity_like(T.get("jaw")):
+    Ts = [poses.parts(w) for w in ones]
+    ident = {key: _identity_flags([T.get(key) for T in Ts]) for key in ("jaw", "eye_L", "eye_R")}
+    for i, c in enumerate(controls):
+        T = Ts[i]
+        moved = poses.moved({c: 1.0})
+        d = poses.delta({c: 1.0})
+        if not ident["jaw"][i]:
             out.jaw_controls.append(c)
             jaw_moves.append((c, moved, T["jaw"]))
             if rig_jw is None and getattr(bound, "jaw_pivot", None) is None:
@@ -268,17 +362,18 @@ def rig_export(head, bound=None, eps: float = 1e-9, cross_tol: float = 0.05) -> 
                                else np.maximum(out.jaw_weights, _fit_jaw_weights(rest, moved, T["jaw"])))
             continue
         for eye in ("eye_L", "eye_R"):
-            if not _identity_like(T.get(eye)):
+            if not ident[eye][i]:
                 if c not in out.eye_controls:
                     out.eye_controls.append(c)
                 if eye in out.pivots:
                     out.pivots[eye] = fixed_point(T[eye], out.pivots[eye])
-        if np.abs(d).max(initial=0.0) <= eps:
+        if _absmax(d) <= eps:
             continue
-        half = _deform(bound, rest, {c: 0.5}) - rest
-        dev = float(np.abs(half - 0.5 * d).max())
-        if dev > 1e-6:
-            out.nonlinear[c] = dev
+        if not is_linear(c):
+            dev = 0.5 * d
+            dev = _absmax(np.subtract(poses.delta({c: 0.5}), dev, out=dev))  # |half − d/2|
+            if dev > 1e-6:
+                out.nonlinear[c] = dev
         out.control_targets[c] = len(names)
         out.deltas_by_control[c] = d
         add(c, "control", {c: 1.0}, d)
@@ -291,12 +386,15 @@ def rig_export(head, bound=None, eps: float = 1e-9, cross_tol: float = 0.05) -> 
         # (I + w (R − I)) x = moved − LBS(rest), one 3x3 solve per vertex.
         w = out.jaw_weights
         lbs = rest + w[:, None] * (rest @ T[:3, :3].T + T[:3, 3] - rest)
-        Mi = np.eye(3)[None] + w[:, None, None] * (T[:3, :3] - np.eye(3))[None]
-        return np.linalg.solve(Mi, (moved - lbs)[..., None])[..., 0]
+        x = moved - lbs
+        on = np.flatnonzero(w)  # elsewhere the matrix is I (x stays): solve only the jaw's rows
+        Mi = np.eye(3)[None] + w[on, None, None] * (T[:3, :3] - np.eye(3))[None]
+        x[on] = np.linalg.solve(Mi, x[on][..., None])[..., 0]
+        return x
 
     for c, moved, T in jaw_moves:
         r = bind_space(moved, T)
-        if np.abs(r).max(initial=0.0) > eps:
+        if _absmax(r) > eps:
             out.control_targets[c] = len(names)
             add(f"{c}_corrective", "corrective", {c: 1.0}, r)
     # In-betweens for the rotations (lids, jaw): the residual at weight ½ of the linear scheme,
@@ -305,12 +403,12 @@ def rig_export(head, bound=None, eps: float = 1e-9, cross_tol: float = 0.05) -> 
     for c in list(out.nonlinear) + [c for c, _, _ in jaw_moves]:
         i = out.control_targets.get(c)
         lin = 0.5 * deltas[i] if i is not None else 0.0
-        half = _deform(bound, rest, {c: 0.5})
+        half = poses.moved({c: 0.5})
         if c in out.jaw_controls:
-            r = bind_space(half, _parts_T(bound, {c: 0.5})["jaw"]) - lin
+            r = bind_space(half, poses.parts({c: 0.5})["jaw"]) - lin
         else:
             r = half - rest - lin
-        if np.abs(r).max(initial=0.0) > eps:
+        if _absmax(r) > eps:
             out.inbetween_targets[c] = len(names)
             add(f"{c}_inbetween", "inbetween", {c: 0.5}, r)
 
@@ -321,22 +419,36 @@ def rig_export(head, bound=None, eps: float = 1e-9, cross_tol: float = 0.05) -> 
     lids = [c for c in out.nonlinear if c not in out.jaw_controls]
     movers = [c for c in out.deltas_by_control if c not in out.nonlinear]
     moves = {m: np.flatnonzero(rowmax_abs(out.deltas_by_control[m]) > eps) for m in movers}
+    pairs = []
     for c in lids:
-        dc = out.deltas_by_control[c]
-        touched = rowmax_abs(dc) > eps
-        for m in movers:
-            dm = out.deltas_by_control[m]
-            if not touched[moves[m]].any():
-                continue
-            x = _deform(bound, rest, {c: 1.0, m: 1.0}) - rest - dc - dm
-            if np.abs(x).max(initial=0.0) > cross_tol:
-                out.cross_targets[len(names)] = (c, m)
-                add(f"{c}_x_{m}", "cross", {c: 1.0, m: 1.0}, x)
+        touched = rowmax_abs(out.deltas_by_control[c]) > eps
+        pairs += [(c, m) for m in movers if touched[moves[m]].any()]
+    poses.prefetch([{c: 1.0, m: 1.0} for c, m in pairs], deltas=False)
+    # Off the lid's own rows the pair's pose is the muscle's, so X is 0 there: evaluated on the
+    # lid rows only when the rig says which they are (BoundRig.rotated_rows).
+    rotated = getattr(bound, "rotated_rows", None)
+    lid_rows = {c: rotated({c: 1.0}) for c in lids} if rotated is not None else {}
+    for c, m in pairs:
+        dc, dm = out.deltas_by_control[c], out.deltas_by_control[m]
+        L = lid_rows.get(c)
+        if L is None:
+            x = poses.delta({c: 1.0, m: 1.0}) - dc
+            x -= dm
+        else:
+            x = np.zeros_like(rest)
+            xl = poses.moved({c: 1.0, m: 1.0})[L] - rest[L]
+            xl -= dc[L]
+            xl -= dm[L]
+            x[L] = xl
+        if _absmax(x) > cross_tol:
+            out.cross_targets[len(names)] = (c, m)
+            add(f"{c}_x_{m}", "cross", {c: 1.0, m: 1.0}, x)
 
     aus, exprs, controls_for = facs_tables()
-    for au, weights in aus.items():
-        w = {k: float(v) for k, v in dict(weights).items() if k in controls}
-        add(au_name(au), "au", w, _deform(bound, rest, w) - rest)
+    au_w = [{k: float(v) for k, v in dict(weights).items() if k in controls} for weights in aus.values()]
+    poses.prefetch(au_w)
+    for au, w in zip(aus, au_w):
+        add(au_name(au), "au", w, poses.delta(w))
     out.action_units = {au_name(k): {c: float(x) for c, x in dict(v).items()} for k, v in aus.items()}
     for e in exprs:
         try:
@@ -344,7 +456,7 @@ def rig_export(head, bound=None, eps: float = 1e-9, cross_tol: float = 0.05) -> 
         except Exception:  # an expression the table cannot resolve is left out, not fatal
             continue
 
-    shapes = arkit.arkit_shapes(head, bound, out)
+    shapes = arkit.arkit_shapes(head, bound, out, poses)
     for name in arkit.ARKIT_NAMES:
         s = shapes[name]
         add(name, "arkit", s.controls, s.delta)
@@ -367,10 +479,13 @@ class NormalDeltas:
     def __init__(self, rest, faces):
         self.v = np.asarray(rest, float)
         self.f = np.asarray(faces, np.int64)
+        self.fT = np.ascontiguousarray(self.f.T)
         f, v = self.f, self.v
         self.fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
         self.vn = self._scatter(np.arange(len(f)), self.fn)
         self.n0 = self.vn / np.maximum(np.linalg.norm(self.vn, axis=1, keepdims=True), 1e-300)
+        # coordinate-major copies for many()
+        self.vT, self.fnT, self.vnT = (np.ascontiguousarray(a.T) for a in (self.v, self.fn, self.vn))
 
     def _scatter(self, fi, fn):
         idx = self.f[fi].reshape(-1)
@@ -381,20 +496,93 @@ class NormalDeltas:
     def __call__(self, d) -> np.ndarray:
         d = np.asarray(d, float)
         out = np.zeros_like(self.v)
-        moved = rowmax_abs(d) > 0
-        if not moved.any():
-            return out
-        f = self.f
-        fi = np.flatnonzero(moved[f[:, 0]] | moved[f[:, 1]] | moved[f[:, 2]])
-        v = self.v + d
-        t = f[fi]
-        fn = np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]])
-        mark = np.zeros(len(v), bool)
-        mark[t.reshape(-1)] = True
-        vi = np.flatnonzero(mark)
-        vn = (self.vn + self._scatter(fi, fn - self.fn[fi]))[vi]
-        out[vi] = vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300) - self.n0[vi]
+        _, vi, vals = self.many(d[None])
+        out[vi] = vals
         return out
+
+    def many(self, deltas, moved=None, targets=None):
+        """The normal deltas of morph deltas (K, N, 3) at once, as rows.
+
+        Returns ``(k, v, values)``: position in ``targets`` (default: all K) and vertex of each
+        row that may be nonzero (sorted by target, then vertex) and its normal delta. Bit for
+        bit what one call per target gives: each target's faces and corners are summed in the
+        same order. ``moved`` is ``rowmax_abs(deltas) > 0`` when the caller has it.
+        """
+        D = np.asarray(deltas, float)
+        n = D.shape[1]
+        if moved is None:
+            moved = _rowmax_abs3(D) > 0
+        targets = np.arange(len(D)) if targets is None else np.asarray(targets, np.int64)
+        K = len(targets)
+        f = self.f
+        m = moved[targets]
+        touched = np.take(m, f[:, 0], axis=1)
+        touched |= np.take(m, f[:, 1], axis=1)
+        touched |= np.take(m, f[:, 2], axis=1)
+        kf, fi = np.divmod(np.flatnonzero(touched), len(f))
+        # (self.v + d)[corner] of each (target, face) row, coordinate by coordinate (1-D
+        # gathers and products are numpy's fastest; np.cross does these same operations)
+        kb = kf * n
+        Df = D.reshape(-1)
+        t = [np.take(self.fT[c], fi) for c in range(3)]
+        at = [3 * (targets[kf] * n + tc) for tc in t]
+        p = [[np.take(self.vT[x], tc) + np.take(Df, a + x) for x in range(3)] for tc, a in zip(t, at)]
+        e1 = [p[1][x] - p[0][x] for x in range(3)]
+        e2 = [p[2][x] - p[0][x] for x in range(3)]
+        fn = [e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]]
+        key = np.stack([kb + tc for tc in t], axis=1).reshape(-1)  # corners in face order
+        mark = np.zeros(K * n, bool)
+        mark[key] = True
+        rows = np.flatnonzero(mark)
+        pos = np.empty(K * n, np.int64)  # row number of each marked (target, vertex); only those are read
+        pos[rows] = np.arange(len(rows))
+        local = np.take(pos, key)
+        # each face's change goes to its three corners, in the order one target's scatter adds them
+        vi = rows % n
+        vn = [np.take(self.vnT[x], vi) + np.bincount(local, np.repeat(fn[x] - np.take(self.fnT[x], fi), 3), len(rows))
+              for x in range(3)]
+        norm = np.maximum(np.sqrt(vn[0] * vn[0] + vn[1] * vn[1] + vn[2] * vn[2]), 1e-300)  # np.linalg.norm's sums
+        out = np.stack([vn[x] / norm for x in range(3)], axis=1) - np.take(self.n0, vi, axis=0)
+        return rows // n, vi, out
+
+
+def _duplicates(D, moved, sums=None) -> np.ndarray:
+    """For each of K arrays ``D[k]``, the first ``j <= k`` with ``D[j]`` equal to it bit for bit
+    (AU and ARKit targets often repeat a control's); ``sums`` as for :func:`_moved_rows`."""
+    K = len(D)
+    flat = D.reshape(K, -1)
+    sig = flat.sum(1) if sums is None else sums  # equal arrays: equal sums (row by row)
+    count = moved.sum(1)
+    first = np.arange(K)
+    seen = {}
+    for k in range(K):
+        for j in seen.get((count[k], sig[k]), ()):
+            if np.array_equal(flat[j], flat[k]):
+                first[k] = j
+                break
+        else:
+            seen.setdefault((count[k], sig[k]), []).append(k)
+    return first
+
+
+def _moved_rows(D, sums=None) -> np.ndarray:
+    """``_rowmax_abs3(D) > 0`` for (K, N, 3) ``D``: rows with a nonzero component. ``sums``:
+    ``D.reshape(K, -1).sum(1)`` when the caller has it (a NaN there means a NaN in ``D``)."""
+    sums = D.reshape(len(D), -1).sum(1) if sums is None else sums
+    if np.isnan(sums).any():  # NaN is nonzero, but rowmax_abs(NaN) > 0 is False: the exact way
+        return _rowmax_abs3(D) > 0
+    # nonzero ⇔ some bit other than the sign is set: one pass over the bits, no temporaries
+    u = np.ascontiguousarray(D).view(np.uint64).reshape(-1, 3)
+    x = u[:, 0] | u[:, 1]
+    x |= u[:, 2]
+    x <<= np.uint64(1)
+    return (x != 0).reshape(D.shape[:2])
+
+
+def _rowmax_abs3(d) -> np.ndarray:
+    """:func:`rowmax_abs` over the last axis of a (..., 3) array."""
+    a = np.abs(d)
+    return np.maximum(np.maximum(a[..., 0], a[..., 1]), a[..., 2])
 
 
 # --------------------------------------------------------------------------- GLB builder
@@ -429,17 +617,18 @@ class _Builder:
             acc["normalized"] = True
         if minmax:
             a2 = arr.reshape(len(arr), -1)
-            acc["min"] = [_num(x) for x in a2.min(0)]
-            acc["max"] = [_num(x) for x in a2.max(0)]
+            lo, hi = a2.min(0), a2.max(0)
+            if dt is np.float32:  # tolist() of float32 is _num's float(np.float32(x)), faster
+                acc["min"], acc["max"] = lo.tolist(), hi.tolist()
+            else:
+                acc["min"], acc["max"] = [_num(x) for x in lo], [_num(x) for x in hi]
         self.g["accessors"].append(acc)
         return len(self.g["accessors"]) - 1
 
-    def morph_accessor(self, delta, sparse: bool, eps: float) -> tuple[int, bool]:
-        """A VEC3 float accessor for one morph target; sparse when that is smaller."""
-        d = np.asarray(delta, np.float32)
-        n = len(d)
-        big = rowmax_abs(d) > eps
-        nz = np.flatnonzero(big)
+    def morph_rows(self, nz, vals, n: int, sparse: bool, vmin=None, vmax=None) -> tuple[int, bool]:
+        """A VEC3 float accessor for one morph target that is zero but for rows ``nz``
+        (ascending, each above the threshold) = ``vals`` (float32); sparse when that is
+        smaller. ``vmin``/``vmax``: ``vals.min(0)``/``.max(0)`` when the caller has them."""
         if len(nz) == 0:
             # No bufferView and no sparse: glTF defines the accessor as all zeros.
             acc = {"componentType": FLOAT, "count": n, "type": "VEC3",
@@ -447,19 +636,20 @@ class _Builder:
             self.g["accessors"].append(acc)
             return len(self.g["accessors"]) - 1, True
         if sparse and len(nz) * 16 < n * 12:
-            vals = d[nz]
-            lo = np.minimum(vals.min(0), 0) if len(nz) < n else vals.min(0)
-            hi = np.maximum(vals.max(0), 0) if len(nz) < n else vals.max(0)
+            lo = vals.min(0) if vmin is None else vmin
+            hi = vals.max(0) if vmax is None else vmax
+            if len(nz) < n:
+                lo, hi = np.minimum(lo, 0), np.maximum(hi, 0)
             acc = {"componentType": FLOAT, "count": n, "type": "VEC3",
-                   "min": [_num(x) for x in lo], "max": [_num(x) for x in hi],
+                   "min": lo.tolist(), "max": hi.tolist(),  # float32: exact, as _num
                    "sparse": {"count": int(len(nz)),
-                              "indices": {"bufferView": self.view(nz.astype(np.uint32).tobytes()),
+                              "indices": {"bufferView": self.view(np.asarray(nz, np.uint32).tobytes()),
                                           "componentType": UINT},
                               "values": {"bufferView": self.view(vals.tobytes())}}}
             self.g["accessors"].append(acc)
             return len(self.g["accessors"]) - 1, True
-        d = d.copy()
-        d[~big] = 0
+        d = np.zeros((n, 3), np.float32)
+        d[nz] = vals
         return self.accessor(d, FLOAT, "VEC3", ARRAY_BUFFER, minmax=True), False
 
     def glb(self) -> bytes:
@@ -467,7 +657,7 @@ class _Builder:
         self.bin.write(b"\0" * pad)
         data = self.bin.getvalue()
         self.g["buffers"] = [{"byteLength": len(data)}]
-        js = json.dumps(self.g, separators=(",", ":")).encode("utf-8")
+        js = json.dumps(self.g, separators=(",", ":"), check_circular=False).encode("utf-8")
         js += b" " * ((-len(js)) % 4)
         total = 12 + 8 + len(js) + 8 + len(data)
         return b"".join([struct.pack("<4sII", b"glTF", 2, total),
@@ -475,16 +665,58 @@ class _Builder:
                          struct.pack("<I4s", len(data), b"BIN\0"), data])
 
 
+def _target_rows(k, v, values, eps: float, K: int) -> list:
+    """Per target ``(rows, float32 values, column min, column max)`` of the rows above ``eps``
+    (what a morph accessor keeps; min/max None for none), from rows ``(k, v)`` sorted by target
+    then vertex and their (R, 3) ``values``."""
+    vals = np.asarray(values, np.float32)
+    keep = rowmax_abs(vals) > eps
+    k, v, vals = k[keep], v[keep].astype(np.uint32), vals[keep]
+    cut = np.searchsorted(k, np.arange(K + 1))
+    # Each target's column minima and maxima at once. min/max are exact, but which zero a
+    # tie of +0 and −0 gives may depend on the order: zeros are taken again target by target.
+    full = np.flatnonzero(cut[1:] > cut[:-1])
+    lo = hi = None
+    if len(full):
+        lo = np.minimum.reduceat(vals, cut[full], axis=0)
+        hi = np.maximum.reduceat(vals, cut[full], axis=0)
+    out = [(v[a:b], vals[a:b], None, None) for a, b in itertools.pairwise(cut)]
+    for i, t in enumerate(full):
+        a, b = cut[t], cut[t + 1]
+        l, h = lo[i], hi[i]
+        if not (l.all() and h.all()):
+            l, h = vals[a:b].min(0), vals[a:b].max(0)
+        out[t] = (v[a:b], vals[a:b], l, h)
+    return out
+
+
 def _num(x) -> float:
     return float(np.float32(x))
 
 
+_PNG_CACHE: dict = {}  # small images (the prototype's eye textures): content → PNG bytes
+_PNG_CACHE_MAX_BYTES, _PNG_CACHE_ENTRIES = 1 << 20, 8
+
+
 def _png_bytes(image) -> bytes:
+    img = np.asarray(image)
+    if img.nbytes > _PNG_CACHE_MAX_BYTES:
+        return _encode_png(img)
+    key = (img.shape, img.dtype.str, img.tobytes())
+    data = _PNG_CACHE.get(key)
+    if data is None:
+        if len(_PNG_CACHE) >= _PNG_CACHE_ENTRIES:
+            _PNG_CACHE.clear()  # (one call: safe with threads)
+        data = _PNG_CACHE[key] = _encode_png(img)
+    return data
+
+
+def _encode_png(img) -> bytes:
     import cv2
 
-    img = np.asarray(image)
     if img.dtype != np.uint8:
-        img = np.clip(np.rint(np.asarray(img, float) * 255), 0, 255).astype(np.uint8)
+        x = np.multiply(img, 255, dtype=float)  # = np.asarray(img, float) * 255, one pass
+        img = np.clip(np.rint(x, out=x), 0, 255, out=x).astype(np.uint8)
     if img.ndim == 2:
         img = np.repeat(img[..., None], 3, axis=2)
     ok, buf = cv2.imencode(".png", np.ascontiguousarray(img[..., 2::-1]))
@@ -537,6 +769,17 @@ def demo_track(head, rx: RigExport, fps: float = 30.0):
     return times, frames
 
 
+def _demo_key(rx: RigExport):
+    """What :func:`demo_track` depends on: the resolved demo keys (or, without
+    prototype.keyframes, the expressions it interpolates)."""
+    try:
+        from prototype import keyframes as kfm
+        kf = kfm.parse_keyframes(DEMO_KEYS)
+        return tuple((k.t, k.ease, tuple(sorted(k.weights.items()))) for k in kf)
+    except (ImportError, AttributeError):
+        return tuple((e, tuple(sorted(w.items()))) for e, w in sorted(rx.expressions.items()))
+
+
 def _lerp_keys(rx: RigExport, t: float) -> dict:
     """Local fallback: linear interpolation of expression keys (before prototype.keyframes)."""
     keys = DEMO_KEYS
@@ -565,46 +808,109 @@ def frame_states(head, bound, rx: RigExport, frames, cache: dict | None = None) 
     ``cache`` (weights → node transforms) is shared between calls, so frames that repeat
     (holds, neutral ends of the clips) are evaluated once.
     """
-    k = len(rx.names)
+    mw, keys, tau, q = _frame_arrays(bound, rx, frames, cache)
+    return [(mw[f], {key: (tau[f, i], q[f, i]) for i, key in enumerate(keys)}) for f in range(len(frames))]
+
+
+class _FrameTable:
+    """What a list of frames (control-weight dicts) gives whatever the head: the weights as
+    columns ``W`` (F, C) and, per set of pose-moving controls, each frame's pose key."""
+
+    def __init__(self, frames):
+        self.frames = frames
+        cols = {}
+        for weights in frames:
+            for c in weights:
+                cols.setdefault(c, len(cols))
+        self.cols = cols
+        self.W = np.zeros((len(frames), len(cols)))
+        for f, weights in enumerate(frames):
+            for c, w in weights.items():
+                self.W[f, cols[c]] = w
+        self._keys = {}
+
+    def pose_keys(self, movers, known):
+        """``(unique {key: part weights}, inverse)``: the frames' pose keys (see frame_states)."""
+        memo = (frozenset(movers), frozenset(known))
+        hit = self._keys.get(memo)
+        if hit is None:
+            uniq, index, inverse = {}, {}, []
+            for weights in self.frames:
+                part_w = ({c: w for c, w in weights.items() if w and (c in movers or c not in known)}
+                          if known else weights)
+                ck = tuple(part_w.items())
+                if ck not in index:
+                    index[ck] = len(index)
+                    uniq[ck] = part_w
+                inverse.append(index[ck])
+            inverse = np.asarray(inverse, np.int64)
+            hit = self._keys[memo] = (uniq, inverse)
+        return hit
+
+
+_TRACKS: dict = {}  # clip tracks, identical for every head of a prototype: key -> (times, table)
+
+
+def _track(key, make):
+    """``make()``'s ``(times, frames)`` as ``(times, _FrameTable)``, computed once per key."""
+    hit = _TRACKS.get(key)
+    if hit is None:
+        if len(_TRACKS) >= 64:
+            _TRACKS.clear()
+        times, frames = make()
+        hit = _TRACKS[key] = (times, _FrameTable(frames))
+    return hit
+
+
+def _frame_arrays(bound, rx: RigExport, frames, cache: dict | None = None, table=None):
+    """:func:`frame_states` as arrays: morph weights (F, K), the node keys, their translations
+    (F, len(keys), 3) in metres and quaternions (F, len(keys), 4). ``table`` is the frames'
+    :class:`_FrameTable` when the caller has it."""
+    table = _FrameTable(frames) if table is None else table
+    frames = table.frames
+    k, F = len(rx.names), len(frames)
     keys = [key for key in ("jaw", "eye_L", "eye_R") if key in rx.pivots]
     cache = {} if cache is None else cache
+    # The frames' control weights as columns: morph weights are column copies and products.
+    cols, W = table.cols, table.W
+    zero = np.zeros(F)
+    col = lambda c: W[:, cols[c]] if c in cols else zero  # noqa: E731
+    mw = np.zeros((F, k))
+    for c, i in rx.control_targets.items():
+        if c in cols:
+            mw[:, i] = W[:, cols[c]]
+    for c, i in rx.inbetween_targets.items():
+        if c in cols:
+            w = W[:, cols[c]]
+            on = (w > 0.0) & (w < 1.0)
+            mw[on, i] = 4.0 * w[on] * (1.0 - w[on])  # inbetween_weight
+    for i, (c, m) in rx.cross_targets.items():
+        mw[:, i] = col(c) * col(m)
     # Only the controls that move the jaw or the eyes (found by rig_export) reach the part
     # transforms: keying the cache on them makes every frame with the same jaw/gaze one call.
     # Names the rig does not list as controls (aliases such as "jaw") are kept, to be safe.
     movers = set(rx.jaw_controls) | set(rx.eye_controls)
     known = set(getattr(getattr(bound, "rig", None), "controls", None) or ())
-    mws, Ts = [], []
-    for weights in frames:
-        mw = np.zeros(k)
-        for c, w in weights.items():
-            i = rx.control_targets.get(c)
-            if i is not None:
-                mw[i] = w
-            i = rx.inbetween_targets.get(c)
-            if i is not None and 0.0 < w < 1.0:
-                mw[i] = inbetween_weight(w)
-        for i, (c, m) in rx.cross_targets.items():
-            mw[i] = weights.get(c, 0.0) * weights.get(m, 0.0)
-        mws.append(mw)
-        part_w = {c: w for c, w in weights.items() if w and (c in movers or c not in known)} if known else weights
-        ck = tuple(part_w.items())
-        T = cache.get(ck)
-        if T is None:
-            T = cache[ck] = _parts_T(bound, part_w) if bound is not None else {}
-        Ts.append(T)
+    uniq, inverse = table.pose_keys(movers, known)
+    todo = {ck: w for ck, w in uniq.items() if w and ck not in cache}
+    many = getattr(bound, "part_transforms_many", None) if bound is not None else None
+    if many is not None and todo:
+        for ck, T in zip(todo, many(list(todo.values()))):
+            cache[ck] = {name: np.asarray(v, float) for name, v in (T or {}).items()}
+    for ck in uniq:
+        if ck not in cache:
+            cache[ck] = _parts_T(bound, uniq[ck]) if bound is not None else {}
     if not keys:
-        return [(mw, {}) for mw in mws]
-    M = np.stack([T.get(key, np.eye(4)) for T in Ts for key in keys])
+        return mw, keys, np.zeros((F, 0, 3)), np.zeros((F, 0, 4))
+    # Each distinct pose once (frames repeat: holds, neutral ends, jaw-free frames).
+    eye4 = np.eye(4)
+    M = np.stack([cache[ck].get(key, eye4) for ck in uniq for key in keys])
     R, t = M[:, :3, :3], M[:, :3, 3]
-    P = np.stack([rx.pivots[key] for key in keys] * len(Ts))
+    P = np.stack([rx.pivots[key] for key in keys] * len(uniq))
     # Node matrix Trans(τ)·Rot(R) acting on pivot-relative vertices: τ = t + R p.
-    tau = (t + np.einsum("kij,kj->ki", R, P)) * MM_TO_M
-    q = quats_from_matrices(R)
-    out = []
-    for f, mw in enumerate(mws):
-        j = f * len(keys)
-        out.append((mw, {key: (tau[j + i], q[j + i]) for i, key in enumerate(keys)}))
-    return out
+    tau = ((t + np.einsum("kij,kj->ki", R, P)) * MM_TO_M).reshape(len(uniq), len(keys), 3)
+    q = quats_from_matrices(R).reshape(len(uniq), len(keys), 4)
+    return mw, keys, tau[inverse], q[inverse]
 
 
 # --------------------------------------------------------------------------- writer
@@ -617,6 +923,13 @@ def build_glb(head, morphs: bool = True, animations: bool = True, sparse: bool =
     ``expressions`` (name → control weights) replaces :data:`prototype.facs.EXPRESSIONS`;
     ``normal_morphs`` adds NORMAL deltas to the targets (viewers shade the deformed skin).
     """
+    return _build(head, morphs, animations, sparse, eps, fps, rx, expressions, normal_morphs).glb()
+
+
+def _build(head, morphs: bool = True, animations: bool = True, sparse: bool = True,
+           eps: float = 1e-7, fps: float = 30.0, rx: RigExport | None = None,
+           expressions: dict | None = None, normal_morphs: bool = True) -> _Builder:
+    """:func:`build_glb` up to the GLB bytes: the filled :class:`_Builder`."""
     b = _Builder()
     g = b.g
     g["asset"]["extras"] = {
@@ -680,14 +993,30 @@ def build_glb(head, morphs: bool = True, animations: bool = True, sparse: bool =
     n_sparse = 0
     if rx.names:
         targets = []
-        nd = NormalDeltas(rest, head.faces) if normal_morphs else None
-        for d in rx.deltas:
-            a, was_sparse = b.morph_accessor(d * MM_TO_M, sparse, eps * MM_TO_M)
+        D = np.asarray(rx.deltas, float)
+        K, n = D.shape[:2]
+        sums = D.reshape(K, -1).sum(1)
+        moved = _moved_rows(D, sums)
+        # All targets' rows at once (a row that does not move is zero in every output).
+        k, v = np.divmod(np.flatnonzero(moved), n)
+        pos = _target_rows(k, v, np.take(D.reshape(-1, 3), k * n + v, axis=0) * MM_TO_M, eps * MM_TO_M, K)
+        # normal deltas, so viewers shade the deformed skin (a jaw drop, a puffed cheek)
+        nrm = None
+        if normal_morphs:
+            first = _duplicates(D, moved, sums)
+            uniq = np.flatnonzero(first == np.arange(K))
+            rows = _target_rows(*NormalDeltas(rest, head.faces).many(D, moved, uniq), 1e-4, len(uniq))
+            where = np.zeros(K, np.int64)
+            where[uniq] = np.arange(len(uniq))
+            nrm = [rows[where[first[k]]] for k in range(K)]
+        for k in range(K):
+            nz, vals, lo, hi = pos[k]
+            a, was_sparse = b.morph_rows(nz, vals, n, sparse, lo, hi)
             n_sparse += was_sparse
             targets.append({"POSITION": a})
-            if nd is not None:
-                # normal deltas, so viewers shade the deformed skin (a jaw drop, a puffed cheek)
-                targets[-1]["NORMAL"] = b.morph_accessor(nd(d), sparse, 1e-4)[0]
+            if nrm is not None:
+                nz, vals, lo, hi = nrm[k]
+                targets[-1]["NORMAL"] = b.morph_rows(nz, vals, n, sparse, lo, hi)[0]
         prim["targets"] = targets
     jw = np.clip(np.asarray(rx.jaw_weights, float), 0, 1)
     skinned = bool(jw.max(initial=0) > 0)
@@ -742,14 +1071,16 @@ def build_glb(head, morphs: bool = True, animations: bool = True, sparse: bool =
 
     # --- clips
     if animations and bound is not None:
-        clips = [(e, *expression_track(rx.expressions[e], fps=fps)) for e in UNIVERSAL
-                 if e in rx.expressions]
+        # The tracks depend only on the expression table and fps: made once per process.
+        clips = [(e, *_track(("expression", tuple(rx.expressions[e].items()), fps),
+                             lambda e=e: expression_track(rx.expressions[e], fps=fps)))
+                 for e in UNIVERSAL if e in rx.expressions]
         if rx.expressions:
-            clips.append(("demo", *demo_track(head, rx, fps)))
+            clips.append(("demo", *_track(("demo", _demo_key(rx), fps), lambda: demo_track(head, rx, fps))))
         cache = {}
-        for name, times, frames in clips:
-            _add_clip(b, head, bound, rx, name, times, frames, skin_node,
-                      {k: holders[k] for k in ("jaw", "eye_L", "eye_R") if k in holders}, cache)
+        for name, times, table in clips:
+            _add_clip(b, head, bound, rx, name, times, table.frames, skin_node,
+                      {k: holders[k] for k in ("jaw", "eye_L", "eye_R") if k in holders}, cache, table)
 
     # --- extras
     rig = head.rig
@@ -780,7 +1111,7 @@ def build_glb(head, morphs: bool = True, animations: bool = True, sparse: bool =
     })}
     for key in [k for k, v in g.items() if isinstance(v, list) and not v]:
         del g[key]  # glTF forbids empty arrays
-    return b.glb()
+    return b
 
 
 def _jaw_samples(bound, rx: RigExport, steps: int = 11) -> list:
@@ -799,34 +1130,40 @@ def _jaw_samples(bound, rx: RigExport, steps: int = 11) -> list:
 def _eye_samples(bound, rx: RigExport, steps: int = 21) -> list:
     """Eye node quaternions for each eye control at −1 … 1 (for the viewer's sliders)."""
     out = []
-    for c in rx.eye_controls:
+    eyes = ("eye_L", "eye_R")
+    ws = [float(w) for w in np.linspace(-1, 1, steps)]
+    frames = [{c: w} for c in rx.eye_controls for w in ws]
+    rig_poses = _Poses(bound, None)
+    rig_poses.prefetch_parts(frames)
+    Ts = [rig_poses.parts(f) for f in frames]
+    eye4 = np.eye(4)
+    q = quats_from_matrices(np.stack([T.get(eye, eye4)[:3, :3] for T in Ts for eye in eyes])).tolist()
+    for i, c in enumerate(rx.eye_controls):
         poses = []
-        for w in np.linspace(-1, 1, steps):
-            T = _parts_T(bound, {c: float(w)})
-            pose = {"w": float(w)}
-            for eye in ("eye_L", "eye_R"):
-                pose[eye] = [float(x) for x in quat_from_matrix(T.get(eye, np.eye(4))[:3, :3])]
-            poses.append(pose)
+        for j, w in enumerate(ws):
+            f = 2 * (i * steps + j)
+            poses.append({"w": w, "eye_L": q[f], "eye_R": q[f + 1]})
         out.append({"control": c, "poses": poses})
     return out
 
 
-def _add_clip(b, head, bound, rx, name, times, frames, skin_node, nodes, cache=None):
+def _add_clip(b, head, bound, rx, name, times, frames, skin_node, nodes, cache=None, table=None):
     g = b.g
-    states = frame_states(head, bound, rx, frames, cache)
+    mws, keys, taus, qs = _frame_arrays(bound, rx, frames, cache, table)
     t_acc = b.accessor(np.asarray(times, np.float32), FLOAT, "SCALAR", minmax=True)
     samplers, channels = [], []
     if rx.names:
-        mw = np.stack([s[0] for s in states]).reshape(-1)
-        samplers.append({"input": t_acc, "output": b.accessor(mw, FLOAT, "SCALAR"),
+        samplers.append({"input": t_acc, "output": b.accessor(mws.reshape(-1), FLOAT, "SCALAR"),
                          "interpolation": "LINEAR"})
         channels.append({"sampler": 0, "target": {"node": skin_node, "path": "weights"}})
     for key, nd in nodes.items():
-        qs = [s[1][key][1] for s in states if key in s[1]]
-        if not qs or np.isclose(np.stack(qs), [0, 0, 0, 1]).all():  # allclose, all frames at once
+        if key not in keys or not len(mws):
             continue
-        tr = np.stack([s[1][key][0] for s in states])
-        q = np.stack([s[1][key][1] for s in states])
+        j = keys.index(key)
+        if np.isclose(qs[:, j], [0, 0, 0, 1]).all():  # allclose, all frames at once
+            continue
+        tr = taus[:, j]
+        q = qs[:, j].copy()
         q *= np.sign(q[:, 3:4] + 1e-12)  # keep quaternions in one hemisphere for LINEAR slerp
         for path, arr in (("translation", tr), ("rotation", q)):
             samplers.append({"input": t_acc, "output": b.accessor(arr, FLOAT, None),
@@ -836,7 +1173,15 @@ def _add_clip(b, head, bound, rx, name, times, frames, skin_node, nodes, cache=N
         g["animations"].append({"name": name, "samplers": samplers, "channels": channels})
 
 
+_PLAIN = frozenset((str, int, float, bool, type(None)))
+
+
 def _json_safe(o):
+    t = type(o)
+    if t in _PLAIN:
+        return o
+    if t is list and all(type(v) in _PLAIN for v in o):
+        return list(o)  # the common leaf: a list of numbers (tolist() output)
     if isinstance(o, dict):
         return {str(k): _json_safe(v) for k, v in o.items()}
     if isinstance(o, (list, tuple)):
@@ -875,9 +1220,10 @@ def write_glb(head, path, morphs: bool = True, animations: bool = True, sparse: 
     """
     from adapt import atomic
 
-    data = build_glb(head, morphs=morphs, animations=animations, sparse=sparse, **options)
+    b = _build(head, morphs=morphs, animations=animations, sparse=sparse, **options)
+    data = b.glb()
     atomic.write_bytes(path, data)
-    return summarize(*parse_glb(data, path))
+    return summarize(b.g, b.bin.getbuffer())  # what parse_glb(data) would give back, unparsed
 
 
 # --------------------------------------------------------------------------- reading
