@@ -28,13 +28,13 @@ def _mirror_pts(p):
     return q
 
 
-def _lerp_ring(points, t):
-    """Point at fractional index ``t`` along an ordered row of points."""
-    i = int(np.floor(t))
-    f = t - i
-    if i >= len(points) - 1:
-        return points[-1]
-    return (1 - f) * points[i] + f * points[i + 1]
+def _at_x(points, x):
+    """Point of an ordered row of points (monotonic in x) where it reaches lateral position ``x``."""
+    px = points[:, 0]
+    i = int(np.clip(np.searchsorted(px, x) if px[-1] > px[0] else len(px) - np.searchsorted(px[::-1], x),
+                    1, len(px) - 1))
+    f = (x - px[i - 1]) / (px[i] - px[i - 1])
+    return (1 - f) * points[i - 1] + f * points[i]
 
 
 def landmark_points(skin) -> dict:
@@ -49,11 +49,11 @@ def landmark_points(skin) -> dict:
     P = {}
     # right eye (subject's right, -x): 37 outer corner, 38/39 upper lid, 40 inner, 41/42 lower lid
     P["ibug37"] = upper[0]
-    P["ibug38"] = _lerp_ring(upper, n / 3)
-    P["ibug39"] = _lerp_ring(upper, 2 * n / 3)
     P["ibug40"] = upper[-1]
-    P["ibug41"] = _lerp_ring(lower, n / 3)
-    P["ibug42"] = _lerp_ring(lower, 2 * n / 3)
+    # lid points at ICT's fractions of the corner-to-corner width (pm.IBUG_LID_T)
+    x_ex, x_en = upper[0][0], upper[-1][0]
+    for name, t in pm.IBUG_LID_T.items():
+        P[name] = _at_x(upper if name in ("ibug38", "ibug39") else lower, x_ex + t * (x_en - x_ex))
     # left eye mirrored: 43 inner corner, 44/45 upper (inner -> outer), 46 outer, 47/48 lower
     P["ibug43"] = _mirror_pts(P["ibug40"])
     P["ibug44"] = _mirror_pts(P["ibug39"])
@@ -96,26 +96,36 @@ def landmark_points(skin) -> dict:
     # nose 28..31 on the ridge (28 nasion, 31 pronasale), 32..36 along the base (34 subnasale)
     for i, y in enumerate([pm.Y_NASION, -8.0, -20.0, -31.0]):
         P[f"ibug{28 + i:02d}"] = surf(0.0, y)
-    for i, (x, y) in enumerate([(-9.5, -44.0), (-4.8, -46.6), (0.0, pm.Y_SUBNASALE)]):
-        P[f"ibug{32 + i:02d}"] = surf(x, y)
-        if x != 0:
-            P[f"ibug{36 - i:02d}"] = surf(-x, y)
+    # (32/33 where ICT's average head has them relative to the subnasale, pm.IBUG_NOSE_BASE)
+    P["ibug34"] = surf(0.0, pm.Y_SUBNASALE)
+    for i, name in enumerate(("ibug32", "ibug33")):
+        lat, h = pm.IBUG_NOSE_BASE[name]
+        P[name] = surf(-lat, pm.Y_SUBNASALE + h)
+        P[f"ibug{36 - i:02d}"] = surf(lat, pm.Y_SUBNASALE + h)
     # mouth: 49 / 55 the corners of the first visible lip ring, 61 / 65 the slit corners
     k_lip = pmesh.MOUTH_INTERIOR
     kv = pmesh.MOUTH_VERMILION
     P["ibug49"] = pmesh.mouth_point(k_lip, np.array([-1.0]), True)[0]
     P["ibug55"] = _mirror_pts(P["ibug49"])
-    for name, u in (("ibug50", -0.55), ("ibug51", -0.22), ("ibug52", 0.0), ("ibug53", 0.22), ("ibug54", 0.55)):
-        P[name] = pmesh.mouth_point(kv, np.array([u]), True)[0]
-    for name, u in (("ibug56", 0.55), ("ibug57", 0.25), ("ibug58", 0.0), ("ibug59", -0.25), ("ibug60", -0.55)):
-        P[name] = pmesh.mouth_point(kv, np.array([u]), False)[0]
-    P["ibug61"] = pmesh.mouth_point(0, np.array([-1.0]), True)[0]
-    P["ibug65"] = _mirror_pts(P["ibug61"])
+    # lip points at ICT's lateral positions (pm.IBUG_LIP_X) on the vermilion border (outer lip)
+    # and the last interior ring (inner lip); the left side mirrors the right
     ki = pmesh.MOUTH_INTERIOR - 1
-    for name, u in (("ibug62", -0.45), ("ibug63", 0.0), ("ibug64", 0.45)):
-        P[name] = pmesh.mouth_point(ki, np.array([u]), True)[0]
-    for name, u in (("ibug66", 0.45), ("ibug67", 0.0), ("ibug68", -0.45)):
-        P[name] = pmesh.mouth_point(ki, np.array([u]), False)[0]
+    lip = {"ibug50": (kv, True), "ibug51": (kv, True), "ibug60": (kv, False), "ibug59": (kv, False),
+           "ibug62": (ki, True), "ibug68": (ki, False)}
+    for name, (k, up) in lip.items():
+        P[name] = pmesh.mouth_point(k, np.array([-pm.IBUG_LIP_X[name] / pmesh.MOUTH_X[k]]), up)[0]
+    for a, b in (("ibug50", "ibug54"), ("ibug51", "ibug53"), ("ibug60", "ibug56"), ("ibug59", "ibug57"),
+                 ("ibug62", "ibug64"), ("ibug68", "ibug66")):
+        P[b] = _mirror_pts(P[a])
+    P["ibug52"] = pmesh.mouth_point(kv, np.array([0.0]), True)[0]
+    P["ibug58"] = pmesh.mouth_point(kv, np.array([0.0]), False)[0]
+    P["ibug63"] = pmesh.mouth_point(ki, np.array([0.0]), True)[0]
+    P["ibug67"] = pmesh.mouth_point(ki, np.array([0.0]), False)[0]
+    # the inner corner on the slit vertex nearest ICT's (the slit rows meet only at the corner)
+    n_mouth = pmesh.MOUTH_HALF_N
+    u61 = -np.round(pm.IBUG_LIP_X["ibug61"] / pmesh.MOUTH_X[0] * n_mouth) / n_mouth
+    P["ibug61"] = pmesh.mouth_point(0, np.array([u61]), True)[0]
+    P["ibug65"] = _mirror_pts(P["ibug61"])
     out = {f"ibug{i:02d}": P[f"ibug{i:02d}"] for i in range(1, 69)}
     # the paper's six and a few named anthropometric points
     out["right_eye_outer"] = P["ibug37"]

@@ -18,8 +18,12 @@ n-sn 52, n-gn 118, al-al 34 mm). Head outline numbers (midline profile depths, h
 and section exponents at a dozen heights, marked "ICT" below) are our own measurements of
 the ICT-FaceKit generic neutral head (../shared/data/ict/generic_neutral_mesh.obj, converted
 to mm and re-centred on its outer eye corners): a few dozen numbers read off horizontal slices,
-rounded. No vertex of that mesh is used and nothing is fitted to it; the build never reads
-../shared.
+rounded. The brows, lids, nose base and lips (BROW_IBUG, IBUG_LID_T, IBUG_NOSE_BASE,
+IBUG_LIP_X) are placed where that head's iBUG landmark vertices are, and its midline profile below
+the mouth (a nearly flat chin, no pogonion bump) sets the chin.
+No vertex of that mesh is used and nothing is fitted to it; the build never reads ../shared.
+The trichion (hairline) is one nasion-subnasale length above the nasion (facial thirds), the
+same rule as the ICT hairline vertex of benchmarks/README.md.
 """
 
 from __future__ import annotations
@@ -42,7 +46,7 @@ ALARE_X = 17.0               # al-al = 34
 Y_ALARE = -42.0
 Y_TOP = 110.0                # vertex of the head (ICT: 111 above the eye line)
 Y_NECK = -188.0              # bottom cut of the neck
-Y_HAIRLINE = Y_NASION + 1.1 * (Y_NASION - Y_SUBNASALE)   # trichion, Farkas' face thirds
+Y_HAIRLINE = Y_NASION + 1.0 * (Y_NASION - Y_SUBNASALE)   # trichion, facial thirds
 
 # Brows, iBUG 18..22 (subject's right, lateral -> medial) on the upper margin of the eyebrow:
 # (distance from the midline, height above the eye-corner midpoint), mm. Our own measurement of
@@ -52,6 +56,20 @@ Y_HAIRLINE = Y_NASION + 1.1 * (Y_NASION - Y_SUBNASALE)   # trichion, Farkas' fac
 # the outer eye corners (22: 21.3, 21: 18.8, 20: 12.3, 19: 3.9, 18: -6.9 mm), which the brow
 # ridge in face_offset is set to.
 BROW_IBUG = ((58.7, 18.6), (49.7, 26.3), (38.2, 29.1), (24.3, 28.5), (11.8, 25.7))
+
+# Lids, nose base and lips: where ICT's generic neutral head puts the other iBUG points, by the
+# same measurement as BROW_IBUG (cm -> mm, left/right averaged, lateral scaled by 90 / 89.2).
+# Lids 38/39 (upper) and 42/41 (lower): lateral position as the fraction of the way from the
+# outer to the inner eye corner (a proportion, so it holds for our narrower en-en).
+IBUG_LID_T = {"ibug38": 0.23, "ibug39": 0.64, "ibug42": 0.23, "ibug41": 0.66}
+# Nose base 32/33 (subject's right; 36/35 mirrored): (distance from the midline, height above
+# the subnasale). ICT puts 32 at the alar base where the ala meets the lip, level with the
+# subnasale, not on the ala; 33 halfway along the nostril sill.
+IBUG_NOSE_BASE = {"ibug32": (12.6, 0.6), "ibug33": (6.1, 0.7)}
+# Lips: distance from the midline of the outer (50/51, 59/60) and inner (62, 68) lip points,
+# and of the inner mouth corner 61 (3.3 mm medial of the outer corner 49 at 25.6).
+IBUG_LIP_X = {"ibug50": 17.2, "ibug51": 7.3, "ibug60": 18.2, "ibug59": 10.4, "ibug62": 10.1,
+              "ibug68": 10.8, "ibug61": 22.3}
 
 # ----------------------------------------------------------------------------- sections
 # ICT measurements (mm, relative to the outer-eye-corner midpoint): midline front depth of the
@@ -302,8 +320,9 @@ def face_offset(x, y):
     ax = np.abs(x)
     dz = nose_offset(x, y) - nostril_depth(x, y)
     dz = dz + lips_offset(x, y)
-    # chin (pogonion) and mentolabial sulcus
-    dz = dz + 8.0 * _gauss(x, y, 0, -101, 17, 9) - 3.2 * _gauss(x, y, 0, -88, 15, 4.0)
+    # chin and mentolabial sulcus: ICT's average chin is nearly flat from the sulcus to the
+    # chin's front (midline depth within 1.2 mm from 28 to 43 mm below the top of the upper lip)
+    dz = dz + 3.0 * _gauss(x, y, 0, -97, 17, 9) - 1.5 * _gauss(x, y, 0, -87, 15, 4.0)
     # orbits: the eyes sit in a socket under the brow
     rr = ((ax - 31.0) / 14.0) ** 2 + ((y - 1.0) / 10.0) ** 2
     dz = dz - 8.2 * np.exp(-(rr ** 1.3)) * (1.0 - 0.3 * _smooth(-y / 9.0))

@@ -301,9 +301,9 @@ def test_landmark_names_and_placement(proto):
     assert L["ibug31"][2] == max(L[f"ibug{i:02d}"][2] for i in range(1, 69))      # pronasale foremost
     assert L["ibug52"][1] > L["ibug63"][1] > L["ibug67"][1] > L["ibug58"][1]
     assert L["ibug09"][1] == min(L[f"ibug{i:02d}"][1] for i in range(1, 69))
-    # trichion: 1.1 x (nasion-subnasale) above the nasion
+    # trichion: one nasion-subnasale length above the nasion (facial thirds)
     nsn = L["ibug28"][1] - L["ibug34"][1]
-    assert abs((L["hairline"][1] - L["ibug28"][1]) / nsn - 1.1) < 0.05
+    assert abs((L["hairline"][1] - L["ibug28"][1]) / nsn - 1.0) < 0.05
     assert L["upper_lip_top"] is not None and np.allclose(L["upper_lip_top"], L["ibug52"])
 
 
