@@ -321,12 +321,16 @@ class RBFWarp:
         return p + np.exp(-d2 / (2 * self.sigma**2)) @ self.weights
 
 
-def fit_rbf(src, dst, sigma: float, smoothing: float = 1e-3) -> RBFWarp:
-    """Interpolating RBF warp taking ``src`` to ``dst`` (ridge ``smoothing`` keeps it stable)."""
+def fit_rbf(src, dst, sigma: float, smoothing: float = 1e-3, soft=None) -> RBFWarp:
+    """Interpolating RBF warp taking ``src`` to ``dst`` (ridge ``smoothing`` keeps it stable).
+
+    ``soft`` : optional (n,) extra ridge per point: a point with a large value only nudges the
+    warp instead of being interpolated."""
     src, dst = np.asarray(src, float), np.asarray(dst, float)
     d2 = ((src[:, None] - src[None]) ** 2).sum(-1)
     K = np.exp(-d2 / (2 * sigma**2))
-    W = np.linalg.solve(K + smoothing * np.eye(len(src)), dst - src)
+    ridge = smoothing * np.ones(len(src)) + (0.0 if soft is None else np.asarray(soft, float))
+    W = np.linalg.solve(K + np.diag(ridge), dst - src)
     return RBFWarp(src, W, float(sigma))
 
 
@@ -334,6 +338,9 @@ def fit_rbf(src, dst, sigma: float, smoothing: float = 1e-3) -> RBFWarp:
 #: RBF_WIDTH_RANGE × the eye distance (measured on ICT identities 10–17, not the benchmark's)
 RBF_SPACING = 2.0
 RBF_WIDTH_RANGE = (0.3, 0.6)
+#: landmarks named PROFILE_PREFIX… are geometric picks: extra RBF ridge (kernel value at 0 = 1)
+PROFILE_PREFIX = "profile_"
+PROFILE_RIDGE = 3.0
 
 
 def rbf_width(centres, lm_proto=None, scale: float = 1.0, proto_vertices=None) -> float:
@@ -503,7 +510,17 @@ def align(lm_proto: dict, lm_target: dict, proto_vertices, method: str = DEFAULT
         check_landmarks(lt, EYE_CORNERS + ("upper_lip_top",))
     src = np.array([lm_proto[n] for n in names], float)
     dst = np.array([lt[n] for n in names], float)
-    s, R, t, inl = robust_similarity(src, dst)
+    # points found by a geometric rule (profile_*, adapt.pipeline) are less certain than clicks:
+    # they neither steer the similarity nor are interpolated, they only nudge the RBF warp
+    # (with the prototype's nose and chin calibrated to ICT's average head, interpolating them
+    # exactly added their picking noise: six landmarks on ICT identities 10-21, mean 2.64 ->
+    # 2.24 mm, worst 4.00 -> 2.93)
+    geo = np.array([n.startswith(PROFILE_PREFIX) for n in names])
+    if geo.any() and (~geo).sum() >= 4:
+        s, R, t, inl0 = robust_similarity(src[~geo], dst[~geo])
+        inl = np.ones(len(names), bool); inl[~geo] = inl0
+    else:
+        s, R, t, inl = robust_similarity(src, dst)
     # scan(mm) = s R p + t  →  head = Rᵀ (scan_mm − t) puts the prototype at s·p
     scan_to_head = homogeneous(R.T, -R.T @ t) @ U
     proto = homogeneous(np.eye(3) * s, np.zeros(3))
@@ -514,7 +531,8 @@ def align(lm_proto: dict, lm_target: dict, proto_vertices, method: str = DEFAULT
         if rbf_sigma is None:
             rbf_sigma = rbf_width(a, lm_proto, s, proto_vertices)
         smoothing = 1e-3
-        warp = fit_rbf(a, b, rbf_sigma, smoothing)
+        soft = PROFILE_RIDGE * geo[inl]
+        warp = fit_rbf(a, b, rbf_sigma, smoothing, soft)
         if proto_faces is not None:
             from adapt.local import face_normals, flipped_triangles
 
@@ -525,7 +543,7 @@ def align(lm_proto: dict, lm_target: dict, proto_vertices, method: str = DEFAULT
                 if smoothing > 10:
                     warp = None
                     break
-                warp = fit_rbf(a, b, rbf_sigma, smoothing)
+                warp = fit_rbf(a, b, rbf_sigma, smoothing, soft)
         rbf_smoothing = smoothing if warp is not None else None
     return Alignment(
         method=method,
