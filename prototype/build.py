@@ -37,6 +37,13 @@ def _at_x(points, x):
     return (1 - f) * points[i - 1] + f * points[i]
 
 
+def surf_point(x, y):
+    """Point of the finished skin at frontal position (x, y)."""
+    x = np.atleast_1d(np.asarray(x, float))
+    y = np.atleast_1d(np.asarray(y, float))
+    return np.column_stack([x, y, pm.frontal_surface_z(x, y)])[0]
+
+
 def landmark_points(skin) -> dict:
     """3D positions of the named landmarks on the skin, by their topological definition."""
     half = skin["half"]
@@ -62,10 +69,7 @@ def landmark_points(skin) -> dict:
     P["ibug47"] = _mirror_pts(P["ibug42"])
     P["ibug48"] = _mirror_pts(P["ibug41"])
 
-    def surf(x, y):
-        x = np.atleast_1d(np.asarray(x, float))
-        y = np.atleast_1d(np.asarray(y, float))
-        return np.column_stack([x, y, pm.frontal_surface_z(x, y)])[0]
+    surf = surf_point
 
     def side(alpha_deg, y):
         return pm.surface_point(np.radians(alpha_deg), np.asarray(y, float))
@@ -94,8 +98,11 @@ def landmark_points(skin) -> dict:
         P[f"ibug{18 + i:02d}"] = surf(x, y)
         P[f"ibug{27 - i:02d}"] = surf(-x, y)
     # nose 28..31 on the ridge (28 nasion, 31 pronasale), 32..36 along the base (34 subnasale)
-    for i, y in enumerate([pm.Y_NASION, -8.0, -20.0, -31.0]):
-        P[f"ibug{28 + i:02d}"] = surf(0.0, y)
+    # (29/30 at ICT's fractions of the nasion-to-tip height, pm.IBUG_RIDGE_T)
+    y_tip = -31.0
+    P["ibug28"], P["ibug31"] = surf(0.0, pm.Y_NASION), surf(0.0, y_tip)
+    for name, t in pm.IBUG_RIDGE_T.items():
+        P[name] = surf(0.0, pm.Y_NASION + t * (y_tip - pm.Y_NASION))
     # (32/33 where ICT's average head has them relative to the subnasale, pm.IBUG_NOSE_BASE)
     P["ibug34"] = surf(0.0, pm.Y_SUBNASALE)
     for i, name in enumerate(("ibug32", "ibug33")):
@@ -178,7 +185,12 @@ def build_prototype(with_rig: bool = True):
             ec = {"R": parts["eye_R"].vertices.mean(axis=0), "L": parts["eye_L"].vertices.mean(axis=0)}
             ec = {"R": np.array([pm.EYE_CENTRE[0], pm.EYE_CENTRE[1], pm.EYE_Z]),
                   "L": np.array([-pm.EYE_CENTRE[0], pm.EYE_CENTRE[1], pm.EYE_Z])}
-            rig = rig_from_landmarks(V, F, proto.landmarks(), masks=masks, eye_centres=ec)
+            # the frontalis reaches up to the galea, which the rig takes from the hairline; it was
+            # tuned (bench_ict_expressions) with the trichion 1.1 n-sn above the nasion, and the
+            # clickable hairline landmark's facial-thirds height (1.0 n-sn) would shorten it
+            lm = proto.landmarks()
+            lm["hairline"] = surf_point(0.0, pm.Y_NASION + 1.1 * (pm.Y_NASION - pm.Y_SUBNASALE))
+            rig = rig_from_landmarks(V, F, lm, masks=masks, eye_centres=ec)
     proto.rig = rig
     info = {"generator": "prototype.build", "half_vertices": int(skin["n_half"]),
             "seconds": round(time.perf_counter() - t0, 2)}

@@ -14,16 +14,20 @@ Frame: +y up, looking along +z, millimetres, the subject's right is -x. The orig
 midpoint between the outer eye corners; z = 0 is their depth.
 
 Calibration. Target distances are Farkas' adult norms (ex-ex 90, en-en 33, ch-ch 52,
-n-sn 52, n-gn 118, al-al 34 mm). Head outline numbers (midline profile depths, half-widths
+n-gn 118, al-al 34 mm). Head outline numbers (midline profile depths, half-widths
 and section exponents at a dozen heights, marked "ICT" below) are our own measurements of
 the ICT-FaceKit generic neutral head (../shared/data/ict/generic_neutral_mesh.obj, converted
 to mm and re-centred on its outer eye corners): a few dozen numbers read off horizontal slices,
-rounded. The brows, lids, nose base and lips (BROW_IBUG, IBUG_LID_T, IBUG_NOSE_BASE,
-IBUG_LIP_X) are placed where that head's iBUG landmark vertices are, and its midline profile below
-the mouth (a nearly flat chin, no pogonion bump) sets the chin.
-No vertex of that mesh is used and nothing is fitted to it; the build never reads ../shared.
-The trichion (hairline) is one nasion-subnasale length above the nasion (facial thirds), the
-same rule as the ICT hairline vertex of benchmarks/README.md.
+rounded. The same head's iBUG landmark vertices (vertex_indices.json; left/right averaged,
+relative to the four eye corners, lateral distances scaled by our ex-ex / its 89.2) give the
+brows, lids, nose ridge, nose base and lips (BROW_IBUG, IBUG_LID_T, IBUG_RIDGE_T,
+IBUG_NOSE_BASE, IBUG_LIP_X), the lid margin (parametric_mesh), the nose length (n-sn 50.5
+rather than Farkas' 52: its 49.4 at our scale, rounded up) and the lip heights (upper 8.9,
+lower 10.1 mm from the slit); its midline profile below the mouth (a nearly flat chin, no
+pogonion bump) sets the chin, and its lateral forehead, which recedes faster than our sections
+give, the temple recess. No vertex of that mesh is used and nothing is fitted to it; the build
+never reads ../shared. The trichion (hairline) is one nasion-subnasale length above the nasion
+(facial thirds), the same rule as the ICT hairline vertex of benchmarks/README.md.
 """
 
 from __future__ import annotations
@@ -38,12 +42,12 @@ EYE_CENTRE = (-31.2, 0.6)    # eyeball centre (x, y); pupils ~62 mm apart
 EYE_Z = -2.0                 # eyeball centre depth; cornea apex at z = +10
 EYE_RADIUS = 12.0            # eyeball: 24 mm diameter
 Y_NASION = 4.0               # n
-Y_SUBNASALE = -48.0          # sn; n-sn = 52
+Y_SUBNASALE = -46.5          # sn; n-sn = 50.5 (ICT's average head; Farkas 52)
 Y_STOMION = -68.0            # sto (centre of the mouth slit)
 MOUTH_HALF = 25.0            # half-width of the slit; the visible corners (ring 3) at +-26
 Y_GNATHION = -113.5          # gn, lowest midline chin point; n-gn ~ 118
 ALARE_X = 17.0               # al-al = 34
-Y_ALARE = -42.0
+Y_ALARE = -41.0
 Y_TOP = 110.0                # vertex of the head (ICT: 111 above the eye line)
 Y_NECK = -188.0              # bottom cut of the neck
 Y_HAIRLINE = Y_NASION + 1.0 * (Y_NASION - Y_SUBNASALE)   # trichion, facial thirds
@@ -62,6 +66,8 @@ BROW_IBUG = ((58.7, 18.6), (49.7, 26.3), (38.2, 29.1), (24.3, 28.5), (11.8, 25.7
 # Lids 38/39 (upper) and 42/41 (lower): lateral position as the fraction of the way from the
 # outer to the inner eye corner (a proportion, so it holds for our narrower en-en).
 IBUG_LID_T = {"ibug38": 0.23, "ibug39": 0.64, "ibug42": 0.23, "ibug41": 0.66}
+# Nose ridge 29/30: fraction of the way from the nasion (28) down to the tip (31).
+IBUG_RIDGE_T = {"ibug29": 0.33, "ibug30": 0.64}
 # Nose base 32/33 (subject's right; 36/35 mirrored): (distance from the midline, height above
 # the subnasale). ICT puts 32 at the alar base where the ala meets the lip, level with the
 # subnasale, not on the ala; 33 halfway along the nostril sill.
@@ -256,22 +262,23 @@ def mouth_line(x):
 
 def vermilion_upper(u):
     """Height of the upper vermilion border above the slit at u = x / half-width (Cupid's bow)."""
+    # 9.4: ICT's average head has the top of the upper lip (iBUG 52) 8.9 mm above the slit
     u = np.abs(u)
-    base = 8.5 * np.clip(1.0 - u * u, 0.0, None) ** 0.95
+    base = 9.4 * np.clip(1.0 - u * u, 0.0, None) ** 0.95
     bow = 1.0 + 0.12 * np.exp(-(((u - 0.22) / 0.12) ** 2)) - 0.07 * np.exp(-((u / 0.07) ** 2))
     return base * bow
 
 
 def vermilion_lower(u):
     u = np.abs(u)
-    return 9.5 * np.clip(1.0 - u * u, 0.0, None) ** 0.85
+    return 10.1 * np.clip(1.0 - u * u, 0.0, None) ** 0.85   # ICT: lower lip (58) 10.1 below the slit
 
 
-_NOSE_Y = np.array([10.0, 4.0, -5.0, -15.0, -25.0, -31.0, -36.0, -40.0, -44.0, -47.0, -49.0])
+_NOSE_Y = np.array([10.0, 4.0, -5.0, -15.0, -25.0, -31.0, -35.6, -39.2, -42.8, -45.6, -47.4])
 _NOSE_H = np.array([0.0, 2.5, 6.5, 13.0, 19.5, 23.0, 21.5, 17.0, 10.0, 3.5, 0.0])
 _NOSE_W = np.array([6.0, 8.5, 9.0, 10.0, 11.5, 13.5, 14.0, 14.0, 12.5, 10.0, 8.5])
 _NOSE_NY = -_NOSE_Y
-NOSTRIL = (5.8, -45.0, 3.6, 2.0, 4.5)     # centre x, y, semi-axes, depth
+NOSTRIL = (5.8, -43.8, 3.6, 2.0, 4.5)     # centre x, y, semi-axes, depth
 
 
 def nose_offset(x, y):
@@ -282,8 +289,9 @@ def nose_offset(x, y):
     p = np.interp(-y, [-10.0, 5.0, 25.0, 33.0, 45.0], [2.2, 2.2, 1.6, 1.25, 1.4])   # rounder tip
     ridge = h * (1.0 - u * u) ** p + 2.5 * _gauss(x, y, 0.0, -32.0, 7.0, 5.0)
     # alae: rounded wings whose lateral edge is the alare
-    r = np.sqrt(((ax - 11.0) / 6.5) ** 2 + ((y - Y_ALARE) / 5.5) ** 2)
+    r = np.sqrt(((ax - 11.0) / 6.5) ** 2 + ((y - Y_ALARE) / 5.0) ** 2)
     ala = 9.5 * np.clip(1.0 - r * r, 0.0, None) ** 1.0
+    ridge = np.maximum(ridge, 0.0)                 # (the table's interpolant may dip to -1e-16)
     return (ridge**3 + ala**3) ** (1.0 / 3.0)      # smooth union of ridge and wings
 
 
@@ -333,7 +341,8 @@ def face_offset(x, y):
     yb = 20.0 + 7.0 * np.clip(1.0 - ((ax - 35.0) / 30.0) ** 2, 0.0, None)
     brow = 1.2 * np.exp(-(((y - yb) / 5.5) ** 2)) * _smooth((60.0 - ax) / 8.0)
     dz = dz + brow - 3.0 * _gauss(ax, y, 56, 22, 11, 11) - 2.5 * _gauss(x, y, 0, 25, 30, 10)
-    dz = dz - 3.0 * _gauss(ax, y, 42, 27, 14, 9)
+    # (the last: ICT's forehead beside the brow tail lies 6-10 mm further back than our sections)
+    dz = dz - 3.0 * _gauss(ax, y, 42, 27, 14, 9) - 5.0 * _gauss(ax, y, 66, 22, 8, 14)
     # cheekbones, cheeks, nasolabial fold, temples
     dz = dz + 4.5 * _gauss(ax, y, 46, -18, 14, 10) + 3.0 * _gauss(ax, y, 40, -50, 14, 13)
     dz = dz - 1.2 * _fold(ax, y) - 1.5 * _gauss(ax, y, 64, 22, 10, 14)
