@@ -280,10 +280,18 @@ def umeyama(src, dst, weights=None, scale=True):
     return s, R, t
 
 
-def robust_similarity(src, dst, iterations: int = 10, k: float = 3.0, floor: float = 1.5):
+#: no landmark within this distance (mm) of the similarity's prediction is an outlier: a generic
+#: head differs from a person by several mm at the chin and the mouth corners (MeshMonk's SIMPOP
+#: faces: up to 6.7 mm), and with a floor of 1.5 mm the MAD threshold shrank with every refit
+#: until only the eye corners and the lip top were left; a wrong click is further off than this
+OUTLIER_FLOOR_MM = 8.0
+
+
+def robust_similarity(src, dst, iterations: int = 10, k: float = 3.0, floor: float = OUTLIER_FLOOR_MM):
     """Similarity with outlier rejection: refit on points within ``max(k·1.4826·MAD, floor)``.
 
-    Returns ``(s, R, t, inliers)``; needs at least 4 points (at least 4 stay inliers).
+    Returns ``(s, R, t, inliers)``; needs at least 4 points (at least 4 stay inliers). ``floor``
+    is in the units of ``dst`` (mm in :func:`align`).
     """
     src, dst = np.asarray(src, float), np.asarray(dst, float)
     n = len(src)
@@ -518,7 +526,8 @@ def align(lm_proto: dict, lm_target: dict, proto_vertices, method: str = DEFAULT
     geo = np.array([n.startswith(PROFILE_PREFIX) for n in names])
     if geo.any() and (~geo).sum() >= 4:
         s, R, t, inl0 = robust_similarity(src[~geo], dst[~geo])
-        inl = np.ones(len(names), bool); inl[~geo] = inl0
+        inl = np.ones(len(names), bool)
+        inl[~geo] = inl0
     else:
         s, R, t, inl = robust_similarity(src, dst)
     # scan(mm) = s R p + t  →  head = Rᵀ (scan_mm − t) puts the prototype at s·p
