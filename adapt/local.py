@@ -154,6 +154,36 @@ def flipped_triangles(V, faces, ref_normals, cos_min: float = 0.0, area_min: flo
     return valid_ref & (~ok | (cosang <= cos_min))
 
 
+def _patch_shifts(mask, displacement, exclude, faces, rings: int = 2) -> np.ndarray:
+    """For the vertices in ``mask``: the mean ``displacement`` of the vertices within ``rings``
+    rings around each connected patch of ``mask`` (``exclude``: vertices not to average).
+    Returns (mask.sum(), 3)."""
+    constrained_out = exclude
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    idx = np.flatnonzero(mask)
+    out = np.zeros((len(idx), 3))
+    if not len(idx):
+        return out
+    f = faces[mask[faces].all(1)]
+    pos = -np.ones(len(mask), np.int64)
+    pos[idx] = np.arange(len(idx))
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    A = sp.coo_matrix((np.ones(len(e)), (pos[e[:, 0]], pos[e[:, 1]])), shape=(len(idx), len(idx)))
+    _, lab = connected_components(A, directed=False)
+    for k in range(lab.max() + 1):
+        comp = np.zeros(len(mask), bool)
+        comp[idx[lab == k]] = True
+        ring = comp.copy()
+        for _ in range(rings):
+            ring |= _spread(ring, faces)
+        ring &= ~comp & ~constrained_out
+        if ring.any():
+            out[lab == k] = displacement[ring].mean(0)
+    return out
+
+
 def _spread(mask, faces) -> np.ndarray:
     """Vertices sharing a triangle with a vertex in ``mask`` (one ring)."""
     out = np.zeros_like(mask)
@@ -289,7 +319,8 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
                 interior=None, free=None, max_distance: float = 25.0, normal_min: float = 0.2,
                 weight: float = 10.0, relax_iterations: int = 8, feather: int = 3,
                 rest_weight: float = 0.02, ref_normals=None, occlusion_tol: float | None = 0.01,
-                fold_cos: float = 0.15, bridges=None, anchors=None, untangle_iterations: int = 3) -> LocalFit:
+                fold_cos: float = 0.15, bridges=None, anchors=None, untangle_iterations: int = 3,
+                snap_mm: float = 4.0) -> LocalFit:
     """Fit the aligned prototype skin to F* (eqs 18–20) and blend what cannot be fitted.
 
     Parameters
@@ -332,6 +363,9 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
         slit move together and cannot cross.
     untangle_iterations : int
         Rounds of freeing the constraints around self-intersections (0 disables the check).
+    snap_mm : float
+        After the fold-over relaxation, vertices it freed are re-attached to F* along their
+        normal when the scan lies within this distance (mm) and no fold appears (0 disables).
     occlusion_tol : float or None
         A vertex whose ray first meets the aligned prototype itself farther than this (mm) from
         the vertex (an occluder in front, or a grazing ray that slips past a silhouette) has no
@@ -374,8 +408,9 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
     tn = np.zeros((n, 3))
     tn[got] = target.normals[tri[got]]
     facing = np.einsum("ij,ij->i", tn, -dirs)
+    t_sign = 1.0
     if got.any() and np.median(facing[got]) < 0:  # F* oriented the other way round
-        tn, facing = -tn, -facing
+        tn, facing, t_sign = -tn, -facing, -1.0
     back = got & (facing <= 0)
     dist = np.linalg.norm(np.where(got[:, None], hit - V0, 0), axis=1)
     far = got & ~back & (dist > max_distance)
@@ -423,12 +458,13 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
         return w
 
     pinned = np.zeros(n, bool)  # free vertices held at the aligned prototype (fold-free)
+    pin_goal = V0.copy()  # ... moved along with their surroundings (see the relax loop)
 
     last = {}
 
     def solve():
         c = constrained | pinned
-        g = np.where(pinned[:, None], V0, goals)
+        g = np.where(pinned[:, None], pin_goal, goals)
         w = weights(c)
         if last:
             # Only the constraints of a patch changed since the last solve: re-solve that patch
@@ -447,21 +483,88 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
 
     V = solve()
     flipped0 = int(flipped_triangles(V, faces, ref).sum())
-    for it in range(relax_iterations):
-        bad = flipped_triangles(V, faces, ref, cos_min=fold_cos)
-        if not bad.any():
-            break
-        drop = np.zeros(n, bool)
-        drop[faces[bad].ravel()] = True
-        # one ring more each round, so the relaxed patch has room to unfold (and reaches
-        # the constraints that cause a fold among free vertices)
-        region = grow(drop, min(it, 3) + 1)
-        if (constrained & region).any() and it < 3:
-            constrained &= ~region
-        else:  # a fold that freeing the fit did not undo: hold that patch as aligned
-            constrained &= ~region
-            pinned |= grow(drop, 1)
-        V = solve()
+    start = (V, constrained.copy())
+
+    def relax(V, shift):
+        for it in range(relax_iterations):
+            bad = flipped_triangles(V, faces, ref, cos_min=fold_cos)
+            if not bad.any():
+                break
+            drop = np.zeros(n, bool)
+            drop[faces[bad].ravel()] = True
+            # one ring more each round, so the relaxed patch has room to unfold (and reaches
+            # the constraints that cause a fold among free vertices)
+            region = grow(drop, min(it, 3) + 1)
+            had = bool((constrained & region).any())
+            constrained[region] = False
+            if not (had and it < 3):
+                # a fold that freeing the fit did not undo: hold that patch as aligned
+                newly = grow(drop, 1) & ~pinned
+                pinned[newly] = True
+                # ... keeping the aligned prototype's shape but following the fit around it
+                # by a translation: held where the prototype was, a patch lies as far from
+                # the scan as the prototype did (10 mm at a mouth corner wider than the
+                # prototype's). A translated patch cannot fold; its rim blends in (eq 12).
+                pin_goal[newly] = V0[newly] + (_patch_shifts(newly, V - V0, pinned, faces) if shift else 0.0)
+            V = solve()
+        return V
+
+    V = relax(V, shift=True)
+    if pinned.any() and flipped_triangles(V, faces, ref).any():
+        # a moved patch left a fold at its rim: relax again holding patches where they were
+        constrained[:] = start[1]
+        pinned[:] = False
+        pin_goal[:] = V0
+        last.clear()
+        V = relax(solve(), shift=False)
+    # Re-attach what the relaxation freed: its radial ray hits folded the skin (rays converge
+    # in concave places), but the relaxed skin now lies near the scan, and the scan point
+    # straight along its normal does not fold it — a lip corner or an ala otherwise stays as
+    # far from the scan as the prototype's rest shape puts it. Kept only if no fold appears.
+    snapped = 0
+    freed = accept & ~constrained & ~pinned
+    if snap_mm and freed.any():
+        vn = vertex_normals(V, faces)
+        fi = np.flatnonzero(freed)
+        s_tri, s_loc = target.first_hits(V[fi] - snap_mm * vn[fi], vn[fi])
+        ok = s_tri >= 0
+        ok[ok] = (np.linalg.norm(s_loc[ok] - V[fi[ok]], axis=1) <= snap_mm) & \
+            (t_sign * np.einsum("ij,ij->i", target.normals[s_tri[ok]], vn[fi[ok]]) > normal_min)
+        if ok.any():
+            si = fi[ok]
+            s_tri, s_loc = s_tri[ok], s_loc[ok]
+            keep = (constrained.copy(), goals.copy(), V)
+            before = int(flipped_triangles(V, faces, ref, cos_min=fold_cos).sum())
+            flips_before = int(flipped_triangles(V, faces, ref).sum())
+            goals[si] = s_loc
+            constrained[si] = True
+            V_try = solve()
+            for _ in range(3):  # where a re-attachment folds, leave that patch free again
+                bad = flipped_triangles(V_try, faces, ref, cos_min=fold_cos)
+                if int(bad.sum()) <= before:
+                    break
+                undo = np.zeros(n, bool)
+                undo[faces[bad].ravel()] = True
+                undo = grow(undo, 1) & np.isin(np.arange(n), si)
+                constrained[undo] = keep[0][undo]
+                goals[undo] = keep[1][undo]
+                sel = ~undo[si]
+                si, s_tri, s_loc = si[sel], s_tri[sel], s_loc[sel]
+                V_try = solve()
+            if len(si) and int(flipped_triangles(V_try, faces, ref, cos_min=fold_cos).sum()) <= before \
+                    and int(flipped_triangles(V_try, faces, ref).sum()) <= flips_before:
+                V = V_try
+                snapped = len(si)
+                ok = np.ones(len(si), bool)
+                tri[si] = s_tri[ok]
+                hit[si] = s_loc[ok]
+                tv = target.vertices[target.faces[tri[si]]]
+                bary[si] = barycentric(hit[si], tv)
+                if target.uv is not None:
+                    scan_uv[si] = np.einsum("ij,ijk->ik", bary[si], target.uv[target.faces[tri[si]]])
+            else:
+                constrained, goals, V = keep
+                solve()  # back to the kept state for the next local re-solve
     # Self-intersections (lips or lids pushed through each other by constraints on both
     # sides of a slit, skin folded under the chin without flipping): free the constraints
     # around them, a wider patch each round (the aligned prototype there is untangled).
@@ -482,7 +585,8 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
     # "fitted" = held to a ray hit on F* (anchors without a hit are not on the scan)
     on_scan = constrained & accept
     counts.update(fitted=int(on_scan.sum()), relaxed=int((accept & ~constrained).sum()),
-                  pinned=int(pinned.sum()), blended=int(n - on_scan.sum()), flipped_before_relax=flipped0,
+                  pinned=int(pinned.sum()), snapped=snapped, blended=int(n - on_scan.sum()),
+                  flipped_before_relax=flipped0,
                   flipped=still)
     scan_uv[~on_scan] = np.nan
     res = np.linalg.norm(V[on_scan] - hit[on_scan], axis=1)

@@ -55,6 +55,11 @@ class TargetMesh:
             self.__dict__["_ray_scene"] = s
         return s[2]
 
+    def __getstate__(self):  # the Embree scene is rebuilt on demand, never pickled
+        state = dict(self.__dict__)
+        state.pop("_ray_scene", None)
+        return state
+
     def face_normals(self) -> np.ndarray:
         v = self.vertices[self.faces]
         n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
