@@ -193,3 +193,19 @@ def test_untangling_frees_constraints_that_push_one_sheet_through_the_other():
     assert fit.counts["self_intersecting"] == 0
     assert not local.self_intersecting(fit.vertices, F).any()
     assert fit.counts["flipped"] == 0
+
+
+def test_held_patches_follow_their_surroundings_by_a_translation():
+    """_patch_shifts: each connected held patch gets the mean displacement of the ring around it."""
+    import trimesh
+
+    s = trimesh.creation.icosphere(3, radius=50.0)
+    V, F = np.asarray(s.vertices), np.asarray(s.faces)
+    a = np.linalg.norm(V - V[np.argmax(V[:, 2])], axis=1) < 8   # patch at the north pole
+    b = np.linalg.norm(V - V[np.argmin(V[:, 2])], axis=1) < 8   # and one at the south pole
+    disp = np.where(V[:, 2:] > 0, [1.0, 2.0, 3.0], [-4.0, 0.0, 0.5])
+    disp[a | b] = 99.0  # the patches' own displacement must not count
+    sh = local._patch_shifts(a | b, disp, a | b, F)
+    idx = np.flatnonzero(a | b)
+    np.testing.assert_allclose(sh[a[idx]], np.tile([1.0, 2.0, 3.0], (a.sum(), 1)))
+    np.testing.assert_allclose(sh[b[idx]], np.tile([-4.0, 0.0, 0.5], (b.sum(), 1)))
