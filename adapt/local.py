@@ -319,8 +319,7 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
                 interior=None, free=None, max_distance: float = 25.0, normal_min: float = 0.2,
                 weight: float = 10.0, relax_iterations: int = 8, feather: int = 3,
                 rest_weight: float = 0.02, ref_normals=None, occlusion_tol: float | None = 0.01,
-                fold_cos: float = 0.15, bridges=None, anchors=None, untangle_iterations: int = 3,
-                snap_mm: float = 4.0) -> LocalFit:
+                fold_cos: float = 0.15, bridges=None, anchors=None, untangle_iterations: int = 3) -> LocalFit:
     """Fit the aligned prototype skin to F* (eqs 18–20) and blend what cannot be fitted.
 
     Parameters
@@ -363,9 +362,6 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
         slit move together and cannot cross.
     untangle_iterations : int
         Rounds of freeing the constraints around self-intersections (0 disables the check).
-    snap_mm : float
-        After the fold-over relaxation, vertices it freed are re-attached to F* along their
-        normal when the scan lies within this distance (mm) and no fold appears (0 disables).
     occlusion_tol : float or None
         A vertex whose ray first meets the aligned prototype itself farther than this (mm) from
         the vertex (an occluder in front, or a grazing ray that slips past a silhouette) has no
@@ -408,9 +404,8 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
     tn = np.zeros((n, 3))
     tn[got] = target.normals[tri[got]]
     facing = np.einsum("ij,ij->i", tn, -dirs)
-    t_sign = 1.0
     if got.any() and np.median(facing[got]) < 0:  # F* oriented the other way round
-        tn, facing, t_sign = -tn, -facing, -1.0
+        tn, facing = -tn, -facing
     back = got & (facing <= 0)
     dist = np.linalg.norm(np.where(got[:, None], hit - V0, 0), axis=1)
     far = got & ~back & (dist > max_distance)
@@ -517,54 +512,6 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
         pin_goal[:] = V0
         last.clear()
         V = relax(solve(), shift=False)
-    # Re-attach what the relaxation freed: its radial ray hits folded the skin (rays converge
-    # in concave places), but the relaxed skin now lies near the scan, and the scan point
-    # straight along its normal does not fold it — a lip corner or an ala otherwise stays as
-    # far from the scan as the prototype's rest shape puts it. Kept only if no fold appears.
-    snapped = 0
-    freed = accept & ~constrained & ~pinned
-    if snap_mm and freed.any():
-        vn = vertex_normals(V, faces)
-        fi = np.flatnonzero(freed)
-        s_tri, s_loc = target.first_hits(V[fi] - snap_mm * vn[fi], vn[fi])
-        ok = s_tri >= 0
-        ok[ok] = (np.linalg.norm(s_loc[ok] - V[fi[ok]], axis=1) <= snap_mm) & \
-            (t_sign * np.einsum("ij,ij->i", target.normals[s_tri[ok]], vn[fi[ok]]) > normal_min)
-        if ok.any():
-            si = fi[ok]
-            s_tri, s_loc = s_tri[ok], s_loc[ok]
-            keep = (constrained.copy(), goals.copy(), V)
-            before = int(flipped_triangles(V, faces, ref, cos_min=fold_cos).sum())
-            flips_before = int(flipped_triangles(V, faces, ref).sum())
-            goals[si] = s_loc
-            constrained[si] = True
-            V_try = solve()
-            for _ in range(3):  # where a re-attachment folds, leave that patch free again
-                bad = flipped_triangles(V_try, faces, ref, cos_min=fold_cos)
-                if int(bad.sum()) <= before:
-                    break
-                undo = np.zeros(n, bool)
-                undo[faces[bad].ravel()] = True
-                undo = grow(undo, 1) & np.isin(np.arange(n), si)
-                constrained[undo] = keep[0][undo]
-                goals[undo] = keep[1][undo]
-                sel = ~undo[si]
-                si, s_tri, s_loc = si[sel], s_tri[sel], s_loc[sel]
-                V_try = solve()
-            if len(si) and int(flipped_triangles(V_try, faces, ref, cos_min=fold_cos).sum()) <= before \
-                    and int(flipped_triangles(V_try, faces, ref).sum()) <= flips_before:
-                V = V_try
-                snapped = len(si)
-                ok = np.ones(len(si), bool)
-                tri[si] = s_tri[ok]
-                hit[si] = s_loc[ok]
-                tv = target.vertices[target.faces[tri[si]]]
-                bary[si] = barycentric(hit[si], tv)
-                if target.uv is not None:
-                    scan_uv[si] = np.einsum("ij,ijk->ik", bary[si], target.uv[target.faces[tri[si]]])
-            else:
-                constrained, goals, V = keep
-                solve()  # back to the kept state for the next local re-solve
     # Self-intersections (lips or lids pushed through each other by constraints on both
     # sides of a slit, skin folded under the chin without flipping): free the constraints
     # around them, a wider patch each round (the aligned prototype there is untangled).
@@ -585,7 +532,7 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
     # "fitted" = held to a ray hit on F* (anchors without a hit are not on the scan)
     on_scan = constrained & accept
     counts.update(fitted=int(on_scan.sum()), relaxed=int((accept & ~constrained).sum()),
-                  pinned=int(pinned.sum()), snapped=snapped, blended=int(n - on_scan.sum()),
+                  pinned=int(pinned.sum()), blended=int(n - on_scan.sum()),
                   flipped_before_relax=flipped0,
                   flipped=still)
     scan_uv[~on_scan] = np.nan
