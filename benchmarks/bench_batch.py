@@ -92,7 +92,12 @@ def main(argv=None):
     ap.add_argument("--skip-dask", action="store_true")
     ap.add_argument("--skip-real", action="store_true")
     ap.add_argument("--work", default=str(ROOT / "scratch" / "bench_batch"))
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "batch.md"),
+                    help="where the table is written ('' for nowhere)")
     args = ap.parse_args(argv)
+    import os
+
+    load0 = os.getloadavg()[0]
     work = Path(args.work)
     rows = []
 
@@ -134,30 +139,48 @@ def main(argv=None):
                                       work / f"out_dask{nw}", scheduler=cluster.scheduler_address))
                 print(f"  {rows[-1]['label']}: {rows[-1]['per_min']:.1f} scans/min", flush=True)
 
-    print()
-    print(f"{'run':<34} {'scans':>5} {'ok':>4} {'wall s':>8} {'s/scan in worker':>17} {'scans/min':>10} {'steady/min':>11}")
+    lines = []
+
+    def out(text=""):
+        print(text)
+        lines.append(text)
+
+    out()
+    out(f"{'run':<34} {'scans':>5} {'ok':>4} {'wall s':>8} {'s/scan in worker':>17} {'scans/min':>10} {'steady/min':>11}")
     for r in rows:
-        print(f"{r['label']:<34} {r['n']:>5} {r['ok']:>4} {r['wall']:>8.2f} {r['per_scan']:>17.3f} {r['per_min']:>10.1f}"
+        out(f"{r['label']:<34} {r['n']:>5} {r['ok']:>4} {r['wall']:>8.2f} {r['per_scan']:>17.3f} {r['per_min']:>10.1f}"
               f" {r['steady']:>11.1f}")
-    print("scans/min = ok scans / wall time (worker start-up included); steady/min = workers x 60 / s-per-scan")
+    out("scans/min = ok scans / wall time (worker start-up included); steady/min = workers x 60 / s-per-scan")
     by = {r["label"]: r for r in rows}
     for a, b in (("local -j 1", "local -j 2"), ("dask LocalCluster, 1 worker", "dask LocalCluster, 2 workers"),
                  ("sleep-0.25s job, -j 1", "sleep-0.25s job, -j 2"),
                  ("sleep-0.25s job, dask 1 worker", "sleep-0.25s job, dask 2 workers")):
         if a in by and b in by:
-            print(f"scaling {a} -> {b}: x{by[b]['per_min'] / by[a]['per_min']:.2f}")
+            out(f"scaling {a} -> {b}: x{by[b]['per_min'] / by[a]['per_min']:.2f}")
     if "local -j 2" in by:
         target = 200.0
         got = by["local -j 2"]["per_min"]
-        print(f"target >= {target:.0f} scans/min with -j 2: {'met' if got >= target else 'NOT met'} ({got:.1f})")
+        out(f"target >= {target:.0f} scans/min with -j 2: {'met' if got >= target else 'NOT met'} ({got:.1f})")
         st = stage_table(by["local -j 2"]["out"])
         if st:
-            print("\nwhere the time goes (mean seconds per scan, report.json timings, -j 2):")
+            out("\nwhere the time goes (mean seconds per scan, report.json timings, -j 2):")
             total = st.get("total") or sum(v for k, v in st.items() if k != "total")
             for k, v in sorted(st.items(), key=lambda kv: -kv[1]):
                 if k != "total":
-                    print(f"  {k:<12} {v:7.3f} s  {100 * v / total:5.1f} %")
-            print(f"  {'total':<12} {total:7.3f} s")
+                    out(f"  {k:<12} {v:7.3f} s  {100 * v / total:5.1f} %")
+            out(f"  {'total':<12} {total:7.3f} s")
+    if args.out:
+        import datetime
+        import os
+
+        head = (f"# Batch throughput — {datetime.datetime.now():%Y-%m-%d %H:%M}\n\n"
+                f"`python benchmarks/bench_batch.py --n {args.n}{' --skip-dask' if args.skip_dask else ''}` on "
+                f"{os.cpu_count()} shared cores, load average {load0:.1f} at the start and "
+                f"{os.getloadavg()[0]:.1f} at the end. Scans: {args.n} simulated VIVID-700 scans (200x200 range, "
+                "400x400 colour) of the synthetic face, default prototype; a scan whose simulated click "
+                "lies on a hole is refused (as `headfit adapt` refuses it) and not counted as ok.\n\n```\n")
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(head + "\n".join(lines).strip("\n") + "\n```\n")
 
 
 if __name__ == "__main__":
