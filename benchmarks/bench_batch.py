@@ -109,6 +109,16 @@ def main(argv=None):
     fake_kw = dict(job_fn="batch_jobs:fake_job", warm=False)
     for j in (1, 2):
         rows.append(timed(f"sleep-0.25s job, -j {j}", sleepy, work / f"out_sleep{j}", workers=j, **fake_kw))
+    # the local rows run before any LocalCluster: a cluster's event-loop threads linger in this
+    # process after it closes and slowed the local rows by ~30 % when they ran after it
+    scans = None
+    if not args.skip_real:
+        t0 = time.perf_counter()
+        scans = make_scans(work / "scans", args.n)
+        print(f"simulated/reused {args.n} scans in {time.perf_counter() - t0:.1f} s", flush=True)
+        for j in (1, 2):
+            rows.append(timed(f"local -j {j}", scans, work / f"out_j{j}", workers=j))
+            print(f"  {rows[-1]['label']}: {rows[-1]['per_min']:.1f} scans/min", flush=True)
     if not args.skip_dask:
         import os
 
@@ -121,23 +131,12 @@ def main(argv=None):
                               host="127.0.0.1", silence_logs=40) as cluster:
                 rows.append(timed(f"sleep-0.25s job, dask {nw} worker{'s' if nw > 1 else ''}", sleepy,
                                   work / f"out_sleep_dask{nw}", scheduler=cluster.scheduler_address, **fake_kw))
-
-    if not args.skip_real:
-        t0 = time.perf_counter()
-        scans = make_scans(work / "scans", args.n)
-        print(f"simulated/reused {args.n} scans in {time.perf_counter() - t0:.1f} s", flush=True)
-        for j in (1, 2):
-            rows.append(timed(f"local -j {j}", scans, work / f"out_j{j}", workers=j))
+        for nw in (1, 2) if scans is not None else ():
+            with LocalCluster(n_workers=nw, processes=True, threads_per_worker=1, dashboard_address=None,
+                              host="127.0.0.1", silence_logs=40) as cluster:
+                rows.append(timed(f"dask LocalCluster, {nw} worker{'s' if nw > 1 else ''}", scans,
+                                  work / f"out_dask{nw}", scheduler=cluster.scheduler_address))
             print(f"  {rows[-1]['label']}: {rows[-1]['per_min']:.1f} scans/min", flush=True)
-        if not args.skip_dask:
-            from distributed import LocalCluster
-
-            for nw in (1, 2):
-                with LocalCluster(n_workers=nw, processes=True, threads_per_worker=1, dashboard_address=None,
-                                  host="127.0.0.1", silence_logs=40) as cluster:
-                    rows.append(timed(f"dask LocalCluster, {nw} worker{'s' if nw > 1 else ''}", scans,
-                                      work / f"out_dask{nw}", scheduler=cluster.scheduler_address))
-                print(f"  {rows[-1]['label']}: {rows[-1]['per_min']:.1f} scans/min", flush=True)
 
     lines = []
 
