@@ -122,7 +122,13 @@ def main(argv=None):
     if not args.skip_dask:
         import os
 
+        import dask
         from distributed import LocalCluster
+
+        # the worker settings docs/batch_dask.md recommends (profiler off, glibc's trim threshold
+        # back to a sane size): Dask's defaults cost a CPU-bound worker about a fifth
+        dask.config.set({"distributed.worker.profile.enabled": False,
+                         "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": 128 * 1024 * 1024})
 
         # the workers import the fake job from tests/
         os.environ["PYTHONPATH"] = str(ROOT / "tests") + os.pathsep + os.environ.get("PYTHONPATH", "")
