@@ -1011,6 +1011,8 @@ def run_batch(
         raise HeadfitError("scans root is not a folder", path=scans_root)
     if workers < 1:
         raise HeadfitError(f"-j must be at least 1, got {workers}")
+    if timeout is not None and not timeout >= 0:  # NaN too
+        raise HeadfitError(f"--timeout must be 0 (no limit) or a number of seconds, got {timeout:g}")
     if out_root.resolve() == scans_root.resolve():
         raise HeadfitError("output root must differ from the scans root", path=out_root)
     _check_out_root(out_root)

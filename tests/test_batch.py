@@ -272,6 +272,9 @@ def test_a_hanging_scan_is_stopped_at_the_timeout_and_the_rest_finish(tmp_path, 
     assert rows["b_hangs"]["error_type"] == "Timeout" and "longer than 4 s" in rows["b_hangs"]["error"]
     assert not (tmp_path / "out" / "b_hangs").exists()  # nothing half-written
     assert res.exit_code == 1
+    # a negative limit is a usage error, not a batch of timeouts
+    with pytest.raises(HeadfitError, match="--timeout"):
+        run_batch(root, tmp_path / "out", workers=1, job_fn=FAKE, warm=False, timeout=-5)
     # a rerun retries the timed-out scan (only "ok" counts as finished)
     res2 = run_batch(root, tmp_path / "out", workers=1, job_fn=FAKE, warm=False, timeout=1)
     assert {r["name"]: r.get("reused", False) for r in res2.rows}["b_hangs"] is False
