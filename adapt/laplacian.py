@@ -100,6 +100,15 @@ def cached_laplacian(faces, n: int, extra_edges=None):
     return k, _LAPL.get(k, make)
 
 
+def _weights(constrained, weight, rest_weight):
+    """Eq 12's squared constraint weights ``w²`` per vertex and the diagonal they add to
+    ``LᵀL`` (``w²`` on constrained vertices, ``rest_weight²`` elsewhere)."""
+    n = len(constrained)
+    w2 = np.broadcast_to(np.asarray(weight, float) ** 2, (n,))
+    # A tiny pull to rest everywhere keeps components without any constraint non-singular.
+    return w2, np.where(constrained, w2, float(rest_weight) ** 2) + 1e-8
+
+
 def deform(V, faces, constrained, targets, weight: float = 10.0, rest=None, rest_weight: float = 0.0,
            extra_edges=None) -> np.ndarray:
     """Minimise eq 12: keep the Laplacian coordinates of ``rest`` while pulling constrained vertices.
@@ -137,9 +146,7 @@ def deform(V, faces, constrained, targets, weight: float = 10.0, rest=None, rest
     lk, (L, LtL) = cached_laplacian(faces, n, extra_edges)
     if not c.any():
         return rest.copy()
-    w2 = np.broadcast_to(np.asarray(weight, float) ** 2, (n,))
-    # A tiny pull to rest everywhere keeps components without any constraint non-singular.
-    diag = np.where(c, w2, float(rest_weight) ** 2) + 1e-8
+    w2, diag = _weights(c, weight, rest_weight)
     key = (lk, _key(np.packbits(c), diag))
     solve = _FACT.get(key, lambda: _factor_spd((LtL + sp.diags(diag)).tocsc()))
     U = np.where(c[:, None], np.asarray(targets, float), 0.0)
@@ -181,8 +188,7 @@ def resolve_region(current, region, V, faces, constrained, targets, weight: floa
     if not len(g):
         return out
     _, (L, LtL) = cached_laplacian(faces, n, extra_edges)
-    w2 = np.broadcast_to(np.asarray(weight, float) ** 2, (n,))
-    diag = np.where(c, w2, float(rest_weight) ** 2) + 1e-8
+    w2, diag = _weights(c, weight, rest_weight)
     rows = LtL[:, g].T.tocsr()  # LᵀL is symmetric: its columns are its rows
     D = out - rest
     held = D.copy()

@@ -2,7 +2,7 @@
 
 Every skin vertex of the globally aligned prototype is projected onto a cylinder about the
 vertical axis through the head; a ray from that point on the cylinder, radially back towards the
-axis, is intersected with the target F* (Embree through trimesh). The hit is ``x_adapted``
+axis, is intersected with the target F* (Embree, :mod:`adapt.rays`). The hit is ``x_adapted``
 (eq 19) with barycentric ``β`` in the hit triangle, and the scan texture coordinates follow
 (eq 20). We take ``β`` from the 3D hit point inside the hit triangle; the paper takes it from
 the 2D cylindrical projection (eq 18) — the two agree up to the projection's curvature across
@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from adapt import laplacian
+from prototype.muscles import vertex_normals
 
 
 @dataclass
@@ -130,18 +131,6 @@ def face_normals(V, faces) -> np.ndarray:
     return np.divide(n, ln, out=np.zeros_like(n), where=ln > 0)
 
 
-def vertex_normals(V, faces) -> np.ndarray:
-    """Area-weighted unit vertex normals."""
-    V = np.asarray(V, float)
-    f = np.asarray(faces)
-    n = np.cross(V[f[:, 1]] - V[f[:, 0]], V[f[:, 2]] - V[f[:, 0]])
-    vn = np.zeros_like(V)
-    for k in range(3):
-        np.add.at(vn, f[:, k], n)
-    ln = np.linalg.norm(vn, axis=1, keepdims=True)
-    return np.divide(vn, ln, out=np.zeros_like(vn), where=ln > 0)
-
-
 def flipped_triangles(V, faces, ref_normals, cos_min: float = 0.0, area_min: float = 1e-10) -> np.ndarray:
     """Triangles whose normal turned against the reference (or that collapsed)."""
     V = np.asarray(V, float)
@@ -158,7 +147,6 @@ def _patch_shifts(mask, displacement, exclude, faces, rings: int = 2) -> np.ndar
     """For the vertices in ``mask``: the mean ``displacement`` of the vertices within ``rings``
     rings around each connected patch of ``mask`` (``exclude``: vertices not to average).
     Returns (mask.sum(), 3)."""
-    constrained_out = exclude
     import scipy.sparse as sp
     from scipy.sparse.csgraph import connected_components
 
@@ -178,7 +166,7 @@ def _patch_shifts(mask, displacement, exclude, faces, rings: int = 2) -> np.ndar
         ring = comp.copy()
         for _ in range(rings):
             ring |= _spread(ring, faces)
-        ring &= ~comp & ~constrained_out
+        ring &= ~comp & ~exclude
         if ring.any():
             out[lab == k] = displacement[ring].mean(0)
     return out
@@ -290,18 +278,18 @@ class TargetIntersector:
         if n == 0:
             return tri, loc
         best = np.full(n, np.inf)
-        shifts = [np.zeros(3)]
+        shifts = [np.zeros(3)]  # sideways offsets of the ray origins, (3,) or (K, 3)
         if jitter:
             eps = 1e-6 * float(np.ptp(self.vertices, axis=0).max() or 1.0)
             a = np.cross(d, np.where(np.abs(d[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
             a /= np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-12)
             b = np.cross(d, a)
-            shifts = [0.0, eps * a, eps * b]
+            shifts = [np.zeros(3), eps * a, eps * b]
         os, ds = o, d
         if self.to_scene is not None:  # a point o + t·d maps to os + t·ds: t carries over
             M = self.to_scene
             os, ds = o @ M[:3, :3].T + M[:3, 3], d @ M[:3, :3].T
-            shifts = [np.atleast_1d(np.asarray(sh, float)) @ M[:3, :3].T if np.ndim(sh) else sh for sh in shifts]
+            shifts = [sh @ M[:3, :3].T for sh in shifts]
         for sh in shifts:
             it, t, _ = self.scene.first(os + sh, ds)
             better = t < best
@@ -478,7 +466,7 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
 
     V = solve()
     flipped0 = int(flipped_triangles(V, faces, ref).sum())
-    start = (V, constrained.copy())
+    start_constraints = constrained.copy()
 
     def relax(V, shift):
         for it in range(relax_iterations):
@@ -507,7 +495,7 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
     V = relax(V, shift=True)
     if pinned.any() and flipped_triangles(V, faces, ref).any():
         # a moved patch left a fold at its rim: relax again holding patches where they were
-        constrained[:] = start[1]
+        constrained[:] = start_constraints
         pinned[:] = False
         pin_goal[:] = V0
         last.clear()

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from adapt.atomic import output_dir, output_file, write_bytes, write_json, write_text
+from adapt.atomic import output_dir, write_bytes, write_json, write_text
 
 LANDMARKS_FORMAT = "headfit-landmarks3d"
 PREVIEW_EXPRESSIONS = ("happiness", "surprise")
@@ -50,7 +50,7 @@ def _png(image) -> bytes:
 def write_obj(head, folder, stem: str = "head") -> list[str]:
     """``head.obj`` + ``head.mtl`` (+ ``head_texture.png``): skin with the atlas, parts as objects."""
     folder = Path(folder)
-    lines = [f"# headfit adapted head (head frame: +y up, looking +z, mm)", f"mtllib {stem}.mtl"]
+    lines = ["# headfit adapted head (head frame: +y up, looking +z, mm)", f"mtllib {stem}.mtl"]
     mtl = []
     files = [f"{stem}.obj", f"{stem}.mtl"]
     tex = head.texture
@@ -129,20 +129,20 @@ def jsonable(o):
 PREVIEW_OVERSAMPLE = 1.125
 
 
-def _render(meshes, view, size, prepared=None):
+def _render(prepared, view, size):
     """One square preview tile.
 
     A head is taller than wide and the camera frames its larger extent, so the columns left and
     right of the head's projection only hold background: only the central strip of columns the
     head covers is ray cast (same camera and pixel pitch — a narrower image of a pinhole camera
     is the centre crop of the wider one) and the rest is filled with the background colour.
+    ``prepared`` is :func:`prototype.render.prepare` of the meshes (one Embree scene per pose).
     """
     import cv2
 
-    from prototype.render import BACKGROUND, orbit_camera, prepare, render
+    from prototype.render import BACKGROUND, orbit_camera, render
 
     big = int(round(size * PREVIEW_OVERSAMPLE))
-    prepared = prepare(meshes) if prepared is None else prepared
     meshes = prepared["meshes"]
     pts = np.concatenate([np.asarray(m["vertices"], float) for m in meshes])
     cam = orbit_camera(pts, view)  # the camera render() would choose
@@ -169,7 +169,7 @@ def preview_image(head, size: int = 256) -> np.ndarray:
     images, labels = [], []
     neutral = prepare(head.meshes_for_render())  # one Embree scene for the three views
     for view in ("front", "three_quarter", "profile"):
-        images.append(_render(None, view, size, neutral))
+        images.append(_render(neutral, view, size))
         labels.append(view.replace("_", "-"))
     br = head.bound_rig() if head.rig is not None else None
     if br is not None:
@@ -178,27 +178,17 @@ def preview_image(head, size: int = 256) -> np.ndarray:
         for ex in PREVIEW_EXPRESSIONS:
             w = controls_for(ex)
             v = br.deform(w)
-            images.append(_render(head.meshes_for_render(v, br.part_transforms(w)), "three_quarter", size))
+            images.append(_render(prepare(head.meshes_for_render(v, br.part_transforms(w))), "three_quarter", size))
             labels.append(ex)
     return contact_sheet(images, labels, cols=len(images))
 
 
 def _glb(head, path) -> str:
-    try:
-        from adapt.gltf import write_glb
-    except ImportError:  # fallback: a plain textured glb through trimesh
-        write_glb = None
-    if write_glb is not None:
-        write_glb(head, path)
-        return "adapt.gltf"
-    import trimesh
+    """Write ``head.glb`` (:func:`adapt.gltf.write_glb`); returns the writer's name for the report."""
+    from adapt.gltf import write_glb
 
-    scene = trimesh.Scene()
-    m = trimesh.Trimesh(np.asarray(head.vertices) / 1000.0, head.faces, process=False)
-    scene.add_geometry(m, node_name="skin")
-    with output_file(path) as tmp:
-        scene.export(tmp)
-    return "trimesh"
+    write_glb(head, path)
+    return "adapt.gltf"
 
 
 def write_outputs(head, out_dir, units: str = "mm", timings: dict | None = None, t_start: float | None = None,

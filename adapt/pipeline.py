@@ -276,6 +276,18 @@ def _bound_prototype(proto):
 
 
 # --------------------------------------------------------------------------- in memory
+def _target_in(target, vertices, scan_to_frame):
+    """F* as a :class:`adapt.local.TargetIntersector` with ``vertices`` (F* moved into another
+    frame by ``scan_to_frame``): rays are mapped into the scan-frame Embree scene that lifting
+    built (``TargetMesh.ray_scene``) instead of building a scene of the moved copy."""
+    from adapt import local
+
+    own = getattr(target, "ray_scene", None)
+    return local.TargetIntersector(vertices, target.faces, getattr(target, "uv", None),
+                                   scene=own() if own is not None else None,
+                                   to_scene=np.linalg.inv(scan_to_frame) if own is not None else None)
+
+
 def adapt_target(target, points3d: dict, prototype=None, method: str | None = None, *,
                  texture: bool = True, timings: dict | None = None, warnings: list | None = None,
                  max_distance: float | None = None, profile: bool = True) -> Head:
@@ -341,10 +353,7 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
         S2H = al.scan_to_head
         lt_h = {n: apply(S2H, p) for n, p in pts.items()}
         tv_h = apply(S2H, np.asarray(target.vertices, float))
-        own = getattr(target, "ray_scene", None)  # F*'s scene from lifting, rays mapped into it
-        isect = local.TargetIntersector(tv_h, target.faces, scene=own(), to_scene=np.linalg.inv(S2H)) \
-            if own is not None else None
-        tp = profile_points(tv_h, target.faces, lt_h, intersector=isect)
+        tp = profile_points(tv_h, target.faces, lt_h, intersector=_target_in(target, tv_h, S2H))
         H2S = np.linalg.inv(S2H)
         extra = {n: apply(H2S, tp[n]) for n in PROFILE_POINTS if n in tp and n in pp and cover[n] not in pts}
         if extra:
@@ -362,10 +371,7 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
     t = _timer(timings, "global", t)
 
     tv = al.scan_in_frame(np.asarray(target.vertices, float))
-    own = getattr(target, "ray_scene", None)  # F*'s scene from lifting, reused (rays mapped)
-    tgt = local.TargetIntersector(tv, target.faces, getattr(target, "uv", None),
-                                  scene=own() if own is not None else None,
-                                  to_scene=np.linalg.inv(al.scan_to_frame) if own is not None else None)
+    tgt = _target_in(target, tv, al.scan_to_frame)
     masks = getattr(proto, "masks", {}) or {}
     interior = np.asarray(masks.get("interior", np.zeros(len(skin0), bool)), bool)
     scale = float(np.linalg.norm(eye_centres(lm_p)[0] - eye_centres(lm_p)[1])) if "right_eye_outer" in lm_p else 60.0

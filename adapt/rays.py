@@ -102,6 +102,20 @@ class RayScene:
         bary = np.where(hit[:, None], np.column_stack([1 - u - v, u, v]), 0.0)
         return tri, t, bary
 
+    def hits(self, origins, directions):
+        """First hit of each ray as ``(tri, points)``: the hit point recomputed in double
+        precision on the hit triangle (:meth:`refine`); NaN rows and -1 for misses."""
+        o = np.asarray(origins, float).reshape(-1, 3)
+        d = np.asarray(directions, float).reshape(-1, 3)
+        tri, t, _ = self.first(o, d)
+        pts = np.full((len(o), 3), np.nan)
+        k = tri >= 0
+        if k.any():
+            tk, _ = self.refine(o[k], d[k], tri[k])
+            tk = np.where(np.isfinite(tk), tk, t[k])
+            pts[k] = o[k] + tk[:, None] * d[k]
+        return tri, pts
+
     def refine(self, origins, directions, tri):
         """Double-precision ray parameter and barycentrics of given hits (ray–plane intersection
         with each hit triangle; rows with ``tri < 0`` give ``inf`` and zeros)."""

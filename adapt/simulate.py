@@ -158,11 +158,11 @@ def _albedo(tri, bary, faces, uv, texture, colors) -> np.ndarray:
     return np.broadcast_to(SKIN, (len(tri), 3)).astype(np.float32)
 
 
-def _cast(intersector, dirs):
-    """First hits of rays from the origin: (ray index, triangle, location)."""
-    origins = np.zeros_like(dirs)
-    loc, ray, tri = intersector.intersects_location(origins, dirs, multiple_hits=False)
-    return ray, tri, loc
+def _cast(scene, dirs):
+    """First hits of rays from the origin: (ray index, triangle, location) of the rays that hit."""
+    tri, loc = scene.hits(np.zeros_like(dirs), dirs)
+    ray = np.flatnonzero(tri >= 0)
+    return ray, tri[ray], loc[ray]
 
 
 def _pixel_rays(rows, cols, fx, fy, cx, cy):
@@ -193,7 +193,8 @@ def simulate(
 ) -> SimulatedScan:
     """Simulate a scan in memory; see :func:`simulate_scan` for the parameters."""
     import trimesh
-    from trimesh.ray.ray_pyembree import RayMeshIntersector
+
+    from adapt.rays import RayScene
 
     if preset not in PRESETS:
         raise HeadfitError(f"unknown preset {preset!r} (choose {', '.join(PRESETS)})")
@@ -249,7 +250,7 @@ def simulate(
     M[:3, 3] = T - R3 @ centre * s
 
     mesh = trimesh.Trimesh(Vc, F, process=False)
-    isect = RayMeshIntersector(mesh)
+    isect = RayScene(Vc, F)
     fn = np.asarray(mesh.face_normals)
     vn = np.asarray(mesh.vertex_normals)
 

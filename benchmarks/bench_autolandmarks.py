@@ -47,7 +47,7 @@ def score(kind, name, image, gt):
     h, w = np.asarray(image).shape[:2]
     try:
         s = auto.suggest(image)
-    except Exception as e:  # noqa: BLE001 - a miss is a result too
+    except Exception:  # noqa: BLE001 - a miss is a result too
         return {"set": kind, "image": name, "size": f"{w}x{h}", "NME six": float("nan"), "yaw": "no face",
                 "ms": float("nan")}
     six_gt = {k: gt[v] for k, v in PAPER_SIX_IBUG.items() if v in gt}

@@ -119,7 +119,6 @@ def evaluate_head(head, ict, case, mesh_to_scan, max_dist=3.0):
     lin = M[:3, :3]
     d, tri, bary = closest_on_mesh(hv, case.vertices, case.faces)
     keep = d <= max_dist
-    masks = getattr(head, "masks", {}) or {}
     fields = rig_fields(head)
     rows = []
     for au, disp in sorted(fields.items(), key=lambda kv: int(kv[0][2:])):

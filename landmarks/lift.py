@@ -638,23 +638,16 @@ def mark_from_render(vertices, faces, points2d, camera, size, method: str = "tex
 
 def _seen_faces(v, f, camera, w, h):
     """Faces hit first by a pixel ray of the camera, or whose centre the camera sees."""
-    import trimesh
+    from adapt.rays import RayScene
 
-    mesh = trimesh.Trimesh(v, f, process=False, validate=False)
-    try:
-        from trimesh.ray.ray_pyembree import RayMeshIntersector
-    except Exception:  # pragma: no cover
-        from trimesh.ray.ray_triangle import RayMeshIntersector
-    ray = RayMeshIntersector(mesh)
+    scene = RayScene(v, f)
     seen = np.zeros(len(f), bool)
     o, d = camera.rays(int(w), int(h))
-    tri, _ = ray.intersects_id(o, d, multiple_hits=False, return_locations=False)
-    seen[tri] = True
+    tri = scene.first(o, d)[0]
+    seen[tri[tri >= 0]] = True
     eye = np.asarray(camera.eye, float)
-    cen = v[f].mean(1)
-    dc = cen - eye
+    dc = v[f].mean(1) - eye
     dc /= np.linalg.norm(dc, axis=1, keepdims=True)
-    tri, idx = ray.intersects_id(np.broadcast_to(eye, dc.shape).copy(), dc, multiple_hits=False,
-                                 return_locations=False)
-    seen[idx[tri == idx]] = True
+    tri = scene.first(np.broadcast_to(eye, dc.shape), dc)[0]
+    seen[tri == np.arange(len(f))] = True
     return seen

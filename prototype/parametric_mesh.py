@@ -469,7 +469,6 @@ def build_half():
 
     # -- assemble vertex list: [eye rings, mouth rings, groups..., cylinder grid, cap grid]
     verts = [eye["p3"], mouth["p3"]]
-    params_a, params_y = [], []
     kind = [np.full(len(eye["p3"]), 1), np.full(len(mouth["p3"]), 2)]
     for g in groups:
         a, y = groups[g]

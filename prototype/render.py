@@ -110,11 +110,10 @@ def _merge(meshes):
 
 
 def _vertex_normals(v, f):
-    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    idx = f.ravel()
-    w = np.repeat(n, 3, axis=0)
-    vn = np.column_stack([np.bincount(idx, w[:, k], minlength=len(v)) for k in range(3)])
-    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12), n
+    """Unit vertex normals and the (unnormalised) face normals, for smooth and flat shading."""
+    from prototype.muscles import vertex_normals
+
+    return vertex_normals(v, f), np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
 
 
 def _interp(b, values, tri_vertices):

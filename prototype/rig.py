@@ -604,6 +604,8 @@ class _Placer:
     def __init__(self, vertices, faces, landmarks):
         import trimesh
 
+        from adapt.rays import RayScene
+
         self.v = np.asarray(vertices, float)
         self.f = np.asarray(faces, np.int64)
         missing = [f"ibug{i:02d}" for i in range(1, 69) if f"ibug{i:02d}" not in landmarks]
@@ -620,11 +622,7 @@ class _Placer:
                                "(ibug37 must be the subject's right eye, at -x)")
         self.local = (self.v - self.origin) @ self.R.T / self.u
         self.mesh = trimesh.Trimesh(self.v, self.f, process=False)
-        try:
-            from trimesh.ray.ray_pyembree import RayMeshIntersector
-        except Exception:  # pragma: no cover
-            from trimesh.ray.ray_triangle import RayMeshIntersector
-        self.rays = RayMeshIntersector(self.mesh)
+        self.rays = RayScene(self.v, self.f)
 
     def L(self, i, side="R"):
         """Landmark ``i`` (R-side numbering) in local coordinates, mirrored for side L."""
@@ -639,8 +637,8 @@ class _Placer:
         x, y = xy
         o = self.world([x, y, 3.0])
         d = -self.R[2]
-        loc, _, _ = self.rays.intersects_location(o[None], d[None], multiple_hits=False)
-        target = loc[0] if len(loc) else self.world([x, y, 0.0])
+        tri, loc = self.rays.hits(o[None], d[None])
+        target = loc[0] if tri[0] >= 0 else self.world([x, y, 0.0])
         return M.embed_points(target[None], self.v, self.f, depths=[depth], scale=self.u, mesh=self.mesh)[0]
 
     def exact(self, q_local):
