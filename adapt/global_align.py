@@ -348,7 +348,11 @@ RBF_SPACING = 2.0
 RBF_WIDTH_RANGE = (0.3, 0.6)
 #: landmarks named PROFILE_PREFIX… are geometric picks: extra RBF ridge (kernel value at 0 = 1)
 PROFILE_PREFIX = "profile_"
-PROFILE_RIDGE = 3.0
+PROFILE_RIDGE_DEFAULT = 3.0
+#: the two corner picks (chord rules) are surer than the extremum picks and steer more: six
+#: landmarks on ICT identities 10–29, mean 2.07 -> 1.99 mm, worst 2.91 -> 2.74 (ridge 1: 2.02;
+#: 0.1: 1.99)
+PROFILE_RIDGE = {"profile_subnasale": 0.3, "profile_labrale_inferius": 0.3}
 
 
 def rbf_width(centres, lm_proto=None, scale: float = 1.0, proto_vertices=None) -> float:
@@ -540,7 +544,8 @@ def align(lm_proto: dict, lm_target: dict, proto_vertices, method: str = DEFAULT
         if rbf_sigma is None:
             rbf_sigma = rbf_width(a, lm_proto, s, proto_vertices)
         smoothing = 1e-3
-        soft = PROFILE_RIDGE * geo[inl]
+        soft = np.array([PROFILE_RIDGE.get(n, PROFILE_RIDGE_DEFAULT) if g else 0.0
+                         for n, g in zip(names, geo)])[inl]
         warp = fit_rbf(a, b, rbf_sigma, smoothing, soft)
         if proto_faces is not None:
             from adapt.local import face_normals, flipped_triangles
@@ -568,7 +573,70 @@ def align(lm_proto: dict, lm_target: dict, proto_vertices, method: str = DEFAULT
 
 
 # --------------------------------------------------------------------------- midline profile
-PROFILE_POINTS = ("profile_nasion", "profile_pronasale", "profile_subnasale", "profile_pogonion")
+PROFILE_POINTS = ("profile_nasion", "profile_pronasale", "profile_subnasale", "profile_pogonion",
+                  "profile_labrale_inferius")
+
+
+def subnasale(ys, z, tip, lip, d, x=0.0):
+    """The subnasale on a midline profile ``z(ys)`` (+y up, +z forwards): the corner where the
+    underside of the nose meets the upper lip, taken as the profile point farthest behind the
+    chord from the nose tip ``tip`` to the lip top ``lip``.
+
+    Not the deepest point between them: where the philtrum is concave that lies halfway down
+    the lip (up to 10 mm below the subnasale on ICT identities; the chord rule's spread about
+    iBUG 34 on identities 10–29 is 1.0 mm against 3.1 mm for the deepest point). ``d`` is the
+    eye–lip height; returns ``(x, y, z)`` or None.
+    """
+    s = np.flatnonzero((ys >= lip[1] + 0.02 * d) & (ys <= tip[1] - 0.05 * d))
+    if not len(s):
+        return None
+    a = np.array([tip[1], tip[2]])
+    chord = np.array([lip[1], np.interp(lip[1], ys, z)]) - a
+    n = np.array([chord[1], -chord[0]]) / max(np.linalg.norm(chord), 1e-12)
+    if n[1] > 0:  # the normal pointing backwards (−z): behind the chord is positive
+        n = -n
+    behind = (np.column_stack([ys[s], z[s]]) - a) @ n
+    i = s[np.argmax(behind)]
+    return np.array([x, ys[i], z[i]])
+
+
+def labrale_inferius(ys, z, lip, d, x=0.0):
+    """The labrale inferius on a midline profile ``z(ys)`` (+y up, +z forwards): the lower
+    vermilion border, where the front of the lower lip turns back into the mentolabial sulcus.
+
+    Taken as the profile point farthest in front of the chord from the stomion (the deepest
+    point 0.05–0.3 ``d`` below the lip top ``lip``) to the profile 0.45 ``d`` below it, within
+    0.3 ``d`` of the stomion; None when that lands on the window's edge (a lip with no corner).
+    A mouth slit the rays see into (the prototype's) is bridged first, so the prototype and a
+    closed-mouth scan get the same point: on ICT identities 10–29 it lies 2 mm above iBUG 58 on
+    17 of 20 heads (spread ±0.7 mm), as on the prototype, and is refused on the other three.
+    """
+    top = np.interp(lip[1], ys, z)
+    z = np.array(z, float)
+    slit = (ys < lip[1]) & (ys > lip[1] - 0.5 * d) & (z < top - 0.25 * d)
+    if slit.any() and (~slit).sum() >= 2:
+        z[slit] = np.interp(ys[slit], ys[~slit], z[~slit])
+    s = np.flatnonzero((ys >= lip[1] - 0.3 * d) & (ys <= lip[1] - 0.05 * d))
+    if not len(s):
+        return None
+    i = s[np.argmin(z[s])]
+    below = (ys > ys[i] - 0.3 * d) & (ys < ys[i])
+    # a stomion is a notch: not the window's lower edge, and the lower lip comes forward again
+    if i <= s[0] + 1 or not below.any() or z[below].max() - z[i] < 0.02 * d:
+        return None
+    a = np.array([ys[i], z[i]])
+    yb = a[0] - 0.45 * d
+    chord = np.array([yb, np.interp(yb, ys, z)]) - a
+    n = np.array([chord[1], -chord[0]]) / max(np.linalg.norm(chord), 1e-12)
+    if n[1] < 0:  # the normal pointing forwards (+z)
+        n = -n
+    s = np.flatnonzero((ys > a[0] - 0.3 * d) & (ys < a[0]))
+    if not len(s):
+        return None
+    j = s[np.argmax((np.column_stack([ys[s], z[s]]) - a) @ n)]
+    if a[0] - ys[j] > 0.27 * d:
+        return None
+    return np.array([x, ys[j], z[j]])
 
 
 def profile_points(vertices, faces, lm: dict, bins: int = 160, intersector=None) -> dict:
@@ -577,7 +645,9 @@ def profile_points(vertices, faces, lm: dict, bins: int = 160, intersector=None)
     Rays cast backwards (−z) along the sagittal line through the eye midpoint give the
     frontmost surface at every height: the nose tip (most forward between the eyes and the
     upper lip), the nasion (deepest above it, up to just over the eye line), the subnasale
-    (deepest between the tip and the upper lip) and the pogonion (most forward on the chin).
+    (:func:`subnasale`, the corner between the tip and the upper lip), the labrale inferius
+    (:func:`labrale_inferius`, the lower lip's lower border, when the lip has one) and the
+    pogonion (most forward on the chin).
     The same function runs on the prototype and on the scan, so the pairs correspond by
     construction; with only the six clicked landmarks they let the pre-warp place the nose and
     chin too. Returns {} when the profile is implausible (a hole on the midline, no nose).
@@ -619,10 +689,11 @@ def profile_points(vertices, faces, lm: dict, bins: int = 160, intersector=None)
     if tip is None:
         return {}
     nas = pick(tip[1] + 0.15 * d, c[1] + 0.25 * d, "min")
-    sub = pick(m[1] + 0.02 * d, tip[1] - 0.05 * d, "min")
+    sub = subnasale(ys, z, tip, m, d, c[0])
     pog = pick(m[1] - 1.1 * d, m[1] - 0.45 * d, "max")
+    li = labrale_inferius(ys, z, m, d, c[0])
     out = {}
-    for name, p in zip(PROFILE_POINTS, (nas, tip, sub, pog)):
+    for name, p in zip(PROFILE_POINTS, (nas, tip, sub, pog, li)):
         if p is not None:
             out[name] = p
     # a nose must stand out of the face by a plausible amount, else the profile is not a face

@@ -343,12 +343,12 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
     clicked = dict(pts)
     used_profile = []
     if method == "rbf" and profile:
-        # Beyond the clicks: midline profile points (nasion, nose tip, subnasale, chin) found by
+        # Beyond the clicks: midline profile points (nasion, nose tip, subnasale, lower lip, chin) found by
         # the same geometric rule on prototype and scan, for the features no click covers.
         from adapt.global_align import PROFILE_POINTS, profile_points
 
         cover = {"profile_nasion": "ibug28", "profile_pronasale": "ibug31", "profile_subnasale": "ibug34",
-                 "profile_pogonion": "ibug09"}
+                 "profile_pogonion": "ibug09", "profile_labrale_inferius": "ibug58"}
         pp = _proto_profile(proto)
         S2H = al.scan_to_head
         lt_h = {n: apply(S2H, p) for n, p in pts.items()}

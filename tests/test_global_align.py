@@ -221,3 +221,63 @@ def test_degenerate_landmarks():
         ga.align(FACE, missing, verts, method="paper")
     with pytest.raises(HeadfitError, match="unknown method"):
         ga.align(FACE, FACE, verts, method="magic")
+
+
+# ------------------------------------------------------------------ midline profile picks
+D = 60.0  # eye–lip height of the synthetic profiles (mm)
+
+
+def _profile(points):
+    """A piecewise-linear midline profile z(y) through (y, z) knots, sampled at 0.25 mm."""
+    ys = np.arange(-45.0, 35.0, 0.25)
+    ky, kz = np.array(points, float).T
+    return ys, np.interp(ys, ky, kz)
+
+
+def test_subnasale_is_the_corner_not_the_deepest_point():
+    # nose tip at y = 30, underside back to the corner at y = 18, then a concave philtrum
+    # whose deepest point (y = 8) lies 10 mm below the corner, then the lip top at y = 0
+    ys, z = _profile([(-45, -20), (0, 0.0), (8, -3.0), (18, -2.0), (30, 16.0), (35, 14.0)])
+    tip, lip = np.array([0, 30.0, 16.0]), np.array([0, 0.0, 0.0])
+    p = ga.subnasale(ys, z, tip, lip, D)
+    assert abs(p[1] - 18.0) <= 0.5
+    s = (ys >= 0.02 * D) & (ys <= 30 - 0.05 * D)
+    assert abs(ys[s][np.argmin(z[s])] - 8.0) <= 0.5  # what the deepest-point rule picked
+
+
+def _lips(slit=False):
+    # lip top at 0, stomion notch at -8, lower lip forward at -12, its lower border (the
+    # corner into the sulcus) at -18, sulcus and chin below
+    knots = [(-45, -8.0), (-30, -10.0), (-24, -9.0), (-18, -1.0), (-12, 0.0), (-8, -4.0), (0, 0.0),
+             (10, -2.0), (35, 10.0)]
+    ys, z = _profile(knots)
+    if slit:  # the rays of a mouth slit reach far back into the mouth
+        z[(ys > -9.0) & (ys < -7.0)] = -60.0
+    return ys, z
+
+
+def test_labrale_inferius_is_the_lower_lip_corner():
+    ys, z = _lips()
+    p = ga.labrale_inferius(ys, z, np.array([0, 0.0, 0.0]), D)
+    assert abs(p[1] + 18.0) <= 0.5
+    # a mouth slit seen through gives the same point
+    q = ga.labrale_inferius(*_lips(slit=True), np.array([0, 0.0, 0.0]), D)
+    assert abs(q[1] - p[1]) <= 0.5
+
+
+def test_labrale_inferius_refuses_a_lip_without_a_corner():
+    # the profile recedes steadily below the lip top: no notch, no lower lip border
+    ys, z = _profile([(-45, -25.0), (0, 0.0), (35, 10.0)])
+    assert ga.labrale_inferius(ys, z, np.array([0, 0.0, 0.0]), D) is None
+
+
+def test_profile_points_on_the_prototype():
+    import prototype
+
+    proto = prototype.load_default()
+    lm = proto.landmarks()
+    pp = ga.profile_points(proto.vertices, proto.faces, lm)
+    assert set(pp) == set(ga.PROFILE_POINTS)
+    # the prototype's slit is bridged: the lower border lies on its lower lip, by iBUG 58
+    assert np.linalg.norm(pp["profile_labrale_inferius"] - lm["ibug58"]) < 4.0
+    assert np.linalg.norm(pp["profile_subnasale"] - lm["ibug34"]) < 4.0
