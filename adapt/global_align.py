@@ -601,40 +601,34 @@ def subnasale(ys, z, tip, lip, d, x=0.0):
 
 
 def labrale_inferius(ys, z, lip, d, x=0.0):
-    """The labrale inferius on a midline profile ``z(ys)`` (+y up, +z forwards): the lower
-    vermilion border, where the front of the lower lip turns back into the mentolabial sulcus.
+    """The labrale inferius on a midline profile ``z(ys)`` (+y up, +z forwards, ``ys``
+    increasing and evenly spaced): the lower vermilion border, where the front of the lower lip
+    turns back towards the mentolabial sulcus.
 
-    Taken as the profile point farthest in front of the chord from the stomion (the deepest
-    point 0.05–0.3 ``d`` below the lip top ``lip``) to the profile 0.45 ``d`` below it, within
-    0.3 ``d`` of the stomion; None when that lands on the window's edge (a lip with no corner).
-    A mouth slit the rays see into (the prototype's) is bridged first, so the prototype and a
-    closed-mouth scan get the same point: on ICT identities 10–29 it lies 2 mm above iBUG 58 on
-    17 of 20 heads (spread ±0.7 mm), as on the prototype, and is refused on the other three.
+    Taken as the sharpest convex bend (most negative z'' of the profile smoothed over 0.05 ``d``)
+    between 0.15 and 0.5 ``d`` below the lip top ``lip``; None when that lies on the band's
+    edge or is barely a bend. A mouth slit the rays see into (the prototype's) is bridged first, so
+    the prototype and a closed-mouth scan get the same point: on ICT identities 10–29 it is
+    found on all 20 and lies at the same place relative to iBUG 58 as on the prototype within
+    ±0.5 mm (worst 1.4 mm); the chord rule of :func:`subnasale`, tried here, was refused on
+    four of them and 20 mm off on another.
     """
-    top = np.interp(lip[1], ys, z)
+    from scipy.ndimage import gaussian_filter1d
+
+    ys = np.asarray(ys, float)
     z = np.array(z, float)
+    top = np.interp(lip[1], ys, z)
     slit = (ys < lip[1]) & (ys > lip[1] - 0.5 * d) & (z < top - 0.25 * d)
     if slit.any() and (~slit).sum() >= 2:
         z[slit] = np.interp(ys[slit], ys[~slit], z[~slit])
-    s = np.flatnonzero((ys >= lip[1] - 0.3 * d) & (ys <= lip[1] - 0.05 * d))
-    if not len(s):
+    h = float(ys[1] - ys[0])
+    z2 = np.gradient(np.gradient(gaussian_filter1d(z, 0.05 * d / h), h), h)
+    s = np.flatnonzero((ys >= lip[1] - 0.5 * d) & (ys <= lip[1] - 0.15 * d))
+    if len(s) < 3:
         return None
-    i = s[np.argmin(z[s])]
-    below = (ys > ys[i] - 0.3 * d) & (ys < ys[i])
-    # a stomion is a notch: not the window's lower edge, and the lower lip comes forward again
-    if i <= s[0] + 1 or not below.any() or z[below].max() - z[i] < 0.02 * d:
-        return None
-    a = np.array([ys[i], z[i]])
-    yb = a[0] - 0.45 * d
-    chord = np.array([yb, np.interp(yb, ys, z)]) - a
-    n = np.array([chord[1], -chord[0]]) / max(np.linalg.norm(chord), 1e-12)
-    if n[1] < 0:  # the normal pointing forwards (+z)
-        n = -n
-    s = np.flatnonzero((ys > a[0] - 0.3 * d) & (ys < a[0]))
-    if not len(s):
-        return None
-    j = s[np.argmax((np.column_stack([ys[s], z[s]]) - a) @ n)]
-    if a[0] - ys[j] > 0.27 * d:
+    j = s[np.argmin(z2[s])]
+    # (on the 20 ICT heads the bend's z''·d was −5 to −14; a straight profile has none)
+    if j in (s[0], s[-1]) or z2[j] * d > -1.0:
         return None
     return np.array([x, ys[j], z[j]])
 

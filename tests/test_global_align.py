@@ -246,9 +246,9 @@ def test_subnasale_is_the_corner_not_the_deepest_point():
 
 
 def _lips(slit=False):
-    # lip top at 0, stomion notch at -8, lower lip forward at -12, its lower border (the
-    # corner into the sulcus) at -18, sulcus and chin below
-    knots = [(-45, -8.0), (-30, -10.0), (-24, -9.0), (-18, -1.0), (-12, 0.0), (-8, -4.0), (0, 0.0),
+    # lip top at 0, stomion notch at -8, the lower lip's near-vertical front from -11 down to
+    # its lower border at -18, where the profile turns back sharply into the sulcus
+    knots = [(-45, -8.0), (-30, -10.0), (-24, -9.0), (-18, -0.5), (-11, 0.0), (-8, -2.0), (0, 0.0),
              (10, -2.0), (35, 10.0)]
     ys, z = _profile(knots)
     if slit:  # the rays of a mouth slit reach far back into the mouth
@@ -259,7 +259,7 @@ def _lips(slit=False):
 def test_labrale_inferius_is_the_lower_lip_corner():
     ys, z = _lips()
     p = ga.labrale_inferius(ys, z, np.array([0, 0.0, 0.0]), D)
-    assert abs(p[1] + 18.0) <= 0.5
+    assert abs(p[1] + 18.0) <= 1.0  # the 3 mm smoothing moves an asymmetric corner a little
     # a mouth slit seen through gives the same point
     q = ga.labrale_inferius(*_lips(slit=True), np.array([0, 0.0, 0.0]), D)
     assert abs(q[1] - p[1]) <= 0.5
