@@ -232,7 +232,7 @@ def refit_eyes(rig, proto, vertices, faces):
 
     Returns ``(rig, bound)``: the new rig and it bound to ``vertices`` (one binding only).
     """
-    import copy
+    import dataclasses
 
     from prototype import muscles as M
 
@@ -242,7 +242,8 @@ def refit_eyes(rig, proto, vertices, faces):
         return rig, bound
     lm_old = proto.landmarks()
     lm_new = proto.landmarks(vertices)
-    out = copy.deepcopy(rig)
+    # only the eyes change: a new Rig sharing everything else (a deep copy cost 4 ms a scan)
+    out = dataclasses.replace(rig, eyes={s: dataclasses.replace(e) for s, e in rig.eyes.items()})
     scale = bound.scale
     sides, centres = [], []
     for s, eye in out.eyes.items():

@@ -89,3 +89,20 @@ def test_resolve_region_is_the_global_block_solve():
     assert change > 0.1  # the patch really moved
     assert np.abs(local - exact).max() < 1e-6 * change  # inside the fitted cap a change stays local
     np.testing.assert_array_equal(local[~region], first[~region])  # the rest held
+
+
+def test_ordered_factor_matches_superlu_and_reuses_its_ordering():
+    import scipy.sparse as sp
+
+    m = trimesh.creation.icosphere(3)
+    n = len(m.vertices)
+    key, (_, LtL) = lp.cached_laplacian(m.faces, n)
+    rng = np.random.default_rng(3)
+    b = rng.normal(size=n)
+    for seed in (0, 1):  # two constraint sets: one pattern, one cached ordering
+        c = np.random.default_rng(seed).random(n) < 0.5
+        A = (LtL + sp.diags(np.where(c, 100.0, 4e-4) + 1e-8)).tocsc()
+        x = lp._factor_spd_ordered(A, ("test-order", key))(b)
+        np.testing.assert_allclose(A @ x, b, atol=1e-8)
+        np.testing.assert_allclose(x, lp._factor_spd(A)(b), rtol=1e-9, atol=1e-9)
+    assert ("test-order", key) in lp._ORDER.items
