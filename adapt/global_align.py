@@ -343,9 +343,12 @@ def fit_rbf(src, dst, sigma: float, smoothing: float = 1e-3, soft=None) -> RBFWa
 
 
 #: RBF width = RBF_SPACING × the landmarks' median nearest-neighbour distance, kept within
-#: RBF_WIDTH_RANGE × the eye distance (measured on ICT identities 10–17, not the benchmark's)
+#: RBF_WIDTH_RANGE × the eye distance (measured on ICT identities 10–17, not the benchmark's;
+#: the upper end, which the paper's six reach, on identities 10–29 once the midline-profile
+#: points filled in the middle of the face: 0.6 -> 0.42 took the six-landmark mean from 1.98 to
+#: 1.90 mm, the brows from 2.39 to 2.00; 68 landmarks sit at the lower end, unchanged)
 RBF_SPACING = 2.0
-RBF_WIDTH_RANGE = (0.3, 0.6)
+RBF_WIDTH_RANGE = (0.3, 0.42)
 #: landmarks named PROFILE_PREFIX… are geometric picks: extra RBF ridge (kernel value at 0 = 1)
 PROFILE_PREFIX = "profile_"
 PROFILE_RIDGE_DEFAULT = 3.0
@@ -358,8 +361,8 @@ PROFILE_RIDGE = {"profile_subnasale": 0.3, "profile_labrale_inferius": 0.3}
 def rbf_width(centres, lm_proto=None, scale: float = 1.0, proto_vertices=None) -> float:
     """Width σ of the Gaussian pre-warp for landmark ``centres`` (already scaled, mm).
 
-    A few landmarks far apart (the paper's six) need a wide kernel that reaches across a
-    feature (0.6 × the eye distance); dense landmarks (68 iBUG points) are better served by a
+    A few landmarks far apart (the paper's six, with the midline-profile points) need a wide
+    kernel that reaches across a feature (0.42 × the eye distance); dense landmarks (68 iBUG points) are better served by a
     kernel about as wide as their spacing, which lets the warp follow each feature instead of
     averaging neighbouring ones (68 points: mean error 1.63 → 1.40 mm on ICT identities 10–17;
     the floor of 0.3 × the eye distance keeps the closed-mouth inner-lip clicks from pulling the
@@ -462,7 +465,7 @@ def align(lm_proto: dict, lm_target: dict, proto_vertices, method: str = DEFAULT
     level : bool
         Paper only: also level the target's tilt (module notes).
     rbf_sigma : float, optional
-        Width of the RBF pre-warp (default :func:`rbf_width`: 0.6 × the eye distance for a
+        Width of the RBF pre-warp (default :func:`rbf_width`: 0.42 × the eye distance for a
         few landmarks, down to 0.3 × for dense ones).
     proto_faces : (M, 3), optional
         Prototype triangles: the RBF pre-warp is then smoothed (ridge ×10 per try) until it

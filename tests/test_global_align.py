@@ -199,8 +199,8 @@ def test_rbf_width_follows_landmark_spacing():
     dense = np.column_stack([g, np.zeros(len(g))])
     assert ga.rbf_width(dense, FACE) == pytest.approx(ga.RBF_WIDTH_RANGE[0] * e)
     # in between: proportional to the spacing
-    mid = dense * (0.22 * e / 5.0)
-    assert ga.rbf_width(mid, FACE) == pytest.approx(ga.RBF_SPACING * 0.22 * e)
+    mid = dense * (0.18 * e / 5.0)
+    assert ga.rbf_width(mid, FACE) == pytest.approx(ga.RBF_SPACING * 0.18 * e)
     al = ga.align(FACE, FACE, np.array([[-80, -120, -100], [80, 150, 100.0]]), method="rbf")
     assert al.params["rbf_sigma"] == pytest.approx(ga.RBF_WIDTH_RANGE[1] * e * al.params["scale"])
 
