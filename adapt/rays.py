@@ -102,6 +102,37 @@ class RayScene:
         bary = np.where(hit[:, None], np.column_stack([1 - u - v, u, v]), 0.0)
         return tri, t, bary
 
+    def first_raw(self, origins, directions):
+        """:meth:`first` without the double-precision bookkeeping, for many rays (a renderer's
+        pixels): Embree's own single-precision answer.
+
+        Parameters
+        ----------
+        origins : (K, 3) or (3,) array
+            Ray origins, or one point all rays start from (a camera).
+        directions : (K, 3) array
+            Used as float32.
+
+        Returns
+        -------
+        tri : (K,) int32
+            Hit triangle, -1 for a miss.
+        u, v : (K,) float32
+            Barycentric coordinates of the hit: ``(1 − u − v, u, v)`` (undefined for misses).
+        """
+        d32 = np.ascontiguousarray(np.asarray(directions).reshape(-1, 3), np.float32)
+        k = len(d32)
+        if k == 0 or not len(self.faces):
+            return np.full(k, -1, np.int32), np.zeros(k, np.float32), np.zeros(k, np.float32)
+        o = np.asarray(origins, float)
+        if o.ndim == 1:  # shift in double precision once, then one float32 fill
+            o32 = np.empty((k, 3), np.float32)
+            o32[:] = (o - self.centre).astype(np.float32)
+        else:
+            o32 = np.ascontiguousarray(o.reshape(-1, 3) - self.centre, np.float32)
+        r = self.scene.run(o32, d32, output=1)
+        return r["primID"], r["u"], r["v"]
+
     def hits(self, origins, directions):
         """First hit of each ray as ``(tri, points)``: the hit point recomputed in double
         precision on the hit triangle (:meth:`refine`); NaN rows and -1 for misses."""

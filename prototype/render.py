@@ -44,18 +44,22 @@ class Camera:
 
     def rays(self, width: int, height: int):
         """Ray origins and unit directions for every pixel centre, row-major from the top-left."""
-        r, u, f = self.basis()
+        o, d = self.eye, self.directions(width, height)
+        return np.ascontiguousarray(np.broadcast_to(o, d.shape)), d
+
+    def directions(self, width: int, height: int) -> np.ndarray:
+        """Unit ray directions (width·height, 3) float32 (what Embree takes) of every pixel
+        centre, row-major from the top-left; all rays start at ``eye``."""
+        r, u, f = (np.asarray(a, np.float32) for a in self.basis())
         t = np.tan(np.radians(self.fov) / 2)
         aspect = width / height
-        xs = ((np.arange(width) + 0.5) / width * 2 - 1) * t * aspect
-        ys = (1 - (np.arange(height) + 0.5) / height * 2) * t
-        # single precision: what Embree takes, and half the memory traffic of a pixel grid
-        gx, gy = np.meshgrid(xs.astype(np.float32), ys.astype(np.float32))
-        d = gx[..., None] * r.astype(np.float32) + gy[..., None] * u.astype(np.float32) + f.astype(np.float32)
-        d = d.reshape(-1, 3)
-        d /= np.sqrt(np.einsum("ij,ij->i", d, d))[:, None]
-        o = np.broadcast_to(self.eye, d.shape)
-        return np.ascontiguousarray(o), d
+        xs = (((np.arange(width) + 0.5) / width * 2 - 1) * t * aspect).astype(np.float32)
+        ys = ((1 - (np.arange(height) + 0.5) / height * 2) * t).astype(np.float32)
+        # x r + y u + f over the pixel grid; r, u, f are orthonormal, so its length is
+        # sqrt(1 + x² + y²): separable, no per-pixel reduction
+        d = xs[None, :, None] * r + (ys[:, None, None] * u + f)
+        d *= (1 / np.sqrt(1 + ys[:, None] ** 2 + xs[None, :] ** 2))[..., None]
+        return d.reshape(-1, 3)
 
     def project(self, points, width: int, height: int):
         """Pixel coordinates (x, y; origin top-left) of 3D points, and their depth."""
@@ -120,8 +124,10 @@ def _interp(b, values, tri_vertices):
     """Barycentric interpolation of per-vertex ``values`` (V, C) at hits in triangles given by
     their corner indices (K, 3), single precision."""
     a = np.asarray(values, np.float32)
-    return (b[:, :1] * a[tri_vertices[:, 0]] + b[:, 1:2] * a[tri_vertices[:, 1]]
-            + b[:, 2:3] * a[tri_vertices[:, 2]])
+    out = b[:, :1] * a[tri_vertices[:, 0]]
+    out += b[:, 1:2] * a[tri_vertices[:, 1]]
+    out += b[:, 2:3] * a[tri_vertices[:, 2]]
+    return out
 
 
 def _sample_texture(tex, uv):
@@ -132,10 +138,13 @@ def _sample_texture(tex, uv):
     n = len(uv)
     # cv2.remap limits map sides to 32767: lay the samples out as rows of 1024
     cols = 1024
-    pad = (-n) % cols
-    mx = np.pad(uv[:, 0] * w - 0.5, (0, pad)).astype(np.float32).reshape(-1, cols)
-    my = np.pad((1 - uv[:, 1]) * h - 0.5, (0, pad)).astype(np.float32).reshape(-1, cols)
-    out = cv2.remap(tex, mx, my, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    rows = -(-n // cols)
+    mx = np.zeros(rows * cols, np.float32)
+    my = np.zeros(rows * cols, np.float32)
+    mx[:n] = uv[:, 0] * w - 0.5
+    my[:n] = (1 - uv[:, 1]) * h - 0.5
+    out = cv2.remap(tex, mx.reshape(rows, cols), my.reshape(rows, cols), interpolation=cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_REFLECT)
     out = out.reshape(-1, tex.shape[2] if tex.ndim == 3 else 1)[:n]
     return np.repeat(out, 3, axis=1) if out.shape[1] == 1 else out[:, :3]
 
@@ -148,6 +157,28 @@ def prepare(meshes):
     meshes = [m for m in meshes if len(m["faces"])]
     v, f, offsets = _merge(meshes)
     return {"meshes": meshes, "v": v, "f": f, "offsets": offsets, "scene": RayScene(v, f)}
+
+
+def _shading_data(pre):
+    """What shading needs of a prepared scene, once per scene (single precision): per merged
+    vertex its unit normal and uv (``attr``, (V, 5); zero uv for meshes without), the face
+    corners coordinate-major, face normals of the flat meshes, each face's mesh."""
+    sd = pre.get("shading")
+    if sd is None:
+        meshes, v, f, offsets = pre["meshes"], pre["v"], pre["f"], pre["offsets"]
+        vn, fn = _vertex_normals(v, f)
+        attr = np.zeros((len(v), 5), np.float32)
+        attr[:, :3] = vn
+        v_off = np.cumsum([0] + [len(m["vertices"]) for m in meshes])
+        for k, m in enumerate(meshes):
+            if m.get("texture") is not None and m.get("uv") is not None:
+                attr[v_off[k]:v_off[k + 1], 3:] = np.asarray(m["uv"], float)
+        flat = np.array([bool(m.get("flat", False)) for m in meshes])
+        sd = pre["shading"] = {
+            "attr": attr, "fn": fn.astype(np.float32) if flat.any() else None, "flat": flat,
+            "fT": np.ascontiguousarray(f.T, np.int32), "v_offsets": v_off,
+            "face_mesh": np.repeat(np.arange(len(meshes)), np.diff(offsets)).astype(np.int32)}
+    return sd
 
 
 def raycast(meshes, camera: Camera, width: int, height: int, prepared=None):
@@ -193,63 +224,90 @@ def render(meshes, view="front", size=(512, 512), pitch: float = 0.0, camera: Ca
     if camera is None:
         camera = orbit_camera(np.concatenate([np.asarray(m["vertices"]) for m in meshes]), view, pitch, fov)
     W, H = w * supersample, h * supersample
-    v, f, offsets, face, which, bary, hit, d = raycast(meshes, camera, W, H, prepared)
-    img = np.empty((W * H, 3))
-    img[:] = background
-    # light in camera space (right, up, towards viewer) -> world
-    r, u, fwd = camera.basis()
-    L = light[0] * r + light[1] * u - light[2] * fwd
-    L /= np.linalg.norm(L)
-    fill = -0.6 * r + 0.2 * u - 0.5 * fwd
-    fill /= np.linalg.norm(fill)
-    idx = np.flatnonzero(hit)
+    pre = prepare(meshes) if prepared is None else prepared
+    sd = _shading_data(pre)
+    # Shading is single precision, on the hit pixels only.
+    d = camera.directions(W, H)
+    tri, bu, bv = pre["scene"].first_raw(camera.eye, d)
+    idx = np.flatnonzero(tri >= 0)
+    bg = np.asarray(background, np.float32)
+    out = None
+    if supersample == 1:  # straight to bytes: the background is one colour
+        out = np.empty((H * W, 3), np.uint8)
+        out[:] = (np.clip(bg, 0, 1) * 255 + 0.5).astype(np.uint8)
     if len(idx):
-        fi = face[idx]
-        wi = which[idx]
-        b = bary[idx]
-        if prepared is not None and "normals" in prepared:
-            vn, fn = prepared["normals"]
-        else:
-            vn, fn = _vertex_normals(v, f)
-            if prepared is not None:
-                prepared["normals"] = (vn, fn)
-        flat = np.array([bool(m.get("flat", False)) for m in meshes])[wi]
-        b = b.astype(np.float32)
-        n = _interp(b, vn, f[fi])
-        n[flat] = fn[fi[flat]]
-        n /= np.maximum(np.sqrt(np.einsum("ij,ij->i", n, n)), 1e-12)[:, None]
-        back = np.einsum("ki,ki->k", n, d[idx]) > 0
-        n[back] *= -1
-        col = np.empty((len(idx), 3))
-        for k, m in enumerate(meshes):
-            sel = wi == k
-            if not sel.any():
-                continue
-            lf = fi[sel] - offsets[k]
-            mf = np.asarray(m["faces"], np.int64)[lf]
-            if m.get("texture") is not None and m.get("uv") is not None:
-                col[sel] = _sample_texture(m["texture"], _interp(b[sel], np.asarray(m["uv"], float), mf))
-            elif m.get("colors") is not None:
-                col[sel] = _interp(b[sel], np.asarray(m["colors"], float), mf)
-            else:
-                col[sel] = m.get("color", (0.78, 0.62, 0.54))
-        diff = np.clip(n @ L, 0, None)
-        dfill = np.clip(n @ fill, 0, None)
-        hvec = L.astype(np.float32) - d[idx]
-        hvec /= np.sqrt(np.einsum("ij,ij->i", hvec, hvec))[:, None]
-        spec = np.clip(np.einsum("ki,ki->k", n, hvec), 0, None)
+        # light in camera space (right, up, towards viewer) -> world
+        r, u, fwd = camera.basis()
+        L = light[0] * r + light[1] * u - light[2] * fwd
+        L = (L / np.linalg.norm(L)).astype(np.float32)
+        fill = -0.6 * r + 0.2 * u - 0.5 * fwd
+        fill = (fill / np.linalg.norm(fill)).astype(np.float32)
+        fi = tri[idx]
+        # barycentric interpolation with 1-D gathers of contiguous columns (fastest in numpy)
+        b1, b2 = np.take(bu, idx), np.take(bv, idx)
+        b0 = 1 - b1 - b2
+        fT = sd["fT"]
+        corners = [np.take(fT[j], fi) for j in range(3)]
+        attr = sd["attr"]
+        a = b0[:, None] * np.take(attr, corners[0], axis=0)
+        a += b1[:, None] * np.take(attr, corners[1], axis=0)
+        a += b2[:, None] * np.take(attr, corners[2], axis=0)
+        n = a[:, :3]
+        wi = np.take(sd["face_mesh"], fi)
+        if sd["fn"] is not None:
+            flat = np.flatnonzero(sd["flat"][wi])
+            n[flat] = sd["fn"][fi[flat]]
+        di = np.take(d, idx, axis=0)
+        inv = 1 / np.maximum(np.sqrt(np.einsum("ij,ij->i", n, n)), 1e-12)
+        nd = np.einsum("ij,ij->i", n, di) * inv
+        nL = (n @ L) * inv
+        nF = (n @ fill) * inv
+        back = nd > 0  # the inside of a surface: shade it with the flipped normal
+        sgn = np.where(back, np.float32(-1), np.float32(1))
+        nd *= sgn
+        nL *= sgn
+        nF *= sgn
+        # Blinn half vector L − d (d is unit): n·(L − d) / |L − d|, |L − d|² = 2 − 2 L·d
+        spec = (nL - nd) / np.sqrt(np.maximum(2 - 2 * (di @ L), 1e-12))
+        np.clip(spec, 0, None, out=spec)
         for _ in range(3):  # ** 8 by squaring, then ** 5: ** 40 without the slow general power
             spec *= spec
         spec = spec * spec * spec * spec * spec
-        ks = np.array([m.get("specular", specular) for m in meshes])[wi]
-        shade = 0.22 + 0.78 * diff + 0.25 * dfill
-        c = col * shade[:, None] + (ks * spec)[:, None]
-        c[back] *= 0.35  # inside surfaces (mouth, eye sockets) read as shadowed
-        img[idx] = c
-    img = np.clip(img.reshape(H, W, 3), 0, 1)
-    if supersample > 1:
-        img = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
-    out = (img * 255 + 0.5).astype(np.uint8)
+        col = np.empty((len(idx), 3), np.float32)
+        for k, m in enumerate(meshes):
+            sel = np.flatnonzero(wi == k) if len(meshes) > 1 else slice(None)
+            if isinstance(sel, np.ndarray) and not len(sel):
+                continue
+            if m.get("texture") is not None and m.get("uv") is not None:
+                col[sel] = _sample_texture(m["texture"], a[sel, 3:])
+            elif m.get("colors") is not None:
+                mc = [c[sel] - sd["v_offsets"][k] for c in corners]  # the mesh's own vertex numbers
+                cols = np.asarray(m["colors"], np.float32)
+                col[sel] = (b0[sel, None] * cols[mc[0]] + b1[sel, None] * cols[mc[1]]
+                            + b2[sel, None] * cols[mc[2]])
+            else:
+                col[sel] = m.get("color", (0.78, 0.62, 0.54))
+        ks = np.array([m.get("specular", specular) for m in meshes], np.float32)[wi]
+        shade = 0.22 + 0.78 * np.clip(nL, 0, None) + 0.25 * np.clip(nF, 0, None)
+        shade[back] *= 0.35  # inside surfaces (mouth, eye sockets) read as shadowed
+        ks *= spec
+        ks[back] *= 0.35
+        c = col
+        c *= shade[:, None]
+        c += ks[:, None]
+        np.clip(c, 0, 1, out=c)
+        if out is not None:
+            c *= 255
+            c += 0.5
+            out[idx] = c.astype(np.uint8)
+    if out is None:
+        img = np.empty((H * W, 3), np.float32)
+        img[:] = np.clip(bg, 0, 1)
+        if len(idx):
+            img[idx] = c
+        img = cv2.resize(img.reshape(H, W, 3), (w, h), interpolation=cv2.INTER_AREA)
+        out = (img * 255 + 0.5).astype(np.uint8)
+    out = out.reshape(h, w, 3)
     return (out, camera) if return_camera else out
 
 
