@@ -28,6 +28,13 @@ def texel_map(uv, faces, size: tuple[int, int]):
     Returns ``(tri, bary, gutter)`` with ``tri`` (H, W) int (−1 outside every triangle),
     ``bary`` (H, W, 3) and ``gutter`` (:func:`gutter_source`). Cached per (uv, faces, size).
     """
+    return _texel_entry(uv, faces, size)[:3]
+
+
+def _texel_entry(uv, faces, size):
+    """:func:`texel_map`'s ``(tri, bary, gutter)`` followed by the same compactly, for
+    :func:`bake`: the covered texels' flat indices, triangles and barycentrics (3, K), and the
+    gutter texels with their source texels."""
     H, W = size
     uv = np.asarray(uv, float)
     faces = np.asarray(faces, np.int64)
@@ -61,7 +68,10 @@ def texel_map(uv, faces, size: tuple[int, int]):
     bb = np.clip(np.column_stack([1 - bv - bw, bv, bw]), 0, None)
     bary[k] = bb / np.maximum(bb.sum(1, keepdims=True), 1e-12)
     tri = tri.reshape(H, W)
-    out = (tri, bary.reshape(H, W, 3), gutter_source(tri >= 0))
+    src = gutter_source(tri >= 0)
+    gut = np.flatnonzero(src != np.arange(H * W))
+    out = (tri, bary.reshape(H, W, 3), src,
+           flat, tri.ravel()[flat], np.ascontiguousarray(bary[flat].T), gut, src[gut])
     if len(_TEXEL_CACHE) > 4:
         _TEXEL_CACHE.clear()
     _TEXEL_CACHE[key] = out
@@ -164,21 +174,24 @@ def bake(proto_uv, faces, scan_uv, scan_texture, proto_texture=None, size=None, 
     H, W = size
     faces = np.asarray(faces, np.int64)
     scan_uv = np.asarray(scan_uv, float)
-    tri, bary, gutter = texel_map(proto_uv, faces, size)
+    tri, _, _, flat, ftri, fbary, gut, gsrc = _texel_entry(proto_uv, faces, size)
     covered = tri >= 0
     ok_v = np.isfinite(scan_uv).all(1)
-    ok_t = np.zeros(H * W, bool)
-    t = tri.ravel()
-    cov = t >= 0
     ok_f = ok_v[faces].all(1)  # per face first: 7.5k lookups instead of one per texel corner
-    ok_t[cov] = ok_f[t[cov]]
+    sel = ok_f[ftri]
+    seen_idx = flat[sel]  # the texels the scan reaches (flat indices, ascending)
+    ok_t = np.zeros(H * W, bool)
+    ok_t[seen_idx] = True
     seen = ok_t.reshape(H, W)
-    suv = np.zeros((H * W, 2))
-    tv = faces[t[ok_t]]
-    b = bary.reshape(-1, 3)[ok_t]
-    suv[ok_t] = np.einsum("ij,ijk->ik", b, np.nan_to_num(scan_uv)[tv])
+    # per seen texel: its triangle's corners and barycentrics, as columns (1-D gathers)
+    ts = ftri[sel]
+    tv = [np.take(faces[:, j], ts) for j in range(3)]
+    b = [row[sel] for row in fbary]
+    suv0 = np.nan_to_num(scan_uv)
+    suv = b[0][:, None] * suv0[tv[0]] + b[1][:, None] * suv0[tv[1]] + b[2][:, None] * suv0[tv[2]]
     scan_layer = np.zeros((H * W, 3), np.float32)
-    scan_layer[ok_t] = sample(scan_texture, suv[ok_t])
+    scan_layer[seen_idx] = sample(scan_texture, suv)
+    scan_flat = scan_layer
     scan_layer = scan_layer.reshape(H, W, 3)
 
     # skin tone from the vertices (robust: median of the fitted vertices' scan colours)
@@ -188,8 +201,9 @@ def bake(proto_uv, faces, scan_uv, scan_texture, proto_texture=None, size=None, 
     tone = np.median(sample(scan_texture, scan_uv[vm]), axis=0) if vm.any() else np.array([0.8, 0.62, 0.52])
     if proto_texture is not None:
         base = _resized(proto_texture, (W, H))
-        ref = np.median(base[seen], axis=0) if seen.any() else np.median(base[covered], axis=0)
-        base = np.clip(base * (tone / np.maximum(ref, 1e-3)), 0, 1).astype(np.float32)
+        ref = np.median(base.reshape(-1, 3)[seen_idx], axis=0) if len(seen_idx) else np.median(base[covered], axis=0)
+        base *= (tone / np.maximum(ref, 1e-3)).astype(np.float32)
+        np.clip(base, 0, 1, out=base)
     else:
         base = np.broadcast_to(tone.astype(np.float32), (H, W, 3)).copy()
 
@@ -203,18 +217,19 @@ def bake(proto_uv, faces, scan_uv, scan_texture, proto_texture=None, size=None, 
         d_out = cv2.distanceTransform((~seen).astype(np.uint8), cv2.DIST_L2, 3)
         band = ~seen & (d_out <= feather / 2)
         f = max(1, int(np.ceil(max(H, W) / 128)))
-        known = np.where(seen[..., None], scan_layer, base)
+        known = base.copy()  # the scan where it is seen, the base elsewhere
+        known.reshape(-1, 3)[seen_idx] = scan_flat[seen_idx]
         small = cv2.resize(known, (W // f, H // f), interpolation=cv2.INTER_AREA)
         smask = cv2.resize(band.astype(np.float32), (W // f, H // f), interpolation=cv2.INTER_AREA) > 0
         fill = cv2.inpaint((np.clip(small, 0, 1) * 255).astype(np.uint8), smask.astype(np.uint8),
                            3, cv2.INPAINT_TELEA).astype(np.float32) / 255
-        fill = cv2.resize(fill, (W, H), interpolation=cv2.INTER_LINEAR)
-        ext = np.where(seen[..., None], scan_layer, fill)
+        ext = cv2.resize(fill, (W, H), interpolation=cv2.INTER_LINEAR)  # continued past the border
+        ext.reshape(-1, 3)[seen_idx] = scan_flat[seen_idx]
         alpha = np.clip((d_in - d_out + feather / 2) / float(feather), 0, 1)
         if confidence is not None:
             cv = np.nan_to_num(np.asarray(confidence, float))
             ct = np.zeros(H * W)
-            ct[ok_t] = np.einsum("ij,ij->i", b, cv[tv])
+            ct[seen_idx] = b[0] * cv[tv[0]] + b[1] * cv[tv[1]] + b[2] * cv[tv[2]]
             ct = ct.reshape(H, W).astype(np.float32)
             # normalised convolution: the band outside the seen region takes the confidence of
             # the border it continues, not a fade to the zero of "unseen"
@@ -222,11 +237,16 @@ def bake(proto_uv, faces, scan_uv, scan_texture, proto_texture=None, size=None, 
             cblur = cv2.GaussianBlur(ct, (0, 0), feather / 3) / np.maximum(wsum, 1e-3)
             alpha = alpha * np.clip(cblur, 0, 1)
         alpha = alpha[..., None]
-        out = alpha * ext + (1 - alpha) * base
+        out = alpha * ext
+        base *= 1 - alpha
+        out += base
     elif seen.all():
         out = scan_layer
     else:
         out = base
-    out = dilate_gutters(np.asarray(out, np.float32), covered, gutter)
-    return np.clip(out, 0, 1).astype(np.float32), {"seen_fraction": float(seen[covered].mean()) if covered.any() else 0.0,
-                                                    "skin_tone": [float(x) for x in tone]}
+    # dilate the gutters (dilate_gutters, in place: only the gutter texels change)
+    o = out.reshape(H * W, -1)
+    o[gut] = o[gsrc]
+    np.clip(out, 0, 1, out=out)
+    return out, {"seen_fraction": float(seen[covered].mean()) if covered.any() else 0.0,
+                 "skin_tone": [float(x) for x in tone]}
