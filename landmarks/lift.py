@@ -150,7 +150,7 @@ def face_normals(vertices, faces):
 
 
 def estimate_cylinder(vertices, faces, uv, units="mm", up=None, front=None, axis_point=None,
-                      radius_mm: float = HEAD_RADIUS_MM) -> Cylinder:
+                      radius_mm: float = HEAD_RADIUS_MM, normals=None) -> Cylinder:
     """Estimate the projection cylinder of a scan (see the module docstring for the choice).
 
     Parameters
@@ -163,16 +163,18 @@ def estimate_cylinder(vertices, faces, uv, units="mm", up=None, front=None, axis
         Override the estimated up and towards-the-scanner directions.
     axis_point : array_like, optional
         Override the point the axis passes through.
+    normals : (M, 3) array, optional
+        :func:`face_normals` of the mesh, when the caller has them.
     """
     v = np.asarray(vertices, float)
     f = np.asarray(faces, np.int64)
-    used = np.unique(f)
+    used = np.flatnonzero(np.bincount(f.ravel(), minlength=len(v)))  # np.unique(f), faster
     a = _fit_linear(np.asarray(uv, float)[used], v[used])
     u_dir, v_dir = a[:, 0], a[:, 1]
     up = _unit(np.asarray(up, float) if up is not None else v_dir)
     if front is None:
         fr = np.cross(u_dir, up)  # image right x up points out of the image, towards the viewer
-        n = face_normals(v, f).sum(0)
+        n = (face_normals(v, f) if normals is None else normals).sum(0)
         if np.dot(fr, n) < 0:  # normals point towards the scanner; trust them for the sign
             fr = -fr
     else:
@@ -226,7 +228,7 @@ class Lifter:
         self.where = where
         syn = getattr(target, "synthetic", None)
         syn = np.zeros(len(self.v), bool) if syn is None else np.asarray(syn, bool)
-        self.measured = ~syn[self.f].any(axis=1)
+        self.measured = ~(syn[self.f[:, 0]] | syn[self.f[:, 1]] | syn[self.f[:, 2]])
         # triangles in pixel coordinates of the landmark image
         self.px = np.column_stack([self.uv[:, 0] * self.width, (1 - self.uv[:, 1]) * self.height])
         self.tri_px = self.px[self.f]  # (M, 3, 2)
@@ -244,18 +246,26 @@ class Lifter:
         self.edge = mm_to_units(max(EDGE_MM, 3 * snap_mm), self.units)
         self.cyl = estimate_cylinder(self.v, self.f, self.uv, self.units,
                                      up=getattr(target, "up", None), front=getattr(target, "front", None),
-                                     axis_point=getattr(target, "axis_point", None))
+                                     axis_point=getattr(target, "axis_point", None), normals=n)
         self.normals = n
-        self.lo_px = self.tri_px.min(1)
-        self.hi_px = self.tri_px.max(1)
+        # the pixel triangles' bounding boxes, coordinate by coordinate (contiguous columns)
+        c = [self.tri_px[:, j] for j in range(3)]
+        self._lo = [np.ascontiguousarray(np.minimum(np.minimum(c[0][:, i], c[1][:, i]), c[2][:, i])) for i in range(2)]
+        self._hi = [np.ascontiguousarray(np.maximum(np.maximum(c[0][:, i], c[1][:, i]), c[2][:, i])) for i in range(2)]
         self._cyl_image = None
         self._ray = None
-        self._tree = None
+        self._centres = None
 
     # ------------------------------------------------------------------ texture space
     def _containing(self, p, faces_mask=None):
         """Indices of triangles whose pixel-space triangle contains ``p``, and their barycentrics."""
-        cand = np.nonzero(np.all(self.lo_px <= p + 1e-9, axis=1) & np.all(self.hi_px >= p - 1e-9, axis=1))[0]
+        (lx, ly), (hx, hy) = self._lo, self._hi
+        x, y = float(p[0]), float(p[1])
+        inside = lx <= x + 1e-9
+        inside &= ly <= y + 1e-9
+        inside &= hx >= x - 1e-9
+        inside &= hy >= y - 1e-9
+        cand = np.flatnonzero(inside)
         if faces_mask is not None:
             cand = cand[faces_mask[cand]]
         if not len(cand):
@@ -283,16 +293,18 @@ class Lifter:
         cand, _ = self._containing(p, self.measured)
         if len(cand):
             return p, None
-        if self._tree is None:
-            from scipy.spatial import cKDTree
-
+        if self._centres is None:
             self._mi = np.nonzero(self.measured)[0]
             if not len(self._mi):
                 raise HeadfitError("the target mesh has no measured triangles", path=self.where)
-            self._tree = cKDTree(self.tri_px[self._mi].mean(1))
+            t = self.tri_px[self._mi]
+            self._centres = [(t[:, 0, i] + t[:, 1, i] + t[:, 2, i]) / 3 for i in range(2)]  # = t.mean(1)
+        # the 64 measured triangles with the nearest centres, nearest first (brute force: one
+        # query does not pay for building a k-d tree)
         k = min(64, len(self._mi))
-        _, idx = self._tree.query(p, k=k)
-        idx = self._mi[np.atleast_1d(idx)]
+        d2 = (self._centres[0] - p[0]) ** 2 + (self._centres[1] - p[1]) ** 2
+        near = np.argpartition(d2, k - 1)[:k] if k < len(d2) else np.arange(len(d2))
+        idx = self._mi[near[np.lexsort((near, d2[near]))]]
         t = self.tri_px[idx]
         q, d = closest_point_on_triangle_2d(np.broadcast_to(p, (len(idx), 2)), t[:, 0], t[:, 1], t[:, 2])
         j = int(np.argmin(d))
