@@ -91,16 +91,18 @@ def parse_abs(data: bytes, path=None) -> tuple[np.ndarray, np.ndarray]:
         raise HeadfitError("not an .abs range grid: third line should be 'pixels (flag X Y Z):'", path)
     body = lines[3]
     n = rows * cols
-    # np.fromstring in text mode stops at the first token it cannot parse; the count check
-    # below then reports it. Splitting + np.array is ~3x slower, per-value Python ~30x.
-    import warnings
+    vals = _four_lines(body, n)
+    if vals is None:
+        # np.fromstring in text mode stops at the first token it cannot parse; the count check
+        # below then reports it. Splitting + np.array is ~3x slower, per-value Python ~30x.
+        import warnings
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
-        try:
-            vals = np.fromstring(body, dtype=np.float64, sep=" ")
-        except ValueError:  # newer NumPy raises on a token it cannot parse
-            vals = np.zeros(0)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            try:
+                vals = np.fromstring(body, dtype=np.float64, sep=" ")
+            except ValueError:  # newer NumPy raises on a token it cannot parse
+                vals = np.zeros(0)
     if vals.size != 4 * n:
         tokens = body.split()
         ntok = len(tokens)
@@ -122,6 +124,22 @@ def parse_abs(data: bytes, path=None) -> tuple[np.ndarray, np.ndarray]:
     points = xyz.copy()
     points[~valid] = np.nan
     return points, valid
+
+
+def _four_lines(body: bytes, n: int):
+    """The four lists of ``n`` values when each is one line (FRGC's layout, and ours), read by
+    numpy's C text reader (twice as fast as ``np.fromstring``, the same doubles); None for any
+    other layout or an unreadable token (the general path then reads or reports it)."""
+    if body.count(b"\n") > 5:
+        return None
+    lines = [ln for ln in body.split(b"\n") if ln.strip()]
+    if len(lines) != 4:
+        return None
+    try:
+        vals = np.loadtxt(lines, dtype=np.float64, comments=None, ndmin=2)
+    except ValueError:
+        return None
+    return vals.reshape(-1) if vals.shape == (4, n) else None
 
 
 def _is_number(tok: bytes) -> bool:

@@ -53,6 +53,23 @@ def test_abs_values_over_many_lines_and_flagged_invalid(tmp_path):
     np.testing.assert_array_equal(P[0, 1], [2, 6, 10])
 
 
+def test_abs_one_line_per_list_reads_as_the_general_path():
+    # the fast reader (one line per list) and np.fromstring (any layout) give the same doubles
+    P, valid = _grid(9, 11, seed=3)
+    data = rangeio.format_abs(P, valid, fmt="%.9g")
+    Q, v = rangeio.parse_abs(data)
+    head, body = data.split(b"\n", 3)[:3], data.split(b"\n", 3)[3]
+    wrapped = b"\n".join(head) + b"\n" + body.replace(b" ", b"\n", 7)  # not one line per list
+    Q2, v2 = rangeio.parse_abs(wrapped)
+    assert rangeio._four_lines(body, 99) is not None and rangeio._four_lines(body.replace(b" ", b"\n", 7), 99) is None
+    assert np.array_equal(v, v2) and np.array_equal(Q, Q2, equal_nan=True)
+    np.testing.assert_array_equal(Q[valid], np.array([float(f"{x:.9g}") for x in P[valid].ravel()]).reshape(-1, 3))
+    # a bad token on the fast path still gets the general path's message
+    bad = b"\n".join(head) + b"\n" + body.replace(b" ", b" x", 1)
+    with pytest.raises(rangeio.HeadfitError, match="non-numeric value"):
+        rangeio.parse_abs(bad)
+
+
 def test_abs_gz_read_of_plain_gzip(tmp_path):
     P, valid = _grid(5, 6)
     (tmp_path / "x.abs.gz").write_bytes(gzip.compress(rangeio.format_abs(P, valid)))
