@@ -917,18 +917,26 @@ def _frame_arrays(bound, rx: RigExport, frames, cache: dict | None = None, table
 
 def build_glb(head, morphs: bool = True, animations: bool = True, sparse: bool = True,
               eps: float = 1e-7, fps: float = 30.0, rx: RigExport | None = None,
-              expressions: dict | None = None, normal_morphs: bool = True) -> bytes:
+              expressions: dict | None = None, normal_morphs: bool = True,
+              texture_png: bytes | None = None) -> bytes:
     """The GLB bytes of ``head`` (see the module docstring for the layout).
 
     ``expressions`` (name → control weights) replaces :data:`prototype.facs.EXPRESSIONS`;
-    ``normal_morphs`` adds NORMAL deltas to the targets (viewers shade the deformed skin).
+    ``normal_morphs`` adds NORMAL deltas to the targets (viewers shade the deformed skin);
+    ``texture_png``: :func:`texture_png` of ``head.texture`` when the caller has it.
     """
-    return _build(head, morphs, animations, sparse, eps, fps, rx, expressions, normal_morphs).glb()
+    return _build(head, morphs, animations, sparse, eps, fps, rx, expressions, normal_morphs, texture_png).glb()
+
+
+def texture_png(image) -> bytes:
+    """The PNG bytes a glb embeds for a texture (float [0, 1] or uint8 RGB)."""
+    return _png_bytes(image)
 
 
 def _build(head, morphs: bool = True, animations: bool = True, sparse: bool = True,
            eps: float = 1e-7, fps: float = 30.0, rx: RigExport | None = None,
-           expressions: dict | None = None, normal_morphs: bool = True) -> _Builder:
+           expressions: dict | None = None, normal_morphs: bool = True,
+           texture_png: bytes | None = None) -> _Builder:
     """:func:`build_glb` up to the GLB bytes: the filled :class:`_Builder`."""
     b = _Builder()
     g = b.g
@@ -952,14 +960,14 @@ def _build(head, morphs: bool = True, animations: bool = True, sparse: bool = Tr
         rx.deltas = rx.deltas[:0]
     rx.pivots.setdefault("jaw", np.asarray(head.vertices, float).mean(0))
 
-    def material(name, color=(0.8, 0.8, 0.8), tex=None, rough=0.6):
+    def material(name, color=(0.8, 0.8, 0.8), tex=None, rough=0.6, png=None):
         m = {"name": name, "pbrMetallicRoughness": {
             "baseColorFactor": [float(c) for c in (list(color)[:3] + [1.0])],
             "metallicFactor": 0.0, "roughnessFactor": rough}}
         if tex is not None:
             if not g["samplers"]:
                 g["samplers"].append({"magFilter": 9729, "minFilter": 9987, "wrapS": 33071, "wrapT": 33071})
-            g["images"].append({"bufferView": b.view(_png_bytes(tex)), "mimeType": "image/png",
+            g["images"].append({"bufferView": b.view(_png_bytes(tex) if png is None else png), "mimeType": "image/png",
                                 "name": f"{name}_texture"})
             g["textures"].append({"sampler": 0, "source": len(g["images"]) - 1})
             m["pbrMetallicRoughness"]["baseColorTexture"] = {"index": len(g["textures"]) - 1}
@@ -988,7 +996,7 @@ def _build(head, morphs: bool = True, animations: bool = True, sparse: bool = Tr
     # --- skin mesh
     rest = np.asarray(head.vertices, float)
     has_uv = head.uv is not None and np.ndim(head.uv) == 2 and len(head.uv) == len(rest)
-    skin_mat = material("skin", (0.82, 0.66, 0.58), head.texture if has_uv else None)
+    skin_mat = material("skin", (0.82, 0.66, 0.58), head.texture if has_uv else None, png=texture_png)
     prim = primitive(rest * MM_TO_M, head.faces, head.uv, skin_mat)
     n_sparse = 0
     if rx.names:

@@ -72,6 +72,31 @@ def test_obj_and_glb_readable(run):
     assert 0.05 < np.ptp(v, axis=0).max() < 0.5  # metres
 
 
+def test_texture_png_is_the_glbs_and_obj_text_is_stable(run, tmp_path):
+    # head_texture.png is the very PNG the glb embeds (encoded once); the OBJ text does not
+    # depend on whether its prototype-only lines came from the cache
+    from adapt import gltf, outputs
+    from adapt.head import Head
+
+    _, _, out, _, proto = run
+    g, bin_ = gltf.read_glb(out / "head.glb")
+    skin = g["materials"][g["meshes"][0]["primitives"][0]["material"]]
+    img = g["images"][g["textures"][skin["pbrMetallicRoughness"]["baseColorTexture"]["index"]]["source"]]
+    bv = g["bufferViews"][img["bufferView"]]
+    embedded = bytes(bin_[bv["byteOffset"]:bv["byteOffset"] + bv["byteLength"]])
+    assert (out / "head_texture.png").read_bytes() == embedded
+    head = Head.from_prototype(proto)
+    outputs._TEXT.clear()
+    (tmp_path / "a").mkdir()
+    outputs.write_obj(head, tmp_path / "a")
+    (tmp_path / "b").mkdir()
+    outputs.write_obj(head, tmp_path / "b")  # from the cache
+    assert (tmp_path / "a" / "head.obj").read_bytes() == (tmp_path / "b" / "head.obj").read_bytes()
+    lines = (tmp_path / "b" / "head.obj").read_text().splitlines()
+    f = [ln for ln in lines if ln.startswith("f ")][0].split()[1:]
+    assert [int(x.split("/")[0]) for x in f] == [int(i) + 1 for i in proto.faces[0]]
+
+
 def test_bad_input_leaves_no_output(tmp_path):
     from adapt.pipeline import adapt_scan
 
