@@ -47,16 +47,21 @@ class Camera:
         o, d = self.eye, self.directions(width, height)
         return np.ascontiguousarray(np.broadcast_to(o, d.shape)), d
 
-    def directions(self, width: int, height: int) -> np.ndarray:
+    def directions(self, width: int, height: int, pixels=None) -> np.ndarray:
         """Unit ray directions (width·height, 3) float32 (what Embree takes) of every pixel
-        centre, row-major from the top-left; all rays start at ``eye``."""
+        centre, row-major from the top-left; all rays start at ``eye``. ``pixels``: only these
+        (flat row-major indices), in their order."""
         r, u, f = (np.asarray(a, np.float32) for a in self.basis())
         t = np.tan(np.radians(self.fov) / 2)
         aspect = width / height
         xs = (((np.arange(width) + 0.5) / width * 2 - 1) * t * aspect).astype(np.float32)
         ys = ((1 - (np.arange(height) + 0.5) / height * 2) * t).astype(np.float32)
-        # x r + y u + f over the pixel grid; r, u, f are orthonormal, so its length is
-        # sqrt(1 + x² + y²): separable, no per-pixel reduction
+        # x r + y u + f; r, u, f are orthonormal, so its length is sqrt(1 + x² + y²)
+        if pixels is not None:
+            x, y = np.take(xs, pixels % width), np.take(ys, pixels // width)
+            d = x[:, None] * r + (y[:, None] * u + f)
+            d *= (1 / np.sqrt(1 + y * y + x * x))[:, None]
+            return d
         d = xs[None, :, None] * r + (ys[:, None, None] * u + f)
         d *= (1 / np.sqrt(1 + ys[:, None] ** 2 + xs[None, :] ** 2))[..., None]
         return d.reshape(-1, 3)
@@ -113,11 +118,33 @@ def _merge(meshes):
     return np.concatenate(verts), np.concatenate(faces), np.array(offsets)
 
 
-def _vertex_normals(v, f):
-    """Unit vertex normals and the (unnormalised) face normals, for smooth and flat shading."""
-    from prototype.muscles import vertex_normals
+_INCIDENCE: dict = {}  # vertex × face incidence matrices, per topology (every head of a prototype shares one)
 
-    return vertex_normals(v, f), np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+
+def _vertex_normals(v, f):
+    """Unit vertex normals and the (unnormalised) face normals, for smooth and flat shading:
+    the area-weighted normals of :func:`prototype.muscles.vertex_normals`, summed by a sparse
+    vertex × face incidence matrix kept per topology."""
+    import hashlib
+
+    fc = np.ascontiguousarray(f, np.int64)
+    vT = np.ascontiguousarray(np.asarray(v, float).T)
+    p = [[np.take(vT[c], fc[:, j]) for c in range(3)] for j in range(3)]
+    e1 = [p[1][c] - p[0][c] for c in range(3)]
+    e2 = [p[2][c] - p[0][c] for c in range(3)]
+    fn = np.column_stack([e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2],
+                          e1[0] * e2[1] - e1[1] * e2[0]])  # np.cross(e1, e2), by coordinates
+    key = (len(v), hashlib.blake2b(fc.tobytes(), digest_size=16).digest())
+    S = _INCIDENCE.get(key)
+    if S is None:
+        import scipy.sparse as sp
+
+        if len(_INCIDENCE) >= 8:
+            _INCIDENCE.clear()
+        S = _INCIDENCE[key] = sp.csr_matrix((np.ones(fc.size), (fc.ravel(), np.repeat(np.arange(len(fc)), 3))),
+                                            shape=(len(v), len(fc)))
+    vn = S @ fn
+    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300), fn
 
 
 def _interp(b, values, tri_vertices):
@@ -147,6 +174,23 @@ def _sample_texture(tex, uv):
                     borderMode=cv2.BORDER_REFLECT)
     out = out.reshape(-1, tex.shape[2] if tex.ndim == 3 else 1)[:n]
     return np.repeat(out, 3, axis=1) if out.shape[1] == 1 else out[:, :3]
+
+
+def _footprint(vertices, camera, width, height):
+    """Flat indices of the pixels whose centre lies inside the convex hull of the projected
+    vertices, grown by 2 pixels (None: every pixel). A ray that hits a triangle passes
+    through the projection of that triangle, so no hit lies outside: the rest is background."""
+    import cv2
+
+    xy, z = camera.project(vertices, width, height)
+    if len(xy) < 3 or not (z > 0).all() or not np.isfinite(xy).all():
+        return None
+    hull = cv2.convexHull(xy.astype(np.float32))
+    mask = np.zeros((height, width), np.uint8)
+    # pixel centres are at (c + 0.5, r + 0.5); fillConvexPoly's at integers: 4 fractional bits
+    cv2.fillConvexPoly(mask, np.round((hull - 0.5) * 16).astype(np.int32), 1, cv2.LINE_8, 4)
+    mask = cv2.dilate(mask, np.ones((5, 5), np.uint8))
+    return np.flatnonzero(mask.ravel())
 
 
 def prepare(meshes):
@@ -226,10 +270,12 @@ def render(meshes, view="front", size=(512, 512), pitch: float = 0.0, camera: Ca
     W, H = w * supersample, h * supersample
     pre = prepare(meshes) if prepared is None else prepared
     sd = _shading_data(pre)
-    # Shading is single precision, on the hit pixels only.
-    d = camera.directions(W, H)
+    # Shading is single precision, on the hit pixels only; rays only where a hit can be.
+    cand = _footprint(pre["v"], camera, W, H)
+    d = camera.directions(W, H, cand)
     tri, bu, bv = pre["scene"].first_raw(camera.eye, d)
-    idx = np.flatnonzero(tri >= 0)
+    hits = np.flatnonzero(tri >= 0)  # positions in the cast rays
+    idx = hits if cand is None else cand[hits]  # pixels
     bg = np.asarray(background, np.float32)
     out = None
     if supersample == 1:  # straight to bytes: the background is one colour
@@ -242,9 +288,9 @@ def render(meshes, view="front", size=(512, 512), pitch: float = 0.0, camera: Ca
         L = (L / np.linalg.norm(L)).astype(np.float32)
         fill = -0.6 * r + 0.2 * u - 0.5 * fwd
         fill = (fill / np.linalg.norm(fill)).astype(np.float32)
-        fi = tri[idx]
+        fi = tri[hits]
         # barycentric interpolation with 1-D gathers of contiguous columns (fastest in numpy)
-        b1, b2 = np.take(bu, idx), np.take(bv, idx)
+        b1, b2 = np.take(bu, hits), np.take(bv, hits)
         b0 = 1 - b1 - b2
         fT = sd["fT"]
         corners = [np.take(fT[j], fi) for j in range(3)]
@@ -257,7 +303,7 @@ def render(meshes, view="front", size=(512, 512), pitch: float = 0.0, camera: Ca
         if sd["fn"] is not None:
             flat = np.flatnonzero(sd["flat"][wi])
             n[flat] = sd["fn"][fi[flat]]
-        di = np.take(d, idx, axis=0)
+        di = np.take(d, hits, axis=0)
         inv = 1 / np.maximum(np.sqrt(np.einsum("ij,ij->i", n, n)), 1e-12)
         nd = np.einsum("ij,ij->i", n, di) * inv
         nL = (n @ L) * inv
@@ -273,12 +319,20 @@ def render(meshes, view="front", size=(512, 512), pitch: float = 0.0, camera: Ca
         for _ in range(3):  # ** 8 by squaring, then ** 5: ** 40 without the slow general power
             spec *= spec
         spec = spec * spec * spec * spec * spec
-        col = np.empty((len(idx), 3), np.float32)
+        # The textured mesh with the most hits is sampled at every hit (no gather and scatter
+        # of its share); the other meshes then overwrite their own hits.
+        textured = [m.get("texture") is not None and m.get("uv") is not None for m in meshes]
+        counts = np.bincount(wi, minlength=len(meshes))
+        base = max((k for k in range(len(meshes)) if textured[k]), key=lambda k: counts[k], default=None)
+        if base is not None:
+            col = _sample_texture(meshes[base]["texture"], a[:, 3:])
+        else:
+            col = np.empty((len(idx), 3), np.float32)
         for k, m in enumerate(meshes):
-            sel = np.flatnonzero(wi == k) if len(meshes) > 1 else slice(None)
-            if isinstance(sel, np.ndarray) and not len(sel):
+            if k == base or not counts[k]:
                 continue
-            if m.get("texture") is not None and m.get("uv") is not None:
+            sel = np.flatnonzero(wi == k)
+            if textured[k]:
                 col[sel] = _sample_texture(m["texture"], a[sel, 3:])
             elif m.get("colors") is not None:
                 mc = [c[sel] - sd["v_offsets"][k] for c in corners]  # the mesh's own vertex numbers

@@ -52,3 +52,41 @@ def test_large_textured_render_over_remap_limit():
     img = render([{"vertices": v, "faces": f, "uv": uv, "texture": tex, "specular": 0}], size=(200, 200),
                  supersample=2)
     assert img[100, 100].std() < 1 and img[100, 100, 0] > 60
+
+
+def test_rays_only_inside_the_projected_hull_change_nothing(monkeypatch):
+    # the renderer casts rays only inside the convex hull of the projected vertices: a hit can
+    # lie nowhere else, so the image is the one every pixel's ray gives
+    import prototype.render as R
+
+    s = trimesh.creation.icosphere(3, radius=30)
+    v = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], float) * 10 + [45, 0, -20]
+    quad = {"vertices": v, "faces": np.array([[0, 1, 2], [0, 2, 3]]), "uv": np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float),
+            "texture": np.random.default_rng(0).random((8, 8, 3)).astype(np.float32)}
+    meshes = [{"vertices": s.vertices, "faces": s.faces, "color": (0.5, 0.3, 0.2)}, quad]
+    cam = orbit_camera(np.concatenate([s.vertices, v]), "three_quarter")
+    cand = R._footprint(np.concatenate([s.vertices, v]), cam, 80, 64)
+    assert cand is not None and 0 < len(cand) < 0.8 * 80 * 64
+    for ss in (1, 2):
+        img = render(meshes, camera=cam, size=(80, 64), supersample=ss)
+        with monkeypatch.context() as m:
+            m.setattr(R, "_footprint", lambda *a: None)
+            ref = render(meshes, camera=cam, size=(80, 64), supersample=ss)
+        assert np.array_equal(img, ref)
+
+
+def test_first_raw_matches_first():
+    from adapt.rays import RayScene
+
+    s = trimesh.creation.icosphere(2, radius=10.0)
+    scene = RayScene(s.vertices, s.faces)
+    cam = orbit_camera(s.vertices, "front")
+    o, d = cam.rays(20, 20)
+    tri, _, bary = scene.first(o, d)
+    t2, u, v = scene.first_raw(cam.eye, d)
+    assert np.array_equal(tri, t2) and (tri >= 0).any() and (tri < 0).any()
+    hit = tri >= 0
+    np.testing.assert_allclose(bary[hit, 1:], np.column_stack([u, v])[hit], atol=1e-6)
+    # the directions of some pixels are those pixels' rows of the full set
+    px = np.array([0, 7, 399, 210])
+    np.testing.assert_array_equal(cam.directions(20, 20, px), cam.directions(20, 20)[px])
