@@ -56,15 +56,15 @@ class Camera:
         aspect = width / height
         xs = (((np.arange(width) + 0.5) / width * 2 - 1) * t * aspect).astype(np.float32)
         ys = ((1 - (np.arange(height) + 0.5) / height * 2) * t).astype(np.float32)
-        # x r + y u + f; r, u, f are orthonormal, so its length is sqrt(1 + x² + y²)
-        if pixels is not None:
-            x, y = np.take(xs, pixels % width), np.take(ys, pixels // width)
-            d = x[:, None] * r + (y[:, None] * u + f)
-            d *= (1 / np.sqrt(1 + y * y + x * x))[:, None]
-            return d
-        d = xs[None, :, None] * r + (ys[:, None, None] * u + f)
-        d *= (1 / np.sqrt(1 + ys[:, None] ** 2 + xs[None, :] ** 2))[..., None]
-        return d.reshape(-1, 3)
+        # x r + y u + f; r, u, f are orthonormal, so its length is sqrt(1 + x² + y²). Each
+        # coordinate over the pixel grid (contiguous, separable), then interleaved.
+        inv = 1 / np.sqrt(1 + ys[:, None] ** 2 + xs[None, :] ** 2)
+        n = width * height if pixels is None else len(pixels)
+        d = np.empty((n, 3), np.float32)
+        for c in range(3):
+            g = (xs[None, :] * r[c] + (ys[:, None] * u[c] + f[c])) * inv
+            d[:, c] = g.ravel() if pixels is None else np.take(g.ravel(), pixels)
+        return d
 
     def project(self, points, width: int, height: int):
         """Pixel coordinates (x, y; origin top-left) of 3D points, and their depth."""
