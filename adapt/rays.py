@@ -60,9 +60,12 @@ class RayScene:
         lo, hi = self.vertices.min(0), self.vertices.max(0)
         self.centre = (lo + hi) / 2 if len(self.vertices) else np.zeros(3)
         self.scene = rtcore_scene.EmbreeScene(_device(), robust=robust)
-        self._keep = (np.ascontiguousarray(self.vertices - self.centre, np.float32),
-                      np.ascontiguousarray(self.faces, np.int32))
-        TriangleMesh(scene=self.scene, vertices=self._keep[0], indices=self._keep[1])
+        # embreex copies the arrays into Embree element by element through Python indexing:
+        # object arrays (Python floats and ints) spare it numpy's boxing of every element
+        # (~17% of building a scene); the values are the float32 / int32 ones either way
+        v32 = np.ascontiguousarray(self.vertices - self.centre, np.float32)
+        TriangleMesh(scene=self.scene, vertices=v32.astype(object),
+                     indices=np.ascontiguousarray(self.faces, np.int32).astype(object))
 
     def first(self, origins, directions, max_dist=None):
         """First hit of each ray.
@@ -98,8 +101,12 @@ class RayScene:
         tri = r["primID"].astype(np.int64)
         hit = tri >= 0
         t = np.where(hit, r["tfar"].astype(float), np.inf)
+        bary = np.empty((k, 3))
         u, v = r["u"].astype(float), r["v"].astype(float)
-        bary = np.where(hit[:, None], np.column_stack([1 - u - v, u, v]), 0.0)
+        bary[:, 0] = 1 - u - v
+        bary[:, 1] = u
+        bary[:, 2] = v
+        bary[~hit] = 0.0
         return tri, t, bary
 
     def first_raw(self, origins, directions):
