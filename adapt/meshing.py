@@ -229,18 +229,26 @@ def _delaunay_faces(ok: np.ndarray) -> np.ndarray:
 
 def bad_triangles(P: np.ndarray, faces: np.ndarray, spacing: float, max_edge: float, max_angle: float, camera):
     """Mask of triangles spanning a depth discontinuity or grazing the view ray."""
-    a, b, c = P[faces[:, 0]], P[faces[:, 1]], P[faces[:, 2]]
-    longest = np.sqrt(
-        np.maximum.reduce([((b - a) ** 2).sum(1), ((c - b) ** 2).sum(1), ((a - c) ** 2).sum(1)])
-    )
-    n = np.cross(b - a, c - a)
+    # coordinate by coordinate (contiguous 1-D arrays; the same sums, in the same order, as
+    # the row-wise .sum(1) / np.cross / np.linalg.norm they replace)
+    PT = np.ascontiguousarray(np.asarray(P, float).T)
+    a, b, c = ([np.take(PT[k], faces[:, j]) for k in range(3)] for j in range(3))
+
+    def sq(x, y):
+        d = [y[k] - x[k] for k in range(3)]
+        return d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+
+    longest = np.sqrt(np.maximum(np.maximum(sq(a, b), sq(b, c)), sq(c, a)))
+    e1, e2 = [b[k] - a[k] for k in range(3)], [c[k] - a[k] for k in range(3)]
+    n = [e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]]
     if camera is None:
-        view = np.broadcast_to([0.0, 0.0, 1.0], n.shape)
+        view = [np.zeros(len(faces)), np.zeros(len(faces)), np.ones(len(faces))]
     else:
-        view = camera - (a + b + c) / 3.0
-    cosang = np.abs((n * view).sum(1)) / np.maximum(
-        np.linalg.norm(n, axis=1) * np.linalg.norm(view, axis=1), 1e-300
-    )
+        view = [camera[k] - (a[k] + b[k] + c[k]) / 3.0 for k in range(3)]
+    dot = n[0] * view[0] + n[1] * view[1] + n[2] * view[2]
+    nn = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
+    nv = np.sqrt(view[0] * view[0] + view[1] * view[1] + view[2] * view[2])
+    cosang = np.abs(dot) / np.maximum(nn * nv, 1e-300)
     return (longest > max_edge * spacing) | (cosang < np.cos(np.radians(max_angle)))
 
 
@@ -371,7 +379,7 @@ def build_target(scan: Scan, **options) -> TargetMesh:
     # Normals towards the scanner: the lattice winding faces +z in a y-up frame; flip the whole
     # mesh when the data's frame is mirrored or looks the other way.
     n = np.cross(V[faces[:, 1]] - V[faces[:, 0]], V[faces[:, 2]] - V[faces[:, 0]])
-    view = np.array([0.0, 0.0, 1.0]) if camera is None else camera - V[faces].mean(axis=1)
+    view = np.array([0.0, 0.0, 1.0]) if camera is None else camera - (V[faces[:, 0]] + V[faces[:, 1]] + V[faces[:, 2]]) / 3
     if np.sum(n * view) < 0:
         faces = faces[:, [0, 2, 1]]
     synthetic = synth.ravel()[used]
