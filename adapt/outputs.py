@@ -169,21 +169,17 @@ def _render(prepared, view, size):
 
     big = int(round(size * PREVIEW_OVERSAMPLE))
     meshes = prepared["meshes"]
-    pts = np.concatenate([np.asarray(m["vertices"], float) for m in meshes])
+    pts = prepared["v"]  # the meshes' vertices, merged
     cam = orbit_camera(pts, view)  # the camera render() would choose
     xy, z = cam.project(pts, big, big)
     k = 0
     if (z > 0).all():  # every point in front of the camera: its projection bounds every hit
         k = int(np.floor(min(xy[:, 0].min(), big - xy[:, 0].max()))) - 2  # 2 px to spare
         k = max(0, min(k, big // 2 - 1))
-    strip = render(meshes, camera=cam, size=(big - 2 * k, big), supersample=1, prepared=prepared)
+    img = render(meshes, camera=cam, size=(big - 2 * k, big), supersample=1, prepared=prepared)
     if k:
         bg = (np.clip(np.asarray(BACKGROUND, float), 0, 1) * 255 + 0.5).astype(np.uint8)  # as render()
-        img = np.empty((big, big, 3), np.uint8)
-        img[:] = bg
-        img[:, k:big - k] = strip
-    else:
-        img = strip
+        img = cv2.copyMakeBorder(img, 0, 0, k, k, cv2.BORDER_CONSTANT, value=[int(x) for x in bg])
     return img if big == size else cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA)
 
 
