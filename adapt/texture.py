@@ -187,8 +187,9 @@ def bake(proto_uv, faces, scan_uv, scan_texture, proto_texture=None, size=None, 
     ts = ftri[sel]
     tv = [np.take(faces[:, j], ts) for j in range(3)]
     b = [row[sel] for row in fbary]
-    suv0 = np.nan_to_num(scan_uv)
-    suv = b[0][:, None] * suv0[tv[0]] + b[1][:, None] * suv0[tv[1]] + b[2][:, None] * suv0[tv[2]]
+    suv0 = np.ascontiguousarray(np.nan_to_num(scan_uv).T)
+    suv = np.column_stack([b[0] * np.take(x, tv[0]) + b[1] * np.take(x, tv[1]) + b[2] * np.take(x, tv[2])
+                           for x in suv0])
     scan_layer = np.zeros((H * W, 3), np.float32)
     scan_layer[seen_idx] = sample(scan_texture, suv)
     scan_flat = scan_layer
@@ -236,17 +237,16 @@ def bake(proto_uv, faces, scan_uv, scan_texture, proto_texture=None, size=None, 
             wsum = cv2.GaussianBlur(seen.astype(np.float32), (0, 0), feather / 3)
             cblur = cv2.GaussianBlur(ct, (0, 0), feather / 3) / np.maximum(wsum, 1e-3)
             alpha = alpha * np.clip(cblur, 0, 1)
-        alpha = alpha[..., None]
-        out = alpha * ext
-        base *= 1 - alpha
-        out += base
+        a3 = cv2.merge([alpha, alpha, alpha])  # alpha * ext + (1 − alpha) * base, per channel
+        out = cv2.multiply(ext, a3)
+        cv2.add(out, cv2.multiply(base, 1 - a3), dst=out)
     elif seen.all():
         out = scan_layer
     else:
         out = base
     # dilate the gutters (dilate_gutters, in place: only the gutter texels change)
     o = out.reshape(H * W, -1)
-    o[gut] = o[gsrc]
+    o[gut] = np.take(o, gsrc, axis=0)
     np.clip(out, 0, 1, out=out)
     return out, {"seen_fraction": float(seen[covered].mean()) if covered.any() else 0.0,
                  "skin_tone": [float(x) for x in tone]}
