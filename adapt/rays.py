@@ -67,7 +67,7 @@ class RayScene:
         TriangleMesh(scene=self.scene, vertices=v32.astype(object),
                      indices=np.ascontiguousarray(self.faces, np.int32).astype(object))
 
-    def first(self, origins, directions, max_dist=None):
+    def first(self, origins, directions, max_dist=None, barycentric: bool = True):
         """First hit of each ray.
 
         Parameters
@@ -76,6 +76,8 @@ class RayScene:
             Directions need not be unit; ``t`` is in units of their length.
         max_dist : float or (K,) array, optional
             Hits beyond this ``t`` are ignored (a segment query).
+        barycentric : bool
+            False: ``bary`` is None (callers that use only ``tri`` and ``t`` skip building it).
 
         Returns
         -------
@@ -90,7 +92,7 @@ class RayScene:
         d = np.asarray(directions, float).reshape(-1, 3)
         k = len(o)
         if k == 0 or not len(self.faces):
-            return np.full(k, -1, np.int64), np.full(k, np.inf), np.zeros((k, 3))
+            return np.full(k, -1, np.int64), np.full(k, np.inf), np.zeros((k, 3)) if barycentric else None
         o32 = np.ascontiguousarray(o - self.centre, np.float32)
         d32 = np.ascontiguousarray(d, np.float32)
         if max_dist is None:
@@ -101,6 +103,8 @@ class RayScene:
         tri = r["primID"].astype(np.int64)
         hit = tri >= 0
         t = np.where(hit, r["tfar"].astype(float), np.inf)
+        if not barycentric:
+            return tri, t, None
         bary = np.empty((k, 3))
         u, v = r["u"].astype(float), r["v"].astype(float)
         bary[:, 0] = 1 - u - v
@@ -145,7 +149,7 @@ class RayScene:
         precision on the hit triangle (:meth:`refine`); NaN rows and -1 for misses."""
         o = np.asarray(origins, float).reshape(-1, 3)
         d = np.asarray(directions, float).reshape(-1, 3)
-        tri, t, _ = self.first(o, d)
+        tri, t, _ = self.first(o, d, barycentric=False)
         pts = np.full((len(o), 3), np.nan)
         k = tri >= 0
         if k.any():

@@ -368,7 +368,7 @@ class Lifter:
         """First hit (outermost surface) of radial rays at cylindrical coords ``sh`` -> triangle ids."""
         ray = self._raycaster()
         o, d = self.cyl.rays(sh, self.outside)
-        return ray.first(o, d)[0]
+        return ray.first(o, d, barycentric=False)[0]
 
     def cylindrical_image(self, size: int = CYL_IMAGE_SIZE):
         """The cylindrical landmark image as texture coordinates (paper Fig. 3 (f)).
@@ -655,11 +655,11 @@ def _seen_faces(v, f, camera, w, h):
     scene = RayScene(v, f)
     seen = np.zeros(len(f), bool)
     o, d = camera.rays(int(w), int(h))
-    tri = scene.first(o, d)[0]
+    tri = scene.first(o, d, barycentric=False)[0]
     seen[tri[tri >= 0]] = True
     eye = np.asarray(camera.eye, float)
     dc = v[f].mean(1) - eye
     dc /= np.linalg.norm(dc, axis=1, keepdims=True)
-    tri = scene.first(np.broadcast_to(eye, dc.shape), dc)[0]
+    tri = scene.first(np.broadcast_to(eye, dc.shape), dc, barycentric=False)[0]
     seen[tri == np.arange(len(f))] = True
     return seen

@@ -90,3 +90,14 @@ def test_first_raw_matches_first():
     # the directions of some pixels are those pixels' rows of the full set
     px = np.array([0, 7, 399, 210])
     np.testing.assert_array_equal(cam.directions(20, 20, px), cam.directions(20, 20)[px])
+
+
+def test_first_without_barycentrics():
+    from adapt.rays import RayScene
+
+    s = trimesh.creation.icosphere(2, radius=10.0)
+    scene = RayScene(s.vertices, s.faces)
+    o, d = orbit_camera(s.vertices, "front").rays(9, 9)
+    tri, t, bary = scene.first(o, d)
+    tri2, t2, none = scene.first(o, d, barycentric=False)
+    assert none is None and np.array_equal(tri, tri2) and np.array_equal(t, t2) and bary.shape == (81, 3)
