@@ -524,21 +524,26 @@ class NormalDeltas:
         # gathers and products are numpy's fastest; np.cross does these same operations)
         kb = kf * n
         Df = D.reshape(-1)
-        t = [np.take(self.fT[c], fi) for c in range(3)]
-        at = [3 * (targets[kf] * n + tc) for tc in t]
-        p = [[np.take(self.vT[x], tc) + np.take(Df, a + x) for x in range(3)] for tc, a in zip(t, at)]
-        e1 = [p[1][x] - p[0][x] for x in range(3)]
-        e2 = [p[2][x] - p[0][x] for x in range(3)]
-        fn = [e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]]
-        key = np.stack([kb + tc for tc in t], axis=1).reshape(-1)  # corners in face order
+        keys = [kb + np.take(self.fT[c], fi) for c in range(3)]  # (target, vertex) of each corner
+        key = np.stack(keys, axis=1).reshape(-1)  # corners in face order
         mark = np.zeros(K * n, bool)
         mark[key] = True
         rows = np.flatnonzero(mark)
         pos = np.empty(K * n, np.int64)  # row number of each marked (target, vertex); only those are read
         pos[rows] = np.arange(len(rows))
-        local = np.take(pos, key)
-        # each face's change goes to its three corners, in the order one target's scatter adds them
+        lc = [np.take(pos, kc) for kc in keys]
+        local = np.stack(lc, axis=1).reshape(-1)
         vi = rows % n
+        # (self.v + d) of each marked (target, vertex) once, then at each (target, face) corner,
+        # coordinate by coordinate (1-D gathers and products are numpy's fastest; np.cross
+        # does these same operations)
+        ar = 3 * (np.take(targets, rows // n) * n + vi)
+        P = [np.take(self.vT[x], vi) + np.take(Df, ar + x) for x in range(3)]
+        p = [[np.take(P[x], lc[c]) for x in range(3)] for c in range(3)]
+        e1 = [p[1][x] - p[0][x] for x in range(3)]
+        e2 = [p[2][x] - p[0][x] for x in range(3)]
+        fn = [e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]]
+        # each face's change goes to its three corners, in the order one target's scatter adds them
         vn = [np.take(self.vnT[x], vi) + np.bincount(local, np.repeat(fn[x] - np.take(self.fnT[x], fi), 3), len(rows))
               for x in range(3)]
         norm = np.maximum(np.sqrt(vn[0] * vn[0] + vn[1] * vn[1] + vn[2] * vn[2]), 1e-300)  # np.linalg.norm's sums
