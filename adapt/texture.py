@@ -203,7 +203,8 @@ def bake(proto_uv, faces, scan_uv, scan_texture, proto_texture=None, size=None, 
     if proto_texture is not None:
         base = _resized(proto_texture, (W, H))
         ref = np.median(base.reshape(-1, 3)[seen_idx], axis=0) if len(seen_idx) else np.median(base[covered], axis=0)
-        base *= (tone / np.maximum(ref, 1e-3)).astype(np.float32)
+        tint = (tone / np.maximum(ref, 1e-3)).astype(np.float32)
+        cv2.multiply(base, tuple(float(x) for x in tint) + (0.0,), dst=base)  # = base * tint, float32
         np.clip(base, 0, 1, out=base)
     else:
         base = np.broadcast_to(tone.astype(np.float32), (H, W, 3)).copy()
@@ -237,9 +238,10 @@ def bake(proto_uv, faces, scan_uv, scan_texture, proto_texture=None, size=None, 
             wsum = cv2.GaussianBlur(seen.astype(np.float32), (0, 0), feather / 3)
             cblur = cv2.GaussianBlur(ct, (0, 0), feather / 3) / np.maximum(wsum, 1e-3)
             alpha = alpha * np.clip(cblur, 0, 1)
-        a3 = cv2.merge([alpha, alpha, alpha])  # alpha * ext + (1 − alpha) * base, per channel
-        out = cv2.multiply(ext, a3)
-        cv2.add(out, cv2.multiply(base, 1 - a3), dst=out)
+        alpha = alpha[..., None]
+        out = alpha * ext
+        base *= 1 - alpha
+        out += base
     elif seen.all():
         out = scan_layer
     else:
