@@ -145,8 +145,13 @@ def _unit(v):
 
 def face_normals(vertices, faces):
     """Unnormalised face normals (area-weighted), (M, 3)."""
-    v = vertices
-    return np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
+    vT = np.ascontiguousarray(np.asarray(vertices, float).T)
+    f = np.asarray(faces, np.int64)
+    p = [[np.take(vT[c], f[:, j]) for c in range(3)] for j in range(3)]
+    a = [p[1][c] - p[0][c] for c in range(3)]
+    b = [p[2][c] - p[0][c] for c in range(3)]
+    # np.cross(a, b)'s products and differences, coordinate by coordinate
+    return np.column_stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def estimate_cylinder(vertices, faces, uv, units="mm", up=None, front=None, axis_point=None,
@@ -406,7 +411,9 @@ class Lifter:
     def _one_ring(self, t):
         if not hasattr(self, "_vf"):
             # vertex -> faces (CSR) to search the neighbours of a triangle
-            order = np.argsort(self.f.ravel(), kind="stable")
+            keys = self.f.ravel()
+            # stable: 16-bit keys take numpy's radix sort (the same order, linear time)
+            order = np.argsort(keys.astype(np.uint16) if len(self.v) <= 1 << 16 else keys, kind="stable")
             self._vf_faces = order // 3
             self._vf_ptr = np.searchsorted(self.f.ravel()[order], np.arange(len(self.v) + 1))
             self._vf = True
