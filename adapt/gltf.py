@@ -576,12 +576,12 @@ def _moved_rows(D, sums=None) -> np.ndarray:
     sums = D.reshape(len(D), -1).sum(1) if sums is None else sums
     if np.isnan(sums).any():  # NaN is nonzero, but rowmax_abs(NaN) > 0 is False: the exact way
         return _rowmax_abs3(D) > 0
-    # nonzero ⇔ some bit other than the sign is set: one pass over the bits, no temporaries
-    u = np.ascontiguousarray(D).view(np.uint64).reshape(-1, 3)
-    x = u[:, 0] | u[:, 1]
-    x |= u[:, 2]
-    x <<= np.uint64(1)
-    return (x != 0).reshape(D.shape[:2])
+    # without NaN, rowmax_abs > 0 ⇔ some component != 0 (−0.0 included): one vectorised
+    # comparison, then the three columns of booleans
+    nz = np.not_equal(D, 0).reshape(-1, 3)
+    x = nz[:, 0] | nz[:, 1]
+    x |= nz[:, 2]
+    return x.reshape(D.shape[:2])
 
 
 def _rowmax_abs3(d) -> np.ndarray:
