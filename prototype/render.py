@@ -225,17 +225,6 @@ def _shading_data(pre):
     return sd
 
 
-def raycast(meshes, camera: Camera, width: int, height: int, prepared=None):
-    """Cast one ray per pixel; returns (mesh index, face index within mesh, barycentric, hit mask)."""
-    pre = prepare(meshes) if prepared is None else prepared
-    v, f, offsets = pre["v"], pre["f"], pre["offsets"]
-    o, d = camera.rays(width, height)
-    face, _, bary = pre["scene"].first(o, d)
-    hit = face >= 0
-    which = np.searchsorted(offsets, np.where(hit, face, 0), side="right") - 1
-    return v, f, offsets, face, which, bary, hit, d
-
-
 def render(meshes, view="front", size=(512, 512), pitch: float = 0.0, camera: Camera | None = None,
            supersample: int = 2, light=(0.35, 0.45, 1.0), background=BACKGROUND, fov: float = 18.0,
            specular: float = 0.08, return_camera: bool = False, prepared=None):
