@@ -524,21 +524,26 @@ class NormalDeltas:
         # gathers and products are numpy's fastest; np.cross does these same operations)
         kb = kf * n
         Df = D.reshape(-1)
-        t = [np.take(self.fT[c], fi) for c in range(3)]
-        at = [3 * (targets[kf] * n + tc) for tc in t]
-        p = [[np.take(self.vT[x], tc) + np.take(Df, a + x) for x in range(3)] for tc, a in zip(t, at)]
-        e1 = [p[1][x] - p[0][x] for x in range(3)]
-        e2 = [p[2][x] - p[0][x] for x in range(3)]
-        fn = [e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]]
-        key = np.stack([kb + tc for tc in t], axis=1).reshape(-1)  # corners in face order
+        keys = [kb + np.take(self.fT[c], fi) for c in range(3)]  # (target, vertex) of each corner
+        key = np.stack(keys, axis=1).reshape(-1)  # corners in face order
         mark = np.zeros(K * n, bool)
         mark[key] = True
         rows = np.flatnonzero(mark)
         pos = np.empty(K * n, np.int64)  # row number of each marked (target, vertex); only those are read
         pos[rows] = np.arange(len(rows))
-        local = np.take(pos, key)
-        # each face's change goes to its three corners, in the order one target's scatter adds them
+        lc = [np.take(pos, kc) for kc in keys]
+        local = np.stack(lc, axis=1).reshape(-1)
         vi = rows % n
+        # (self.v + d) of each marked (target, vertex) once, then at each (target, face) corner,
+        # coordinate by coordinate (1-D gathers and products are numpy's fastest; np.cross
+        # does these same operations)
+        ar = 3 * (np.take(targets, rows // n) * n + vi)
+        P = [np.take(self.vT[x], vi) + np.take(Df, ar + x) for x in range(3)]
+        p = [[np.take(P[x], lc[c]) for x in range(3)] for c in range(3)]
+        e1 = [p[1][x] - p[0][x] for x in range(3)]
+        e2 = [p[2][x] - p[0][x] for x in range(3)]
+        fn = [e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]]
+        # each face's change goes to its three corners, in the order one target's scatter adds them
         vn = [np.take(self.vnT[x], vi) + np.bincount(local, np.repeat(fn[x] - np.take(self.fnT[x], fi), 3), len(rows))
               for x in range(3)]
         norm = np.maximum(np.sqrt(vn[0] * vn[0] + vn[1] * vn[1] + vn[2] * vn[2]), 1e-300)  # np.linalg.norm's sums
@@ -571,12 +576,12 @@ def _moved_rows(D, sums=None) -> np.ndarray:
     sums = D.reshape(len(D), -1).sum(1) if sums is None else sums
     if np.isnan(sums).any():  # NaN is nonzero, but rowmax_abs(NaN) > 0 is False: the exact way
         return _rowmax_abs3(D) > 0
-    # nonzero ⇔ some bit other than the sign is set: one pass over the bits, no temporaries
-    u = np.ascontiguousarray(D).view(np.uint64).reshape(-1, 3)
-    x = u[:, 0] | u[:, 1]
-    x |= u[:, 2]
-    x <<= np.uint64(1)
-    return (x != 0).reshape(D.shape[:2])
+    # without NaN, rowmax_abs > 0 ⇔ some component != 0 (−0.0 included): one vectorised
+    # comparison, then the three columns of booleans
+    nz = np.not_equal(D, 0).reshape(-1, 3)
+    x = nz[:, 0] | nz[:, 1]
+    x |= nz[:, 2]
+    return x.reshape(D.shape[:2])
 
 
 def _rowmax_abs3(d) -> np.ndarray:
@@ -917,18 +922,26 @@ def _frame_arrays(bound, rx: RigExport, frames, cache: dict | None = None, table
 
 def build_glb(head, morphs: bool = True, animations: bool = True, sparse: bool = True,
               eps: float = 1e-7, fps: float = 30.0, rx: RigExport | None = None,
-              expressions: dict | None = None, normal_morphs: bool = True) -> bytes:
+              expressions: dict | None = None, normal_morphs: bool = True,
+              texture_png: bytes | None = None) -> bytes:
     """The GLB bytes of ``head`` (see the module docstring for the layout).
 
     ``expressions`` (name → control weights) replaces :data:`prototype.facs.EXPRESSIONS`;
-    ``normal_morphs`` adds NORMAL deltas to the targets (viewers shade the deformed skin).
+    ``normal_morphs`` adds NORMAL deltas to the targets (viewers shade the deformed skin);
+    ``texture_png``: :func:`texture_png` of ``head.texture`` when the caller has it.
     """
-    return _build(head, morphs, animations, sparse, eps, fps, rx, expressions, normal_morphs).glb()
+    return _build(head, morphs, animations, sparse, eps, fps, rx, expressions, normal_morphs, texture_png).glb()
+
+
+def texture_png(image) -> bytes:
+    """The PNG bytes a glb embeds for a texture (float [0, 1] or uint8 RGB)."""
+    return _png_bytes(image)
 
 
 def _build(head, morphs: bool = True, animations: bool = True, sparse: bool = True,
            eps: float = 1e-7, fps: float = 30.0, rx: RigExport | None = None,
-           expressions: dict | None = None, normal_morphs: bool = True) -> _Builder:
+           expressions: dict | None = None, normal_morphs: bool = True,
+           texture_png: bytes | None = None) -> _Builder:
     """:func:`build_glb` up to the GLB bytes: the filled :class:`_Builder`."""
     b = _Builder()
     g = b.g
@@ -952,14 +965,14 @@ def _build(head, morphs: bool = True, animations: bool = True, sparse: bool = Tr
         rx.deltas = rx.deltas[:0]
     rx.pivots.setdefault("jaw", np.asarray(head.vertices, float).mean(0))
 
-    def material(name, color=(0.8, 0.8, 0.8), tex=None, rough=0.6):
+    def material(name, color=(0.8, 0.8, 0.8), tex=None, rough=0.6, png=None):
         m = {"name": name, "pbrMetallicRoughness": {
             "baseColorFactor": [float(c) for c in (list(color)[:3] + [1.0])],
             "metallicFactor": 0.0, "roughnessFactor": rough}}
         if tex is not None:
             if not g["samplers"]:
                 g["samplers"].append({"magFilter": 9729, "minFilter": 9987, "wrapS": 33071, "wrapT": 33071})
-            g["images"].append({"bufferView": b.view(_png_bytes(tex)), "mimeType": "image/png",
+            g["images"].append({"bufferView": b.view(_png_bytes(tex) if png is None else png), "mimeType": "image/png",
                                 "name": f"{name}_texture"})
             g["textures"].append({"sampler": 0, "source": len(g["images"]) - 1})
             m["pbrMetallicRoughness"]["baseColorTexture"] = {"index": len(g["textures"]) - 1}
@@ -988,7 +1001,7 @@ def _build(head, morphs: bool = True, animations: bool = True, sparse: bool = Tr
     # --- skin mesh
     rest = np.asarray(head.vertices, float)
     has_uv = head.uv is not None and np.ndim(head.uv) == 2 and len(head.uv) == len(rest)
-    skin_mat = material("skin", (0.82, 0.66, 0.58), head.texture if has_uv else None)
+    skin_mat = material("skin", (0.82, 0.66, 0.58), head.texture if has_uv else None, png=texture_png)
     prim = primitive(rest * MM_TO_M, head.faces, head.uv, skin_mat)
     n_sparse = 0
     if rx.names:

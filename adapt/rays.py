@@ -60,11 +60,14 @@ class RayScene:
         lo, hi = self.vertices.min(0), self.vertices.max(0)
         self.centre = (lo + hi) / 2 if len(self.vertices) else np.zeros(3)
         self.scene = rtcore_scene.EmbreeScene(_device(), robust=robust)
-        self._keep = (np.ascontiguousarray(self.vertices - self.centre, np.float32),
-                      np.ascontiguousarray(self.faces, np.int32))
-        TriangleMesh(scene=self.scene, vertices=self._keep[0], indices=self._keep[1])
+        # embreex copies the arrays into Embree element by element through Python indexing:
+        # object arrays (Python floats and ints) spare it numpy's boxing of every element
+        # (~17% of building a scene); the values are the float32 / int32 ones either way
+        v32 = np.ascontiguousarray(self.vertices - self.centre, np.float32)
+        TriangleMesh(scene=self.scene, vertices=v32.astype(object),
+                     indices=np.ascontiguousarray(self.faces, np.int32).astype(object))
 
-    def first(self, origins, directions, max_dist=None):
+    def first(self, origins, directions, max_dist=None, barycentric: bool = True):
         """First hit of each ray.
 
         Parameters
@@ -73,6 +76,8 @@ class RayScene:
             Directions need not be unit; ``t`` is in units of their length.
         max_dist : float or (K,) array, optional
             Hits beyond this ``t`` are ignored (a segment query).
+        barycentric : bool
+            False: ``bary`` is None (callers that use only ``tri`` and ``t`` skip building it).
 
         Returns
         -------
@@ -87,7 +92,7 @@ class RayScene:
         d = np.asarray(directions, float).reshape(-1, 3)
         k = len(o)
         if k == 0 or not len(self.faces):
-            return np.full(k, -1, np.int64), np.full(k, np.inf), np.zeros((k, 3))
+            return np.full(k, -1, np.int64), np.full(k, np.inf), np.zeros((k, 3)) if barycentric else None
         o32 = np.ascontiguousarray(o - self.centre, np.float32)
         d32 = np.ascontiguousarray(d, np.float32)
         if max_dist is None:
@@ -98,16 +103,53 @@ class RayScene:
         tri = r["primID"].astype(np.int64)
         hit = tri >= 0
         t = np.where(hit, r["tfar"].astype(float), np.inf)
+        if not barycentric:
+            return tri, t, None
+        bary = np.empty((k, 3))
         u, v = r["u"].astype(float), r["v"].astype(float)
-        bary = np.where(hit[:, None], np.column_stack([1 - u - v, u, v]), 0.0)
+        bary[:, 0] = 1 - u - v
+        bary[:, 1] = u
+        bary[:, 2] = v
+        bary[~hit] = 0.0
         return tri, t, bary
+
+    def first_raw(self, origins, directions):
+        """:meth:`first` without the double-precision bookkeeping, for many rays (a renderer's
+        pixels): Embree's own single-precision answer.
+
+        Parameters
+        ----------
+        origins : (K, 3) or (3,) array
+            Ray origins, or one point all rays start from (a camera).
+        directions : (K, 3) array
+            Used as float32.
+
+        Returns
+        -------
+        tri : (K,) int32
+            Hit triangle, -1 for a miss.
+        u, v : (K,) float32
+            Barycentric coordinates of the hit: ``(1 − u − v, u, v)`` (undefined for misses).
+        """
+        d32 = np.ascontiguousarray(np.asarray(directions).reshape(-1, 3), np.float32)
+        k = len(d32)
+        if k == 0 or not len(self.faces):
+            return np.full(k, -1, np.int32), np.zeros(k, np.float32), np.zeros(k, np.float32)
+        o = np.asarray(origins, float)
+        if o.ndim == 1:  # shift in double precision once, then one float32 fill
+            o32 = np.empty((k, 3), np.float32)
+            o32[:] = (o - self.centre).astype(np.float32)
+        else:
+            o32 = np.ascontiguousarray(o.reshape(-1, 3) - self.centre, np.float32)
+        r = self.scene.run(o32, d32, output=1)
+        return r["primID"], r["u"], r["v"]
 
     def hits(self, origins, directions):
         """First hit of each ray as ``(tri, points)``: the hit point recomputed in double
         precision on the hit triangle (:meth:`refine`); NaN rows and -1 for misses."""
         o = np.asarray(origins, float).reshape(-1, 3)
         d = np.asarray(directions, float).reshape(-1, 3)
-        tri, t, _ = self.first(o, d)
+        tri, t, _ = self.first(o, d, barycentric=False)
         pts = np.full((len(o), 3), np.nan)
         k = tri >= 0
         if k.any():
