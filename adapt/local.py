@@ -218,7 +218,8 @@ def self_intersecting(V, faces, tol: float = 1e-6, rounds: int = 16) -> np.ndarr
     for _ in range(rounds):
         if not len(live):
             break
-        tri, t, _ = scene.first(o[live] + start[live, None] * d[live], d[live], max_dist=hi[live] - start[live])
+        tri, t, _ = scene.first(o[live] + start[live, None] * d[live], d[live], max_dist=hi[live] - start[live],
+                                barycentric=False)
         hit = tri >= 0
         live, tri, t = live[hit], tri[hit], t[hit]
         if not len(live):
@@ -291,7 +292,7 @@ class TargetIntersector:
             os, ds = o @ M[:3, :3].T + M[:3, 3], d @ M[:3, :3].T
             shifts = [sh @ M[:3, :3].T for sh in shifts]
         for sh in shifts:
-            it, t, _ = self.scene.first(os + sh, ds)
+            it, t, _ = self.scene.first(os + sh, ds, barycentric=False)
             better = t < best
             best[better] = t[better]
             tri[better] = it[better]

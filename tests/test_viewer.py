@@ -58,7 +58,8 @@ def test_security_rules(server):
     assert status == 200 and body[:4] == b"glTF"
     assert get(server, f"/{t}/static/vendor/three.module.min.js")[0] == 200
     assert get(server, "/head.glb")[0] == 403                      # no token
-    assert get(server, f"/{t[:-1]}x/head.glb")[0] == 403           # wrong token
+    wrong = t[:-1] + ("y" if t[-1] == "x" else "x")               # differs in its last character
+    assert get(server, f"/{wrong}/head.glb")[0] == 403             # wrong token
     assert get(server, f"/{t}/head.glb", host="evil.example:80")[0] == 403   # DNS rebinding
     assert get(server, f"/{t}/static/../../gltf.py")[0] in (400, 404)
     assert get(server, f"/{t}/static/%2e%2e/%2e%2e/gltf.py")[0] in (400, 404)
