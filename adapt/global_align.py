@@ -362,8 +362,8 @@ def rbf_width(centres, lm_proto=None, scale: float = 1.0, proto_vertices=None) -
     """Width σ of the Gaussian pre-warp for landmark ``centres`` (already scaled, mm).
 
     A few landmarks far apart (the paper's six, with the midline-profile points) need a wide
-    kernel that reaches across a feature (0.42 × the eye distance); dense landmarks (68 iBUG points) are better served by a
-    kernel about as wide as their spacing, which lets the warp follow each feature instead of
+    kernel that reaches across a feature (0.42 × the eye distance); dense landmarks (68 iBUG
+    points) are better served by a kernel about as wide as their spacing, which lets the warp follow each feature instead of
     averaging neighbouring ones (68 points: mean error 1.63 → 1.40 mm on ICT identities 10–17;
     the floor of 0.3 × the eye distance keeps the closed-mouth inner-lip clicks from pulling the
     lips through each other).
@@ -576,8 +576,10 @@ def align(lm_proto: dict, lm_target: dict, proto_vertices, method: str = DEFAULT
 
 
 # --------------------------------------------------------------------------- midline profile
-PROFILE_POINTS = ("profile_nasion", "profile_pronasale", "profile_subnasale", "profile_pogonion",
-                  "profile_labrale_inferius")
+#: the midline-profile points, each with the iBUG point it stands for (a click of that point
+#: makes it unnecessary)
+PROFILE_POINTS = {"profile_nasion": "ibug28", "profile_pronasale": "ibug31", "profile_subnasale": "ibug34",
+                  "profile_pogonion": "ibug09", "profile_labrale_inferius": "ibug58"}
 
 
 def subnasale(ys, z, tip, lip, d, x=0.0):

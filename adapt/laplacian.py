@@ -10,12 +10,12 @@ coordinates share one factorisation).
 
 from __future__ import annotations
 
-import hashlib
-from collections import OrderedDict
-
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+
+from adapt.memo import LRU
+from adapt.memo import content_key as _key
 
 
 def adjacency(faces, n: int, extra_edges=None) -> sp.csr_matrix:
@@ -49,60 +49,44 @@ def laplacian_coordinates(L, V) -> np.ndarray:
     return L @ np.asarray(V, float)
 
 
-class _Cache:
-    """Small LRU of factorisations keyed by (topology, constrained set, weight)."""
-
-    def __init__(self, size: int = 8):
-        self.size = size
-        self.items: OrderedDict = OrderedDict()
-
-    def get(self, key, make):
-        if key in self.items:
-            self.items.move_to_end(key)
-            return self.items[key]
-        val = make()
-        self.items[key] = val
-        while len(self.items) > self.size:
-            self.items.popitem(last=False)
-        return val
+_LAPL = LRU(4)
+_FACT = LRU(8)
 
 
-_LAPL = _Cache(4)
-_FACT = _Cache(8)
-
-
-def _key(*arrays) -> str:
-    h = hashlib.blake2b(digest_size=16)
-    for a in arrays:
-        a = np.ascontiguousarray(a)
-        h.update(str(a.shape).encode())
-        h.update(a.tobytes())
-    return h.hexdigest()
-
-
-def _factor_spd(A):
+def _splu_spd(A, ordering: str = "MMD_AT_PLUS_A"):
     """Sparse LU of the SPD system in SuperLU's symmetric mode (a fill-reducing ordering of
     ``A + Aᵀ``, pivots kept on the diagonal): the same solution, ~2.5× faster to factor than
     the default column ordering, which matters for a scan whose constraint pattern is new."""
-    lu = spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
-    return lu.solve
+    return spla.splu(A, permc_spec=ordering, diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
 
 
-_ORDER = _Cache(4)
+def _factor_spd(A):
+    """The solve of :func:`_splu_spd`."""
+    return _splu_spd(A).solve
+
+
+_ORDER = LRU(4)
 
 
 def _factor_spd_ordered(A, key):
     """:func:`_factor_spd` of ``A`` with its fill-reducing ordering cached under ``key``.
 
     ``LᵀL + diag`` has one sparsity pattern for every constraint set of a topology (the
-    diagonal is always there), so the minimum-degree ordering SuperLU computes for it is
-    computed once and the matrix factored pre-permuted in its natural order: the same ordering
-    and factor, a fifth less work for each new scan's first solve.
+    diagonal is always there), so the minimum-degree ordering SuperLU computes for it the
+    first time is kept and later matrices are factored pre-permuted in their natural order:
+    the same ordering and factor, a fifth less work for each new scan's first solve.
     """
-    perm = _ORDER.get(key, lambda: np.argsort(spla.splu(
-        A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True)).perm_c))
-    lu = spla.splu(A[perm][:, perm].tocsc(), permc_spec="NATURAL", diag_pivot_thresh=0.0,
-                   options=dict(SymmetricMode=True))
+    first = []
+
+    def order():
+        lu = _splu_spd(A)
+        first.append(lu)
+        return np.argsort(lu.perm_c)
+
+    perm = _ORDER.get(key, order)
+    if first:  # factored while finding the ordering
+        return first[0].solve
+    lu = _splu_spd(A[perm][:, perm].tocsc(), "NATURAL")
 
     def solve(b):
         x = np.empty_like(b)

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from adapt.atomic import output_dir, write_bytes, write_json, write_text
+from adapt.memo import LRU, content_key
 
 LANDMARKS_FORMAT = "headfit-landmarks3d"
 PREVIEW_EXPRESSIONS = ("happiness", "surprise")
@@ -35,39 +36,28 @@ def landmarks_in_scan(head, units: str) -> dict:
     return {"format": LANDMARKS_FORMAT, "version": 1, "units": units, "frame": "scan", "points": pts}
 
 
-#: PNG options of the preview: no row filter, zlib level 1 — a shaded render compresses better
-#: so (12% smaller than OpenCV's default) and encodes ~15% faster.
-PREVIEW_PNG = ("IMWRITE_PNG_FILTER", "IMWRITE_PNG_FILTER_NONE", "IMWRITE_PNG_COMPRESSION", 1)
-
-
-def _png(image, params=()) -> bytes:
+def _png(image, fast: bool = False) -> bytes:
+    """PNG bytes of an RGB image (float [0, 1] or uint8). ``fast``: no row filter, zlib level 1
+    — a shaded render (the preview) compresses better so (12% smaller than OpenCV's default)
+    and encodes ~15% faster."""
     import cv2
 
     img = np.asarray(image)
     if img.dtype != np.uint8:
         img = (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8)
-    opts = [getattr(cv2, x) if isinstance(x, str) else x for x in params]
+    opts = [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE, cv2.IMWRITE_PNG_COMPRESSION, 1] if fast else []
     ok, buf = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR), opts)
     if not ok:  # pragma: no cover
         raise RuntimeError("PNG encoding failed")
     return buf.tobytes()
 
 
-_TEXT: dict = {}  # OBJ lines that depend on the prototype only (faces, uv): content -> text
+_TEXT = LRU(16)  # OBJ lines that depend on the prototype only (faces, uv): content -> text
 
 
 def _cached_rows(fmt, arr, rows):
     """``rows(fmt, arr)``, kept for arrays every head of a prototype shares (its faces and uv)."""
-    import hashlib
-
-    a = np.ascontiguousarray(arr)
-    key = (fmt, a.shape, a.dtype.str, hashlib.blake2b(a.tobytes(), digest_size=16).digest())
-    text = _TEXT.get(key)
-    if text is None:
-        if len(_TEXT) >= 16:
-            _TEXT.clear()
-        text = _TEXT[key] = rows(fmt, a)
-    return text
+    return _TEXT.get((fmt, content_key(arr)), lambda: rows(fmt, np.asarray(arr)))
 
 
 def write_obj(head, folder, stem: str = "head", texture_png: bytes | None = None) -> list[str]:
@@ -155,31 +145,15 @@ PREVIEW_OVERSAMPLE = 1.125
 
 
 def _render(prepared, view, size):
-    """One square preview tile.
-
-    A head is taller than wide and the camera frames its larger extent, so the columns left and
-    right of the head's projection only hold background: only the central strip of columns the
-    head covers is ray cast (same camera and pixel pitch — a narrower image of a pinhole camera
-    is the centre crop of the wider one) and the rest is filled with the background colour.
-    ``prepared`` is :func:`prototype.render.prepare` of the meshes (one Embree scene per pose).
-    """
+    """One square preview tile. ``prepared`` is :func:`prototype.render.prepare` of the meshes
+    (one Embree scene per pose); :func:`prototype.render.render` casts rays only where the
+    head's projection is, the rest is background."""
     import cv2
 
-    from prototype.render import BACKGROUND, orbit_camera, render
+    from prototype.render import render
 
     big = int(round(size * PREVIEW_OVERSAMPLE))
-    meshes = prepared["meshes"]
-    pts = prepared["v"]  # the meshes' vertices, merged
-    cam = orbit_camera(pts, view)  # the camera render() would choose
-    xy, z = cam.project(pts, big, big)
-    k = 0
-    if (z > 0).all():  # every point in front of the camera: its projection bounds every hit
-        k = int(np.floor(min(xy[:, 0].min(), big - xy[:, 0].max()))) - 2  # 2 px to spare
-        k = max(0, min(k, big // 2 - 1))
-    img = render(meshes, camera=cam, size=(big - 2 * k, big), supersample=1, prepared=prepared)
-    if k:
-        bg = (np.clip(np.asarray(BACKGROUND, float), 0, 1) * 255 + 0.5).astype(np.uint8)  # as render()
-        img = cv2.copyMakeBorder(img, 0, 0, k, k, cv2.BORDER_CONSTANT, value=[int(x) for x in bg])
+    img = render(prepared["meshes"], view=view, size=(big, big), supersample=1, prepared=prepared)
     return img if big == size else cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA)
 
 
@@ -237,7 +211,7 @@ def write_outputs(head, out_dir, units: str = "mm", timings: dict | None = None,
         timings["files"] = time.perf_counter() - t
         if preview:
             t = time.perf_counter()
-            write_bytes(tmp / "preview.png", _png(preview_image(head), PREVIEW_PNG))
+            write_bytes(tmp / "preview.png", _png(preview_image(head), fast=True))
             files.append("preview.png")
             timings["preview"] = time.perf_counter() - t
         files.append("report.json")

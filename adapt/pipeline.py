@@ -348,15 +348,13 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
         # the same geometric rule on prototype and scan, for the features no click covers.
         from adapt.global_align import PROFILE_POINTS, profile_points
 
-        cover = {"profile_nasion": "ibug28", "profile_pronasale": "ibug31", "profile_subnasale": "ibug34",
-                 "profile_pogonion": "ibug09", "profile_labrale_inferius": "ibug58"}
         pp = _proto_profile(proto)
         S2H = al.scan_to_head
         lt_h = {n: apply(S2H, p) for n, p in pts.items()}
         tv_h = apply(S2H, np.asarray(target.vertices, float))
         tp = profile_points(tv_h, target.faces, lt_h, intersector=_target_in(target, tv_h, S2H))
         H2S = np.linalg.inv(S2H)
-        extra = {n: apply(H2S, tp[n]) for n in PROFILE_POINTS if n in tp and n in pp and cover[n] not in pts}
+        extra = {n: apply(H2S, tp[n]) for n, ib in PROFILE_POINTS.items() if n in tp and n in pp and ib not in pts}
         if extra:
             used_profile = sorted(extra)
             lm_p = {**lm_p, **{n: pp[n] for n in extra}}

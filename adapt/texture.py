@@ -12,12 +12,12 @@ it by OpenCV inpainting) keeps the transition free of seams, and the atlas gutte
 
 from __future__ import annotations
 
-import hashlib
-
 import cv2
 import numpy as np
 
-_TEXEL_CACHE: dict = {}
+from adapt.memo import LRU, content_key
+
+_TEXEL_CACHE = LRU(5)  # per (uv, faces, size): one per prototype and atlas size
 #: Largest side of the baked atlas (a 400×400 reflectance has less detail than this).
 MAX_ATLAS = 512
 
@@ -38,12 +38,10 @@ def _texel_entry(uv, faces, size):
     H, W = size
     uv = np.asarray(uv, float)
     faces = np.asarray(faces, np.int64)
-    h = hashlib.blake2b(digest_size=16)
-    for a in (uv, faces, np.array(size)):
-        h.update(np.ascontiguousarray(a).tobytes())
-    key = h.hexdigest()
-    if key in _TEXEL_CACHE:
-        return _TEXEL_CACHE[key]
+    return _TEXEL_CACHE.get(content_key(uv, faces, np.array(size)), lambda: _build_texels(uv, faces, H, W))
+
+
+def _build_texels(uv, faces, H, W):
     # Rasterise the UV layout: each triangle writes its index into an int32 image (texel
     # centres at integer coordinates after the −0.5 shift; 4 bits of sub-pixel precision).
     # A texel on an edge goes to one of its triangles; its barycentrics are clipped to it.
@@ -72,9 +70,6 @@ def _texel_entry(uv, faces, size):
     gut = np.flatnonzero(src != np.arange(H * W))
     out = (tri, bary.reshape(H, W, 3), src,
            flat, tri.ravel()[flat], np.ascontiguousarray(bary[flat].T), gut, src[gut])
-    if len(_TEXEL_CACHE) > 4:
-        _TEXEL_CACHE.clear()
-    _TEXEL_CACHE[key] = out
     return out
 
 

@@ -40,6 +40,7 @@ import numpy as np
 
 from adapt.errors import HeadfitError
 from landmarks.names import PAPER_SIX
+from prototype.muscles import face_normals  # (M, 3) unnormalised, area-weighted
 
 #: Typical distance from the face surface to the head's vertical axis (mm); see module docstring.
 HEAD_RADIUS_MM = 80.0
@@ -141,17 +142,6 @@ def _unit(v):
     if not np.isfinite(n) or n < 1e-12:
         raise HeadfitError("cannot estimate the scan's orientation: degenerate texture coordinates")
     return v / n
-
-
-def face_normals(vertices, faces):
-    """Unnormalised face normals (area-weighted), (M, 3)."""
-    vT = np.ascontiguousarray(np.asarray(vertices, float).T)
-    f = np.asarray(faces, np.int64)
-    p = [[np.take(vT[c], f[:, j]) for c in range(3)] for j in range(3)]
-    a = [p[1][c] - p[0][c] for c in range(3)]
-    b = [p[2][c] - p[0][c] for c in range(3)]
-    # np.cross(a, b)'s products and differences, coordinate by coordinate
-    return np.column_stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def estimate_cylinder(vertices, faces, uv, units="mm", up=None, front=None, axis_point=None,

@@ -77,11 +77,24 @@ class SurfacePoint:
                    tuple(float(o) for o in d.get("offset", (0.0, 0.0))))
 
 
-def vertex_normals(vertices, faces) -> np.ndarray:
-    """Area-weighted unit vertex normals (outward for a consistently oriented skin)."""
+def face_normals(vertices, faces) -> np.ndarray:
+    """Unnormalised (area-weighted) triangle normals, (M, 3): ``np.cross`` of the two edges
+    from the first corner, the same products and differences coordinate by coordinate (1-D
+    gathers of contiguous columns, ~2× faster)."""
+    vT = np.ascontiguousarray(np.asarray(vertices, float).T)
+    f = np.asarray(faces, np.int64)
+    p = [[np.take(vT[c], f[:, j]) for c in range(3)] for j in range(3)]
+    a = [p[1][c] - p[0][c] for c in range(3)]
+    b = [p[2][c] - p[0][c] for c in range(3)]
+    return np.column_stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def vertex_normals(vertices, faces, fn=None) -> np.ndarray:
+    """Area-weighted unit vertex normals (outward for a consistently oriented skin); ``fn``:
+    :func:`face_normals` of the same mesh, when the caller has them."""
     v = np.asarray(vertices, float)
     f = np.asarray(faces, np.int64)
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    fn = face_normals(v, f) if fn is None else fn
     vn = np.zeros_like(v)
     for k in range(3):
         vn += np.stack([np.bincount(f[:, k], fn[:, c], len(v)) for c in range(3)], axis=1)

@@ -118,43 +118,12 @@ def _merge(meshes):
     return np.concatenate(verts), np.concatenate(faces), np.array(offsets)
 
 
-_INCIDENCE: dict = {}  # vertex × face incidence matrices, per topology (every head of a prototype shares one)
-
-
 def _vertex_normals(v, f):
-    """Unit vertex normals and the (unnormalised) face normals, for smooth and flat shading:
-    the area-weighted normals of :func:`prototype.muscles.vertex_normals`, summed by a sparse
-    vertex × face incidence matrix kept per topology."""
-    import hashlib
+    """Unit vertex normals and the (unnormalised) face normals, for smooth and flat shading."""
+    from prototype.muscles import face_normals, vertex_normals
 
-    fc = np.ascontiguousarray(f, np.int64)
-    vT = np.ascontiguousarray(np.asarray(v, float).T)
-    p = [[np.take(vT[c], fc[:, j]) for c in range(3)] for j in range(3)]
-    e1 = [p[1][c] - p[0][c] for c in range(3)]
-    e2 = [p[2][c] - p[0][c] for c in range(3)]
-    fn = np.column_stack([e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2],
-                          e1[0] * e2[1] - e1[1] * e2[0]])  # np.cross(e1, e2), by coordinates
-    key = (len(v), hashlib.blake2b(fc.tobytes(), digest_size=16).digest())
-    S = _INCIDENCE.get(key)
-    if S is None:
-        import scipy.sparse as sp
-
-        if len(_INCIDENCE) >= 8:
-            _INCIDENCE.clear()
-        S = _INCIDENCE[key] = sp.csr_matrix((np.ones(fc.size), (fc.ravel(), np.repeat(np.arange(len(fc)), 3))),
-                                            shape=(len(v), len(fc)))
-    vn = S @ fn
-    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300), fn
-
-
-def _interp(b, values, tri_vertices):
-    """Barycentric interpolation of per-vertex ``values`` (V, C) at hits in triangles given by
-    their corner indices (K, 3), single precision."""
-    a = np.asarray(values, np.float32)
-    out = b[:, :1] * a[tri_vertices[:, 0]]
-    out += b[:, 1:2] * a[tri_vertices[:, 1]]
-    out += b[:, 2:3] * a[tri_vertices[:, 2]]
-    return out
+    fn = face_normals(v, f)
+    return vertex_normals(v, f, fn), fn
 
 
 def _sample_texture(tex, uv):

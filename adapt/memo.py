@@ -1,0 +1,46 @@
+"""Small in-process caches keyed by array content.
+
+Much of what one scan's adaptation and outputs compute depends only on the prototype (its
+topology, its UV layout): factorisations, texel maps, OBJ text. These are kept under a hash of
+the arrays they came from, so every head of a prototype reuses them and nothing goes stale when
+an array changes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections import OrderedDict
+
+import numpy as np
+
+
+def content_key(*arrays) -> str:
+    """A hash of the arrays' shapes, dtypes and bytes."""
+    h = hashlib.blake2b(digest_size=16)
+    for a in arrays:
+        a = np.ascontiguousarray(a)
+        h.update(f"{a.shape}{a.dtype.str}".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+class LRU:
+    """A small least-recently-used cache: ``get(key, make)`` returns the kept value or makes,
+    keeps and returns it; at most ``size`` values are kept."""
+
+    def __init__(self, size: int = 8):
+        self.size = size
+        self.items: OrderedDict = OrderedDict()
+
+    def get(self, key, make):
+        if key in self.items:
+            self.items.move_to_end(key)
+            return self.items[key]
+        val = make()
+        self.items[key] = val
+        while len(self.items) > self.size:
+            self.items.popitem(last=False)
+        return val
+
+    def clear(self):
+        self.items.clear()
