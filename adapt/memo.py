@@ -9,6 +9,7 @@ an array changes.
 from __future__ import annotations
 
 import hashlib
+import threading
 from collections import OrderedDict
 
 import numpy as np
@@ -31,16 +32,20 @@ class LRU:
     def __init__(self, size: int = 8):
         self.size = size
         self.items: OrderedDict = OrderedDict()
+        self._lock = threading.Lock()  # Dask workers may run scans in threads
 
     def get(self, key, make):
-        if key in self.items:
-            self.items.move_to_end(key)
-            return self.items[key]
-        val = make()
-        self.items[key] = val
-        while len(self.items) > self.size:
-            self.items.popitem(last=False)
+        with self._lock:
+            if key in self.items:
+                self.items.move_to_end(key)
+                return self.items[key]
+        val = make()  # outside the lock: two threads may both make a new value, once
+        with self._lock:
+            self.items[key] = val
+            while len(self.items) > self.size:
+                self.items.popitem(last=False)
         return val
 
     def clear(self):
-        self.items.clear()
+        with self._lock:
+            self.items.clear()
