@@ -143,10 +143,10 @@ def flipped_triangles(V, faces, ref_normals, cos_min: float = 0.0, area_min: flo
     return valid_ref & (~ok | (cosang <= cos_min))
 
 
-def _patch_shifts(mask, displacement, exclude, faces, rings: int = 2) -> np.ndarray:
+def _patch_shifts(mask, displacement, exclude, faces, rings: int = 2, ring_of=None) -> np.ndarray:
     """For the vertices in ``mask``: the mean ``displacement`` of the vertices within ``rings``
     rings around each connected patch of ``mask`` (``exclude``: vertices not to average).
-    Returns (mask.sum(), 3)."""
+    ``ring_of``: a :class:`_Rings` of ``faces`` already built. Returns (mask.sum(), 3)."""
     import scipy.sparse as sp
     from scipy.sparse.csgraph import connected_components
 
@@ -160,23 +160,46 @@ def _patch_shifts(mask, displacement, exclude, faces, rings: int = 2) -> np.ndar
     e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
     A = sp.coo_matrix((np.ones(len(e)), (pos[e[:, 0]], pos[e[:, 1]])), shape=(len(idx), len(idx)))
     _, lab = connected_components(A, directed=False)
+    ring_of = ring_of or _Rings(faces, len(mask))
     for k in range(lab.max() + 1):
         comp = np.zeros(len(mask), bool)
         comp[idx[lab == k]] = True
-        ring = comp.copy()
-        for _ in range(rings):
-            ring |= _spread(ring, faces)
-        ring &= ~comp & ~exclude
+        ring = ring_of.grow(comp, rings) & ~comp & ~exclude
         if ring.any():
             out[lab == k] = displacement[ring].mean(0)
     return out
 
 
-def _spread(mask, faces) -> np.ndarray:
-    """Vertices sharing a triangle with a vertex in ``mask`` (one ring)."""
-    out = np.zeros_like(mask)
-    out[faces[mask[faces].any(1)].ravel()] = True
-    return out
+class _Rings:
+    """Rings of vertices around masks on one mesh: the vertex–vertex "share a triangle" matrix
+    built once, then one sparse product per ring (the local fit grows masks ~60 times;
+    gathering over every triangle each time cost more than the solves it guards).
+
+    Examples
+    --------
+    >>> r = _Rings(np.array([[0, 1, 2], [2, 3, 4]]), 6)
+    >>> r.grow(np.array([1, 0, 0, 0, 0, 0], bool), 1).astype(int).tolist()
+    [1, 1, 1, 0, 0, 0]
+    """
+
+    def __init__(self, faces, n: int):
+        import scipy.sparse as sp
+
+        f = np.asarray(faces, np.int64)
+        inc = sp.csr_matrix((np.ones(f.size, np.int32), (f.ravel(), np.repeat(np.arange(len(f)), 3))),
+                            shape=(n, len(f)))
+        self.adj = (inc @ inc.T).tocsr()
+
+    def spread(self, mask) -> np.ndarray:
+        """Vertices sharing a triangle with a vertex in ``mask`` (one ring)."""
+        return (self.adj @ np.asarray(mask, np.int32)) > 0
+
+    def grow(self, mask, k: int) -> np.ndarray:
+        """``mask`` and ``k`` rings around it."""
+        mask = np.asarray(mask, bool)
+        for _ in range(k):
+            mask = mask | self.spread(mask)
+        return mask
 
 
 def _edges(f, n) -> np.ndarray:
@@ -425,10 +448,8 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
         constrained[ai] = True
         counts["anchored"] = int(len(np.unique(ai)))
 
-    def grow(mask, k):
-        for _ in range(k):
-            mask = mask | _spread(mask, faces)
-        return mask
+    rings = _Rings(faces, n)
+    grow = rings.grow
 
     def weights(c):
         # feather the constraints over a few rings inside the border of what was fitted, so
@@ -436,7 +457,7 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
         w = np.full(n, float(weight))
         out = ~c
         for k in range(1, feather + 1):
-            ring = c & _spread(out, faces) & ~out
+            ring = c & rings.spread(out) & ~out
             w[ring] = weight * k / (feather + 1)
             out = out | ring
         return w
@@ -489,7 +510,7 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
                 # by a translation: held where the prototype was, a patch lies as far from
                 # the scan as the prototype did (10 mm at a mouth corner wider than the
                 # prototype's). A translated patch cannot fold; its rim blends in (eq 12).
-                pin_goal[newly] = V0[newly] + (_patch_shifts(newly, V - V0, pinned, faces) if shift else 0.0)
+                pin_goal[newly] = V0[newly] + (_patch_shifts(newly, V - V0, pinned, faces, ring_of=rings) if shift else 0.0)
             V = solve()
         return V
 
