@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from adapt import laplacian
+from prototype.muscles import face_normals as _area_normals
 from prototype.muscles import vertex_normals
 
 
@@ -124,18 +125,14 @@ def barycentric(points, tri_vertices) -> np.ndarray:
 
 def face_normals(V, faces) -> np.ndarray:
     """Unit normals of triangles (zero for degenerate ones)."""
-    V = np.asarray(V, float)
-    f = np.asarray(faces)
-    n = np.cross(V[f[:, 1]] - V[f[:, 0]], V[f[:, 2]] - V[f[:, 0]])
+    n = _area_normals(V, faces)
     ln = np.linalg.norm(n, axis=1, keepdims=True)
     return np.divide(n, ln, out=np.zeros_like(n), where=ln > 0)
 
 
 def flipped_triangles(V, faces, ref_normals, cos_min: float = 0.0, area_min: float = 1e-10) -> np.ndarray:
     """Triangles whose normal turned against the reference (or that collapsed)."""
-    V = np.asarray(V, float)
-    f = np.asarray(faces)
-    n = np.cross(V[f[:, 1]] - V[f[:, 0]], V[f[:, 2]] - V[f[:, 0]])
+    n = _area_normals(V, faces)
     a = np.linalg.norm(n, axis=1)
     ok = a > area_min
     cosang = np.einsum("ij,ij->i", n, ref_normals) / np.where(ok, a, 1)
@@ -285,14 +282,18 @@ class TargetIntersector:
         self.to_scene = None if to_scene is None else np.asarray(to_scene, float)
         self.normals = face_normals(self.vertices, self.faces)
 
-    def first_hits(self, origins, directions, jitter: bool = True):
+    def first_hits(self, origins, directions, jitter: bool = True, reach=None, tol: float = 0.0):
         """(tri, location) of each ray's first hit; tri = −1 for a miss.
 
         Embree works in single precision and is not watertight: a ray through a vertex or
-        along an edge of F* can slip through the crack. With ``jitter`` each ray is also cast
-        twice more, shifted sideways by a few micrometres, and the nearest hit wins; the hit is
-        then recomputed in double precision on the original ray (ray–plane intersection with
-        the hit triangle), so eq 19's ``β`` does not inherit Embree's rounding.
+        along an edge of F* can slip through the crack. With ``jitter`` each ray that missed is
+        cast twice more, shifted sideways by a few micrometres, and the nearest hit wins (given
+        ``reach``, (K, 3) points the rays aim at, so are rays whose hit lies farther than ``tol``
+        from their point: slipping through there finds what lies behind); the hit is then
+        recomputed in double precision on the original ray (ray–plane intersection with the
+        hit triangle), so eq 19's ``β`` does not inherit Embree's rounding. (Re-casting only
+        those rays, not all, is a third of the work; a ray that hit where it aimed has no
+        crack to slip through.)
         """
         o = np.ascontiguousarray(origins, float)
         d = np.ascontiguousarray(directions, float)
@@ -301,24 +302,28 @@ class TargetIntersector:
         loc = np.full((n, 3), np.nan)
         if n == 0:
             return tri, loc
-        best = np.full(n, np.inf)
-        shifts = [np.zeros(3)]  # sideways offsets of the ray origins, (3,) or (K, 3)
-        if jitter:
-            eps = 1e-6 * float(np.ptp(self.vertices, axis=0).max() or 1.0)
-            a = np.cross(d, np.where(np.abs(d[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
-            a /= np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-12)
-            b = np.cross(d, a)
-            shifts = [np.zeros(3), eps * a, eps * b]
-        os, ds = o, d
-        if self.to_scene is not None:  # a point o + t·d maps to os + t·ds: t carries over
-            M = self.to_scene
+        os, ds, M = o, d, self.to_scene
+        if M is not None:  # a point o + t·d maps to os + t·ds: t carries over
             os, ds = o @ M[:3, :3].T + M[:3, 3], d @ M[:3, :3].T
-            shifts = [sh @ M[:3, :3].T for sh in shifts]
-        for sh in shifts:
-            it, t, _ = self.scene.first(os + sh, ds, barycentric=False)
-            better = t < best
-            best[better] = t[better]
-            tri[better] = it[better]
+        tri, best, _ = self.scene.first(os, ds, barycentric=False)
+        if jitter:
+            redo = tri < 0
+            if reach is not None:
+                at = o + np.where(np.isfinite(best), best, 0.0)[:, None] * d
+                redo |= ~(np.linalg.norm(at - np.asarray(reach, float), axis=1) <= tol)
+            r = np.flatnonzero(redo)
+            if len(r):
+                eps = 1e-6 * float(np.ptp(self.vertices, axis=0).max() or 1.0)
+                dr = d[r]
+                a = np.cross(dr, np.where(np.abs(dr[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
+                a /= np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-12)
+                for sh in (eps * a, eps * np.cross(dr, a)):
+                    if M is not None:
+                        sh = sh @ M[:3, :3].T
+                    it, t, _ = self.scene.first(os[r] + sh, ds[r], barycentric=False)
+                    better = t < best[r]
+                    best[r[better]] = t[better]
+                    tri[r[better]] = it[better]
         k = tri >= 0
         if k.any():
             t, _ = self.scene.refine(os[k], ds[k], tri[k])
@@ -393,7 +398,7 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
     occluded = np.zeros(n, bool)
     if occlusion_tol is not None and cast.any():
         own = TargetIntersector(V0, faces)
-        o_tri, o_loc = own.first_hits(origins[cast], dirs[cast])
+        o_tri, o_loc = own.first_hits(origins[cast], dirs[cast], reach=V0[cast], tol=occlusion_tol)
         # visible iff the ray's first hit on the prototype is the vertex itself: a hit before
         # it is an occluder, a hit behind it means the ray grazed past (a silhouette vertex)
         occ = (o_tri < 0) | ~(np.linalg.norm(np.nan_to_num(o_loc - V0[cast], nan=np.inf), axis=1) <= occlusion_tol)
