@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from adapt import laplacian
+from adapt.memo import LRU, content_key
 from prototype.muscles import face_normals as _area_normals
 from prototype.muscles import vertex_normals
 
@@ -207,6 +208,9 @@ def _edges(f, n) -> np.ndarray:
     return np.column_stack([key // max(n, 1), key % max(n, 1)])
 
 
+_EDGES = LRU(4)
+
+
 def self_intersecting(V, faces, tol: float = 1e-6, rounds: int = 16) -> np.ndarray:
     """Vertices of triangles that pass through other (non-adjacent) triangles of the same mesh.
 
@@ -222,7 +226,7 @@ def self_intersecting(V, faces, tol: float = 1e-6, rounds: int = 16) -> np.ndarr
     bad = np.zeros(len(V), bool)
     if not len(f):
         return bad
-    e = _edges(f, len(V))
+    e = _EDGES.get(content_key(f, np.array([len(V)])), lambda: _edges(f, len(V)))  # one per topology
     o = V[e[:, 0]]
     d = V[e[:, 1]] - o
     ln = np.linalg.norm(d, axis=1)
