@@ -349,13 +349,18 @@ def fit_rbf(src, dst, sigma: float, smoothing: float = 1e-3, soft=None) -> RBFWa
 #: 1.90 mm, the brows from 2.39 to 2.00; 68 landmarks sit at the lower end, unchanged)
 RBF_SPACING = 2.0
 RBF_WIDTH_RANGE = (0.3, 0.42)
-#: landmarks named PROFILE_PREFIX… are geometric picks: extra RBF ridge (kernel value at 0 = 1)
+#: landmarks named PROFILE_PREFIX… (the midline profile) or "lips_…" (:mod:`adapt.lips`) are
+#: geometric picks: extra RBF ridge (kernel value at 0 = 1)
 PROFILE_PREFIX = "profile_"
+GEOMETRIC_PREFIXES = (PROFILE_PREFIX, "lips_")
 PROFILE_RIDGE_DEFAULT = 3.0
 #: the two corner picks (chord rules) are surer than the extremum picks and steer more: six
 #: landmarks on ICT identities 10–29, mean 2.07 -> 1.99 mm, worst 2.91 -> 2.74 (ridge 1: 2.02;
 #: 0.1: 1.99)
-PROFILE_RIDGE = {"profile_subnasale": 0.3, "profile_labrale_inferius": 0.3}
+#: The mouth corners (adapt.lips, ~1.2 mm from iBUG 49/55) in between: six landmarks on ICT
+#: identities 10–29, mean 1.90 -> 1.78 mm (ridge 0.3: 1.83, 3: 1.82, 10: 1.87).
+PROFILE_RIDGE = {"profile_subnasale": 0.3, "profile_labrale_inferius": 0.3,
+                 "lips_corner_right": 1.0, "lips_corner_left": 1.0}
 
 
 def rbf_width(centres, lm_proto=None, scale: float = 1.0, proto_vertices=None) -> float:
@@ -530,7 +535,7 @@ def align(lm_proto: dict, lm_target: dict, proto_vertices, method: str = DEFAULT
     # (with the prototype's nose and chin calibrated to ICT's average head, interpolating them
     # exactly added their picking noise: six landmarks on ICT identities 10-21, mean 2.64 ->
     # 2.24 mm, worst 4.00 -> 2.93)
-    geo = np.array([n.startswith(PROFILE_PREFIX) for n in names])
+    geo = np.array([n.startswith(GEOMETRIC_PREFIXES) for n in names])
     if geo.any() and (~geo).sum() >= 4:
         s, R, t, inl0 = robust_similarity(src[~geo], dst[~geo])
         inl = np.ones(len(names), bool)
@@ -582,6 +587,19 @@ PROFILE_POINTS = {"profile_nasion": "ibug28", "profile_pronasale": "ibug31", "pr
                   "profile_pogonion": "ibug09", "profile_labrale_inferius": "ibug58"}
 
 
+def eyes_and_lip(lm: dict):
+    """``(left eye centre, right eye centre, their midpoint, lip top, eye–lip height d)`` of a
+    landmark set in the head frame (+y up), the reference the relief rules measure in; None
+    without those landmarks or when the lip top is not below the eyes."""
+    try:
+        le, re, c = eye_centres(lm)
+        m = np.asarray(lm["upper_lip_top"], float)
+    except KeyError:
+        return None
+    d = float(c[1] - m[1])
+    return (le, re, c, m, d) if d > 0 else None
+
+
 def subnasale(ys, z, tip, lip, d, x=0.0):
     """The subnasale on a midline profile ``z(ys)`` (+y up, +z forwards): the corner where the
     underside of the nose meets the upper lip, taken as the profile point farthest behind the
@@ -605,14 +623,17 @@ def subnasale(ys, z, tip, lip, d, x=0.0):
     return np.array([x, ys[i], z[i]])
 
 
-def labrale_inferius(ys, z, lip, d, x=0.0):
+def labrale_inferius(ys, z, lip, d, x=0.0, stomion=None):
     """The labrale inferius on a midline profile ``z(ys)`` (+y up, +z forwards, ``ys``
     increasing and evenly spaced): the lower vermilion border, where the front of the lower lip
     turns back towards the mentolabial sulcus.
 
     Taken as the sharpest convex bend (most negative z'' of the profile smoothed over 0.05 ``d``)
-    between 0.15 and 0.5 ``d`` below the lip top ``lip``; None when that lies on the band's
-    edge or is barely a bend. A mouth slit the rays see into (the prototype's) is bridged first, so
+    between 0.15 and 0.5 ``d`` below the lip top ``lip`` — or, given the height ``stomion``
+    where the lips meet (:func:`adapt.lips.mouth_corners`), between 0.03 and 0.35 ``d`` below
+    that: a thin upper lip puts the lower lip's border less than 0.15 ``d`` below the lip top
+    (ICT identity 2: the lips meet 0.08 ``d`` below it, and the old band began below the
+    border). None when the bend lies on the band's edge or is barely a bend. A mouth slit the rays see into (the prototype's) is bridged first, so
     the prototype and a closed-mouth scan get the same point: on ICT identities 10–29 it is
     found on all 20 and lies at the same place relative to iBUG 58 as on the prototype within
     ±0.5 mm (worst 1.4 mm); the chord rule of :func:`subnasale`, tried here, was refused on
@@ -628,7 +649,10 @@ def labrale_inferius(ys, z, lip, d, x=0.0):
         z[slit] = np.interp(ys[slit], ys[~slit], z[~slit])
     h = float(ys[1] - ys[0])
     z2 = np.gradient(np.gradient(gaussian_filter1d(z, 0.05 * d / h), h), h)
-    s = np.flatnonzero((ys >= lip[1] - 0.5 * d) & (ys <= lip[1] - 0.15 * d))
+    if stomion is None:
+        s = np.flatnonzero((ys >= lip[1] - 0.5 * d) & (ys <= lip[1] - 0.15 * d))
+    else:
+        s = np.flatnonzero((ys >= stomion - 0.35 * d) & (ys <= stomion - 0.03 * d))
     if len(s) < 3:
         return None
     j = s[np.argmin(z2[s])]
@@ -638,7 +662,7 @@ def labrale_inferius(ys, z, lip, d, x=0.0):
     return np.array([x, ys[j], z[j]])
 
 
-def profile_points(vertices, faces, lm: dict, bins: int = 160, intersector=None) -> dict:
+def profile_points(vertices, faces, lm: dict, bins: int = 160, intersector=None, stomion=None) -> dict:
     """Points of the midline profile found from the geometry alone (head frame: +y up, +z forwards).
 
     Rays cast backwards (−z) along the sagittal line through the eye midpoint give the
@@ -652,19 +676,16 @@ def profile_points(vertices, faces, lm: dict, bins: int = 160, intersector=None)
     chin too. Returns {} when the profile is implausible (a hole on the midline, no nose).
     The sampling is relative to the eye–lip height, so a scaled head gives scaled points.
     ``intersector``: an :class:`adapt.local.TargetIntersector` of the same mesh, to reuse its
-    Embree scene.
+    Embree scene; ``stomion``: the height where the lips meet, when known (for
+    :func:`labrale_inferius`).
     """
     from adapt.local import TargetIntersector
 
     V = np.asarray(vertices, float)
-    try:
-        _, _, c = eye_centres(lm)
-        m = np.asarray(lm["upper_lip_top"], float)
-    except KeyError:
+    ref = eyes_and_lip(lm)
+    if ref is None or len(faces) == 0:
         return {}
-    d = c[1] - m[1]  # eye–lip height
-    if d <= 0 or len(faces) == 0:
-        return {}
+    _, _, c, m, d = ref
     ys = m[1] - 1.3 * d + 2.6 * d * (np.arange(bins) + 0.5) / bins
     front = float(V[:, 2].max()) + 10.0
     o = np.column_stack([np.full(len(ys), c[0]), ys, np.full(len(ys), front)])
@@ -690,7 +711,7 @@ def profile_points(vertices, faces, lm: dict, bins: int = 160, intersector=None)
     nas = pick(tip[1] + 0.15 * d, c[1] + 0.25 * d, "min")
     sub = subnasale(ys, z, tip, m, d, c[0])
     pog = pick(m[1] - 1.1 * d, m[1] - 0.45 * d, "max")
-    li = labrale_inferius(ys, z, m, d, c[0])
+    li = labrale_inferius(ys, z, m, d, c[0], stomion)
     out = {}
     for name, p in zip(PROFILE_POINTS, (nas, tip, sub, pog, li)):
         if p is not None:

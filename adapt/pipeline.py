@@ -204,13 +204,23 @@ def slit_bridges(proto) -> np.ndarray:
     return b
 
 
-def _proto_profile(proto) -> dict:
-    """The prototype's midline profile points (cached on the object)."""
+def _relief_points(vertices, faces, lm, intersector=None) -> dict:
+    """Points found on a surface's relief in the head frame: the midline profile's
+    (:func:`adapt.global_align.profile_points`) and the mouth corners (:mod:`adapt.lips`)."""
     from adapt.global_align import profile_points
+    from adapt.lips import mouth_corners
 
+    lips = mouth_corners(vertices, faces, lm, intersector=intersector)
+    st = lips.get("lips_stomion")
+    return {**profile_points(vertices, faces, lm, intersector=intersector, stomion=None if st is None else st[1]),
+            **lips}
+
+
+def _proto_profile(proto) -> dict:
+    """The prototype's relief points (:func:`_relief_points`, cached on the object)."""
     pp = getattr(proto, "_profile_points", None)
     if pp is None:
-        pp = profile_points(proto.vertices, proto.faces, proto.landmarks())
+        pp = _relief_points(proto.vertices, proto.faces, proto.landmarks())
         try:
             object.__setattr__(proto, "_profile_points", pp)
         except (AttributeError, TypeError):
@@ -344,17 +354,20 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
     clicked = dict(pts)
     used_profile = []
     if method == "rbf" and profile:
-        # Beyond the clicks: midline profile points (nasion, nose tip, subnasale, lower lip, chin) found by
-        # the same geometric rule on prototype and scan, for the features no click covers.
-        from adapt.global_align import PROFILE_POINTS, profile_points
+        # Beyond the clicks: midline profile points (nasion, nose tip, subnasale, lower lip, chin)
+        # and the mouth corners, found by the same geometric rule on prototype and scan, for the
+        # features no click covers.
+        from adapt.global_align import PROFILE_POINTS
+        from adapt.lips import LIP_POINTS
 
         pp = _proto_profile(proto)
         S2H = al.scan_to_head
         lt_h = {n: apply(S2H, p) for n, p in pts.items()}
         tv_h = apply(S2H, np.asarray(target.vertices, float))
-        tp = profile_points(tv_h, target.faces, lt_h, intersector=_target_in(target, tv_h, S2H))
+        tp = _relief_points(tv_h, target.faces, lt_h, intersector=_target_in(target, tv_h, S2H))
         H2S = np.linalg.inv(S2H)
-        extra = {n: apply(H2S, tp[n]) for n, ib in PROFILE_POINTS.items() if n in tp and n in pp and ib not in pts}
+        extra = {n: apply(H2S, tp[n]) for n, ib in {**PROFILE_POINTS, **LIP_POINTS}.items()
+                 if n in tp and n in pp and ib not in pts}
         if extra:
             used_profile = sorted(extra)
             lm_p = {**lm_p, **{n: pp[n] for n in extra}}
