@@ -131,7 +131,8 @@ def mouth_corners(vertices, faces, lm: dict, intersector=None) -> dict:
     ys = m[1] - 0.5 * d + h * np.arange(int(0.52 * d / h) + 1)
     gx, gy = np.meshgrid(xs, ys)
     o = np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, V[:, 2].max() + 10.0)])
-    tri, loc = (intersector or TargetIntersector(V, faces)).first_hits(o, np.tile([0.0, 0.0, -1.0], (len(o), 1)))
+    tri, loc = (intersector or TargetIntersector(V, faces)).first_hits(o, np.tile([0.0, 0.0, -1.0], (len(o), 1)),
+                                                                        exact=False)
     hole = (tri < 0).reshape(gx.shape)
     if hole.mean() > 0.3:
         return {}

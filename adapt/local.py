@@ -286,7 +286,8 @@ class TargetIntersector:
         self.to_scene = None if to_scene is None else np.asarray(to_scene, float)
         self.normals = face_normals(self.vertices, self.faces)
 
-    def first_hits(self, origins, directions, jitter: bool = True, reach=None, tol: float = 0.0):
+    def first_hits(self, origins, directions, jitter: bool = True, reach=None, tol: float = 0.0,
+                   exact: bool = True):
         """(tri, location) of each ray's first hit; tri = −1 for a miss.
 
         Embree works in single precision and is not watertight: a ray through a vertex or
@@ -297,7 +298,8 @@ class TargetIntersector:
         recomputed in double precision on the original ray (ray–plane intersection with the
         hit triangle), so eq 19's ``β`` does not inherit Embree's rounding. (Re-casting only
         those rays, not all, is a third of the work; a ray that hit where it aimed has no
-        crack to slip through.)
+        crack to slip through.) ``exact=False`` keeps Embree's single-precision hit (~1e-5 of
+        the mesh's size: plenty for a depth image) and skips the recomputation.
         """
         o = np.ascontiguousarray(origins, float)
         d = np.ascontiguousarray(directions, float)
@@ -330,8 +332,10 @@ class TargetIntersector:
                     tri[r[better]] = it[better]
         k = tri >= 0
         if k.any():
-            t, _ = self.scene.refine(os[k], ds[k], tri[k])
-            t = np.where(np.isfinite(t), t, best[k])
+            t = best[k]
+            if exact:
+                t2, _ = self.scene.refine(os[k], ds[k], tri[k])
+                t = np.where(np.isfinite(t2), t2, t)
             loc[k] = o[k] + t[:, None] * d[k]
         return tri, loc
 
