@@ -353,6 +353,7 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
     al = align(lm_p, pts, proto.vertices, method=method, mm_per_unit=k, proto_faces=proto.faces)
     clicked = dict(pts)
     used_profile = []
+    relief_frame = None  # (scan → frame, F* there, its intersector): reused by the local fit
     if method == "rbf" and profile:
         # Beyond the clicks: midline profile points (nasion, nose tip, subnasale, lower lip, chin)
         # and the mouth corners, found by the same geometric rule on prototype and scan, for the
@@ -364,7 +365,8 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
         S2H = al.scan_to_head
         lt_h = {n: apply(S2H, p) for n, p in pts.items()}
         tv_h = apply(S2H, np.asarray(target.vertices, float))
-        tp = _relief_points(tv_h, target.faces, lt_h, intersector=_target_in(target, tv_h, S2H))
+        relief_frame = (S2H, tv_h, _target_in(target, tv_h, S2H))
+        tp = _relief_points(tv_h, target.faces, lt_h, intersector=relief_frame[2])
         H2S = np.linalg.inv(S2H)
         extra = {n: apply(H2S, tp[n]) for n, ib in {**PROFILE_POINTS, **LIP_POINTS}.items()
                  if n in tp and n in pp and ib not in pts}
@@ -382,8 +384,11 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
     aligned = al.prototype_in_frame(skin0)
     t = _timer(timings, "global", t)
 
-    tv = al.scan_in_frame(np.asarray(target.vertices, float))
-    tgt = _target_in(target, tv, al.scan_to_frame)
+    if relief_frame is not None and np.array_equal(relief_frame[0], al.scan_to_frame):
+        _, tv, tgt = relief_frame  # the relief points' similarity is the clicks' alone: same frame
+    else:
+        tv = al.scan_in_frame(np.asarray(target.vertices, float))
+        tgt = _target_in(target, tv, al.scan_to_frame)
     masks = getattr(proto, "masks", {}) or {}
     interior = np.asarray(masks.get("interior", np.zeros(len(skin0), bool)), bool)
     scale = float(np.linalg.norm(eye_centres(lm_p)[0] - eye_centres(lm_p)[1])) if "right_eye_outer" in lm_p else 60.0
