@@ -232,7 +232,7 @@ def self_intersecting(V, faces, tol: float = 1e-6, rounds: int = 16) -> np.ndarr
     ln = np.linalg.norm(d, axis=1)
     ok = ln > 0
     e, o, d, ln = e[ok], o[ok], d[ok] / ln[ok, None], ln[ok]
-    scene = RayScene(V, f)
+    scene = RayScene(V, f, shared_faces=True)
     # Segments start just past their first vertex (the triangles around it touch the segment
     # there) and stop just before the last; a hit on a triangle sharing a vertex with the edge
     # (grazing along it) is stepped over and the segment cast on from there.
@@ -270,7 +270,7 @@ LOCAL_MAX_FRACTION = 0.5
 class TargetIntersector:
     """F* with an Embree scene, built once per target."""
 
-    def __init__(self, vertices, faces, uv=None, scene=None, to_scene=None):
+    def __init__(self, vertices, faces, uv=None, scene=None, to_scene=None, shared_faces: bool = False):
         """``scene``: an :class:`adapt.rays.RayScene` of the same triangles in other coordinates
         (F* in the scan frame, already built for lifting the landmarks), ``to_scene`` the 4×4
         similarity from ``vertices``' frame into it; rays are mapped instead of the mesh."""
@@ -281,7 +281,7 @@ class TargetIntersector:
         self.uv = None if uv is None else np.asarray(uv, float)
         if scene is None:
             # robust traversal: radial rays aim straight at vertices, where cracks let them slip
-            scene, to_scene = RayScene(self.vertices, self.faces, robust=True), None
+            scene, to_scene = RayScene(self.vertices, self.faces, robust=True, shared_faces=shared_faces), None
         self.scene = scene
         self.to_scene = None if to_scene is None else np.asarray(to_scene, float)
         self.normals = face_normals(self.vertices, self.faces)
@@ -405,7 +405,7 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
     # occluding part of F*. They are blended instead of fitted.
     occluded = np.zeros(n, bool)
     if occlusion_tol is not None and cast.any():
-        own = TargetIntersector(V0, faces)
+        own = TargetIntersector(V0, faces, shared_faces=True)
         o_tri, o_loc = own.first_hits(origins[cast], dirs[cast], reach=V0[cast], tol=occlusion_tol)
         # visible iff the ray's first hit on the prototype is the vertex itself: a hit before
         # it is an occluder, a hit behind it means the ray grazed past (a silhouette vertex)

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from adapt.memo import LRU, content_key
 
 _DEVICE = None
 
@@ -39,6 +40,24 @@ def _device():
     return _DEVICE
 
 
+_ROWS = LRU(4)
+
+
+def _index_rows(faces):
+    """``faces`` as a 1-D object array of ``(a, b, c)`` tuples, kept per topology.
+
+    embreex reads triangle ``i`` as ``indices[i][0]``, ``[i][1]``, ``[i][2]``: on a 2-D array
+    each ``indices[i]`` makes a row view, on this array it is the kept tuple itself.
+    """
+
+    def make():
+        rows = np.empty(len(faces), object)
+        rows[:] = list(map(tuple, np.asarray(faces, np.int64).tolist()))
+        return rows
+
+    return _ROWS.get(content_key(np.asarray(faces, np.int64)), make)
+
+
 class RayScene:
     """An Embree scene of one triangle mesh, built once and queried many times.
 
@@ -49,9 +68,14 @@ class RayScene:
     robust : bool
         Embree's robust (watertight-leaning) traversal: slower, fewer rays slipping through the
         crack between two triangles.
+    shared_faces : bool
+        ``faces`` is a topology many scenes are built on (the prototype's: every adapted skin,
+        every rendered expression): what embreex reads the indices from is then made once and
+        kept, and building the scene costs half. (For a one-off mesh making it costs more than
+        it saves.)
     """
 
-    def __init__(self, vertices, faces, robust: bool = False):
+    def __init__(self, vertices, faces, robust: bool = False, shared_faces: bool = False):
         from embreex import rtcore_scene
         from embreex.mesh_construction import TriangleMesh
 
@@ -65,7 +89,8 @@ class RayScene:
         # (~17% of building a scene); the values are the float32 / int32 ones either way
         v32 = np.ascontiguousarray(self.vertices - self.centre, np.float32)
         TriangleMesh(scene=self.scene, vertices=v32.astype(object),
-                     indices=np.ascontiguousarray(self.faces, np.int32).astype(object))
+                     indices=_index_rows(self.faces) if shared_faces
+                     else np.ascontiguousarray(self.faces, np.int32).astype(object))
 
     def first(self, origins, directions, max_dist=None, barycentric: bool = True):
         """First hit of each ray.
