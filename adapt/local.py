@@ -261,8 +261,11 @@ def self_intersecting(V, faces, tol: float = 1e-6, rounds: int = 16) -> np.ndarr
 
 
 #: Rings around a patch whose constraints changed that are re-solved with it (the rest held);
-#: a change is felt a few rings into the fitted region, whose constraints hold it there.
-LOCAL_MARGIN = 8
+#: a change is felt a few rings into the fitted region, whose constraints hold it there. (8 -> 5
+#: on ICT identities 10–29, six landmarks: mean 1.779 -> 1.775 mm, worst 2.76 -> 2.69, still 0
+#: flipped and 0 self-intersecting; each region factor ~40% smaller, ~14 ms less per scan. The
+#: relaxation can then free other patches: vertices of a few heads differ by up to 5 mm.)
+LOCAL_MARGIN = 5
 #: Above this fraction of the skin the changed patch is re-solved globally instead.
 LOCAL_MAX_FRACTION = 0.5
 
