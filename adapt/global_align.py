@@ -632,9 +632,10 @@ def labrale_inferius(ys, z, lip, d, x=0.0, stomion=None):
     between 0.15 and 0.5 ``d`` below the lip top ``lip`` — or, given the height ``stomion``
     where the lips meet (:func:`adapt.lips.mouth_corners`), between 0.03 and 0.35 ``d`` below
     that: a thin upper lip puts the lower lip's border less than 0.15 ``d`` below the lip top
-    (ICT identity 2: the lips meet 0.08 ``d`` below it, and the old band began below the
-    border). None when the bend lies on the band's edge or is barely a bend. A mouth slit the rays see into (the prototype's) is bridged first, so
-    the prototype and a closed-mouth scan get the same point: on ICT identities 10–29 it is
+    (benchmark ICT identity 2: the lips meet 0.08 ``d`` below it and the fixed band began below
+    its border; on identities 10–29 both bands give the same points). None when the bend lies
+    on the band's edge or is barely a bend. A mouth slit the rays see into (the prototype's) is
+    bridged first, so the prototype and a closed-mouth scan get the same point: on ICT identities 10–29 it is
     found on all 20 and lies at the same place relative to iBUG 58 as on the prototype within
     ±0.5 mm (worst 1.4 mm); the chord rule of :func:`subnasale`, tried here, was refused on
     four of them and 20 mm off on another.
