@@ -152,6 +152,9 @@ def mouth_corners(vertices, faces, lm: dict, intersector=None) -> dict:
     out = {"lips_stomion": np.array([xs[col], ys[row], z[row, col]])}
     for name, sgn in (("lips_corner_right", -1), ("lips_corner_left", 1)):  # right = −x
         j = _end(strength, col, sgn)
-        if j is not None:
+        # a mouth is at least 0.4 eye distances wide and its corners within 0.2 d of the
+        # height where the lips meet (ICT ids 10–29: 0.54–0.97 e wide, within 0.07 d): a line
+        # that stopped short or wandered off into another crease is not a mouth's
+        if j is not None and abs(xs[j] - m[0]) >= 0.2 * e and abs(ys[rows[j]] - ys[row]) <= 0.2 * d:
             out[name] = np.array([xs[j], ys[rows[j]], z[rows[j], j]])
     return out

@@ -74,6 +74,11 @@ def test_no_lip_line_no_corners():
     assert mouth_corners(V, F, {k: v for k, v in LM.items() if k != "upper_lip_top"}) == {}
 
 
+def test_too_short_a_line_is_not_a_mouth():
+    got = mouth_corners(*grid_mesh(lips(8.0)), LM)  # 16 mm wide: 0.26 eye distances
+    assert "lips_stomion" in got and "lips_corner_left" not in got and "lips_corner_right" not in got
+
+
 def test_groove_strength_sign():
     y = np.linspace(-10, 10, 81)
     valley = np.abs(y)[:, None] * np.ones((1, 4))
