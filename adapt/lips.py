@@ -39,8 +39,11 @@ LIP_POINTS = {"lips_corner_right": "ibug49", "lips_corner_left": "ibug55"}
 #: groove strength (``z_yy · d``) below which the lip line has ended; on ICT identities 10–29
 #: the line runs at 30–60 between the corners, the cheek beyond them below 10
 GROOVE_MIN = 16.0
-#: columns below :data:`GROOVE_MIN` in a row that end the line (one weak column is noise)
-GROOVE_GAP = 3
+#: columns (0.01 d each) below :data:`GROOVE_MIN` in a row that end the line: a groove can
+#: weaken for a few millimetres before the corner. 3 to 12 are alike on ICT identities 10–29
+#: (15 loses a corner); 3 stopped 11 mm short on a fresh identity whose groove fades for
+#: 3 mm. The middle of that range.
+GROOVE_GAP = 8
 
 
 def groove_strength(z, h: float, d: float) -> np.ndarray:
