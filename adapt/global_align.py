@@ -674,7 +674,8 @@ def profile_points(vertices, faces, lm: dict, bins: int = 160, intersector=None,
     pogonion (most forward on the chin).
     The same function runs on the prototype and on the scan, so the pairs correspond by
     construction; with only the six clicked landmarks they let the pre-warp place the nose and
-    chin too. Returns {} when the profile is implausible (a hole on the midline, no nose).
+    chin too. Each pick needs the profile measured around it (not bridged over a hole); {} when
+    the profile is implausible (mostly holes, or a nose that does not stand out).
     The sampling is relative to the eye–lip height, so a scaled head gives scaled points.
     ``intersector``: an :class:`adapt.local.TargetIntersector` of the same mesh, to reuse its
     Embree scene; ``stomion``: the height where the lips meet, when known (for
@@ -693,29 +694,44 @@ def profile_points(vertices, faces, lm: dict, bins: int = 160, intersector=None,
     dirs = np.tile([0.0, 0.0, -1.0], (len(ys), 1))
     tri, loc = (intersector or TargetIntersector(V, faces)).first_hits(o, dirs)
     ok = tri >= 0
-    if ok.mean() < 0.8:
+    if ok.mean() < 0.3:
         return {}
     z = np.interp(ys, ys[ok], loc[ok, 2])  # bridge small holes
     k = max(1, bins // 100)
     z = np.convolve(np.pad(z, k, mode="edge"), np.ones(2 * k + 1) / (2 * k + 1), mode="valid")
 
     def pick(lo, hi, best):
-        s = (ys >= lo) & (ys <= hi)
+        s = (ys >= lo) & (ys <= hi) & ~in_gap  # an extremum inside a hole is not seen: refused below
         if not s.any():
             return None
         i = np.flatnonzero(s)[np.argmax(z[s]) if best == "max" else np.argmin(z[s])]
         return np.array([c[0], ys[i], z[i]])
 
+    # holes the profile bridges: short ones (nostril shadows under the tip) are harmless, long
+    # ones are not (scans often end under the chin; a scanner's shadow can leave a hole over the
+    # nose) — a pick is trusted only 0.05 d or more from a hole longer than 0.05 d, the others
+    # still hold
+    run = np.concatenate([[0], np.flatnonzero(np.diff(ok.astype(np.int8))) + 1, [len(ok)]])
+    in_gap = np.zeros(len(ok), bool)
+    for a, b in zip(run[:-1], run[1:]):
+        in_gap[a:b] = not ok[a] and ys[b - 1] - ys[a] >= 0.05 * d
+    gaps = ys[in_gap]
+
+    def measured(p):
+        return p is not None and (not len(gaps) or np.abs(gaps - p[1]).min() >= 0.05 * d)
+
     tip = pick(m[1] + 0.2 * d, c[1] - 0.2 * d, "max")
-    if tip is None:
-        return {}
-    nas = pick(tip[1] + 0.15 * d, c[1] + 0.25 * d, "min")
-    sub = subnasale(ys, z, tip, m, d, c[0])
+    nas = sub = None
+    if measured(tip):  # the nasion and subnasale are found from the tip
+        nas = pick(tip[1] + 0.15 * d, c[1] + 0.25 * d, "min")
+        sub = subnasale(ys, z, tip, m, d, c[0])
+    else:
+        tip = None
     pog = pick(m[1] - 1.1 * d, m[1] - 0.45 * d, "max")
     li = labrale_inferius(ys, z, m, d, c[0], stomion)
     out = {}
     for name, p in zip(PROFILE_POINTS, (nas, tip, sub, pog, li)):
-        if p is not None:
+        if measured(p):
             out[name] = p
     # a nose must stand out of the face by a plausible amount, else the profile is not a face
     if "profile_nasion" in out and tip[2] - out["profile_nasion"][2] < 0.1 * d:

@@ -281,3 +281,27 @@ def test_profile_points_on_the_prototype():
     # the prototype's slit is bridged: the lower border lies on its lower lip, by iBUG 58
     assert np.linalg.norm(pp["profile_labrale_inferius"] - lm["ibug58"]) < 4.0
     assert np.linalg.norm(pp["profile_subnasale"] - lm["ibug34"]) < 4.0
+
+
+def test_profile_points_beside_a_long_hole():
+    """A long hole on the midline drops only the picks next to it or inside it."""
+    import prototype
+
+    proto = prototype.load_default()
+    lm = proto.landmarks()
+    V, F = np.asarray(proto.vertices), np.asarray(proto.faces)
+    full = ga.profile_points(V, F, lm)
+    _, _, c, m, d = ga.eyes_and_lip(lm)
+    centre = V[F].mean(1)
+
+    def holed(lo, hi):  # triangles near the midline between heights m + lo·d and m + hi·d removed
+        cut = (np.abs(centre[:, 0] - c[0]) < 6.0) & (centre[:, 1] > m[1] + lo * d) & (centre[:, 1] < m[1] + hi * d)
+        return ga.profile_points(V, F[~cut], lm)
+
+    under_nose = holed(0.05, 0.25)  # the columella and the subnasale corner gone
+    assert "profile_subnasale" not in under_nose
+    for name in ("profile_pogonion", "profile_labrale_inferius", "profile_pronasale"):
+        np.testing.assert_allclose(under_nose[name], full[name])
+    over_tip = holed(0.2, 0.75)  # the nose tip gone: no tip, and nothing found from it
+    assert not {"profile_pronasale", "profile_nasion", "profile_subnasale"} & set(over_tip)
+    np.testing.assert_allclose(over_tip["profile_pogonion"], full["profile_pogonion"])
