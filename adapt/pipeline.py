@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from adapt.errors import HeadfitError
-from adapt.global_align import DEFAULT_METHOD, METHODS, align, apply, eye_centres
+from adapt.global_align import DEFAULT_METHOD, EYE_CORNERS, METHODS, align, apply, eye_centres
 from adapt.head import Head
 
 UNITS = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "dm": 100.0, "in": 25.4}
@@ -364,6 +364,9 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
         pp = _proto_profile(proto)
         S2H = al.scan_to_head
         lt_h = {n: apply(S2H, p) for n, p in pts.items()}
+        # the relief rules measure from the eye corners and the lip top: where one was not
+        # clicked (or could not be lifted), the similarity-aligned prototype's stands in
+        lt_h = {**{n: apply(al.proto_to_frame, lm_p[n]) for n in (*EYE_CORNERS, "upper_lip_top") if n in lm_p}, **lt_h}
         tv_h = apply(S2H, np.asarray(target.vertices, float))
         relief_frame = (S2H, tv_h, _target_in(target, tv_h, S2H))
         tp = _relief_points(tv_h, target.faces, lt_h, intersector=relief_frame[2])

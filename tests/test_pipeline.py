@@ -228,3 +228,20 @@ def test_bake_ramps_across_the_border_with_inpainted_band(proto):
     assert near_out.sum() > 50 and far_out.sum() > 50
     # just outside the border the scan colour is continued (much closer than the base there)
     assert err[near_out].mean() < 0.75 * err[far_out].mean()
+
+
+def test_relief_points_without_an_eye_corner(tmp_path, proto):
+    """An eye corner that was not clicked: the aligned prototype's stands in as the relief
+    rules' reference, so the scan's relief points are still found (they were all dropped)."""
+    from adapt.meshing import build_target
+    from adapt.pipeline import adapt_target, read_points
+    from adapt.scan import load_scan
+
+    scan = load_scan(_simulated(tmp_path, proto))
+    tg = build_target(scan)
+    pts, _ = read_points(scan, tg)
+    six = {n: p for n, p in pts.items() if not n.startswith("ibug")}
+    full = adapt_target(tg, six, proto, "rbf", texture=False).report["alignment"]["profile_points"]
+    five = {n: p for n, p in six.items() if n != "left_eye_inner"}
+    got = adapt_target(tg, five, proto, "rbf", texture=False).report["alignment"]["profile_points"]
+    assert full and set(got) == set(full), (full, got)
