@@ -12,12 +12,16 @@ the mouth to the other and fades out in the cheek. So, in the head frame (+y up,
    ``d`` the eye–lip height: a number without units);
 3. the groove traced from the midline outwards, column by column, always to the strongest
    valley within two pixels of the last;
-4. each corner where the strength stays below :data:`GROOVE_MIN` for three columns.
+4. each corner where the strength stays below :data:`GROOVE_MIN` for :data:`GROOVE_GAP`
+   columns (0.08 d).
 
 The same function runs on the prototype and on the scan, so the pairs correspond by
 construction (the prototype's own slit is open: the rays see into it, which counts as
-groove). On ICT identities 10–29 the corners found lie 1.2 mm from iBUG 49 / 55 on average
-(lateral 0.9, vertical 0.5, depth 0.4 mm); the adapted head put them 3.6 mm off.
+groove). On ICT identities 10–29 (the tuning set) the corners found lie 1.2 mm from iBUG 49 /
+55 on average (lateral 0.9, vertical 0.5, depth 0.4 mm), on fresh identities 30–49 1.4 mm;
+the adapted head put them 3.6 mm off. On the one real scan at hand (MeshMonk's DemoFace) the
+crease runs on about 5 mm beyond each annotated corner, and the corners come out that much
+wider: they only nudge the pre-warp (ridge 1), but real faces may want a stricter end.
 
 Examples
 --------
