@@ -300,8 +300,8 @@ class TargetIntersector:
         from their point: slipping through there finds what lies behind); the hit is then
         recomputed in double precision on the original ray (ray–plane intersection with the
         hit triangle), so eq 19's ``β`` does not inherit Embree's rounding. (Re-casting only
-        those rays, not all, is a third of the work; a ray that hit where it aimed has no
-        crack to slip through.) ``exact=False`` keeps Embree's single-precision hit (~1e-5 of
+        those rays, not all, is a third of the work: a ray that hit F* — one layer seen from
+        outside — or the vertex it aimed at did not slip through a crack in front of it.) ``exact=False`` keeps Embree's single-precision hit (~1e-5 of
         the mesh's size: plenty for a depth image) and skips the recomputation.
         """
         o = np.ascontiguousarray(origins, float)
