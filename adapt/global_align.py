@@ -342,6 +342,42 @@ def fit_rbf(src, dst, sigma: float, smoothing: float = 1e-3, soft=None) -> RBFWa
     return RBFWarp(src, W, float(sigma))
 
 
+class RBFChain:
+    """Warps applied one after the other (:func:`fit_rbf_levels`)."""
+
+    def __init__(self, warps):
+        self.warps = list(warps)
+
+    def __call__(self, points) -> np.ndarray:
+        p = np.asarray(points, float)
+        for w in self.warps:
+            p = w(p)
+        return p
+
+
+#: Coarse to fine: (width × σ, extra ridge on every point) of each level of the pre-warp. A
+#: single Gaussian level that must move a point 8 mm beside a clicked one 11 mm away rings:
+#: its opposite-signed weights drag what lies beyond (a nose 3–4 mm down with the lower lip
+#: moved up). A wide, smoothed level first, then a narrower one for what is left: six
+#: landmarks on ICT identities 10–29, mean 1.755 -> 1.679 mm, worst 2.28 -> 2.05 (widths
+#: 1–2 / 0.5–0.7 and ridges 0.3–3 all gave 1.675–1.731); unseen identities 70–89 1.702 ->
+#: 1.640; 68 landmarks 1.010 -> 1.004. The eyes lose 0.1 mm, every other group gains.
+RBF_LEVELS = ((1.5, 1.0), (0.6, 0.0))
+
+
+def fit_rbf_levels(src, dst, sigma: float, smoothing: float = 1e-3, soft=None, levels=RBF_LEVELS) -> RBFChain:
+    """:func:`fit_rbf` level by level (``levels``: (width factor, extra ridge) pairs), each
+    level fitted to what the previous ones left between their image of ``src`` and ``dst``."""
+    src, dst = np.asarray(src, float), np.asarray(dst, float)
+    soft = np.zeros(len(src)) if soft is None else np.asarray(soft, float)
+    warps, cur = [], src
+    for width, ridge in levels:
+        w = fit_rbf(cur, dst, sigma * width, smoothing, soft + ridge)
+        warps.append(w)
+        cur = w(cur)
+    return RBFChain(warps)
+
+
 #: RBF width = RBF_SPACING × the landmarks' median nearest-neighbour distance, kept within
 #: RBF_WIDTH_RANGE × the eye distance (measured on ICT identities 10–17, not the benchmark's;
 #: the upper end, which the paper's six reach, on identities 10–29 once the midline-profile
@@ -470,8 +506,9 @@ def align(lm_proto: dict, lm_target: dict, proto_vertices, method: str = DEFAULT
     level : bool
         Paper only: also level the target's tilt (module notes).
     rbf_sigma : float, optional
-        Width of the RBF pre-warp (default :func:`rbf_width`: 0.42 × the eye distance for a
-        few landmarks, down to 0.3 × for dense ones).
+        Width σ of the RBF pre-warp (default :func:`rbf_width`: 0.42 × the eye distance for a
+        few landmarks, down to 0.3 × for dense ones), fitted in the levels of
+        :data:`RBF_LEVELS` (:func:`fit_rbf_levels`).
     proto_faces : (M, 3), optional
         Prototype triangles: the RBF pre-warp is then smoothed (ridge ×10 per try) until it
         folds no triangle — inconsistent landmarks (a wrong suggestion) cannot crumple the
@@ -554,7 +591,7 @@ def align(lm_proto: dict, lm_target: dict, proto_vertices, method: str = DEFAULT
         smoothing = 1e-3
         soft = np.array([PROFILE_RIDGE.get(n, PROFILE_RIDGE_DEFAULT) if g else 0.0
                          for n, g in zip(names, geo)])[inl]
-        warp = fit_rbf(a, b, rbf_sigma, smoothing, soft)
+        warp = fit_rbf_levels(a, b, rbf_sigma, smoothing, soft)
         if proto_faces is not None:
             from adapt.local import face_normals, flipped_triangles
 
@@ -565,7 +602,7 @@ def align(lm_proto: dict, lm_target: dict, proto_vertices, method: str = DEFAULT
                 if smoothing > 10:
                     warp = None
                     break
-                warp = fit_rbf(a, b, rbf_sigma, smoothing, soft)
+                warp = fit_rbf_levels(a, b, rbf_sigma, smoothing, soft)
         rbf_smoothing = smoothing if warp is not None else None
     return Alignment(
         method=method,

@@ -187,6 +187,21 @@ def test_rbf_warp_interpolates_and_decays():
     np.testing.assert_allclose(w(far), far, atol=1e-9)
 
 
+def test_rbf_levels_interpolate_and_ring_less():
+    """Moving one point 8 mm beside a fixed one 11 mm away: a single Gaussian level drags a
+    point 20 mm beyond the fixed one nearly as far the other way; coarse-to-fine levels, half
+    as much. Both still take the points where they should go."""
+    src = np.array([[0, 0, 0], [0, -11, 0], [-30, 40, 0], [30, 40, 0], [-30, -60, 0], [30, -60, 0.0]])
+    dst = src.copy()
+    dst[1, 1] += 8.0
+    probe = np.array([[0.0, 20.0, 0.0]])
+    one = ga.fit_rbf(src, dst, 25.0, 1e-3)
+    chain = ga.fit_rbf_levels(src, dst, 25.0, 1e-3)
+    assert np.abs(chain(src) - dst).max() < 0.05 and np.abs(one(src) - dst).max() < 0.05
+    ring_one, ring_chain = -(one(probe) - probe)[0, 1], -(chain(probe) - probe)[0, 1]
+    assert ring_one > 6.0 and 0 < ring_chain < 0.5 * ring_one
+
+
 def test_rbf_width_follows_landmark_spacing():
     p_le, p_re, _ = ga.eye_centres(FACE)
     e = float(np.linalg.norm(p_le - p_re))
