@@ -358,21 +358,25 @@ class RBFChain:
 #: Coarse to fine: (width × σ, extra ridge on every point) of each level of the pre-warp. A
 #: single Gaussian level that must move a point 8 mm beside a clicked one 11 mm away rings:
 #: its opposite-signed weights drag what lies beyond (a nose 3–4 mm down with the lower lip
-#: moved up). A wide, smoothed level first, then a narrower one for what is left: six
-#: landmarks on ICT identities 10–29, mean 1.755 -> 1.679 mm, worst 2.28 -> 2.05 (widths
-#: 1–2 / 0.5–0.7 and ridges 0.3–3 all gave 1.675–1.731); unseen identities 70–89 1.702 ->
-#: 1.640; 68 landmarks 1.010 -> 1.004. The eyes lose 0.1 mm, every other group gains.
+#: moved up). A wide, smoothed level first, then a narrower one for what is left, never
+#: narrower than the floor of :func:`rbf_width` (below it 68 clicks pulled closed lips through
+#: each other). Six landmarks on ICT identities 10–29: mean 1.755 -> 1.698 mm, worst 2.28 ->
+#: 2.03 (unfloored widths 1–2 / 0.5–0.7 and ridges 0.3–3 all gave 1.675–1.731); unseen
+#: identities 70–89: 1.702 -> 1.654; 68 landmarks 1.010 -> 1.014, 0 crossing triangles. The
+#: eyes lose ~0.1 mm, every other group gains.
 RBF_LEVELS = ((1.5, 1.0), (0.6, 0.0))
 
 
-def fit_rbf_levels(src, dst, sigma: float, smoothing: float = 1e-3, soft=None, levels=RBF_LEVELS) -> RBFChain:
-    """:func:`fit_rbf` level by level (``levels``: (width factor, extra ridge) pairs), each
-    level fitted to what the previous ones left between their image of ``src`` and ``dst``."""
+def fit_rbf_levels(src, dst, sigma: float, smoothing: float = 1e-3, soft=None, levels=None,
+                   min_width: float = 0.0) -> RBFChain:
+    """:func:`fit_rbf` level by level (``levels``: (width factor, extra ridge) pairs, default
+    :data:`RBF_LEVELS`), each level fitted to what the previous ones left between their image
+    of ``src`` and ``dst``; no level narrower than ``min_width``."""
     src, dst = np.asarray(src, float), np.asarray(dst, float)
     soft = np.zeros(len(src)) if soft is None else np.asarray(soft, float)
     warps, cur = [], src
-    for width, ridge in levels:
-        w = fit_rbf(cur, dst, sigma * width, smoothing, soft + ridge)
+    for width, ridge in RBF_LEVELS if levels is None else levels:
+        w = fit_rbf(cur, dst, max(sigma * width, min_width), smoothing, soft + ridge)
         warps.append(w)
         cur = w(cur)
     return RBFChain(warps)
@@ -399,6 +403,15 @@ PROFILE_RIDGE = {"profile_subnasale": 0.3, "profile_labrale_inferius": 0.3,
                  "lips_corner_right": 1.0, "lips_corner_left": 1.0}
 
 
+def _eye_distance(lm_proto, scale: float = 1.0, proto_vertices=None) -> float:
+    """The prototype's eye distance at ``scale`` (a quarter of its size without eye landmarks)."""
+    try:
+        p_le, p_re, _ = eye_centres(lm_proto)
+        return scale * float(np.linalg.norm(p_le - p_re))
+    except (KeyError, TypeError):
+        return 0.25 * scale * float(np.ptp(np.asarray(proto_vertices), axis=0).max())
+
+
 def rbf_width(centres, lm_proto=None, scale: float = 1.0, proto_vertices=None) -> float:
     """Width σ of the Gaussian pre-warp for landmark ``centres`` (already scaled, mm).
 
@@ -410,11 +423,7 @@ def rbf_width(centres, lm_proto=None, scale: float = 1.0, proto_vertices=None) -
     lips through each other).
     """
     c = np.asarray(centres, float)
-    try:
-        p_le, p_re, _ = eye_centres(lm_proto)
-        e = scale * float(np.linalg.norm(p_le - p_re))
-    except (KeyError, TypeError):
-        e = 0.25 * scale * float(np.ptp(np.asarray(proto_vertices), axis=0).max())
+    e = _eye_distance(lm_proto, scale, proto_vertices)
     lo, hi = RBF_WIDTH_RANGE[0] * e, RBF_WIDTH_RANGE[1] * e
     if len(c) < 2:
         return hi
@@ -591,7 +600,10 @@ def align(lm_proto: dict, lm_target: dict, proto_vertices, method: str = DEFAULT
         smoothing = 1e-3
         soft = np.array([PROFILE_RIDGE.get(n, PROFILE_RIDGE_DEFAULT) if g else 0.0
                          for n, g in zip(names, geo)])[inl]
-        warp = fit_rbf_levels(a, b, rbf_sigma, smoothing, soft)
+        # no level narrower than the floor of rbf_width: dense clicks of a closed mouth would
+        # pull the lips through each other (68 landmarks: 201 crossing triangles on ICT ids 0–19)
+        floor = RBF_WIDTH_RANGE[0] * _eye_distance(lm_proto, s, proto_vertices)
+        warp = fit_rbf_levels(a, b, rbf_sigma, smoothing, soft, min_width=floor)
         if proto_faces is not None:
             from adapt.local import face_normals, flipped_triangles
 
@@ -602,7 +614,7 @@ def align(lm_proto: dict, lm_target: dict, proto_vertices, method: str = DEFAULT
                 if smoothing > 10:
                     warp = None
                     break
-                warp = fit_rbf_levels(a, b, rbf_sigma, smoothing, soft)
+                warp = fit_rbf_levels(a, b, rbf_sigma, smoothing, soft, min_width=floor)
         rbf_smoothing = smoothing if warp is not None else None
     return Alignment(
         method=method,

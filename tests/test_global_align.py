@@ -200,6 +200,8 @@ def test_rbf_levels_interpolate_and_ring_less():
     assert np.abs(chain(src) - dst).max() < 0.05 and np.abs(one(src) - dst).max() < 0.05
     ring_one, ring_chain = -(one(probe) - probe)[0, 1], -(chain(probe) - probe)[0, 1]
     assert ring_one > 6.0 and 0 < ring_chain < 0.5 * ring_one
+    floored = ga.fit_rbf_levels(src, dst, 25.0, 1e-3, min_width=20.0)
+    assert [w.sigma for w in floored.warps] == [1.5 * 25.0, 20.0]
 
 
 def test_rbf_width_follows_landmark_spacing():
