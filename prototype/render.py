@@ -174,18 +174,19 @@ def prepare(meshes):
 
 def _shading_data(pre):
     """What shading needs of a prepared scene, once per scene (single precision): per merged
-    vertex its unit normal and uv (``attr``, (V, 5); zero uv for meshes without), the face
-    corners coordinate-major, face normals of the flat meshes, each face's mesh."""
+    vertex its unit normal and uv coordinate-major (``attr``, (5, V): nx, ny, nz, u, v; zero uv
+    for meshes without), the face corners coordinate-major, face normals of the flat meshes,
+    each face's mesh."""
     sd = pre.get("shading")
     if sd is None:
         meshes, v, f, offsets = pre["meshes"], pre["v"], pre["f"], pre["offsets"]
         vn, fn = _vertex_normals(v, f)
-        attr = np.zeros((len(v), 5), np.float32)
-        attr[:, :3] = vn
+        attr = np.zeros((5, len(v)), np.float32)
+        attr[:3] = vn.T
         v_off = np.cumsum([0] + [len(m["vertices"]) for m in meshes])
         for k, m in enumerate(meshes):
             if m.get("texture") is not None and m.get("uv") is not None:
-                attr[v_off[k]:v_off[k + 1], 3:] = np.asarray(m["uv"], float)
+                attr[3:, v_off[k]:v_off[k + 1]] = np.asarray(m["uv"], float).T
         flat = np.array([bool(m.get("flat", False)) for m in meshes])
         sd = pre["shading"] = {
             "attr": attr, "fn": fn.astype(np.float32) if flat.any() else None, "flat": flat,
@@ -246,33 +247,46 @@ def render(meshes, view="front", size=(512, 512), pitch: float = 0.0, camera: Ca
         L = (L / np.linalg.norm(L)).astype(np.float32)
         fill = -0.6 * r + 0.2 * u - 0.5 * fwd
         fill = (fill / np.linalg.norm(fill)).astype(np.float32)
-        fi = tri[hits]
-        # barycentric interpolation with 1-D gathers of contiguous columns (fastest in numpy)
+        fi = np.take(tri, hits)
+        # Everything per hit is coordinate by coordinate on 1-D arrays: numpy's gathers and
+        # products are fastest so (row gathers and (n, 3) broadcasts cost ~2x as much).
         b1, b2 = np.take(bu, hits), np.take(bv, hits)
         b0 = 1 - b1 - b2
         fT = sd["fT"]
         corners = [np.take(fT[j], fi) for j in range(3)]
         attr = sd["attr"]
-        a = b0[:, None] * np.take(attr, corners[0], axis=0)
-        a += b1[:, None] * np.take(attr, corners[1], axis=0)
-        a += b2[:, None] * np.take(attr, corners[2], axis=0)
-        n = a[:, :3]
+
+        def interpolate(row):  # barycentric interpolation of one per-vertex attribute
+            x = b0 * np.take(row, corners[0])
+            x += b1 * np.take(row, corners[1])
+            x += b2 * np.take(row, corners[2])
+            return x
+
+        n = [interpolate(attr[x]) for x in range(3)]
         wi = np.take(sd["face_mesh"], fi)
         if sd["fn"] is not None:
             flat = np.flatnonzero(sd["flat"][wi])
-            n[flat] = sd["fn"][fi[flat]]
-        di = np.take(d, hits, axis=0)
-        inv = 1 / np.maximum(np.sqrt(np.einsum("ij,ij->i", n, n)), 1e-12)
-        nd = np.einsum("ij,ij->i", n, di) * inv
-        nL = (n @ L) * inv
-        nF = (n @ fill) * inv
+            for x in range(3):
+                n[x][flat] = sd["fn"][fi[flat], x]
+        di = [np.take(d[:, x], hits) for x in range(3)]
+
+        def dot(p, q):
+            return p[0] * q[0] + p[1] * q[1] + p[2] * q[2]
+
+        inv = 1 / np.maximum(np.sqrt(dot(n, n)), np.float32(1e-12))
+        nd = dot(n, di)
+        nd *= inv
+        nL = dot(n, L)
+        nL *= inv
+        nF = dot(n, fill)
+        nF *= inv
         back = nd > 0  # the inside of a surface: shade it with the flipped normal
-        sgn = np.where(back, np.float32(-1), np.float32(1))
-        nd *= sgn
-        nL *= sgn
-        nF *= sgn
+        nd = -np.abs(nd)
+        np.negative(nL, out=nL, where=back)
+        np.negative(nF, out=nF, where=back)
         # Blinn half vector L − d (d is unit): n·(L − d) / |L − d|, |L − d|² = 2 − 2 L·d
-        spec = (nL - nd) / np.sqrt(np.maximum(2 - 2 * (di @ L), 1e-12))
+        spec = nL - nd
+        spec /= np.sqrt(np.maximum(2 - 2 * dot(di, L), np.float32(1e-12)))
         np.clip(spec, 0, None, out=spec)
         for _ in range(3):  # ** 8 by squaring, then ** 5: ** 40 without the slow general power
             spec *= spec
@@ -282,8 +296,10 @@ def render(meshes, view="front", size=(512, 512), pitch: float = 0.0, camera: Ca
         textured = [m.get("texture") is not None and m.get("uv") is not None for m in meshes]
         counts = np.bincount(wi, minlength=len(meshes))
         base = max((k for k in range(len(meshes)) if textured[k]), key=lambda k: counts[k], default=None)
+        uv = None
         if base is not None:
-            col = _sample_texture(meshes[base]["texture"], a[:, 3:])
+            uv = np.stack([interpolate(attr[3]), interpolate(attr[4])], axis=1)
+            col = _sample_texture(meshes[base]["texture"], uv)
         else:
             col = np.empty((len(idx), 3), np.float32)
         for k, m in enumerate(meshes):
@@ -291,7 +307,7 @@ def render(meshes, view="front", size=(512, 512), pitch: float = 0.0, camera: Ca
                 continue
             sel = np.flatnonzero(wi == k)
             if textured[k]:
-                col[sel] = _sample_texture(m["texture"], a[sel, 3:])
+                col[sel] = _sample_texture(m["texture"], uv[sel])
             elif m.get("colors") is not None:
                 mc = [c[sel] - sd["v_offsets"][k] for c in corners]  # the mesh's own vertex numbers
                 cols = np.asarray(m["colors"], np.float32)
@@ -299,11 +315,15 @@ def render(meshes, view="front", size=(512, 512), pitch: float = 0.0, camera: Ca
                             + b2[sel, None] * cols[mc[2]])
             else:
                 col[sel] = m.get("color", (0.78, 0.62, 0.54))
-        ks = np.array([m.get("specular", specular) for m in meshes], np.float32)[wi]
-        shade = 0.22 + 0.78 * np.clip(nL, 0, None) + 0.25 * np.clip(nF, 0, None)
-        shade[back] *= 0.35  # inside surfaces (mouth, eye sockets) read as shadowed
+        ks = np.take(np.array([m.get("specular", specular) for m in meshes], np.float32), wi)
+        np.clip(nL, 0, None, out=nL)
+        np.clip(nF, 0, None, out=nF)
+        shade = 0.22 + 0.78 * nL
+        shade += 0.25 * nF
         ks *= spec
-        ks[back] *= 0.35
+        # inside surfaces (mouth, eye sockets) read as shadowed
+        np.multiply(shade, np.float32(0.35), out=shade, where=back)
+        np.multiply(ks, np.float32(0.35), out=ks, where=back)
         c = col
         c *= shade[:, None]
         c += ks[:, None]
