@@ -515,29 +515,31 @@ class NormalDeltas:
         targets = np.arange(len(D)) if targets is None else np.asarray(targets, np.int64)
         K = len(targets)
         f = self.f
-        m = moved[targets]
-        touched = np.take(m, f[:, 0], axis=1)
-        touched |= np.take(m, f[:, 1], axis=1)
-        touched |= np.take(m, f[:, 2], axis=1)
-        kf, fi = np.divmod(np.flatnonzero(touched), len(f))
+        # faces with a moved corner, per target: vertex-major, a face's corners are then
+        # gathered as whole rows of K flags (3x faster than gathering along the target axis)
+        mT = np.ascontiguousarray(moved[targets].T)
+        touched = np.take(mT, f[:, 0], axis=0)
+        touched |= np.take(mT, f[:, 1], axis=0)
+        touched |= np.take(mT, f[:, 2], axis=0)
+        kf, fi = np.divmod(np.flatnonzero(touched.T), len(f))
         # (self.v + d)[corner] of each (target, face) row, coordinate by coordinate (1-D
         # gathers and products are numpy's fastest; np.cross does these same operations)
         kb = kf * n
         Df = D.reshape(-1)
         keys = [kb + np.take(self.fT[c], fi) for c in range(3)]  # (target, vertex) of each corner
-        key = np.stack(keys, axis=1).reshape(-1)  # corners in face order
         mark = np.zeros(K * n, bool)
-        mark[key] = True
+        for kc in keys:
+            mark[kc] = True
         rows = np.flatnonzero(mark)
         pos = np.empty(K * n, np.int64)  # row number of each marked (target, vertex); only those are read
         pos[rows] = np.arange(len(rows))
         lc = [np.take(pos, kc) for kc in keys]
         local = np.stack(lc, axis=1).reshape(-1)
-        vi = rows % n
+        kr, vi = np.divmod(rows, n)
         # (self.v + d) of each marked (target, vertex) once, then at each (target, face) corner,
         # coordinate by coordinate (1-D gathers and products are numpy's fastest; np.cross
         # does these same operations)
-        ar = 3 * (np.take(targets, rows // n) * n + vi)
+        ar = 3 * (np.take(targets, kr) * n + vi)
         P = [np.take(self.vT[x], vi) + np.take(Df, ar + x) for x in range(3)]
         p = [[np.take(P[x], lc[c]) for x in range(3)] for c in range(3)]
         e1 = [p[1][x] - p[0][x] for x in range(3)]
@@ -548,7 +550,7 @@ class NormalDeltas:
               for x in range(3)]
         norm = np.maximum(np.sqrt(vn[0] * vn[0] + vn[1] * vn[1] + vn[2] * vn[2]), 1e-300)  # np.linalg.norm's sums
         out = np.stack([vn[x] / norm for x in range(3)], axis=1) - np.take(self.n0, vi, axis=0)
-        return rows // n, vi, out
+        return kr, vi, out
 
 
 def _duplicates(D, moved, sums=None) -> np.ndarray:
@@ -685,13 +687,12 @@ def _target_rows(k, v, values, eps: float, K: int) -> list:
     if len(full):
         lo = np.minimum.reduceat(vals, cut[full], axis=0)
         hi = np.maximum.reduceat(vals, cut[full], axis=0)
-    out = [(v[a:b], vals[a:b], None, None) for a, b in itertools.pairwise(cut)]
-    for i, t in enumerate(full):
-        a, b = cut[t], cut[t + 1]
-        l, h = lo[i], hi[i]
-        if not (l.all() and h.all()):
-            l, h = vals[a:b].min(0), vals[a:b].max(0)
-        out[t] = (v[a:b], vals[a:b], l, h)
+    out = [(v[a:b], vals[a:b], None, None) for a, b in itertools.pairwise(cut.tolist())]
+    if len(full):
+        again = ~(lo.all(1) & hi.all(1))  # a zero column: min/max target by target
+        for i, t in enumerate(full.tolist()):
+            nz, x, _, _ = out[t]
+            out[t] = (nz, x, x.min(0), x.max(0)) if again[i] else (nz, x, lo[i], hi[i])
     return out
 
 
