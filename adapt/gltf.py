@@ -222,7 +222,9 @@ class RigExport:
     names, kinds : list[str]
         Morph target names and kinds (``"control"``, ``"au"``, ``"arkit"``), in file order.
     deltas : (K, N, 3) float64
-        Per-target vertex displacements (mm) at weight 1.
+        Per-target vertex displacements (mm) at weight 1. Set it to an array or to a list of
+        K (N, 3) arrays; read, it is stacked on first use (the writer reads
+        :attr:`target_deltas` and never pays for the 15 MB copy).
     target_controls : list[dict]
         The control weights each target stands for.
     control_targets : dict[str, int]
@@ -257,6 +259,30 @@ class RigExport:
     deltas_by_control: dict = field(default_factory=dict)
     inbetween_targets: dict = field(default_factory=dict)
     cross_targets: dict = field(default_factory=dict)
+
+    @property
+    def target_deltas(self) -> list:
+        """:attr:`deltas` as a list of K (N, 3) arrays (views when it was set as an array)."""
+        return self._target_deltas
+
+
+def _get_deltas(self):
+    if self._stacked is None:
+        n = len(self.jaw_weights) if self.jaw_weights is not None else 0
+        self._stacked = np.stack(self._target_deltas) if self._target_deltas else np.zeros((0, n, 3))
+    return self._stacked
+
+
+def _set_deltas(self, value):
+    if value is None or isinstance(value, np.ndarray):
+        self._stacked, self._target_deltas = value, [] if value is None else list(value)
+    else:
+        self._stacked, self._target_deltas = None, list(value)
+
+
+# After @dataclass (which keeps ``deltas`` as a constructor argument): a property, so that the
+# stacked array is made only for callers that want it.
+RigExport.deltas = property(_get_deltas, _set_deltas, doc="(K, N, 3) per-target displacements (mm).")
 
 
 def _part_centroid(head, attach):
@@ -464,7 +490,7 @@ def rig_export(head, bound=None, eps: float = 1e-9, cross_tol: float = 0.05) -> 
         out.arkit[name] = {"controls": s.controls, "kind": s.kind, "note": s.note,
                            "eye_rotation": {k: list(map(float, q)) for k, q in s.eye_rotation.items()}}
     out.names, out.kinds, out.target_controls = names, kinds, tcs
-    out.deltas = np.stack(deltas) if deltas else np.zeros((0, n, 3))
+    out.deltas = deltas if deltas else np.zeros((0, n, 3))  # stacked only if read (see RigExport)
     return out
 
 
@@ -501,17 +527,18 @@ class NormalDeltas:
         return out
 
     def many(self, deltas, moved=None, targets=None):
-        """The normal deltas of morph deltas (K, N, 3) at once, as rows.
+        """The normal deltas of morph deltas (K, N, 3) (an array or a list of (N, 3) arrays)
+        at once, as rows.
 
         Returns ``(k, v, values)``: position in ``targets`` (default: all K) and vertex of each
         row that may be nonzero (sorted by target, then vertex) and its normal delta. Bit for
         bit what one call per target gives: each target's faces and corners are summed in the
         same order. ``moved`` is ``rowmax_abs(deltas) > 0`` when the caller has it.
         """
-        D = np.asarray(deltas, float)
-        n = D.shape[1]
+        D = np.asarray(deltas, float) if isinstance(deltas, np.ndarray) else [np.asarray(d, float) for d in deltas]
+        n = len(self.v)
         if moved is None:
-            moved = _rowmax_abs3(D) > 0
+            moved = np.array([_rowmax_abs3(d) > 0 for d in D]).reshape(len(D), n)
         targets = np.arange(len(D)) if targets is None else np.asarray(targets, np.int64)
         K = len(targets)
         f = self.f
@@ -525,7 +552,6 @@ class NormalDeltas:
         # (self.v + d)[corner] of each (target, face) row, coordinate by coordinate (1-D
         # gathers and products are numpy's fastest; np.cross does these same operations)
         kb = kf * n
-        Df = D.reshape(-1)
         keys = [kb + np.take(self.fT[c], fi) for c in range(3)]  # (target, vertex) of each corner
         mark = np.zeros(K * n, bool)
         for kc in keys:
@@ -539,8 +565,10 @@ class NormalDeltas:
         # (self.v + d) of each marked (target, vertex) once, then at each (target, face) corner,
         # coordinate by coordinate (1-D gathers and products are numpy's fastest; np.cross
         # does these same operations)
-        ar = 3 * (np.take(targets, kr) * n + vi)
-        P = [np.take(self.vT[x], vi) + np.take(Df, ar + x) for x in range(3)]
+        cut = np.searchsorted(kr, np.arange(K + 1)).tolist()
+        Dr = np.concatenate([np.take(D[t], vi[a:b], axis=0) for t, a, b in zip(targets.tolist(), cut, cut[1:])]
+                            or [np.zeros((0, 3))])
+        P = [np.take(self.vT[x], vi) + Dr[:, x] for x in range(3)]
         p = [[np.take(P[x], lc[c]) for x in range(3)] for c in range(3)]
         e1 = [p[1][x] - p[0][x] for x in range(3)]
         e2 = [p[2][x] - p[0][x] for x in range(3)]
@@ -554,17 +582,17 @@ class NormalDeltas:
 
 
 def _duplicates(D, moved, sums=None) -> np.ndarray:
-    """For each of K arrays ``D[k]``, the first ``j <= k`` with ``D[j]`` equal to it bit for bit
-    (AU and ARKit targets often repeat a control's); ``sums`` as for :func:`_moved_rows`."""
+    """For each of K arrays ``D[k]`` (an array or a list), the first ``j <= k`` with ``D[j]``
+    equal to it bit for bit (AU and ARKit targets often repeat a control's); ``sums``: each
+    ``D[k]``'s sum when the caller has them."""
     K = len(D)
-    flat = D.reshape(K, -1)
-    sig = flat.sum(1) if sums is None else sums  # equal arrays: equal sums (row by row)
+    sig = np.array([np.sum(d) for d in D]) if sums is None else sums  # equal arrays: equal sums
     count = moved.sum(1)
     first = np.arange(K)
     seen = {}
     for k in range(K):
         for j in seen.get((count[k], sig[k]), ()):
-            if np.array_equal(flat[j], flat[k]):
+            if np.array_equal(D[j], D[k]):
                 first[k] = j
                 break
         else:
@@ -584,6 +612,36 @@ def _moved_rows(D, sums=None) -> np.ndarray:
     x = nz[:, 0] | nz[:, 1]
     x |= nz[:, 2]
     return x.reshape(D.shape[:2])
+
+
+def _moved_rows_each(D, n: int):
+    """:func:`_moved_rows` of a list of K (n, 3) arrays, target by target (no (K, n, 3) copy).
+
+    Returns ``(sums, moved, k, v, values)``: the sum of each array's moved rows (equal arrays
+    give equal sums, for :func:`_duplicates`), the (K, n) moved flags, and the moved rows as
+    target and vertex numbers (sorted) with their (R, 3) values."""
+    K = len(D)
+    moved = np.zeros((K, n), bool)
+    sums = np.empty(K)
+    rows, vals = [], []
+    for t, d in enumerate(D):
+        # without NaN, rowmax_abs > 0 ⇔ some component != 0 (−0.0 included)
+        nz = np.not_equal(d, 0)
+        x = nz[:, 0] | nz[:, 1]
+        x |= nz[:, 2]
+        r = np.flatnonzero(x)
+        dr = np.take(d, r, axis=0)
+        s = sums[t] = dr.sum()
+        if s != s:  # a NaN (it is != 0, so among these rows): rowmax_abs(NaN) > 0 is False
+            x = _rowmax_abs3(d) > 0
+            r = np.flatnonzero(x)
+            dr = np.take(d, r, axis=0)
+        moved[t] = x
+        rows.append(r)
+        vals.append(dr)
+    k = np.repeat(np.arange(K), [len(r) for r in rows])
+    v = np.concatenate(rows) if rows else np.zeros(0, np.int64)
+    return sums, moved, k, v, (np.concatenate(vals) if vals else np.zeros((0, 3)))
 
 
 def _rowmax_abs3(d) -> np.ndarray:
@@ -963,7 +1021,7 @@ def _build(head, morphs: bool = True, animations: bool = True, sparse: bool = Tr
     if not morphs:
         rx.names, rx.kinds, rx.target_controls, rx.control_targets = [], [], [], {}
         rx.inbetween_targets, rx.cross_targets = {}, {}
-        rx.deltas = rx.deltas[:0]
+        rx.deltas = np.zeros((0, len(head.vertices), 3))
     rx.pivots.setdefault("jaw", np.asarray(head.vertices, float).mean(0))
 
     def material(name, color=(0.8, 0.8, 0.8), tex=None, rough=0.6, png=None):
@@ -1007,13 +1065,11 @@ def _build(head, morphs: bool = True, animations: bool = True, sparse: bool = Tr
     n_sparse = 0
     if rx.names:
         targets = []
-        D = np.asarray(rx.deltas, float)
-        K, n = D.shape[:2]
-        sums = D.reshape(K, -1).sum(1)
-        moved = _moved_rows(D, sums)
+        D = [np.asarray(d, float) for d in rx.target_deltas]
+        K, n = len(D), len(rest)
+        sums, moved, k, v, vals = _moved_rows_each(D, n)
         # All targets' rows at once (a row that does not move is zero in every output).
-        k, v = np.divmod(np.flatnonzero(moved), n)
-        pos = _target_rows(k, v, np.take(D.reshape(-1, 3), k * n + v, axis=0) * MM_TO_M, eps * MM_TO_M, K)
+        pos = _target_rows(k, v, vals * MM_TO_M, eps * MM_TO_M, K)
         # normal deltas, so viewers shade the deformed skin (a jaw drop, a puffed cheek)
         nrm = None
         if normal_morphs:

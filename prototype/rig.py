@@ -348,7 +348,9 @@ class BoundRig:
         A = np.stack([self._vector(w) for w in weights_list])
         nm = len(self.rig.muscles)
         if lod > 0:
-            out = (self._lod_ops[lod] @ A[:, :nm].T).T.reshape(K, n, 3)  # a copy: C order
+            # C order (the transposed product reshapes as a strided view otherwise: every
+            # later per-frame pass over it, and the glb writer's over its deltas, then crawls)
+            out = np.ascontiguousarray((self._lod_ops[lod] @ A[:, :nm].T).T).reshape(K, n, 3)
             out += self.rest
         else:
             out = np.repeat(self.rest[None], K, axis=0)
