@@ -37,9 +37,9 @@ class Camera:
     def basis(self):
         f = self.target - self.eye
         f = f / np.linalg.norm(f)
-        r = np.cross(f, self.up)
+        r = _cross(f, self.up)
         r = r / np.linalg.norm(r)
-        u = np.cross(r, f)
+        u = _cross(r, f)
         return r, u, f
 
     def rays(self, width: int, height: int):
@@ -58,12 +58,16 @@ class Camera:
         ys = ((1 - (np.arange(height) + 0.5) / height * 2) * t).astype(np.float32)
         # x r + y u + f; r, u, f are orthonormal, so its length is sqrt(1 + x² + y²). Each
         # coordinate over the pixel grid (contiguous, separable), then interleaved.
-        inv = 1 / np.sqrt(1 + ys[:, None] ** 2 + xs[None, :] ** 2)
+        if pixels is None:
+            xs, ys = xs[None, :], ys[:, None]  # the whole grid
+        else:  # only these pixels: the same operations on their own x and y
+            row, col = np.divmod(pixels, width)
+            xs, ys = np.take(xs, col), np.take(ys, row)
+        inv = 1 / np.sqrt(1 + ys ** 2 + xs ** 2)
         n = width * height if pixels is None else len(pixels)
         d = np.empty((n, 3), np.float32)
         for c in range(3):
-            g = (xs[None, :] * r[c] + (ys[:, None] * u[c] + f[c])) * inv
-            d[:, c] = g.ravel() if pixels is None else np.take(g.ravel(), pixels)
+            d[:, c] = ((xs * r[c] + (ys * u[c] + f[c])) * inv).ravel()
         return d
 
     def project(self, points, width: int, height: int):
@@ -88,11 +92,13 @@ def orbit_camera(vertices, view="front", pitch: float = 0.0, fov: float = 18.0, 
     """
     yaw = VIEWS[view] if isinstance(view, str) else float(view)
     v = np.asarray(vertices, float)
-    lo, hi = v.min(0), v.max(0)
+    # column by column: numpy's min/max down the long axis of an (N, 3) array is 7x slower
+    lo = np.array([v[:, i].min() for i in range(3)])
+    hi = np.array([v[:, i].max() for i in range(3)])
     c = (lo + hi) / 2 if target is None else np.asarray(target, float)
     up = np.asarray(up, float)
     fwd = np.asarray(forward, float)
-    side = np.cross(up, fwd)
+    side = _cross(up, fwd)
     a, b = np.radians(yaw), np.radians(pitch)
     d = np.cos(b) * (np.cos(a) * fwd + np.sin(a) * side) + np.sin(b) * up
     # Fit the points' extent as seen from this direction (a bounding sphere leaves a tall head
@@ -105,6 +111,14 @@ def orbit_camera(vertices, view="front", pitch: float = 0.0, fov: float = 18.0, 
     dist = margin * np.max(np.maximum(np.abs(x), np.abs(y)) / t + z)
     dist = max(dist, 1e-6 + np.max(z) * 1.01)
     return Camera(eye=c + dist * d, target=c, up=up, fov=fov)
+
+
+def _cross(a, b) -> np.ndarray:
+    """``np.cross`` of two 3-vectors (the same products and differences, without its ~15 µs of
+    set-up per call)."""
+    a0, a1, a2 = np.asarray(a, float).tolist()
+    b0, b1, b2 = np.asarray(b, float).tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
 def _merge(meshes):
@@ -224,8 +238,9 @@ def render(meshes, view="front", size=(512, 512), pitch: float = 0.0, camera: Ca
 
     w, h = size
     meshes = [m for m in meshes if len(m["faces"])] if prepared is None else prepared["meshes"]
-    if camera is None:
-        camera = orbit_camera(np.concatenate([np.asarray(m["vertices"]) for m in meshes]), view, pitch, fov)
+    if camera is None:  # framing all meshes (prepare() has their vertices merged already)
+        allv = np.concatenate([np.asarray(m["vertices"]) for m in meshes]) if prepared is None else prepared["v"]
+        camera = orbit_camera(allv, view, pitch, fov)
     W, H = w * supersample, h * supersample
     pre = prepare(meshes) if prepared is None else prepared
     sd = _shading_data(pre)
@@ -238,8 +253,9 @@ def render(meshes, view="front", size=(512, 512), pitch: float = 0.0, camera: Ca
     bg = np.asarray(background, np.float32)
     out = None
     if supersample == 1:  # straight to bytes: the background is one colour
-        out = np.empty((H * W, 3), np.uint8)
-        out[:] = (np.clip(bg, 0, 1) * 255 + 0.5).astype(np.uint8)
+        px = (np.clip(bg, 0, 1) * 255 + 0.5).astype(np.uint8)
+        # one repeated 3-byte pattern: ~15x faster than broadcasting the colour into the rows
+        out = np.frombuffer(bytearray(px.tobytes() * (H * W)), np.uint8).reshape(H * W, 3)
     if len(idx):
         # light in camera space (right, up, towards viewer) -> world
         r, u, fwd = camera.basis()
@@ -331,7 +347,8 @@ def render(meshes, view="front", size=(512, 512), pitch: float = 0.0, camera: Ca
         if out is not None:
             c *= 255
             c += 0.5
-            out[idx] = c.astype(np.uint8)
+            # pixels as 3-byte items: one memcpy each instead of a strided row scatter
+            np.put(out.view("V3").reshape(-1), idx, c.astype(np.uint8).view("V3").reshape(-1))
     if out is None:
         img = np.empty((H * W, 3), np.float32)
         img[:] = np.clip(bg, 0, 1)
