@@ -722,7 +722,11 @@ class _Builder:
         self.bin.write(b"\0" * pad)
         data = self.bin.getvalue()
         self.g["buffers"] = [{"byteLength": len(data)}]
-        js = json.dumps(self.g, separators=(",", ":"), check_circular=False).encode("utf-8")
+        try:  # numpy values left in the JSON (rig extras) are converted as they are met
+            js = json.dumps(self.g, separators=(",", ":"), check_circular=False, default=_json_default)
+        except TypeError:  # a key json cannot take (a numpy integer): convert the whole tree
+            js = json.dumps(_json_safe(self.g), separators=(",", ":"), check_circular=False)
+        js = js.encode("utf-8")
         js += b" " * ((-len(js)) % 4)
         total = 12 + 8 + len(js) + 8 + len(data)
         return b"".join([struct.pack("<4sII", b"glTF", 2, total),
@@ -778,15 +782,35 @@ def _png_bytes(image) -> bytes:
 def _encode_png(img) -> bytes:
     import cv2
 
-    if img.dtype != np.uint8:
-        x = np.multiply(img, 255, dtype=float)  # = np.asarray(img, float) * 255, one pass
-        img = np.clip(np.rint(x, out=x), 0, 255, out=x).astype(np.uint8)
-    if img.ndim == 2:
-        img = np.repeat(img[..., None], 3, axis=2)
-    ok, buf = cv2.imencode(".png", np.ascontiguousarray(img[..., 2::-1]))
+    if img.dtype != np.uint8 and img.ndim == 3 and img.shape[2] >= 3:
+        bgr = _bgr8(img)
+    else:
+        if img.dtype != np.uint8:
+            x = np.multiply(img, 255, dtype=float)  # = np.asarray(img, float) * 255, one pass
+            img = np.clip(np.rint(x, out=x), 0, 255, out=x).astype(np.uint8)
+        if img.ndim == 2:
+            img = np.repeat(img[..., None], 3, axis=2)
+        bgr = np.ascontiguousarray(img[..., 2::-1])
+    ok, buf = cv2.imencode(".png", bgr)
     if not ok:  # pragma: no cover - cv2 fails only on absurd input
         raise ValueError("PNG encoding failed")
     return buf.tobytes()
+
+
+def _bgr8(img, rows: int = 32) -> np.ndarray:
+    """``uint8(clip(rint(255 · img), 0, 255))`` of a float RGB(A) image as contiguous BGR, a band
+    of rows at a time: the double-precision band stays in cache (the whole image's would be a
+    6 MB temporary for a 512² texture) and the channel swap is part of the final cast."""
+    h, w = img.shape[:2]
+    out = np.empty((h, w, 3), np.uint8)
+    buf = np.empty((min(rows, h), w, 3), float)
+    for r in range(0, h, rows):
+        x = buf[:min(rows, h - r)]
+        np.multiply(img[r:r + rows, :, 2::-1], 255, out=x, dtype=float)
+        np.rint(x, out=x)
+        np.clip(x, 0, 255, out=x)
+        np.copyto(out[r:r + rows], x, casting="unsafe")
+    return out
 
 
 def _mat4(T) -> list:
@@ -1154,7 +1178,9 @@ def _build(head, morphs: bool = True, animations: bool = True, sparse: bool = Tr
 
     # --- extras
     rig = head.rig
-    g["nodes"][skin_node]["extras"] = {"headfit": _json_safe({
+    # plain values already but for what rigs put in their JSON: numpy values there are
+    # converted while the glb's JSON is encoded (_json_default), not by a copy of the tree
+    g["nodes"][skin_node]["extras"] = {"headfit": {
         "controls": _rig_controls(head),
         "muscles": [m.to_json() for m in getattr(rig, "muscles", [])] if rig is not None else [],
         "rig": rig.to_json() if rig is not None and hasattr(rig, "to_json") else None,
@@ -1178,7 +1204,7 @@ def _build(head, morphs: bool = True, animations: bool = True, sparse: bool = Tr
         "landmarks": {k: [float(x) for x in np.asarray(p, float)] for k, p in (head.landmarks or {}).items()},
         "masks": {k: np.flatnonzero(m).tolist() for k, m in (head.masks or {}).items()
                   if 0 < np.count_nonzero(m) < 0.2 * len(rest)},
-    })}
+    }}
     for key in [k for k, v in g.items() if isinstance(v, list) and not v]:
         del g[key]  # glTF forbids empty arrays
     return b
@@ -1244,6 +1270,21 @@ def _add_clip(b, head, bound, rx, name, times, frames, skin_node, nodes, cache=N
 
 
 _PLAIN = frozenset((str, int, float, bool, type(None)))
+
+
+def _json_default(o):
+    """``json.dumps``'s ``default``: numpy arrays and scalars as the plain values
+    :func:`_json_safe` gives them (float subclasses such as np.float64 never get here: json
+    writes them as floats, as it writes ``float(x)``)."""
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.floating):
+        return float(o)
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.bool_):
+        return bool(o)
+    raise TypeError(f"Object of type {type(o).__name__} is not JSON serializable")
 
 
 def _json_safe(o):
