@@ -226,6 +226,18 @@ def head_frame(points: dict):
     return scale, np.stack([x, y, np.cross(x, y)])
 
 
+class _LodOps(dict):
+    """``{lod: operator}`` filled on first use by ``make(lod)``."""
+
+    def __init__(self, make):
+        super().__init__()
+        self._make = make
+
+    def __missing__(self, lod):
+        op = self[lod] = self._make(lod)
+        return op
+
+
 class BoundRig:
     """A :class:`Rig` evaluated on one skin: positions of every muscle point and, per muscle,
     its influence vertices and unit-contraction displacements (Tanguy's ``InitVertexVec``).
@@ -235,8 +247,6 @@ class BoundRig:
     """
 
     def __init__(self, rig: Rig, vertices, faces):
-        import scipy.sparse as sp
-
         v = np.ascontiguousarray(vertices, float)
         f = np.asarray(faces, np.int64)
         if v.ndim != 2 or v.shape[1] != 3 or len(v) != rig.n_vertices:
@@ -276,23 +286,10 @@ class BoundRig:
             keep = np.abs(d).max(1) > 0 if len(d) else np.zeros(0, bool)
             self.fields[m.name] = (idx[keep], d[keep])
         # Per-LoD sparse operators (3N x muscles): a frame is one product (Tanguy's LoD table).
+        # Each is made the first time a frame at its level is asked for (nearly every caller
+        # uses LOD_MAX only: building all six cost ~2 ms a binding).
         self._muscle_cols = {m.name: k for k, m in enumerate(rig.muscles)}
-        self._lod_ops = {}
-        for lod in range(LOD_MAX + 1):
-            rows, cols, vals = [], [], []
-            for k, m in enumerate(rig.muscles):
-                if m.lod > lod:
-                    continue
-                idx, d = self.fields[m.name]
-                rows.append((3 * idx[:, None] + np.arange(3)).ravel())
-                cols.append(np.full(3 * len(idx), k))
-                vals.append(d.ravel())
-            if rows:
-                op = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                                   shape=(3 * n, len(rig.muscles)))
-            else:
-                op = sp.csr_matrix((3 * n, len(rig.muscles)))
-            self._lod_ops[lod] = op
+        self._lod_ops = _LodOps(self._lod_op)
         # jaw
         pr, pl = self._eval([rig.jaw.pivot_R, rig.jaw.pivot_L])
         self.jaw_pivot = 0.5 * (pr + pl)
@@ -301,6 +298,24 @@ class BoundRig:
         self.eye_centres = {s: self._eval([e.centre])[0] for s, e in rig.eyes.items()}
 
     # ---- helpers ----------------------------------------------------------------------------
+    def _lod_op(self, lod: int):
+        """The (3N x muscles) operator of the muscles at level ``lod`` or below."""
+        import scipy.sparse as sp
+
+        rig, n = self.rig, len(self.rest)
+        rows, cols, vals = [], [], []
+        for k, m in enumerate(rig.muscles):
+            if m.lod > lod:
+                continue
+            idx, d = self.fields[m.name]
+            rows.append((3 * idx[:, None] + np.arange(3)).ravel())
+            cols.append(np.full(3 * len(idx), k))
+            vals.append(d.ravel())
+        if rows:
+            return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                                 shape=(3 * n, len(rig.muscles)))
+        return sp.csr_matrix((3 * n, len(rig.muscles)))
+
     def _eval(self, pts):
         return M.evaluate_points(pts, self.rest, self.faces, self.scale if hasattr(self, "scale") else 1.0,
                                  self.normals)
