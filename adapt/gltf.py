@@ -717,6 +717,37 @@ class _Builder:
         d[nz] = vals
         return self.accessor(d, FLOAT, "VEC3", ARRAY_BUFFER, minmax=True), False
 
+    def morph_many(self, rows, n: int, sparse: bool) -> list:
+        """``[morph_rows(nz, vals, n, sparse, lo, hi) for nz, vals, lo, hi in rows]``, the same
+        accessors and bytes: the sparse ones (nearly all) with their bounds clamped at 0 in one
+        operation and their indices and values written straight from the arrays."""
+        fast = [i for i, r in enumerate(rows) if len(r[0]) and sparse and len(r[0]) * 16 < n * 12]
+        # len(nz) < n in every sparse one: the bounds always take in the implicit zeros
+        lo = [rows[i][2] if rows[i][2] is not None else rows[i][1].min(0) for i in fast]
+        hi = [rows[i][3] if rows[i][3] is not None else rows[i][1].max(0) for i in fast]
+        lo = np.minimum(np.asarray(lo, np.float32).reshape(-1, 3), 0).tolist()
+        hi = np.maximum(np.asarray(hi, np.float32).reshape(-1, 3), 0).tolist()
+        bounds = dict(zip(fast, zip(lo, hi)))
+        accessors, views, out = self.g["accessors"], self.g["bufferViews"], []
+        for i, (nz, vals, vmin, vmax) in enumerate(rows):
+            b = bounds.get(i)
+            if b is None:
+                out.append(self.morph_rows(nz, vals, n, sparse, vmin, vmax))
+                continue
+            nz = np.asarray(nz, np.uint32)
+            iv = len(views)
+            for data in (nz, vals):  # as view(): 4-byte aligned (both sizes are multiples of 4)
+                pad = (-self.bin.tell()) % 4
+                if pad:
+                    self.bin.write(b"\0" * pad)
+                views.append({"buffer": 0, "byteOffset": self.bin.tell(), "byteLength": data.nbytes})
+                self.bin.write(np.ascontiguousarray(data).data)
+            accessors.append({"componentType": FLOAT, "count": n, "type": "VEC3", "min": b[0], "max": b[1],
+                              "sparse": {"count": int(len(nz)), "indices": {"bufferView": iv, "componentType": UINT},
+                                         "values": {"bufferView": iv + 1}}})
+            out.append((len(accessors) - 1, True))
+        return out
+
     def glb(self) -> bytes:
         pad = (-self.bin.tell()) % 4
         self.bin.write(b"\0" * pad)
@@ -1103,14 +1134,16 @@ def _build(head, morphs: bool = True, animations: bool = True, sparse: bool = Tr
             where = np.zeros(K, np.int64)
             where[uniq] = np.arange(len(uniq))
             nrm = [rows[where[first[k]]] for k in range(K)]
+        # accessors in file order: POSITION then NORMAL of each target
+        accs = b.morph_many([r for k in range(K) for r in ((pos[k], nrm[k]) if nrm is not None else (pos[k],))],
+                            n, sparse)
+        step = 1 if nrm is None else 2
         for k in range(K):
-            nz, vals, lo, hi = pos[k]
-            a, was_sparse = b.morph_rows(nz, vals, n, sparse, lo, hi)
+            a, was_sparse = accs[step * k]
             n_sparse += was_sparse
             targets.append({"POSITION": a})
             if nrm is not None:
-                nz, vals, lo, hi = nrm[k]
-                targets[-1]["NORMAL"] = b.morph_rows(nz, vals, n, sparse, lo, hi)[0]
+                targets[-1]["NORMAL"] = accs[step * k + 1][0]
         prim["targets"] = targets
     jw = np.clip(np.asarray(rx.jaw_weights, float), 0, 1)
     skinned = bool(jw.max(initial=0) > 0)

@@ -14,6 +14,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import time
 from pathlib import Path
 
@@ -186,9 +188,30 @@ def _glb(head, path, texture_png=None) -> str:
     return "adapt.gltf"
 
 
+@contextlib.contextmanager
+def _gc_paused():
+    """Python's cyclic garbage collector off for the block (back on after, if it was on).
+
+    Writing the outputs makes tens of thousands of short-lived, acyclic containers (the glb's
+    JSON tree): they only trip collections, ~1 ms a call and now and then a full one (~30 ms:
+    every object of the process is traversed); reference counting frees them all anyway."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+
+
 def write_outputs(head, out_dir, units: str = "mm", timings: dict | None = None, t_start: float | None = None,
                   preview: bool = True) -> dict:
     """Write the output folder atomically; completes ``head.report`` (timings, files)."""
+    with _gc_paused():
+        return _write_outputs(head, out_dir, units, timings, t_start, preview)
+
+
+def _write_outputs(head, out_dir, units, timings, t_start, preview) -> dict:
     rep = head.report
     timings = rep.setdefault("timings", {}) if timings is None else timings
     rep["timings"] = timings
