@@ -992,19 +992,21 @@ def _frame_arrays(bound, rx: RigExport, frames, cache: dict | None = None, table
     cache = {} if cache is None else cache
     # The frames' control weights as columns: morph weights are column copies and products.
     cols, W = table.cols, table.W
-    zero = np.zeros(F)
-    col = lambda c: W[:, cols[c]] if c in cols else zero  # noqa: E731
     mw = np.zeros((F, k))
-    for c, i in rx.control_targets.items():
-        if c in cols:
-            mw[:, i] = W[:, cols[c]]
+    ct = [(i, cols[c]) for c, i in rx.control_targets.items() if c in cols]
+    if ct:  # each column at once (as one loop over them, in the same order)
+        mw[:, [i for i, _ in ct]] = W[:, [j for _, j in ct]]
     for c, i in rx.inbetween_targets.items():
         if c in cols:
             w = W[:, cols[c]]
             on = (w > 0.0) & (w < 1.0)
             mw[on, i] = 4.0 * w[on] * (1.0 - w[on])  # inbetween_weight
-    for i, (c, m) in rx.cross_targets.items():
-        mw[:, i] = col(c) * col(m)
+    if rx.cross_targets:  # products of two columns; a control no frame sets is a zero column
+        Wz = np.concatenate([W, np.zeros((F, 1))], axis=1)
+        z = W.shape[1]
+        pairs = rx.cross_targets.items()
+        mw[:, [i for i, _ in pairs]] = (Wz[:, [cols.get(c, z) for _, (c, _) in pairs]]
+                                        * Wz[:, [cols.get(m, z) for _, (_, m) in pairs]])
     # Only the controls that move the jaw or the eyes (found by rig_export) reach the part
     # transforms: keying the cache on them makes every frame with the same jaw/gaze one call.
     # Names the rig does not list as controls (aliases such as "jaw") are kept, to be safe.
@@ -1025,7 +1027,7 @@ def _frame_arrays(bound, rx: RigExport, frames, cache: dict | None = None, table
     eye4 = np.eye(4)
     M = np.stack([cache[ck].get(key, eye4) for ck in uniq for key in keys])
     R, t = M[:, :3, :3], M[:, :3, 3]
-    P = np.stack([rx.pivots[key] for key in keys] * len(uniq))
+    P = np.tile(np.stack([rx.pivots[key] for key in keys]), (len(uniq), 1))
     # Node matrix Trans(τ)·Rot(R) acting on pivot-relative vertices: τ = t + R p.
     tau = ((t + np.einsum("kij,kj->ki", R, P)) * MM_TO_M).reshape(len(uniq), len(keys), 3)
     q = quats_from_matrices(R).reshape(len(uniq), len(keys), 4)
@@ -1276,6 +1278,10 @@ def _eye_samples(bound, rx: RigExport, steps: int = 21) -> list:
     return out
 
 
+_QUAT_ID = np.array([0.0, 0.0, 0.0, 1.0])
+_QUAT_TOL = 1e-08 + 1e-05 * np.abs(_QUAT_ID)  # np.isclose's default atol and rtol
+
+
 def _add_clip(b, head, bound, rx, name, times, frames, skin_node, nodes, cache=None, table=None):
     g = b.g
     mws, keys, taus, qs = _frame_arrays(bound, rx, frames, cache, table)
@@ -1285,11 +1291,14 @@ def _add_clip(b, head, bound, rx, name, times, frames, skin_node, nodes, cache=N
         samplers.append({"input": t_acc, "output": b.accessor(mws.reshape(-1), FLOAT, "SCALAR"),
                          "interpolation": "LINEAR"})
         channels.append({"sampler": 0, "target": {"node": skin_node, "path": "weights"}})
+    # per node: every frame's quaternion np.isclose to the identity (finite (0, 0, 0, 1): the
+    # test reduces to |q − id| <= atol + rtol |id|), all nodes at once
+    still = (np.abs(qs - _QUAT_ID) <= _QUAT_TOL).all(axis=(0, 2)) if len(mws) else None
     for key, nd in nodes.items():
         if key not in keys or not len(mws):
             continue
         j = keys.index(key)
-        if np.isclose(qs[:, j], [0, 0, 0, 1]).all():  # allclose, all frames at once
+        if still[j]:
             continue
         tr = taus[:, j]
         q = qs[:, j].copy()
