@@ -449,11 +449,21 @@ def rig_export(head, bound=None, eps: float = 1e-9, cross_tol: float = 0.05) -> 
     for c in lids:
         touched = rowmax_abs(out.deltas_by_control[c]) > eps
         pairs += [(c, m) for m in movers if touched[moves[m]].any()]
-    poses.prefetch([{c: 1.0, m: 1.0} for c, m in pairs], deltas=False)
     # Off the lid's own rows the pair's pose is the muscle's, so X is 0 there: evaluated on the
-    # lid rows only when the rig says which they are (BoundRig.rotated_rows).
+    # lid rows only when the rig says which they are (BoundRig.rotated_rows), and then only
+    # those rows of the poses are made when it can (BoundRig.deform_rows).
     rotated = getattr(bound, "rotated_rows", None)
     lid_rows = {c: rotated({c: 1.0}) for c in lids} if rotated is not None else {}
+    on_rows = getattr(bound, "deform_rows", None) if rotated is not None else None
+    pair_rows = {}
+    for c in lids:
+        frames = [{c: 1.0, m: 1.0} for cc, m in pairs if cc == c]
+        try:
+            if on_rows is None:
+                raise ValueError
+            pair_rows.update(zip([(c, m) for cc, m in pairs if cc == c], on_rows(frames, lid_rows[c])))
+        except ValueError:  # no such method, or the partner turns other rows: whole poses
+            poses.prefetch(frames, deltas=False)
     for c, m in pairs:
         dc, dm = out.deltas_by_control[c], out.deltas_by_control[m]
         L = lid_rows.get(c)
@@ -462,7 +472,8 @@ def rig_export(head, bound=None, eps: float = 1e-9, cross_tol: float = 0.05) -> 
             x -= dm
         else:
             x = np.zeros_like(rest)
-            xl = poses.moved({c: 1.0, m: 1.0})[L] - rest[L]
+            xl = pair_rows[c, m] if (c, m) in pair_rows else poses.moved({c: 1.0, m: 1.0})[L]
+            xl = xl - rest[L]
             xl -= dc[L]
             xl -= dm[L]
             x[L] = xl

@@ -374,11 +374,51 @@ class BoundRig:
             self._rotations(out[k], A[k], lod)  # in place on the frame's view
         return out
 
-    def _rotations(self, out, a, lod):
+    def deform_rows(self, weights_list, rows, lod: int = LOD_MAX) -> np.ndarray:
+        """``deform_many(weights_list, lod)[:, rows]`` (K, len(rows), 3), bit for bit, computing
+        only those rows (the glb's lid × muscle cross terms need the lid rows alone).
+
+        ``rows``: sorted vertex numbers, holding every vertex the frames' jaw and lid rotations
+        move (:meth:`rotated_rows`); each row is the same sparse sum and the rotations act on
+        the same points in the same order, so nothing differs.
+        """
+        rows = np.asarray(rows, np.int64)
+        K, n = len(weights_list), len(self.rest)
+        if K == 0:
+            return np.zeros((0, len(rows), 3))
+        A = np.stack([self._vector(w) for w in weights_list])
+        nm = len(self.rig.muscles)
+        rest = self.rest[rows]
+        if lod > 0:  # the operator's own rows, each with its entries in their order
+            op = self._lod_ops[lod][(3 * rows[:, None] + np.arange(3)).ravel()]
+            out = np.ascontiguousarray((op @ A[:, :nm].T).T).reshape(K, len(rows), 3)
+            out += rest
+        else:
+            out = np.repeat(rest[None], K, axis=0)
+        rot = np.flatnonzero(A[:, nm:].any(axis=1))
+        if len(rot):
+            where = np.full(n, -1, np.int64)
+            where[rows] = np.arange(len(rows))
+            for k in rot:
+                self._rotations(out[k], A[k], lod, where)
+        return out
+
+    def _rotations(self, out, a, lod, where=None):
+        """The jaw and lid rotations of frame ``a``, in place on ``out``: the whole skin, or
+        the rows ``where`` (vertex → row of ``out``, −1: absent) points to."""
         c = self._ctrl
         jaw = self.rig.jaw
+
+        def rows(index):
+            if where is None:
+                return index
+            r = where[index]
+            if (r < 0).any():
+                raise ValueError("deform_rows: the rows miss vertices a rotation moves")
+            return r
+
         if jaw.lod <= lod and (a[c["jaw_open"]] or a[c["jaw_forward"]]):
-            ji = jaw.index
+            ji = rows(jaw.index)
             theta = np.radians(jaw.max_angle) * a[c["jaw_open"]]
             p = M.rotate_about_axis(out[ji], self.jaw_pivot, self.jaw_axis, jaw.weight * theta)
             fwd = a[c["jaw_forward"]] * jaw.thrust + a[c["jaw_open"]] * jaw.glide
@@ -394,11 +434,11 @@ class BoundRig:
             centre = self.eye_centres[s]
             up = float(np.clip(b - LID_RAISE * r + TIGHTEN_UPPER * t, -1.0, 1.0))
             if up:
-                out[lid.upper_index] = M.rotate_about_axis(out[lid.upper_index], centre, self.frame[0],
-                                                           lid.upper_angle * up)
+                ui = rows(lid.upper_index)
+                out[ui] = M.rotate_about_axis(out[ui], centre, self.frame[0], lid.upper_angle * up)
             if t:
-                out[lid.lower_index] = M.rotate_about_axis(out[lid.lower_index], centre, self.frame[0],
-                                                           -lid.lower_angle * TIGHTEN_LOWER * t)
+                li = rows(lid.lower_index)
+                out[li] = M.rotate_about_axis(out[li], centre, self.frame[0], -lid.lower_angle * TIGHTEN_LOWER * t)
         return out
 
     def deform_direct(self, weights: dict, lod: int = LOD_MAX) -> np.ndarray:

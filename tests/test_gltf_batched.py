@@ -149,3 +149,70 @@ def test_rotated_rows_are_all_the_rotations_move(real):
         off[rows] = False
         only_muscles = {c: v for c, v in w.items() if c in muscles}
         assert np.array_equal(b.deform(w)[off], b.deform(only_muscles)[off]), w
+
+
+def test_deform_rows_is_deform_many_rows_bit_for_bit(real):
+    h, b = real
+    W = _random_weights(h.rig.controls, 60, seed=5)
+    rng = np.random.default_rng(5)
+    moved_by_rotations = np.unique(np.concatenate([b.rotated_rows(w) for w in W]))
+    rows = np.union1d(moved_by_rotations, rng.choice(len(h.vertices), 200, replace=False))
+    for lod in (5, 2, 0):
+        assert np.array_equal(b.deform_rows(W, rows, lod=lod), b.deform_many(W, lod=lod)[:, rows]), lod
+    assert b.deform_rows([], rows).shape == (0, len(rows), 3)
+    lid = {"blink_L": 1.0}
+    with pytest.raises(ValueError):  # a rotated vertex left out
+        b.deform_rows([lid], b.rotated_rows(lid)[1:])
+
+
+def test_moved_rows_each_is_moved_rows_of_the_stack():
+    rng = np.random.default_rng(6)
+    D = np.zeros((5, 40, 3))
+    D[0, 3] = [0.0, -0.0, 0.0]  # signed zeros: not moved
+    D[1, 4, 2] = 1e-300
+    D[2, rng.choice(40, 9, replace=False)] = rng.normal(size=(9, 3))
+    D[4, 10] = [np.nan, 0.0, 0.0]
+    D[4, 11] = [0.0, 2.0, 0.0]
+    sums, moved, k, v, vals = gltf._moved_rows_each(list(D), 40)
+    assert np.array_equal(moved, gltf._rowmax_abs3(D) > 0)
+    kk, vv = np.divmod(np.flatnonzero(moved), 40)
+    assert np.array_equal(k, kk) and np.array_equal(v, vv)
+    assert np.array_equal(vals, D.reshape(-1, 3)[kk * 40 + vv])
+
+
+def test_rig_export_deltas_stack_on_demand():
+    rx = gltf.RigExport(deltas=np.zeros((0, 4, 3)), jaw_weights=np.zeros(4))
+    assert rx.deltas.shape == (0, 4, 3) and rx.target_deltas == []
+    parts = [np.full((4, 3), float(i)) for i in range(3)]
+    rx.deltas = parts  # a list: kept as is, stacked when read
+    assert rx.target_deltas[1] is parts[1]
+    assert np.array_equal(rx.deltas, np.stack(parts))
+    rx.deltas = np.ones((2, 4, 3))  # an array: its rows are the targets
+    assert len(rx.target_deltas) == 2 and np.array_equal(rx.target_deltas[0], np.ones((4, 3)))
+
+
+def test_morph_many_is_morph_rows_one_by_one():
+    rng = np.random.default_rng(7)
+    n = 50
+    rows = []
+    for count in (0, 3, 20, 45, 7):  # none, sparse, sparse, dense, sparse
+        nz = np.sort(rng.choice(n, count, replace=False)).astype(np.uint32)
+        vals = rng.normal(size=(count, 3)).astype(np.float32)
+        rows.append((nz, vals, vals.min(0) if count and count % 2 else None, vals.max(0) if count and count % 2 else None))
+    for sparse in (True, False):
+        one, many = gltf._Builder(), gltf._Builder()
+        for b in (one, many):
+            b.view(b"xyz")  # an unaligned start
+        want = [one.morph_rows(*r[:2], n, sparse, *r[2:]) for r in rows]
+        assert many.morph_many(rows, n, sparse) == want
+        assert many.g == one.g and many.bin.getvalue() == one.bin.getvalue()
+
+
+def test_texture_bytes_by_bands_are_the_whole_image_conversion():
+    rng = np.random.default_rng(8)
+    for shape in ((37, 5, 3), (70, 9, 4), (1, 3, 3)):
+        img = rng.uniform(-0.2, 1.2, shape).astype(np.float32)
+        img.flat[::7] = 0.5  # exact ties round to even
+        x = np.rint(np.asarray(img, float) * 255)
+        want = np.ascontiguousarray(np.clip(x, 0, 255).astype(np.uint8)[..., 2::-1])
+        assert np.array_equal(gltf._bgr8(img, rows=16), want), shape

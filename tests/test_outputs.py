@@ -184,3 +184,19 @@ def test_bad_input_cli(bad_inputs, case, match, capsys):
     assert match in err, err
     assert not out.exists()
     assert not [p for p in tmp.iterdir() if p.name.startswith(f".OUT_{case}")]
+
+
+def test_writing_outputs_leaves_the_garbage_collector_as_it_was(run, tmp_path):
+    import gc
+
+    from adapt.head import Head
+    from adapt.outputs import write_outputs
+
+    proto = run[4]
+    for enabled in (True, False):
+        (gc.enable if enabled else gc.disable)()
+        try:
+            write_outputs(Head.from_prototype(proto), tmp_path / f"o{enabled}", preview=False)
+            assert gc.isenabled() == enabled
+        finally:
+            gc.enable()

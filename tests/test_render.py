@@ -101,3 +101,16 @@ def test_first_without_barycentrics():
     tri, t, bary = scene.first(o, d)
     tri2, t2, none = scene.first(o, d, barycentric=False)
     assert none is None and np.array_equal(tri, tri2) and np.array_equal(t, t2) and bary.shape == (81, 3)
+
+
+def test_directions_of_pixels_are_the_grid_rows_and_cross_is_numpys():
+    from prototype.render import _cross
+
+    cam = orbit_camera(np.random.default_rng(0).normal(size=(50, 3)) * 40, "three_quarter", pitch=10)
+    grid = cam.directions(37, 29)
+    pixels = np.array([0, 5, 36, 37, 500, 37 * 29 - 1])
+    assert np.array_equal(cam.directions(37, 29, pixels), grid[pixels])
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        a, b = rng.normal(size=(2, 3)) * 10.0 ** rng.integers(-3, 4)
+        assert np.array_equal(_cross(a, b), np.cross(a, b))
