@@ -765,7 +765,7 @@ class _Builder:
         data = self.bin.getvalue()
         self.g["buffers"] = [{"byteLength": len(data)}]
         try:  # numpy values left in the JSON (rig extras) are converted as they are met
-            js = json.dumps(self.g, separators=(",", ":"), check_circular=False, default=_json_default)
+            js = json.dumps(self.g, separators=(",", ":"), check_circular=False, default=json_default)
         except TypeError:  # a key json cannot take (a numpy integer): convert the whole tree
             js = json.dumps(_json_safe(self.g), separators=(",", ":"), check_circular=False)
         js = js.encode("utf-8")
@@ -1225,7 +1225,7 @@ def _build(head, morphs: bool = True, animations: bool = True, sparse: bool = Tr
     # --- extras
     rig = head.rig
     # plain values already but for what rigs put in their JSON: numpy values there are
-    # converted while the glb's JSON is encoded (_json_default), not by a copy of the tree
+    # converted while the glb's JSON is encoded (json_default), not by a copy of the tree
     g["nodes"][skin_node]["extras"] = {"headfit": {
         "controls": _rig_controls(head),
         "muscles": [m.to_json() for m in getattr(rig, "muscles", [])] if rig is not None else [],
@@ -1325,7 +1325,7 @@ def _add_clip(b, head, bound, rx, name, times, frames, skin_node, nodes, cache=N
 _PLAIN = frozenset((str, int, float, bool, type(None)))
 
 
-def _json_default(o):
+def json_default(o):
     """``json.dumps``'s ``default``: numpy arrays and scalars as the plain values
     :func:`_json_safe` gives them (float subclasses such as np.float64 never get here: json
     writes them as floats, as it writes ``float(x)``)."""

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import json
 import time
 from pathlib import Path
 
@@ -122,7 +123,7 @@ def rig_json(head) -> dict:
         "jaw_axis": [float(x) for x in br.jaw_axis],
         "eye_centres": {s: [float(x) for x in c] for s, c in br.eye_centres.items()},
         "scale": float(br.scale),
-        "muscles": jsonable(br.muscle_summary()),
+        "muscles": br.muscle_summary(),  # plain values (numpy ones are converted when written)
     }
     return d
 
@@ -228,7 +229,10 @@ def _write_outputs(head, out_dir, units, timings, t_start, preview) -> dict:
         timings["glb"] = time.perf_counter() - t
         t = time.perf_counter()
         files += write_obj(head, tmp, texture_png=png)
-        write_json(tmp / "rig.json", rig_json(head), indent=None)
+        from adapt.gltf import json_default
+
+        # write_json(..., indent=None), numpy values converted as met rather than by a copy
+        write_text(tmp / "rig.json", json.dumps(rig_json(head), default=json_default) + "\n")
         write_json(tmp / "landmarks3d.json", landmarks_in_scan(head, units))
         files += ["rig.json", "landmarks3d.json"]
         timings["files"] = time.perf_counter() - t
