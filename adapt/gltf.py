@@ -554,12 +554,14 @@ class NormalDeltas:
         K = len(targets)
         f = self.f
         # faces with a moved corner, per target: vertex-major, a face's corners are then
-        # gathered as whole rows of K flags (3x faster than gathering along the target axis)
+        # gathered as whole rows of K flags (3x faster than gathering along the target axis).
+        # The (face, target) rows come face-major: each (target, vertex) row below still gets
+        # its faces' changes in ascending face order, as one target at a time adds them.
         mT = np.ascontiguousarray(moved[targets].T)
         touched = np.take(mT, f[:, 0], axis=0)
         touched |= np.take(mT, f[:, 1], axis=0)
         touched |= np.take(mT, f[:, 2], axis=0)
-        kf, fi = np.divmod(np.flatnonzero(touched.T), len(f))
+        fi, kf = np.divmod(np.flatnonzero(touched), K)
         # (self.v + d)[corner] of each (target, face) row, coordinate by coordinate (1-D
         # gathers and products are numpy's fastest; np.cross does these same operations)
         kb = kf * n
