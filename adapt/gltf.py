@@ -695,7 +695,11 @@ class _Builder:
             acc["normalized"] = True
         if minmax:
             a2 = arr.reshape(len(arr), -1)
-            lo, hi = a2.min(0), a2.max(0)
+            if len(a2) > 64:  # column by column: numpy's reduction down a long (N, 3) is ~7x slower
+                lo = np.array([a2[:, i].min() for i in range(a2.shape[1])], dt)
+                hi = np.array([a2[:, i].max() for i in range(a2.shape[1])], dt)
+            else:
+                lo, hi = a2.min(0), a2.max(0)
             if dt is np.float32:  # tolist() of float32 is _num's float(np.float32(x)), faster
                 acc["min"], acc["max"] = lo.tolist(), hi.tolist()
             else:
@@ -764,18 +768,19 @@ class _Builder:
     def glb(self) -> bytes:
         pad = (-self.bin.tell()) % 4
         self.bin.write(b"\0" * pad)
-        data = self.bin.getvalue()
-        self.g["buffers"] = [{"byteLength": len(data)}]
+        size = self.bin.tell()
+        self.g["buffers"] = [{"byteLength": size}]
         try:  # numpy values left in the JSON (rig extras) are converted as they are met
             js = json.dumps(self.g, separators=(",", ":"), check_circular=False, default=json_default)
         except TypeError:  # a key json cannot take (a numpy integer): convert the whole tree
             js = json.dumps(_json_safe(self.g), separators=(",", ":"), check_circular=False)
         js = js.encode("utf-8")
         js += b" " * ((-len(js)) % 4)
-        total = 12 + 8 + len(js) + 8 + len(data)
-        return b"".join([struct.pack("<4sII", b"glTF", 2, total),
-                         struct.pack("<I4s", len(js), b"JSON"), js,
-                         struct.pack("<I4s", len(data), b"BIN\0"), data])
+        total = 12 + 8 + len(js) + 8 + size
+        with self.bin.getbuffer() as data:  # the chunk joined straight from the buffer (one copy)
+            return b"".join([struct.pack("<4sII", b"glTF", 2, total),
+                             struct.pack("<I4s", len(js), b"JSON"), js,
+                             struct.pack("<I4s", size, b"BIN\0"), data])
 
 
 def _target_rows(k, v, values, eps: float, K: int) -> list:
