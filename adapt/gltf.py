@@ -1265,15 +1265,15 @@ def _build(head, morphs: bool = True, animations: bool = True, sparse: bool = Tr
 
 def _jaw_samples(bound, rx: RigExport, steps: int = 11) -> list:
     """Jaw node pose (translation m, quaternion) for each jaw control at 0, 0.1, …, 1."""
-    out = []
-    for c in rx.jaw_controls:
-        poses = []
-        ws = [float(w) for w in np.linspace(0, 1, steps)]
-        for w, (_, nodes) in zip(ws, frame_states(None, bound, rx, [{c: w} for w in ws])):
-            t, q = nodes["jaw"]
-            poses.append({"w": w, "t": [float(x) for x in t], "q": [float(x) for x in q]})
-        out.append({"control": c, "poses": poses})
-    return out
+    if not rx.jaw_controls:
+        return []
+    ws = [float(w) for w in np.linspace(0, 1, steps)]
+    # every control's frames in one batch (each frame's pose is its own, bit for bit)
+    _, keys, tau, q = _frame_arrays(bound, rx, [{c: w} for c in rx.jaw_controls for w in ws])
+    j = keys.index("jaw")
+    t, q = tau[:, j].tolist(), q[:, j].tolist()
+    return [{"control": c, "poses": [{"w": w, "t": t[i * steps + s], "q": q[i * steps + s]} for s, w in enumerate(ws)]}
+            for i, c in enumerate(rx.jaw_controls)]
 
 
 def _eye_samples(bound, rx: RigExport, steps: int = 21) -> list:
