@@ -470,14 +470,17 @@ def rig_export(head, bound=None, eps: float = 1e-9, cross_tol: float = 0.05) -> 
         if L is None:
             x = poses.delta({c: 1.0, m: 1.0}) - dc
             x -= dm
+            big = _absmax(x) > cross_tol
         else:
-            x = np.zeros_like(rest)
             xl = pair_rows[c, m] if (c, m) in pair_rows else poses.moved({c: 1.0, m: 1.0})[L]
             xl = xl - rest[L]
             xl -= dc[L]
             xl -= dm[L]
-            x[L] = xl
-        if _absmax(x) > cross_tol:
+            big = _absmax(xl) > cross_tol  # = _absmax of the whole X (zero off the rows)
+            if big:
+                x = np.zeros_like(rest)
+                x[L] = xl
+        if big:
             out.cross_targets[len(names)] = (c, m)
             add(f"{c}_x_{m}", "cross", {c: 1.0, m: 1.0}, x)
 
