@@ -266,8 +266,11 @@ class RigExport:
         return self._target_deltas
 
 
+_UNSTACKED = object()  # RigExport.deltas was set as a list and not read yet
+
+
 def _get_deltas(self):
-    if self._stacked is None:
+    if self._stacked is _UNSTACKED:
         n = len(self.jaw_weights) if self.jaw_weights is not None else 0
         self._stacked = np.stack(self._target_deltas) if self._target_deltas else np.zeros((0, n, 3))
     return self._stacked
@@ -277,7 +280,7 @@ def _set_deltas(self, value):
     if value is None or isinstance(value, np.ndarray):
         self._stacked, self._target_deltas = value, [] if value is None else list(value)
     else:
-        self._stacked, self._target_deltas = None, list(value)
+        self._stacked, self._target_deltas = _UNSTACKED, list(value)
 
 
 # After @dataclass (which keeps ``deltas`` as a constructor argument): a property, so that the

@@ -181,6 +181,7 @@ def test_moved_rows_each_is_moved_rows_of_the_stack():
 
 
 def test_rig_export_deltas_stack_on_demand():
+    assert gltf.RigExport().deltas is None  # as the plain dataclass field was
     rx = gltf.RigExport(deltas=np.zeros((0, 4, 3)), jaw_weights=np.zeros(4))
     assert rx.deltas.shape == (0, 4, 3) and rx.target_deltas == []
     parts = [np.full((4, 3), float(i)) for i in range(3)]
