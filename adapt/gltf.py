@@ -222,7 +222,9 @@ class RigExport:
     names, kinds : list[str]
         Morph target names and kinds (``"control"``, ``"au"``, ``"arkit"``), in file order.
     deltas : (K, N, 3) float64
-        Per-target vertex displacements (mm) at weight 1.
+        Per-target vertex displacements (mm) at weight 1. Set it to an array or to a list of
+        K (N, 3) arrays; read, it is stacked on first use (the writer reads
+        :attr:`target_deltas` and never pays for the 15 MB copy).
     target_controls : list[dict]
         The control weights each target stands for.
     control_targets : dict[str, int]
@@ -257,6 +259,33 @@ class RigExport:
     deltas_by_control: dict = field(default_factory=dict)
     inbetween_targets: dict = field(default_factory=dict)
     cross_targets: dict = field(default_factory=dict)
+
+    @property
+    def target_deltas(self) -> list:
+        """:attr:`deltas` as a list of K (N, 3) arrays (views when it was set as an array)."""
+        return self._target_deltas
+
+
+_UNSTACKED = object()  # RigExport.deltas was set as a list and not read yet
+
+
+def _get_deltas(self):
+    if self._stacked is _UNSTACKED:
+        n = len(self.jaw_weights) if self.jaw_weights is not None else 0
+        self._stacked = np.stack(self._target_deltas) if self._target_deltas else np.zeros((0, n, 3))
+    return self._stacked
+
+
+def _set_deltas(self, value):
+    if value is None or isinstance(value, np.ndarray):
+        self._stacked, self._target_deltas = value, [] if value is None else list(value)
+    else:
+        self._stacked, self._target_deltas = _UNSTACKED, list(value)
+
+
+# After @dataclass (which keeps ``deltas`` as a constructor argument): a property, so that the
+# stacked array is made only for callers that want it.
+RigExport.deltas = property(_get_deltas, _set_deltas, doc="(K, N, 3) per-target displacements (mm).")
 
 
 def _part_centroid(head, attach):
@@ -423,24 +452,38 @@ def rig_export(head, bound=None, eps: float = 1e-9, cross_tol: float = 0.05) -> 
     for c in lids:
         touched = rowmax_abs(out.deltas_by_control[c]) > eps
         pairs += [(c, m) for m in movers if touched[moves[m]].any()]
-    poses.prefetch([{c: 1.0, m: 1.0} for c, m in pairs], deltas=False)
     # Off the lid's own rows the pair's pose is the muscle's, so X is 0 there: evaluated on the
-    # lid rows only when the rig says which they are (BoundRig.rotated_rows).
+    # lid rows only when the rig says which they are (BoundRig.rotated_rows), and then only
+    # those rows of the poses are made when it can (BoundRig.deform_rows).
     rotated = getattr(bound, "rotated_rows", None)
     lid_rows = {c: rotated({c: 1.0}) for c in lids} if rotated is not None else {}
+    on_rows = getattr(bound, "deform_rows", None) if rotated is not None else None
+    pair_rows = {}
+    for c in lids:
+        frames = [{c: 1.0, m: 1.0} for cc, m in pairs if cc == c]
+        try:
+            if on_rows is None:
+                raise ValueError
+            pair_rows.update(zip([(c, m) for cc, m in pairs if cc == c], on_rows(frames, lid_rows[c])))
+        except ValueError:  # no such method, or the partner turns other rows: whole poses
+            poses.prefetch(frames, deltas=False)
     for c, m in pairs:
         dc, dm = out.deltas_by_control[c], out.deltas_by_control[m]
         L = lid_rows.get(c)
         if L is None:
             x = poses.delta({c: 1.0, m: 1.0}) - dc
             x -= dm
+            big = _absmax(x) > cross_tol
         else:
-            x = np.zeros_like(rest)
-            xl = poses.moved({c: 1.0, m: 1.0})[L] - rest[L]
+            xl = pair_rows[c, m] if (c, m) in pair_rows else poses.moved({c: 1.0, m: 1.0})[L]
+            xl = xl - rest[L]
             xl -= dc[L]
             xl -= dm[L]
-            x[L] = xl
-        if _absmax(x) > cross_tol:
+            big = _absmax(xl) > cross_tol  # = _absmax of the whole X (zero off the rows)
+            if big:
+                x = np.zeros_like(rest)
+                x[L] = xl
+        if big:
             out.cross_targets[len(names)] = (c, m)
             add(f"{c}_x_{m}", "cross", {c: 1.0, m: 1.0}, x)
 
@@ -464,7 +507,7 @@ def rig_export(head, bound=None, eps: float = 1e-9, cross_tol: float = 0.05) -> 
         out.arkit[name] = {"controls": s.controls, "kind": s.kind, "note": s.note,
                            "eye_rotation": {k: list(map(float, q)) for k, q in s.eye_rotation.items()}}
     out.names, out.kinds, out.target_controls = names, kinds, tcs
-    out.deltas = np.stack(deltas) if deltas else np.zeros((0, n, 3))
+    out.deltas = deltas if deltas else np.zeros((0, n, 3))  # stacked only if read (see RigExport)
     return out
 
 
@@ -501,44 +544,50 @@ class NormalDeltas:
         return out
 
     def many(self, deltas, moved=None, targets=None):
-        """The normal deltas of morph deltas (K, N, 3) at once, as rows.
+        """The normal deltas of morph deltas (K, N, 3) (an array or a list of (N, 3) arrays)
+        at once, as rows.
 
         Returns ``(k, v, values)``: position in ``targets`` (default: all K) and vertex of each
         row that may be nonzero (sorted by target, then vertex) and its normal delta. Bit for
         bit what one call per target gives: each target's faces and corners are summed in the
         same order. ``moved`` is ``rowmax_abs(deltas) > 0`` when the caller has it.
         """
-        D = np.asarray(deltas, float)
-        n = D.shape[1]
+        D = np.asarray(deltas, float) if isinstance(deltas, np.ndarray) else [np.asarray(d, float) for d in deltas]
+        n = len(self.v)
         if moved is None:
-            moved = _rowmax_abs3(D) > 0
+            moved = np.array([_rowmax_abs3(d) > 0 for d in D]).reshape(len(D), n)
         targets = np.arange(len(D)) if targets is None else np.asarray(targets, np.int64)
         K = len(targets)
         f = self.f
-        m = moved[targets]
-        touched = np.take(m, f[:, 0], axis=1)
-        touched |= np.take(m, f[:, 1], axis=1)
-        touched |= np.take(m, f[:, 2], axis=1)
-        kf, fi = np.divmod(np.flatnonzero(touched), len(f))
+        # faces with a moved corner, per target: vertex-major, a face's corners are then
+        # gathered as whole rows of K flags (3x faster than gathering along the target axis).
+        # The (face, target) rows come face-major: each (target, vertex) row below still gets
+        # its faces' changes in ascending face order, as one target at a time adds them.
+        mT = np.ascontiguousarray(moved[targets].T)
+        touched = np.take(mT, f[:, 0], axis=0)
+        touched |= np.take(mT, f[:, 1], axis=0)
+        touched |= np.take(mT, f[:, 2], axis=0)
+        fi, kf = np.divmod(np.flatnonzero(touched), K)
         # (self.v + d)[corner] of each (target, face) row, coordinate by coordinate (1-D
         # gathers and products are numpy's fastest; np.cross does these same operations)
         kb = kf * n
-        Df = D.reshape(-1)
         keys = [kb + np.take(self.fT[c], fi) for c in range(3)]  # (target, vertex) of each corner
-        key = np.stack(keys, axis=1).reshape(-1)  # corners in face order
         mark = np.zeros(K * n, bool)
-        mark[key] = True
+        for kc in keys:
+            mark[kc] = True
         rows = np.flatnonzero(mark)
         pos = np.empty(K * n, np.int64)  # row number of each marked (target, vertex); only those are read
         pos[rows] = np.arange(len(rows))
         lc = [np.take(pos, kc) for kc in keys]
         local = np.stack(lc, axis=1).reshape(-1)
-        vi = rows % n
+        kr, vi = np.divmod(rows, n)
         # (self.v + d) of each marked (target, vertex) once, then at each (target, face) corner,
         # coordinate by coordinate (1-D gathers and products are numpy's fastest; np.cross
         # does these same operations)
-        ar = 3 * (np.take(targets, rows // n) * n + vi)
-        P = [np.take(self.vT[x], vi) + np.take(Df, ar + x) for x in range(3)]
+        cut = np.searchsorted(kr, np.arange(K + 1)).tolist()
+        Dr = np.concatenate([np.take(D[t], vi[a:b], axis=0) for t, a, b in zip(targets.tolist(), cut, cut[1:])]
+                            or [np.zeros((0, 3))])
+        P = [np.take(self.vT[x], vi) + Dr[:, x] for x in range(3)]
         p = [[np.take(P[x], lc[c]) for x in range(3)] for c in range(3)]
         e1 = [p[1][x] - p[0][x] for x in range(3)]
         e2 = [p[2][x] - p[0][x] for x in range(3)]
@@ -548,21 +597,21 @@ class NormalDeltas:
               for x in range(3)]
         norm = np.maximum(np.sqrt(vn[0] * vn[0] + vn[1] * vn[1] + vn[2] * vn[2]), 1e-300)  # np.linalg.norm's sums
         out = np.stack([vn[x] / norm for x in range(3)], axis=1) - np.take(self.n0, vi, axis=0)
-        return rows // n, vi, out
+        return kr, vi, out
 
 
 def _duplicates(D, moved, sums=None) -> np.ndarray:
-    """For each of K arrays ``D[k]``, the first ``j <= k`` with ``D[j]`` equal to it bit for bit
-    (AU and ARKit targets often repeat a control's); ``sums`` as for :func:`_moved_rows`."""
+    """For each of K arrays ``D[k]`` (an array or a list), the first ``j <= k`` with ``D[j]``
+    equal to it bit for bit (AU and ARKit targets often repeat a control's); ``sums``: each
+    ``D[k]``'s sum when the caller has them."""
     K = len(D)
-    flat = D.reshape(K, -1)
-    sig = flat.sum(1) if sums is None else sums  # equal arrays: equal sums (row by row)
+    sig = np.array([np.sum(d) for d in D]) if sums is None else sums  # equal arrays: equal sums
     count = moved.sum(1)
     first = np.arange(K)
     seen = {}
     for k in range(K):
         for j in seen.get((count[k], sig[k]), ()):
-            if np.array_equal(flat[j], flat[k]):
+            if np.array_equal(D[j], D[k]):
                 first[k] = j
                 break
         else:
@@ -582,6 +631,36 @@ def _moved_rows(D, sums=None) -> np.ndarray:
     x = nz[:, 0] | nz[:, 1]
     x |= nz[:, 2]
     return x.reshape(D.shape[:2])
+
+
+def _moved_rows_each(D, n: int):
+    """:func:`_moved_rows` of a list of K (n, 3) arrays, target by target (no (K, n, 3) copy).
+
+    Returns ``(sums, moved, k, v, values)``: the sum of each array's moved rows (equal arrays
+    give equal sums, for :func:`_duplicates`), the (K, n) moved flags, and the moved rows as
+    target and vertex numbers (sorted) with their (R, 3) values."""
+    K = len(D)
+    moved = np.zeros((K, n), bool)
+    sums = np.empty(K)
+    rows, vals = [], []
+    for t, d in enumerate(D):
+        # without NaN, rowmax_abs > 0 ⇔ some component != 0 (−0.0 included)
+        nz = np.not_equal(d, 0)
+        x = nz[:, 0] | nz[:, 1]
+        x |= nz[:, 2]
+        r = np.flatnonzero(x)
+        dr = np.take(d, r, axis=0)
+        s = sums[t] = dr.sum()
+        if s != s:  # a NaN (it is != 0, so among these rows): rowmax_abs(NaN) > 0 is False
+            x = _rowmax_abs3(d) > 0
+            r = np.flatnonzero(x)
+            dr = np.take(d, r, axis=0)
+        moved[t] = x
+        rows.append(r)
+        vals.append(dr)
+    k = np.repeat(np.arange(K), [len(r) for r in rows])
+    v = np.concatenate(rows) if rows else np.zeros(0, np.int64)
+    return sums, moved, k, v, (np.concatenate(vals) if vals else np.zeros((0, 3)))
 
 
 def _rowmax_abs3(d) -> np.ndarray:
@@ -622,7 +701,11 @@ class _Builder:
             acc["normalized"] = True
         if minmax:
             a2 = arr.reshape(len(arr), -1)
-            lo, hi = a2.min(0), a2.max(0)
+            if len(a2) > 64:  # column by column: numpy's reduction down a long (N, 3) is ~7x slower
+                lo = np.array([a2[:, i].min() for i in range(a2.shape[1])], dt)
+                hi = np.array([a2[:, i].max() for i in range(a2.shape[1])], dt)
+            else:
+                lo, hi = a2.min(0), a2.max(0)
             if dt is np.float32:  # tolist() of float32 is _num's float(np.float32(x)), faster
                 acc["min"], acc["max"] = lo.tolist(), hi.tolist()
             else:
@@ -657,17 +740,53 @@ class _Builder:
         d[nz] = vals
         return self.accessor(d, FLOAT, "VEC3", ARRAY_BUFFER, minmax=True), False
 
+    def morph_many(self, rows, n: int, sparse: bool) -> list:
+        """``[morph_rows(nz, vals, n, sparse, lo, hi) for nz, vals, lo, hi in rows]``, the same
+        accessors and bytes: the sparse ones (nearly all) with their bounds clamped at 0 in one
+        operation and their indices and values written straight from the arrays."""
+        fast = [i for i, r in enumerate(rows) if len(r[0]) and sparse and len(r[0]) * 16 < n * 12]
+        # len(nz) < n in every sparse one: the bounds always take in the implicit zeros
+        lo = [rows[i][2] if rows[i][2] is not None else rows[i][1].min(0) for i in fast]
+        hi = [rows[i][3] if rows[i][3] is not None else rows[i][1].max(0) for i in fast]
+        lo = np.minimum(np.asarray(lo, np.float32).reshape(-1, 3), 0).tolist()
+        hi = np.maximum(np.asarray(hi, np.float32).reshape(-1, 3), 0).tolist()
+        bounds = dict(zip(fast, zip(lo, hi)))
+        accessors, views, out = self.g["accessors"], self.g["bufferViews"], []
+        for i, (nz, vals, vmin, vmax) in enumerate(rows):
+            b = bounds.get(i)
+            if b is None:
+                out.append(self.morph_rows(nz, vals, n, sparse, vmin, vmax))
+                continue
+            nz = np.asarray(nz, np.uint32)
+            iv = len(views)
+            for data in (nz, vals):  # as view(): 4-byte aligned (both sizes are multiples of 4)
+                pad = (-self.bin.tell()) % 4
+                if pad:
+                    self.bin.write(b"\0" * pad)
+                views.append({"buffer": 0, "byteOffset": self.bin.tell(), "byteLength": data.nbytes})
+                self.bin.write(np.ascontiguousarray(data).data)
+            accessors.append({"componentType": FLOAT, "count": n, "type": "VEC3", "min": b[0], "max": b[1],
+                              "sparse": {"count": int(len(nz)), "indices": {"bufferView": iv, "componentType": UINT},
+                                         "values": {"bufferView": iv + 1}}})
+            out.append((len(accessors) - 1, True))
+        return out
+
     def glb(self) -> bytes:
         pad = (-self.bin.tell()) % 4
         self.bin.write(b"\0" * pad)
-        data = self.bin.getvalue()
-        self.g["buffers"] = [{"byteLength": len(data)}]
-        js = json.dumps(self.g, separators=(",", ":"), check_circular=False).encode("utf-8")
+        size = self.bin.tell()
+        self.g["buffers"] = [{"byteLength": size}]
+        try:  # numpy values left in the JSON (rig extras) are converted as they are met
+            js = json.dumps(self.g, separators=(",", ":"), check_circular=False, default=json_default)
+        except TypeError:  # a key json cannot take (a numpy integer): convert the whole tree
+            js = json.dumps(_json_safe(self.g), separators=(",", ":"), check_circular=False)
+        js = js.encode("utf-8")
         js += b" " * ((-len(js)) % 4)
-        total = 12 + 8 + len(js) + 8 + len(data)
-        return b"".join([struct.pack("<4sII", b"glTF", 2, total),
-                         struct.pack("<I4s", len(js), b"JSON"), js,
-                         struct.pack("<I4s", len(data), b"BIN\0"), data])
+        total = 12 + 8 + len(js) + 8 + size
+        with self.bin.getbuffer() as data:  # the chunk joined straight from the buffer (one copy)
+            return b"".join([struct.pack("<4sII", b"glTF", 2, total),
+                             struct.pack("<I4s", len(js), b"JSON"), js,
+                             struct.pack("<I4s", size, b"BIN\0"), data])
 
 
 def _target_rows(k, v, values, eps: float, K: int) -> list:
@@ -685,13 +804,12 @@ def _target_rows(k, v, values, eps: float, K: int) -> list:
     if len(full):
         lo = np.minimum.reduceat(vals, cut[full], axis=0)
         hi = np.maximum.reduceat(vals, cut[full], axis=0)
-    out = [(v[a:b], vals[a:b], None, None) for a, b in itertools.pairwise(cut)]
-    for i, t in enumerate(full):
-        a, b = cut[t], cut[t + 1]
-        l, h = lo[i], hi[i]
-        if not (l.all() and h.all()):
-            l, h = vals[a:b].min(0), vals[a:b].max(0)
-        out[t] = (v[a:b], vals[a:b], l, h)
+    out = [(v[a:b], vals[a:b], None, None) for a, b in itertools.pairwise(cut.tolist())]
+    if len(full):
+        again = ~(lo.all(1) & hi.all(1))  # a zero column: min/max target by target
+        for i, t in enumerate(full.tolist()):
+            nz, x, _, _ = out[t]
+            out[t] = (nz, x, x.min(0), x.max(0)) if again[i] else (nz, x, lo[i], hi[i])
     return out
 
 
@@ -719,15 +837,35 @@ def _png_bytes(image) -> bytes:
 def _encode_png(img) -> bytes:
     import cv2
 
-    if img.dtype != np.uint8:
-        x = np.multiply(img, 255, dtype=float)  # = np.asarray(img, float) * 255, one pass
-        img = np.clip(np.rint(x, out=x), 0, 255, out=x).astype(np.uint8)
-    if img.ndim == 2:
-        img = np.repeat(img[..., None], 3, axis=2)
-    ok, buf = cv2.imencode(".png", np.ascontiguousarray(img[..., 2::-1]))
+    if img.dtype != np.uint8 and img.ndim == 3 and img.shape[2] >= 3:
+        bgr = _bgr8(img)
+    else:
+        if img.dtype != np.uint8:
+            x = np.multiply(img, 255, dtype=float)  # = np.asarray(img, float) * 255, one pass
+            img = np.clip(np.rint(x, out=x), 0, 255, out=x).astype(np.uint8)
+        if img.ndim == 2:
+            img = np.repeat(img[..., None], 3, axis=2)
+        bgr = np.ascontiguousarray(img[..., 2::-1])
+    ok, buf = cv2.imencode(".png", bgr)
     if not ok:  # pragma: no cover - cv2 fails only on absurd input
         raise ValueError("PNG encoding failed")
     return buf.tobytes()
+
+
+def _bgr8(img, rows: int = 32) -> np.ndarray:
+    """``uint8(clip(rint(255 · img), 0, 255))`` of a float RGB(A) image as contiguous BGR, a band
+    of rows at a time: the double-precision band stays in cache (the whole image's would be a
+    6 MB temporary for a 512² texture) and the channel swap is part of the final cast."""
+    h, w = img.shape[:2]
+    out = np.empty((h, w, 3), np.uint8)
+    buf = np.empty((min(rows, h), w, 3), float)
+    for r in range(0, h, rows):
+        x = buf[:min(rows, h - r)]
+        np.multiply(img[r:r + rows, :, 2::-1], 255, out=x, dtype=float)
+        np.rint(x, out=x)
+        np.clip(x, 0, 255, out=x)
+        np.copyto(out[r:r + rows], x, casting="unsafe")
+    return out
 
 
 def _mat4(T) -> list:
@@ -878,19 +1016,21 @@ def _frame_arrays(bound, rx: RigExport, frames, cache: dict | None = None, table
     cache = {} if cache is None else cache
     # The frames' control weights as columns: morph weights are column copies and products.
     cols, W = table.cols, table.W
-    zero = np.zeros(F)
-    col = lambda c: W[:, cols[c]] if c in cols else zero  # noqa: E731
     mw = np.zeros((F, k))
-    for c, i in rx.control_targets.items():
-        if c in cols:
-            mw[:, i] = W[:, cols[c]]
+    ct = [(i, cols[c]) for c, i in rx.control_targets.items() if c in cols]
+    if ct:  # each column at once (as one loop over them, in the same order)
+        mw[:, [i for i, _ in ct]] = W[:, [j for _, j in ct]]
     for c, i in rx.inbetween_targets.items():
         if c in cols:
             w = W[:, cols[c]]
             on = (w > 0.0) & (w < 1.0)
             mw[on, i] = 4.0 * w[on] * (1.0 - w[on])  # inbetween_weight
-    for i, (c, m) in rx.cross_targets.items():
-        mw[:, i] = col(c) * col(m)
+    if rx.cross_targets:  # products of two columns; a control no frame sets is a zero column
+        Wz = np.concatenate([W, np.zeros((F, 1))], axis=1)
+        z = W.shape[1]
+        pairs = rx.cross_targets.items()
+        mw[:, [i for i, _ in pairs]] = (Wz[:, [cols.get(c, z) for _, (c, _) in pairs]]
+                                        * Wz[:, [cols.get(m, z) for _, (_, m) in pairs]])
     # Only the controls that move the jaw or the eyes (found by rig_export) reach the part
     # transforms: keying the cache on them makes every frame with the same jaw/gaze one call.
     # Names the rig does not list as controls (aliases such as "jaw") are kept, to be safe.
@@ -911,7 +1051,7 @@ def _frame_arrays(bound, rx: RigExport, frames, cache: dict | None = None, table
     eye4 = np.eye(4)
     M = np.stack([cache[ck].get(key, eye4) for ck in uniq for key in keys])
     R, t = M[:, :3, :3], M[:, :3, 3]
-    P = np.stack([rx.pivots[key] for key in keys] * len(uniq))
+    P = np.tile(np.stack([rx.pivots[key] for key in keys]), (len(uniq), 1))
     # Node matrix Trans(τ)·Rot(R) acting on pivot-relative vertices: τ = t + R p.
     tau = ((t + np.einsum("kij,kj->ki", R, P)) * MM_TO_M).reshape(len(uniq), len(keys), 3)
     q = quats_from_matrices(R).reshape(len(uniq), len(keys), 4)
@@ -962,7 +1102,7 @@ def _build(head, morphs: bool = True, animations: bool = True, sparse: bool = Tr
     if not morphs:
         rx.names, rx.kinds, rx.target_controls, rx.control_targets = [], [], [], {}
         rx.inbetween_targets, rx.cross_targets = {}, {}
-        rx.deltas = rx.deltas[:0]
+        rx.deltas = np.zeros((0, len(head.vertices), 3))
     rx.pivots.setdefault("jaw", np.asarray(head.vertices, float).mean(0))
 
     def material(name, color=(0.8, 0.8, 0.8), tex=None, rough=0.6, png=None):
@@ -1006,13 +1146,11 @@ def _build(head, morphs: bool = True, animations: bool = True, sparse: bool = Tr
     n_sparse = 0
     if rx.names:
         targets = []
-        D = np.asarray(rx.deltas, float)
-        K, n = D.shape[:2]
-        sums = D.reshape(K, -1).sum(1)
-        moved = _moved_rows(D, sums)
+        D = [np.asarray(d, float) for d in rx.target_deltas]
+        K, n = len(D), len(rest)
+        sums, moved, k, v, vals = _moved_rows_each(D, n)
         # All targets' rows at once (a row that does not move is zero in every output).
-        k, v = np.divmod(np.flatnonzero(moved), n)
-        pos = _target_rows(k, v, np.take(D.reshape(-1, 3), k * n + v, axis=0) * MM_TO_M, eps * MM_TO_M, K)
+        pos = _target_rows(k, v, vals * MM_TO_M, eps * MM_TO_M, K)
         # normal deltas, so viewers shade the deformed skin (a jaw drop, a puffed cheek)
         nrm = None
         if normal_morphs:
@@ -1022,14 +1160,16 @@ def _build(head, morphs: bool = True, animations: bool = True, sparse: bool = Tr
             where = np.zeros(K, np.int64)
             where[uniq] = np.arange(len(uniq))
             nrm = [rows[where[first[k]]] for k in range(K)]
+        # accessors in file order: POSITION then NORMAL of each target
+        accs = b.morph_many([r for k in range(K) for r in ((pos[k], nrm[k]) if nrm is not None else (pos[k],))],
+                            n, sparse)
+        step = 1 if nrm is None else 2
         for k in range(K):
-            nz, vals, lo, hi = pos[k]
-            a, was_sparse = b.morph_rows(nz, vals, n, sparse, lo, hi)
+            a, was_sparse = accs[step * k]
             n_sparse += was_sparse
             targets.append({"POSITION": a})
             if nrm is not None:
-                nz, vals, lo, hi = nrm[k]
-                targets[-1]["NORMAL"] = b.morph_rows(nz, vals, n, sparse, lo, hi)[0]
+                targets[-1]["NORMAL"] = accs[step * k + 1][0]
         prim["targets"] = targets
     jw = np.clip(np.asarray(rx.jaw_weights, float), 0, 1)
     skinned = bool(jw.max(initial=0) > 0)
@@ -1097,7 +1237,9 @@ def _build(head, morphs: bool = True, animations: bool = True, sparse: bool = Tr
 
     # --- extras
     rig = head.rig
-    g["nodes"][skin_node]["extras"] = {"headfit": _json_safe({
+    # plain values already but for what rigs put in their JSON: numpy values there are
+    # converted while the glb's JSON is encoded (json_default), not by a copy of the tree
+    g["nodes"][skin_node]["extras"] = {"headfit": {
         "controls": _rig_controls(head),
         "muscles": [m.to_json() for m in getattr(rig, "muscles", [])] if rig is not None else [],
         "rig": rig.to_json() if rig is not None and hasattr(rig, "to_json") else None,
@@ -1121,7 +1263,7 @@ def _build(head, morphs: bool = True, animations: bool = True, sparse: bool = Tr
         "landmarks": {k: [float(x) for x in np.asarray(p, float)] for k, p in (head.landmarks or {}).items()},
         "masks": {k: np.flatnonzero(m).tolist() for k, m in (head.masks or {}).items()
                   if 0 < np.count_nonzero(m) < 0.2 * len(rest)},
-    })}
+    }}
     for key in [k for k, v in g.items() if isinstance(v, list) and not v]:
         del g[key]  # glTF forbids empty arrays
     return b
@@ -1129,15 +1271,15 @@ def _build(head, morphs: bool = True, animations: bool = True, sparse: bool = Tr
 
 def _jaw_samples(bound, rx: RigExport, steps: int = 11) -> list:
     """Jaw node pose (translation m, quaternion) for each jaw control at 0, 0.1, …, 1."""
-    out = []
-    for c in rx.jaw_controls:
-        poses = []
-        ws = [float(w) for w in np.linspace(0, 1, steps)]
-        for w, (_, nodes) in zip(ws, frame_states(None, bound, rx, [{c: w} for w in ws])):
-            t, q = nodes["jaw"]
-            poses.append({"w": w, "t": [float(x) for x in t], "q": [float(x) for x in q]})
-        out.append({"control": c, "poses": poses})
-    return out
+    if not rx.jaw_controls:
+        return []
+    ws = [float(w) for w in np.linspace(0, 1, steps)]
+    # every control's frames in one batch (each frame's pose is its own, bit for bit)
+    _, keys, tau, q = _frame_arrays(bound, rx, [{c: w} for c in rx.jaw_controls for w in ws])
+    j = keys.index("jaw")
+    t, q = tau[:, j].tolist(), q[:, j].tolist()
+    return [{"control": c, "poses": [{"w": w, "t": t[i * steps + s], "q": q[i * steps + s]} for s, w in enumerate(ws)]}
+            for i, c in enumerate(rx.jaw_controls)]
 
 
 def _eye_samples(bound, rx: RigExport, steps: int = 21) -> list:
@@ -1160,6 +1302,10 @@ def _eye_samples(bound, rx: RigExport, steps: int = 21) -> list:
     return out
 
 
+_QUAT_ID = np.array([0.0, 0.0, 0.0, 1.0])
+_QUAT_TOL = 1e-08 + 1e-05 * np.abs(_QUAT_ID)  # np.isclose's default atol and rtol
+
+
 def _add_clip(b, head, bound, rx, name, times, frames, skin_node, nodes, cache=None, table=None):
     g = b.g
     mws, keys, taus, qs = _frame_arrays(bound, rx, frames, cache, table)
@@ -1169,11 +1315,14 @@ def _add_clip(b, head, bound, rx, name, times, frames, skin_node, nodes, cache=N
         samplers.append({"input": t_acc, "output": b.accessor(mws.reshape(-1), FLOAT, "SCALAR"),
                          "interpolation": "LINEAR"})
         channels.append({"sampler": 0, "target": {"node": skin_node, "path": "weights"}})
+    # per node: every frame's quaternion np.isclose to the identity (finite (0, 0, 0, 1): the
+    # test reduces to |q − id| <= atol + rtol |id|), all nodes at once
+    still = (np.abs(qs - _QUAT_ID) <= _QUAT_TOL).all(axis=(0, 2)) if len(mws) else None
     for key, nd in nodes.items():
         if key not in keys or not len(mws):
             continue
         j = keys.index(key)
-        if np.isclose(qs[:, j], [0, 0, 0, 1]).all():  # allclose, all frames at once
+        if still[j]:
             continue
         tr = taus[:, j]
         q = qs[:, j].copy()
@@ -1187,6 +1336,21 @@ def _add_clip(b, head, bound, rx, name, times, frames, skin_node, nodes, cache=N
 
 
 _PLAIN = frozenset((str, int, float, bool, type(None)))
+
+
+def json_default(o):
+    """``json.dumps``'s ``default``: numpy arrays and scalars as the plain values
+    :func:`_json_safe` gives them (float subclasses such as np.float64 never get here: json
+    writes them as floats, as it writes ``float(x)``)."""
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.floating):
+        return float(o)
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.bool_):
+        return bool(o)
+    raise TypeError(f"Object of type {type(o).__name__} is not JSON serializable")
 
 
 def _json_safe(o):

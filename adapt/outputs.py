@@ -14,6 +14,9 @@
 
 from __future__ import annotations
 
+import contextlib
+import gc
+import json
 import time
 from pathlib import Path
 
@@ -120,7 +123,7 @@ def rig_json(head) -> dict:
         "jaw_axis": [float(x) for x in br.jaw_axis],
         "eye_centres": {s: [float(x) for x in c] for s, c in br.eye_centres.items()},
         "scale": float(br.scale),
-        "muscles": jsonable(br.muscle_summary()),
+        "muscles": br.muscle_summary(),  # plain values (numpy ones are converted when written)
     }
     return d
 
@@ -186,9 +189,30 @@ def _glb(head, path, texture_png=None) -> str:
     return "adapt.gltf"
 
 
+@contextlib.contextmanager
+def _gc_paused():
+    """Python's cyclic garbage collector off for the block (back on after, if it was on).
+
+    Writing the outputs makes tens of thousands of short-lived, acyclic containers (the glb's
+    JSON tree): they only trip collections, ~1 ms a call and now and then a full one (~30 ms:
+    every object of the process is traversed); reference counting frees them all anyway."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+
+
 def write_outputs(head, out_dir, units: str = "mm", timings: dict | None = None, t_start: float | None = None,
                   preview: bool = True) -> dict:
     """Write the output folder atomically; completes ``head.report`` (timings, files)."""
+    with _gc_paused():
+        return _write_outputs(head, out_dir, units, timings, t_start, preview)
+
+
+def _write_outputs(head, out_dir, units, timings, t_start, preview) -> dict:
     rep = head.report
     timings = rep.setdefault("timings", {}) if timings is None else timings
     rep["timings"] = timings
@@ -205,7 +229,10 @@ def write_outputs(head, out_dir, units: str = "mm", timings: dict | None = None,
         timings["glb"] = time.perf_counter() - t
         t = time.perf_counter()
         files += write_obj(head, tmp, texture_png=png)
-        write_json(tmp / "rig.json", rig_json(head), indent=None)
+        from adapt.gltf import json_default
+
+        # write_json(..., indent=None), numpy values converted as met rather than by a copy
+        write_text(tmp / "rig.json", json.dumps(rig_json(head), default=json_default) + "\n")
         write_json(tmp / "landmarks3d.json", landmarks_in_scan(head, units))
         files += ["rig.json", "landmarks3d.json"]
         timings["files"] = time.perf_counter() - t

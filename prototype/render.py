@@ -37,9 +37,9 @@ class Camera:
     def basis(self):
         f = self.target - self.eye
         f = f / np.linalg.norm(f)
-        r = np.cross(f, self.up)
+        r = _cross(f, self.up)
         r = r / np.linalg.norm(r)
-        u = np.cross(r, f)
+        u = _cross(r, f)
         return r, u, f
 
     def rays(self, width: int, height: int):
@@ -58,12 +58,16 @@ class Camera:
         ys = ((1 - (np.arange(height) + 0.5) / height * 2) * t).astype(np.float32)
         # x r + y u + f; r, u, f are orthonormal, so its length is sqrt(1 + x² + y²). Each
         # coordinate over the pixel grid (contiguous, separable), then interleaved.
-        inv = 1 / np.sqrt(1 + ys[:, None] ** 2 + xs[None, :] ** 2)
+        if pixels is None:
+            xs, ys = xs[None, :], ys[:, None]  # the whole grid
+        else:  # only these pixels: the same operations on their own x and y
+            row, col = np.divmod(pixels, width)
+            xs, ys = np.take(xs, col), np.take(ys, row)
+        inv = 1 / np.sqrt(1 + ys ** 2 + xs ** 2)
         n = width * height if pixels is None else len(pixels)
         d = np.empty((n, 3), np.float32)
         for c in range(3):
-            g = (xs[None, :] * r[c] + (ys[:, None] * u[c] + f[c])) * inv
-            d[:, c] = g.ravel() if pixels is None else np.take(g.ravel(), pixels)
+            d[:, c] = ((xs * r[c] + (ys * u[c] + f[c])) * inv).ravel()
         return d
 
     def project(self, points, width: int, height: int):
@@ -88,11 +92,13 @@ def orbit_camera(vertices, view="front", pitch: float = 0.0, fov: float = 18.0, 
     """
     yaw = VIEWS[view] if isinstance(view, str) else float(view)
     v = np.asarray(vertices, float)
-    lo, hi = v.min(0), v.max(0)
+    # column by column: numpy's min/max down the long axis of an (N, 3) array is 7x slower
+    lo = np.array([v[:, i].min() for i in range(3)])
+    hi = np.array([v[:, i].max() for i in range(3)])
     c = (lo + hi) / 2 if target is None else np.asarray(target, float)
     up = np.asarray(up, float)
     fwd = np.asarray(forward, float)
-    side = np.cross(up, fwd)
+    side = _cross(up, fwd)
     a, b = np.radians(yaw), np.radians(pitch)
     d = np.cos(b) * (np.cos(a) * fwd + np.sin(a) * side) + np.sin(b) * up
     # Fit the points' extent as seen from this direction (a bounding sphere leaves a tall head
@@ -105,6 +111,14 @@ def orbit_camera(vertices, view="front", pitch: float = 0.0, fov: float = 18.0, 
     dist = margin * np.max(np.maximum(np.abs(x), np.abs(y)) / t + z)
     dist = max(dist, 1e-6 + np.max(z) * 1.01)
     return Camera(eye=c + dist * d, target=c, up=up, fov=fov)
+
+
+def _cross(a, b) -> np.ndarray:
+    """``np.cross`` of two 3-vectors (the same products and differences, without its ~15 µs of
+    set-up per call)."""
+    a0, a1, a2 = np.asarray(a, float).tolist()
+    b0, b1, b2 = np.asarray(b, float).tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
 def _merge(meshes):
@@ -174,18 +188,19 @@ def prepare(meshes):
 
 def _shading_data(pre):
     """What shading needs of a prepared scene, once per scene (single precision): per merged
-    vertex its unit normal and uv (``attr``, (V, 5); zero uv for meshes without), the face
-    corners coordinate-major, face normals of the flat meshes, each face's mesh."""
+    vertex its unit normal and uv coordinate-major (``attr``, (5, V): nx, ny, nz, u, v; zero uv
+    for meshes without), the face corners coordinate-major, face normals of the flat meshes,
+    each face's mesh."""
     sd = pre.get("shading")
     if sd is None:
         meshes, v, f, offsets = pre["meshes"], pre["v"], pre["f"], pre["offsets"]
         vn, fn = _vertex_normals(v, f)
-        attr = np.zeros((len(v), 5), np.float32)
-        attr[:, :3] = vn
+        attr = np.zeros((5, len(v)), np.float32)
+        attr[:3] = vn.T
         v_off = np.cumsum([0] + [len(m["vertices"]) for m in meshes])
         for k, m in enumerate(meshes):
             if m.get("texture") is not None and m.get("uv") is not None:
-                attr[v_off[k]:v_off[k + 1], 3:] = np.asarray(m["uv"], float)
+                attr[3:, v_off[k]:v_off[k + 1]] = np.asarray(m["uv"], float).T
         flat = np.array([bool(m.get("flat", False)) for m in meshes])
         sd = pre["shading"] = {
             "attr": attr, "fn": fn.astype(np.float32) if flat.any() else None, "flat": flat,
@@ -223,8 +238,9 @@ def render(meshes, view="front", size=(512, 512), pitch: float = 0.0, camera: Ca
 
     w, h = size
     meshes = [m for m in meshes if len(m["faces"])] if prepared is None else prepared["meshes"]
-    if camera is None:
-        camera = orbit_camera(np.concatenate([np.asarray(m["vertices"]) for m in meshes]), view, pitch, fov)
+    if camera is None:  # framing all meshes (prepare() has their vertices merged already)
+        allv = np.concatenate([np.asarray(m["vertices"]) for m in meshes]) if prepared is None else prepared["v"]
+        camera = orbit_camera(allv, view, pitch, fov)
     W, H = w * supersample, h * supersample
     pre = prepare(meshes) if prepared is None else prepared
     sd = _shading_data(pre)
@@ -237,8 +253,9 @@ def render(meshes, view="front", size=(512, 512), pitch: float = 0.0, camera: Ca
     bg = np.asarray(background, np.float32)
     out = None
     if supersample == 1:  # straight to bytes: the background is one colour
-        out = np.empty((H * W, 3), np.uint8)
-        out[:] = (np.clip(bg, 0, 1) * 255 + 0.5).astype(np.uint8)
+        px = (np.clip(bg, 0, 1) * 255 + 0.5).astype(np.uint8)
+        # one repeated 3-byte pattern: ~15x faster than broadcasting the colour into the rows
+        out = np.frombuffer(bytearray(px.tobytes() * (H * W)), np.uint8).reshape(H * W, 3)
     if len(idx):
         # light in camera space (right, up, towards viewer) -> world
         r, u, fwd = camera.basis()
@@ -246,33 +263,46 @@ def render(meshes, view="front", size=(512, 512), pitch: float = 0.0, camera: Ca
         L = (L / np.linalg.norm(L)).astype(np.float32)
         fill = -0.6 * r + 0.2 * u - 0.5 * fwd
         fill = (fill / np.linalg.norm(fill)).astype(np.float32)
-        fi = tri[hits]
-        # barycentric interpolation with 1-D gathers of contiguous columns (fastest in numpy)
+        fi = np.take(tri, hits)
+        # Everything per hit is coordinate by coordinate on 1-D arrays: numpy's gathers and
+        # products are fastest so (row gathers and (n, 3) broadcasts cost ~2x as much).
         b1, b2 = np.take(bu, hits), np.take(bv, hits)
         b0 = 1 - b1 - b2
         fT = sd["fT"]
         corners = [np.take(fT[j], fi) for j in range(3)]
         attr = sd["attr"]
-        a = b0[:, None] * np.take(attr, corners[0], axis=0)
-        a += b1[:, None] * np.take(attr, corners[1], axis=0)
-        a += b2[:, None] * np.take(attr, corners[2], axis=0)
-        n = a[:, :3]
+
+        def interpolate(row):  # barycentric interpolation of one per-vertex attribute
+            x = b0 * np.take(row, corners[0])
+            x += b1 * np.take(row, corners[1])
+            x += b2 * np.take(row, corners[2])
+            return x
+
+        n = [interpolate(attr[x]) for x in range(3)]
         wi = np.take(sd["face_mesh"], fi)
         if sd["fn"] is not None:
             flat = np.flatnonzero(sd["flat"][wi])
-            n[flat] = sd["fn"][fi[flat]]
-        di = np.take(d, hits, axis=0)
-        inv = 1 / np.maximum(np.sqrt(np.einsum("ij,ij->i", n, n)), 1e-12)
-        nd = np.einsum("ij,ij->i", n, di) * inv
-        nL = (n @ L) * inv
-        nF = (n @ fill) * inv
+            for x in range(3):
+                n[x][flat] = sd["fn"][fi[flat], x]
+        di = [np.take(d[:, x], hits) for x in range(3)]
+
+        def dot(p, q):
+            return p[0] * q[0] + p[1] * q[1] + p[2] * q[2]
+
+        inv = 1 / np.maximum(np.sqrt(dot(n, n)), np.float32(1e-12))
+        nd = dot(n, di)
+        nd *= inv
+        nL = dot(n, L)
+        nL *= inv
+        nF = dot(n, fill)
+        nF *= inv
         back = nd > 0  # the inside of a surface: shade it with the flipped normal
-        sgn = np.where(back, np.float32(-1), np.float32(1))
-        nd *= sgn
-        nL *= sgn
-        nF *= sgn
+        nd = -np.abs(nd)
+        np.negative(nL, out=nL, where=back)
+        np.negative(nF, out=nF, where=back)
         # Blinn half vector L − d (d is unit): n·(L − d) / |L − d|, |L − d|² = 2 − 2 L·d
-        spec = (nL - nd) / np.sqrt(np.maximum(2 - 2 * (di @ L), 1e-12))
+        spec = nL - nd
+        spec /= np.sqrt(np.maximum(2 - 2 * dot(di, L), np.float32(1e-12)))
         np.clip(spec, 0, None, out=spec)
         for _ in range(3):  # ** 8 by squaring, then ** 5: ** 40 without the slow general power
             spec *= spec
@@ -282,8 +312,10 @@ def render(meshes, view="front", size=(512, 512), pitch: float = 0.0, camera: Ca
         textured = [m.get("texture") is not None and m.get("uv") is not None for m in meshes]
         counts = np.bincount(wi, minlength=len(meshes))
         base = max((k for k in range(len(meshes)) if textured[k]), key=lambda k: counts[k], default=None)
+        uv = None
         if base is not None:
-            col = _sample_texture(meshes[base]["texture"], a[:, 3:])
+            uv = np.stack([interpolate(attr[3]), interpolate(attr[4])], axis=1)
+            col = _sample_texture(meshes[base]["texture"], uv)
         else:
             col = np.empty((len(idx), 3), np.float32)
         for k, m in enumerate(meshes):
@@ -291,7 +323,7 @@ def render(meshes, view="front", size=(512, 512), pitch: float = 0.0, camera: Ca
                 continue
             sel = np.flatnonzero(wi == k)
             if textured[k]:
-                col[sel] = _sample_texture(m["texture"], a[sel, 3:])
+                col[sel] = _sample_texture(m["texture"], uv[sel])
             elif m.get("colors") is not None:
                 mc = [c[sel] - sd["v_offsets"][k] for c in corners]  # the mesh's own vertex numbers
                 cols = np.asarray(m["colors"], np.float32)
@@ -299,11 +331,15 @@ def render(meshes, view="front", size=(512, 512), pitch: float = 0.0, camera: Ca
                             + b2[sel, None] * cols[mc[2]])
             else:
                 col[sel] = m.get("color", (0.78, 0.62, 0.54))
-        ks = np.array([m.get("specular", specular) for m in meshes], np.float32)[wi]
-        shade = 0.22 + 0.78 * np.clip(nL, 0, None) + 0.25 * np.clip(nF, 0, None)
-        shade[back] *= 0.35  # inside surfaces (mouth, eye sockets) read as shadowed
+        ks = np.take(np.array([m.get("specular", specular) for m in meshes], np.float32), wi)
+        np.clip(nL, 0, None, out=nL)
+        np.clip(nF, 0, None, out=nF)
+        shade = 0.22 + 0.78 * nL
+        shade += 0.25 * nF
         ks *= spec
-        ks[back] *= 0.35
+        # inside surfaces (mouth, eye sockets) read as shadowed
+        np.multiply(shade, np.float32(0.35), out=shade, where=back)
+        np.multiply(ks, np.float32(0.35), out=ks, where=back)
         c = col
         c *= shade[:, None]
         c += ks[:, None]
@@ -311,7 +347,8 @@ def render(meshes, view="front", size=(512, 512), pitch: float = 0.0, camera: Ca
         if out is not None:
             c *= 255
             c += 0.5
-            out[idx] = c.astype(np.uint8)
+            # pixels as 3-byte items: one memcpy each instead of a strided row scatter
+            np.put(out.view("V3").reshape(-1), idx, c.astype(np.uint8).view("V3").reshape(-1))
     if out is None:
         img = np.empty((H * W, 3), np.float32)
         img[:] = np.clip(bg, 0, 1)

@@ -226,6 +226,18 @@ def head_frame(points: dict):
     return scale, np.stack([x, y, np.cross(x, y)])
 
 
+class _LodOps(dict):
+    """``{lod: operator}`` filled on first use by ``make(lod)``."""
+
+    def __init__(self, make):
+        super().__init__()
+        self._make = make
+
+    def __missing__(self, lod):
+        op = self[lod] = self._make(lod)
+        return op
+
+
 class BoundRig:
     """A :class:`Rig` evaluated on one skin: positions of every muscle point and, per muscle,
     its influence vertices and unit-contraction displacements (Tanguy's ``InitVertexVec``).
@@ -235,8 +247,6 @@ class BoundRig:
     """
 
     def __init__(self, rig: Rig, vertices, faces):
-        import scipy.sparse as sp
-
         v = np.ascontiguousarray(vertices, float)
         f = np.asarray(faces, np.int64)
         if v.ndim != 2 or v.shape[1] != 3 or len(v) != rig.n_vertices:
@@ -276,23 +286,10 @@ class BoundRig:
             keep = np.abs(d).max(1) > 0 if len(d) else np.zeros(0, bool)
             self.fields[m.name] = (idx[keep], d[keep])
         # Per-LoD sparse operators (3N x muscles): a frame is one product (Tanguy's LoD table).
+        # Each is made the first time a frame at its level is asked for (nearly every caller
+        # uses LOD_MAX only: building all six cost ~2 ms a binding).
         self._muscle_cols = {m.name: k for k, m in enumerate(rig.muscles)}
-        self._lod_ops = {}
-        for lod in range(LOD_MAX + 1):
-            rows, cols, vals = [], [], []
-            for k, m in enumerate(rig.muscles):
-                if m.lod > lod:
-                    continue
-                idx, d = self.fields[m.name]
-                rows.append((3 * idx[:, None] + np.arange(3)).ravel())
-                cols.append(np.full(3 * len(idx), k))
-                vals.append(d.ravel())
-            if rows:
-                op = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                                   shape=(3 * n, len(rig.muscles)))
-            else:
-                op = sp.csr_matrix((3 * n, len(rig.muscles)))
-            self._lod_ops[lod] = op
+        self._lod_ops = _LodOps(self._lod_op)
         # jaw
         pr, pl = self._eval([rig.jaw.pivot_R, rig.jaw.pivot_L])
         self.jaw_pivot = 0.5 * (pr + pl)
@@ -301,6 +298,24 @@ class BoundRig:
         self.eye_centres = {s: self._eval([e.centre])[0] for s, e in rig.eyes.items()}
 
     # ---- helpers ----------------------------------------------------------------------------
+    def _lod_op(self, lod: int):
+        """The (3N x muscles) operator of the muscles at level ``lod`` or below."""
+        import scipy.sparse as sp
+
+        rig, n = self.rig, len(self.rest)
+        rows, cols, vals = [], [], []
+        for k, m in enumerate(rig.muscles):
+            if m.lod > lod:
+                continue
+            idx, d = self.fields[m.name]
+            rows.append((3 * idx[:, None] + np.arange(3)).ravel())
+            cols.append(np.full(3 * len(idx), k))
+            vals.append(d.ravel())
+        if rows:
+            return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                                 shape=(3 * n, len(rig.muscles)))
+        return sp.csr_matrix((3 * n, len(rig.muscles)))
+
     def _eval(self, pts):
         return M.evaluate_points(pts, self.rest, self.faces, self.scale if hasattr(self, "scale") else 1.0,
                                  self.normals)
@@ -348,7 +363,9 @@ class BoundRig:
         A = np.stack([self._vector(w) for w in weights_list])
         nm = len(self.rig.muscles)
         if lod > 0:
-            out = (self._lod_ops[lod] @ A[:, :nm].T).T.reshape(K, n, 3)  # a copy: C order
+            # C order (the transposed product reshapes as a strided view otherwise: every
+            # later per-frame pass over it, and the glb writer's over its deltas, then crawls)
+            out = np.ascontiguousarray((self._lod_ops[lod] @ A[:, :nm].T).T).reshape(K, n, 3)
             out += self.rest
         else:
             out = np.repeat(self.rest[None], K, axis=0)
@@ -357,11 +374,51 @@ class BoundRig:
             self._rotations(out[k], A[k], lod)  # in place on the frame's view
         return out
 
-    def _rotations(self, out, a, lod):
+    def deform_rows(self, weights_list, rows, lod: int = LOD_MAX) -> np.ndarray:
+        """``deform_many(weights_list, lod)[:, rows]`` (K, len(rows), 3), bit for bit, computing
+        only those rows (the glb's lid × muscle cross terms need the lid rows alone).
+
+        ``rows``: sorted vertex numbers, holding every vertex the frames' jaw and lid rotations
+        move (:meth:`rotated_rows`); each row is the same sparse sum and the rotations act on
+        the same points in the same order, so nothing differs.
+        """
+        rows = np.asarray(rows, np.int64)
+        K, n = len(weights_list), len(self.rest)
+        if K == 0:
+            return np.zeros((0, len(rows), 3))
+        A = np.stack([self._vector(w) for w in weights_list])
+        nm = len(self.rig.muscles)
+        rest = self.rest[rows]
+        if lod > 0:  # the operator's own rows, each with its entries in their order
+            op = self._lod_ops[lod][(3 * rows[:, None] + np.arange(3)).ravel()]
+            out = np.ascontiguousarray((op @ A[:, :nm].T).T).reshape(K, len(rows), 3)
+            out += rest
+        else:
+            out = np.repeat(rest[None], K, axis=0)
+        rot = np.flatnonzero(A[:, nm:].any(axis=1))
+        if len(rot):
+            where = np.full(n, -1, np.int64)
+            where[rows] = np.arange(len(rows))
+            for k in rot:
+                self._rotations(out[k], A[k], lod, where)
+        return out
+
+    def _rotations(self, out, a, lod, where=None):
+        """The jaw and lid rotations of frame ``a``, in place on ``out``: the whole skin, or
+        the rows ``where`` (vertex → row of ``out``, −1: absent) points to."""
         c = self._ctrl
         jaw = self.rig.jaw
+
+        def rows(index):
+            if where is None:
+                return index
+            r = where[index]
+            if (r < 0).any():
+                raise ValueError("deform_rows: the rows miss vertices a rotation moves")
+            return r
+
         if jaw.lod <= lod and (a[c["jaw_open"]] or a[c["jaw_forward"]]):
-            ji = jaw.index
+            ji = rows(jaw.index)
             theta = np.radians(jaw.max_angle) * a[c["jaw_open"]]
             p = M.rotate_about_axis(out[ji], self.jaw_pivot, self.jaw_axis, jaw.weight * theta)
             fwd = a[c["jaw_forward"]] * jaw.thrust + a[c["jaw_open"]] * jaw.glide
@@ -377,11 +434,11 @@ class BoundRig:
             centre = self.eye_centres[s]
             up = float(np.clip(b - LID_RAISE * r + TIGHTEN_UPPER * t, -1.0, 1.0))
             if up:
-                out[lid.upper_index] = M.rotate_about_axis(out[lid.upper_index], centre, self.frame[0],
-                                                           lid.upper_angle * up)
+                ui = rows(lid.upper_index)
+                out[ui] = M.rotate_about_axis(out[ui], centre, self.frame[0], lid.upper_angle * up)
             if t:
-                out[lid.lower_index] = M.rotate_about_axis(out[lid.lower_index], centre, self.frame[0],
-                                                           -lid.lower_angle * TIGHTEN_LOWER * t)
+                li = rows(lid.lower_index)
+                out[li] = M.rotate_about_axis(out[li], centre, self.frame[0], -lid.lower_angle * TIGHTEN_LOWER * t)
         return out
 
     def deform_direct(self, weights: dict, lod: int = LOD_MAX) -> np.ndarray:
