@@ -183,7 +183,8 @@ def prepare(meshes):
 
     meshes = [m for m in meshes if len(m["faces"])]
     v, f, offsets = _merge(meshes)
-    return {"meshes": meshes, "v": v, "f": f, "offsets": offsets, "scene": RayScene(v, f)}
+    # what is rendered is nearly always a head of the prototype's topology (views, expressions)
+    return {"meshes": meshes, "v": v, "f": f, "offsets": offsets, "scene": RayScene(v, f, shared_faces=True)}
 
 
 def _shading_data(pre):
