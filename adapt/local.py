@@ -127,14 +127,14 @@ def barycentric(points, tri_vertices) -> np.ndarray:
 def face_normals(V, faces) -> np.ndarray:
     """Unit normals of triangles (zero for degenerate ones)."""
     n = _area_normals(V, faces)
-    ln = np.linalg.norm(n, axis=1, keepdims=True)
+    ln = np.sqrt(np.einsum("ij,ij->i", n, n))[:, None]
     return np.divide(n, ln, out=np.zeros_like(n), where=ln > 0)
 
 
 def flipped_triangles(V, faces, ref_normals, cos_min: float = 0.0, area_min: float = 1e-10) -> np.ndarray:
     """Triangles whose normal turned against the reference (or that collapsed)."""
     n = _area_normals(V, faces)
-    a = np.linalg.norm(n, axis=1)
+    a = np.sqrt(np.einsum("ij,ij->i", n, n))
     ok = a > area_min
     cosang = np.einsum("ij,ij->i", n, ref_normals) / np.where(ok, a, 1)
     valid_ref = np.linalg.norm(ref_normals, axis=1) > 0  # degenerate already in the reference: skip
