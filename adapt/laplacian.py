@@ -53,7 +53,7 @@ _LAPL = LRU(4)
 _FACT = LRU(8)
 
 
-def _splu_spd(A, ordering: str = "MMD_AT_PLUS_A"):
+def splu_spd(A, ordering: str = "MMD_AT_PLUS_A"):
     """Sparse LU of the SPD system in SuperLU's symmetric mode (a fill-reducing ordering of
     ``A + Aᵀ``, pivots kept on the diagonal): the same solution, ~2.5× faster to factor than
     the default column ordering, which matters for a scan whose constraint pattern is new."""
@@ -61,8 +61,8 @@ def _splu_spd(A, ordering: str = "MMD_AT_PLUS_A"):
 
 
 def _factor_spd(A):
-    """The solve of :func:`_splu_spd`."""
-    return _splu_spd(A).solve
+    """The solve of :func:`splu_spd`."""
+    return splu_spd(A).solve
 
 
 _ORDER = LRU(4)
@@ -79,14 +79,14 @@ def _factor_spd_ordered(A, key):
     first = []
 
     def order():
-        lu = _splu_spd(A)
+        lu = splu_spd(A)
         first.append(lu)
         return np.argsort(lu.perm_c)
 
     perm = _ORDER.get(key, order)
     if first:  # factored while finding the ordering
         return first[0].solve
-    lu = _splu_spd(A[perm][:, perm].tocsc(), "NATURAL")
+    lu = splu_spd(A[perm][:, perm].tocsc(), "NATURAL")
 
     def solve(b):
         x = np.empty_like(b)
