@@ -43,19 +43,20 @@ def _device():
 _ROWS = LRU(4)
 
 
-def _index_rows(faces):
-    """``faces`` as a 1-D object array of ``(a, b, c)`` tuples, kept per topology.
+def _rows(faces):
+    """``faces`` as a 1-D object array of ``(a, b, c)`` tuples of Python ints.
 
     embreex reads triangle ``i`` as ``indices[i][0]``, ``[i][1]``, ``[i][2]``: on a 2-D array
-    each ``indices[i]`` makes a row view, on this array it is the kept tuple itself.
+    each ``indices[i]`` makes a row view, on this array it is a tuple already made (making them
+    all at once from the columns costs less than the views: F* of a 200×200 scan 8.6 -> 6.0 ms).
     """
+    f = np.asarray(faces, np.int64)
+    return np.fromiter(zip(*f.T.tolist()), dtype=object, count=len(f))
 
-    def make():
-        rows = np.empty(len(faces), object)
-        rows[:] = list(map(tuple, np.asarray(faces, np.int64).tolist()))
-        return rows
 
-    return _ROWS.get(content_key(np.asarray(faces, np.int64)), make)
+def _index_rows(faces):
+    """:func:`_rows` kept per topology (:class:`adapt.memo.LRU`)."""
+    return _ROWS.get(content_key(np.asarray(faces, np.int64)), lambda: _rows(faces))
 
 
 class RayScene:
@@ -71,8 +72,7 @@ class RayScene:
     shared_faces : bool
         ``faces`` is a topology many scenes are built on (the prototype's: every adapted skin,
         every rendered expression): what embreex reads the indices from is then made once and
-        kept, and building the scene costs half. (For a one-off mesh making it costs more than
-        it saves.)
+        kept, and building the scene costs a third less again.
     """
 
     def __init__(self, vertices, faces, robust: bool = False, shared_faces: bool = False):
@@ -89,8 +89,7 @@ class RayScene:
         # (~17% of building a scene); the values are the float32 / int32 ones either way
         v32 = np.ascontiguousarray(self.vertices - self.centre, np.float32)
         TriangleMesh(scene=self.scene, vertices=v32.astype(object),
-                     indices=_index_rows(self.faces) if shared_faces
-                     else np.ascontiguousarray(self.faces, np.int32).astype(object))
+                     indices=_index_rows(self.faces) if shared_faces else _rows(self.faces))
 
     def first(self, origins, directions, max_dist=None, barycentric: bool = True):
         """First hit of each ray.
