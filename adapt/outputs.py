@@ -190,7 +190,7 @@ def _glb(head, path, texture_png=None) -> str:
 
 
 @contextlib.contextmanager
-def _gc_paused():
+def gc_paused():
     """Python's cyclic garbage collector off for the block (back on after, if it was on).
 
     Writing the outputs makes tens of thousands of short-lived, acyclic containers (the glb's
@@ -208,7 +208,7 @@ def _gc_paused():
 def write_outputs(head, out_dir, units: str = "mm", timings: dict | None = None, t_start: float | None = None,
                   preview: bool = True) -> dict:
     """Write the output folder atomically; completes ``head.report`` (timings, files)."""
-    with _gc_paused():
+    with gc_paused():
         return _write_outputs(head, out_dir, units, timings, t_start, preview)
 
 

@@ -566,6 +566,16 @@ def adapt_scan(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_land
         Bad scan, landmarks or prototype; nothing is written then.
     """
     from adapt import outputs
+
+    # the cyclic collector paused for the whole call, as for writing the outputs: a scan makes
+    # tens of thousands of short-lived acyclic containers (Embree's index rows, the glb's
+    # JSON) that only trip collections; reference counting frees them anyway
+    with outputs.gc_paused():
+        return _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, method, preview)
+
+
+def _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, method, preview) -> dict:
+    from adapt import outputs
     from adapt.meshing import build_target
     from adapt.scan import load_scan
 

@@ -192,11 +192,20 @@ def test_writing_outputs_leaves_the_garbage_collector_as_it_was(run, tmp_path):
     from adapt.head import Head
     from adapt.outputs import write_outputs
 
-    proto = run[4]
+    from adapt.errors import HeadfitError
+    from adapt.pipeline import adapt_scan
+
+    _, scan, _, _, proto = run
     for enabled in (True, False):
         (gc.enable if enabled else gc.disable)()
         try:
             write_outputs(Head.from_prototype(proto), tmp_path / f"o{enabled}", preview=False)
+            assert gc.isenabled() == enabled
+            # adapt_scan pauses it for the whole call, failed calls included
+            adapt_scan(scan, tmp_path / f"a{enabled}", prototype=proto, preview=False)
+            assert gc.isenabled() == enabled
+            with pytest.raises(HeadfitError):
+                adapt_scan(tmp_path / "no such scan", tmp_path / f"b{enabled}", prototype=proto)
             assert gc.isenabled() == enabled
         finally:
             gc.enable()
