@@ -626,7 +626,9 @@ def align(lm_proto: dict, lm_target: dict, proto_vertices, method: str = DEFAULT
         axis=(s * ax, NY.copy()),
         warp=warp,
         params={"scale": float(s), "rbf_sigma": rbf_sigma, "outliers": [n for n, i in zip(names, inl) if not i],
-                **({"rbf_smoothing": rbf_smoothing} if method == "rbf" else {})},
+                **({"rbf_smoothing": rbf_smoothing,
+                    "rbf_level_widths": [w.sigma for w in warp.warps] if warp is not None else []}
+                   if method == "rbf" else {})},
         inliers=[n for n, i in zip(names, inl) if i],
     )
 
