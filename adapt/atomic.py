@@ -46,9 +46,9 @@ def write_text(path, text: str) -> None:
     write_bytes(path, text.encode("utf-8"))
 
 
-def write_json(path, obj, indent: int | None = 2) -> None:
-    """Write ``obj`` as JSON to ``path`` atomically."""
-    write_text(path, json.dumps(obj, indent=indent) + "\n")
+def write_json(path, obj, indent: int | None = 2, default=None) -> None:
+    """Write ``obj`` as JSON to ``path`` atomically (``default``: as for ``json.dumps``)."""
+    write_text(path, json.dumps(obj, indent=indent, default=default) + "\n")
 
 
 @contextlib.contextmanager

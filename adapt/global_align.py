@@ -398,9 +398,8 @@ GEOMETRIC_PREFIXES = (PROFILE_PREFIX, "lips_")
 PROFILE_RIDGE_DEFAULT = 3.0
 #: the two corner picks (chord rules) are surer than the extremum picks and steer more: six
 #: landmarks on ICT identities 10–29, mean 2.07 -> 1.99 mm, worst 2.91 -> 2.74 (ridge 1: 2.02;
-#: 0.1: 1.99)
-#: The mouth corners (adapt.lips, ~1.2 mm from iBUG 49/55) in between: six landmarks on ICT
-#: identities 10–29, mean 1.90 -> 1.78 mm (ridge 0.3: 1.83, 3: 1.82, 10: 1.87).
+#: 0.1: 1.99); the mouth corners (adapt.lips, ~1.2 mm from iBUG 49/55) in between: mean 1.90
+#: -> 1.78 mm (ridge 0.3: 1.83, 3: 1.82, 10: 1.87)
 PROFILE_RIDGE = {"profile_subnasale": 0.3, "profile_labrale_inferius": 0.3,
                  "lips_corner_right": 1.0, "lips_corner_left": 1.0}
 
@@ -419,10 +418,10 @@ def rbf_width(centres, lm_proto=None, scale: float = 1.0, proto_vertices=None) -
 
     A few landmarks far apart (the paper's six, with the midline-profile points) need a wide
     kernel that reaches across a feature (0.42 × the eye distance); dense landmarks (68 iBUG
-    points) are better served by a kernel about as wide as their spacing, which lets the warp follow each feature instead of
-    averaging neighbouring ones (68 points: mean error 1.63 → 1.40 mm on ICT identities 10–17;
-    the floor of 0.3 × the eye distance keeps the closed-mouth inner-lip clicks from pulling the
-    lips through each other).
+    points) are better served by a kernel about as wide as their spacing, which lets the warp
+    follow each feature instead of averaging neighbouring ones (68 points: mean error 1.63 →
+    1.40 mm on ICT identities 10–17; the floor of 0.3 × the eye distance keeps the closed-mouth
+    inner-lip clicks from pulling the lips through each other).
     """
     c = np.asarray(centres, float)
     e = _eye_distance(lm_proto, scale, proto_vertices)
@@ -688,10 +687,10 @@ def labrale_inferius(ys, z, lip, d, x=0.0, stomion=None):
     (benchmark ICT identity 2: the lips meet 0.08 ``d`` below it and the fixed band began below
     its border; on identities 10–29 both bands give the same points). None when the bend lies
     on the band's edge or is barely a bend. A mouth slit the rays see into (the prototype's) is
-    bridged first, so the prototype and a closed-mouth scan get the same point: on ICT identities 10–29 it is
-    found on all 20 and lies at the same place relative to iBUG 58 as on the prototype within
-    ±0.5 mm (worst 1.4 mm); the chord rule of :func:`subnasale`, tried here, was refused on
-    four of them and 20 mm off on another.
+    bridged first, so the prototype and a closed-mouth scan get the same point: on ICT
+    identities 10–29 it is found on all 20 and lies at the same place relative to iBUG 58 as on
+    the prototype within ±0.5 mm (worst 1.4 mm); the chord rule of :func:`subnasale`, tried
+    here, was refused on four of them and 20 mm off on another.
     """
     from scipy.ndimage import gaussian_filter1d
 

@@ -779,7 +779,9 @@ class _Builder:
         try:  # numpy values left in the JSON (rig extras) are converted as they are met
             js = json.dumps(self.g, separators=(",", ":"), check_circular=False, default=json_default)
         except TypeError:  # a key json cannot take (a numpy integer): convert the whole tree
-            js = json.dumps(_json_safe(self.g), separators=(",", ":"), check_circular=False)
+            from adapt.outputs import jsonable
+
+            js = json.dumps(jsonable(self.g), separators=(",", ":"), check_circular=False)
         js = js.encode("utf-8")
         js += b" " * ((-len(js)) % 4)
         total = 12 + 8 + len(js) + 8 + size
@@ -1335,43 +1337,15 @@ def _add_clip(b, head, bound, rx, name, times, frames, skin_node, nodes, cache=N
         g["animations"].append({"name": name, "samplers": samplers, "channels": channels})
 
 
-_PLAIN = frozenset((str, int, float, bool, type(None)))
-
-
 def json_default(o):
     """``json.dumps``'s ``default``: numpy arrays and scalars as the plain values
-    :func:`_json_safe` gives them (float subclasses such as np.float64 never get here: json
-    writes them as floats, as it writes ``float(x)``)."""
+    :func:`adapt.outputs.jsonable` gives them (float subclasses such as np.float64 never get
+    here: json writes them as floats, as it writes ``float(x)``)."""
     if isinstance(o, np.ndarray):
         return o.tolist()
-    if isinstance(o, np.floating):
-        return float(o)
-    if isinstance(o, np.integer):
-        return int(o)
-    if isinstance(o, np.bool_):
-        return bool(o)
+    if isinstance(o, np.generic):
+        return o.item()
     raise TypeError(f"Object of type {type(o).__name__} is not JSON serializable")
-
-
-def _json_safe(o):
-    t = type(o)
-    if t in _PLAIN:
-        return o
-    if t is list and all(type(v) in _PLAIN for v in o):
-        return list(o)  # the common leaf: a list of numbers (tolist() output)
-    if isinstance(o, dict):
-        return {str(k): _json_safe(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_json_safe(v) for v in o]
-    if isinstance(o, np.ndarray):
-        return _json_safe(o.tolist())
-    if isinstance(o, (np.floating,)):
-        return float(o)
-    if isinstance(o, (np.integer,)):
-        return int(o)
-    if isinstance(o, (np.bool_,)):
-        return bool(o)
-    return o
 
 
 def write_glb(head, path, morphs: bool = True, animations: bool = True, sparse: bool = True,

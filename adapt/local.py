@@ -169,9 +169,10 @@ def _patch_shifts(mask, displacement, exclude, faces, rings: int = 2, ring_of=No
 
 
 class _Rings:
-    """Rings of vertices around masks on one mesh: the vertex–vertex "share a triangle" matrix
-    built once, then one sparse product per ring (the local fit grows masks ~60 times;
-    gathering over every triangle each time cost more than the solves it guards).
+    """Rings of vertices around masks on one mesh: the vertex adjacency
+    (:func:`adapt.laplacian.adjacency`) built once, then one sparse product per ring (the local
+    fit grows masks ~60 times; gathering over every triangle each time cost more than the
+    solves it guards).
 
     Examples
     --------
@@ -181,16 +182,12 @@ class _Rings:
     """
 
     def __init__(self, faces, n: int):
-        import scipy.sparse as sp
-
-        f = np.asarray(faces, np.int64)
-        inc = sp.csr_matrix((np.ones(f.size, np.int32), (f.ravel(), np.repeat(np.arange(len(f)), 3))),
-                            shape=(n, len(f)))
-        self.adj = (inc @ inc.T).tocsr()
+        self.adj = laplacian.adjacency(faces, n)
 
     def spread(self, mask) -> np.ndarray:
-        """Vertices sharing a triangle with a vertex in ``mask`` (one ring)."""
-        return (self.adj @ np.asarray(mask, np.int32)) > 0
+        """Vertices sharing a triangle with a vertex in ``mask`` (its neighbours: ``mask``'s
+        own vertices only where they neighbour each other)."""
+        return (self.adj @ np.asarray(mask, np.float64)) > 0
 
     def grow(self, mask, k: int) -> np.ndarray:
         """``mask`` and ``k`` rings around it."""
@@ -301,8 +298,9 @@ class TargetIntersector:
         recomputed in double precision on the original ray (ray–plane intersection with the
         hit triangle), so eq 19's ``β`` does not inherit Embree's rounding. (Re-casting only
         those rays, not all, is a third of the work: a ray that hit F* — one layer seen from
-        outside — or the vertex it aimed at did not slip through a crack in front of it.) ``exact=False`` keeps Embree's single-precision hit (~1e-5 of
-        the mesh's size: plenty for a depth image) and skips the recomputation.
+        outside — or the vertex it aimed at did not slip through a crack in front of it.)
+        ``exact=False`` keeps Embree's single-precision hit (~1e-5 of the mesh's size: plenty
+        for a depth image) and skips the recomputation.
         """
         o = np.ascontiguousarray(origins, float)
         d = np.ascontiguousarray(directions, float)

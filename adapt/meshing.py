@@ -229,8 +229,10 @@ def _delaunay_faces(ok: np.ndarray) -> np.ndarray:
 
 def bad_triangles(P: np.ndarray, faces: np.ndarray, spacing: float, max_edge: float, max_angle: float, camera):
     """Mask of triangles spanning a depth discontinuity or grazing the view ray."""
+    from prototype.muscles import face_normals
+
     # coordinate by coordinate (contiguous 1-D arrays; the same sums, in the same order, as
-    # the row-wise .sum(1) / np.cross / np.linalg.norm they replace)
+    # the row-wise .sum(1) / np.linalg.norm they replace)
     PT = np.ascontiguousarray(np.asarray(P, float).T)
     a, b, c = ([np.take(PT[k], faces[:, j]) for k in range(3)] for j in range(3))
 
@@ -239,8 +241,7 @@ def bad_triangles(P: np.ndarray, faces: np.ndarray, spacing: float, max_edge: fl
         return d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
 
     longest = np.sqrt(np.maximum(np.maximum(sq(a, b), sq(b, c)), sq(c, a)))
-    e1, e2 = [b[k] - a[k] for k in range(3)], [c[k] - a[k] for k in range(3)]
-    n = [e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]]
+    n = face_normals(P, faces).T
     if camera is None:
         view = [np.zeros(len(faces)), np.zeros(len(faces)), np.ones(len(faces))]
     else:

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import contextlib
 import gc
-import json
 import time
 from pathlib import Path
 
@@ -129,13 +128,16 @@ def rig_json(head) -> dict:
 
 
 def jsonable(o):
+    """A copy of ``o`` that ``json.dumps`` takes: string keys, numpy arrays and scalars as
+    plain values (for trees whose keys may be numpy values; otherwise
+    :func:`adapt.gltf.json_default` converts while encoding, without a copy)."""
     if isinstance(o, dict):
         return {str(k): jsonable(v) for k, v in o.items()}
     if isinstance(o, (list, tuple)):
         return [jsonable(v) for v in o]
     if isinstance(o, np.ndarray):
         return o.tolist()
-    if isinstance(o, (np.floating, np.integer)):
+    if isinstance(o, np.generic):
         return o.item()
     return o
 
@@ -193,9 +195,10 @@ def _glb(head, path, texture_png=None) -> str:
 def gc_paused():
     """Python's cyclic garbage collector off for the block (back on after, if it was on).
 
-    Writing the outputs makes tens of thousands of short-lived, acyclic containers (the glb's
-    JSON tree): they only trip collections, ~1 ms a call and now and then a full one (~30 ms:
-    every object of the process is traversed); reference counting frees them all anyway."""
+    Adapting a scan and writing its outputs make tens of thousands of short-lived, acyclic
+    containers (Embree's index rows, the glb's JSON tree): they only trip collections, ~1 ms a
+    call and now and then a full one (~30 ms: every object of the process is traversed);
+    reference counting frees them all anyway."""
     was = gc.isenabled()
     gc.disable()
     try:
@@ -231,8 +234,8 @@ def _write_outputs(head, out_dir, units, timings, t_start, preview) -> dict:
         files += write_obj(head, tmp, texture_png=png)
         from adapt.gltf import json_default
 
-        # write_json(..., indent=None), numpy values converted as met rather than by a copy
-        write_text(tmp / "rig.json", json.dumps(rig_json(head), default=json_default) + "\n")
+        # numpy values converted as met rather than by a copy of the tree
+        write_json(tmp / "rig.json", rig_json(head), indent=None, default=json_default)
         write_json(tmp / "landmarks3d.json", landmarks_in_scan(head, units))
         files += ["rig.json", "landmarks3d.json"]
         timings["files"] = time.perf_counter() - t

@@ -85,8 +85,9 @@ class RayScene:
         self.centre = (lo + hi) / 2 if len(self.vertices) else np.zeros(3)
         self.scene = rtcore_scene.EmbreeScene(_device(), robust=robust)
         # embreex copies the arrays into Embree element by element through Python indexing:
-        # object arrays (Python floats and ints) spare it numpy's boxing of every element
-        # (~17% of building a scene); the values are the float32 / int32 ones either way
+        # an object array of Python floats spares it numpy's boxing of every coordinate, rows
+        # of Python ints (:func:`_rows`) a row view per triangle; the values are the float32 /
+        # int32 ones either way
         v32 = np.ascontiguousarray(self.vertices - self.centre, np.float32)
         TriangleMesh(scene=self.scene, vertices=v32.astype(object),
                      indices=_index_rows(self.faces) if shared_faces else _rows(self.faces))
