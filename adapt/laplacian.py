@@ -160,7 +160,7 @@ def deform(V, faces, constrained, targets, weight: float = 10.0, rest=None, rest
     U = np.where(c[:, None], np.asarray(targets, float), 0.0)
     # Solve for the displacement from rest: better conditioned right-hand side, same system.
     rhs = w2[:, None] * np.where(c[:, None], U - rest, 0.0)
-    D = np.column_stack([solve(np.ascontiguousarray(rhs[:, k])) for k in range(3)])
+    D = solve(rhs)  # x, y and z in one call (SuperLU solves several right-hand sides at once)
     return rest + D
 
 
@@ -205,5 +205,5 @@ def resolve_region(current, region, V, faces, constrained, targets, weight: floa
     rhs = w2[g, None] * np.where(c[g, None], U[g] - rest[g], 0.0) - rows @ held
     A = (rows[:, g] + sp.diags(diag[g])).tocsc()
     solve = _factor_spd(A)
-    out[g] = rest[g] + np.column_stack([solve(np.ascontiguousarray(rhs[:, k])) for k in range(3)])
+    out[g] = rest[g] + solve(rhs)
     return out

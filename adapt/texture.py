@@ -118,6 +118,15 @@ def dilate_gutters(image, covered, source=None) -> np.ndarray:
     return img.reshape(H * W, -1)[src].reshape(img.shape)
 
 
+def _items(rows) -> np.ndarray:
+    """A C-contiguous (n, c) array as n opaque items of one row each: gathers and scatters of
+    whole rows (texels) then copy one item per row, ~5x faster than numpy's fancy indexing of
+    (k, c) rows and the same bytes."""
+    rows = np.asarray(rows)
+    assert rows.ndim == 2 and rows.flags.c_contiguous
+    return rows.view(f"V{rows.shape[1] * rows.itemsize}").reshape(-1)
+
+
 _RESIZED: dict = {}
 
 
@@ -186,7 +195,7 @@ def bake(proto_uv, faces, scan_uv, scan_texture, proto_texture=None, size=None, 
     suv = np.column_stack([b[0] * np.take(x, tv[0]) + b[1] * np.take(x, tv[1]) + b[2] * np.take(x, tv[2])
                            for x in suv0])
     scan_layer = np.zeros((H * W, 3), np.float32)
-    scan_layer[seen_idx] = sample(scan_texture, suv)
+    np.put(_items(scan_layer), seen_idx, _items(np.ascontiguousarray(sample(scan_texture, suv), np.float32)))
     scan_flat = scan_layer
     scan_layer = scan_layer.reshape(H, W, 3)
 
@@ -197,7 +206,8 @@ def bake(proto_uv, faces, scan_uv, scan_texture, proto_texture=None, size=None, 
     tone = np.median(sample(scan_texture, scan_uv[vm]), axis=0) if vm.any() else np.array([0.8, 0.62, 0.52])
     if proto_texture is not None:
         base = _resized(proto_texture, (W, H))
-        ref = np.median(base.reshape(-1, 3)[seen_idx], axis=0) if len(seen_idx) else np.median(base[covered], axis=0)
+        ref = (np.median(np.take(_items(base.reshape(-1, 3)), seen_idx).view(np.float32).reshape(-1, 3), axis=0)
+               if len(seen_idx) else np.median(base[covered], axis=0))
         tint = (tone / np.maximum(ref, 1e-3)).astype(np.float32)
         cv2.multiply(base, tuple(float(x) for x in tint) + (0.0,), dst=base)  # = base * tint, float32
         np.clip(base, 0, 1, out=base)
@@ -215,13 +225,14 @@ def bake(proto_uv, faces, scan_uv, scan_texture, proto_texture=None, size=None, 
         band = ~seen & (d_out <= feather / 2)
         f = max(1, int(np.ceil(max(H, W) / 128)))
         known = base.copy()  # the scan where it is seen, the base elsewhere
-        known.reshape(-1, 3)[seen_idx] = scan_flat[seen_idx]
+        seen_rows = np.take(_items(scan_flat), seen_idx)
+        np.put(_items(known.reshape(-1, 3)), seen_idx, seen_rows)
         small = cv2.resize(known, (W // f, H // f), interpolation=cv2.INTER_AREA)
         smask = cv2.resize(band.astype(np.float32), (W // f, H // f), interpolation=cv2.INTER_AREA) > 0
         fill = cv2.inpaint((np.clip(small, 0, 1) * 255).astype(np.uint8), smask.astype(np.uint8),
                            3, cv2.INPAINT_TELEA).astype(np.float32) / 255
         ext = cv2.resize(fill, (W, H), interpolation=cv2.INTER_LINEAR)  # continued past the border
-        ext.reshape(-1, 3)[seen_idx] = scan_flat[seen_idx]
+        np.put(_items(ext.reshape(-1, 3)), seen_idx, seen_rows)
         alpha = np.clip((d_in - d_out + feather / 2) / float(feather), 0, 1)
         if confidence is not None:
             cv = np.nan_to_num(np.asarray(confidence, float))
@@ -243,7 +254,7 @@ def bake(proto_uv, faces, scan_uv, scan_texture, proto_texture=None, size=None, 
         out = base
     # dilate the gutters (dilate_gutters, in place: only the gutter texels change)
     o = out.reshape(H * W, -1)
-    o[gut] = np.take(o, gsrc, axis=0)
+    np.put(_items(o), gut, np.take(_items(o), gsrc))
     np.clip(out, 0, 1, out=out)
     return out, {"seen_fraction": float(seen[covered].mean()) if covered.any() else 0.0,
                  "skin_tone": [float(x) for x in tone]}
