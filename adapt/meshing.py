@@ -229,7 +229,7 @@ def _delaunay_faces(ok: np.ndarray) -> np.ndarray:
 
 def bad_triangles(P: np.ndarray, faces: np.ndarray, spacing: float, max_edge: float, max_angle: float, camera):
     """Mask of triangles spanning a depth discontinuity or grazing the view ray."""
-    from prototype.muscles import face_normals
+    from prototype.muscles import corner_normals
 
     # coordinate by coordinate (contiguous 1-D arrays; the same sums, in the same order, as
     # the row-wise .sum(1) / np.linalg.norm they replace)
@@ -241,7 +241,7 @@ def bad_triangles(P: np.ndarray, faces: np.ndarray, spacing: float, max_edge: fl
         return d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
 
     longest = np.sqrt(np.maximum(np.maximum(sq(a, b), sq(b, c)), sq(c, a)))
-    n = face_normals(P, faces).T
+    n = corner_normals(a, b, c)
     if camera is None:
         view = [np.zeros(len(faces)), np.zeros(len(faces)), np.ones(len(faces))]
     else:
@@ -379,8 +379,15 @@ def build_target(scan: Scan, **options) -> TargetMesh:
     uv = uv_from_pixels(scan.pixel_coords(rr, cc), W, H)
     # Normals towards the scanner: the lattice winding faces +z in a y-up frame; flip the whole
     # mesh when the data's frame is mirrored or looks the other way.
-    n = np.cross(V[faces[:, 1]] - V[faces[:, 0]], V[faces[:, 2]] - V[faces[:, 0]])
-    view = np.array([0.0, 0.0, 1.0]) if camera is None else camera - (V[faces[:, 0]] + V[faces[:, 1]] + V[faces[:, 2]]) / 3
+    from prototype.muscles import face_normals
+
+    n = face_normals(V, faces)  # = np.cross of the edges, coordinate by coordinate
+    if camera is None:
+        view = np.array([0.0, 0.0, 1.0])
+    else:  # camera − centroids, from 1-D gathers of the columns (the same values as V[faces])
+        VT = np.ascontiguousarray(V.T)
+        view = np.column_stack([camera[k] - (np.take(VT[k], faces[:, 0]) + np.take(VT[k], faces[:, 1])
+                                             + np.take(VT[k], faces[:, 2])) / 3 for k in range(3)])
     if np.sum(n * view) < 0:
         faces = faces[:, [0, 2, 1]]
     synthetic = synth.ravel()[used]

@@ -83,10 +83,16 @@ def face_normals(vertices, faces) -> np.ndarray:
     gathers of contiguous columns, ~2× faster)."""
     vT = np.ascontiguousarray(np.asarray(vertices, float).T)
     f = np.asarray(faces, np.int64)
-    p = [[np.take(vT[c], f[:, j]) for c in range(3)] for j in range(3)]
-    a = [p[1][c] - p[0][c] for c in range(3)]
-    b = [p[2][c] - p[0][c] for c in range(3)]
-    return np.column_stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+    return np.column_stack(corner_normals(*([np.take(vT[c], f[:, j]) for c in range(3)] for j in range(3))))
+
+
+def corner_normals(p0, p1, p2) -> list:
+    """:func:`face_normals` from the corners given coordinate by coordinate (``p0 = [x, y, z]``
+    of every triangle's first corner, …): its three components, for callers that have the
+    corners' columns already."""
+    a = [p1[c] - p0[c] for c in range(3)]
+    b = [p2[c] - p0[c] for c in range(3)]
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 
 
 def vertex_normals(vertices, faces, fn=None) -> np.ndarray:
