@@ -363,9 +363,9 @@ class BoundRig:
         A = np.stack([self._vector(w) for w in weights_list])
         nm = len(self.rig.muscles)
         if lod > 0:
-            # C order (the transposed product reshapes as a strided view otherwise: every
-            # later per-frame pass over it, and the glb writer's over its deltas, then crawls)
-            out = np.ascontiguousarray((self._lod_ops[lod] @ A[:, :nm].T).T).reshape(K, n, 3)
+            out = self._muscle_sums(A, lod, n)
+            if out is None:  # C order (the transposed product is a strided view otherwise)
+                out = np.ascontiguousarray((self._lod_ops[lod] @ A[:, :nm].T).T).reshape(K, n, 3)
             out += self.rest
         else:
             out = np.repeat(self.rest[None], K, axis=0)
@@ -389,18 +389,55 @@ class BoundRig:
         A = np.stack([self._vector(w) for w in weights_list])
         nm = len(self.rig.muscles)
         rest = self.rest[rows]
-        if lod > 0:  # the operator's own rows, each with its entries in their order
-            op = self._lod_ops[lod][(3 * rows[:, None] + np.arange(3)).ravel()]
-            out = np.ascontiguousarray((op @ A[:, :nm].T).T).reshape(K, len(rows), 3)
+        where = np.full(n, -1, np.int64)
+        where[rows] = np.arange(len(rows))
+        if lod > 0:
+            out = self._muscle_sums(A, lod, len(rows), where)
+            if out is None:  # the operator's own rows, each with its entries in their order
+                op = self._lod_ops[lod][(3 * rows[:, None] + np.arange(3)).ravel()]
+                out = np.ascontiguousarray((op @ A[:, :nm].T).T).reshape(K, len(rows), 3)
             out += rest
         else:
             out = np.repeat(rest[None], K, axis=0)
         rot = np.flatnonzero(A[:, nm:].any(axis=1))
         if len(rot):
-            where = np.full(n, -1, np.int64)
-            where[rows] = np.arange(len(rows))
             for k in rot:
                 self._rotations(out[k], A[k], lod, where)
+        return out
+
+    def _muscle_sums(self, A, lod: int, size: int, where=None):
+        """``(self._lod_ops[lod] @ A[:, :nm].T).T`` as (K, size, 3), bit for bit, or None.
+
+        Each muscle's field is added, muscle by muscle in column order, into the frames that
+        contract it: every row then gets the operator's terms in the operator's order
+        (ascending column, from +0), as scipy's product sums them. The terms skipped, a
+        finite field times weight 0, are ±0 and change no such sum (one that starts at +0
+        never becomes −0), so the product is exact without them; with a non-finite field (
+        inf · 0 is NaN) this returns None and the caller takes the product. Most frames
+        contract one or a few muscles, so this does a fraction of the product's work.
+        ``where``: vertex → row of the result (−1: left out), for :meth:`deform_rows`.
+        """
+        finite = getattr(self, "_fields_finite", None)
+        if finite is None:
+            finite = self._fields_finite = all(np.isfinite(d).all() for _, d in self.fields.values())
+        if not finite:
+            return None
+        out = np.zeros((len(A), size, 3))
+        for k, m in enumerate(self.rig.muscles):
+            if m.lod > lod:
+                continue
+            ks = np.flatnonzero(A[:, k])
+            if not len(ks):
+                continue
+            idx, d = self.fields[m.name]
+            if where is not None:
+                r = where[idx]
+                on = r >= 0
+                idx, d = r[on], d[on]
+            if len(ks) == 1:
+                out[ks[0], idx] += A[ks[0], k] * d
+            else:
+                out[ks[:, None], idx] += A[ks, k][:, None, None] * d
         return out
 
     def _rotations(self, out, a, lod, where=None):
