@@ -150,35 +150,45 @@ PREVIEW_OVERSAMPLE = 1.125
 
 
 def _render(prepared, view, size):
-    """One square preview tile. ``prepared`` is :func:`prototype.render.prepare` of the meshes
-    (one Embree scene per pose); :func:`prototype.render.render` casts rays only where the
-    head's projection is, the rest is background."""
-    import cv2
-
+    """One square preview tile, and its full-resolution render. ``prepared`` is
+    :func:`prototype.render.prepare` of the meshes (one Embree scene for several views);
+    :func:`prototype.render.render` casts rays only where the head's projection is, the rest is
+    background."""
     from prototype.render import render
 
     big = int(round(size * PREVIEW_OVERSAMPLE))
     img = render(prepared["meshes"], view=view, size=(big, big), supersample=1, prepared=prepared)
-    return img if big == size else cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA)
+    return _tile(img, size), img
+
+
+def _tile(img, size):
+    """A full-resolution preview render area-averaged down to the tile size."""
+    import cv2
+
+    return img if len(img) == size else cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA)
 
 
 def preview_image(head, size: int = 256) -> np.ndarray:
     """Front, three-quarter and profile of the adapted head, plus two expressions (uint8)."""
-    from prototype.render import contact_sheet, prepare
+    from prototype.render import contact_sheet, prepare, render_pose
 
     images, labels = [], []
     neutral = prepare(head.meshes_for_render())  # one Embree scene for the three views
     for view in ("front", "three_quarter", "profile"):
-        images.append(_render(neutral, view, size))
+        tile, img = _render(neutral, view, size)
+        images.append(tile)
         labels.append(view.replace("_", "-"))
+        if view == "three_quarter":
+            quarter = img
     br = head.bound_rig() if head.rig is not None else None
     if br is not None:
         from prototype.facs import controls_for
 
         for ex in PREVIEW_EXPRESSIONS:
             w = controls_for(ex)
-            v = br.deform(w)
-            images.append(_render(prepare(head.meshes_for_render(v, br.part_transforms(w))), "three_quarter", size))
+            # only the face moves: the neutral three-quarter render with its pixels cast again
+            posed = head.meshes_for_render(br.deform(w), br.part_transforms(w))
+            images.append(_tile(render_pose(posed, neutral, quarter, "three_quarter"), size))
             labels.append(ex)
     return contact_sheet(images, labels, cols=len(images))
 

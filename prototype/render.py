@@ -244,112 +244,14 @@ def render(meshes, view="front", size=(512, 512), pitch: float = 0.0, camera: Ca
         camera = orbit_camera(allv, view, pitch, fov)
     W, H = w * supersample, h * supersample
     pre = prepare(meshes) if prepared is None else prepared
-    sd = _shading_data(pre)
     # Shading is single precision, on the hit pixels only; rays only where a hit can be.
-    cand = _footprint(pre["v"], camera, W, H)
-    d = camera.directions(W, H, cand)
-    tri, bu, bv = pre["scene"].first_raw(camera.eye, d)
-    hits = np.flatnonzero(tri >= 0)  # positions in the cast rays
-    idx = hits if cand is None else cand[hits]  # pixels
+    idx, c = _trace(pre, camera, W, H, _footprint(pre["v"], camera, W, H), light, specular)
     bg = np.asarray(background, np.float32)
     out = None
     if supersample == 1:  # straight to bytes: the background is one colour
-        px = (np.clip(bg, 0, 1) * 255 + 0.5).astype(np.uint8)
-        # one repeated 3-byte pattern: ~15x faster than broadcasting the colour into the rows
-        out = np.frombuffer(bytearray(px.tobytes() * (H * W)), np.uint8).reshape(H * W, 3)
-    if len(idx):
-        # light in camera space (right, up, towards viewer) -> world
-        r, u, fwd = camera.basis()
-        L = light[0] * r + light[1] * u - light[2] * fwd
-        L = (L / np.linalg.norm(L)).astype(np.float32)
-        fill = -0.6 * r + 0.2 * u - 0.5 * fwd
-        fill = (fill / np.linalg.norm(fill)).astype(np.float32)
-        fi = np.take(tri, hits)
-        # Everything per hit is coordinate by coordinate on 1-D arrays: numpy's gathers and
-        # products are fastest so (row gathers and (n, 3) broadcasts cost ~2x as much).
-        b1, b2 = np.take(bu, hits), np.take(bv, hits)
-        b0 = 1 - b1 - b2
-        fT = sd["fT"]
-        corners = [np.take(fT[j], fi) for j in range(3)]
-        attr = sd["attr"]
-
-        def interpolate(row):  # barycentric interpolation of one per-vertex attribute
-            x = b0 * np.take(row, corners[0])
-            x += b1 * np.take(row, corners[1])
-            x += b2 * np.take(row, corners[2])
-            return x
-
-        n = [interpolate(attr[x]) for x in range(3)]
-        wi = np.take(sd["face_mesh"], fi)
-        if sd["fn"] is not None:
-            flat = np.flatnonzero(sd["flat"][wi])
-            for x in range(3):
-                n[x][flat] = sd["fn"][fi[flat], x]
-        di = [np.take(d[:, x], hits) for x in range(3)]
-
-        def dot(p, q):
-            return p[0] * q[0] + p[1] * q[1] + p[2] * q[2]
-
-        inv = 1 / np.maximum(np.sqrt(dot(n, n)), np.float32(1e-12))
-        nd = dot(n, di)
-        nd *= inv
-        nL = dot(n, L)
-        nL *= inv
-        nF = dot(n, fill)
-        nF *= inv
-        back = nd > 0  # the inside of a surface: shade it with the flipped normal
-        nd = -np.abs(nd)
-        np.negative(nL, out=nL, where=back)
-        np.negative(nF, out=nF, where=back)
-        # Blinn half vector L − d (d is unit): n·(L − d) / |L − d|, |L − d|² = 2 − 2 L·d
-        spec = nL - nd
-        spec /= np.sqrt(np.maximum(2 - 2 * dot(di, L), np.float32(1e-12)))
-        np.clip(spec, 0, None, out=spec)
-        for _ in range(3):  # ** 8 by squaring, then ** 5: ** 40 without the slow general power
-            spec *= spec
-        spec = spec * spec * spec * spec * spec
-        # The textured mesh with the most hits is sampled at every hit (no gather and scatter
-        # of its share); the other meshes then overwrite their own hits.
-        textured = [m.get("texture") is not None and m.get("uv") is not None for m in meshes]
-        counts = np.bincount(wi, minlength=len(meshes))
-        base = max((k for k in range(len(meshes)) if textured[k]), key=lambda k: counts[k], default=None)
-        uv = None
-        if base is not None:
-            uv = np.stack([interpolate(attr[3]), interpolate(attr[4])], axis=1)
-            col = _sample_texture(meshes[base]["texture"], uv)
-        else:
-            col = np.empty((len(idx), 3), np.float32)
-        for k, m in enumerate(meshes):
-            if k == base or not counts[k]:
-                continue
-            sel = np.flatnonzero(wi == k)
-            if textured[k]:
-                col[sel] = _sample_texture(m["texture"], uv[sel])
-            elif m.get("colors") is not None:
-                mc = [c[sel] - sd["v_offsets"][k] for c in corners]  # the mesh's own vertex numbers
-                cols = np.asarray(m["colors"], np.float32)
-                col[sel] = (b0[sel, None] * cols[mc[0]] + b1[sel, None] * cols[mc[1]]
-                            + b2[sel, None] * cols[mc[2]])
-            else:
-                col[sel] = m.get("color", (0.78, 0.62, 0.54))
-        ks = np.take(np.array([m.get("specular", specular) for m in meshes], np.float32), wi)
-        np.clip(nL, 0, None, out=nL)
-        np.clip(nF, 0, None, out=nF)
-        shade = 0.22 + 0.78 * nL
-        shade += 0.25 * nF
-        ks *= spec
-        # inside surfaces (mouth, eye sockets) read as shadowed
-        np.multiply(shade, np.float32(0.35), out=shade, where=back)
-        np.multiply(ks, np.float32(0.35), out=ks, where=back)
-        c = col
-        c *= shade[:, None]
-        c += ks[:, None]
-        np.clip(c, 0, 1, out=c)
-        if out is not None:
-            c *= 255
-            c += 0.5
-            # pixels as 3-byte items: one memcpy each instead of a strided row scatter
-            np.put(out.view("V3").reshape(-1), idx, c.astype(np.uint8).view("V3").reshape(-1))
+        out = _background_bytes(bg, H * W)
+        if len(idx):
+            _put_bytes(out, idx, c)
     if out is None:
         img = np.empty((H * W, 3), np.float32)
         img[:] = np.clip(bg, 0, 1)
@@ -359,6 +261,228 @@ def render(meshes, view="front", size=(512, 512), pitch: float = 0.0, camera: Ca
         out = (img * 255 + 0.5).astype(np.uint8)
     out = out.reshape(h, w, 3)
     return (out, camera) if return_camera else out
+
+
+def _trace(pre, camera, W, H, pixels, light, specular):
+    """Cast the rays of ``pixels`` (flat row-major indices of a W × H image; None: all) into
+    the scene of :func:`prepare`'s ``pre`` and shade the hits.
+
+    Returns
+    -------
+    idx : (n,) int
+        The pixels whose ray hit.
+    colour : (n, 3) float32
+        Their colours in [0, 1] (None when nothing is hit).
+    """
+    sd = _shading_data(pre)
+    meshes = pre["meshes"]
+    d = camera.directions(W, H, pixels)
+    tri, bu, bv = pre["scene"].first_raw(camera.eye, d)
+    hits = np.flatnonzero(tri >= 0)  # positions in the cast rays
+    idx = hits if pixels is None else pixels[hits]  # pixels
+    if not len(idx):
+        return idx, None
+    # light in camera space (right, up, towards viewer) -> world
+    r, u, fwd = camera.basis()
+    L = light[0] * r + light[1] * u - light[2] * fwd
+    L = (L / np.linalg.norm(L)).astype(np.float32)
+    fill = -0.6 * r + 0.2 * u - 0.5 * fwd
+    fill = (fill / np.linalg.norm(fill)).astype(np.float32)
+    fi = np.take(tri, hits)
+    # Everything per hit is coordinate by coordinate on 1-D arrays: numpy's gathers and
+    # products are fastest so (row gathers and (n, 3) broadcasts cost ~2x as much).
+    b1, b2 = np.take(bu, hits), np.take(bv, hits)
+    b0 = 1 - b1 - b2
+    fT = sd["fT"]
+    corners = [np.take(fT[j], fi) for j in range(3)]
+    attr = sd["attr"]
+
+    def interpolate(row):  # barycentric interpolation of one per-vertex attribute
+        x = b0 * np.take(row, corners[0])
+        x += b1 * np.take(row, corners[1])
+        x += b2 * np.take(row, corners[2])
+        return x
+
+    n = [interpolate(attr[x]) for x in range(3)]
+    wi = np.take(sd["face_mesh"], fi)
+    if sd["fn"] is not None:
+        flat = np.flatnonzero(sd["flat"][wi])
+        for x in range(3):
+            n[x][flat] = sd["fn"][fi[flat], x]
+    di = [np.take(d[:, x], hits) for x in range(3)]
+
+    def dot(p, q):
+        return p[0] * q[0] + p[1] * q[1] + p[2] * q[2]
+
+    inv = 1 / np.maximum(np.sqrt(dot(n, n)), np.float32(1e-12))
+    nd = dot(n, di)
+    nd *= inv
+    nL = dot(n, L)
+    nL *= inv
+    nF = dot(n, fill)
+    nF *= inv
+    back = nd > 0  # the inside of a surface: shade it with the flipped normal
+    nd = -np.abs(nd)
+    np.negative(nL, out=nL, where=back)
+    np.negative(nF, out=nF, where=back)
+    # Blinn half vector L − d (d is unit): n·(L − d) / |L − d|, |L − d|² = 2 − 2 L·d
+    spec = nL - nd
+    spec /= np.sqrt(np.maximum(2 - 2 * dot(di, L), np.float32(1e-12)))
+    np.clip(spec, 0, None, out=spec)
+    for _ in range(3):  # ** 8 by squaring, then ** 5: ** 40 without the slow general power
+        spec *= spec
+    spec = spec * spec * spec * spec * spec
+    # The textured mesh with the most hits is sampled at every hit (no gather and scatter
+    # of its share); the other meshes then overwrite their own hits.
+    textured = [m.get("texture") is not None and m.get("uv") is not None for m in meshes]
+    counts = np.bincount(wi, minlength=len(meshes))
+    base = max((k for k in range(len(meshes)) if textured[k]), key=lambda k: counts[k], default=None)
+    uv = None
+    if base is not None:
+        uv = np.stack([interpolate(attr[3]), interpolate(attr[4])], axis=1)
+        col = _sample_texture(meshes[base]["texture"], uv)
+    else:
+        col = np.empty((len(idx), 3), np.float32)
+    for k, m in enumerate(meshes):
+        if k == base or not counts[k]:
+            continue
+        sel = np.flatnonzero(wi == k)
+        if textured[k]:
+            col[sel] = _sample_texture(m["texture"], uv[sel])
+        elif m.get("colors") is not None:
+            mc = [c[sel] - sd["v_offsets"][k] for c in corners]  # the mesh's own vertex numbers
+            cols = np.asarray(m["colors"], np.float32)
+            col[sel] = (b0[sel, None] * cols[mc[0]] + b1[sel, None] * cols[mc[1]]
+                        + b2[sel, None] * cols[mc[2]])
+        else:
+            col[sel] = m.get("color", (0.78, 0.62, 0.54))
+    ks = np.take(np.array([m.get("specular", specular) for m in meshes], np.float32), wi)
+    np.clip(nL, 0, None, out=nL)
+    np.clip(nF, 0, None, out=nF)
+    shade = 0.22 + 0.78 * nL
+    shade += 0.25 * nF
+    ks *= spec
+    # inside surfaces (mouth, eye sockets) read as shadowed
+    np.multiply(shade, np.float32(0.35), out=shade, where=back)
+    np.multiply(ks, np.float32(0.35), out=ks, where=back)
+    c = col
+    c *= shade[:, None]
+    c += ks[:, None]
+    np.clip(c, 0, 1, out=c)
+    return idx, c
+
+
+
+def render_pose(meshes, base, image, view="front", pitch: float = 0.0, fov: float = 18.0,
+                light=(0.35, 0.45, 1.0), background=BACKGROUND, specular: float = 0.08):
+    """:func:`render` of ``meshes`` at ``supersample=1`` and the size of ``image``, where
+    ``meshes`` are a pose of :func:`prepare`'s ``base`` (the same meshes, vertices moved) and
+    ``image`` is ``base`` rendered with the same arguments: only the pixels the movement can
+    change are cast and shaded again.
+
+    A ray that meets no changed face — one with a moved corner, or a corner whose normal a
+    moved neighbour turned — in either pose has the same first hit in both: the same
+    unchanged triangle, in single precision about the same centre, or nothing. Its pixel
+    keeps its colour. So only the pixels under a changed face's projection, in ``base`` or in
+    the pose, are cast again. When the framing differs (the pose moved the bounding box or
+    the camera) every pixel is rendered.
+
+    Returns
+    -------
+    image : (height, width, 3) uint8
+    """
+    from adapt.rays import RayScene
+
+    H, W = image.shape[:2]
+    meshes = [m for m in meshes if len(m["faces"])]
+    pre = None
+    if len(meshes) == len(base["meshes"]) and all(map(_same_but_vertices, meshes, base["meshes"])):
+        v = np.concatenate([np.asarray(m["vertices"], float) for m in meshes])
+        camera = orbit_camera(v, view, pitch, fov)
+        # the same faces: the scene from the kept index rows
+        pre = {"meshes": meshes, "v": v, "f": base["f"], "offsets": base["offsets"],
+               "scene": RayScene(v, base["f"], shared_faces=True)}
+        xy, z = camera.project(v, W, H)
+        xy0, z0 = camera.project(base["v"], W, H)
+    if (pre is None or not np.array_equal(camera.eye, orbit_camera(base["v"], view, pitch, fov).eye)
+            or not np.array_equal(pre["scene"].centre, base["scene"].centre) or (z <= 0).any() or (z0 <= 0).any()):
+        return render(meshes, view, (W, H), pitch, supersample=1, light=light, background=background, fov=fov,
+                      specular=specular, prepared=pre)
+    sd, sd0 = _shading_data(pre), _shading_data(base)
+    changed = (v != base["v"]).any(1) | (sd["attr"] != sd0["attr"]).any(0)
+    fT = sd["fT"]
+    faces = np.flatnonzero(changed[fT[0]] | changed[fT[1]] | changed[fT[2]])
+    px = np.flatnonzero(_cover(W, H, [_pixel_boxes(p, fT, W, H, faces) for p in (xy, xy0)]))
+    idx, c = _trace(pre, camera, W, H, px, light, specular)
+    out = image.reshape(H * W, 3).copy()
+    out[px] = _background_bytes(np.asarray(background, np.float32), 1)
+    if len(idx):
+        _put_bytes(out, idx, c)
+    return out.reshape(H, W, 3)
+
+
+def _same_but_vertices(a, b) -> bool:
+    """Two mesh dicts alike but for their vertices (the same faces, colours, textures)."""
+    if a.keys() != b.keys() or len(a["vertices"]) != len(b["vertices"]):
+        return False
+    for k in a:
+        x, y = a[k], b[k]
+        if k == "vertices" or x is y:
+            continue
+        if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
+            if not np.array_equal(x, y):
+                return False
+        elif x != y:
+            return False
+    return True
+
+
+def _pixel_boxes(xy, fT, W, H, faces=None):
+    """Per face (of ``fT``, 3 × M corners; or only ``faces``) the pixel rows ``y0..y1`` and
+    columns ``x0..x1`` (inclusive, within the W × H image) whose centres can lie in its
+    projection (``xy``: the projected vertices): the corners' box, one pixel wider on every side
+    than rounding could need. A face off the image has an empty box (y0 > y1 or x0 > x1)."""
+    corners = fT if faces is None else fT[:, faces]
+    out = []
+    for a, n in ((xy[:, 1], H), (xy[:, 0], W)):
+        a = np.take(a, corners)
+        # the centre of pixel (r, c) is at (c + 0.5, r + 0.5)
+        out.append(np.clip(np.floor(a.min(0) - 0.5) - 1, 0, n).astype(np.int64))
+        out.append(np.clip(np.floor(a.max(0) - 0.5) + 1, -1, n - 1).astype(np.int64))
+    return out
+
+
+def _cover(W, H, boxes):
+    """(H, W) bool: the pixels in any of the boxes (lists of :func:`_pixel_boxes`)."""
+    import cv2
+
+    # +1 / -1 at the corners of each box, summed down and across: the count of boxes over
+    # each pixel (no loop over boxes)
+    y0, y1, x0, x1 = (np.concatenate(a) for a in zip(*boxes))
+    ok = (y0 <= y1) & (x0 <= x1)
+    y0, y1, x0, x1 = y0[ok], y1[ok] + 1, x0[ok], x1[ok] + 1
+    n = W + 1
+    at = np.concatenate([y0 * n + x0, y1 * n + x1, y0 * n + x1, y1 * n + x0])
+    sign = np.repeat(np.array([1.0, 1.0, -1.0, -1.0]), len(y0))
+    d = np.bincount(at, sign, (H + 1) * n).reshape(H + 1, n).astype(np.float32)
+    # small integers: exact in single precision; OpenCV's sums ~10x faster than two cumsums
+    return cv2.integral(d, sdepth=cv2.CV_32F)[1:H + 1, 1:W + 1] > 0.5
+
+
+def _background_bytes(bg, n):
+    """``n`` pixels of the colour ``bg`` as (n, 3) uint8."""
+    px = (np.clip(bg, 0, 1) * 255 + 0.5).astype(np.uint8)
+    # one repeated 3-byte pattern: ~15x faster than broadcasting the colour into the rows
+    return np.frombuffer(bytearray(px.tobytes() * n), np.uint8).reshape(n, 3)
+
+
+def _put_bytes(out, idx, c):
+    """Write colours ``c`` (n, 3) float in [0, 1] into the pixels ``idx`` of ``out`` (P, 3) uint8
+    (``c`` is scaled in place)."""
+    c *= 255
+    c += 0.5
+    # pixels as 3-byte items: one memcpy each instead of a strided row scatter
+    np.put(out.view("V3").reshape(-1), idx, c.astype(np.uint8).view("V3").reshape(-1))
 
 
 def contact_sheet(images, labels=None, cols: int = 4, pad: int = 6, background=255):

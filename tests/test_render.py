@@ -114,3 +114,35 @@ def test_directions_of_pixels_are_the_grid_rows_and_cross_is_numpys():
     for _ in range(200):
         a, b = rng.normal(size=(2, 3)) * 10.0 ** rng.integers(-3, 4)
         assert np.array_equal(_cross(a, b), np.cross(a, b))
+
+
+def test_render_pose_recasts_only_what_moved_and_matches_a_full_render(monkeypatch):
+    # a textured sphere and a flat-coloured box beside it; the pose dents the sphere's front
+    # and shifts the box (a part transform): every pixel as a full render gives it
+    import prototype.render as R
+    from prototype.render import prepare, render_pose
+
+    s = trimesh.creation.icosphere(3, radius=30)
+    b = trimesh.creation.box((10, 10, 10))
+    uv = (s.vertices[:, :2] / 60 + 0.5).clip(0, 1)
+    tex = np.random.default_rng(0).random((16, 16, 3)).astype(np.float32)
+    def meshes(sv, bv):
+        return [{"vertices": sv, "faces": s.faces, "uv": uv, "texture": tex},
+                {"vertices": bv, "faces": b.faces, "color": (0.3, 0.5, 0.7)}]
+    bv = b.vertices + [20, -10, 20]
+    base = prepare(meshes(s.vertices, bv))
+    img = render(base["meshes"], "three_quarter", (72, 64), supersample=1, prepared=base)
+    sv = s.vertices.copy()
+    front = (sv[:, 2] > 10) & (sv[:, 2] < 25)
+    sv[front] *= 0.97  # a dent off the extremes: the framing stays
+    for pose in (meshes(sv, bv), meshes(sv, bv + [1.0, 1.0, 0])):
+        ref = render(pose, "three_quarter", (72, 64), supersample=1)
+        with monkeypatch.context() as m:  # only the moved pixels, no full render
+            m.setattr(R, "render", None)
+            got = render_pose(pose, base, img, "three_quarter")
+        assert np.array_equal(got, ref) and not np.array_equal(got, img)
+    # nothing moved: the same image; the framing changed: a full render
+    assert np.array_equal(render_pose(meshes(s.vertices, bv), base, img, "three_quarter"), img)
+    far = meshes(sv * 1.2, bv)
+    assert np.array_equal(render_pose(far, base, img, "three_quarter"),
+                          render(far, "three_quarter", (72, 64), supersample=1))
