@@ -73,9 +73,12 @@ class RayScene:
         ``faces`` is a topology many scenes are built on (the prototype's: every adapted skin,
         every rendered expression): what embreex reads the indices from is then made once and
         kept, and building the scene costs a third less again.
+    rows : object array, optional
+        ``rows`` of a scene with ``shared_faces`` on the same faces (a pose of it): those index
+        rows, without looking them up again.
     """
 
-    def __init__(self, vertices, faces, robust: bool = False, shared_faces: bool = False):
+    def __init__(self, vertices, faces, robust: bool = False, shared_faces: bool = False, rows=None):
         from embreex import rtcore_scene
         from embreex.mesh_construction import TriangleMesh
 
@@ -89,8 +92,10 @@ class RayScene:
         # of Python ints (:func:`_rows`) a row view per triangle; the values are the float32 /
         # int32 ones either way
         v32 = np.ascontiguousarray(self.vertices - self.centre, np.float32)
-        TriangleMesh(scene=self.scene, vertices=v32.astype(object),
-                     indices=_index_rows(self.faces) if shared_faces else _rows(self.faces))
+        if rows is None and shared_faces:
+            rows = _index_rows(self.faces)
+        self.rows = rows  # kept only when shared (a scan's own rows would be memory held)
+        TriangleMesh(scene=self.scene, vertices=v32.astype(object), indices=_rows(self.faces) if rows is None else rows)
 
     def first(self, origins, directions, max_dist=None, barycentric: bool = True):
         """First hit of each ray.

@@ -159,21 +159,15 @@ def _sample_texture(tex, uv):
     return np.repeat(out, 3, axis=1) if out.shape[1] == 1 else out[:, :3]
 
 
-def _footprint(vertices, camera, width, height):
-    """Flat indices of the pixels whose centre lies inside the convex hull of the projected
-    vertices, grown by 2 pixels (None: every pixel). A ray that hits a triangle passes
-    through the projection of that triangle, so no hit lies outside: the rest is background."""
-    import cv2
-
+def _footprint(vertices, fT, camera, width, height):
+    """Flat indices of the pixels whose centre can lie in the projection of a face (``fT``:
+    3 × M corners; None: every pixel). A ray that hits a triangle passes through its
+    projection, so no hit lies outside: the rest is background. The faces' boxes
+    (:func:`_pixel_boxes`) follow the silhouette, unlike a convex hull (~9% fewer rays)."""
     xy, z = camera.project(vertices, width, height)
-    if len(xy) < 3 or not (z > 0).all() or not np.isfinite(xy).all():
+    if not len(fT[0]) or not (z > 0).all() or not np.isfinite(xy).all():
         return None
-    hull = cv2.convexHull(xy.astype(np.float32))
-    mask = np.zeros((height, width), np.uint8)
-    # pixel centres are at (c + 0.5, r + 0.5); fillConvexPoly's at integers: 4 fractional bits
-    cv2.fillConvexPoly(mask, np.round((hull - 0.5) * 16).astype(np.int32), 1, cv2.LINE_8, 4)
-    mask = cv2.dilate(mask, np.ones((5, 5), np.uint8))
-    return np.flatnonzero(mask.ravel())
+    return np.flatnonzero(_cover(width, height, [_pixel_boxes(xy, fT, width, height)]))
 
 
 def prepare(meshes):
@@ -245,7 +239,7 @@ def render(meshes, view="front", size=(512, 512), pitch: float = 0.0, camera: Ca
     W, H = w * supersample, h * supersample
     pre = prepare(meshes) if prepared is None else prepared
     # Shading is single precision, on the hit pixels only; rays only where a hit can be.
-    idx, c = _trace(pre, camera, W, H, _footprint(pre["v"], camera, W, H), light, specular)
+    idx, c = _trace(pre, camera, W, H, _footprint(pre["v"], _shading_data(pre)["fT"], camera, W, H), light, specular)
     bg = np.asarray(background, np.float32)
     out = None
     if supersample == 1:  # straight to bytes: the background is one colour
@@ -399,9 +393,8 @@ def render_pose(meshes, base, image, view="front", pitch: float = 0.0, fov: floa
     if len(meshes) == len(base["meshes"]) and all(map(_same_but_vertices, meshes, base["meshes"])):
         v = np.concatenate([np.asarray(m["vertices"], float) for m in meshes])
         camera = orbit_camera(v, view, pitch, fov)
-        # the same faces: the scene from the kept index rows
         pre = {"meshes": meshes, "v": v, "f": base["f"], "offsets": base["offsets"],
-               "scene": RayScene(v, base["f"], shared_faces=True)}
+               "scene": RayScene(v, base["f"], rows=base["scene"].rows)}
         xy, z = camera.project(v, W, H)
         xy0, z0 = camera.project(base["v"], W, H)
     if (pre is None or not np.array_equal(camera.eye, orbit_camera(base["v"], view, pitch, fov).eye)
@@ -415,7 +408,7 @@ def render_pose(meshes, base, image, view="front", pitch: float = 0.0, fov: floa
     px = np.flatnonzero(_cover(W, H, [_pixel_boxes(p, fT, W, H, faces) for p in (xy, xy0)]))
     idx, c = _trace(pre, camera, W, H, px, light, specular)
     out = image.reshape(H * W, 3).copy()
-    out[px] = _background_bytes(np.asarray(background, np.float32), 1)
+    np.put(out.view("V3").reshape(-1), px, _background_bytes(np.asarray(background, np.float32), 1).view("V3"))
     if len(idx):
         _put_bytes(out, idx, c)
     return out.reshape(H, W, 3)
@@ -437,18 +430,23 @@ def _same_but_vertices(a, b) -> bool:
     return True
 
 
+#: How far outside a face's projected corners (pixels) a ray may still hit it: Embree's single
+#: precision puts a hit ~1e-4 px from the exact triangle at most.
+_BOX_MARGIN = 0.1
+
+
 def _pixel_boxes(xy, fT, W, H, faces=None):
     """Per face (of ``fT``, 3 × M corners; or only ``faces``) the pixel rows ``y0..y1`` and
     columns ``x0..x1`` (inclusive, within the W × H image) whose centres can lie in its
-    projection (``xy``: the projected vertices): the corners' box, one pixel wider on every side
-    than rounding could need. A face off the image has an empty box (y0 > y1 or x0 > x1)."""
+    projection (``xy``: the projected vertices): the corners' box, :data:`_BOX_MARGIN` wider.
+    A face off the image has an empty box (y0 > y1 or x0 > x1)."""
     corners = fT if faces is None else fT[:, faces]
     out = []
     for a, n in ((xy[:, 1], H), (xy[:, 0], W)):
         a = np.take(a, corners)
         # the centre of pixel (r, c) is at (c + 0.5, r + 0.5)
-        out.append(np.clip(np.floor(a.min(0) - 0.5) - 1, 0, n).astype(np.int64))
-        out.append(np.clip(np.floor(a.max(0) - 0.5) + 1, -1, n - 1).astype(np.int64))
+        out.append(np.clip(np.ceil(a.min(0) - (0.5 + _BOX_MARGIN)), 0, n).astype(np.int64))
+        out.append(np.clip(np.floor(a.max(0) - (0.5 - _BOX_MARGIN)), -1, n - 1).astype(np.int64))
     return out
 
 

@@ -55,8 +55,8 @@ def test_large_textured_render_over_remap_limit():
 
 
 def test_rays_only_inside_the_projected_hull_change_nothing(monkeypatch):
-    # the renderer casts rays only inside the convex hull of the projected vertices: a hit can
-    # lie nowhere else, so the image is the one every pixel's ray gives
+    # the renderer casts rays only inside the projected faces' boxes: a hit can lie nowhere
+    # else, so the image is the one every pixel's ray gives
     import prototype.render as R
 
     s = trimesh.creation.icosphere(3, radius=30)
@@ -65,7 +65,8 @@ def test_rays_only_inside_the_projected_hull_change_nothing(monkeypatch):
             "texture": np.random.default_rng(0).random((8, 8, 3)).astype(np.float32)}
     meshes = [{"vertices": s.vertices, "faces": s.faces, "color": (0.5, 0.3, 0.2)}, quad]
     cam = orbit_camera(np.concatenate([s.vertices, v]), "three_quarter")
-    cand = R._footprint(np.concatenate([s.vertices, v]), cam, 80, 64)
+    pre = R.prepare(meshes)
+    cand = R._footprint(pre["v"], R._shading_data(pre)["fT"], cam, 80, 64)
     assert cand is not None and 0 < len(cand) < 0.8 * 80 * 64
     for ss in (1, 2):
         img = render(meshes, camera=cam, size=(80, 64), supersample=ss)
