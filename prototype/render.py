@@ -337,10 +337,13 @@ def _trace(pre, camera, W, H, pixels, light, specular):
         col = _sample_texture(meshes[base]["texture"], uv)
     else:
         col = np.empty((len(idx), 3), np.float32)
+    # the other meshes' hits picked out of the few that are not the base's (one pass over all)
+    rest = np.flatnonzero(wi != base) if base is not None else np.arange(len(wi))
+    w_rest = np.take(wi, rest)
     for k, m in enumerate(meshes):
         if k == base or not counts[k]:
             continue
-        sel = np.flatnonzero(wi == k)
+        sel = np.take(rest, np.flatnonzero(w_rest == k))
         if textured[k]:
             col[sel] = _sample_texture(m["texture"], uv[sel])
         elif m.get("colors") is not None:
