@@ -152,23 +152,31 @@ def _closest_surface_points(points, v, f):
     """
     from trimesh.triangles import closest_point as on_triangles
 
-    tris = v[f]
-    cen = tris.mean(1)
-    R = float(np.sqrt(((tris - cen[:, None]) ** 2).sum(2).max())) if len(f) else 0.0
-    used = v[np.unique(f)]
+    # corners and centroids coordinate by coordinate (1-D gathers; the same sums as v[f].mean(1))
+    vT = np.ascontiguousarray(np.asarray(v, float).T)
+    p = [[np.take(vT[k], f[:, j]) for k in range(3)] for j in range(3)]
+    cen = [(p[0][k] + p[1][k] + p[2][k]) / 3 for k in range(3)]
+
+    def sq(a, x):  # squared distances of the point columns ``a`` to ``x``
+        return (a[0] - x[0]) ** 2 + (a[1] - x[1]) ** 2 + (a[2] - x[2]) ** 2
+
+    R = float(np.sqrt(max(float(sq([p[j][k] - cen[k] for k in range(3)], (0, 0, 0)).max()) for j in range(3)))) \
+        if len(f) else 0.0
+    used = v[np.flatnonzero(np.bincount(f.ravel(), minlength=len(v)))]  # = v[np.unique(f)]
     merge = 1e-8  # trimesh.tol.merge
     closest = np.empty((len(points), 3))
     tri = np.empty(len(points), np.int64)
     for k, x in enumerate(points):  # brute force: a few points against ~10k vertices is cheap
         d = np.sqrt(((used - x) ** 2).sum(1).min())
-        c = np.flatnonzero(((cen - x) ** 2).sum(1) <= ((d + R) * (1 + 1e-9)) ** 2)
-        q = on_triangles(tris[c], np.broadcast_to(x, (len(c), 3)))
+        c = np.flatnonzero(sq(cen, x) <= ((d + R) * (1 + 1e-9)) ** 2)
+        tris = v[f[c]]
+        q = on_triangles(tris, np.broadcast_to(x, (len(c), 3)))
         vec = x - q
         dist = np.einsum("ij,ij->i", vec, vec)
         two = dist.argsort()[:2] if len(c) > 1 else np.array([0, 0])
         best = two[0]
         if np.ptp(dist[two]) < merge and np.all(np.abs(dist[two]) > merge):
-            e = tris[c[two]]
+            e = tris[two]
             fn = np.cross(e[:, 1] - e[:, 0], e[:, 2] - e[:, 0])
             fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
             dots = np.einsum("ij,ij->i", fn, x - q[two])
@@ -177,13 +185,14 @@ def _closest_surface_points(points, v, f):
     return closest, tri
 
 
-def embed_points(targets, vertices, faces, depths=None, scale: float = 1.0, mesh=None):
+def embed_points(targets, vertices, faces, depths=None, scale: float = 1.0, mesh=None, normals=None):
     """Attach 3D ``targets`` to the skin at their nearest surface point.
 
     With ``depths`` (head units) the points lie straight under that skin point by
     ``depth × scale`` (the target only chooses the skin point); without, the depth and
     tangential offset are chosen so that the point reproduces the target exactly. ``mesh``: a
-    cached ``trimesh.Trimesh`` of the same skin (its proximity index is reused).
+    cached ``trimesh.Trimesh`` of the same skin (its proximity index is reused); ``normals``:
+    :func:`vertex_normals` of the skin, when the caller has them.
     """
     import trimesh
 
@@ -200,7 +209,7 @@ def embed_points(targets, vertices, faces, depths=None, scale: float = 1.0, mesh
         depths = np.broadcast_to(np.asarray(depths, float), (len(targets),))
         return [SurfacePoint(int(t), tuple(float(x) for x in b), float(d)) for t, b, d in zip(tri, bary, depths)]
     pts = [SurfacePoint(int(t), tuple(float(x) for x in b), 0.0) for t, b in zip(tri, bary)]
-    vn = vertex_normals(np.asarray(mesh.vertices), np.asarray(mesh.faces))
+    vn = vertex_normals(np.asarray(mesh.vertices), np.asarray(mesh.faces)) if normals is None else normals
     corners = mesh.faces[tri]
     n = np.einsum("kj,kji->ki", bary, vn[corners])
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
