@@ -1154,24 +1154,26 @@ def _build(head, morphs: bool = True, animations: bool = True, sparse: bool = Tr
         # All targets' rows at once (a row that does not move is zero in every output).
         pos = _target_rows(k, v, vals * MM_TO_M, eps * MM_TO_M, K)
         # normal deltas, so viewers shade the deformed skin (a jaw drop, a puffed cheek)
+        # A target equal to an earlier one bit for bit (an AU that is one control, the eye
+        # looks that move no skin) points to that one's accessors: glTF lets targets share them
+        first = _duplicates(D, moved, sums)
+        uniq = np.flatnonzero(first == np.arange(K))
+        where = np.zeros(K, np.int64)
+        where[uniq] = np.arange(len(uniq))
         nrm = None
         if normal_morphs:
-            first = _duplicates(D, moved, sums)
-            uniq = np.flatnonzero(first == np.arange(K))
-            rows = _target_rows(*NormalDeltas(rest, head.faces).many(D, moved, uniq), 1e-4, len(uniq))
-            where = np.zeros(K, np.int64)
-            where[uniq] = np.arange(len(uniq))
-            nrm = [rows[where[first[k]]] for k in range(K)]
-        # accessors in file order: POSITION then NORMAL of each target
-        accs = b.morph_many([r for k in range(K) for r in ((pos[k], nrm[k]) if nrm is not None else (pos[k],))],
+            nrm = _target_rows(*NormalDeltas(rest, head.faces).many(D, moved, uniq), 1e-4, len(uniq))
+        # accessors in file order: POSITION then NORMAL of each distinct target
+        accs = b.morph_many([r for j, k in enumerate(uniq) for r in ((pos[k], nrm[j]) if nrm is not None else (pos[k],))],
                             n, sparse)
         step = 1 if nrm is None else 2
         for k in range(K):
-            a, was_sparse = accs[step * k]
+            j = step * where[first[k]]
+            a, was_sparse = accs[j]
             n_sparse += was_sparse
             targets.append({"POSITION": a})
             if nrm is not None:
-                targets[-1]["NORMAL"] = accs[step * k + 1][0]
+                targets[-1]["NORMAL"] = accs[j + 1][0]
         prim["targets"] = targets
     jw = np.clip(np.asarray(rx.jaw_weights, float), 0, 1)
     skinned = bool(jw.max(initial=0) > 0)
