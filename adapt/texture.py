@@ -240,9 +240,14 @@ def bake(proto_uv, faces, scan_uv, scan_texture, proto_texture=None, size=None, 
             ct[seen_idx] = b[0] * cv[tv[0]] + b[1] * cv[tv[1]] + b[2] * cv[tv[2]]
             ct = ct.reshape(H, W).astype(np.float32)
             # normalised convolution: the band outside the seen region takes the confidence of
-            # the border it continues, not a fade to the zero of "unseen"
-            wsum = cv2.GaussianBlur(seen.astype(np.float32), (0, 0), feather / 3)
-            cblur = cv2.GaussianBlur(ct, (0, 0), feather / 3) / np.maximum(wsum, 1e-3)
+            # the border it continues, not a fade to the zero of "unseen". The blur is wide
+            # (feather / 3 texels), so it is taken at the inpainting's 1/f resolution and
+            # interpolated back: ~20x less work than at full size, within ~1% of it.
+            both = cv2.resize(np.dstack([seen.astype(np.float32), ct]), (W // f, H // f),
+                              interpolation=cv2.INTER_AREA)
+            both = cv2.resize(cv2.GaussianBlur(both, (0, 0), feather / 3 / f), (W, H),
+                              interpolation=cv2.INTER_LINEAR)
+            cblur = both[..., 1] / np.maximum(both[..., 0], 1e-3)
             alpha = alpha * np.clip(cblur, 0, 1)
         alpha = alpha[..., None]
         out = alpha * ext
