@@ -34,6 +34,7 @@ than :data:`EDGE_MM` (a silhouette) fails instead of snapping onto the wrong sur
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -230,13 +231,7 @@ class Lifter:
         # triangles in pixel coordinates of the landmark image
         self.px = np.column_stack([self.uv[:, 0] * self.width, (1 - self.uv[:, 1]) * self.height])
         self.tri_px = self.px[self.f]  # (M, 3, 2)
-        e1, e2 = self.tri_px[:, 1] - self.tri_px[:, 0], self.tri_px[:, 2] - self.tri_px[:, 0]
-        area_px = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
         n = face_normals(self.v, self.f)
-        area3 = 0.5 * np.linalg.norm(n, axis=1)
-        ok = (area_px > 1e-12) & self.measured
-        # scan units per landmark-image pixel (for the snapping tolerance in mm)
-        self.units_per_px = float(np.median(np.sqrt(area3[ok] / area_px[ok]))) if ok.any() else 1.0
         self.snap = mm_to_units(snap_mm, self.units)
         self.snap_mm = snap_mm
         # a depth jump this large beside a landmark off the scan is a silhouette, not a hole's rim
@@ -253,6 +248,16 @@ class Lifter:
         self._cyl_image = None
         self._ray = None
         self._centres = None
+
+    @functools.cached_property
+    def units_per_px(self) -> float:
+        """Scan units per landmark-image pixel (for the snapping tolerance in mm): the median
+        over measured triangles of sqrt(3D area / pixel area). Only snapping needs it."""
+        e1, e2 = self.tri_px[:, 1] - self.tri_px[:, 0], self.tri_px[:, 2] - self.tri_px[:, 0]
+        area_px = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+        area3 = 0.5 * np.linalg.norm(self.normals, axis=1)
+        ok = (area_px > 1e-12) & self.measured
+        return float(np.median(np.sqrt(area3[ok] / area_px[ok]))) if ok.any() else 1.0
 
     # ------------------------------------------------------------------ texture space
     def _containing(self, p, faces_mask=None):
