@@ -26,6 +26,7 @@ What the paper leaves open:
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -286,6 +287,11 @@ class TargetIntersector:
         self.to_scene = None if to_scene is None else np.asarray(to_scene, float)
         self.normals = face_normals(self.vertices, self.faces)
 
+    @functools.cached_property
+    def _jitter(self) -> float:
+        """The sideways shift of re-cast rays: a micrometre per metre of the mesh's extent."""
+        return 1e-6 * float(np.ptp(self.vertices, axis=0).max() or 1.0)
+
     def first_hits(self, origins, directions, jitter: bool = True, reach=None, tol: float = 0.0,
                    exact: bool = True):
         """(tri, location) of each ray's first hit; tri = −1 for a miss.
@@ -320,7 +326,7 @@ class TargetIntersector:
                 redo |= ~(np.linalg.norm(at - np.asarray(reach, float), axis=1) <= tol)
             r = np.flatnonzero(redo)
             if len(r):
-                eps = 1e-6 * float(np.ptp(self.vertices, axis=0).max() or 1.0)
+                eps = self._jitter
                 dr = d[r]
                 a = np.cross(dr, np.where(np.abs(dr[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
                 a /= np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-12)
