@@ -34,7 +34,7 @@ import numpy as np
 from adapt import laplacian
 from adapt.memo import LRU, content_key
 from prototype.muscles import face_normals as _area_normals
-from prototype.muscles import vertex_normals
+from prototype.muscles import row_norms, vertex_normals
 
 
 @dataclass
@@ -80,7 +80,7 @@ def cylinder_rays(points, axis_point=(0, 0, 0), axis_dir=(0, 1, 0), radius: floa
     rel = p - o
     foot = o + np.outer(rel @ a, a)
     r = p - foot
-    rn = np.linalg.norm(r, axis=1)
+    rn = row_norms(r)
     ok = rn > 1e-9
     rho = np.where(ok[:, None], r / np.where(ok, rn, 1)[:, None], 0)
     if radius is None:
@@ -227,7 +227,7 @@ def self_intersecting(V, faces, tol: float = 1e-6, rounds: int = 16) -> np.ndarr
     e = _EDGES.get(content_key(f, np.array([len(V)])), lambda: _edges(f, len(V)))  # one per topology
     o = V[e[:, 0]]
     d = V[e[:, 1]] - o
-    ln = np.linalg.norm(d, axis=1)
+    ln = row_norms(d)
     ok = ln > 0
     e, o, d, ln = e[ok], o[ok], d[ok] / ln[ok, None], ln[ok]
     scene = RayScene(V, f, shared_faces=True)

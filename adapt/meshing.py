@@ -176,6 +176,8 @@ def _lattice_faces(ok: np.ndarray, P: np.ndarray) -> np.ndarray:
     Winding: counter-clockwise in (column, −row), i.e. facing a camera that looks along −z
     with +y up.
     """
+    from prototype.muscles import row_norms
+
     R, C = ok.shape
     idx = np.arange(R * C).reshape(R, C)
     a, b, c, d = idx[:-1, :-1], idx[:-1, 1:], idx[1:, :-1], idx[1:, 1:]  # a b / c d
@@ -183,8 +185,8 @@ def _lattice_faces(ok: np.ndarray, P: np.ndarray) -> np.ndarray:
     full = oa & ob & oc & od
     Pf = P.reshape(-1, 3)
     # choose the shorter diagonal for full cells (better triangles on curved surfaces)
-    dad = np.linalg.norm(Pf[a[full]] - Pf[d[full]], axis=1)
-    dbc = np.linalg.norm(Pf[b[full]] - Pf[c[full]], axis=1)
+    dad = row_norms(Pf[a[full]] - Pf[d[full]])
+    dbc = row_norms(Pf[b[full]] - Pf[c[full]])
     use_ad = dad <= dbc
     fa, fb, fc, fd = a[full], b[full], c[full], d[full]
     t1 = np.where(use_ad[:, None], np.stack([fa, fc, fd], 1), np.stack([fa, fc, fb], 1))

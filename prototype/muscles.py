@@ -95,6 +95,18 @@ def corner_normals(p0, p1, p2) -> list:
     return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 
 
+def row_norms(a, keepdims: bool = False) -> np.ndarray:
+    """``np.linalg.norm(a, axis=1)`` of an (n, 3) float array, the same values: the squares
+    summed column by column in the same order (x² + y²) + z², without norm's reduction along
+    the short axis (4x slower on a skin's vertices)."""
+    a = np.asarray(a)
+    if a.ndim != 2 or a.shape[1] != 3 or a.dtype.kind != "f":
+        return np.linalg.norm(a, axis=1, keepdims=keepdims)
+    x, y, z = a[:, 0], a[:, 1], a[:, 2]
+    out = np.sqrt(x * x + y * y + z * z)
+    return out[:, None] if keepdims else out
+
+
 def vertex_normals(vertices, faces, fn=None) -> np.ndarray:
     """Area-weighted unit vertex normals (outward for a consistently oriented skin); ``fn``:
     :func:`face_normals` of the same mesh, when the caller has them."""
@@ -104,7 +116,7 @@ def vertex_normals(vertices, faces, fn=None) -> np.ndarray:
     vn = np.zeros_like(v)
     for k in range(3):
         vn += np.stack([np.bincount(f[:, k], fn[:, c], len(v)) for c in range(3)], axis=1)
-    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
+    return vn / np.maximum(row_norms(vn, keepdims=True), 1e-300)
 
 
 def evaluate_points(points, vertices, faces, scale: float, normals=None) -> np.ndarray:
@@ -330,7 +342,7 @@ def linear_field(points, v1, v2, angle_deg, rs, rf, elasticity):
     axis = np.asarray(v2, float) - v1
     axis = axis / np.linalg.norm(axis)
     rel = p - v1
-    dist = np.linalg.norm(rel, axis=1)
+    dist = row_norms(rel)
     cos_a = (rel @ axis) / np.maximum(dist, 1e-300)
     omega = np.radians(angle_deg)
     # inside the cone and the finish radius; the attachment itself (D = 0) moves by zero anyway

@@ -80,3 +80,12 @@ def test_surface_points_roundtrip():
     p = M.evaluate_points(under, s.vertices, s.faces, 90.0)[0]
     assert np.linalg.norm(p) == pytest.approx(50.0 - 9.0, abs=0.3)  # 9 mm under a 50 mm sphere
     assert M.SurfacePoint.from_json(pts[1].to_json()) == pts[1]
+
+
+def test_row_norms_equal_numpy_norm_bit_for_bit():
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(5000, 3)) * rng.lognormal(size=(5000, 1))
+    assert np.array_equal(M.row_norms(a), np.linalg.norm(a, axis=1))
+    assert np.array_equal(M.row_norms(a, keepdims=True), np.linalg.norm(a, axis=1, keepdims=True))
+    b = rng.normal(size=(7, 4))  # not (n, 3): numpy's own
+    assert np.array_equal(M.row_norms(b), np.linalg.norm(b, axis=1))
