@@ -369,7 +369,6 @@ def _trace(pre, camera, W, H, pixels, light, specular):
     return idx, c
 
 
-
 def render_pose(meshes, base, image, view="front", pitch: float = 0.0, fov: float = 18.0,
                 light=(0.35, 0.45, 1.0), background=BACKGROUND, specular: float = 0.08):
     """:func:`render` of ``meshes`` at ``supersample=1`` and the size of ``image``, where
