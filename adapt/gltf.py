@@ -1153,13 +1153,13 @@ def _build(head, morphs: bool = True, animations: bool = True, sparse: bool = Tr
         sums, moved, k, v, vals = _moved_rows_each(D, n)
         # All targets' rows at once (a row that does not move is zero in every output).
         pos = _target_rows(k, v, vals * MM_TO_M, eps * MM_TO_M, K)
-        # normal deltas, so viewers shade the deformed skin (a jaw drop, a puffed cheek)
         # A target equal to an earlier one bit for bit (an AU that is one control, the eye
         # looks that move no skin) points to that one's accessors: glTF lets targets share them
         first = _duplicates(D, moved, sums)
         uniq = np.flatnonzero(first == np.arange(K))
         where = np.zeros(K, np.int64)
         where[uniq] = np.arange(len(uniq))
+        # normal deltas, so viewers shade the deformed skin (a jaw drop, a puffed cheek)
         nrm = None
         if normal_morphs:
             nrm = _target_rows(*NormalDeltas(rest, head.faces).many(D, moved, uniq), 1e-4, len(uniq))

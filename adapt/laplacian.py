@@ -53,7 +53,7 @@ _LAPL = LRU(4)
 #: Factors of LᵀL + diag per constraint pattern. A pattern recurs within one adaptation (the
 #: local fit solves again from its first constraints after relaxing), never across scans: two
 #: are kept. Each is ~7 MB; keeping eight held ~60 MB that a new scan's temporaries then had
-#: to take from fresh pages (~10k page faults, ~20 ms a scan on this VM) for no reuse.
+#: to take from fresh pages (~10k page faults, 10–20 ms a new scan on this VM) for no reuse.
 _FACT = LRU(2)
 
 

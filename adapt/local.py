@@ -285,6 +285,7 @@ class TargetIntersector:
             scene, to_scene = RayScene(self.vertices, self.faces, robust=True, shared_faces=shared_faces), None
         self.scene = scene
         self.to_scene = None if to_scene is None else np.asarray(to_scene, float)
+
     @functools.cached_property
     def normals(self) -> np.ndarray:
         """Unit face normals (computed on first use: the occlusion test of the prototype by

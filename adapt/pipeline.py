@@ -271,7 +271,8 @@ def refit_eyes(rig, proto, vertices, faces):
         sides.append(s)
         centres.append(P1.mean(0) + k * (np.asarray(bp.eye_centres[s], float) - P0.mean(0)))
     if sides:  # both eyes in one call: one proximity index of the skin, not one per eye
-        for s, sp in zip(sides, M.embed_points(np.array(centres), vertices, faces, scale=scale, normals=bound.normals)):
+        embedded = M.embed_points(np.array(centres), vertices, faces, scale=scale, normals=bound.normals)
+        for s, sp in zip(sides, embedded):
             out.eyes[s].centre = sp
     # the binding depends on the eyes only through their centres: update it in place
     bound.rig = out

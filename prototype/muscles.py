@@ -172,8 +172,10 @@ def _closest_surface_points(points, v, f):
     def sq(a, x):  # squared distances of the point columns ``a`` to ``x``
         return (a[0] - x[0]) ** 2 + (a[1] - x[1]) ** 2 + (a[2] - x[2]) ** 2
 
-    R = float(np.sqrt(max(float(sq([p[j][k] - cen[k] for k in range(3)], (0, 0, 0)).max()) for j in range(3)))) \
-        if len(f) else 0.0
+    R2 = 0.0  # the largest squared distance from a centroid to a corner of its triangle
+    for j in range(3):
+        R2 = max(R2, float(sq([p[j][k] - cen[k] for k in range(3)], (0.0, 0.0, 0.0)).max(initial=0.0)))
+    R = float(np.sqrt(R2))
     used = v[np.flatnonzero(np.bincount(f.ravel(), minlength=len(v)))]  # = v[np.unique(f)]
     merge = 1e-8  # trimesh.tol.merge
     closest = np.empty((len(points), 3))
