@@ -421,7 +421,10 @@ class Lifter:
     def _locate_projected(self, q, t):
         """Triangle of the projected mesh containing cylindrical point ``q`` near triangle ``t``
         (the ray cast can land on a neighbour near edges: the cylindrical map is not linear)."""
-        for cand in (np.array([t]), self._one_ring(t)):
+        # the seen triangle first, its one ring only when the point is not inside it (most
+        # calls: making the ring each time cost more than the rest of the lifting)
+        for ring in (False, True):
+            cand = self._one_ring(t) if ring else np.array([t])
             w = self.sh[self.f[cand]]
             b = barycentric_2d(q, w[:, 0], w[:, 1], w[:, 2])
             ok = np.all(b >= -1e-9, axis=1)
