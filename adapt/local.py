@@ -138,7 +138,7 @@ def flipped_triangles(V, faces, ref_normals, cos_min: float = 0.0, area_min: flo
     a = np.sqrt(np.einsum("ij,ij->i", n, n))
     ok = a > area_min
     cosang = np.einsum("ij,ij->i", n, ref_normals) / np.where(ok, a, 1)
-    valid_ref = np.linalg.norm(ref_normals, axis=1) > 0  # degenerate already in the reference: skip
+    valid_ref = row_norms(ref_normals) > 0  # degenerate already in the reference: skip
     return valid_ref & (~ok | (cosang <= cos_min))
 
 
@@ -169,6 +169,9 @@ def _patch_shifts(mask, displacement, exclude, faces, rings: int = 2, ring_of=No
     return out
 
 
+_ADJACENCY = LRU(4)
+
+
 class _Rings:
     """Rings of vertices around masks on one mesh: the vertex adjacency
     (:func:`adapt.laplacian.adjacency`) built once, then one sparse product per ring (the local
@@ -183,7 +186,9 @@ class _Rings:
     """
 
     def __init__(self, faces, n: int):
-        self.adj = laplacian.adjacency(faces, n)
+        f = np.asarray(faces, np.int64)
+        # one per topology (every head of a prototype), like the edges of self_intersecting
+        self.adj = _ADJACENCY.get(content_key(f, np.array([n])), lambda: laplacian.adjacency(f, n))
 
     def spread(self, mask) -> np.ndarray:
         """Vertices sharing a triangle with a vertex in ``mask`` (its neighbours: ``mask``'s
