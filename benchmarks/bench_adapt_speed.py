@@ -331,7 +331,9 @@ def main(argv=None):
         f"Imports + prototype load in the worker: {inproc.get('imports_and_prototype_s', float('nan')):.2f} s. "
         f"All in-process calls: {', '.join(f'{x:.3f}' for x in inproc.get('calls_s', []))} s "
         f"(CPU {', '.join(f'{x:.3f}' for x in cpus)} s). "
-        f"CLI runs: {', '.join(f'{x:.2f}' for x in cli['cli_s'])} s "
+        + (f"New scans, CPU: {', '.join(f'{x:.3f}' for x in (inproc.get('fresh_scan') or {}).get('cpu_all', []))} s. "
+           if (inproc.get("fresh_scan") or {}).get("cpu_all") else "")
+        + f"CLI runs: {', '.join(f'{x:.2f}' for x in cli['cli_s'])} s "
         f"(CPU {', '.join(f'{x:.2f}' for x in cli.get('cli_cpu_s', []))} s; `{cli['command']}`).",
         *(["", f"Errors: in-process: {inproc.get('error')}; CLI: {cli.get('error')}; "
            f"MeshMonk: {mm.get('error')}"] if inproc.get("error") or cli.get("error") or mm.get("error") else []),
