@@ -619,22 +619,15 @@ def _duplicates(D, moved, sums=None) -> np.ndarray:
     return first
 
 
-def _moved_rows(D, sums=None) -> np.ndarray:
-    """``_rowmax_abs3(D) > 0`` for (K, N, 3) ``D``: rows with a nonzero component. ``sums``:
-    ``D.reshape(K, -1).sum(1)`` when the caller has it (a NaN there means a NaN in ``D``)."""
-    sums = D.reshape(len(D), -1).sum(1) if sums is None else sums
-    if np.isnan(sums).any():  # NaN is nonzero, but rowmax_abs(NaN) > 0 is False: the exact way
-        return _rowmax_abs3(D) > 0
-    # without NaN, rowmax_abs > 0 ⇔ some component != 0 (−0.0 included): one vectorised
-    # comparison, then the three columns of booleans
-    nz = np.not_equal(D, 0).reshape(-1, 3)
-    x = nz[:, 0] | nz[:, 1]
-    x |= nz[:, 2]
-    return x.reshape(D.shape[:2])
+def _moved_rows(D) -> np.ndarray:
+    """``_rowmax_abs3(D) > 0`` for (K, N, 3) ``D``: rows with a nonzero component
+    (:func:`_moved_rows_each`'s flags)."""
+    return _moved_rows_each(list(D), D.shape[1])[1]
 
 
 def _moved_rows_each(D, n: int):
-    """:func:`_moved_rows` of a list of K (n, 3) arrays, target by target (no (K, n, 3) copy).
+    """The moved rows (``_rowmax_abs3(d) > 0``: a nonzero component) of each of a list of K
+    (n, 3) arrays, target by target (no (K, n, 3) copy).
 
     Returns ``(sums, moved, k, v, values)``: the sum of each array's moved rows (equal arrays
     give equal sums, for :func:`_duplicates`), the (K, n) moved flags, and the moved rows as

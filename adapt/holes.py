@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 from scipy import ndimage
+
 from adapt.laplacian import splu_spd
 
 

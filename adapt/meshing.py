@@ -29,6 +29,7 @@ from scipy.sparse.csgraph import connected_components
 from adapt.errors import HeadfitError
 from adapt.holes import fill_grid_holes, fill_mesh_holes
 from adapt.scan import UNITS, Scan
+from prototype.muscles import centroid_columns, corner_columns, corner_normals, face_normals, row_norms
 
 
 @dataclass
@@ -176,8 +177,6 @@ def _lattice_faces(ok: np.ndarray, P: np.ndarray) -> np.ndarray:
     Winding: counter-clockwise in (column, −row), i.e. facing a camera that looks along −z
     with +y up.
     """
-    from prototype.muscles import row_norms
-
     R, C = ok.shape
     idx = np.arange(R * C).reshape(R, C)
     a, b, c, d = idx[:-1, :-1], idx[:-1, 1:], idx[1:, :-1], idx[1:, 1:]  # a b / c d
@@ -231,12 +230,9 @@ def _delaunay_faces(ok: np.ndarray) -> np.ndarray:
 
 def bad_triangles(P: np.ndarray, faces: np.ndarray, spacing: float, max_edge: float, max_angle: float, camera):
     """Mask of triangles spanning a depth discontinuity or grazing the view ray."""
-    from prototype.muscles import corner_normals
-
     # coordinate by coordinate (contiguous 1-D arrays; the same sums, in the same order, as
     # the row-wise .sum(1) / np.linalg.norm they replace)
-    PT = np.ascontiguousarray(np.asarray(P, float).T)
-    a, b, c = ([np.take(PT[k], faces[:, j]) for k in range(3)] for j in range(3))
+    a, b, c = corner_columns(P, faces)
 
     def sq(x, y):
         d = [y[k] - x[k] for k in range(3)]
@@ -381,15 +377,12 @@ def build_target(scan: Scan, **options) -> TargetMesh:
     uv = uv_from_pixels(scan.pixel_coords(rr, cc), W, H)
     # Normals towards the scanner: the lattice winding faces +z in a y-up frame; flip the whole
     # mesh when the data's frame is mirrored or looks the other way.
-    from prototype.muscles import face_normals
-
     n = face_normals(V, faces)  # = np.cross of the edges, coordinate by coordinate
     if camera is None:
         view = np.array([0.0, 0.0, 1.0])
-    else:  # camera − centroids, from 1-D gathers of the columns (the same values as V[faces])
-        VT = np.ascontiguousarray(V.T)
-        view = np.column_stack([camera[k] - (np.take(VT[k], faces[:, 0]) + np.take(VT[k], faces[:, 1])
-                                             + np.take(VT[k], faces[:, 2])) / 3 for k in range(3)])
+    else:  # camera − centroids (the same values as from V[faces])
+        cen = centroid_columns(corner_columns(V, faces))
+        view = np.column_stack([camera[k] - cen[k] for k in range(3)])
     if np.sum(n * view) < 0:
         faces = faces[:, [0, 2, 1]]
     synthetic = synth.ravel()[used]

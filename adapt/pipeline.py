@@ -89,16 +89,17 @@ def validate_points(points3d: dict, target=None, where=None) -> None:
         return
     V = np.asarray(target.vertices, float)
     F = np.asarray(target.faces, np.int64)
-    # face centroids' distances coordinate by coordinate (1-D gathers: 5x faster than V[F])
+    from prototype.muscles import centroid_columns, corner_columns, face_normals
+
+    cen = centroid_columns(corner_columns(V, F))  # 5x faster than V[F].mean(1), the same values
     d2 = 0.0
     for k in range(3):
-        x = V[:, k]
-        ck = (np.take(x, F[:, 0]) + np.take(x, F[:, 1]) + np.take(x, F[:, 2])) / 3 - c[k]
+        ck = cen[k] - c[k]
         d2 = d2 + ck * ck
     near = np.sqrt(d2) < max(e, 1e-9)
     if near.sum() < 3:
         return
-    n = np.cross(V[F[near, 1]] - V[F[near, 0]], V[F[near, 2]] - V[F[near, 0]]).sum(0)
+    n = face_normals(V, F[near]).sum(0)
     if np.linalg.norm(n) == 0:
         return
     up_in = np.cross(le - re, m - c)

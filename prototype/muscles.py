@@ -81,9 +81,22 @@ def face_normals(vertices, faces) -> np.ndarray:
     """Unnormalised (area-weighted) triangle normals, (M, 3): ``np.cross`` of the two edges
     from the first corner, the same products and differences coordinate by coordinate (1-D
     gathers of contiguous columns, ~2× faster)."""
+    return np.column_stack(corner_normals(*corner_columns(vertices, faces)))
+
+
+def corner_columns(vertices, faces) -> list:
+    """The triangles' corners coordinate by coordinate: ``p[j][k]`` is coordinate ``k`` of every
+    triangle's corner ``j`` (1-D gathers of contiguous columns, numpy's fastest; row gathers
+    such as ``vertices[faces]`` and reductions along their short axis cost several times more)."""
     vT = np.ascontiguousarray(np.asarray(vertices, float).T)
     f = np.asarray(faces, np.int64)
-    return np.column_stack(corner_normals(*([np.take(vT[c], f[:, j]) for c in range(3)] for j in range(3))))
+    return [[np.take(vT[k], f[:, j]) for k in range(3)] for j in range(3)]
+
+
+def centroid_columns(p) -> list:
+    """The triangles' centroids coordinate by coordinate from :func:`corner_columns` ``p``: the
+    same sums as ``vertices[faces].mean(1)``."""
+    return [(p[0][k] + p[1][k] + p[2][k]) / 3 for k in range(3)]
 
 
 def corner_normals(p0, p1, p2) -> list:
@@ -164,10 +177,8 @@ def _closest_surface_points(points, v, f):
     """
     from trimesh.triangles import closest_point as on_triangles
 
-    # corners and centroids coordinate by coordinate (1-D gathers; the same sums as v[f].mean(1))
-    vT = np.ascontiguousarray(np.asarray(v, float).T)
-    p = [[np.take(vT[k], f[:, j]) for k in range(3)] for j in range(3)]
-    cen = [(p[0][k] + p[1][k] + p[2][k]) / 3 for k in range(3)]
+    p = corner_columns(v, f)
+    cen = centroid_columns(p)
 
     def sq(a, x):  # squared distances of the point columns ``a`` to ``x``
         return (a[0] - x[0]) ** 2 + (a[1] - x[1]) ** 2 + (a[2] - x[2]) ** 2

@@ -354,8 +354,9 @@ class BoundRig:
     def deform_many(self, weights_list, lod: int = LOD_MAX) -> np.ndarray:
         """``np.stack([deform(w) for w in weights_list])`` (K, N, 3), bit for bit, faster.
 
-        One sparse product with all the contraction vectors at once (scipy sums each row in the
-        same order as for one vector), then the jaw and lid rotations of the frames that have them.
+        The muscles' fields added into the frames that contract them (:meth:`_muscle_sums`: the
+        terms of the sparse product, in its order), then the jaw and lid rotations of the frames
+        that have them.
         """
         K, n = len(weights_list), len(self.rest)
         if K == 0:
