@@ -70,8 +70,10 @@ def output_file(path):
 
 
 @contextlib.contextmanager
-def output_dir(path, overwrite: bool = True):
+def output_dir(path, overwrite: bool = True, inputs=()):
     """Yield a temporary folder beside ``path``; on success it replaces ``path`` whole.
+
+    ``inputs``: the paths the command reads (the output may not equal, contain or lie inside them).
 
     A crash or error leaves ``path`` as it was (absent or the previous complete result).
     """

@@ -437,7 +437,8 @@ def simulate_scan(
         "frame": SCAN_FRAME,
         "simulated": {k: sim.meta[k] for k in ("preset", "noise", "seed", "pose", "distance")},
     }
-    with output_dir(out_dir) as tmp:
+    inputs = [p for p in (vertices, kwargs.get("landmarks")) if isinstance(p, (str, os.PathLike))]
+    with output_dir(out_dir, inputs=inputs) as tmp:
         if range_format in ("abs", "abs.gz"):
             rangeio.write_abs(tmp / range_name, sim.points, sim.valid)
         elif range_format == "exr":
