@@ -146,9 +146,17 @@ def render_frames(head, frames, size=(512, 512), view="front", pitch: float = 0.
         yield render(head.meshes_for_render(v, T), camera=cam, size=tuple(size), supersample=supersample)
 
 
+#: Embedded in every movie (as atomic.MARK in other outputs): how headfit recognises its own files.
+MARK = "written by headfit"
+
+
 def write_frames(images, output, fps: float = 24.0) -> dict:
-    """Write images as ``output/frame_0000.png``… or a movie (``.mp4`` via OpenCV, ``.gif`` via
-    Pillow), atomically. Returns ``{"frames", "path", "kind"}``."""
+    """Write images as ``output/frame_0000.png``… or a movie, atomically.
+
+    ``.mp4``: H.264 (yuv420p, ``+faststart``) through imageio-ffmpeg's bundled ffmpeg, which
+    browsers play; ``.gif`` through Pillow. Both carry the comment :data:`MARK`.
+    Returns ``{"frames", "path", "kind"}`` (and ``"frame_size"`` ``[W, H]`` for ``.mp4``).
+    """
     import cv2
 
     from adapt import atomic
@@ -157,20 +165,7 @@ def write_frames(images, output, fps: float = 24.0) -> dict:
     output = Path(output)
     suffix = output.suffix.lower()
     if suffix == ".mp4":
-        with atomic.output_file(output) as tmp:
-            writer, n = None, 0
-            for img in images:
-                if writer is None:
-                    h, w = img.shape[:2]
-                    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (w, h))
-                    if not writer.isOpened():
-                        raise HeadfitError("OpenCV cannot encode mp4 here (mp4v); write .gif or a folder",
-                                           path=output)
-                writer.write(np.ascontiguousarray(img[..., ::-1]))
-                n += 1
-            if writer is not None:
-                writer.release()
-        return {"frames": n, "path": str(output), "kind": "mp4"}
+        return _write_mp4(images, output, fps)
     if suffix == ".gif":
         from PIL import Image
 
@@ -179,7 +174,7 @@ def write_frames(images, output, fps: float = 24.0) -> dict:
             raise HeadfitError("no frames to write", path=output)
         with atomic.output_file(output) as tmp:
             ims[0].save(tmp, format="GIF", save_all=True, append_images=ims[1:],
-                        duration=int(round(1000 / fps)), loop=0)
+                        duration=int(round(1000 / fps)), loop=0, comment=MARK.encode())
         return {"frames": len(ims), "path": str(output), "kind": "gif"}
     if suffix:
         raise HeadfitError(f"unknown movie format {suffix!r} (use .mp4, .gif or a folder name)", path=output)
@@ -190,6 +185,78 @@ def write_frames(images, output, fps: float = 24.0) -> dict:
             (tmp / f"frame_{i:04d}.png").write_bytes(buf.tobytes())
             n += 1
     return {"frames": n, "path": str(output), "kind": "png"}
+
+
+def _even(img):
+    """``img`` grown to even width and height by repeating its last column/row (yuv420p
+    halves the chroma planes, so x264 refuses odd sizes)."""
+    h, w = img.shape[:2]
+    if h % 2 or w % 2:
+        img = np.pad(img, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge")
+    return np.ascontiguousarray(img)
+
+
+def _write_mp4(images, output, fps):
+    """H.264 mp4 of uint8 RGB frames, piped to ffmpeg as raw video; stderr kept for the
+    one-line error (a temporary file, not a pipe: a pipe nobody reads can stall ffmpeg)."""
+    import contextlib
+    import itertools
+    import subprocess
+    import tempfile
+    from fractions import Fraction
+
+    from adapt import atomic
+    from adapt.errors import HeadfitError
+
+    try:
+        import imageio_ffmpeg
+
+        exe = imageio_ffmpeg.get_ffmpeg_exe()
+    except (ImportError, RuntimeError) as e:
+        raise HeadfitError(f"no ffmpeg to encode mp4 ({e}); pip install 'imageio-ffmpeg>=0.5', "
+                           "or write .gif or a folder", path=output) from None
+    it = iter(images)
+    first = next(it, None)
+    if first is None:
+        raise HeadfitError("no frames to write", path=output)
+    first = _even(first)
+    h, w = first.shape[:2]
+    rate = str(Fraction(float(fps)).limit_denominator(1001))
+    with atomic.output_file(output) as tmp, tempfile.TemporaryFile() as err:
+        cmd = [exe, "-hide_banner", "-loglevel", "error", "-y",
+               "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{w}x{h}", "-r", rate, "-i", "-", "-an",
+               "-c:v", "libx264", "-pix_fmt", "yuv420p", "-crf", "18",
+               # the moov index first: a browser starts playing before the whole file arrives
+               "-movflags", "+faststart", "-metadata", f"comment={MARK}",
+               # the comment (moov/udta) follows the sample tables, past 64 KiB in a 10-minute
+               # movie; the track's handler name precedes them (~byte 360 at any length)
+               "-metadata:s:v:0", f"handler_name={MARK}", "-f", "mp4", str(tmp)]
+        proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=err)
+        n, broken = 0, False
+        try:
+            for img in itertools.chain([first], it):
+                img = _even(img)
+                if img.shape[:2] != (h, w):
+                    raise HeadfitError(f"frame {n} is {img.shape[1]}x{img.shape[0]}, not {w}x{h}", path=output)
+                try:
+                    proc.stdin.write(img.tobytes())
+                except BrokenPipeError:  # ffmpeg quit; its reason is in err
+                    broken = True
+                    break
+                n += 1
+            with contextlib.suppress(BrokenPipeError):
+                proc.stdin.close()
+            rc = proc.wait()
+        except BaseException:
+            proc.kill()
+            proc.wait()
+            raise
+        if rc != 0 or broken:
+            err.seek(0)
+            lines = [ln.strip() for ln in err.read().decode("utf-8", "replace").splitlines() if ln.strip()]
+            why = lines[-1] if lines else f"exit status {rc}"
+            raise HeadfitError(f"ffmpeg could not encode the mp4: {why}", path=output)
+    return {"frames": n, "path": str(output), "kind": "mp4", "frame_size": [w, h]}
 
 
 def animate(head, output, expression: str | None = None, keyframes=None, fps: float = 24.0,

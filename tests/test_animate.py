@@ -53,18 +53,128 @@ def test_png_frames_show_the_motion(head, keyfile, tmp_path):
     assert np.abs(imgs[0].astype(int) - imgs[2]).sum() > 1000    # the peak differs
 
 
+def ffmpeg_info(path):
+    """The bundled ffmpeg's description of a movie (``ffmpeg -i``: its stderr; it exits 1
+    because no output is named, which is expected)."""
+    import subprocess
+
+    import imageio_ffmpeg
+
+    r = subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-i", str(path)],
+                       capture_output=True, text=True, timeout=60)
+    return r.stderr
+
+
+def top_boxes(data: bytes):
+    """The top-level ISO-BMFF box types of an mp4, in file order."""
+    out, i = [], 0
+    while i + 8 <= len(data):
+        size, kind = int.from_bytes(data[i:i + 4], "big"), data[i + 4:i + 8].decode("latin-1")
+        if size == 1:
+            size = int.from_bytes(data[i + 8:i + 16], "big")
+        out.append(kind)
+        if size < 8:
+            break
+        i += size
+    return out
+
+
 def test_movies(head, keyfile, tmp_path):
     import cv2
     from PIL import Image
 
     gif = animate.animate(head, tmp_path / "a.gif", keyframes=keyfile, fps=8, size=(64, 64))
-    assert gif["frames"] == Image.open(tmp_path / "a.gif").n_frames == 5
+    im = Image.open(tmp_path / "a.gif")
+    assert gif["frames"] == im.n_frames == 5
+    assert im.info.get("comment") == b"written by headfit"
     mp4 = animate.animate(head, tmp_path / "a.mp4", keyframes=keyfile, fps=8, size=(64, 64))
+    data = (tmp_path / "a.mp4").read_bytes()
+    info = ffmpeg_info(tmp_path / "a.mp4")
+    video = next(ln for ln in info.splitlines() if "Video:" in ln)
+    assert "Video: h264" in video and "avc1" in video and "yuv420p" in video and "64x64" in video, video
+    assert "comment         : written by headfit" in info
+    assert b"avc1" in data[:4096]
+    boxes = top_boxes(data)
+    assert boxes.index("moov") < boxes.index("mdat"), boxes   # +faststart
+    # how headfit will recognise its own movie: the mark near the start
+    assert 0 <= data.find(b"written by headfit") < 4096
+    assert not list(tmp_path.glob(".*"))                      # no temporary left
     cap = cv2.VideoCapture(str(tmp_path / "a.mp4"))
-    n = 0
-    while cap.read()[0]:
-        n += 1
-    assert mp4["frames"] == n == 5
+    frames = []
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            break
+        frames.append(img)
+    assert mp4["frames"] == len(frames) == 5
+    # the peak frame differs from the neutral ends: the motion survived the encoder
+    assert np.abs(frames[0].astype(int) - frames[2]).sum() > 1000
+
+
+def test_mp4_odd_size_is_padded_even(head, keyfile, tmp_path):
+    info = animate.animate(head, tmp_path / "odd.mp4", keyframes=keyfile, fps=8, size=(65, 49))
+    assert info["frame_size"] == [66, 50]
+    assert "66x50" in next(ln for ln in ffmpeg_info(tmp_path / "odd.mp4").splitlines() if "Video:" in ln)
+
+
+def test_mp4_encoder_failure_is_one_line(head, keyfile, tmp_path, monkeypatch, capsys):
+    import imageio_ffmpeg
+
+    fake = tmp_path / "ffmpeg"
+    fake.write_text("#!/bin/sh\ncat > /dev/null\necho 'warming up' >&2\n"
+                    "echo \"Unknown encoder 'libx264'\" >&2\nexit 1\n")
+    fake.chmod(0o755)
+    monkeypatch.setattr(imageio_ffmpeg, "get_ffmpeg_exe", lambda: str(fake))
+    out = tmp_path / "m"
+    out.mkdir()
+    with pytest.raises(HeadfitError) as e:
+        animate.animate(head, out / "x.mp4", keyframes=keyfile, fps=8, size=(32, 32))
+    assert "\n" not in str(e.value) and "Unknown encoder 'libx264'" in str(e.value)
+    assert str(e.value).startswith(str(out / "x.mp4"))
+    assert list(out.iterdir()) == []                         # nothing half-written
+    monkeypatch.setattr(animate, "load_head", lambda out: head)   # the CLI path, same head
+    assert main(["animate", str(tmp_path), "--keyframes", str(keyfile),
+                 "-o", str(out / "y.mp4"), "--size", "32"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "Unknown encoder" in err[0] and "Traceback" not in err[0], err
+    assert list(out.iterdir()) == []
+
+
+@pytest.mark.browser
+def test_mp4_plays_in_chromium(browser, head, keyfile, tmp_path):
+    """Chromium decodes the movie and plays it (an mp4v file fails here: MEDIA_ERR_SRC_NOT_SUPPORTED)."""
+    import functools
+    import http.server
+    import threading
+
+    info = animate.animate(head, tmp_path / "movie.mp4", keyframes=keyfile, fps=8, size=(96, 64), seconds=2.0)
+    assert info["frames"] == 17
+    (tmp_path / "index.html").write_text('<!doctype html><video id="v" muted playsinline src="movie.mp4"></video>')
+
+    class Quiet(http.server.SimpleHTTPRequestHandler):
+        def log_message(self, *a):
+            pass
+
+    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), functools.partial(Quiet, directory=str(tmp_path)))
+    threading.Thread(target=httpd.serve_forever, daemon=True).start()
+    try:
+        page = browser.new_page()
+        page.goto(f"http://127.0.0.1:{httpd.server_address[1]}/index.html")
+        page.wait_for_function("(v => v.readyState >= 2 || v.error)(document.getElementById('v'))", timeout=20000)
+        state = page.evaluate("(v => ({ready: v.readyState, w: v.videoWidth, h: v.videoHeight,"
+                              " error: v.error && `${v.error.code} ${v.error.message}`,"
+                              " can: v.canPlayType('video/mp4; codecs=\"avc1.64000b\"')}))"
+                              "(document.getElementById('v'))")
+        assert state["error"] is None, state
+        assert state["ready"] >= 2 and (state["w"], state["h"]) == (96, 64), state
+        t0 = page.evaluate("document.getElementById('v').currentTime")
+        page.evaluate("document.getElementById('v').play()")
+        page.wait_for_function(f"document.getElementById('v').currentTime > {t0} + 0.25", timeout=20000)
+        assert page.evaluate("document.getElementById('v').error") is None
+        page.close()
+    finally:
+        httpd.shutdown()
+        httpd.server_close()
 
 
 def test_bad_inputs(head, tmp_path):

@@ -21,16 +21,20 @@ def register(sub):
     p = sub.add_parser("animate", help=HELP, description=(
         "Render an expression (neutral → expression → neutral) or a keyframe file (JSON, see "
         "prototype.keyframes) of OUT/head.glb on the CPU to PNG frames (a folder), an .mp4 "
-        "(OpenCV) or a .gif (Pillow)."))
+        "(H.264, plays in browsers; encoded by imageio-ffmpeg's bundled ffmpeg) or a .gif (Pillow)."))
     p.add_argument("out", metavar="OUT", help="an output folder with head.glb, or a .glb file")
     g = p.add_mutually_exclusive_group(required=True)
-    g.add_argument("--expression", metavar="NAME", help="happiness, sadness, surprise, fear, anger, disgust")
-    g.add_argument("--keyframes", metavar="FILE", help="keyframe JSON file")
-    p.add_argument("-o", "--output", required=True, metavar="FRAMES_DIR|movie.mp4|movie.gif")
-    p.add_argument("--fps", type=float, default=24.0)
-    p.add_argument("--size", type=_size, default=(512, 512), help="WIDTH[xHEIGHT] in pixels (default 512)")
+    g.add_argument("--expression", metavar="NAME",
+                   help="an expression to play neutral → it → neutral: happiness, sadness, surprise, "
+                        "fear, anger, disgust")
+    g.add_argument("--keyframes", metavar="FILE", help="keyframe JSON file (see prototype.keyframes)")
+    p.add_argument("-o", "--output", required=True, metavar="FRAMES_DIR|movie.mp4|movie.gif",
+                   help="where to write: a folder (PNG frames), a .mp4 (H.264) or a .gif")
+    p.add_argument("--fps", type=float, default=24.0, help="frames per second, in (0, 240] (default 24)")
+    p.add_argument("--size", type=_size, default=(512, 512),
+                   help="WIDTH[xHEIGHT] in pixels, 16 … 4096 (default 512; an .mp4 is padded to even sizes)")
     p.add_argument("--seconds", type=float, default=None,
-                   help="length (default: 2 s for an expression, the last key for keyframes)")
+                   help="length in seconds, in (0, 600] (default: 2 s for an expression, the last key for keyframes)")
     p.add_argument("--view", default="front", help="front, three_quarter, profile or a yaw in degrees")
     return p
 
@@ -51,5 +55,8 @@ def run(args) -> int:
     head = load_head(args.out)
     info = animate(head, args.output, expression=args.expression, keyframes=args.keyframes,
                    fps=args.fps, size=args.size, seconds=args.seconds, view=view)
-    print(f"headfit animate: {info['frames']} frames ({info['kind']}) -> {info['path']}")
+    note = ""
+    if info.get("frame_size") and tuple(info["frame_size"]) != tuple(args.size):
+        note = " ({}x{}: H.264 needs even sizes)".format(*info["frame_size"])
+    print(f"headfit animate: {info['frames']} frames ({info['kind']}) -> {info['path']}{note}")
     return 0
