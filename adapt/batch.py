@@ -27,6 +27,7 @@ import csv
 import dataclasses
 import hashlib
 import importlib
+import importlib.util
 import io
 import json
 import math
@@ -42,14 +43,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from adapt import __version__
-from adapt.atomic import write_json, write_text
+from adapt.atomic import check_output_dir, os_errors_as_user_errors, write_json, write_marker, write_text
 from adapt.errors import HeadfitError
 
 #: Suffixes of range files; a folder holding one is a scan (``.abs.gz`` checked by name).
 RANGE_SUFFIXES = (".abs", ".abs.gz", ".exr", ".tif", ".tiff", ".pfm", ".ply", ".obj")
 MANIFEST_NAME = "manifest.json"
 MANIFEST_VERSION = 1
+#: The lock file older versions left in an output root (now the folder itself is locked).
 LOCK_NAME = ".headfit-batch.lock"
+#: The kind of output folder an output root is (see :func:`adapt.atomic.check_output_dir`).
+KIND = "batch"
 #: The job every worker runs unless told otherwise, and whether workers preload the prototype.
 DEFAULT_JOB = "adapt.pipeline:adapt_scan"
 DEFAULT_WARM = True
@@ -314,7 +318,11 @@ def clean_leftovers(out_root) -> list[str]:
     removed = []
     for p in sorted(out_root.iterdir()):
         n = p.name
-        if not n.startswith(".") or n == LOCK_NAME:
+        if not n.startswith("."):
+            continue
+        if n == LOCK_NAME and p.is_file():  # an older version's lock file: headfit's own
+            with contextlib.suppress(OSError):
+                p.unlink()
             continue
         m_old = _OLD_DIR.match(n)
         if p.is_dir() and m_old:
@@ -337,28 +345,34 @@ def clean_leftovers(out_root) -> list[str]:
 
 @contextlib.contextmanager
 def _lock(out_root: Path):
-    # One batch per output root: a second one would clean the first one's temporaries.
+    # One batch per output root: a second one would clean the first one's temporaries. The
+    # folder itself is locked (flock on its descriptor), so no lock file outlives any exit.
     import fcntl
 
-    f = open(out_root / LOCK_NAME, "a+")
+    fd = os.open(out_root, os.O_RDONLY | os.O_DIRECTORY)
     try:
         try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
             raise HeadfitError("another headfit batch is running in this folder", path=out_root) from None
         yield
     finally:
-        f.close()
+        os.close(fd)
 
 
-def _check_out_root(out_root: Path) -> None:
-    try:
-        out_root.mkdir(parents=True, exist_ok=True)
+def _claim_out_root(out_root: Path, scans: list[Path]) -> None:
+    """Make ``out_root`` an output root: missing (created), empty, or an earlier batch's root.
+
+    It is added to, never replaced whole, so what else it holds is not listed; each scan's
+    folder in it is checked by the output rule when that scan is written.
+    """
+    check_output_dir(out_root, inputs=scans, kind=KIND, deep=False)
+    with os_errors_as_user_errors(out_root):
+        out_root.mkdir(exist_ok=True)
         probe = out_root / f".write-test.{os.getpid()}.tmp"
         probe.write_bytes(b"")
         probe.unlink()
-    except OSError as e:
-        raise HeadfitError(f"output folder is not writable ({e.strerror or e})", path=out_root) from None
+    write_marker(out_root, KIND, files=[])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1015,15 +1029,22 @@ def run_batch(
         raise HeadfitError(f"--timeout must be 0 (no limit) or a number of seconds, got {timeout:g}")
     if out_root.resolve() == scans_root.resolve():
         raise HeadfitError("output root must differ from the scans root", path=out_root)
-    _check_out_root(out_root)
+    # (an output root inside the scans root is allowed: scan discovery skips it)
+    if out_root.resolve() in scans_root.resolve().parents:
+        raise HeadfitError("holds the scans root: write the batch somewhere else", path=out_root)
+    # every refusal before anything is created
+    if isinstance(prototype, (str, os.PathLike)) and not Path(prototype).exists():
+        raise HeadfitError("prototype not found", path=prototype)
+    scans = find_scans(scans_root, exclude=[out_root])
+    if not scans:
+        if is_scan_folder(scans_root):
+            raise HeadfitError("is itself a scan folder: run `headfit adapt` on it, or `headfit batch` on "
+                               "the folder that holds it", path=scans_root)
+        raise HeadfitError(f"no scan folders (folders with a {'/'.join(RANGE_SUFFIXES)} file)", path=scans_root)
+    _claim_out_root(out_root, scans)
     with _lock(out_root):
         clean_leftovers(out_root)
         jobs = plan_jobs(scans_root, out_root, auto_landmarks, prototype, method, job_fn)
-        if not jobs:
-            if is_scan_folder(scans_root):
-                raise HeadfitError("is itself a scan folder: run `headfit adapt` on it, or `headfit batch` on "
-                                   "the folder that holds it", path=scans_root)
-            raise HeadfitError(f"no scan folders (folders with a {'/'.join(RANGE_SUFFIXES)} file)", path=scans_root)
         manifest = Manifest.load(out_root / MANIFEST_NAME)
         manifest.save()  # fold a killed run's journal into the snapshot
         rows: dict[str, dict] = {}

@@ -140,11 +140,20 @@ def make_demo_scan(scan_dir, seed: int = 0, prototype=None, landmark_names=None,
                          click_jitter=0.7, dropouts=dropouts)
 
 
+#: The kind of output folder :func:`run_demo` writes (``scan/`` and ``head/`` inside).
+KIND = "demo"
+
+
 def run_demo(out_dir, seed: int = 0, prototype=None, method=None) -> dict:
     """Simulate a scan into ``OUT/scan`` and adapt the prototype to it into ``OUT/head``."""
+    from adapt.atomic import check_output_dir, os_errors_as_user_errors, write_marker
     from adapt.pipeline import adapt_scan
 
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = check_output_dir(out_dir, kind=KIND)
+    with os_errors_as_user_errors(out_dir):
+        out_dir.mkdir(exist_ok=True)
+    write_marker(out_dir, KIND, files=[])  # headfit's from the start: a rerun may replace it
     scan = make_demo_scan(out_dir / "scan", seed=seed, prototype=prototype)
-    return adapt_scan(scan, out_dir / "head", prototype=prototype, method=method)
+    rep = adapt_scan(scan, out_dir / "head", prototype=prototype, method=method)
+    write_marker(out_dir, KIND)
+    return rep

@@ -38,6 +38,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from adapt.atomic import MARK
+
 MM_TO_M = 0.001
 FLOAT, UINT, USHORT, UBYTE = 5126, 5125, 5123, 5121
 ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
@@ -1081,7 +1083,7 @@ def _build(head, morphs: bool = True, animations: bool = True, sparse: bool = Tr
     b = _Builder()
     g = b.g
     g["asset"]["extras"] = {
-        "units": "metres", "source_units": head.units, "scale_from_source": MM_TO_M,
+        "written_by": MARK, "units": "metres", "source_units": head.units, "scale_from_source": MM_TO_M,
         "note": "positions are the head frame (mm) scaled by 0.001; +Y up, face looks along +Z",
     }
     g.update(images=[], samplers=[], textures=[], materials=[], meshes=[], nodes=[], skins=[],

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from adapt.atomic import output_dir, write_bytes, write_json, write_text
+from adapt.atomic import MARK, mark_png, output_dir, write_bytes, write_json, write_text
 from adapt.memo import LRU, content_key
 
 LANDMARKS_FORMAT = "headfit-landmarks3d"
@@ -67,14 +67,16 @@ def write_obj(head, folder, stem: str = "head", texture_png: bytes | None = None
 
     ``texture_png``: the PNG bytes of ``head.texture`` when the caller has them (the glb's)."""
     folder = Path(folder)
-    lines = ["# headfit adapted head (head frame: +y up, looking +z, mm)", f"mtllib {stem}.mtl"]
-    mtl = []
+    lines = [f"# {MARK}: an adapted head (head frame: +y up, looking +z, millimetres)", f"mtllib {stem}.mtl"]
+    mtl = [f"# {MARK}"]
     files = [f"{stem}.obj", f"{stem}.mtl"]
     tex = head.texture
     mtl += ["newmtl skin", "Ka 0 0 0", "Kd 1 1 1", "Ks 0.05 0.05 0.05", "Ns 20", "illum 2"]
     if tex is not None:
         mtl.append(f"map_Kd {stem}_texture.png")
-        write_bytes(folder / f"{stem}_texture.png", _png(tex) if texture_png is None else texture_png)
+        # the glb's own bytes inside an output folder (its marker lists the file); encoded here
+        # for a standalone export, marked so that a rerun may replace it
+        write_bytes(folder / f"{stem}_texture.png", mark_png(_png(tex)) if texture_png is None else texture_png)
         files.append(f"{stem}_texture.png")
     off = 0
     out = []
@@ -218,18 +220,25 @@ def gc_paused():
             gc.enable()
 
 
+#: The kind of output folder :func:`write_outputs` writes (see :func:`adapt.atomic.check_output_dir`).
+KIND = "adapt"
+
+
 def write_outputs(head, out_dir, units: str = "mm", timings: dict | None = None, t_start: float | None = None,
-                  preview: bool = True) -> dict:
-    """Write the output folder atomically; completes ``head.report`` (timings, files)."""
+                  preview: bool = True, inputs=()) -> dict:
+    """Write the output folder atomically; completes ``head.report`` (timings, files).
+
+    ``inputs``: the paths the head was made from; ``out_dir`` may not be, hold or lie in one.
+    """
     with gc_paused():
-        return _write_outputs(head, out_dir, units, timings, t_start, preview)
+        return _write_outputs(head, out_dir, units, timings, t_start, preview, inputs)
 
 
-def _write_outputs(head, out_dir, units, timings, t_start, preview) -> dict:
+def _write_outputs(head, out_dir, units, timings, t_start, preview, inputs) -> dict:
     rep = head.report
     timings = rep.setdefault("timings", {}) if timings is None else timings
     rep["timings"] = timings
-    with output_dir(out_dir) as tmp:
+    with output_dir(out_dir, inputs=inputs, kind=KIND) as tmp:
         t = time.perf_counter()
         files = ["head.glb"]
         # one PNG of the texture for the glb and head_texture.png

@@ -9,6 +9,7 @@ whole call (imports and interpreter start-up excluded).
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -583,12 +584,16 @@ def adapt_scan(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_land
 
 def _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, method, preview) -> dict:
     from adapt import outputs
+    from adapt.atomic import check_output_dir
     from adapt.meshing import build_target
     from adapt.scan import load_scan
 
     t_start = time.perf_counter()
     timings: dict = {}
     warnings: list = []
+    # the output rule before any work: a refused OUT costs the user no wait
+    inputs = [scan_dir, landmarks_file] + ([prototype] if isinstance(prototype, (str, os.PathLike)) else [])
+    check_output_dir(out_dir, inputs, kind=outputs.KIND)
     t = time.perf_counter()
     proto = load_prototype(prototype)
     t = _timer(timings, "prototype", t)
@@ -612,5 +617,6 @@ def _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, me
                      "landmark_names": sorted(pts)}
     rep["target"] = outputs.jsonable(getattr(target, "report", {}))
     rep["timings"] = timings
-    outputs.write_outputs(head, out_dir, units=target.units, timings=timings, t_start=t_start, preview=preview)
+    outputs.write_outputs(head, out_dir, units=target.units, timings=timings, t_start=t_start, preview=preview,
+                          inputs=inputs)
     return rep

@@ -403,7 +403,9 @@ def write_mesh_ply(path, vertices, faces, uv=None, colors=None) -> None:
     face["n"] = 3
     face["i"] = f
     tname = {"f": "float", "u": "uchar"}
-    head = ["ply", "format binary_little_endian 1.0", f"element vertex {len(v)}"]
+    from adapt.atomic import MARK
+
+    head = ["ply", "format binary_little_endian 1.0", f"comment {MARK}", f"element vertex {len(v)}"]
     head += [f"property {tname[vert.dtype[n].kind]} {n}" for n in vert.dtype.names]
     head += [f"element face {len(f)}", "property list uchar int vertex_indices", "end_header"]
     write_bytes(path, ("\n".join(head) + "\n").encode() + vert.tobytes() + face.tobytes())
@@ -422,7 +424,9 @@ def write_mesh_obj(path, vertices, faces, uv=None, texture=None, colors=None) ->
     path = Path(path)
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64) + 1
-    parts = []
+    from adapt.atomic import MARK, mark_png
+
+    parts = [f"# {MARK} (scan frame and units)\n"]
     stem = path.stem
     if texture is not None:
         parts.append(f"mtllib {stem}.mtl\n")
@@ -444,7 +448,8 @@ def write_mesh_obj(path, vertices, faces, uv=None, texture=None, colors=None) ->
             tpng = stack.enter_context(output_file(path.with_name(stem + ".png")))
             tmtl = stack.enter_context(output_file(path.with_name(stem + ".mtl")))
             write_image(tpng, texture)
-            tmtl.write_text(f"newmtl {stem}\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd {stem}.png\n")
+            tpng.write_bytes(mark_png(tpng.read_bytes()))  # so a rerun knows the file is ours
+            tmtl.write_text(f"# {MARK}\nnewmtl {stem}\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd {stem}.png\n")
         tobj = stack.enter_context(output_file(path))
         tobj.write_text("".join(parts))
 

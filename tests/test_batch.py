@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -210,7 +211,7 @@ def test_manifest_unreadable_is_rebuilt(tmp_path, runlog):
     root = tmp_path / "scans"
     make_fake_scan(root, "a")
     out = tmp_path / "out"
-    out.mkdir()
+    run_batch(root, out, workers=1, job_fn=FAKE, warm=False)  # an output root of headfit's
     (out / "manifest.json").write_text("{not json")
     res = run_batch(root, out, workers=1, job_fn=FAKE, warm=False)
     assert res.exit_code == 0
@@ -393,7 +394,10 @@ def test_cli_usage_errors_exit_2(tmp_path, fake_cli, capsys):
     cases = [
         ([str(tmp_path / "missing"), "-o", str(tmp_path / "o")], "not a folder"),
         ([str(blocker), "-o", str(tmp_path / "o")], "not a folder"),
-        ([str(tmp_path / "scans"), "-o", str(blocker / "sub")], "not writable"),
+        ([str(tmp_path / "scans"), "-o", str(blocker / "sub")], "does not exist"),
+        ([str(tmp_path / "scans"), "-o", str(blocker)], "is a file"),
+        ([str(tmp_path / "scans"), "-o", str(tmp_path)], "holds the scans root"),
+        ([str(tmp_path / "scans"), "-o", str(tmp_path / "scans" / "a" / "out")], "lies inside the input"),
         ([str(tmp_path / "scans"), "-o", str(tmp_path / "scans")], "must differ"),
         ([str(tmp_path / "scans"), "-o", str(tmp_path / "o"), "-j", "0"], "-j must be"),
         ([str(tmp_path / "o_empty_src"), "-o", str(tmp_path / "o")], "not a folder"),
@@ -403,10 +407,13 @@ def test_cli_usage_errors_exit_2(tmp_path, fake_cli, capsys):
     cases.append(([str(tmp_path / "scans" / "a"), "-o", str(tmp_path / "o")], "is itself a scan folder"))
     cases.append(([str(tmp_path / "scans"), "-o", str(tmp_path / "o"), "--prototype", str(tmp_path / "nope")],
                   "prototype not found"))
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
     for argv, msg in cases:
         assert main(["batch", *argv]) == 2, argv
         err = capsys.readouterr().err
         assert msg in err and "Traceback" not in err and err.count("\n") == 1, err
+        # a refused batch creates nothing: no output root, no lock file
+        assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before, argv
     with pytest.raises(SystemExit) as e:  # argparse: missing -o
         main(["batch", str(tmp_path / "scans")])
     assert e.value.code == 2
@@ -433,11 +440,26 @@ def test_second_batch_on_same_output_is_refused(tmp_path):
     root = tmp_path / "scans"
     make_fake_scan(root, "a")
     out = tmp_path / "o"
-    out.mkdir()
-    with open(out / batch.LOCK_NAME, "a") as f:
-        fcntl.flock(f, fcntl.LOCK_EX)
+    run_batch(root, out, workers=1, job_fn=FAKE, warm=False)
+    fd = os.open(out, os.O_RDONLY)  # what a running batch holds: a lock on the folder itself
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
         with pytest.raises(HeadfitError, match="another headfit batch"):
-            run_batch(root, out, workers=1, job_fn=FAKE, warm=False)
+            run_batch(root, out, workers=1, job_fn=FAKE, warm=False, force=True)
+    finally:
+        os.close(fd)
+    assert not (out / batch.LOCK_NAME).exists()
+
+
+def test_output_root_of_a_user_is_refused_untouched(tmp_path):
+    root = tmp_path / "scans"
+    make_fake_scan(root, "a")
+    out = tmp_path / "mine"
+    (out / "sub").mkdir(parents=True)
+    (out / "notes.txt").write_text("mine")
+    with pytest.raises(HeadfitError, match="did not write"):
+        run_batch(root, out, workers=1, job_fn=FAKE, warm=False)
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt", "sub"]
 
 
 def test_rich_progress_bar_on_a_terminal(tmp_path, runlog):

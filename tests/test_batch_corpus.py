@@ -139,7 +139,8 @@ def test_every_broken_scan_is_a_clear_row_and_the_batch_goes_on(good_scan, tmp_p
         assert rows["a_good"]["landmark_residual_max_mm"] is not None and rows["a_good"]["coverage"] > 0.2
         assert "low_coverage" not in rows["a_good"]["flags"]
     assert res.exit_code == 1
-    assert not [p.name for p in out.iterdir() if p.name.startswith(".") and p.name != ".headfit-batch.lock"]
+    # nothing hidden but the output root's marker: no temporaries, no lock file
+    assert [p.name for p in out.iterdir() if p.name.startswith(".")] == [".headfit-output"]
     # the summary says it all, one row each
     js = json.loads((out / "summary.json").read_text())
     assert len(js["scans"]) == len(CORPUS)

@@ -119,7 +119,8 @@ def test_sigkill_mid_run_loses_nothing_and_resumes(tmp_path):
     assert manifest_ok(out) == {f"scan{i:02d}" for i in range(N)}
     check_consistent(out)
     # leftovers of the killed runs (temporary folders/files) are gone
-    assert not [p.name for p in out.iterdir() if p.name.startswith(".") and p.name != ".headfit-batch.lock"]
+    # nothing hidden but the output root's marker: no temporaries, no lock file
+    assert [p.name for p in out.iterdir() if p.name.startswith(".")] == [".headfit-output"]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["counts"]["ok"] == N
     # the kills did catch workers mid-write (each job spends ~95 % of its time inside output_dir)

@@ -234,7 +234,9 @@ def test_write_target_obj_leaves_nothing_when_a_write_fails(tmp_path, frontal, m
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(rio, "write_image", broken)
-    with pytest.raises(OSError):
+    from adapt.errors import HeadfitError
+
+    with pytest.raises(HeadfitError, match="No space left on device"):  # one line for the user
         write_target(t, tmp_path / "t.obj")
     assert list(tmp_path.iterdir()) == []
 

@@ -39,7 +39,8 @@ def register(sub):
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("scans_root", metavar="SCANS_ROOT", help="folder of scan folders")
-    p.add_argument("-o", "--out", dest="out_root", metavar="OUT_ROOT", required=True, help="output root")
+    p.add_argument("-o", "--output", dest="out_root", metavar="OUT_ROOT", required=True,
+                   help="output root: one folder per scan, manifest.json, summary.csv, report.html")
     p.add_argument("-j", "--jobs", type=int, default=2, metavar="N", help="local worker processes (default 2)")
     p.add_argument("--auto-landmarks", action="store_true",
                    help="detect landmarks for scans that have none (flagged for review)")

@@ -23,15 +23,19 @@ def run(args) -> int:
     from pathlib import Path
 
     from adapt.animate import load_head
+    from adapt.atomic import check_output_file
     from adapt.errors import HeadfitError
     from adapt.viewer import find_glb
 
     src = find_glb(args.out)
     out = Path(args.output) if args.output else src.parent / f"head_export.{args.format}"
-    if out.resolve() == src.resolve():
-        raise HeadfitError("refusing to overwrite the source glb; pick another -o", path=out)
-    if not out.parent.is_dir():
-        raise HeadfitError("output folder does not exist", path=out.parent)
+    if out.suffix.lower() != f".{args.format}":
+        raise HeadfitError(f"--format {args.format} writes a .{args.format} file", path=out)
+    # an OBJ brings its .mtl and texture .png beside it: none may replace a user's file
+    siblings = ([out.with_suffix(".mtl"), out.with_name(f"{out.stem}_texture.png")]
+                if args.format == "obj" else [])
+    for path in [out] + siblings:
+        check_output_file(path, inputs=[src])
     head = load_head(src)
     if args.format == "glb":
         if args.expression:
@@ -86,7 +90,6 @@ def export_mesh(head, out, fmt="obj", expression=None) -> str:
 
     import numpy as np
 
-    from adapt import atomic
 
     head = posed_head(head, expression)
     out = Path(out)
@@ -95,7 +98,7 @@ def export_mesh(head, out, fmt="obj", expression=None) -> str:
 
         files = write_obj(head, out.parent, stem=out.stem)
         return f"{out}: {', '.join(files[1:])} beside it (mm, head frame)"
-    import trimesh
+    from adapt.rangeio import write_mesh_ply
 
     vs, fs, cs, off = [], [], [], 0
     for m in head.meshes_for_render():
@@ -110,9 +113,7 @@ def export_mesh(head, out, fmt="obj", expression=None) -> str:
             col = np.tile(np.asarray(m.get("color", (0.9, 0.9, 0.9)), float)[:3], (n, 1))
         vs.append(m["vertices"])
         fs.append(np.asarray(m["faces"]) + off)
-        cs.append(np.clip(np.rint(col * 255), 0, 255).astype(np.uint8))
+        cs.append(np.asarray(col, float)[:, :3])
         off += n
-    mesh = trimesh.Trimesh(np.concatenate(vs), np.concatenate(fs), process=False,
-                           vertex_colors=np.concatenate(cs))
-    atomic.write_bytes(out, mesh.export(file_type="ply"))
+    write_mesh_ply(out, np.concatenate(vs), np.concatenate(fs), colors=np.concatenate(cs))
     return f"{out}: {off} vertices (mm, head frame)"

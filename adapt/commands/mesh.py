@@ -23,6 +23,7 @@ def register(sub):
 def run(args) -> int:
     from pathlib import Path
 
+    from adapt.atomic import check_output_file
     from adapt.errors import HeadfitError
     from adapt.meshing import build_target, write_target
     from adapt.scan import load_scan
@@ -30,8 +31,10 @@ def run(args) -> int:
     out = Path(args.output)
     if out.suffix.lower() not in (".ply", ".obj"):
         raise HeadfitError("output must end in .ply or .obj", path=out)
-    if not out.parent.exists():
-        raise HeadfitError("output folder does not exist", path=out.parent)
+    # an OBJ brings its .mtl and texture .png beside it: none may replace a user's file
+    siblings = [out.with_suffix(".mtl"), out.with_suffix(".png")] if out.suffix.lower() == ".obj" else []
+    for path in [out] + siblings:
+        check_output_file(path, inputs=[args.scan_dir])
     scan = load_scan(args.scan_dir)
     target = build_target(
         scan,

@@ -130,9 +130,7 @@ def run(args) -> int:
     from adapt.atomic import output_dir
 
     out = Path(args.render)
-    if out.exists() and not out.is_dir():
-        raise HeadfitError("render target exists and is not a folder", path=out)
-    with output_dir(out) as tmp:
+    with output_dir(out, inputs=[args.byo], kind="prototype-render") as tmp:
         names = render_sheets(proto, Path(tmp), args.size)
     print(f"wrote {len(names)} images to {out}")
     return 0
