@@ -72,15 +72,76 @@ class Prototype:
         return {n: pts[i] for i, n in enumerate(names)}
 
 
+# Two triangles whose closest points lie within this fraction of the mesh's bounding-box
+# diagonal of the smallest distance tie (0.4 nm on the default head): far above the rounding of
+# a closest-point computation (~1e-14 mm there), far below any distance that matters.
+TIE_TOL = 1e-9
+
+
+def closest_surface_points(vertices, faces, points, tol: float = TIE_TOL):
+    """Closest point on the mesh ``(vertices, faces)`` to each of ``points``, with no ties.
+
+    Rule: every triangle whose closest point is within ``tol`` × (bounding-box diagonal) of the
+    smallest distance is a candidate, and the candidate with the **lowest triangle index** wins.
+    A plain closest-point query breaks such ties by rounding noise and candidate order (an R-tree's,
+    an argsort's), which differ between library versions: on a mirror-symmetric head a point on the
+    midline is equally close to two mirrored triangles (the nasion: at ±0.045 mm across the midline),
+    and a point on an edge or a vertex lies on every triangle around it. The default prototype
+    numbers the subject's right half first, so its midline ties land on the right (−x).
+
+    Parameters
+    ----------
+    vertices : (N, 3) array_like
+    faces : (M, 3) array_like of int
+    points : (K, 3) array_like
+    tol : float
+        Tie tolerance, relative to the bounding-box diagonal of ``vertices``.
+
+    Returns
+    -------
+    closest : (K, 3) float64
+        The closest surface points (on the chosen triangles).
+    tri : (K,) int64
+        The chosen triangles.
+    """
+    from trimesh.triangles import closest_point as on_triangles
+
+    v = np.asarray(vertices, float)
+    f = np.asarray(faces, np.int64)
+    x = np.atleast_2d(np.asarray(points, float))
+    used = v[np.unique(f)]
+    eps = tol * max(float(np.linalg.norm(used.max(0) - used.min(0))), 1e-300)
+    corners = v[f]
+    cen = corners.mean(axis=1)
+    # any point of a triangle is within R of its centroid (R = the largest centroid-to-corner
+    # distance), so a triangle within d + eps of x has its centroid within d + eps + R
+    R = float(np.sqrt(((corners - cen[:, None, :]) ** 2).sum(axis=2).max(initial=0.0)))
+    closest = np.empty((len(x), 3))
+    tri = np.empty(len(x), np.int64)
+    for k, p in enumerate(x):  # brute force over pruned candidates: a few points, ~10k triangles
+        d = float(np.sqrt(((used - p) ** 2).sum(axis=1).min()))  # nearest vertex: bounds the distance
+        cand = np.flatnonzero(((cen - p) ** 2).sum(axis=1) <= ((d + eps + R) * (1 + 1e-9)) ** 2)
+        q = on_triangles(corners[cand], np.broadcast_to(p, (len(cand), 3)))
+        dist = np.sqrt(((q - p) ** 2).sum(axis=1))
+        best = np.flatnonzero(dist <= dist.min() + eps)[0]  # cand is ascending: the lowest index
+        closest[k], tri[k] = q[best], cand[best]
+    return closest, tri
+
+
 def landmark_tri_from_points(vertices, faces, points: dict) -> dict:
-    """name -> (triangle, barycentric) of the skin point closest to each 3D point."""
+    """name -> (triangle, barycentric) of the skin point closest to each 3D point.
+
+    The triangle follows :func:`closest_surface_points`' rule (ties go to the lowest triangle
+    index), so the result does not depend on the library versions' rounding.
+    """
     import trimesh
 
     names = list(points)
-    mesh = trimesh.Trimesh(vertices, faces, process=False)
-    q = np.array([points[n] for n in names], float)
-    closest, _, tri = trimesh.proximity.closest_point(mesh, q)
-    bary = trimesh.triangles.points_to_barycentric(mesh.triangles[tri], closest)
+    v = np.asarray(vertices, float)
+    f = np.asarray(faces, np.int64)
+    q = np.array([points[n] for n in names], float).reshape(-1, 3)
+    closest, tri = closest_surface_points(v, f, q)
+    bary = trimesh.triangles.points_to_barycentric(v[f[tri]], closest)
     bary = np.clip(bary, 0.0, 1.0)
     bary /= bary.sum(axis=1, keepdims=True)
     return {n: (int(tri[i]), tuple(float(b) for b in bary[i])) for i, n in enumerate(names)}
@@ -167,7 +228,7 @@ def save(proto: Prototype, folder, extra_textures: dict | None = None, build_inf
     }
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)
-    with output_dir(folder) as tmp:
+    with output_dir(folder, kind="prototype") as tmp:
         tmp = Path(tmp)
         (tmp / "prototype.json").write_text(json.dumps(meta, indent=1) + "\n")
         (tmp / "arrays.npz").write_bytes(buf.getvalue())

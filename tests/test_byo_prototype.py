@@ -38,6 +38,24 @@ def test_synthetic_byo(tmp_path):
     assert np.abs(b.deform(facs.controls_for("happiness")) - proto.vertices).max() > 2
 
 
+def test_byo_landmark_triangles_follow_the_tie_rule(tmp_path):
+    """A landmark vertex lies on every triangle around it; byo takes the lowest-index one, the
+    same rule as the default prototype's closest-point landmarks (model.closest_surface_points)."""
+    from prototype.model import closest_surface_points
+
+    p, _, idx = write_synthetic_byo(tmp_path)
+    proto = load_byo(p)
+    names = list(proto.landmark_tri)
+    tri = np.array([proto.landmark_tri[n][0] for n in names])
+    corner = proto.vertices[proto.faces[tri]]
+    pts = np.einsum("ij,ijk->ik", np.array([proto.landmark_tri[n][1] for n in names]), corner)
+    around = [np.flatnonzero((proto.faces == proto.faces[t][np.argmax(proto.landmark_tri[n][1])]).any(1))
+              for n, t in zip(names, tri)]
+    assert all(len(a) > 1 for a in around)  # a real tie for every landmark
+    assert tri.tolist() == [int(a.min()) for a in around]
+    assert tri.tolist() == closest_surface_points(proto.vertices, proto.faces, pts)[1].tolist()
+
+
 @pytest.mark.parametrize("edit,match", [
     (lambda s: s.pop("format"), "not a headfit-byo-prototype"),
     (lambda s: s.update(units="inch"), "units"),

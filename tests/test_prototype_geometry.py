@@ -445,8 +445,56 @@ def test_build_is_deterministic_and_matches_committed_assets(proto):
     assert np.array_equal(fresh.faces, proto.faces)
     assert np.allclose(fresh.vertices, proto.vertices, atol=1e-9)
     assert fresh.landmark_tri.keys() == proto.landmark_tri.keys()
+    # the triangles follow model.closest_surface_points' tie rule, so they do not depend on the
+    # libraries' rounding (the last bits of vertices and barycentrics may: hence 1e-9)
+    new, old = fresh.landmarks(), proto.landmarks()
     for k in fresh.landmark_tri:
-        assert fresh.landmark_tri[k][0] == proto.landmark_tri[k][0]
+        assert fresh.landmark_tri[k][0] == proto.landmark_tri[k][0], k
+        assert np.allclose(new[k], old[k], rtol=0, atol=1e-9), k
+
+
+def _valley(flip=False, rotate=0, nudge=(0.0, 0.0)):
+    """Two triangles mirrored about x = 0, sharing their edge on it and folded into a valley.
+
+    ``flip`` lists the +x triangle first, ``rotate`` turns both index rows, ``nudge`` moves the
+    outer corners (−x, +x) up by that much (rounding-sized nudges make either triangle nearer).
+    """
+    v = np.array([[0.0, -1.0, 0.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.5 + nudge[0]], [1.0, 0.0, 0.5 + nudge[1]]])
+    f = np.array([[0, 1, 2], [1, 0, 3]])  # −x, +x
+    f = np.roll(f[::-1] if flip else f, rotate, axis=1)
+    return v, f
+
+
+def test_closest_surface_point_ties_go_to_the_lowest_triangle_index():
+    from prototype.model import closest_surface_points
+
+    on_edge, above = np.array([0.0, 0.3, 0.0]), np.array([0.0, 0.0, 2.0])
+    for flip in (False, True):
+        for rotate in (0, 1, 2):
+            for nudge in ((0.0, 0.0), (1e-13, 0.0), (0.0, 1e-13), (-3e-14, 0.0)):
+                v, f = _valley(flip, rotate, nudge)
+                for pts in ([on_edge, above], [above, on_edge]):
+                    q, tri = closest_surface_points(v, f, np.array(pts))
+                    assert tri.tolist() == [0, 0]  # whichever triangle is listed first
+                    # the point on the shared edge is the same either way; above the valley
+                    # the two candidates are mirror images (x = ±0.8): the first triangle's
+                    side = np.sign(v[f[0]][:, 0].sum())
+                    k = 0 if pts[0] is on_edge else 1
+                    assert np.allclose(q[k], on_edge, atol=1e-12)
+                    assert np.isclose(q[1 - k][0], 0.8 * side, atol=1e-9)
+
+
+def test_closest_surface_point_nearer_triangle_still_wins():
+    """The tie tolerance (1e-9 of the size) does not swallow a real difference: a triangle
+    nearer by 1e-6 wins although it is listed second."""
+    from prototype.model import closest_surface_points
+
+    v, f = _valley(nudge=(0.0, 1e-6))  # +x triangle (second) raised towards the point
+    q, tri = closest_surface_points(v, f, np.array([[0.0, 0.0, 2.0]]))
+    assert tri.tolist() == [1] and q[0, 0] > 0
+    v, f = _valley(flip=True, nudge=(1e-6, 0.0))  # −x triangle, now second, raised
+    q, tri = closest_surface_points(v, f, np.array([[0.0, 0.0, 2.0]]))
+    assert tri.tolist() == [1] and q[0, 0] < 0
 
 
 def test_parametric_model_is_symmetric_and_smooth():
