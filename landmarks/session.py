@@ -234,7 +234,7 @@ class ClickSession:
             "names": list(self.names),
             "descriptions": {n: DESCRIPTIONS.get(n, n) for n in self.names},
             "auto": bool(self.want_suggest and auto.available()),
-            "auto_hint": None if auto.available() else auto.INSTALL_HINT,
+            "auto_hint": auto.unavailable_message(),  # None when available; else why + the pinned command
             "redo": self.redo,
         }
 

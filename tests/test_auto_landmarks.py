@@ -44,10 +44,14 @@ def test_to_rgb8():
 
 
 def test_without_the_extra(monkeypatch):
-    monkeypatch.setattr(auto, "available", lambda: False)
+    # as _probe records a failed import (the real one: tests/test_auto_extra.py, in a subprocess)
+    monkeypatch.setattr(auto, "_STATUS", (False, "certifi", "no module named 'certifi'"))
     monkeypatch.setattr(auto, "_DETECTOR", None)
-    with pytest.raises(HeadfitError, match="pip install"):
+    assert not auto.available() and auto.missing_module() == "certifi"
+    with pytest.raises(HeadfitError) as e:
         auto.suggest(np.zeros((64, 64, 3), np.float32))
+    assert "'certifi'" in e.value.message and auto.INSTALL_COMMAND in e.value.message
+    assert e.value.exit_code == 2 and "\n" not in str(e.value)
 
 
 needs_extra = pytest.mark.skipif(not auto.available(), reason=auto.INSTALL_HINT)

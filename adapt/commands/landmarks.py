@@ -59,8 +59,7 @@ def _suggest(args) -> int:
     from landmarks.names import IBUG68, PAPER_SIX
     from landmarks.session import _reflectance_path, expand_scan_dirs
 
-    if not auto.available():
-        raise HeadfitError(auto.INSTALL_HINT)
+    auto.require()  # one line naming the missing module and the pinned install command
     failed = 0
     for d in expand_scan_dirs(args.scans):
         img_path = _reflectance_path(d)
