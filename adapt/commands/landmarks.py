@@ -5,21 +5,28 @@ HELP = "suggest, convert or check landmark files"
 
 def register(sub):
     p = sub.add_parser("landmarks", help=HELP, description=HELP[0].upper() + HELP[1:] + ".")
-    acts = p.add_subparsers(dest="action", metavar="ACTION")
-    s = acts.add_parser("suggest", help="detect landmarks automatically (needs the 'auto' extra)")
-    s.add_argument("scans", nargs="+", metavar="SCAN_DIR")
+    acts = p.add_subparsers(dest="action", metavar="ACTION", help="what to do (headfit landmarks ACTION -h)")
+    scans = "scan folders, or folders of scan folders"
+    s = acts.add_parser("suggest", help="detect landmarks automatically (needs the 'auto' extra)",
+                        description="Detect the six landmarks (and iBUG-68 with --ibug) on each scan's "
+                        "reflectance and write them into its landmarks.json.")
+    s.add_argument("scans", nargs="+", metavar="SCAN_DIR", help=scans)
     s.add_argument("--force", action="store_true", help="overwrite the six landmarks of an existing landmarks.json")
     s.add_argument("--ibug", action="store_true", help="also write ibug01..ibug68")
     c = acts.add_parser("convert", help="convert an iBUG .pts file to landmarks.json (pixel convention fixed)")
-    c.add_argument("file", metavar="FILE.pts")
-    c.add_argument("-o", "--output", required=True, metavar="landmarks.json")
+    c.add_argument("file", metavar="FILE.pts", help="iBUG .pts file (1-based pixel centres)")
+    c.add_argument("-o", "--output", required=True, metavar="landmarks.json", help="landmark file to write")
     c.add_argument("--image", help="image file name to record (default: the .pts file's image)")
-    k = acts.add_parser("check", help="check landmarks.json of scans: present, inside, not on holes, sides")
-    k.add_argument("scans", nargs="+", metavar="SCAN_DIR")
-    k.add_argument("--method", choices=["cylindrical", "texture"], default="cylindrical")
+    k = acts.add_parser("check", help="check landmarks.json of scans with the checks adapt runs",
+                        description="Check each scan's landmarks.json as headfit adapt does: present, "
+                        "inside the image, not on holes, lifted onto the scan, left and right the right way "
+                        "round, an eye distance the scan's units explain. Exit 1 if any scan fails.")
+    k.add_argument("scans", nargs="+", metavar="SCAN_DIR", help=scans)
+    k.add_argument("--method", choices=["cylindrical", "texture"], default="cylindrical",
+                   help="how 2D landmarks are lifted onto the scan (default: cylindrical, as adapt does)")
     k.add_argument("--snap-mm", type=float, default=3.0, help="snapping tolerance for landmarks on holes (mm)")
     w = acts.add_parser("swap", help="exchange the subject's right and left landmark names in a file")
-    w.add_argument("file", metavar="landmarks.json")
+    w.add_argument("file", metavar="landmarks.json", help="landmark file to rewrite in place")
     p.set_defaults(_parser=p)
     return p
 
@@ -89,21 +96,25 @@ def _check(args) -> int:
     from adapt.errors import HeadfitError
     from adapt.meshing import build_target
     from adapt.scan import load_scan
+    from landmarks.checks import check_lifted
     from landmarks.io import read_landmarks
     from landmarks.lift import lift_landmarks
     from landmarks.session import expand_scan_dirs
 
     bad = 0
     for d in expand_scan_dirs(args.scans):
+        warns = []
         try:
             lm = read_landmarks(d / "landmarks.json")
-            target = build_target(load_scan(d))
+            scan = load_scan(d)
+            target = build_target(scan)
             pts, warns = lift_landmarks(target, lm, method=args.method, snap_mm=args.snap_mm)
+            check_lifted(pts, target, lm, scan)  # what adapt checks before it adapts
         except HeadfitError as e:
             print(f"FAIL {e}")
             bad += 1
-            continue
-        print(f"ok   {d}: {len(pts)} landmarks lifted ({args.method})")
-        for w in warns:
+        else:
+            print(f"ok   {d}: {len(pts)} landmarks lifted ({args.method})")
+        for w in warns:  # after a failure too: a swap they point out may be its cause
             print(f"     warning: {w}")
     return 1 if bad else 0
