@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import re
 import sys
 
 # Order is the order shown in --help: the pipeline's stages first.
@@ -43,11 +44,27 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: A value that starts with a minus sign and holds a comma: a list of numbers ("-10,5,0"), which
+#: argparse would take for an option.
+_NUMBER_LIST = re.compile(r"^-\d*\.?\d+(e[-+]?\d+)?(,\s*-?\d*\.?\d+(e[-+]?\d+)?)+$", re.IGNORECASE)
+
+
+def _join_number_lists(argv: list[str]) -> list[str]:
+    """``--pose -10,5,0`` → ``--pose=-10,5,0``, so a negative first number works as typed."""
+    out: list[str] = []
+    for tok in argv:
+        if out and _NUMBER_LIST.match(tok) and out[-1].startswith("--") and "=" not in out[-1]:
+            out[-1] = f"{out[-1]}={tok}"
+        else:
+            out.append(tok)
+    return out
+
+
 def main(argv=None) -> int:
     from adapt.errors import HeadfitError
 
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_join_number_lists(list(sys.argv[1:] if argv is None else argv)))
     if not getattr(args, "_module", None):
         parser.print_help()
         return 2

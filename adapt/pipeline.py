@@ -18,10 +18,9 @@ import numpy as np
 from adapt.errors import HeadfitError
 from adapt.global_align import DEFAULT_METHOD, EYE_CORNERS, METHODS, align, apply, eye_centres
 from adapt.head import Head
+from landmarks.checks import check_head_size, check_lifted
 
 UNITS = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "dm": 100.0, "in": 25.4}
-#: Plausible distance between the eye centres of an adult, mm (for the unit check).
-EYE_DISTANCE_MM = (40.0, 90.0)
 
 _PROTO_CACHE: dict = {}
 
@@ -49,65 +48,6 @@ def mm_per_unit(units: str, where=None) -> float:
     if units not in UNITS:
         raise HeadfitError(f"unknown units {units!r} (expected one of {', '.join(UNITS)})", path=where)
     return UNITS[units]
-
-
-def check_head_size(points3d: dict, units: str, where=None) -> None:
-    """Catch a scan whose declared units are wrong (metres given as mm and the like)."""
-    if not all(k in points3d for k in ("right_eye_outer", "right_eye_inner", "left_eye_inner", "left_eye_outer")):
-        return
-    le, re, _ = eye_centres(points3d)
-    d = float(np.linalg.norm(le - re)) * UNITS[units]
-    lo, hi = EYE_DISTANCE_MM
-    if lo <= d <= hi:
-        return
-    for u, f in UNITS.items():
-        if u != units and lo <= d / UNITS[units] * f <= hi:
-            raise HeadfitError(f"the eyes are {d:.3g} mm apart if the scan is in {units!r}; the head size says "
-                               f"the scan is in {u!r} (set \"units\": \"{u}\" in scan.json)", path=where)
-    raise HeadfitError(f"the eyes are {d:.3g} mm apart: not a plausible head at the scan's units {units!r}",
-                       path=where)
-
-
-def validate_points(points3d: dict, target=None, where=None) -> None:
-    """Degenerate landmark sets, one line each: coinciding eyes, the mouth above the eyes.
-
-    "Above" is judged against the scan itself, so any pose works: for an upright face the eye
-    line × (eye midpoint → mouth) points into the head, against F*'s normals (which face the
-    scanner). A face clicked upside down, or with left and right swapped, points outwards.
-    """
-    eyes = ("right_eye_outer", "right_eye_inner", "left_eye_inner", "left_eye_outer")
-    if not all(k in points3d for k in eyes):
-        return
-    le, re, c = eye_centres(points3d)
-    e = float(np.linalg.norm(le - re))
-    m = points3d.get("upper_lip_top")
-    if m is None:
-        return
-    m = np.asarray(m, float)
-    if e < 0.1 * float(np.linalg.norm(m - c)) or e == 0:
-        raise HeadfitError("the eye centres (nearly) coincide: check the eye corner landmarks", path=where)
-    if target is None or not len(getattr(target, "faces", [])):
-        return
-    V = np.asarray(target.vertices, float)
-    F = np.asarray(target.faces, np.int64)
-    from prototype.muscles import centroid_columns, corner_columns, face_normals
-
-    cen = centroid_columns(corner_columns(V, F))  # 5x faster than V[F].mean(1), the same values
-    d2 = 0.0
-    for k in range(3):
-        ck = cen[k] - c[k]
-        d2 = d2 + ck * ck
-    near = np.sqrt(d2) < max(e, 1e-9)
-    if near.sum() < 3:
-        return
-    n = face_normals(V, F[near]).sum(0)
-    if np.linalg.norm(n) == 0:
-        return
-    up_in = np.cross(le - re, m - c)
-    if up_in @ n > 0:
-        fix = f"; if left and right are swapped: headfit landmarks swap {where}" if where else ""
-        raise HeadfitError("the mouth is above the eyes for this scan (upside down, or left and right "
-                           f"swapped): check the landmarks{fix}", path=where)
 
 
 def _timer(timings, name, t0):
@@ -602,11 +542,7 @@ def _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, me
     target = build_target(scan)
     t = _timer(timings, "mesh", t)
     pts, lm = read_points(scan, target, landmarks_file, auto_landmarks, warnings)
-    validate_points(pts, target, where=lm.where())
-    try:
-        check_head_size(pts, target.units or "mm")
-    except HeadfitError as e:
-        raise HeadfitError(e.message, path=scan.files.get("scan_json") or scan_dir) from None
+    check_lifted(pts, target, lm, scan)  # the checks `headfit landmarks check` runs too
     t = _timer(timings, "landmarks", t)
     head = adapt_target(target, pts, proto, method, timings=timings, warnings=warnings)
     t = time.perf_counter()

@@ -44,7 +44,7 @@ ONE_CORE = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREAD
 
 def child_env():
     env = dict(os.environ, **ONE_CORE)
-    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), str(HERE), env.get("PYTHONPATH", "")])
+    env["PYTHONPATH"] = os.pathsep.join([str(HERE), env.get("PYTHONPATH", "")])
     return env
 
 
@@ -244,7 +244,6 @@ def main(argv=None):
         print(json.dumps(worker_meshmonk(args.scan, args.method)))
         return None
 
-    sys.path.insert(0, str(ROOT))
     sys.path.insert(0, str(HERE))
     import common as C
 

@@ -20,3 +20,43 @@ def test_cli_imports_no_heavy_modules():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == ""
+
+
+def test_every_option_and_argument_of_every_command_has_help():
+    import argparse
+
+    from adapt.cli import build_parser
+
+    def walk(parser, where):
+        for a in parser._actions:
+            if isinstance(a, argparse._SubParsersAction):
+                for name, sub in a.choices.items():
+                    yield from walk(sub, f"{where} {name}")
+            elif not isinstance(a, (argparse._HelpAction, argparse._VersionAction)):
+                yield where, a
+
+    missing = [f"{where}: {a.option_strings or a.dest}" for where, a in walk(build_parser(), "headfit")
+               if not a.help or a.help == argparse.SUPPRESS]
+    assert missing == []
+
+
+def test_every_command_spells_its_output_flag_o_output():
+    import argparse
+
+    from adapt.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    flags = {name: [a.option_strings for a in p._actions if "-o" in a.option_strings]
+             for name, p in sub.choices.items()}
+    for name in ("adapt", "mesh", "simulate", "export", "animate", "batch", "demo"):
+        assert flags[name] == [["-o", "--output"]], (name, flags[name])
+
+
+def test_a_negative_number_list_works_as_typed():
+    from adapt.cli import _join_number_lists
+
+    assert _join_number_lists(["simulate", "m.obj", "--pose", "-10,5,0", "-o", "x"]) == [
+        "simulate", "m.obj", "--pose=-10,5,0", "-o", "x"]
+    assert _join_number_lists(["--pose", "-1.5e1, 2,-3"]) == ["--pose=-1.5e1, 2,-3"]
+    assert _join_number_lists(["-o", "-1,2"]) == ["-o", "-1,2"]  # short options are left alone
+    assert _join_number_lists(["--pose", "10,5,0"]) == ["--pose", "10,5,0"]

@@ -167,12 +167,6 @@ def test_check_fails_where_adapt_fails(verdicts):
 
 
 def test_check_and_adapt_give_the_same_line(verdicts):
-    from adapt import pipeline
-    from landmarks import checks
-
-    if pipeline.validate_points is not checks.validate_points:
-        pytest.skip("adapt/pipeline.py still has its own validate_points: the diff that makes it call "
-                    "landmarks.checks.check_lifted (issue 14) is not applied yet")
     for name, (code, line, a, err) in verdicts.items():
         if code:
             assert err == "headfit adapt: error: " + line[len("FAIL "):], (name, line, err)

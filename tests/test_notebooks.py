@@ -1,6 +1,5 @@
 """Execute every tutorial notebook in notebooks/ (CI runs them; a failing cell fails the test)."""
 
-import os
 from pathlib import Path
 
 import pytest
@@ -14,9 +13,8 @@ def test_there_are_tutorials():
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
-def test_notebook_executes(path, tmp_path, monkeypatch):
-    # the kernel runs in tmp_path: make it import this checkout, whatever else is installed
-    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])))
+def test_notebook_executes(path, tmp_path):
+    # the kernel runs in tmp_path with the installed headfit, as a reader's would
     nbformat = pytest.importorskip("nbformat")
     nbclient = pytest.importorskip("nbclient")
     nb = nbformat.read(path, as_version=4)

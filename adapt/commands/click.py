@@ -22,7 +22,7 @@ def run(args) -> int:
     scans = expand_scan_dirs(args.scans)
     sess = ClickSession(scans, redo=args.redo, suggest=not args.no_suggest, port=args.port)
     if not args.no_suggest and not auto.available():
-        print(f"headfit click: no suggestions: {auto.INSTALL_HINT}")
+        print(f"headfit click: no suggestions: {auto.unavailable_message()}")
     if not sess.todo:
         print("headfit click: every scan already has the six landmarks (use --redo to revisit)")
         sess.close()

@@ -10,7 +10,8 @@ def register(sub):
         "jaw, eyes, clips), obj (+ mtl + texture png) or ply (vertex colours); optionally posed "
         "with --expression."))
     p.add_argument("out", metavar="OUT", help="an output folder with head.glb, or a .glb file")
-    p.add_argument("--format", choices=["glb", "obj", "ply"], default="glb")
+    p.add_argument("--format", choices=["glb", "obj", "ply"], default="glb",
+                   help="glb (rig, morphs, clips; metres), obj (+ mtl + texture png; mm) or ply (vertex colours; mm)")
     p.add_argument("-o", "--output", metavar="PATH", help="output file (default OUT/head_export.<format>)")
     p.add_argument("--expression", metavar="NAME", help="pose the mesh (obj/ply) with this expression")
     p.add_argument("--no-morphs", action="store_true", help="glb: no morph targets")
