@@ -75,6 +75,7 @@ class SimulatedScan:
     landmarks_2d: dict = field(default_factory=dict)  # name -> (x, y) reflectance pixels (exact)
     clicks: dict = field(default_factory=dict)  # name -> (x, y) as clicked (jittered), visible ones
     visible: dict = field(default_factory=dict)
+    hidden: dict = field(default_factory=dict)  # name -> why it could not be clicked (the not visible ones)
     dropped: dict = field(default_factory=dict)  # counts per dropout cause
     meta: dict = field(default_factory=dict)
 
@@ -92,29 +93,40 @@ def parse_pose(pose) -> dict:
     """Pose as a dict ``{"yaw", "pitch", "roll", "translation"}`` (degrees, mm).
 
     Accepts None, a dict, a sequence ``(yaw, pitch, roll[, tx, ty, tz])`` or a string of those
-    numbers separated by commas.
+    numbers separated by commas (``"-10,5,0"``, spaces allowed) or by spaces alone.
+
+    Raises
+    ------
+    HeadfitError
+        One line naming the pose as given when it is not 3 or 6 finite numbers.
     """
     out = {"yaw": 0.0, "pitch": 0.0, "roll": 0.0, "translation": [0.0, 0.0, 0.0]}
     if pose is None:
         return out
-    if isinstance(pose, str):
-        try:
-            pose = [float(t) for t in pose.replace(" ", "").split(",") if t]
-        except ValueError:
-            raise HeadfitError(f"bad pose {pose!r}: expected yaw,pitch,roll[,tx,ty,tz] numbers") from None
-    if isinstance(pose, dict):
-        for k in ("yaw", "pitch", "roll"):
-            out[k] = float(pose.get(k, 0.0))
-        out["translation"] = [float(t) for t in pose.get("translation", [0, 0, 0])]
-    else:
-        vals = [float(t) for t in pose]
-        if len(vals) not in (3, 6):
-            raise HeadfitError(f"bad pose {pose!r}: expected 3 angles (yaw,pitch,roll) and optionally 3 translations")
-        out["yaw"], out["pitch"], out["roll"] = vals[:3]
-        if len(vals) == 6:
-            out["translation"] = vals[3:]
+    given = pose
+    expected = "expected yaw,pitch,roll[,tx,ty,tz]: 3 angles in degrees, optionally 3 translations in mm, e.g. -10,5,0"
+    try:
+        if isinstance(pose, str):
+            text = pose.strip()
+            # an empty field ("10,,0") is a typo, not a zero: float("") raises
+            pose = [float(t) for t in (text.split(",") if "," in text else text.split())]
+        if isinstance(pose, dict):
+            for k in ("yaw", "pitch", "roll"):
+                out[k] = float(pose.get(k, 0.0))
+            out["translation"] = [float(t) for t in pose.get("translation", [0, 0, 0])]
+        else:
+            vals = [float(t) for t in pose]
+            if len(vals) not in (3, 6):
+                raise HeadfitError(f"bad pose {given!r}: {expected} (got {len(vals)} numbers)")
+            out["yaw"], out["pitch"], out["roll"] = vals[:3]
+            if len(vals) == 6:
+                out["translation"] = vals[3:]
+    except (TypeError, ValueError):
+        raise HeadfitError(f"bad pose {given!r}: {expected}") from None
     if len(out["translation"]) != 3:
-        raise HeadfitError("pose translation needs 3 numbers")
+        raise HeadfitError(f"bad pose {given!r}: the translation needs 3 numbers (tx, ty, tz in mm)")
+    if not np.isfinite([out["yaw"], out["pitch"], out["roll"], *out["translation"]]).all():
+        raise HeadfitError(f"bad pose {given!r}: {expected} (finite numbers)")
     return out
 
 
@@ -224,6 +236,14 @@ def simulate(
     dark = P["dark"] if dark is None else float(dark)
     grazing = P["grazing"] if grazing is None else tuple(grazing)
     pz = parse_pose(pose)
+    lm = {}
+    if landmarks:
+        spec, lm_path = _read_landmark_spec(landmarks)
+        table, mesh_name = V, "the mesh"
+        if isinstance(vertices, (str, os.PathLike)) and any(_is_index(v) for v in spec.values()):
+            # indices count in the file's own vertex order, not in trimesh's (split at UV seams)
+            table, mesh_name = mesh_file_vertices(vertices), Path(vertices).name
+        lm = _landmark_points(spec, table, lm_path, mesh_name)
 
     # --- place the mesh in front of the camera -----------------------------------------
     s = UNIT_SCALE[units]
@@ -322,44 +342,187 @@ def simulate(
                 "distance": d, "units_in": units}
 
     # --- landmarks ----------------------------------------------------------------------------
-    if landmarks:
-        lm = _landmark_points(landmarks, V)
-        for name, p in lm.items():
-            pc = M[:3, :3] @ p + M[:3, 3]
+    if lm:
+        names = list(lm)
+        P = np.array([M[:3, :3] @ lm[k] + M[:3, 3] for k in names])
+        why = _why_unclickable(P, mesh, isect, vn, camera["reflectance"])
+        for name, pc, reason in zip(names, P, why):
             depth = -pc[2]
             x = fxi * pc[0] / depth + cxi
             y = cyi - fyi * pc[1] / depth
-            dist = np.linalg.norm(pc)
-            r_, _, l_ = _cast(isect, (pc / dist)[None])
-            vis = bool(len(r_) == 0 or np.linalg.norm(l_[0]) >= dist - max(1.0, 1e-3 * dist))
-            vis = bool(vis and 0 <= x < W and 0 <= y < H)
             out.landmarks_3d[name] = pc
-            out.landmarks_mesh[name] = p
+            out.landmarks_mesh[name] = lm[name]
             out.landmarks_2d[name] = (float(x), float(y))
-            out.visible[name] = vis
-            if vis:
+            out.visible[name] = reason is None
+            if reason is None:
                 j = rng.normal(0, click_jitter, 2) if click_jitter > 0 else np.zeros(2)
                 out.clicks[name] = (float(np.clip(x + j[0], 0, W)), float(np.clip(y + j[1], 0, H)))
+            else:
+                out.hidden[name] = reason
     return out
 
 
-def _landmark_points(landmarks, V) -> dict:
-    """name -> (3,) point in mesh units, from vertex indices or points (dict or JSON file)."""
+#: How far in front of a landmark (scan mm) the surface seen at its pixel may lie for the
+#: landmark still to count as seen. A click there lifts to that surface, as close to the truth as
+#: a person clicks eye corners (~2 mm); thin geometry over a landmark (eyelid margin, lashes
+#: hugging it) stays within it. Real occluders are far beyond: a nose in front of an eye corner
+#: ~10 mm and more, the face in front of the back of the head ~150 mm; a point this far behind a
+#: head's silhouette (radius 80 mm) is only ~1.5 mm past it.
+OCCLUSION_TOL_MM = 3.0
+#: When the ray through a landmark passes it without meeting its surface, the landmark lies on a
+#: silhouette (a nose tip in profile) or on the rim of a hole; it faces away only when its
+#: smoothed normal turns more than this past perpendicular to the view. A silhouette point is
+#: seen up to ~15° from behind in the perspective view (the reflectance's half field of view is
+#: 14°, plus the head's own extent), and stays visible; the rim of an open shell seen from
+#: behind is turned far more.
+FACING_SLACK_DEG = 20.0
+
+
+def _why_unclickable(P, mesh, isect, vn, image) -> list:
+    """Why a person could not click each landmark on the reflectance; None where they could.
+
+    Only what the colour image shows counts: outside the image, behind the camera, hidden by
+    geometry in front of it (the nose, the silhouette, the face in front of the back of the
+    head), or facing away. Range dropouts (grazing angle, dark albedo, blobs, holes in the
+    range grid) do not enter: the reflectance still shows those points.
+
+    Parameters
+    ----------
+    P : (K, 3) landmark points, scanner frame (camera at the origin looking along -z), mm
+    mesh : trimesh.Trimesh in the scanner frame; isect its RayScene; vn its vertex normals
+    image : dict with the reflectance camera's ``fx, fy, cx, cy, width, height``
+    """
+    import trimesh
+
+    P = np.asarray(P, dtype=np.float64).reshape(-1, 3)
+    dist = np.linalg.norm(P, axis=1)
+    depth = -P[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = image["fx"] * P[:, 0] / depth + image["cx"]
+        y = image["cy"] - image["fy"] * P[:, 1] / depth
+    inside = (depth > 0) & (x >= 0) & (x < image["width"]) & (y >= 0) & (y < image["height"])
+    # the first surface on the ray through the landmark: what its pixel shows
+    dirs = P / np.maximum(dist, 1e-12)[:, None]
+    ray, tri, loc = _cast(isect, dirs)
+    t_first = np.full(len(P), np.inf)
+    t_first[ray] = np.linalg.norm(loc, axis=1)
+    occluded = t_first < dist - OCCLUSION_TOL_MM
+    # Facing away: the pixel shows the back of the surface (the inside of an open shell seen from
+    # behind). Normals are oriented outwards by the sign of sum(area * n . (centroid - centre)):
+    # 3x the signed volume for a closed mesh (divergence theorem), positive for an outward-wound
+    # open face shell as well. A ray's first hit on a closed, consistently wound mesh is always a
+    # front face, so this never hides a point that only a silhouette's tolerance let through.
+    centre = 0.5 * (mesh.vertices.min(axis=0) + mesh.vertices.max(axis=0))
+    fn = mesh.face_normals
+    outward = 1.0 if np.sum(mesh.area_faces * np.einsum("nd,nd->n", fn, mesh.triangles_center - centre)) >= 0 else -1.0
+    at = np.zeros(len(P), bool)  # the first hit is the landmark's own surface
+    at[ray] = np.abs(t_first[ray] - dist[ray]) <= OCCLUSION_TOL_MM
+    away = np.zeros(len(P), bool)
+    hit_tri = np.full(len(P), -1)
+    hit_tri[ray] = tri
+    away[at] = outward * np.einsum("nd,nd->n", fn[hit_tri[at]], -dirs[at]) < 0
+    # a ray that passes the landmark (a silhouette, the rim of a hole, a point off the surface):
+    # the smoothed normal at the nearest surface point instead, with slack for the silhouette
+    rest = np.flatnonzero(~at & ~occluded & inside)
+    if len(rest):
+        closest, _, ctri = trimesh.proximity.closest_point(mesh, P[rest])
+        bary = trimesh.triangles.points_to_barycentric(mesh.triangles[ctri], closest)
+        n = outward * np.einsum("nk,nkd->nd", bary, vn[mesh.faces[ctri]])
+        nn = np.linalg.norm(n, axis=1)
+        cos_view = np.einsum("nd,nd->n", n, -dirs[rest]) / np.maximum(nn, 1e-12)
+        away[rest] = (nn > 1e-12) & (cos_view < -np.sin(np.radians(FACING_SLACK_DEG)))
+    out = []
+    for k in range(len(P)):
+        if depth[k] <= 0:
+            out.append("behind the camera")
+        elif not inside[k]:
+            out.append("outside the image")
+        elif occluded[k]:
+            out.append(f"hidden behind the surface {dist[k] - t_first[k]:.0f} mm in front of it")
+        elif away[k]:
+            out.append("facing away from the camera")
+        else:
+            out.append(None)
+    return out
+
+
+def mesh_file_vertices(path) -> np.ndarray:
+    """The vertex positions of a mesh file in the file's own order: what vertex indices count.
+
+    trimesh keeps one texture coordinate per vertex, so its OBJ loader splits every vertex on a
+    UV seam and renumbers them all (ICT-FaceKit's head: 26,719 ``v`` lines, 28,911 vertices
+    loaded), and groups faces by material; index ``i`` of the loaded mesh is then some other
+    point. Here only the file's ``v`` statements go to trimesh's OBJ parser, which reads a file
+    without faces as a point cloud, in the file's order. A PLY is read by trimesh with
+    ``fix_texture=False`` (per-corner texture coordinates would split its vertices too); other
+    formats as trimesh loads them.
+
+    Parameters
+    ----------
+    path : path-like
+        OBJ, PLY or any mesh trimesh reads.
+
+    Returns
+    -------
+    (N, 3) float64 array: for an OBJ, row ``i`` is its ``i``-th ``v`` line (0-based).
+    """
+    import io
+    import re
+
+    import trimesh
+
+    path = Path(path)
+    try:
+        suffix = path.suffix.lower()
+        if suffix == ".obj":
+            # a backslash at a line's end continues the statement (the OBJ format; trimesh joins them too)
+            raw = path.read_bytes().replace(b"\\\r\n", b"").replace(b"\\\n", b"")
+            vlines = re.findall(rb"^[ \t]*v[ \t][^\n]*", raw, flags=re.M)
+            if not vlines:
+                return np.zeros((0, 3))
+            m = trimesh.load(io.BytesIO(b"\n".join(vlines)), file_type="obj", process=False)
+        elif suffix == ".ply":
+            m = trimesh.load(str(path), process=False, fix_texture=False)
+        else:
+            m = trimesh.load(str(path), process=False, force="mesh")
+        return np.asarray(m.vertices, dtype=np.float64).reshape(-1, 3)
+    except (OSError, ValueError, IndexError, KeyError, TypeError, AttributeError) as e:
+        raise HeadfitError(f"cannot read the mesh's vertices: {e}".splitlines()[0], path=path) from None
+
+
+def _read_landmark_spec(landmarks):
+    """(name -> vertex index or point, the landmark file or None) from a dict or a JSON file."""
+    path = None
     if isinstance(landmarks, (str, os.PathLike)):
-        p = Path(landmarks)
-        landmarks = read_json(p, "landmark file")
+        path = Path(landmarks)
+        landmarks = read_json(path, "landmark file")
     if isinstance(landmarks, dict):
         for key in ("vertices", "points"):  # {"vertices": {...}} as MeshMonk's file, or ours
             if key in landmarks and isinstance(landmarks[key], dict):
                 landmarks = landmarks[key]
                 break
     if not isinstance(landmarks, dict):
-        raise HeadfitError("landmarks must map names to vertex indices or [x, y, z] points")
+        raise HeadfitError("landmarks must map names to vertex indices or [x, y, z] points", path=path)
+    return landmarks, path
+
+
+def _is_index(val) -> bool:
+    return isinstance(val, (int, np.integer)) and not isinstance(val, bool)
+
+
+def _landmark_points(landmarks, V, path=None, mesh_name="the mesh") -> dict:
+    """name -> (3,) point in mesh units, from vertex indices into ``V`` or points.
+
+    ``V`` is the table vertex indices count in: the mesh file's own vertex order when the mesh
+    came from a file (:func:`mesh_file_vertices`), else the given vertex array.
+    """
     out = {}
     for name, val in landmarks.items():
-        if isinstance(val, (int, np.integer)) and not isinstance(val, bool):
+        if _is_index(val):
             if not 0 <= int(val) < len(V):
-                raise HeadfitError(f"landmark {name!r}: vertex index {val} out of range (mesh has {len(V)})")
+                order = "" if mesh_name == "the mesh" else ", counted in the file's own vertex order"
+                raise HeadfitError(f"landmark {name!r}: vertex index {val} out of range: {mesh_name} has {len(V)} "
+                                   f"vertices (indices 0 to {len(V) - 1}{order})", path=path)
             out[name] = V[int(val)].astype(np.float64)
         else:
             try:
@@ -367,7 +530,7 @@ def _landmark_points(landmarks, V) -> dict:
             except (TypeError, ValueError):
                 a = np.zeros(0)
             if a.shape != (3,) or not np.isfinite(a).all():
-                raise HeadfitError(f"landmark {name!r}: expected a vertex index or [x, y, z], got {val!r}")
+                raise HeadfitError(f"landmark {name!r}: expected a vertex index or [x, y, z], got {val!r}", path=path)
             out[name] = a
     return out
 
@@ -394,8 +557,11 @@ def simulate_scan(
     uv, texture, colors : optional
         Texture coordinates + (H, W, 3) image, or per-vertex RGB; else a shaded skin tone.
     landmarks : dict or path, optional
-        name → vertex index or [x, y, z] (mesh units); writes ``landmarks.json`` (visible points
-        as 2D reflectance pixels) and ``gt.json`` (3D in the scan frame, the pose).
+        name → vertex index or [x, y, z] (mesh units); writes ``landmarks.json`` (the points a
+        person could click, as 2D reflectance pixels) and ``gt.json`` (3D in the scan frame, the
+        pose, which are ``visible`` and why the others are ``hidden``). A vertex index counts
+        from 0 in the mesh file's own vertex order (an OBJ's ``v`` lines) when the mesh is a
+        path, else in the given vertex array.
     preset : "vivid700" | "frgc"
     pose : (yaw, pitch, roll[, tx, ty, tz]) degrees/mm, dict or "y,p,r" string
     noise : float, range noise along the ray in mm (preset default when None)
@@ -438,7 +604,7 @@ def simulate_scan(
         "simulated": {k: sim.meta[k] for k in ("preset", "noise", "seed", "pose", "distance")},
     }
     inputs = [p for p in (vertices, kwargs.get("landmarks")) if isinstance(p, (str, os.PathLike))]
-    with output_dir(out_dir, inputs=inputs) as tmp:
+    with output_dir(out_dir, inputs=inputs, kind="scan") as tmp:
         if range_format in ("abs", "abs.gz"):
             rangeio.write_abs(tmp / range_name, sim.points, sim.valid)
         elif range_format == "exr":
@@ -460,6 +626,7 @@ def simulate_scan(
                     "mesh_points": {k: [float(x) for x in v] for k, v in sim.landmarks_mesh.items()},
                     "pixels": {k: list(v) for k, v in sim.landmarks_2d.items()},
                     "visible": sim.visible,
+                    "hidden": sim.hidden,
                     "pose": {**sim.meta["pose"], "mesh_to_scan": sim.mesh_to_scan.tolist(), "units_in": sim.meta["units_in"]},
                     "preset": sim.meta["preset"],
                     "noise": sim.meta["noise"],

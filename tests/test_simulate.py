@@ -201,7 +201,9 @@ def test_cli_simulate_and_mesh(tmp_path, face):
         capture_output=True, text=True, timeout=120,
     )
     assert r.returncode == 0, r.stderr
-    assert {p.name for p in (tmp_path / "scan").iterdir()} == {"range.abs", "reflectance.png", "scan.json", "landmarks.json", "gt.json"}
+    # (dot files are the output rule's marker, not the scan's)
+    written = {p.name for p in (tmp_path / "scan").iterdir() if not p.name.startswith(".")}
+    assert written == {"range.abs", "reflectance.png", "scan.json", "landmarks.json", "gt.json"}
     s = load_scan(tmp_path / "scan")
     assert s.points.shape == (480, 640, 3) and s.reflectance.shape == (480, 640, 3)
     gt = json.loads((tmp_path / "scan" / "gt.json").read_text())
@@ -255,3 +257,187 @@ def test_bad_simulator_input(tmp_path, face):
     r = subprocess.run([sys.executable, "-m", "adapt.cli", "simulate", str(tmp_path / "nope.obj"), "-o", str(tmp_path / "o")],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "Traceback" not in r.stderr and "nope.obj" in r.stderr
+
+
+# --- landmark vertex indices count in the mesh file's own vertex order ------------------------
+
+
+def _seam_obj(path, face):
+    """The test face as an OBJ with a real UV seam: the back seam's two vertex columns (the same
+    points, u = 0 and u = 1) are one ``v`` line each, with two ``vt``, as exporters write heads.
+    trimesh splits those vertices and renumbers all of them. Returns the file's ``v`` rows."""
+    rows, cols = 101, 161  # face_mesh's latitude x longitude grid
+    idx = np.arange(rows * cols).reshape(rows, cols)
+    keep = idx[:, :-1].ravel()
+    new = np.full(rows * cols, -1)
+    new[keep] = np.arange(len(keep))
+    merged = idx.copy()
+    merged[:, -1] = idx[:, 0]
+    fv = new[merged.ravel()][face.faces]
+    V = face.vertices[keep]
+    lines = ["# test head with a UV seam at the back"]
+    lines += [f"v {x!r} {y!r} {z!r}" for x, y, z in V.tolist()]
+    lines += [f"vt {u!r} {v!r}" for u, v in face.uv.tolist()]
+    lines += ["f " + " ".join(f"{a + 1}/{t + 1}" for a, t in zip(a3, t3)) for a3, t3 in zip(fv.tolist(), face.faces.tolist())]
+    path.write_text("\n".join(lines) + "\n")
+    return V
+
+
+def test_landmark_indices_count_in_the_obj_files_own_v_order(tmp_path, face):
+    from adapt.simulate import mesh_file_vertices
+
+    obj = tmp_path / "seam.obj"
+    V = _seam_obj(obj, face)
+    loaded = trimesh.load(obj, process=False, force="mesh")
+    assert len(loaded.vertices) > len(V)  # split at the seam ...
+    idx = {n: int(np.argmin(np.linalg.norm(V - p, axis=1))) for n, p in face.landmarks.items()}
+    idx["seam"] = int(np.argmin(np.linalg.norm(V - [0.0, 30.0, -95.0], axis=1)))
+    for i in idx.values():  # ... and renumbered: trimesh's row i is another point
+        assert np.linalg.norm(loaded.vertices[i] - V[i]) > 1.0
+    np.testing.assert_array_equal(mesh_file_vertices(obj), V)
+    sim = simulate(obj, landmarks=idx, noise=0.0)
+    for name, i in idx.items():
+        np.testing.assert_array_equal(sim.landmarks_mesh[name], V[i])
+        M = sim.mesh_to_scan
+        np.testing.assert_allclose(sim.landmarks_3d[name], M[:3, :3] @ V[i] + M[:3, 3], atol=1e-9)
+    # the front ones are clicked; the seam vertex is on the back of the head
+    assert set(sim.clicks) == set(face.landmarks)
+    assert not sim.visible["seam"] and "hidden behind" in sim.hidden["seam"]
+
+
+def test_cli_landmark_indices_and_what_came_out_invisible(tmp_path, face):
+    obj = tmp_path / "seam.obj"
+    V = _seam_obj(obj, face)
+    idx = {"nose": int(np.argmax(V[:, 2])), "back": int(np.argmin(V[:, 2]))}
+    (tmp_path / "lm.json").write_text(json.dumps(idx))
+    def cli(out, lm):
+        cmd = [sys.executable, "-m", "adapt.cli", "simulate", str(obj), "-o", str(tmp_path / out), "--landmarks", str(tmp_path / lm)]
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+
+    r = cli("scan", "lm.json")
+    assert r.returncode == 0, r.stderr
+    said = [ln for ln in r.stdout.splitlines() if "not visible" in ln]
+    assert len(said) == 1 and "back (" in said[0] and "nose" not in said[0]
+    gt = json.loads((tmp_path / "scan" / "gt.json").read_text())
+    assert gt["mesh_points"]["nose"] == V[idx["nose"]].tolist() and gt["mesh_points"]["back"] == V[idx["back"]].tolist()
+    assert gt["visible"] == {"nose": True, "back": False} and set(gt["hidden"]) == {"back"}
+    assert set(json.loads((tmp_path / "scan" / "landmarks.json").read_text())["points"]) == {"nose"}
+    # an index past the file's last v line: one line, exit 2, nothing written
+    (tmp_path / "bad.json").write_text(json.dumps({"nose": len(V)}))
+    r = cli("scan2", "bad.json")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    assert "out of range" in r.stderr and f"{len(V)} vertices" in r.stderr and "bad.json" in r.stderr
+    assert not (tmp_path / "scan2").exists()
+    # all visible: said so
+    (tmp_path / "ok.json").write_text(json.dumps({"nose": idx["nose"]}))
+    r = cli("scan3", "ok.json")
+    assert r.returncode == 0 and "all 1 landmarks visible" in r.stdout and "not visible" not in r.stdout
+
+
+def test_ict_obj_indices_are_its_v_lines(shared_data):
+    """ICT-FaceKit's head: 26,719 ``v`` lines, which trimesh splits at UV seams into 28,911."""
+    from adapt.errors import HeadfitError
+    from adapt.simulate import mesh_file_vertices
+
+    path = shared_data / "ict" / "generic_neutral_mesh.obj"
+    if not path.is_file():
+        pytest.skip(f"{path} not present")
+    rows = [ln.split()[1:4] for ln in path.read_text().splitlines() if ln.startswith("v ")]
+    V = np.array(rows, dtype=np.float64)
+    assert len(V) == 26719
+    assert len(trimesh.load(path, process=False, force="mesh").vertices) == 28911
+    np.testing.assert_array_equal(mesh_file_vertices(path), V)
+    with pytest.raises(HeadfitError, match="out of range: generic_neutral_mesh.obj has 26719 vertices") as e:
+        simulate(path, landmarks={"x": 26719}, units="cm")
+    assert "\n" not in str(e.value)
+    sim = simulate(path, landmarks={"last": 26718, "first": 0}, units="cm", dropouts=False)
+    np.testing.assert_array_equal(sim.landmarks_mesh["last"], V[26718])
+    np.testing.assert_array_equal(sim.landmarks_mesh["first"], V[0])
+
+
+
+def test_ply_indices_are_its_vertex_element_order(tmp_path):
+    from adapt.simulate import mesh_file_vertices
+
+    # per-corner texture coordinates with a seam between the two triangles: trimesh splits them
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], float) * 50
+    head = ["ply", "format ascii 1.0", "element vertex 4", "property float x", "property float y", "property float z",
+            "element face 2", "property list uchar int vertex_indices", "property list uchar float texcoord", "end_header"]
+    body = [" ".join(map(str, v)) for v in V.tolist()] + ["3 0 1 2 6 0 0 1 0 0 1", "3 1 3 2 6 0.5 0 1 1 0.5 1"]
+    (tmp_path / "sq.ply").write_text("\n".join(head + body) + "\n")
+    assert len(trimesh.load(tmp_path / "sq.ply", process=False).vertices) == 6
+    np.testing.assert_array_equal(mesh_file_vertices(tmp_path / "sq.ply"), V)
+    sim = simulate(tmp_path / "sq.ply", landmarks={"c": 3}, noise=0.0)
+    np.testing.assert_array_equal(sim.landmarks_mesh["c"], V[3])
+
+# --- which landmarks a person could click --------------------------------------------------
+
+
+@pytest.mark.parametrize("yaw", [15, -15])
+def test_paper_six_stay_visible_on_the_demo_head_at_15_degrees_yaw(tmp_path, yaw):
+    from adapt.demo import make_demo_scan
+    from landmarks.names import PAPER_SIX
+
+    out = make_demo_scan(tmp_path / "s", seed=0, pose=(yaw, 0, 0), dropouts=True)
+    gt = json.loads((out / "gt.json").read_text())
+    assert gt["visible"] == {n: True for n in PAPER_SIX} and gt["hidden"] == {}
+    assert set(json.loads((out / "landmarks.json").read_text())["points"]) == set(PAPER_SIX)
+
+
+def test_visibility_is_what_the_reflectance_shows(face):
+    lms = dict(face.landmarks)
+    lms["back_of_head"] = face.vertices[np.argmin(face.vertices[:, 2])]
+    for yaw in (15, -15):
+        sim = simulate(face.vertices, face.faces, uv=face.uv, texture=face.texture, landmarks=lms, pose=(yaw, 0, 0))
+        assert set(sim.clicks) == set(face.landmarks)
+        assert not sim.visible["back_of_head"] and "hidden behind" in sim.hidden["back_of_head"]
+    # turned far enough, the nose hides the far eye's inner corner
+    sim = simulate(face.vertices, face.faces, landmarks=lms, pose=(30, 0, 0))
+    assert "hidden behind" in sim.hidden["left_eye_inner"] and sim.visible["right_eye_inner"]
+    # outside the image
+    sim = simulate(face.vertices, face.faces, landmarks={"far_right": [400.0, 0.0, 0.0]})
+    assert sim.hidden == {"far_right": "outside the image"}
+    # an open face shell seen from behind shows its inside: nothing on it can be clicked
+    front = face.faces[np.all(face.vertices[face.faces][:, :, 2] > 0, axis=1)]
+    sim = simulate(face.vertices, front, landmarks=face.landmarks, pose=(180, 0, 0))
+    assert set(sim.hidden.values()) == {"facing away from the camera"} and len(sim.hidden) == len(face.landmarks)
+    sim = simulate(face.vertices, front, landmarks=face.landmarks)
+    assert sim.hidden == {}
+
+
+def test_range_dropouts_do_not_hide_landmarks(face):
+    # every sample dark, or every sample at too grazing an angle: no range at all, but the
+    # colour image still shows every landmark
+    for kw in ({"dark": 2.0}, {"grazing": (0.0, 1e-6)}, {"blobs": 400.0}):
+        sim = simulate(face.vertices, face.faces, uv=face.uv, texture=face.texture, landmarks=face.landmarks, pose=(15, 0, 0), **kw)
+        assert sim.valid.mean() < (0.5 if "blobs" in kw else 0.01)
+        assert sim.hidden == {} and set(sim.clicks) == set(face.landmarks)
+
+
+# --- pose strings and help ------------------------------------------------------------------
+
+
+def test_parse_pose_strings():
+    from adapt.errors import HeadfitError
+    from adapt.simulate import parse_pose
+
+    assert parse_pose("-10,5,0") == {"yaw": -10.0, "pitch": 5.0, "roll": 0.0, "translation": [0.0, 0.0, 0.0]}
+    assert parse_pose(" -10, 5 ,0 ") == parse_pose("-10 5 0") == parse_pose((-10, 5, 0)) == parse_pose("-10,5,0")
+    assert parse_pose("1,2,3,4,-5,6e1")["translation"] == [4.0, -5.0, 60.0]
+    for bad in ("ten,0,0", "1,2", "10,,0", "1,2,3,", "nan,0,0", "1,2,3,4", "", "inf 0 0", [1, "a", 3], {"yaw": "x"}, 5):
+        with pytest.raises(HeadfitError, match="bad pose") as e:
+            parse_pose(bad)
+        assert "\n" not in str(e.value) and "yaw" in str(e.value)
+
+
+def test_every_simulate_argument_has_help():
+    import argparse
+
+    from adapt.commands import simulate as cmd
+
+    p = cmd.register(argparse.ArgumentParser().add_subparsers())
+    actions = [a for a in p._actions if not isinstance(a, argparse._HelpAction)]
+    assert {a.dest for a in actions} >= {"mesh", "output", "seed", "range_format", "pose", "landmarks"}
+    for a in actions:
+        assert a.help and a.help.strip(), a.dest
