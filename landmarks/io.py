@@ -112,17 +112,60 @@ def read_landmarks(path) -> Landmarks:
     return landmarks_from_json(read_json(path, "landmark file"), path)
 
 
-def write_landmarks(path, lm: Landmarks) -> None:
+#: Landmark files this process has written: their earlier version is backed up already.
+_WRITTEN: set = set()
+
+
+def backup(path) -> Path | None:
+    """Keep a copy of ``path`` as ``path.~N~`` (the first free N) before headfit replaces it.
+
+    Numbered backups, as ``cp --backup=numbered`` makes them: an earlier backup is never
+    overwritten. Returns the backup's path, or None when ``path`` does not exist.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> f = Path(tempfile.mkdtemp()) / "landmarks.json"
+    >>> _ = f.write_text("{}")
+    >>> backup(f).name, backup(f).name
+    ('landmarks.json.~1~', 'landmarks.json.~2~')
+    """
+    from adapt.atomic import os_errors_as_user_errors
+
+    path = Path(path)
+    if not path.is_file():
+        return None
+    with os_errors_as_user_errors(path):
+        data = path.read_bytes()
+        n = 1
+        while True:
+            dest = path.with_name(f"{path.name}.~{n}~")
+            try:
+                fd = os.open(dest, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+            except FileExistsError:
+                n += 1
+                continue
+            with os.fdopen(fd, "wb") as f:
+                f.write(data)
+            return dest
+
+
+def write_landmarks(path, lm: Landmarks) -> Path | None:
     """Write ``lm`` to ``path`` atomically; unknown keys already in the file are kept.
 
     Keys in ``lm.extra`` win over keys found in the existing file; keys that only exist in the
-    file on disk (written by another tool since ``lm`` was read) are kept too.
+    file on disk (written by another tool since ``lm`` was read) are kept too. The file's
+    previous version is kept by :func:`backup` the first time this process replaces it (a
+    clicking session saves a scan many times; the version before it is what matters).
+    Returns the backup's path, if one was made.
     """
     from adapt.atomic import write_json
 
     path = Path(path)
     if path.is_dir():
         path = path / "landmarks.json"
+    key = os.path.abspath(path)
+    made = backup(path) if key not in _WRITTEN else None
     merged = {}
     if path.exists():
         try:
@@ -135,6 +178,8 @@ def write_landmarks(path, lm: Landmarks) -> None:
     # image and points first, for people reading the file
     ordered = {"image": merged.pop("image"), "points": merged.pop("points"), **merged}
     write_json(path, ordered)
+    _WRITTEN.add(key)
+    return made
 
 
 _PTS_NUM = re.compile(r"^[-+0-9.eE]+$")

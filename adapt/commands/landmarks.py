@@ -43,8 +43,9 @@ def _convert(args) -> int:
 
     lm = read_pts(args.file, image=args.image)
     lm.path = None
-    write_landmarks(args.output, lm)
-    print(f"wrote {args.output}: {len(lm.points)} points on {lm.image} (iBUG 1-based pixel centres - 0.5)")
+    kept = write_landmarks(args.output, lm)
+    print(f"wrote {args.output}: {len(lm.points)} points on {lm.image} (iBUG 1-based pixel centres - 0.5)"
+          + (f"; the previous file is kept as {kept}" if kept else ""))
     return 0
 
 
@@ -53,8 +54,8 @@ def _swap(args) -> int:
     from landmarks.io import read_landmarks, write_landmarks
 
     lm = read_landmarks(args.file)
-    write_landmarks(args.file, swap_left_right(lm))
-    print(f"swapped right/left names in {args.file}")
+    kept = write_landmarks(args.file, swap_left_right(lm))
+    print(f"swapped right/left names in {args.file}" + (f" (the previous file is kept as {kept})" if kept else ""))
     return 0
 
 
@@ -83,7 +84,9 @@ def _suggest(args) -> int:
         for n in names:
             if n not in kept:
                 lm.points[n] = s.points[n]
-        write_landmarks(f, lm)
+        backup = write_landmarks(f, lm)
+        if backup:
+            print(f"{f}: the previous file is kept as {backup.name}")
         low = ", ".join(f"{n} ({s.confidence[n]:.2f})" for n in s.low_confidence)
         print(f"{f}: {len(names) - len(kept)} suggested in {s.seconds * 1000:.0f} ms"
               + (f", kept {len(kept)} existing (--force to replace)" if kept else "")
