@@ -8,6 +8,19 @@ from __future__ import annotations
 
 import hmac
 
+#: The pages' icon: a head on headfit's slate, inline so no package-data file can go missing.
+#: Browsers ask for ``/favicon.ico`` without the session token; answering it (rather than
+#: refusing) keeps the console free of a 403 on every load, and reveals nothing.
+ICON_SVG = (b'<svg xmlns="http://www.w3.org/2000/svg" viewBox="0 0 32 32">'
+            b'<rect width="32" height="32" rx="6" fill="#34495e"/>'
+            b'<path d="M13 22h6v7h-6z" fill="#d9a184"/>'
+            b'<ellipse cx="16" cy="14" rx="8" ry="10" fill="#e8b497"/>'
+            b'<path d="M8 12c0-6 4-8 8-8s8 2 8 8c-2-3-5-4-8-4s-6 1-8 4z" fill="#5b3a29"/>'
+            b'<circle cx="12.7" cy="14" r="1.2" fill="#3b2a20"/><circle cx="19.3" cy="14" r="1.2" fill="#3b2a20"/>'
+            b'<path d="M12.5 19q3.5 2.6 7 0" stroke="#a0524a" stroke-width="1.2" fill="none" stroke-linecap="round"/>'
+            b'</svg>')
+ICON_TYPE = "image/svg+xml"
+
 
 def loopback_host_ok(headers, port: int) -> bool:
     """The ``Host`` header names this server on loopback (refuses DNS-rebinding hosts)."""
@@ -34,3 +47,8 @@ def send(handler, code: int, body: bytes, ctype: str, csp: str, headers=()) -> N
     handler.end_headers()
     if handler.command != "HEAD":
         handler.wfile.write(body)
+
+
+def send_icon(handler, csp: str) -> None:
+    """Answer a favicon request with :data:`ICON_SVG` (after the caller's Host check)."""
+    send(handler, 200, ICON_SVG, ICON_TYPE, csp)

@@ -8,12 +8,15 @@ the static folder and anything else (``..``, absolute, encoded tricks) is refuse
 and HEAD are served; no CDN — three.js is vendored in ``adapt/static/viewer/vendor``
 (regenerate with ``tools/vendor_three.sh``).
 
-Routes (after ``/<token>``): ``/`` and ``/index.html`` the page, ``/head.glb`` the head,
-``/static/<file>`` the page's scripts and the vendored three.js.
+Routes (after ``/<token>``): ``/`` and ``/index.html`` the page (titled with the head's name),
+``/head.glb`` the head, ``/static/<file>`` the page's scripts and the vendored three.js,
+``/favicon.svg`` the icon. ``/favicon.ico`` (browsers ask for it without the token) answers the
+same constant icon, after the Host check.
 """
 
 from __future__ import annotations
 
+import html
 import mimetypes
 import secrets
 import threading
@@ -45,11 +48,21 @@ def find_glb(out) -> Path:
     raise HeadfitError("no such folder or .glb file", path=p)
 
 
-class ViewerServer:
-    """A loopback HTTP server for one glb. Use :meth:`start`/:meth:`close` or ``with``."""
+def head_name(glb) -> str:
+    """The head's name for the page: the output folder's for ``OUT/head.glb``, else the file's stem."""
+    p = Path(glb).resolve()  # "head.glb" given inside OUT still names OUT
+    return p.parent.name if p.name.lower() == "head.glb" and p.parent.name else p.stem
 
-    def __init__(self, glb, port: int = 0, token: str | None = None):
+
+class ViewerServer:
+    """A loopback HTTP server for one glb. Use :meth:`start`/:meth:`close` or ``with``.
+
+    ``name``: the head's name in the page's title (default :func:`head_name` of ``glb``).
+    """
+
+    def __init__(self, glb, port: int = 0, token: str | None = None, name: str | None = None):
         self.glb = Path(glb)
+        self.name = name or head_name(self.glb)
         self.token = token or secrets.token_urlsafe(24)
         self.httpd = ThreadingHTTPServer(("127.0.0.1", port), _handler(self))
         self.httpd.daemon_threads = True
@@ -74,6 +87,11 @@ class ViewerServer:
 
     def __exit__(self, *exc):
         self.close()
+
+    def page(self) -> bytes:
+        """``index.html`` with the head's name (HTML-escaped) in its title and heading."""
+        text = (STATIC / "index.html").read_text(encoding="utf-8")
+        return text.replace("{{head}}", html.escape(self.name)).encode("utf-8")
 
     # which file a (token-stripped) path maps to; None = refuse
     def resolve(self, rel: str):
@@ -115,6 +133,8 @@ def _handler(srv: ViewerServer):
             if not localhttp.loopback_host_ok(self.headers, srv.port):
                 return self._refuse(403, "bad Host header")
             raw = urlsplit(self.path).path
+            if raw == "/favicon.ico":
+                return localhttp.send_icon(self, CSP)
             if "%2e" in raw.lower() or "%2f" in raw.lower() or "%5c" in raw.lower():
                 return self._refuse(400, "encoded path separators")
             path = unquote(raw)
@@ -127,11 +147,13 @@ def _handler(srv: ViewerServer):
                 self.send_header("Content-Length", "0")
                 self.end_headers()
                 return None
+            if segs[2] in ("favicon.svg", "favicon.ico"):
+                return localhttp.send_icon(self, CSP)
             f = srv.resolve(segs[2])
             if f is None:
                 return self._refuse(404, "not found")
             try:
-                data = f.read_bytes()
+                data = srv.page() if f == STATIC / "index.html" else f.read_bytes()
             except OSError:
                 return self._refuse(404, "not found")
             if f.suffix == ".js":

@@ -254,3 +254,22 @@ def test_cli_on_prototype(tmp_path, capsys):
     assert Image.open(tmp_path / "k.gif").n_frames == 5
     sheet = animate.expression_sheet(h, size=(64, 64))
     assert sheet.shape[1] == 4 * 64 + 5 * 6 and sheet.dtype == np.uint8
+
+
+def command_parser(name):
+    import argparse
+
+    from adapt.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    return sub.choices[name]
+
+
+def test_every_animate_option_has_help():
+    import argparse
+
+    p = command_parser("animate")
+    undocumented = [a.option_strings or a.dest for a in p._actions
+                    if not isinstance(a, argparse._HelpAction) and not (a.help or "").strip()]
+    assert not undocumented
+    assert "H.264" in p.description and "OpenCV" not in p.description

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import http.client
+import os
 import sys
 import time
 from pathlib import Path
@@ -22,7 +23,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def out_dir(tmp_path_factory):
-    d = tmp_path_factory.mktemp("view")
+    d = tmp_path_factory.mktemp("view") / "scan01"   # the head's name, in the page's title
+    d.mkdir()
     h = prototype_head()
     if h is None:
         gltf.write_glb(standin_head(), d / "head.glb", expressions=EXPR)
@@ -67,6 +69,68 @@ def test_security_rules(server):
     assert get(server, f"/{t}/etc/passwd")[0] == 404
     assert get(server, f"/{t}/head.glb", method="POST")[0] == 405
     assert server.httpd.server_address[0] == "127.0.0.1"
+
+
+def test_page_names_the_head_and_favicon_answers(server, out_dir):
+    t = server.token
+    _, _, body = get(server, f"/{t}/")
+    assert b"<title>scan01 \xe2\x80\x94 headfit view</title>" in body     # "scan01 — headfit view"
+    assert b'<span id="title">scan01</span>' in body and b"{{head}}" not in body
+    # browsers ask for /favicon.ico without the token: an icon, not a 403
+    for path in ("/favicon.ico", f"/{t}/favicon.svg", f"/{t}/favicon.ico"):
+        status, headers, icon = get(server, path)
+        assert (status, headers["Content-Type"]) == (200, "image/svg+xml") and icon.startswith(b"<svg"), path
+    assert get(server, "/favicon.ico", host="evil.example:80")[0] == 403   # still behind the Host check
+    assert get(server, "/favicon.ico", method="POST")[0] == 405
+    assert get(server, "/favicon.png")[0] == 403                            # nothing else without a token
+
+
+def test_head_name(tmp_path, monkeypatch):
+    assert viewer.head_name(tmp_path / "scan07" / "head.glb") == "scan07"
+    assert viewer.head_name(tmp_path / "alice.glb") == "alice"
+    monkeypatch.chdir(tmp_path)
+    assert viewer.head_name("head.glb") == tmp_path.name                   # `headfit view .` inside OUT
+    with viewer.ViewerServer(tmp_path / "x.glb", name='<b>&"') as srv:
+        page = srv.page()
+    assert b"<title>&lt;b&gt;&amp;&quot; " in page and b"<b>" not in page
+
+
+@pytest.mark.browser
+def test_viewer_loads_cleanly(browser, server):
+    """The page under its real CSP: titled with the head's name, no console error, no failed
+    request, no response >= 400, and the head drawn (screenshot checked)."""
+    ctx = browser.new_context(viewport={"width": 1000, "height": 640})
+    page = ctx.new_page()
+    problems, responses = [], []
+    page.on("console", lambda m: m.type == "error" and problems.append(f"console: {m.text}"))
+    page.on("pageerror", lambda e: problems.append(f"pageerror: {e}"))
+    page.on("requestfailed", lambda r: problems.append(f"failed: {r.url} {r.failure}"))
+    page.on("response", lambda r: responses.append((r.status, r.url)))
+    page.goto(server.url)
+    # polled with evaluate: wait_for_function's string form is eval, which the CSP forbids
+    state = None
+    for _ in range(600):
+        state = page.evaluate("window.headfitViewer && {ready: window.headfitViewer.ready,"
+                              " error: window.headfitViewer.error}")
+        if state and (state["ready"] or state["error"]):
+            break
+        page.wait_for_timeout(100)
+    assert state and state["ready"] and state["error"] is None, state
+    assert page.title() == "scan01 — headfit view"
+    assert page.inner_text("h1") == "headfit scan01"
+    page.wait_for_timeout(500)  # a few frames drawn; a late favicon request has its answer
+    shot = Path(os.environ.get("HEADFIT_VIEWER_SHOT") or server.glb.parent.parent / "viewer.png")
+    page.screenshot(path=str(shot))
+    bad = [(s, u) for s, u in responses if s >= 400]
+    assert not problems and not bad, (problems, bad)
+    assert any(u.endswith("/head.glb") and s == 200 for s, u in responses)
+    import cv2
+
+    img = cv2.imread(str(shot))[:, :600]  # the 3D stage (the panel is on the right)
+    bg = np.array([0xf0, 0xee, 0xec])  # BGR of the stage's background
+    fg = np.abs(img.astype(int) - bg).sum(2) > 40
+    assert 0.1 < fg.mean() < 0.9, "the head does not show on the stage"
+    ctx.close()
 
 
 def test_addon_imports_rewritten(server):
@@ -191,3 +255,14 @@ def test_view_cli_bad_folder(tmp_path, capsys):
 
     assert main(["view", str(tmp_path), "--no-browser"]) == 2
     assert "no head.glb" in capsys.readouterr().err
+
+
+def test_every_view_option_has_help():
+    import argparse
+
+    from test_animate import command_parser
+
+    p = command_parser("view")
+    undocumented = [a.option_strings or a.dest for a in p._actions
+                    if not isinstance(a, argparse._HelpAction) and not (a.help or "").strip()]
+    assert not undocumented and len(p._actions) >= 4

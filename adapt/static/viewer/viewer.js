@@ -225,7 +225,12 @@ function tick() {
   requestAnimationFrame(tick);
 }
 
-new GLTFLoader().load('head.glb', (gltf) => {
+function loadFailed(err) {
+  api.error = String(err && err.message || err);
+  $('status').textContent = `failed to load head.glb: ${api.error}`;
+}
+
+function headLoaded(gltf) {
   turntable.add(gltf.scene);
   skin = gltf.scene.getObjectByName('skin');
   rig = skin.userData.headfit;
@@ -234,7 +239,9 @@ new GLTFLoader().load('head.glb', (gltf) => {
   for (const e of ['eye_L', 'eye_R']) { const n = gltf.scene.getObjectByName(e); if (n) eyeNodes[e] = n; }
   clips = gltf.animations;
   mixer = new THREE.AnimationMixer(gltf.scene);
-  buildPanel(gltf.scene.name || gltf.scenes[0].name || '');
+  // the server wrote the head's name (its output folder's) into the page; the scene's name
+  // (the prototype's) only when the page is served without it
+  buildPanel($('title').textContent || gltf.scene.name || gltf.scenes[0].name || '');
   frame(gltf.scene);
   applyRig();
   $('status').textContent = `${Object.keys(skin.morphTargetDictionary).length} morph targets, ${clips.length} clips`;
@@ -253,8 +260,13 @@ new GLTFLoader().load('head.glb', (gltf) => {
     turntableAngle: () => turntable.rotation.y,
     mixerTime: () => mixer.time,
   });
-}, undefined, (err) => {
-  api.error = String(err && err.message || err);
-  $('status').textContent = `failed to load head.glb: ${api.error}`;
-});
+}
+
+// The whole file in one read (arrayBuffer), then parsed: GLTFLoader.load reads the body through
+// a stream reader for progress events, and Chromium then reports the completed no-store
+// download as aborted (net::ERR_ABORTED in DevTools though every byte arrived).
+fetch('head.glb')
+  .then((r) => { if (!r.ok) throw new Error(`HTTP ${r.status}`); return r.arrayBuffer(); })
+  .then((data) => new GLTFLoader().parse(data, '', headLoaded, loadFailed))
+  .catch(loadFailed);
 requestAnimationFrame(tick);
