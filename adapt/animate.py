@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from adapt.atomic import MARK  # embedded in every movie: how headfit recognises its own files
+
 MOVIE_SUFFIXES = (".mp4", ".gif")
 
 
@@ -146,8 +148,19 @@ def render_frames(head, frames, size=(512, 512), view="front", pitch: float = 0.
         yield render(head.meshes_for_render(v, T), camera=cam, size=tuple(size), supersample=supersample)
 
 
-#: Embedded in every movie (as atomic.MARK in other outputs): how headfit recognises its own files.
-MARK = "written by headfit"
+#: The kind of output folder a frames folder is (see :func:`adapt.atomic.check_output_dir`).
+FRAMES_KIND = "frames"
+
+
+def check_output(output, inputs=()) -> None:
+    """The output rule for :func:`write_frames`' ``output``: a movie file or a frames folder."""
+    from adapt import atomic
+
+    output = Path(output)
+    if output.suffix.lower() in MOVIE_SUFFIXES:
+        atomic.check_output_file(output, inputs)
+    elif not output.suffix:
+        atomic.check_output_dir(output, inputs, kind=FRAMES_KIND)
 
 
 def write_frames(images, output, fps: float = 24.0) -> dict:
@@ -178,7 +191,7 @@ def write_frames(images, output, fps: float = 24.0) -> dict:
         return {"frames": len(ims), "path": str(output), "kind": "gif"}
     if suffix:
         raise HeadfitError(f"unknown movie format {suffix!r} (use .mp4, .gif or a folder name)", path=output)
-    with atomic.output_dir(output) as tmp:
+    with atomic.output_dir(output, kind=FRAMES_KIND) as tmp:
         n = 0
         for i, img in enumerate(images):
             ok, buf = cv2.imencode(".png", np.ascontiguousarray(img[..., ::-1]))

@@ -525,6 +525,8 @@ def _handler(sess: ClickSession):
             self.do_GET()
 
         def do_GET(self):
+            if self._host_ok() and urllib.parse.urlsplit(self.path).path == "/favicon.ico":
+                return localhttp.send_icon(self, _CSP)  # the browser asks without the token
             g = self._guard()
             if g is None:
                 return

@@ -133,6 +133,9 @@ def test_mp4_encoder_failure_is_one_line(head, keyfile, tmp_path, monkeypatch, c
     assert str(e.value).startswith(str(out / "x.mp4"))
     assert list(out.iterdir()) == []                         # nothing half-written
     monkeypatch.setattr(animate, "load_head", lambda out: head)   # the CLI path, same head
+    import adapt.viewer
+
+    monkeypatch.setattr(adapt.viewer, "find_glb", lambda out: tmp_path / "head.glb")
     assert main(["animate", str(tmp_path), "--keyframes", str(keyfile),
                  "-o", str(out / "y.mp4"), "--size", "32"]) == 2
     err = capsys.readouterr().err.strip().splitlines()

@@ -399,3 +399,18 @@ def test_zoom_pan_and_subpixel_click(browser, fresh):
         assert page.errors == []
     finally:
         sess.close()
+
+
+def test_favicon_is_served_without_the_token(scans):
+    """The browser asks for /favicon.ico without the session's token: an icon, not 403 or 404."""
+    import urllib.request
+
+    from landmarks.session import ClickSession
+
+    sess = ClickSession(scans, suggest=False)
+    try:
+        sess.start()
+        with urllib.request.urlopen(f"http://127.0.0.1:{sess.port}/favicon.ico", timeout=10) as r:
+            assert r.status == 200 and b"<svg" in r.read()
+    finally:
+        sess.close()

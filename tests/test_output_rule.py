@@ -228,3 +228,19 @@ def test_click_keeps_the_previous_landmarks_file(scan):
         sess.close()
     assert (scan / "landmarks.json.~1~").read_bytes() == original
     assert not (scan / "landmarks.json.~2~").exists()
+
+
+def test_animate_never_replaces_a_users_movie_or_folder(scan, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["adapt", str(scan), "-o", str(out), "--no-preview"]) == 0
+    (tmp_path / "mine.gif").write_bytes(b"GIF89a my own")
+    (tmp_path / "frames").mkdir()
+    (tmp_path / "frames" / "a.png").write_bytes(b"mine")
+    capsys.readouterr()
+    args = ["--expression", "happiness", "--size", "32", "--seconds", "0.1"]
+    refused(capsys, ["animate", out, "-o", tmp_path / "mine.gif", *args], "not written by headfit", tmp_path)
+    refused(capsys, ["animate", out, "-o", tmp_path / "frames", *args], "did not write (a.png)", tmp_path)
+    refused(capsys, ["animate", out, "-o", out, *args], "holds the input", tmp_path)
+    for name in ("movie.gif", "movie.mp4", "frames2"):  # its own: a rerun replaces it
+        for _ in range(2):
+            assert main(["animate", str(out), "-o", str(tmp_path / name), *args]) == 0

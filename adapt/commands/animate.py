@@ -40,8 +40,9 @@ def register(sub):
 
 
 def run(args) -> int:
-    from adapt.animate import animate, load_head
+    from adapt.animate import animate, check_output, load_head
     from adapt.errors import HeadfitError
+    from adapt.viewer import find_glb
 
     if args.fps <= 0 or args.fps > 240:
         raise HeadfitError(f"--fps must be in (0, 240], got {args.fps}")
@@ -52,6 +53,8 @@ def run(args) -> int:
         view = float(view)
     except ValueError:
         pass
+    # the output rule before the rendering: nothing a user owns is replaced
+    check_output(args.output, inputs=[find_glb(args.out), args.keyframes])
     head = load_head(args.out)
     info = animate(head, args.output, expression=args.expression, keyframes=args.keyframes,
                    fps=args.fps, size=args.size, seconds=args.seconds, view=view)
