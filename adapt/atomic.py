@@ -4,8 +4,9 @@ Every file and folder headfit writes goes through this module.
 
 * Writes go to a temporary sibling, then ``os.replace`` moves it into place (atomic on POSIX).
 * **The output rule** (:func:`check_output_dir`, :func:`check_output_file`): headfit never
-  deletes or overwrites what it did not write. A missing output is created (its parent folder
-  must exist). An existing output folder is replaced only when it is headfit's own earlier
+  deletes or overwrites what it did not write. A missing output is created (the command line
+  asks for its parent folder to exist, so a typo makes no stray folders; library calls make
+  missing parents). An existing output folder is replaced only when it is headfit's own earlier
   output of the same kind, recognised by the marker file :data:`MARKER` it holds, and when it
   holds no file headfit did not write; an existing file only when it carries :data:`MARK`
   (a comment, text chunk or metadata field every standalone file headfit writes has). An
@@ -146,7 +147,7 @@ def _within(a: Path, b: Path) -> bool:
     return a == b or b in a.parents
 
 
-def _check_common(path, inputs, what: str) -> Path:
+def _check_common(path, inputs, what: str, parents: bool = False) -> Path:
     raw = os.fspath(path)
     if raw in ("", ".", "..") or Path(raw).name in ("", ".", ".."):
         raise HeadfitError(f"cannot write the {what} here: name a new {what} (e.g. -o result)", path=raw)
@@ -164,15 +165,18 @@ def _check_common(path, inputs, what: str) -> Path:
         if _within(src, out):
             raise HeadfitError(f"holds the input {src}: write the {what} somewhere else", path=raw)
     parent = out.parent
-    if not parent.is_dir():
+    if not parents and not parent.is_dir():
         raise HeadfitError(f"folder {parent} does not exist: create it first or choose another {what}",
                            path=raw)
+    existing = next(p for p in out.parents if p.exists())
+    if not existing.is_dir():
+        raise HeadfitError(f"{existing} is a file, not a folder: choose another {what}", path=raw)
     if out.is_symlink():
         raise HeadfitError(f"is a symbolic link: name the {what} itself", path=raw)
     return out
 
 
-def check_output_dir(path, inputs=(), kind: str = "output", deep: bool = True) -> Path:
+def check_output_dir(path, inputs=(), kind: str = "output", deep: bool = True, parents: bool = False) -> Path:
     """Refuse an output folder headfit may not (re)place; returns its absolute path.
 
     Parameters
@@ -187,13 +191,15 @@ def check_output_dir(path, inputs=(), kind: str = "output", deep: bool = True) -
     deep : bool
         Also refuse a marked folder holding files headfit did not write (default). False for a
         folder that is added to, never replaced whole (a batch's output root).
+    parents : bool
+        Allow missing parent folders (:func:`output_dir` makes them); the command line does not.
 
     Raises
     ------
     HeadfitError
         One line naming ``path`` and what to do.
     """
-    out = _check_common(path, inputs, "output folder")
+    out = _check_common(path, inputs, "output folder", parents)
     raw = os.fspath(path)
     if not out.exists():
         return out
@@ -306,13 +312,15 @@ def output_file(path, inputs=None):
 def output_dir(path, inputs=(), kind: str = "output"):
     """Yield a temporary folder beside ``path``; on success it replaces ``path`` whole.
 
-    The output rule (:func:`check_output_dir`) is checked before anything is written; the
-    folder gets its :data:`MARKER` (``kind`` and the files written) before it is swapped in.
-    A crash or error leaves ``path`` as it was (absent or the previous complete result).
+    The output rule (:func:`check_output_dir`) is checked before anything is written; missing
+    parent folders are made; the folder gets its :data:`MARKER` (``kind`` and the files
+    written) before it is swapped in. A crash or error leaves ``path`` as it was (absent or the
+    previous complete result).
     """
     path = Path(path)
-    out = check_output_dir(path, inputs, kind)
+    out = check_output_dir(path, inputs, kind, parents=True)
     with os_errors_as_user_errors(path):
+        out.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
     os.chmod(tmp, _DIR_MODE)
     try:
@@ -320,7 +328,7 @@ def output_dir(path, inputs=(), kind: str = "output"):
             yield tmp
             write_marker(tmp, kind)
             # checked again at the swap: another process may have written there meanwhile
-            check_output_dir(path, inputs, kind)
+            check_output_dir(path, inputs, kind, parents=True)
             if out.exists():
                 old = out.with_name(f".{out.name}.old.{os.getpid()}")
                 os.replace(out, old)

@@ -366,9 +366,9 @@ def _claim_out_root(out_root: Path, scans: list[Path]) -> None:
     It is added to, never replaced whole, so what else it holds is not listed; each scan's
     folder in it is checked by the output rule when that scan is written.
     """
-    check_output_dir(out_root, inputs=scans, kind=KIND, deep=False)
+    check_output_dir(out_root, inputs=scans, kind=KIND, deep=False, parents=True)
     with os_errors_as_user_errors(out_root):
-        out_root.mkdir(exist_ok=True)
+        out_root.mkdir(parents=True, exist_ok=True)
         probe = out_root / f".write-test.{os.getpid()}.tmp"
         probe.write_bytes(b"")
         probe.unlink()
@@ -1091,6 +1091,8 @@ def run_batch(
             else:
                 _run_local(todo, workers, job_fn, prototype, warm, method, finished, timeout)
         manifest.save()
+        # a worker stopped mid-write (a crash beside it, a timeout) leaves its temporary folder
+        clean_leftovers(out_root)
         # Jobs are run and recorded; the summary lists the scans of this run, by name.
         ordered = [rows[j.name] for j in jobs]
         csv_path, json_path = write_summary(out_root, ordered)

@@ -149,9 +149,9 @@ def run_demo(out_dir, seed: int = 0, prototype=None, method=None) -> dict:
     from adapt.atomic import check_output_dir, os_errors_as_user_errors, write_marker
     from adapt.pipeline import adapt_scan
 
-    out_dir = check_output_dir(out_dir, kind=KIND)
+    out_dir = check_output_dir(out_dir, kind=KIND, parents=True)
     with os_errors_as_user_errors(out_dir):
-        out_dir.mkdir(exist_ok=True)
+        out_dir.mkdir(parents=True, exist_ok=True)
     write_marker(out_dir, KIND, files=[])  # headfit's from the start: a rerun may replace it
     scan = make_demo_scan(out_dir / "scan", seed=seed, prototype=prototype)
     rep = adapt_scan(scan, out_dir / "head", prototype=prototype, method=method)

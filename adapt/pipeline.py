@@ -533,7 +533,7 @@ def _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, me
     warnings: list = []
     # the output rule before any work: a refused OUT costs the user no wait
     inputs = [scan_dir, landmarks_file] + ([prototype] if isinstance(prototype, (str, os.PathLike)) else [])
-    check_output_dir(out_dir, inputs, kind=outputs.KIND)
+    check_output_dir(out_dir, inputs, kind=outputs.KIND, parents=True)
     t = time.perf_counter()
     proto = load_prototype(prototype)
     t = _timer(timings, "prototype", t)

@@ -396,9 +396,9 @@ def test_cli_usage_errors_exit_2(tmp_path, fake_cli, capsys):
         ([str(blocker), "-o", str(tmp_path / "o")], "not a folder"),
         ([str(tmp_path / "scans"), "-o", str(blocker / "sub")], "does not exist"),
         ([str(tmp_path / "scans"), "-o", str(blocker)], "is a file"),
-        ([str(tmp_path / "scans"), "-o", str(tmp_path)], "holds the scans root"),
+        ([str(tmp_path / "scans"), "-o", str(tmp_path)], "did not write"),
         ([str(tmp_path / "scans"), "-o", str(tmp_path / "scans" / "a" / "out")], "lies inside the input"),
-        ([str(tmp_path / "scans"), "-o", str(tmp_path / "scans")], "must differ"),
+        ([str(tmp_path / "scans"), "-o", str(tmp_path / "scans")], "did not write"),
         ([str(tmp_path / "scans"), "-o", str(tmp_path / "o"), "-j", "0"], "-j must be"),
         ([str(tmp_path / "o_empty_src"), "-o", str(tmp_path / "o")], "not a folder"),
     ]

@@ -47,7 +47,7 @@ def test_the_package_is_installed_not_the_checkout(tmp_path):
     p = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=_env(), capture_output=True, text=True,
                        check=True)
     files = [Path(f).resolve() for f in json.loads(p.stdout)]
-    editable = [f for f in files if ROOT in f.parents]
+    editable = [f for f in files if f.parent.parent == ROOT]  # the checkout's own adapt/__init__.py
     if os.environ.get("CI"):
         assert not editable, f"CI must test a non-editable install, got {editable}"
     elif editable:

@@ -32,6 +32,11 @@ def run(args) -> int:
         raise HeadfitError("give either --landmarks or --auto-landmarks, not both")
     if not Path(args.scan).is_dir():
         raise HeadfitError("scan folder not found", path=args.scan)
+    from adapt.atomic import check_output_dir
+    from adapt.outputs import KIND
+
+    # the command line's output rule: also no missing parent folder (a typo makes no folders)
+    check_output_dir(args.output, inputs=[args.scan, args.landmarks, args.prototype], kind=KIND)
     rep = adapt_scan(args.scan, args.output, prototype=args.prototype, landmarks_file=args.landmarks,
                      auto_landmarks=args.auto_landmarks, method=args.method, preview=not args.no_preview)
     if args.json:

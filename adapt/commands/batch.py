@@ -56,7 +56,11 @@ def register(sub):
 
 
 def run(args) -> int:
-    from adapt.batch import run_batch
+    from adapt.atomic import check_output_dir
+    from adapt.batch import KIND, run_batch
+
+    # the command line's output rule: also no missing parent folder (a typo makes no folders)
+    check_output_dir(args.out_root, kind=KIND, deep=False)
 
     if args.json:
         progress = JsonProgress()

@@ -21,7 +21,11 @@ def run(args) -> int:
     t0 = time.perf_counter()
     from adapt.demo import run_demo
 
+    from adapt.atomic import check_output_dir
+    from adapt.demo import KIND
+
     out = Path(args.output)
+    check_output_dir(out, kind=KIND)  # the command line's rule: the parent folder must exist
     rep = run_demo(out, seed=args.seed, method=args.method)
     c = rep.get("counts", {})
     print(f"simulated a scan of a varied head (seed {args.seed}) -> {out / 'scan'}")

@@ -127,9 +127,10 @@ def run(args) -> int:
     if args.json:
         sys.stdout.write(json.dumps(_summary(proto)) + "\n")
         return 0
-    from adapt.atomic import output_dir
+    from adapt.atomic import check_output_dir, output_dir
 
     out = Path(args.render)
+    check_output_dir(out, inputs=[args.byo], kind="prototype-render")  # and its parent must exist
     with output_dir(out, inputs=[args.byo], kind="prototype-render") as tmp:
         names = render_sheets(proto, Path(tmp), args.size)
     print(f"wrote {len(names)} images to {out}")

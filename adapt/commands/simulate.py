@@ -30,7 +30,11 @@ def register(sub):
 def run(args) -> int:
     import json
 
+    from adapt.atomic import check_output_dir
     from adapt.simulate import simulate_scan
+
+    # the command line's output rule: also no missing parent folder (a typo makes no folders)
+    check_output_dir(args.output, inputs=[args.mesh, args.landmarks], kind="scan")
 
     out = simulate_scan(
         args.mesh,
