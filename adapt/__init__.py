@@ -4,4 +4,4 @@ The pipeline's stages live one concept per module; :mod:`adapt.pipeline` orchest
 Heavy modules are imported lazily so that ``headfit --help`` stays fast.
 """
 
-__version__ = "0.1.0"
+from headfit import __version__  # noqa: F401  (one version, on the ground floor)

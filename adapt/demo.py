@@ -104,7 +104,7 @@ def make_demo_scan(scan_dir, seed: int = 0, prototype=None, landmark_names=None,
     simulator's grazing, dark-region and blob dropouts.
     """
     from adapt.pipeline import load_prototype
-    from adapt.simulate import simulate_scan
+    from adapt.scan.simulate import simulate_scan
 
     proto = load_prototype(prototype)
     ident = random_identity(proto, seed)
@@ -146,7 +146,7 @@ KIND = "demo"
 
 def run_demo(out_dir, seed: int = 0, prototype=None, method=None) -> dict:
     """Simulate a scan into ``OUT/scan`` and adapt the prototype to it into ``OUT/head``."""
-    from adapt.atomic import check_output_dir, os_errors_as_user_errors, write_marker
+    from headfit.atomic import check_output_dir, os_errors_as_user_errors, write_marker
     from adapt.pipeline import adapt_scan
 
     out_dir = check_output_dir(out_dir, kind=KIND, parents=True)

@@ -15,12 +15,13 @@ from pathlib import Path
 
 import numpy as np
 
-from adapt.errors import HeadfitError
-from adapt.global_align import DEFAULT_METHOD, EYE_CORNERS, METHODS, align, apply, eye_centres
+from headfit.errors import HeadfitError
+from headfit.jsonio import jsonable
+from headfit.units import mm_per_unit
+from adapt.fit.global_align import DEFAULT_METHOD, EYE_CORNERS, METHODS, align, apply, eye_centres
 from adapt.head import Head
 from landmarks.checks import check_head_size, check_lifted
 
-UNITS = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "dm": 100.0, "in": 25.4}
 
 _PROTO_CACHE: dict = {}
 
@@ -42,12 +43,6 @@ def load_prototype(prototype=None):
         raise HeadfitError(f"cannot read the prototype ({type(e).__name__}: {e})", path=prototype) from None
     _PROTO_CACHE[key] = p
     return p
-
-
-def mm_per_unit(units: str, where=None) -> float:
-    if units not in UNITS:
-        raise HeadfitError(f"unknown units {units!r} (expected one of {', '.join(UNITS)})", path=where)
-    return UNITS[units]
 
 
 def _timer(timings, name, t0):
@@ -153,9 +148,9 @@ def slit_bridges(proto) -> np.ndarray:
 
 def _relief_points(vertices, faces, lm, intersector=None) -> dict:
     """Points found on a surface's relief in the head frame: the midline profile's
-    (:func:`adapt.global_align.profile_points`) and the mouth corners (:mod:`adapt.lips`)."""
-    from adapt.global_align import profile_points
-    from adapt.lips import mouth_corners
+    (:func:`adapt.fit.global_align.profile_points`) and the mouth corners (:mod:`adapt.fit.lips`)."""
+    from adapt.fit.global_align import profile_points
+    from adapt.fit.lips import mouth_corners
 
     lips = mouth_corners(vertices, faces, lm, intersector=intersector)
     st = lips.get("lips_stomion")
@@ -236,10 +231,10 @@ def _bound_prototype(proto):
 
 # --------------------------------------------------------------------------- in memory
 def _target_in(target, vertices, scan_to_frame):
-    """F* as a :class:`adapt.local.TargetIntersector` with ``vertices`` (F* moved into another
+    """F* as a :class:`adapt.fit.local.TargetIntersector` with ``vertices`` (F* moved into another
     frame by ``scan_to_frame``): rays are mapped into the scan-frame Embree scene that lifting
     built (``TargetMesh.ray_scene``) instead of building a scene of the moved copy."""
-    from adapt import local
+    from adapt.fit import local
 
     own = getattr(target, "ray_scene", None)
     return local.TargetIntersector(vertices, target.faces, getattr(target, "uv", None),
@@ -260,11 +255,11 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
         Landmarks on F* (scan frame and units), at least the paper's six or ≥ 4 iBUG points.
     prototype : Prototype or path, optional
     method : {"paper", "similarity", "rbf"}, optional
-        Global adaptation; default :data:`adapt.global_align.DEFAULT_METHOD`.
+        Global adaptation; default :data:`adapt.fit.global_align.DEFAULT_METHOD`.
     texture : bool
         Bake the scan texture into the atlas (else the prototype's texture is kept).
     profile : bool
-        ``rbf`` only: add midline-profile points (:func:`adapt.global_align.profile_points`)
+        ``rbf`` only: add midline-profile points (:func:`adapt.fit.global_align.profile_points`)
         for nose and chin when no click covers them.
 
     Returns
@@ -273,8 +268,7 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
         In the head frame (mm); ``scan_to_head`` maps the scan onto it; ``report`` holds counts,
         residuals and the method.
     """
-    from adapt import local
-    from adapt.outputs import jsonable
+    from adapt.fit import local
 
     timings = {} if timings is None else timings
     warnings = [] if warnings is None else warnings
@@ -306,8 +300,8 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
         # Beyond the clicks: midline profile points (nasion, nose tip, subnasale, lower lip, chin)
         # and the mouth corners, found by the same geometric rule on prototype and scan, for the
         # features no click covers.
-        from adapt.global_align import PROFILE_POINTS
-        from adapt.lips import LIP_POINTS
+        from adapt.fit.global_align import PROFILE_POINTS
+        from adapt.fit.lips import LIP_POINTS
 
         pp = _proto_profile(proto)
         S2H = al.scan_to_head
@@ -392,7 +386,7 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
 
     tex_info = {}
     if texture and getattr(target, "texture", None) is not None:
-        from adapt import texture as tx
+        from adapt.export import texture as tx
 
         skin = None
         if "face" in masks:
@@ -501,7 +495,7 @@ def adapt_scan(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_land
     """Adapt the prototype to one scan folder and write ``out_dir`` atomically.
 
     Writes ``head.glb``, ``head.obj`` + ``head.mtl`` + ``head_texture.png``, ``rig.json``,
-    ``landmarks3d.json``, ``report.json`` and ``preview.png`` (see :mod:`adapt.outputs`).
+    ``landmarks3d.json``, ``report.json`` and ``preview.png`` (see :mod:`adapt.export.outputs`).
 
     Returns
     -------
@@ -513,7 +507,7 @@ def adapt_scan(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_land
     HeadfitError
         Bad scan, landmarks or prototype; nothing is written then.
     """
-    from adapt import outputs
+    from adapt.export import outputs
 
     # the cyclic collector paused for the whole call, as for writing the outputs: a scan makes
     # tens of thousands of short-lived acyclic containers (Embree's index rows, the glb's
@@ -523,10 +517,10 @@ def adapt_scan(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_land
 
 
 def _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, method, preview) -> dict:
-    from adapt import outputs
-    from adapt.atomic import check_output_dir
-    from adapt.meshing import build_target
-    from adapt.scan import load_scan
+    from adapt.export import outputs
+    from headfit.atomic import check_output_dir
+    from adapt.scan.meshing import build_target
+    from adapt.scan.folder import load_scan
 
     t_start = time.perf_counter()
     timings: dict = {}
@@ -551,7 +545,7 @@ def _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, me
                      "auto_landmarks": bool(auto_landmarks), "prototype": _prototype_label(prototype),
                      "method": rep["method"], "units": target.units,
                      "landmark_names": sorted(pts)}
-    rep["target"] = outputs.jsonable(getattr(target, "report", {}))
+    rep["target"] = jsonable(getattr(target, "report", {}))
     rep["timings"] = timings
     outputs.write_outputs(head, out_dir, units=target.units, timings=timings, t_start=t_start, preview=preview,
                           inputs=inputs)

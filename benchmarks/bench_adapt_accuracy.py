@@ -10,7 +10,7 @@ clicks), then the **same prototype skin** is registered onto the same target F* 
 * MeshMonk rigid + ``pyramid_register``;
 * ``trimesh.registration.nricp_amberg`` (with the clicked landmarks as its landmark term),
 
-where the peers start from the same landmark initialisation (``adapt.global_align.align`` with
+where the peers start from the same landmark initialisation (``adapt.fit.global_align.align`` with
 ``method="similarity"``: the robust similarity from the same lifted landmarks), so only the
 correspondence method differs.
 
@@ -149,7 +149,7 @@ def demoface_case(data, mm=None):
 
 def simulate(case: Case, out_dir: Path, preset="vivid700", seed=0, pose=None, noise=None, **kw):
     """Scan ``case`` with the project's simulator; returns the scan folder."""
-    from adapt.simulate import simulate_scan
+    from adapt.scan.simulate import simulate_scan
 
     args = dict(colors=case.colors, landmarks=case.landmarks, preset=preset, seed=seed)
     if pose is not None:
@@ -179,9 +179,9 @@ def read_gt(scan_dir: Path, case: Case):
 
 def ingest(scan_dir: Path, lift="cylindrical"):
     """Scan folder → (TargetMesh, lifted 3D points of every clicked landmark, warnings)."""
-    from adapt.meshing import build_target
-    from adapt.scan import load_scan
-    from adapt.errors import HeadfitError
+    from adapt.scan.meshing import build_target
+    from adapt.scan.folder import load_scan
+    from headfit.errors import HeadfitError
     from landmarks.io import read_landmarks
     from landmarks.lift import Lifter
 
@@ -229,7 +229,7 @@ def run_headfit(target, points, proto, method):
 
 def peer_init(points, proto):
     """The peers' initialisation: the robust landmark similarity (global_align 'similarity')."""
-    from adapt.global_align import align
+    from adapt.fit.global_align import align
 
     al = align(proto.landmarks(), points, proto.vertices, method="similarity")
     to_scan = np.linalg.inv(al.scan_to_frame)
@@ -375,7 +375,7 @@ def main(argv=None):
 
     data = C.require_shared()
     import prototype
-    from adapt import global_align
+    from adapt.fit import global_align
 
     proto = prototype.load_default()
     methods = args.methods.split(",") if args.methods else list(global_align.METHODS)

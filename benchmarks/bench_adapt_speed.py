@@ -67,7 +67,7 @@ def make_scan(out_dir: Path, seed: int = 0, identity: int = 0) -> dict:
     import numpy as np
 
     import common as C
-    from adapt.simulate import simulate_scan
+    from adapt.scan.simulate import simulate_scan
 
     d = C.shared_dir()
     if d.is_dir():
@@ -165,9 +165,9 @@ def worker_meshmonk(scan_dir: str, method: str | None) -> dict:
 
     import common as C
     import prototype
-    from adapt.global_align import align
-    from adapt.meshing import build_target
-    from adapt.scan import load_scan
+    from adapt.fit.global_align import align
+    from adapt.scan.meshing import build_target
+    from adapt.scan.folder import load_scan
     from landmarks.io import read_landmarks
     from landmarks.lift import lift_landmarks
 

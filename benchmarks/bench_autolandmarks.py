@@ -80,9 +80,9 @@ def ict_rows(data, n):
     import json
     import tempfile
 
-    from adapt.meshing import build_target
-    from adapt.scan import load_scan
-    from adapt.simulate import simulate_scan
+    from adapt.scan.meshing import build_target
+    from adapt.scan.folder import load_scan
+    from adapt.scan.simulate import simulate_scan
     from bench_adapt_accuracy import ict_head
     from prototype.render import render
 

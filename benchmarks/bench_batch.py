@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT / "tests"))  # the no-op job lives with the tests
 
 def make_scans(folder: Path, n: int) -> Path:
     """n simulated VIVID-700 scans (200x200 range, 400x400 colour) of the synthetic face."""
-    from adapt.simulate import simulate_scan
+    from adapt.scan.simulate import simulate_scan
     from adapt.testdata import face_mesh
 
     folder.mkdir(parents=True, exist_ok=True)
@@ -53,7 +53,7 @@ def make_fake(folder: Path, n: int, behaviour=None) -> Path:
 
 
 def timed(label, scans, out, **kw):
-    from adapt.batch import run_batch
+    from adapt.batch.runner import run_batch
 
     shutil.rmtree(out, ignore_errors=True)
     t0 = time.perf_counter()

@@ -1,4 +1,4 @@
-"""CPU time of the glTF writer (``adapt.gltf.build_glb``) per adapted head, on one core.
+"""CPU time of the glTF writer (``adapt.export.gltf.build_glb``) per adapted head, on one core.
 
 Adapts the default prototype to ``--heads`` simulated scans of the project's synthetic face
 (each turned a little more, another noise seed), then times ``build_glb`` of each head in one
@@ -31,10 +31,10 @@ def make_heads(count: int):
     """``count`` heads adapted from simulated scans of the synthetic face (different poses/seeds)."""
     import prototype
     from adapt import testdata
-    from adapt.meshing import build_target
+    from adapt.scan.meshing import build_target
     from adapt.pipeline import adapt_target, read_points
-    from adapt.scan import load_scan
-    from adapt.simulate import simulate_scan
+    from adapt.scan.folder import load_scan
+    from adapt.scan.simulate import simulate_scan
 
     proto = prototype.load_default()
     fm = testdata.face_mesh()
@@ -76,7 +76,7 @@ def compare_glb(a: bytes, b: bytes) -> dict:
     accessor difference relative to its data's scale, sparse indices and images equal."""
     import numpy as np
 
-    from adapt import gltf
+    from adapt.export import gltf
 
     ga, ba = gltf.parse_glb(a)
     gb, bb = gltf.parse_glb(b)
@@ -111,7 +111,7 @@ def main(argv=None):
     ap.add_argument("--compare", type=Path, default=None)
     args = ap.parse_args(argv)
     pin()
-    from adapt import gltf
+    from adapt.export import gltf
 
     heads = make_heads(args.heads)
     for h in heads:

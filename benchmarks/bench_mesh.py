@@ -38,10 +38,10 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=5)
     args = ap.parse_args(argv)
 
-    from adapt.meshing import build_target
-    from adapt.rangeio import read_abs
-    from adapt.scan import load_scan
-    from adapt.simulate import simulate_scan
+    from adapt.scan.meshing import build_target
+    from adapt.scan.rangeio import read_abs
+    from adapt.scan.folder import load_scan
+    from adapt.scan.simulate import simulate_scan
     from adapt.testdata import face_mesh
 
     fm = face_mesh()

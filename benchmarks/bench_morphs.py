@@ -55,7 +55,7 @@ def main():
 def bench(head, label, frames):
     import scipy.sparse as sp
 
-    from adapt import gltf
+    from adapt.export import gltf
     from prototype.muscles import rotation_matrix
 
     rx = gltf.rig_export(head)

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from adapt.errors import HeadfitError
+from headfit.errors import HeadfitError
 from landmarks.names import IBUG68, PAPER_SIX
 
 #: The one pinned install command of the extra, in every hint headfit gives (README, CLI, page).

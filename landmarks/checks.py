@@ -1,7 +1,7 @@
 """Checks on landmarks: errors for what cannot work, warnings for what looks wrong.
 
 Before lifting, on the 2D clicks (:func:`check_landmarks`). Errors
-(:class:`adapt.errors.HeadfitError`, one line naming the landmark and the file): a required
+(:class:`headfit.errors.HeadfitError`, one line naming the landmark and the file): a required
 landmark is missing; a landmark lies outside the image. Holes are checked while lifting
 (:meth:`landmarks.lift.Lifter.resolve`), because that needs the mesh. Warnings (returned as
 strings): left/right apparently swapped. *Right* is the subject's right, the image's left in a
@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from adapt.errors import HeadfitError
+from headfit.errors import HeadfitError
 
 # (right name, left name) pairs whose x order is known in a frontal image: right < left
 _PAIRS = [("right_eye_outer", "left_eye_outer"), ("right_eye_inner", "left_eye_inner")]
@@ -77,24 +77,34 @@ def check_landmarks(lm, width: int, height: int, required=()) -> list[str]:
 
 
 EYE_CORNERS = ("right_eye_outer", "right_eye_inner", "left_eye_inner", "left_eye_outer")
+def eye_centres(lm: dict):
+    """Reference points of section 4.1: ``p^le``, ``p^re`` and their midpoint ``p^c``.
+
+    ``p^le = (p_l^le + p_r^le)/2`` etc. (the unnumbered equation after eq 2). Our names are the
+    subject's: the left eye is at +x in the head frame.
+    """
+    p_re = 0.5 * (np.asarray(lm["right_eye_outer"], float) + np.asarray(lm["right_eye_inner"], float))
+    p_le = 0.5 * (np.asarray(lm["left_eye_inner"], float) + np.asarray(lm["left_eye_outer"], float))
+    return p_le, p_re, 0.5 * (p_le + p_re)
+
+
 #: Plausible distance between the eye centres of an adult, mm (for the unit check).
 EYE_DISTANCE_MM = (40.0, 90.0)
 
 
 def check_head_size(points3d: dict, units: str, where=None) -> None:
     """Catch a scan whose declared units are wrong (metres given as mm and the like)."""
-    from adapt.global_align import eye_centres
-    from landmarks.lift import _UNIT_MM
+    from headfit.units import MM_PER_UNIT
 
     if not all(k in points3d for k in EYE_CORNERS):
         return
     le, re, _ = eye_centres(points3d)
-    d = float(np.linalg.norm(le - re)) * _UNIT_MM[units]
+    d = float(np.linalg.norm(le - re)) * MM_PER_UNIT[units]
     lo, hi = EYE_DISTANCE_MM
     if lo <= d <= hi:
         return
-    for u, f in _UNIT_MM.items():
-        if u != units and lo <= d / _UNIT_MM[units] * f <= hi:
+    for u, f in MM_PER_UNIT.items():
+        if u != units and lo <= d / MM_PER_UNIT[units] * f <= hi:
             raise HeadfitError(f"the eyes are {d:.3g} mm apart if the scan is in {units!r}; the head size says "
                                f"the scan is in {u!r} (set \"units\": \"{u}\" in scan.json)", path=where)
     raise HeadfitError(f"the eyes are {d:.3g} mm apart: not a plausible head at the scan's units {units!r}",
@@ -109,11 +119,10 @@ def validate_points(points3d: dict, target=None, where=None, lm=None) -> None:
     eye line × (eye midpoint → mouth) points into the head, against F*'s normals (which face
     the scanner). Left and right swapped, or the mouth clicked above the eyes, points it
     outwards; a face labelled upside down as a whole (both at once) does not, but then the
-    mouth is on the hairline's side (the check :func:`adapt.global_align.check_landmarks`
+    mouth is on the hairline's side (the check :func:`adapt.fit.global_align.check_landmarks`
     makes while aligning, here first with the file named). ``lm`` (the 2D clicks) lets the
     message say what the clicks show (:func:`mirrored_message`).
     """
-    from adapt.global_align import eye_centres
 
     if not all(k in points3d for k in EYE_CORNERS):
         return
@@ -133,7 +142,7 @@ def validate_points(points3d: dict, target=None, where=None, lm=None) -> None:
         return
     V = np.asarray(target.vertices, float)
     F = np.asarray(target.faces, np.int64)
-    from prototype.muscles import centroid_columns, corner_columns, face_normals
+    from headfit.triangles import centroid_columns, corner_columns, face_normals
 
     cen = centroid_columns(corner_columns(V, F))  # 5x faster than V[F].mean(1), the same values
     d2 = 0.0

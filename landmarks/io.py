@@ -26,7 +26,7 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from adapt.errors import HeadfitError, read_json
+from headfit.errors import HeadfitError, read_json
 from landmarks.names import IBUG68
 
 #: Shift from the iBUG/menpo pts convention (1-based pixel centres) to ours (0-based corners).
@@ -130,7 +130,7 @@ def backup(path) -> Path | None:
     >>> backup(f).name, backup(f).name
     ('landmarks.json.~1~', 'landmarks.json.~2~')
     """
-    from adapt.atomic import os_errors_as_user_errors
+    from headfit.atomic import os_errors_as_user_errors
 
     path = Path(path)
     if not path.is_file():
@@ -159,7 +159,7 @@ def write_landmarks(path, lm: Landmarks) -> Path | None:
     clicking session saves a scan many times; the version before it is what matters).
     Returns the backup's path, if one was made.
     """
-    from adapt.atomic import write_json
+    from headfit.atomic import write_json
 
     path = Path(path)
     if path.is_dir():
@@ -252,7 +252,7 @@ def read_pts(path, image: str | None = None, names=IBUG68) -> Landmarks:
 
 def write_pts(path, lm: Landmarks, names=IBUG68) -> None:
     """Write the iBUG-68 points of ``lm`` as a ``.pts`` file (inverse of :func:`read_pts`)."""
-    from adapt.atomic import write_text
+    from headfit.atomic import write_text
 
     missing = [n for n in names if n not in lm.points]
     if missing:

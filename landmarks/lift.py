@@ -39,9 +39,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from adapt.errors import HeadfitError
+from headfit.errors import HeadfitError
+from headfit.units import mm_per_unit, mm_to_units
 from landmarks.names import PAPER_SIX
-from prototype.muscles import face_normals  # (M, 3) unnormalised, area-weighted
+from headfit.triangles import face_normals  # (M, 3) unnormalised, area-weighted
 
 #: Typical distance from the face surface to the head's vertical axis (mm); see module docstring.
 HEAD_RADIUS_MM = 80.0
@@ -54,17 +55,6 @@ EDGE_MM = 10.0
 #: the same 3856 lifted points (to the last bit) and the same 293 refusals on 60 simulated ICT
 #: scans' 74 clicks each. 96: a little margin for small marks, 45% fewer rays than 128.
 CYL_IMAGE_SIZE = 96
-
-_UNIT_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "dm": 100.0, "in": 25.4}
-
-
-def mm_to_units(mm: float, units: str) -> float:
-    """Convert a length in millimetres to the scan's ``units``."""
-    try:
-        return mm / _UNIT_MM[units]
-    except KeyError:
-        raise HeadfitError(f"unknown length unit {units!r} (expected one of {sorted(_UNIT_MM)})") from None
-
 
 # --------------------------------------------------------------------------- geometry helpers
 
@@ -311,7 +301,7 @@ class Lifter:
         t = self.tri_px[idx]
         q, d = closest_point_on_triangle_2d(np.broadcast_to(p, (len(idx), 2)), t[:, 0], t[:, 1], t[:, 2])
         j = int(np.argmin(d))
-        mm = _UNIT_MM.get(self.units, 1.0)
+        mm = mm_per_unit(self.units)
         where = f"landmark {name} at ({p[0]:.1f}, {p[1]:.1f})"
         img_dist = float(d[j]) * self.units_per_px
         if img_dist > self.snap:
@@ -357,7 +347,7 @@ class Lifter:
     # ------------------------------------------------------------------ cylindrical (eqs 1-2)
     def _raycaster(self):
         if self._ray is None:
-            from adapt.rays import RayScene
+            from headfit.rays import RayScene
 
             own = getattr(self._target, "ray_scene", None)
             same = own is not None and self.v is self._target.vertices and np.array_equal(self.f, self._target.faces)
@@ -658,7 +648,7 @@ def mark_from_render(vertices, faces, points2d, camera, size, method: str = "tex
 
 def _seen_faces(v, f, camera, w, h):
     """Faces hit first by a pixel ray of the camera, or whose centre the camera sees."""
-    from adapt.rays import RayScene
+    from headfit.rays import RayScene
 
     scene = RayScene(v, f)
     seen = np.zeros(len(f), bool)

@@ -23,11 +23,11 @@ from pathlib import Path
 
 import numpy as np
 
-from adapt.errors import HeadfitError, read_json
+from headfit.errors import HeadfitError, read_json
+from headfit.units import mm_per_unit
 
 FORMAT = "headfit-byo-prototype"
 VERSION = 1
-UNITS = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 
 
 def read_mesh(path):
@@ -94,8 +94,7 @@ def load_byo(spec_path):
     if int(spec.get("version", 0)) > VERSION:
         raise HeadfitError(f"spec version {spec['version']} is newer than supported {VERSION}", path=sp)
     units = spec.get("units", "mm")
-    if units not in UNITS:
-        raise HeadfitError(f"units must be one of {', '.join(UNITS)}, not {units!r}", path=sp)
+    scale = mm_per_unit(units, where=sp)
     if "mesh" not in spec or "landmark_vertices" not in spec:
         raise HeadfitError("spec needs 'mesh' and 'landmark_vertices'", path=sp)
     v, f = read_mesh(sp.parent / spec["mesh"])
@@ -104,7 +103,7 @@ def load_byo(spec_path):
         keep = int(keep)
         v = v[:keep]
         f = f[(f < keep).all(1)]
-    v = v * UNITS[units]
+    v = v * scale
     lv = spec["landmark_vertices"]
     if isinstance(lv, list):
         if len(lv) != 68:

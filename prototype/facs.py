@@ -56,7 +56,7 @@ Expressions (after Ekman & Friesen's prototypes; AU intensity):
 
 from __future__ import annotations
 
-from adapt.errors import HeadfitError
+from headfit.errors import HeadfitError
 
 
 def _lr(name, w):

@@ -29,7 +29,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from adapt.errors import HeadfitError, read_json
+from headfit.errors import HeadfitError, read_json
 from prototype.facs import EXPRESSIONS, controls_for
 
 EASES = ("linear", "ease")

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from adapt.errors import HeadfitError
+from headfit.errors import HeadfitError
 
 FORMAT = "headfit-prototype"
 VERSION = 1
@@ -176,7 +176,7 @@ def save(proto: Prototype, folder, extra_textures: dict | None = None, build_inf
     ``extra_textures`` maps part names to (H, W, 3) float images stored as ``<name>.png`` and
     referenced from the part's ``texture`` entry (eyeballs' iris and pupil).
     """
-    from adapt.atomic import output_dir
+    from headfit.atomic import output_dir
 
     extra_textures = extra_textures or {}
     names = list(proto.landmark_tri)

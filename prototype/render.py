@@ -134,7 +134,7 @@ def _merge(meshes):
 
 def _vertex_normals(v, f):
     """Unit vertex normals and the (unnormalised) face normals, for smooth and flat shading."""
-    from prototype.muscles import face_normals, vertex_normals
+    from headfit.triangles import face_normals, vertex_normals
 
     fn = face_normals(v, f)
     return vertex_normals(v, f, fn), fn
@@ -173,7 +173,7 @@ def _footprint(vertices, fT, camera, width, height):
 def prepare(meshes):
     """Merge meshes and build their Embree scene once, for several :func:`render` calls of the
     same geometry (views from different sides)."""
-    from adapt.rays import RayScene
+    from headfit.rays import RayScene
 
     meshes = [m for m in meshes if len(m["faces"])]
     v, f, offsets = _merge(meshes)
@@ -387,7 +387,7 @@ def render_pose(meshes, base, image, view="front", pitch: float = 0.0, fov: floa
     -------
     image : (height, width, 3) uint8
     """
-    from adapt.rays import RayScene
+    from headfit.rays import RayScene
 
     H, W = image.shape[:2]
     meshes = [m for m in meshes if len(m["faces"])]
@@ -508,7 +508,7 @@ def save_png(path, image) -> None:
     """Write an RGB uint8 image as PNG atomically."""
     import cv2
 
-    from adapt.atomic import write_bytes
+    from headfit.atomic import write_bytes
 
     ok, buf = cv2.imencode(".png", np.ascontiguousarray(np.asarray(image)[..., ::-1]))
     if not ok:  # pragma: no cover

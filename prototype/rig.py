@@ -57,7 +57,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from adapt.errors import HeadfitError
+from headfit.errors import HeadfitError
+from headfit.triangles import vertex_normals
 from prototype import muscles as M
 from prototype.muscles import LinearMuscle, SphincterMuscle, SurfacePoint
 
@@ -252,7 +253,7 @@ class BoundRig:
         if v.ndim != 2 or v.shape[1] != 3 or len(v) != rig.n_vertices:
             raise HeadfitError(f"rig made for {rig.n_vertices} vertices, skin has {len(v)}")
         self.rig, self.rest, self.faces = rig, v, f
-        self.normals = M.vertex_normals(v, f)
+        self.normals = vertex_normals(v, f)
         names = list(rig.frame)
         fp = M.evaluate_points([rig.frame[k] for k in names], v, f, 1.0, self.normals)
         self.frame_points = dict(zip(names, fp))
@@ -699,7 +700,7 @@ class _Placer:
     def __init__(self, vertices, faces, landmarks):
         import trimesh
 
-        from adapt.rays import RayScene
+        from headfit.rays import RayScene
 
         self.v = np.asarray(vertices, float)
         self.f = np.asarray(faces, np.int64)

@@ -19,8 +19,8 @@ import sys
 import time
 from pathlib import Path
 
-from adapt.atomic import output_dir
-from adapt.errors import HeadfitError
+from headfit.atomic import output_dir
+from headfit.errors import HeadfitError
 
 LANDMARKS = {
     "image": "reflectance.png",
@@ -32,7 +32,7 @@ LANDMARKS = {
 
 
 def make_fake_scan(root, name, behaviour=None, landmarks=True) -> Path:
-    """A folder that :func:`adapt.batch.find_scans` sees as a scan, for :func:`fake_job`."""
+    """A folder that :func:`adapt.batch.runner.find_scans` sees as a scan, for :func:`fake_job`."""
     d = Path(root) / name
     d.mkdir(parents=True, exist_ok=True)
     (d / "range.abs").write_text(f"fake range of {name}\n")
@@ -106,7 +106,7 @@ def _fake_preview(path, name):
 class FaultyWrites:
     """Wrap a job so that its Nth atomic write fails with ENOSPC for the named scans.
 
-    Simulates a full disk midway through writing a result (``adapt.atomic`` is the only way
+    Simulates a full disk midway through writing a result (``headfit.atomic`` is the only way
     the project writes files, so patching it in the worker reaches every writer).
     """
 
@@ -118,7 +118,7 @@ class FaultyWrites:
             return _resolve(self.job)(scan_dir, out_dir, **kw)
         import contextlib
 
-        import adapt.atomic as atomic
+        import headfit.atomic as atomic
 
         count = [0]
         orig_bytes, orig_file = atomic.write_bytes, atomic.output_file
@@ -137,8 +137,8 @@ class FaultyWrites:
             with orig_file(path) as tmp:
                 yield tmp
 
-        # Modules bind these by name (`from adapt.atomic import write_bytes`): patch every binding.
-        import adapt.outputs  # noqa: F401  (imported now so that its bindings are patched, not created patched)
+        # Modules bind these by name (`from headfit.atomic import write_bytes`): patch every binding.
+        import adapt.export.outputs  # noqa: F401  (imported now so that its bindings are patched, not created patched)
 
         patched = []
         for mod in list(sys.modules.values()):
@@ -183,7 +183,7 @@ class ReadOnlyOutput:
 
 
 def _resolve(job):
-    from adapt.batch import _resolve as resolve
+    from adapt.batch.runner import _resolve as resolve
 
     return resolve(job)
 
@@ -192,8 +192,8 @@ def ingest_job(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_land
     """The real front of the pipeline — load_scan, build_target, read + lift landmarks — with a
     small result folder. Used by the corpus test when :func:`adapt.pipeline.adapt_scan` is not
     importable, so the real readers' errors are what the batch records either way."""
-    from adapt.meshing import build_target
-    from adapt.scan import load_scan
+    from adapt.scan.meshing import build_target
+    from adapt.scan.folder import load_scan
     from landmarks.io import read_landmarks
     from landmarks.lift import lift_landmarks
 
@@ -204,7 +204,7 @@ def ingest_job(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_land
     if lm_path is None:
         raise HeadfitError("no landmarks.json", path=scan_dir)
     pts3d, warnings = lift_landmarks(target, read_landmarks(lm_path))
-    import adapt.atomic as atomic
+    import headfit.atomic as atomic
 
     report = {"landmarks3d": {k: [float(c) for c in v] for k, v in pts3d.items()}, "warnings": warnings,
               "target": {k: v for k, v in target.report.items() if isinstance(v, (int, float, str))}}

@@ -13,9 +13,9 @@ sys.path.insert(0, str(Path(__file__).parent))
 from standin_head import standin_head  # noqa: E402
 from test_gltf import EXPR, assert_valid, prototype_head  # noqa: E402
 
-from adapt import animate, gltf  # noqa: E402
+from adapt.export import animate, gltf  # noqa: E402
 from adapt.cli import main  # noqa: E402
-from adapt.errors import HeadfitError  # noqa: E402
+from headfit.errors import HeadfitError  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -133,9 +133,9 @@ def test_mp4_encoder_failure_is_one_line(head, keyfile, tmp_path, monkeypatch, c
     assert str(e.value).startswith(str(out / "x.mp4"))
     assert list(out.iterdir()) == []                         # nothing half-written
     monkeypatch.setattr(animate, "load_head", lambda out: head)   # the CLI path, same head
-    import adapt.viewer
+    import adapt.export.viewer
 
-    monkeypatch.setattr(adapt.viewer, "find_glb", lambda out: tmp_path / "head.glb")
+    monkeypatch.setattr(adapt.export.viewer, "find_glb", lambda out: tmp_path / "head.glb")
     assert main(["animate", str(tmp_path), "--keyframes", str(keyfile),
                  "-o", str(out / "y.mp4"), "--size", "32"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -236,7 +236,7 @@ def test_cli_on_prototype(tmp_path, capsys):
     # posed export: the jaw drops the lower teeth with it
     assert main(["export", str(tmp_path), "--format", "obj", "-o", str(tmp_path / "s.obj"),
                  "--expression", "surprise"]) == 0
-    from adapt.commands.export import posed_head
+    from adapt.cli.export import posed_head
 
     posed = posed_head(h, "surprise")
     assert posed.parts["teeth_lower"].vertices[:, 1].mean() < h.parts["teeth_lower"].vertices[:, 1].mean() - 1

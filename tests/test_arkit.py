@@ -11,9 +11,9 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from standin_head import rigged_face_head, standin_head  # noqa: E402
 
-from adapt import arkit, gltf  # noqa: E402
+from adapt.export import arkit, gltf  # noqa: E402
 
-# Apple's ARFaceAnchor.BlendShapeLocation raw values, typed out independently of adapt.arkit.
+# Apple's ARFaceAnchor.BlendShapeLocation raw values, typed out independently of adapt.export.arkit.
 APPLE = """eyeBlinkLeft eyeLookDownLeft eyeLookInLeft eyeLookOutLeft eyeLookUpLeft eyeSquintLeft eyeWideLeft
 eyeBlinkRight eyeLookDownRight eyeLookInRight eyeLookOutRight eyeLookUpRight eyeSquintRight eyeWideRight
 jawForward jawLeft jawRight jawOpen mouthClose mouthFunnel mouthPucker mouthLeft mouthRight

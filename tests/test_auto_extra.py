@@ -195,7 +195,7 @@ def test_available_is_false_and_says_why_when_an_import_fails(module):
 
 
 def _tiny_scan(folder: Path) -> Path:
-    from adapt.simulate import simulate_scan
+    from adapt.scan.simulate import simulate_scan
     from adapt.testdata import face_mesh
 
     fm = face_mesh(n_theta=80, n_phi=50)

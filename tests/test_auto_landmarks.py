@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from adapt.errors import HeadfitError
+from headfit.errors import HeadfitError
 from landmarks import auto
 from landmarks.io import read_pts
 from landmarks.names import IBUG68, IBUG_MIRROR, PAPER_SIX
@@ -82,7 +82,7 @@ def test_no_face():
 def test_simulated_scan_reflectance(tmp_path):
     """The simulator's reflectance of the textured test head: suggestions near the true clicks."""
     from adapt.testdata import face_mesh
-    from adapt.simulate import simulate
+    from adapt.scan.simulate import simulate
     from landmarks.lift import Lifter  # noqa: F401  (the extra must not break imports)
 
     fm = face_mesh()
@@ -103,7 +103,7 @@ def test_cli_suggest_writes_and_keeps(tmp_path, capsys):
     import json
 
     from adapt.cli import main
-    from adapt.simulate import simulate_scan
+    from adapt.scan.simulate import simulate_scan
     from adapt.testdata import face_mesh
 
     fm = face_mesh()

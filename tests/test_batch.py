@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-import adapt.batch as batch
-from adapt.batch import (
+import adapt.batch.runner as batch
+from adapt.batch.runner import (
     SUMMARY_COLUMNS,
     Manifest,
     clean_leftovers,
@@ -26,7 +26,7 @@ from adapt.batch import (
     run_batch,
 )
 from adapt.cli import main
-from adapt.errors import HeadfitError
+from headfit.errors import HeadfitError
 from batch_jobs import LANDMARKS, make_fake_scan
 
 FAKE = "batch_jobs:fake_job"
@@ -94,7 +94,7 @@ def test_input_hash_and_key_follow_every_input(tmp_path):
 
 
 def test_prototype_identity_follows_its_files(tmp_path):
-    from adapt.batch import prototype_identity
+    from adapt.batch.runner import prototype_identity
 
     d = tmp_path / "proto"
     d.mkdir()
@@ -290,7 +290,7 @@ def test_clean_leftovers_removes_temporaries_and_restores_mid_swap(tmp_path):
     (out / ".s2.old.4242" / "report.json").write_text("{}")
     (out / "s3").mkdir()
     (out / ".s3.old.17").mkdir()
-    (out / ".keep_me").mkdir()  # not a pattern adapt.atomic creates
+    (out / ".keep_me").mkdir()  # not a pattern headfit.atomic creates
     removed = clean_leftovers(out)
     assert sorted(p.name for p in out.iterdir()) == [".keep_me", "s2", "s3"]
     assert (out / "s2" / "report.json").exists() and len(removed) == 4
@@ -330,7 +330,7 @@ def test_qc_flags_from_report_fields():
 
 
 def test_reused_rows_get_flags_of_the_current_thresholds(tmp_path, runlog):
-    from adapt.batch import QCThresholds
+    from adapt.batch.runner import QCThresholds
 
     root = tmp_path / "scans"
     make_fake_scan(root, "a", {"report": {"coverage": {"fraction": 0.5}}})
@@ -467,7 +467,7 @@ def test_rich_progress_bar_on_a_terminal(tmp_path, runlog):
 
     from rich.console import Console
 
-    from adapt.commands.batch import RichProgress
+    from adapt.cli.batch import RichProgress
 
     root = tmp_path / "scans"
     make_fake_scan(root, "a")

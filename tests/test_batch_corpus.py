@@ -15,13 +15,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from adapt.batch import run_batch
+from adapt.batch.runner import run_batch
 from batch_jobs import FaultyWrites, ReadOnlyOutput, real_job
 
 
 @pytest.fixture(scope="module")
 def good_scan(tmp_path_factory):
-    from adapt.simulate import simulate_scan
+    from adapt.scan.simulate import simulate_scan
     from adapt.testdata import face_mesh
 
     fm = face_mesh()
@@ -41,14 +41,14 @@ def _truncate(d):
 
 
 def _nan_filled(d):
-    from adapt.rangeio import format_abs, read_abs
+    from adapt.scan.rangeio import format_abs, read_abs
 
     p, v = read_abs(d / "range.abs")
     (d / "range.abs").write_bytes(format_abs(np.full_like(p, np.nan), np.ones_like(v)))
 
 
 def _no_valid(d):
-    from adapt.rangeio import read_abs, write_abs
+    from adapt.scan.rangeio import read_abs, write_abs
 
     p, v = read_abs(d / "range.abs")
     write_abs(d / "range.abs", p, np.zeros_like(v))
@@ -147,7 +147,7 @@ def test_every_broken_scan_is_a_clear_row_and_the_batch_goes_on(good_scan, tmp_p
 
 
 def test_duplicated_names_found_before_running(tmp_path):
-    from adapt.batch import duplicated_landmark_names
+    from adapt.batch.runner import duplicated_landmark_names
 
     p = tmp_path / "landmarks.json"
     p.write_text('{"image": "r.png", "points": {"hairline": [1, 2], "ibug01": [3, 4], "hairline": [5, 6]}}')

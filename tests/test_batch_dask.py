@@ -11,7 +11,7 @@ import pytest
 distributed = pytest.importorskip("distributed")
 import dask  # noqa: E402
 
-from adapt.batch import run_batch  # noqa: E402
+from adapt.batch.runner import run_batch  # noqa: E402
 from batch_jobs import make_fake_scan  # noqa: E402
 
 FAKE = "batch_jobs:fake_job"
@@ -76,10 +76,10 @@ def test_dask_worker_killed_by_a_scan_is_recorded_and_batch_goes_on(cluster, tmp
 
 
 def test_unreachable_scheduler_is_a_usage_error(tmp_path, monkeypatch):
-    import adapt.batch
-    from adapt.errors import HeadfitError
+    import adapt.batch.runner
+    from headfit.errors import HeadfitError
 
-    monkeypatch.setattr(adapt.batch, "SCHEDULER_TIMEOUT", 1)
+    monkeypatch.setattr(adapt.batch.runner, "SCHEDULER_TIMEOUT", 1)
     make_fake_scan(tmp_path / "scans", "a")
     with pytest.raises(HeadfitError, match="cannot connect to the Dask scheduler"):
         run_batch(tmp_path / "scans", tmp_path / "out", scheduler="tcp://127.0.0.1:9", job_fn=FAKE, warm=False)

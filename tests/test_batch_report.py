@@ -7,8 +7,8 @@ from urllib.parse import unquote, urlparse
 
 import pytest
 
-from adapt.batch import run_batch
-from adapt.report_page import render_report
+from adapt.batch.runner import run_batch
+from adapt.batch.report_page import render_report
 from batch_jobs import make_fake_scan
 
 FAKE = "batch_jobs:fake_job"

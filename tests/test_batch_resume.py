@@ -15,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-from adapt.batch import Manifest
+from adapt.batch.runner import Manifest
 from batch_jobs import make_fake_scan
 
 TESTS = Path(__file__).resolve().parent
@@ -23,7 +23,7 @@ N = 12
 
 CLI = (
     "import sys; sys.path.insert(0, {tests!r});"
-    "import adapt.batch as b; b.DEFAULT_JOB = 'batch_jobs:fake_job'; b.DEFAULT_WARM = False;"
+    "import adapt.batch.runner as b; b.DEFAULT_JOB = 'batch_jobs:fake_job'; b.DEFAULT_WARM = False;"
     "from adapt.cli import main; sys.exit(main(sys.argv[1:]))"
 )
 

@@ -108,7 +108,7 @@ def test_accuracy_harness_one_tiny_case(shared_data, tmp_path):
     pytest.importorskip("prototype.model")
     import bench_adapt_accuracy as B
 
-    from adapt.global_align import DEFAULT_METHOD
+    from adapt.fit.global_align import DEFAULT_METHOD
 
     rows = B.main(["--ict", "1", "--simpop", "0", "--no-demoface", "--no-nricp",
                    "--methods", DEFAULT_METHOD, "--sets", "six", "--out", str(tmp_path / "acc.md"),

@@ -18,8 +18,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 from standin_head import standin_head  # noqa: E402
 from test_gltf import EXPR, assert_valid, prototype_head  # noqa: E402
 
-from adapt import gltf  # noqa: E402
-from adapt.arkit import ARKIT_NAMES  # noqa: E402
+from adapt.export import gltf  # noqa: E402
+from adapt.export.arkit import ARKIT_NAMES  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 BLENDER = shutil.which("blender")

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from adapt.errors import HeadfitError
+from headfit.errors import HeadfitError
 from prototype import facs
 from prototype.byo import landmark_positions, load_byo
 from test_rig import synthetic_face
@@ -103,7 +103,7 @@ def test_ict_head_full_rig(shared_data, tmp_path):
     top = int(np.argmax(proto.vertices[:, 1]))
     assert all(np.linalg.norm(x[top]) < 1e-9 for x in d.values())
     # a rendered expression differs visibly from neutral in the face
-    from adapt.commands.prototype import render_sheets
+    from adapt.cli.prototype import render_sheets
 
     out = tmp_path / "png"
     out.mkdir()

@@ -10,7 +10,7 @@ import pytest
 
 from landmarks.io import read_landmarks
 from landmarks.names import PAPER_SIX
-from landmarks.session import ClickSession, expand_scan_dirs
+from adapt.click.session import ClickSession, expand_scan_dirs
 
 # pixel positions on the simulated head's reflectance where the six are clicked (any pixels on
 # the face work; these are near the real features)
@@ -21,7 +21,7 @@ TARGETS = {"right_eye_outer": (149.25, 171.5), "right_eye_inner": (178.5, 171.75
 @pytest.fixture(scope="module")
 def scans(tmp_path_factory):
     """Three simulated scans without landmark files (the simulator's are removed)."""
-    from adapt.simulate import simulate_scan
+    from adapt.scan.simulate import simulate_scan
     from adapt.testdata import face_mesh
 
     root = tmp_path_factory.mktemp("scans")
@@ -340,10 +340,9 @@ def test_command_no_browser_prints_url_and_summary(fresh):
     import urllib.request
     from pathlib import Path
 
-    root = Path(__file__).resolve().parents[1]
-    env = dict(os.environ, PYTHONPATH=str(root))
-    p = subprocess.Popen([sys.executable, "-m", "adapt.cli", "click", str(fresh[0]), "--no-browser", "--no-suggest"],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=root)
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}  # the installed headfit
+    p = subprocess.Popen([sys.executable, "-m", "adapt", "click", str(fresh[0]), "--no-browser", "--no-suggest"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=fresh[0].parent)
     try:
         url, lines = None, []
         for _ in range(20):
@@ -405,7 +404,7 @@ def test_favicon_is_served_without_the_token(scans):
     """The browser asks for /favicon.ico without the session's token: an icon, not 403 or 404."""
     import urllib.request
 
-    from landmarks.session import ClickSession
+    from adapt.click.session import ClickSession
 
     sess = ClickSession(scans, suggest=False)
     try:

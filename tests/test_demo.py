@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from adapt.global_align import apply
+from adapt.fit.global_align import apply
 
 prototype = pytest.importorskip("prototype")
 
@@ -93,9 +93,9 @@ def test_similarity_copy_with_rig(proto):
 def test_adapted_head_animates(demo, proto):
     """Deforming the adapted head with expressions works at once: no NaN, the mouth opens."""
     from adapt.demo import make_demo_scan  # noqa: F401  (the demo scan is the input)
-    from adapt.meshing import build_target
+    from adapt.scan.meshing import build_target
     from adapt.pipeline import adapt_target, read_points
-    from adapt.scan import load_scan
+    from adapt.scan.folder import load_scan
     from prototype.facs import controls_for
 
     _, out = demo
@@ -146,9 +146,9 @@ def _gaps(V, slit, up, lo):
 
 @pytest.mark.parametrize("method", ["paper", "rbf"])
 def test_mouth_and_eyelids_stay_open(demo, proto, method):
-    from adapt.meshing import build_target
+    from adapt.scan.meshing import build_target
     from adapt.pipeline import adapt_target, read_points
-    from adapt.scan import load_scan
+    from adapt.scan.folder import load_scan
 
     _, out = demo
     scan = load_scan(out / "scan")

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from adapt.errors import HeadfitError
+from headfit.errors import HeadfitError
 from prototype import facs
 from prototype.rig import rig_from_landmarks
 from test_rig import synthetic_face

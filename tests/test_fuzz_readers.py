@@ -18,8 +18,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from adapt.errors import HeadfitError
-from adapt.rangeio import format_abs, parse_abs, read_abs
+from headfit.errors import HeadfitError
+from adapt.scan.rangeio import format_abs, parse_abs, read_abs
 from landmarks.io import read_landmarks, read_pts
 from landmarks.names import IBUG68
 
@@ -83,7 +83,7 @@ def near_abs(draw):
 
 
 def test_abs_unparsable_token_is_a_headfit_error():
-    # found by this fuzzing (numpy's ValueError escaped parse_abs); fixed in adapt.rangeio
+    # found by this fuzzing (numpy's ValueError escaped parse_abs); fixed in adapt.scan.rangeio
     with pytest.raises(HeadfitError):
         parse_abs(b"1 rows\n1 columns\npixels (flag X Y Z):\nx", "x.abs")
 

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from adapt import global_align as ga
-from adapt.errors import HeadfitError
+from adapt.fit import global_align as ga
+from headfit.errors import HeadfitError
 
 # A synthetic face in the head frame, cylinder axis = y axis. Eye centres at z = 80; the upper lip
 # at the same depth so that c − m is vertical (then eq 17's s_y is exact for anisotropic scales).

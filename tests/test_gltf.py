@@ -14,8 +14,8 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from standin_head import standin_head  # noqa: E402
 
-from adapt import gltf  # noqa: E402
-from adapt.arkit import ARKIT_NAMES  # noqa: E402
+from adapt.export import gltf  # noqa: E402
+from adapt.export.arkit import ARKIT_NAMES  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 EXPR = {"happiness": {"zygomatic_major_L": 1.0, "zygomatic_major_R": 1.0, "jaw_open": 0.2},
@@ -215,7 +215,7 @@ def test_sparse_and_dense_decode_identically(head, tmp_path):
 
 
 def test_bad_file_is_headfit_error(tmp_path):
-    from adapt.errors import HeadfitError
+    from headfit.errors import HeadfitError
 
     p = tmp_path / "x.glb"
     p.write_bytes(b"not a glb at all")
@@ -340,7 +340,7 @@ def test_real_rig_single_controls_nearly_exact(real):
 
 
 def test_real_rig_round_trip_through_glb(real):
-    from adapt.animate import head_from_glb
+    from adapt.export.animate import head_from_glb
 
     h, p = real
     back = head_from_glb(p)
@@ -353,7 +353,7 @@ def test_real_rig_round_trip_through_glb(real):
 # --- the writer's fast paths agree with the plain computations they replace
 
 def test_normal_deltas_match_full_recomputation():
-    from prototype.muscles import vertex_normals
+    from headfit.triangles import vertex_normals
 
     h = prototype_head()
     if h is None:

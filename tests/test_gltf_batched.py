@@ -11,7 +11,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from standin_head import standin_head  # noqa: E402
 
-from adapt import gltf  # noqa: E402
+from adapt.export import gltf  # noqa: E402
 
 
 @pytest.fixture(scope="module")

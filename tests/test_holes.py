@@ -1,4 +1,4 @@
-"""Automatic hole filling (adapt.holes) on range grids and mesh scans."""
+"""Automatic hole filling (adapt.scan.holes) on range grids and mesh scans."""
 
 from __future__ import annotations
 
@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from adapt.holes import boundary_loops, fill_grid_holes, fill_mesh_holes
-from adapt.meshing import build_target
-from adapt.scan import load_scan
-from adapt.simulate import simulate, simulate_scan
+from adapt.scan.holes import boundary_loops, fill_grid_holes, fill_mesh_holes
+from adapt.scan.meshing import build_target
+from adapt.scan.folder import load_scan
+from adapt.scan.simulate import simulate, simulate_scan
 from adapt.testdata import face_mesh, sphere
 
 

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from adapt.errors import HeadfitError
+from headfit.errors import HeadfitError
 from prototype import facs
 from prototype.keyframes import parse_keyframes, read_keyframes, sample
 

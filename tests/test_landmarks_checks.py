@@ -32,7 +32,7 @@ INNER = ("right_eye_inner", "left_eye_inner")
 @pytest.fixture(scope="module")
 def scans(tmp_path_factory):
     """A simulated scan with good clicks and variants of them (name -> scan folder)."""
-    from adapt.simulate import simulate_scan
+    from adapt.scan.simulate import simulate_scan
     from adapt.testdata import face_mesh
 
     tmp = tmp_path_factory.mktemp("checks")
@@ -117,7 +117,7 @@ def test_validate_points_mirror_and_hairline_side():
     """On a tiny frontal surface (normals towards the scanner, +z): the 3D checks themselves."""
     import numpy as np
 
-    from adapt.errors import HeadfitError
+    from headfit.errors import HeadfitError
     from landmarks.checks import validate_points
 
     class Target:  # a 200 x 200 mm plane of 10 mm squares facing +z, the scanner's side

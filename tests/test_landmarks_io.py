@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from adapt.errors import HeadfitError
+from headfit.errors import HeadfitError
 from landmarks.checks import check_landmarks, check_left_right, swap_left_right
 from landmarks.io import Landmarks, read_landmarks, read_pts, write_landmarks, write_pts
 from landmarks.names import IBUG68, IBUG_MIRROR, PAPER_SIX
@@ -167,7 +167,7 @@ def test_cli_convert_and_swap(tmp_path, capsys):
 
 def test_cli_check_simulated_scan(tmp_path, capsys):
     from adapt.cli import main
-    from adapt.simulate import simulate_scan
+    from adapt.scan.simulate import simulate_scan
     from adapt.testdata import face_mesh
 
     fm = face_mesh()
@@ -192,7 +192,7 @@ def test_cli_suggest_without_extra(tmp_path, capsys, monkeypatch):
 
 
 def test_duplicated_landmark_names_are_an_error(tmp_path):
-    from adapt.errors import HeadfitError
+    from headfit.errors import HeadfitError
     from landmarks.io import read_landmarks
 
     p = tmp_path / "landmarks.json"

@@ -3,7 +3,7 @@
 import numpy as np
 import trimesh
 
-from adapt import laplacian as lp
+from headfit import laplacian as lp
 
 
 def sphere(sub=3, r=50.0):

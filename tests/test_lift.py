@@ -5,7 +5,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from adapt.errors import HeadfitError
+from headfit.errors import HeadfitError
 from landmarks.io import Landmarks
 from landmarks.lift import Lifter, estimate_cylinder, lift_landmarks, mark_from_render
 from landmarks.names import PAPER_SIX
@@ -192,9 +192,9 @@ def test_simulated_scan_both_methods_agree_and_hit_truth(tmp_path):
     """A registered scan from the project's simulator: clicks at the exact 2D projections."""
     import json
 
-    from adapt.meshing import build_target
-    from adapt.scan import load_scan
-    from adapt.simulate import simulate_scan
+    from adapt.scan.meshing import build_target
+    from adapt.scan.folder import load_scan
+    from adapt.scan.simulate import simulate_scan
     from adapt.testdata import face_mesh
     from landmarks.io import read_landmarks
 

@@ -1,10 +1,10 @@
-"""Mouth corners from the relief (adapt.lips) and the lower-lip band placed by the stomion."""
+"""Mouth corners from the relief (adapt.fit.lips) and the lower-lip band placed by the stomion."""
 
 import numpy as np
 import pytest
 
-from adapt.global_align import labrale_inferius
-from adapt.lips import LIP_POINTS, groove_strength, mouth_corners
+from adapt.fit.global_align import labrale_inferius
+from adapt.fit.lips import LIP_POINTS, groove_strength, mouth_corners
 
 #: eye corners and lip top of the synthetic face (head frame, mm): eye–lip height 65, eye
 #: distance 62

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from adapt import local
+from adapt.fit import local
 
 
 def ellipsoid(sub=4, radii=(70.0, 90.0, 80.0)):

@@ -1,4 +1,4 @@
-"""Range scan -> target mesh F* (adapt.meshing)."""
+"""Range scan -> target mesh F* (adapt.scan.meshing)."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from adapt.meshing import build_target, sample_texture, write_target
-from adapt.rangeio import read_mesh, write_abs, write_image
-from adapt.scan import load_scan
-from adapt.simulate import simulate, simulate_scan
+from adapt.scan.meshing import build_target, sample_texture, write_target
+from adapt.scan.rangeio import read_mesh, write_abs, write_image
+from adapt.scan.folder import load_scan
+from adapt.scan.simulate import simulate, simulate_scan
 from adapt.testdata import face_mesh, height_field
 
 
@@ -188,7 +188,7 @@ def test_write_target_ply_and_obj(tmp_path, frontal):
 
 def test_mesh_scan_folder(tmp_path, face):
     """A textured OBJ mesh scan: cleaned, uv and texture carried, holes filled."""
-    from adapt.rangeio import write_mesh_obj
+    from adapt.scan.rangeio import write_mesh_obj
 
     V, F = face.vertices, face.faces
     c = V[F].mean(axis=1)
@@ -211,7 +211,7 @@ def test_mesh_scan_folder(tmp_path, face):
 
 
 def test_vertex_coloured_ply_mesh_scan(tmp_path):
-    from adapt.rangeio import write_mesh_ply
+    from adapt.scan.rangeio import write_mesh_ply
     from adapt.testdata import sphere
 
     V, F = sphere(60, 3)
@@ -226,7 +226,7 @@ def test_vertex_coloured_ply_mesh_scan(tmp_path):
 
 
 def test_write_target_obj_leaves_nothing_when_a_write_fails(tmp_path, frontal, monkeypatch):
-    import adapt.rangeio as rio
+    import adapt.scan.rangeio as rio
 
     t = build_target(load_scan(frontal))
 
@@ -234,7 +234,7 @@ def test_write_target_obj_leaves_nothing_when_a_write_fails(tmp_path, frontal, m
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(rio, "write_image", broken)
-    from adapt.errors import HeadfitError
+    from headfit.errors import HeadfitError
 
     with pytest.raises(HeadfitError, match="No space left on device"):  # one line for the user
         write_target(t, tmp_path / "t.obj")

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from headfit.triangles import row_norms
 from prototype import muscles as M
 
 
@@ -85,7 +86,7 @@ def test_surface_points_roundtrip():
 def test_row_norms_equal_numpy_norm_bit_for_bit():
     rng = np.random.default_rng(3)
     a = rng.normal(size=(5000, 3)) * rng.lognormal(size=(5000, 1))
-    assert np.array_equal(M.row_norms(a), np.linalg.norm(a, axis=1))
-    assert np.array_equal(M.row_norms(a, keepdims=True), np.linalg.norm(a, axis=1, keepdims=True))
+    assert np.array_equal(row_norms(a), np.linalg.norm(a, axis=1))
+    assert np.array_equal(row_norms(a, keepdims=True), np.linalg.norm(a, axis=1, keepdims=True))
     b = rng.normal(size=(7, 4))  # not (n, 3): numpy's own
-    assert np.array_equal(M.row_norms(b), np.linalg.norm(b, axis=1))
+    assert np.array_equal(row_norms(b), np.linalg.norm(b, axis=1))

@@ -1,4 +1,4 @@
-"""The output rule (adapt.atomic): headfit never deletes or overwrites what it did not write.
+"""The output rule (headfit.atomic): headfit never deletes or overwrites what it did not write.
 
 Each case runs the command as the CLI does (``adapt.cli.main``) and asserts the exact files left
 afterwards: the input intact, the user's files intact, the exit code, one stderr line and no
@@ -105,7 +105,7 @@ def test_adapt_into_an_unwritable_folder_is_one_line(scan, tmp_path, capsys, mon
 
 
 def test_adapt_on_a_full_disk_leaves_nothing_half_written(scan, tmp_path, capsys, monkeypatch):
-    import adapt.atomic as atomic
+    import headfit.atomic as atomic
 
     real = os.fsync
     calls = []
@@ -177,7 +177,7 @@ def test_demo_never_replaces_a_users_folder(tmp_path, capsys):
 
 
 def test_simulate_never_replaces_a_users_folder_or_its_input(tmp_path, capsys):
-    from adapt.rangeio import write_mesh_ply
+    from adapt.scan.rangeio import write_mesh_ply
     from adapt.testdata import face_mesh
 
     m = face_mesh(n_theta=40, n_phi=30, texture=False)
@@ -216,7 +216,7 @@ def test_landmark_files_keep_the_previous_version(scan, tmp_path, capsys):
 
 def test_click_keeps_the_previous_landmarks_file(scan):
     import landmarks.io as lio
-    from landmarks.session import ClickSession
+    from adapt.click.session import ClickSession
 
     lio._WRITTEN.clear()
     original = (scan / "landmarks.json").read_bytes()

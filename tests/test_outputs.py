@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from adapt.errors import HeadfitError
+from headfit.errors import HeadfitError
 
 from test_pipeline import _simulated, standin  # noqa: E402  (same folder; pytest puts it on sys.path)
 
@@ -75,7 +75,7 @@ def test_obj_and_glb_readable(run):
 def test_texture_png_is_the_glbs_and_obj_text_is_stable(run, tmp_path):
     # head_texture.png is the very PNG the glb embeds (encoded once); the OBJ text does not
     # depend on whether its prototype-only lines came from the cache
-    from adapt import gltf, outputs
+    from adapt.export import gltf, outputs
     from adapt.head import Head
 
     _, _, out, _, proto = run
@@ -123,7 +123,7 @@ def bad_inputs(tmp_path_factory):
     """A good simulated scan plus broken variants of its landmarks, units and prototype."""
     import shutil
 
-    from adapt import rangeio
+    from adapt.scan import rangeio
 
     tmp = tmp_path_factory.mktemp("bad")
     scan = _simulated(tmp, None)
@@ -190,9 +190,9 @@ def test_writing_outputs_leaves_the_garbage_collector_as_it_was(run, tmp_path):
     import gc
 
     from adapt.head import Head
-    from adapt.outputs import write_outputs
+    from adapt.export.outputs import write_outputs
 
-    from adapt.errors import HeadfitError
+    from headfit.errors import HeadfitError
     from adapt.pipeline import adapt_scan
 
     _, scan, _, _, proto = run

@@ -5,9 +5,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
-from adapt import local, testdata
-from adapt.errors import HeadfitError
-from adapt.global_align import apply
+from adapt.fit import local
+from adapt import testdata
+from headfit.errors import HeadfitError
+from adapt.fit.global_align import apply
 
 
 def standin(nose=1.0):
@@ -73,7 +74,7 @@ def test_similarity_copy_recovered(proto, method, units):
 
 
 def _simulated(tmp_path, proto_fm, nose=1.25, pose=None, holes=True):
-    from adapt.simulate import simulate_scan
+    from adapt.scan.simulate import simulate_scan
 
     _, fm2 = standin(nose)
     S = np.array([1.05, 0.97, 1.02])
@@ -86,9 +87,9 @@ def _simulated(tmp_path, proto_fm, nose=1.25, pose=None, holes=True):
 def test_simulated_scan_with_holes_no_flip_no_seam(tmp_path, proto, method):
     import trimesh
 
-    from adapt.meshing import build_target
+    from adapt.scan.meshing import build_target
     from adapt.pipeline import adapt_target, read_points
-    from adapt.scan import load_scan
+    from adapt.scan.folder import load_scan
 
     scan = load_scan(_simulated(tmp_path, proto))
     # punch an unfilled hole into the cheek of F*
@@ -103,7 +104,7 @@ def test_simulated_scan_with_holes_no_flip_no_seam(tmp_path, proto, method):
     assert cnt["fitted"] > 500 and cnt["blended"] > 0
     assert head.report["landmark_residual_mean_mm"] < 3.0
     # no seam: the local displacement from the aligned prototype is smooth across every edge
-    from adapt.global_align import align
+    from adapt.fit.global_align import align
 
     al = align(proto.landmarks(), pts, proto.vertices, method=method)
     aligned = apply(al.frame_to_head, al.prototype_in_frame(proto.vertices))
@@ -152,7 +153,7 @@ def test_paper_needs_six(proto):
 
 # --------------------------------------------------------------------------- texture bake
 def test_texel_map_locates_texels(proto):
-    from adapt import texture
+    from adapt.export import texture
 
     H, W = 128, 256
     tri, bary, _ = texture.texel_map(proto.uv, proto.faces, (H, W))
@@ -166,7 +167,7 @@ def test_texel_map_locates_texels(proto):
 
 
 def test_bake_identity_and_seamless_fill(proto):
-    from adapt import texture
+    from adapt.export import texture
 
     tex = proto.texture
     # identity: the scan texture is the prototype's own, through its own uv
@@ -187,9 +188,9 @@ def test_bake_identity_and_seamless_fill(proto):
 
 def test_report_residuals_finite(tmp_path, proto):
     """Fit residual statistics are finite numbers (anchored vertices without a hit excluded)."""
-    from adapt.meshing import build_target
+    from adapt.scan.meshing import build_target
     from adapt.pipeline import adapt_target, read_points
-    from adapt.scan import load_scan
+    from adapt.scan.folder import load_scan
 
     scan = load_scan(_simulated(tmp_path, proto))
     tg = build_target(scan)
@@ -206,7 +207,7 @@ def test_bake_ramps_across_the_border_with_inpainted_band(proto):
     outside it the (inpainted) scan colour still dominates, far outside only the base is left."""
     import cv2
 
-    from adapt import texture
+    from adapt.export import texture
 
     size = (256, 512)
     scan_uv = proto.uv.copy()
@@ -233,9 +234,9 @@ def test_bake_ramps_across_the_border_with_inpainted_band(proto):
 def test_relief_points_without_an_eye_corner(tmp_path, proto):
     """An eye corner that was not clicked: the aligned prototype's stands in as the relief
     rules' reference, so the scan's relief points are still found (they were all dropped)."""
-    from adapt.meshing import build_target
+    from adapt.scan.meshing import build_target
     from adapt.pipeline import adapt_target, read_points
-    from adapt.scan import load_scan
+    from adapt.scan.folder import load_scan
 
     scan = load_scan(_simulated(tmp_path, proto))
     tg = build_target(scan)

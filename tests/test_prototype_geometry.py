@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import prototype
-from adapt.errors import HeadfitError
+from headfit.errors import HeadfitError
 from landmarks.names import IBUG68, PAPER_SIX
 from prototype import parametric as pm
 from prototype.model import load, save

@@ -1,4 +1,4 @@
-"""Readers and writers of range grids, reflectance images and mesh scans (adapt.rangeio)."""
+"""Readers and writers of range grids, reflectance images and mesh scans (adapt.scan.rangeio)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from adapt import rangeio
+from adapt.scan import rangeio
 from adapt.testdata import height_field
 
 

@@ -1,9 +1,9 @@
-"""adapt.rays: scenes built from kept index rows answer exactly as plain ones."""
+"""headfit.rays: scenes built from kept index rows answer exactly as plain ones."""
 
 import numpy as np
 import trimesh
 
-from adapt import rays
+from headfit import rays
 
 
 def test_shared_faces_same_hits_and_rows_kept():

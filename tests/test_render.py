@@ -77,7 +77,7 @@ def test_rays_only_inside_the_projected_hull_change_nothing(monkeypatch):
 
 
 def test_first_raw_matches_first():
-    from adapt.rays import RayScene
+    from headfit.rays import RayScene
 
     s = trimesh.creation.icosphere(2, radius=10.0)
     scene = RayScene(s.vertices, s.faces)
@@ -94,7 +94,7 @@ def test_first_raw_matches_first():
 
 
 def test_first_without_barycentrics():
-    from adapt.rays import RayScene
+    from headfit.rays import RayScene
 
     s = trimesh.creation.icosphere(2, radius=10.0)
     scene = RayScene(s.vertices, s.faces)

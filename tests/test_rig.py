@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from adapt.errors import HeadfitError
+from headfit.errors import HeadfitError
 from prototype import rig as R
 
 # A canonical frontal iBUG-68 layout in mm (x, y), nasion at the origin, subject's right at -x.

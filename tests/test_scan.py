@@ -1,4 +1,4 @@
-"""Scan folders: discovery, registration, loading (adapt.scan)."""
+"""Scan folders: discovery, registration, loading (adapt.scan.folder)."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from adapt.rangeio import write_abs, write_image
-from adapt.scan import default_range_to_image, load_scan
-from adapt.simulate import simulate_scan
+from adapt.scan.rangeio import write_abs, write_image
+from adapt.scan.folder import default_range_to_image, load_scan
+from adapt.scan.simulate import simulate_scan
 from adapt.testdata import face_mesh, height_field
 
 
@@ -67,7 +67,7 @@ def _img(path, shape=(60, 80)):
 
 
 def test_exr_tiff_roles_from_names_and_scan_json(tmp_path):
-    from adapt.rangeio import write_range_image
+    from adapt.scan.rangeio import write_range_image
 
     P = height_field(30, 40)
     P[..., 2] -= 500
@@ -90,7 +90,7 @@ def test_exr_tiff_roles_from_names_and_scan_json(tmp_path):
 
 
 def test_several_reflectance_images_need_a_choice(tmp_path):
-    from adapt.errors import HeadfitError
+    from headfit.errors import HeadfitError
 
     write_abs(tmp_path / "face.abs", height_field(30, 40))
     _img(tmp_path / "a.png")
@@ -112,7 +112,7 @@ def test_landmarks_json_is_found_and_other_files_ignored(tmp_path):
 
 
 def test_textured_obj_mesh_scan_folder(tmp_path, face):
-    from adapt.rangeio import write_mesh_obj
+    from adapt.scan.rangeio import write_mesh_obj
 
     write_mesh_obj(tmp_path / "head.obj", face.vertices, face.faces, uv=face.uv, texture=face.texture)
     s = load_scan(tmp_path)  # head.png (the OBJ's texture) is the reflectance

@@ -9,10 +9,10 @@ import sys
 import numpy as np
 import pytest
 
-from adapt.errors import HeadfitError
-from adapt.meshing import build_target
-from adapt.rangeio import format_abs, write_abs, write_image, write_range_image
-from adapt.scan import load_scan
+from headfit.errors import HeadfitError
+from adapt.scan.meshing import build_target
+from adapt.scan.rangeio import format_abs, write_abs, write_image, write_range_image
+from adapt.scan.folder import load_scan
 from adapt.testdata import height_field
 
 R, C = 8, 10

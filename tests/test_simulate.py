@@ -1,4 +1,4 @@
-"""The scanner simulator (adapt.simulate): geometry, registration, dropouts, landmarks, formats."""
+"""The scanner simulator (adapt.scan.simulate): geometry, registration, dropouts, landmarks, formats."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from adapt.meshing import build_target
-from adapt.scan import load_scan
-from adapt.simulate import rotation, simulate, simulate_scan
+from adapt.scan.meshing import build_target
+from adapt.scan.folder import load_scan
+from adapt.scan.simulate import rotation, simulate, simulate_scan
 from adapt.testdata import face_mesh, sphere
 
 
@@ -127,7 +127,7 @@ def test_landmarks_project_to_the_right_pixels(tmp_path, face):
         np.testing.assert_allclose(M[:3, :3] @ q + M[:3, 3], gt["points"][name], atol=1e-9)
         np.testing.assert_allclose(gt["mesh_points"][name], q)
     # the texture under each clicked landmark: the pupils are dark in the reflectance
-    from adapt.rangeio import read_image
+    from adapt.scan.rangeio import read_image
 
     img = read_image(out / "reflectance.png")
     nose = p["nose_tip"]
@@ -190,7 +190,7 @@ def test_trimesh_and_path_inputs(tmp_path):
 
 
 def test_cli_simulate_and_mesh(tmp_path, face):
-    from adapt.rangeio import write_mesh_obj
+    from adapt.scan.rangeio import write_mesh_obj
 
     write_mesh_obj(tmp_path / "face.obj", face.vertices, face.faces, uv=face.uv, texture=face.texture)
     idx = {"nose": int(np.argmax(face.vertices[:, 2]))}
@@ -237,7 +237,7 @@ def test_demo_face_scan(shared_data, tmp_path):
 
 
 def test_bad_simulator_input(tmp_path, face):
-    from adapt.errors import HeadfitError
+    from headfit.errors import HeadfitError
 
     V, F = face.vertices, face.faces
     with pytest.raises(HeadfitError, match="unknown preset"):
@@ -284,7 +284,7 @@ def _seam_obj(path, face):
 
 
 def test_landmark_indices_count_in_the_obj_files_own_v_order(tmp_path, face):
-    from adapt.simulate import mesh_file_vertices
+    from adapt.scan.simulate import mesh_file_vertices
 
     obj = tmp_path / "seam.obj"
     V = _seam_obj(obj, face)
@@ -337,8 +337,8 @@ def test_cli_landmark_indices_and_what_came_out_invisible(tmp_path, face):
 
 def test_ict_obj_indices_are_its_v_lines(shared_data):
     """ICT-FaceKit's head: 26,719 ``v`` lines, which trimesh splits at UV seams into 28,911."""
-    from adapt.errors import HeadfitError
-    from adapt.simulate import mesh_file_vertices
+    from headfit.errors import HeadfitError
+    from adapt.scan.simulate import mesh_file_vertices
 
     path = shared_data / "ict" / "generic_neutral_mesh.obj"
     if not path.is_file():
@@ -358,7 +358,7 @@ def test_ict_obj_indices_are_its_v_lines(shared_data):
 
 
 def test_ply_indices_are_its_vertex_element_order(tmp_path):
-    from adapt.simulate import mesh_file_vertices
+    from adapt.scan.simulate import mesh_file_vertices
 
     # per-corner texture coordinates with a seam between the two triangles: trimesh splits them
     V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], float) * 50
@@ -419,8 +419,8 @@ def test_range_dropouts_do_not_hide_landmarks(face):
 
 
 def test_parse_pose_strings():
-    from adapt.errors import HeadfitError
-    from adapt.simulate import parse_pose
+    from headfit.errors import HeadfitError
+    from adapt.scan.simulate import parse_pose
 
     assert parse_pose("-10,5,0") == {"yaw": -10.0, "pitch": 5.0, "roll": 0.0, "translation": [0.0, 0.0, 0.0]}
     assert parse_pose(" -10, 5 ,0 ") == parse_pose("-10 5 0") == parse_pose((-10, 5, 0)) == parse_pose("-10,5,0")
@@ -434,7 +434,7 @@ def test_parse_pose_strings():
 def test_every_simulate_argument_has_help():
     import argparse
 
-    from adapt.commands import simulate as cmd
+    from adapt.cli import simulate as cmd
 
     p = cmd.register(argparse.ArgumentParser().add_subparsers())
     actions = [a for a in p._actions if not isinstance(a, argparse._HelpAction)]

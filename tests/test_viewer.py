@@ -15,8 +15,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 from standin_head import standin_head  # noqa: E402
 from test_gltf import EXPR, assert_valid, prototype_head  # noqa: E402
 
-from adapt import gltf, viewer  # noqa: E402
-from adapt.arkit import ARKIT_NAMES  # noqa: E402
+from adapt.export import gltf, viewer  # noqa: E402
+from adapt.export.arkit import ARKIT_NAMES  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -139,7 +139,7 @@ def test_addon_imports_rewritten(server):
 
 
 def test_find_glb_errors(tmp_path):
-    from adapt.errors import HeadfitError
+    from headfit.errors import HeadfitError
 
     with pytest.raises(HeadfitError, match="no head.glb"):
         viewer.find_glb(tmp_path)

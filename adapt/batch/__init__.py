@@ -1,0 +1,2 @@
+"""Batch runs over folders of scans: the runner (workers, manifest, resume, QC) and the report
+page."""

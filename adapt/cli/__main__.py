@@ -1,0 +1,7 @@
+"""``python -m adapt.cli``: the ``headfit`` command."""
+
+import sys
+
+from adapt.cli import main
+
+sys.exit(main())

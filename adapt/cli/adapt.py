@@ -1,0 +1,56 @@
+"""``headfit adapt``: adapt the prototype head to one scan folder."""
+
+HELP = "adapt the prototype head to one scan folder"
+
+
+def register(sub):
+    p = sub.add_parser("adapt", help=HELP, description=HELP[0].upper() + HELP[1:] + ".")
+    p.add_argument("scan", metavar="SCAN_DIR", help="scan folder (range + reflectance + landmarks.json)")
+    p.add_argument("-o", "--output", required=True, metavar="OUT",
+                   help="output folder: head.glb, head.obj, rig.json, landmarks3d.json, report.json, preview.png")
+    p.add_argument("--prototype", default=None, metavar="P", help="prototype folder (default: the built-in head)")
+    p.add_argument("--landmarks", default=None, metavar="FILE",
+                   help="landmark file (default: SCAN_DIR/landmarks.json); .json or iBUG .pts")
+    p.add_argument("--auto-landmarks", action="store_true",
+                   help="suggest the landmarks automatically (needs the 'auto' extra)")
+    p.add_argument("--method", default=None, choices=["paper", "similarity", "rbf"],
+                   help="global adaptation: paper (Zhang eqs 4-17), similarity (robust LSQ) or rbf "
+                        "(similarity + RBF pre-warp); default: rbf")
+    p.add_argument("--no-preview", action="store_true", help="skip preview.png (faster)")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    return p
+
+
+def run(args) -> int:
+    import json
+    from pathlib import Path
+
+    from headfit.errors import HeadfitError
+    from adapt.pipeline import adapt_scan
+
+    if args.landmarks and args.auto_landmarks:
+        raise HeadfitError("give either --landmarks or --auto-landmarks, not both")
+    if not Path(args.scan).is_dir():
+        raise HeadfitError("scan folder not found", path=args.scan)
+    from headfit.atomic import check_output_dir
+    from adapt.export.outputs import KIND
+
+    # the command line's output rule: also no missing parent folder (a typo makes no folders)
+    check_output_dir(args.output, inputs=[args.scan, args.landmarks, args.prototype], kind=KIND)
+    rep = adapt_scan(args.scan, args.output, prototype=args.prototype, landmarks_file=args.landmarks,
+                     auto_landmarks=args.auto_landmarks, method=args.method, preview=not args.no_preview)
+    if args.json:
+        print(json.dumps(rep, indent=2, default=str))
+        return 0
+    t = rep.get("timings", {})
+    c = rep.get("counts", {})
+    print(f"{args.scan} -> {args.output}  (method {rep['method']}, {t.get('total', 0):.2f} s)")
+    print(f"  vertices: {c.get('fitted', 0)} fitted, {c.get('blended', 0)} blended, {c.get('relaxed', 0)} relaxed; "
+          f"flipped triangles {c.get('flipped', 0)}")
+    lr = rep.get("landmark_residual_mean_mm")
+    fr = rep.get("fit_residual_mm", {})
+    print(f"  landmark residual mean {lr:.2f} mm; fit residual median {fr.get('median', 0):.3f} mm")
+    for w in rep.get("warnings", []):
+        print(f"  warning: {w}")
+    print(f"  open {Path(args.output) / 'preview.png'} or {Path(args.output) / 'head.glb'}")
+    return 0

@@ -1,0 +1,1 @@
+"""The browser page on which a person clicks the landmarks of scans."""

@@ -1,0 +1,393 @@
+"""Apple ARKit's 52 face blendshapes, each mapped to the rig (muscles, jaw, eyelids, eye gaze).
+
+ARKit names follow the *subject's* sides (``eyeBlinkLeft`` closes the subject's left eye), and
+in the head frame the subject's left is +x. Each shape is resolved, in order, from:
+
+1. a FACS action unit of the prototype's table (``mouthSmileLeft`` = AU12 on the left), split
+   by side: a control whose displacement lies on one side goes to that side whole, a midline
+   control (orbicularis oris, the jaw) goes to both at half weight — so Left + Right = the AU;
+2. rig controls found by name (e.g. an ``orbicularis_oris`` sphincter for ``mouthPucker``);
+3. the eye controls' measured directions (gaze: ``eyeLook*`` rotate the eye nodes);
+4. a geometric approximation for what Waters' muscles cannot make (kind ``"synthetic"``):
+   ``cheekPuff`` (cheeks pushed out along their normals — no air pressure in the model),
+   ``tongueOut`` (no tongue mesh: the jaw drops a little and the lower lip is pushed forward),
+   ``mouthClose`` (lips together against an open jaw), ``mouthRoll*`` (lips rolled in),
+   ``jawLeft``/``jawRight``/``jawForward`` when the rig's jaw only rotates open.
+
+Every shape gets a ``note`` saying which of these it is; none is silently missing.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+ARKIT_NAMES = [
+    "eyeBlinkLeft", "eyeLookDownLeft", "eyeLookInLeft", "eyeLookOutLeft", "eyeLookUpLeft",
+    "eyeSquintLeft", "eyeWideLeft",
+    "eyeBlinkRight", "eyeLookDownRight", "eyeLookInRight", "eyeLookOutRight", "eyeLookUpRight",
+    "eyeSquintRight", "eyeWideRight",
+    "jawForward", "jawLeft", "jawRight", "jawOpen",
+    "mouthClose", "mouthFunnel", "mouthPucker", "mouthLeft", "mouthRight",
+    "mouthSmileLeft", "mouthSmileRight", "mouthFrownLeft", "mouthFrownRight",
+    "mouthDimpleLeft", "mouthDimpleRight", "mouthStretchLeft", "mouthStretchRight",
+    "mouthRollLower", "mouthRollUpper", "mouthShrugLower", "mouthShrugUpper",
+    "mouthPressLeft", "mouthPressRight", "mouthLowerDownLeft", "mouthLowerDownRight",
+    "mouthUpperUpLeft", "mouthUpperUpRight",
+    "browDownLeft", "browDownRight", "browInnerUp", "browOuterUpLeft", "browOuterUpRight",
+    "cheekPuff", "cheekSquintLeft", "cheekSquintRight",
+    "noseSneerLeft", "noseSneerRight",
+    "tongueOut",
+]
+assert len(ARKIT_NAMES) == 52 and len(set(ARKIT_NAMES)) == 52
+
+# name -> (candidate AUs with weights, control-name keywords with weights, synthetic fallback)
+# Sides are taken from the name's Left/Right suffix.
+_SPEC = {
+    "eyeBlink": ([("AU45", 1.0), ("AU43", 1.0), ("AU46", 1.0)], [("blink", 1.0)], None),
+    "eyeSquint": ([("AU07", 1.0)], [("orbicularis_oculi", 0.6)], None),
+    "eyeWide": ([("AU05", 1.0)], [("levator", 1.0), ("wide", 1.0)], None),
+    "jawForward": ([("AU29", 1.0)], [("jaw_forward", 1.0), ("jaw_thrust", 1.0)], "jaw_shift_z"),
+    "jawLeft": ([], [("jaw_left", 1.0)], "jaw_shift_x+"),
+    "jawRight": ([], [("jaw_right", 1.0)], "jaw_shift_x-"),
+    "jawOpen": ([("AU27", 1.0), ("AU26", 1.0)], [("jaw_open", 1.0), ("jaw", 1.0)], None),
+    "mouthClose": ([], [], "mouth_close"),
+    "mouthFunnel": ([("AU22", 1.0)], [("orbicularis_oris", 0.6)], None),
+    "mouthPucker": ([("AU18", 1.0)], [("orbicularis_oris", 1.0)], None),
+    "mouthSide": ([("AU12", 0.35), ("AU20", 0.65)], [], None),
+    "mouthSmile": ([("AU12", 1.0)], [("zygomatic_major", 1.0)], None),
+    "mouthFrown": ([("AU15", 1.0)], [("depressor_anguli", 1.0), ("triangularis", 1.0)], None),
+    "mouthDimple": ([("AU14", 1.0)], [("buccinator", 1.0)], None),
+    "mouthStretch": ([("AU20", 1.0)], [("risorius", 1.0)], None),
+    "mouthRollLower": ([("AU28", 1.0)], [], "roll_lower"),
+    "mouthRollUpper": ([("AU28", 1.0)], [], "roll_upper"),
+    "mouthShrugLower": ([("AU17", 1.0)], [("mentalis", 1.0)], None),
+    "mouthShrugUpper": ([("AU10", 0.5)], [("levator_labii", 0.5)], None),
+    "mouthPress": ([("AU24", 1.0), ("AU23", 1.0)], [("orbicularis_oris", 0.4)], None),
+    "mouthLowerDown": ([("AU16", 1.0)], [("depressor_labii", 1.0)], None),
+    "mouthUpperUp": ([("AU10", 1.0)], [("levator_labii", 1.0)], None),
+    "browDown": ([("AU04", 1.0)], [("corrugator", 1.0)], None),
+    "browInnerUp": ([("AU01", 1.0)], [("frontalis_inner", 1.0), ("frontalis_medial", 1.0)], None),
+    "browOuterUp": ([("AU02", 1.0)], [("frontalis_outer", 1.0), ("frontalis_lateral", 1.0)], None),
+    "cheekPuff": ([("AU34", 1.0)], [], "cheek_puff"),
+    "cheekSquint": ([("AU06", 1.0)], [("orbicularis_oculi", 1.0)], None),
+    "noseSneer": ([("AU09", 1.0)], [("levator_labii_alaeque", 1.0), ("nasalis", 1.0)], None),
+    "tongueOut": ([("AU19", 1.0)], [], "tongue_out"),
+}
+GAZE = {"Down": (0.0, -1.0), "Up": (0.0, 1.0), "In": None, "Out": None}
+GAZE_DEG = 20.0  # synthetic gaze amplitude when the rig has no eye controls
+
+
+@dataclass
+class Shape:
+    """One ARKit shape: the controls it stands for, its skin delta (mm) and a note."""
+
+    name: str
+    controls: dict
+    delta: np.ndarray
+    kind: str                       # "au" | "controls" | "gaze" | "synthetic" | "unavailable"
+    note: str
+    eye_rotation: dict = field(default_factory=dict)   # eye node -> quaternion (x, y, z, w)
+
+
+def split_name(name: str):
+    """``"mouthSmileLeft"`` → (``"mouthSmile"``, ``"L"``); ``"mouthLeft"`` → (``"mouthSide"``, ``"L"``)."""
+    if name in ("mouthLeft", "mouthRight"):
+        return "mouthSide", name[5]
+    for suffix, side in (("Left", "L"), ("Right", "R")):
+        if name.endswith(suffix) and name not in ("jawLeft", "jawRight"):
+            return name[: -len(suffix)], side
+    return name, None
+
+
+def control_sides(head, bound, rx) -> dict:
+    """Control → +1 (subject's left, +x), −1 (right) or 0 (midline): from the ``_L``/``_R``
+    suffix, else from where its displacement lies."""
+    rest = np.asarray(head.vertices, float)
+    scale = float(np.ptp(rest[:, 0])) or 1.0
+    sides = {}
+    x = rest[:, 0]
+    half = {1: (x > 0, x < 0), -1: (-x > 0, -x < 0)}  # (own side, other side) masks
+    for c in rx.deltas_by_control:
+        v = rx.deltas_by_control[c]
+        v0, v1, v2 = v[:, 0], v[:, 1], v[:, 2]
+        d = np.sqrt(v0 * v0 + v1 * v1 + v2 * v2)  # np.linalg.norm(v, axis=1), the same sums
+        if c.endswith(("_L", "_R")):
+            s = 1 if c.endswith("_L") else -1
+            own, other = (d * half[s][0]).sum(), (d * half[s][1]).sum()
+            # the suffix decides, unless the field straddles the midline (mentalis pulls the
+            # whole chin): then it is split by the smooth left/right mask like a midline muscle
+            sides[c] = s if own > 3 * other else 0
+            continue
+        if d.sum() <= 0:
+            sides[c] = 0
+            continue
+        cx = float((d * rest[:, 0]).sum() / d.sum())
+        sides[c] = 0 if abs(cx) < 0.04 * scale else int(np.sign(cx))
+    for c in rx.jaw_controls:
+        sides[c] = 0
+    return sides
+
+
+def _sided(weights: dict, side, sides: dict) -> dict:
+    if side is None:
+        return dict(weights)
+    want = 1 if side == "L" else -1
+    out = {}
+    for c, w in weights.items():
+        s = sides.get(c, 0)
+        if s == want:
+            out[c] = w
+        elif s == 0:
+            out[c] = 0.5 * w
+    return out
+
+
+def side_mask(head, side, width: float | None = None) -> np.ndarray:
+    """Per-vertex share of the subject's ``side`` ("L" = +x): 1 on that side, 0 on the other, a
+    smoothstep across ``|x| < width`` (default 8% of the eye span); the two sides sum to 1."""
+    x = np.asarray(head.vertices, float)[:, 0]
+    w = width if width is not None else side_width(head)
+    t = np.clip((x / w + 1.0) / 2.0, 0.0, 1.0)
+    s = t * t * (3.0 - 2.0 * t)
+    return s if side == "L" else 1.0 - s
+
+
+def side_width(head, geo=None) -> float:
+    """:func:`side_mask`'s default width: 8% of the eye span."""
+    return 0.08 * (geo or _face_geometry(head))["size"]
+
+
+def _scale_add(acc: dict, weights: dict, k: float):
+    for c, w in weights.items():
+        acc[c] = acc.get(c, 0.0) + k * float(w)
+
+
+def _gaussian(head, centre, radius):
+    """Gaussian fall-off cut to zero beyond 3σ, so the synthetic targets stay sparse."""
+    v = np.asarray(head.vertices, float)
+    g = np.exp(-np.sum((v - centre) ** 2, axis=1) / (2 * radius ** 2))
+    g[g < np.exp(-4.5)] = 0.0
+    return g
+
+
+def _normals(head):
+    from headfit.triangles import vertex_normals
+
+    return vertex_normals(np.asarray(head.vertices, float), np.asarray(head.faces))
+
+
+def _lm(head, name, default):
+    p = head.landmarks.get(name) if head.landmarks else None
+    return np.asarray(p, float) if p is not None else np.asarray(default, float)
+
+
+def _face_geometry(head):
+    """Landmark-based sizes: mouth corners, eye corners, lips; with bounding-box defaults."""
+    v = np.asarray(head.vertices, float)
+    lo = np.array([v[:, k].min() for k in range(3)])  # = v.min(0), without the short-axis reduction
+    hi = np.array([v[:, k].max() for k in range(3)])
+    c, size = (lo + hi) / 2, hi - lo
+    front = hi[2]
+    g = {
+        "eye_L": _lm(head, "ibug46", [c[0] + 0.2 * size[0], c[1] + 0.1 * size[1], front]),
+        "eye_R": _lm(head, "ibug37", [c[0] - 0.2 * size[0], c[1] + 0.1 * size[1], front]),
+        "mouth_L": _lm(head, "ibug55", [c[0] + 0.1 * size[0], c[1] - 0.2 * size[1], front]),
+        "mouth_R": _lm(head, "ibug49", [c[0] - 0.1 * size[0], c[1] - 0.2 * size[1], front]),
+        "upper_lip": _lm(head, "ibug52", [c[0], c[1] - 0.17 * size[1], front]),
+        "lower_lip": _lm(head, "ibug58", [c[0], c[1] - 0.23 * size[1], front]),
+    }
+    g["size"] = float(np.linalg.norm(g["eye_L"] - g["eye_R"])) or float(size[0] * 0.5)
+    return g
+
+
+def _lip_weight(head, which, geo):
+    m = head.masks.get(f"{which}_lip") if head.masks else None
+    w = _gaussian(head, geo[f"{which}_lip"], 0.12 * geo["size"])
+    if m is not None and np.asarray(m).any():
+        w = np.maximum(w * 0.5, np.asarray(m, float))
+    return w
+
+
+def _not_interior(head):
+    m = head.masks.get("interior") if head.masks else None
+    return 1.0 if m is None else (~np.asarray(m, bool)).astype(float)
+
+
+def _synthetic(kind, head, rx, jaw_open_delta, geo=None, normals=None):
+    """Geometric approximations for shapes outside the muscle model (mm deltas); ``geo`` is
+    :func:`_face_geometry` and ``normals`` the skin's vertex normals, when the caller has them."""
+    geo = geo or _face_geometry(head)
+    n = len(head.vertices)
+    s = geo["size"]
+    jw = np.asarray(rx.jaw_weights, float) if rx.jaw_weights is not None else np.zeros(n)
+    if kind == "cheek_puff":
+        # Cheek centres halfway between mouth corner and outer eye corner, pushed out ~10% of
+        # the eye span along the normal (air pressure, which muscles cannot model).
+        w = np.zeros(n)
+        for side in ("L", "R"):
+            centre = 0.55 * geo[f"mouth_{side}"] + 0.45 * geo[f"eye_{side}"]
+            centre[0] += 0.08 * s * np.sign(centre[0] or 1)
+            w = np.maximum(w, _gaussian(head, centre, 0.22 * s))
+        nrm = _normals(head) if normals is None else normals
+        return nrm * (0.1 * s * w * _not_interior(head))[:, None], \
+            "synthetic: cheeks pushed out along their normals (air pressure is outside the muscle model)"
+    if kind == "tongue_out":
+        w = _lip_weight(head, "lower", geo)
+        d = 0.25 * jaw_open_delta + np.outer(w, [0.0, -0.02 * s, 0.05 * s])
+        return d, ("synthetic: no tongue mesh — jaw dropped by 25% and the lower lip pushed "
+                   "forward and down where the tongue would show")
+    if kind == "mouth_close":
+        w = _lip_weight(head, "lower", geo)
+        d = -jaw_open_delta * np.clip(w, 0, 1)[:, None]
+        return d, "synthetic: the lower lip returns towards the upper lip against jawOpen (use with jawOpen)"
+    if kind in ("roll_lower", "roll_upper"):
+        which = kind.split("_")[1]
+        w = _lip_weight(head, which, geo)
+        dy = 0.012 * s if which == "lower" else -0.012 * s
+        return np.outer(w, [0.0, dy, -0.04 * s]), f"synthetic: {which} lip rolled in (back and towards the other lip)"
+    if kind.startswith("jaw_shift"):
+        axis = {"z": [0, 0, 1.0], "x+": [1.0, 0, 0], "x-": [-1.0, 0, 0]}[kind.split("_")[-1]]
+        return np.outer(jw, np.asarray(axis) * 0.05 * s), \
+            "synthetic: jaw-weighted skin translated (the rig's jaw has no sideways motion)"
+    raise KeyError(kind)
+
+
+def _gaze_controls(poses, rx):
+    """For each eye: (control, sign) → ((dx, dy) of the forward direction, 4x4) at ``sign``."""
+    out = {"eye_L": {}, "eye_R": {}}
+    poses.prefetch_parts([{c: sign} for c in rx.eye_controls for sign in (1.0, -1.0)])
+    for c in rx.eye_controls:
+        for sign in (1.0, -1.0):
+            T = poses.parts({c: sign})
+            for eye in out:
+                if eye in T:
+                    f = T[eye][:3, :3] @ np.array([0.0, 0.0, 1.0])
+                    if abs(f[0]) > 1e-6 or abs(f[1]) > 1e-6:
+                        out[eye][(c, sign)] = ((f[0], f[1]), T[eye])
+    return out
+
+
+def _rot(axis, deg):
+    h = np.radians(deg) / 2
+    a = np.asarray(axis, float)
+    return np.concatenate([a * np.sin(h), [np.cos(h)]])
+
+
+def arkit_shapes(head, bound, rx, poses=None) -> dict:
+    """Resolve all 52 ARKit shapes for ``head`` (see the module docstring).
+
+    ``rx`` is the partly built :class:`adapt.export.gltf.RigExport` (control targets, AU table, jaw
+    controls and weights); control deltas are read from ``rx`` or recomputed from ``bound``.
+    ``poses`` (an ``adapt.export.gltf._Poses`` of ``bound``) shares evaluated poses with the caller.
+    """
+    from adapt.export.gltf import _Poses
+
+    rest = np.asarray(head.vertices, float)
+    n = len(rest)
+    poses = _Poses(bound, rest) if poses is None else poses
+
+    def deform(w):
+        return poses.delta(w) if w else np.zeros((n, 3))
+
+    sides = control_sides(head, bound, rx)
+    controls = list(getattr(head.rig, "controls", []))
+    jaw_open_w = {}
+    shapes = {}
+    gaze = _gaze_controls(poses, rx)
+    poses.prefetch([{c: sign} for c in rx.eye_controls for sign in (1.0, -1.0)])
+    pending = {}  # name -> (weights, lateral, mid, side, kind, note): deformed below, in one batch
+    geo = _face_geometry(head)
+    width = side_width(head, geo)
+
+    for name in ARKIT_NAMES:
+        base, side = split_name(name)
+        if base.startswith("eyeLook"):
+            shapes[name] = _gaze_shape(name, base[7:], side, gaze, deform)
+            continue
+        aus, keywords, synth = _SPEC[base]
+        weights, how = {}, None
+        found = [(au, k) for au, k in aus if au in rx.action_units]
+        if found:
+            for au, k in found[:1] if base != "mouthSide" else found:
+                _scale_add(weights, rx.action_units[au], k)
+            weights = {c: w for c, w in weights.items() if c in controls}
+            how = "au", "from " + " + ".join(f"{k:g}×{au}" for au, k in (found if base == "mouthSide" else found[:1]))
+        if not weights:
+            for kw, k in keywords:
+                hits = [c for c in controls if kw in c.lower()]
+                if hits:
+                    _scale_add(weights, {c: 1.0 for c in hits}, k)
+                    how = "controls", f"from rig controls matching '{kw}'"
+                    break
+        mid = {}
+        if weights and side is not None:
+            mid = {c: w for c, w in weights.items() if sides.get(c, 0) == 0}
+            weights = _sided(weights, side, sides)
+        if base == "jawOpen" and weights:
+            jaw_open_w = weights
+        if weights:
+            side_txt = {None: "", "L": ", subject's left side", "R": ", subject's right side"}[side]
+            lateral = None
+            if mid:
+                # Midline controls (orbicularis oris, procerus) have no sides: their displacement
+                # is split by a smooth mask across the midline, so Left + Right = the AU.
+                lateral = {c: w for c, w in weights.items() if c not in mid}
+                side_txt += (f"; midline {', '.join(sorted(mid))} split by a smooth left/right mask "
+                             "(listed at half weight)")
+            pending[name] = (weights, lateral, mid, side, how[0], how[1] + side_txt)
+            shapes[name] = None
+        elif synth:
+            shapes[name] = ("synthetic", synth)  # resolved below, once jawOpen is known
+        else:
+            shapes[name] = Shape(name, {}, np.zeros((n, 3)), "unavailable",
+                                 f"unavailable: the rig has no control or AU for {base}; zero shape")
+    poses.prefetch([w for p in pending.values() for w in ((p[1], p[2]) if p[1] is not None else (p[0],))]
+                   + [jaw_open_w])
+    for name, (weights, lateral, mid, side, kind, note) in pending.items():
+        if lateral is not None:
+            d = deform(lateral) + side_mask(head, side, width)[:, None] * deform(mid)
+        else:
+            d = deform(weights)
+        shapes[name] = Shape(name, weights, d, kind, note)
+    jaw_open_delta = deform(jaw_open_w)
+    # the rig's own normals of this skin when it was bound to exactly these vertices
+    nrm = getattr(bound, "normals", None)
+    if nrm is not None and not (np.array_equal(getattr(bound, "rest", None), rest)
+                                and np.array_equal(getattr(bound, "faces", None), head.faces)):
+        nrm = None
+    for name, s in list(shapes.items()):
+        if isinstance(s, tuple):
+            d, note = _synthetic(s[1], head, rx, jaw_open_delta, geo, nrm)
+            # no rig controls reproduce a synthetic shape: clients set its target directly
+            shapes[name] = Shape(name, {}, d, "synthetic", note)
+    return shapes
+
+
+def _gaze_shape(name, direction, side, gaze, deform):
+    """``eyeLook*``: the eye node's rotation (from the rig's gaze control when it has one)."""
+    from adapt.export.gltf import quat_from_matrix
+
+    eye = f"eye_{side}"
+    if direction in ("In", "Out"):
+        # The left eye looks in (towards the nose) along −x; the right eye along +x.
+        want = (-1.0 if (direction == "In") == (side == "L") else 1.0, 0.0)
+    else:
+        want = GAZE[direction]
+    best, score = None, 0.0
+    for key, ((dx, dy), T) in gaze.get(eye, {}).items():
+        sc = dx * want[0] + dy * want[1]
+        if sc > score and sc > 0.5 * np.hypot(dx, dy):
+            best, score = key, sc
+    if best is not None:
+        c, sign = best
+        T = gaze[eye][best][1]
+        return Shape(name, {}, deform({c: sign}), "gaze",
+                     f"gaze: {eye} node rotated as rig control {c} = {sign:+g} (the rig's control turns "
+                     f"both eyes; this shape turns {eye} only); skin unchanged",
+                     {eye: quat_from_matrix(T[:3, :3])})
+    axis, deg = ((0.0, 1.0, 0.0), GAZE_DEG * want[0]) if want[1] == 0 else ((1.0, 0.0, 0.0), -GAZE_DEG * want[1])
+    return Shape(name, {}, deform({}), "gaze",
+                 f"gaze: {eye} node rotated {GAZE_DEG:g}° (no eye control in the rig); skin unchanged",
+                 {eye: _rot(axis, deg)})

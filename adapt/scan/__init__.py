@@ -1,0 +1,2 @@
+"""Scan ingestion: scan folders and their readers, meshing into the target mesh F*, hole
+filling, and the scanner simulator."""

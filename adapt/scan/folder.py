@@ -1,0 +1,238 @@
+"""Scan folders: find the range file and the reflectance image, read them, register them.
+
+A scan folder holds one range file (``.abs``/``.abs.gz``, an EXR/TIFF/PFM float image, or a
+PLY/OBJ mesh scan), one reflectance image, and optionally ``landmarks.json`` and ``scan.json``.
+See ``docs/scan_folder.md`` for the format. Everything wrong with a folder is a one-line
+:class:`~headfit.errors.HeadfitError` naming the file.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from adapt.scan import rangeio
+from headfit.errors import HeadfitError, read_json
+from headfit.units import mm_per_unit
+from adapt.scan.rangeio import RawMesh
+
+
+# Extensions that are only ever one thing; EXR/TIFF can be either a range or a reflectance.
+_RANGE_ONLY = (".abs", ".abs.gz", ".pfm", ".ply", ".obj")
+_IMAGE_ONLY = (".png", ".jpg", ".jpeg", ".ppm", ".pgm", ".pnm", ".bmp")
+_EITHER = (".exr", ".tif", ".tiff")
+_RANGE_HINT = re.compile(r"range|depth|xyz|points|abs", re.I)
+_IMAGE_HINT = re.compile(r"reflect|texture|colou?r|rgb|image|photo|albedo|tex", re.I)
+_IGNORED = {"landmarks.json", "scan.json", "gt.json"}
+
+
+@dataclass
+class Scan:
+    """One scan as loaded from its folder (scan frame and units)."""
+
+    folder: Path
+    points: np.ndarray | None  # (R, C, 3) float64 in scan units, NaN where invalid (range scans)
+    valid: np.ndarray | None  # (R, C) bool
+    reflectance: np.ndarray  # (H, W, 3) float32 RGB [0, 1]
+    range_to_image: np.ndarray  # (2, 3) affine: [x, y] = A @ [c + 0.5, r + 0.5, 1]
+    units: str = "mm"
+    mesh: RawMesh | None = None  # mesh scans (PLY/OBJ)
+    files: dict = field(default_factory=dict)
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def shape(self) -> tuple[int, int] | None:
+        """``(R, C)`` of the range grid, None for mesh scans."""
+        return None if self.points is None else self.points.shape[:2]
+
+    def pixel_coords(self, rows=None, cols=None) -> np.ndarray:
+        """Reflectance pixel coordinates ``(…, 2)`` of range pixel centres (all when no args)."""
+        if rows is None:
+            R, C = self.shape
+            cols, rows = np.meshgrid(np.arange(C), np.arange(R))
+        A = self.range_to_image
+        c = np.asarray(cols, dtype=np.float64) + 0.5
+        r = np.asarray(rows, dtype=np.float64) + 0.5
+        return np.stack([A[0, 0] * c + A[0, 1] * r + A[0, 2], A[1, 0] * c + A[1, 1] * r + A[1, 2]], axis=-1)
+
+
+def default_range_to_image(rows: int, cols: int, height: int, width: int) -> np.ndarray:
+    """Same field of view: range pixel centre (r, c) ↔ ((c + .5)·W/C, (r + .5)·H/R)."""
+    return np.array([[width / cols, 0.0, 0.0], [0.0, height / rows, 0.0]])
+
+
+def _read_meta(path: Path) -> dict:
+    meta = read_json(path, "scan.json")
+    if not isinstance(meta, dict):
+        raise HeadfitError("must be a JSON object", path=path)
+    return meta
+
+
+def find_scan_files(folder) -> dict:
+    """Find the range file, reflectance, landmarks.json and scan.json in a scan folder.
+
+    Returns ``{"range", "reflectance", "landmarks", "scan_json"}`` (Paths or None) and raises
+    :class:`HeadfitError` for a missing/empty folder or ambiguous/missing range file.
+    """
+    folder = Path(folder)
+    if not folder.exists():
+        raise HeadfitError("scan folder does not exist", path=folder)
+    if not folder.is_dir():
+        raise HeadfitError("not a folder (a scan is a folder holding a range file and a reflectance image)", path=folder)
+    entries = sorted(p for p in folder.iterdir() if p.is_file() and not p.name.startswith("."))
+    if not entries:
+        raise HeadfitError("empty folder: expected a range file and a reflectance image", path=folder)
+    scan_json = folder / "scan.json" if (folder / "scan.json").is_file() else None
+    meta = _read_meta(scan_json) if scan_json else {}
+    landmarks = folder / "landmarks.json" if (folder / "landmarks.json").is_file() else None
+
+    def named(key):
+        if key not in meta:
+            return None
+        p = folder / str(meta[key])
+        if not p.is_file():
+            raise HeadfitError(f"scan.json names {key} file {meta[key]!r}, which is missing", path=p)
+        return p
+
+    rng, refl = named("range"), named("reflectance")
+    ranges, images, either = [], [], []
+    for p in entries:
+        if p.name in _IGNORED or p in (rng, refl):
+            continue
+        ext = rangeio.suffix(p)
+        if ext in _RANGE_ONLY:
+            ranges.append(p)
+        elif ext in _IMAGE_ONLY:
+            images.append(p)
+        elif ext in _EITHER:
+            either.append(p)
+    # EXR/TIFF: the name decides when it can, then whichever role is still empty.
+    rest = []
+    for p in either:
+        if _RANGE_HINT.search(p.stem) and not _IMAGE_HINT.search(p.stem):
+            ranges.append(p)
+        elif _IMAGE_HINT.search(p.stem):
+            images.append(p)
+        else:
+            rest.append(p)
+    for p in rest:
+        (ranges if rng is None and not ranges else images).append(p)
+    if rng is None:
+        if len(ranges) > 1:
+            names = ", ".join(p.name for p in ranges)
+            raise HeadfitError(
+                f"several candidate range files ({names}); keep one or name it in scan.json 'range'", path=folder
+            )
+        if not ranges:
+            raise HeadfitError(
+                "no range file (.abs, .abs.gz, EXR/TIFF/PFM float image, PLY/OBJ mesh) in the folder", path=folder
+            )
+        rng = ranges[0]
+    if refl is None and images:
+        if len(images) > 1:
+            hinted = [p for p in images if _IMAGE_HINT.search(p.stem)]
+            if len(hinted) != 1:
+                names = ", ".join(p.name for p in images)
+                raise HeadfitError(
+                    f"several candidate reflectance images ({names}); keep one or name it in scan.json 'reflectance'",
+                    path=folder,
+                )
+            images = hinted
+        refl = images[0]
+    return {"range": rng, "reflectance": refl, "landmarks": landmarks, "scan_json": scan_json, "_meta": meta}
+
+
+def _palette_texture(colors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Vertex colours as a texture: one pixel per vertex, uv at the pixel centre."""
+    n = len(colors)
+    w = int(np.ceil(np.sqrt(n)))
+    h = int(np.ceil(n / w))
+    tex = np.zeros((h * w, 3), dtype=np.float32)
+    tex[:n] = colors
+    i = np.arange(n)
+    x, y = i % w + 0.5, i // w + 0.5
+    uv = np.stack([x / w, 1.0 - y / h], axis=1)
+    return tex.reshape(h, w, 3), uv
+
+
+def load_scan(folder) -> Scan:
+    """Load a scan folder into a :class:`Scan`.
+
+    Parameters
+    ----------
+    folder : str or Path
+        The scan folder (see ``docs/scan_folder.md``).
+
+    Returns
+    -------
+    Scan
+
+    Raises
+    ------
+    HeadfitError
+        For a missing or empty folder, several or no range files, unreadable or inconsistent
+        range data, no valid samples, a missing/unreadable reflectance, or a reflectance whose
+        aspect ratio does not match the grid when ``scan.json`` gives no mapping.
+    """
+    folder = Path(folder)
+    found = find_scan_files(folder)
+    meta = found.pop("_meta")
+    files = found
+    units = str(meta.get("units", "mm"))
+    mm_per_unit(units, where=files["scan_json"])  # one line for an unknown unit
+    rng = files["range"]
+    ext = rangeio.suffix(rng)
+
+    if ext in (".ply", ".obj"):
+        mesh = rangeio.read_mesh(rng)
+        if files["reflectance"] is not None:
+            refl = rangeio.read_image(files["reflectance"])
+        elif mesh.texture is not None:
+            refl = mesh.texture
+        elif mesh.colors is not None:
+            refl, mesh.uv = _palette_texture(mesh.colors)
+            meta = {**meta, "_texture": "vertex colours as a palette texture"}
+        else:
+            # geometry-only scans (e.g. decimated research scans): a flat grey stands in
+            refl = np.full((8, 8, 3), 0.7, np.float32)
+            mesh.uv = np.full((len(mesh.vertices), 2), 0.5)
+            meta = {**meta, "_texture": "none: the mesh scan has no colour; flat grey texture"}
+        if mesh.uv is None:
+            if mesh.colors is None:
+                raise HeadfitError("mesh scan has a reflectance image but no texture coordinates", path=rng)
+            refl, mesh.uv = _palette_texture(mesh.colors)
+        return Scan(folder, None, None, refl, np.eye(2, 3), units, mesh, files, meta)
+
+    if ext in (".abs", ".abs.gz"):
+        points, valid = rangeio.read_abs(rng)
+    else:
+        points, valid = rangeio.read_range_image(rng, meta.get("projection"))
+    if not valid.any():
+        raise HeadfitError("no valid samples in the range grid", path=rng)
+    if files["reflectance"] is None:
+        raise HeadfitError("no reflectance image (PNG, JPEG, TIFF, PPM, EXR) in the folder", path=folder)
+    refl = rangeio.read_image(files["reflectance"])
+    R, C = valid.shape
+    H, W = refl.shape[:2]
+    if "range_to_image" in meta:
+        try:
+            A = np.asarray(meta["range_to_image"], dtype=np.float64)
+            if A.shape != (2, 3) or not np.isfinite(A).all():
+                raise ValueError
+        except (TypeError, ValueError):
+            raise HeadfitError("'range_to_image' must be a 2x3 matrix of numbers", path=files["scan_json"]) from None
+    else:
+        if abs(W / C - H / R) > 0.01 * max(W / C, H / R):
+            raise HeadfitError(
+                f"reflectance is {W}x{H} but the range grid is {C}x{R} (different aspect ratio) and scan.json gives no "
+                "'range_to_image' mapping",
+                path=files["reflectance"],
+            )
+        A = default_range_to_image(R, C, H, W)
+    return Scan(folder, points, valid, refl, A, units, None, files, meta)
+
+
+__all__ = ["Scan", "load_scan", "find_scan_files", "default_range_to_image"]

@@ -1,0 +1,372 @@
+"""Automatic hole filling for the target mesh (the paper, section 3, did it interactively).
+
+Two variants, both faired with a biharmonic (thin-plate) fill so a patch meets the surrounding
+surface with matching slope rather than as a flat lid:
+
+* :func:`fill_grid_holes` — range grids: interior connected components of invalid samples (not
+  touching the grid border, so the outer border stays open) up to a size limit get their X, Y, Z
+  from minimising the squared discrete Laplacian over the hole and its first ring, with the known
+  samples fixed. The filled samples are then meshed like the measured ones.
+* :func:`fill_mesh_holes` — mesh scans: boundary loops other than each component's outer border
+  up to a perimeter limit are triangulated (Delaunay of the loop plus interior points in the loop's
+  best-fit plane) and the new interior vertices are faired the same way.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+from scipy import ndimage
+
+from headfit.laplacian import splu_spd
+
+
+@dataclass
+class HoleReport:
+    """What hole filling did."""
+
+    filled: list = field(default_factory=list)  # sizes: missing samples (grids), boundary vertices (meshes)
+    skipped: int = 0  # interior holes left open (too large, or rejected afterwards)
+    areas: list = field(default_factory=list)  # areas of the filled holes, scan units²
+
+    @property
+    def count(self) -> int:
+        return len(self.filled)
+
+    @property
+    def largest(self) -> int:
+        return max(self.filled) if self.filled else 0
+
+
+_CROSS = ((0, 1), (0, -1), (1, 0), (-1, 0))
+
+
+def _grid_laplacian(usable: np.ndarray, rows_mask: np.ndarray) -> sp.csr_matrix:
+    """Graph Laplacian rows (for pixels in ``rows_mask``) over the 4-neighbour grid of ``usable``."""
+    R, C = usable.shape
+    rr, cc = np.nonzero(rows_mask)
+    row_id = np.arange(len(rr))
+    me = rr * C + cc
+    ii, jj, vv = [], [], []
+    deg = np.zeros(len(rr))
+    for dr, dc in _CROSS:
+        r2, c2 = rr + dr, cc + dc
+        inb = (r2 >= 0) & (r2 < R) & (c2 >= 0) & (c2 < C)
+        ok = inb.copy()
+        ok[inb] = usable[r2[inb], c2[inb]]
+        ii.append(row_id[ok])
+        jj.append(r2[ok] * C + c2[ok])
+        vv.append(np.ones(ok.sum()))
+        deg += ok
+    ii.append(row_id)
+    jj.append(me)
+    vv.append(-deg)
+    return sp.csr_matrix(
+        (np.concatenate(vv), (np.concatenate(ii), np.concatenate(jj))), shape=(len(rr), R * C)
+    )
+
+
+def grid_hole_labels(valid: np.ndarray, max_samples: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """Label the interior holes of a range grid.
+
+    Returns
+    -------
+    labels : (R, C) int, hole id (1…) on pixels of holes to fill, 0 elsewhere
+    sizes : (n + 1,) int, pixel count per hole id
+    skipped : int, interior holes larger than ``max_samples``
+    """
+    lab, n = ndimage.label(~valid)  # 4-connectivity: a hole's 4-neighbours are all valid
+    if n == 0:
+        return np.zeros(valid.shape, np.int32), np.zeros(1, np.int64), 0
+    sizes = np.bincount(lab.ravel(), minlength=n + 1)
+    interior = np.ones(n + 1, bool)
+    interior[0] = False
+    interior[np.unique(np.concatenate([lab[0], lab[-1], lab[:, 0], lab[:, -1]]))] = False
+    keep = interior & (sizes <= max_samples)
+    skipped = int((interior & ~keep).sum())
+    # renumber kept holes 1..k
+    new_id = np.zeros(n + 1, np.int32)
+    new_id[keep] = np.arange(1, keep.sum() + 1)
+    labels = new_id[lab]
+    return labels, np.concatenate([[0], sizes[keep]]), skipped
+
+
+def fill_grid_holes(points: np.ndarray, valid: np.ndarray, max_samples: int, rings: int = 3, data_weight: float = 3.0):
+    """Fill interior holes of a range grid by a biharmonic (thin-plate) fill.
+
+    Minimises ``sum (L x)^2`` over the holes and ``rings`` rings of measured samples around
+    them, plus ``data_weight · sum (x - measured)^2`` on those rings: a smoothing thin-plate
+    spline through the hole's surroundings, so the noise of the few samples next to the hole
+    does not tilt the patch. Only the hole samples are replaced; measured ones are kept.
+
+    Parameters
+    ----------
+    points : (R, C, 3) float
+        Range samples, NaN where invalid.
+    valid : (R, C) bool
+    max_samples : int
+        Largest hole (in samples) to fill; larger interior holes stay open.
+    rings : int
+        Rings of measured samples the fill fits to (softly).
+    data_weight : float
+        Weight of the measured samples against smoothness.
+
+    Returns
+    -------
+    filled : (R, C, 3) float64, ``points`` with the holes filled
+    labels : (R, C) int, hole id on filled samples (0 elsewhere)
+    report : HoleReport
+    """
+    labels, sizes, skipped = grid_hole_labels(valid, max_samples)
+    filled = np.array(points, dtype=np.float64)
+    if sizes.size <= 1:
+        return filled, labels, HoleReport([], skipped)
+    U = labels > 0
+    usable = valid | U
+    ring = ndimage.binary_dilation(U, iterations=max(int(rings), 1)) & valid
+    X_ = U | ring  # unknowns: the holes and the rings they are fitted to
+    D = ndimage.binary_dilation(X_) & usable  # where the Laplacian must be small
+    L = _grid_laplacian(usable, D).tocsc()
+    x_idx = np.flatnonzero(X_.ravel())
+    X0 = np.nan_to_num(filled.reshape(-1, 3), nan=0.0)
+    X0[np.flatnonzero(U.ravel())] = 0.0
+    Xk = X0.copy()
+    Xk[x_idx] = 0.0
+    rhs = -(L @ Xk)
+    Lx = L[:, x_idx]
+    w = data_weight * ring.ravel()[x_idx].astype(np.float64)  # soft data term on ring samples
+    A = (Lx.T @ Lx + sp.diags(w)).tocsc()
+    b = np.asarray(Lx.T @ rhs) + w[:, None] * X0[x_idx]
+    # the rings' data terms tie every hole to measured samples, so A is SPD
+    x = splu_spd(A).solve(b)  # A is SPD: the symmetric-mode factor, ~25% faster
+    hole_in_x = U.ravel()[x_idx]
+    filled.reshape(-1, 3)[x_idx[hole_in_x]] = x[hole_in_x]
+    return filled, labels, HoleReport([int(s) for s in sizes[1:]], skipped)
+
+
+# --------------------------------------------------------------------------------------------
+# mesh holes
+# --------------------------------------------------------------------------------------------
+def boundary_loops(faces: np.ndarray) -> list[np.ndarray]:
+    """Boundary loops of a triangle mesh as ordered vertex index arrays.
+
+    Boundary edges are directed edges whose reverse is absent. Vertices where several loops meet
+    (non-manifold boundary) are resolved by following the first unused outgoing edge.
+    """
+    f = np.asarray(faces, dtype=np.int64)
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    n = int(f.max()) + 1 if len(f) else 0
+    key = e[:, 0] * n + e[:, 1]
+    rkey = e[:, 1] * n + e[:, 0]
+    b = e[~np.isin(key, rkey)]
+    if len(b) == 0:
+        return []
+    # follow edges: boundary loops run opposite to the faces' winding, so walk b[:,1] -> b[:,0]
+    nxt = {}
+    for a, c in b.tolist():
+        nxt.setdefault(c, []).append(a)
+    loops = []
+    used = set()
+    for a, c in b.tolist():
+        if (a, c) in used:
+            continue
+        loop = [c]
+        cur_a, cur_c = a, c
+        used.add((cur_a, cur_c))
+        while True:
+            loop.append(cur_a)
+            cands = [x for x in nxt.get(cur_a, []) if (x, cur_a) not in used]
+            if not cands:
+                break
+            nx = cands[0]
+            used.add((nx, cur_a))
+            if nx == loop[0]:
+                break
+            cur_a = nx
+        if len(loop) >= 3:
+            loops.append(np.array(loop, dtype=np.int64))
+    return loops
+
+
+def _mesh_laplacian(n: int, faces: np.ndarray) -> sp.csr_matrix:
+    """Uniform graph Laplacian of a triangle mesh."""
+    f = np.asarray(faces)
+    i = np.concatenate([f[:, 0], f[:, 1], f[:, 2], f[:, 1], f[:, 2], f[:, 0]])
+    j = np.concatenate([f[:, 1], f[:, 2], f[:, 0], f[:, 0], f[:, 1], f[:, 2]])
+    W = sp.csr_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
+    W.sum_duplicates()
+    W.data[:] = 1.0  # duplicates summed: back to adjacency
+    return (W - sp.diags(np.asarray(W.sum(axis=1)).ravel())).tocsr()
+
+
+def _inside_polygon(pts: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Even-odd test of 2D points against a closed polygon (vectorised over the points)."""
+    x, y = pts[:, 0:1], pts[:, 1:2]
+    x0, y0 = poly[:, 0][None], poly[:, 1][None]
+    x1, y1 = np.roll(poly[:, 0], -1)[None], np.roll(poly[:, 1], -1)[None]
+    cross = (y0 > y) != (y1 > y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xi = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
+    return (cross & (x < xi)).sum(axis=1) % 2 == 1
+
+
+def _close_slivers(F: np.ndarray, outer_loops: int) -> np.ndarray:
+    """Close 3- and 4-edge gaps a patch leaves where Delaunay missed a loop edge.
+
+    The unconstrained Delaunay of a non-convex loop can miss a boundary edge; the centroid test
+    then leaves a tiny gap next to it. Loops are walked against the faces, so a fan in loop
+    order has the right orientation.
+    """
+    loops = [lp for lp in boundary_loops(F) if len(lp) <= 4]
+    if not loops or len(boundary_loops(F)) <= outer_loops:
+        return F
+    extra = []
+    edges = None
+    for lp in loops:
+        if len(set(lp.tolist())) < len(lp):
+            continue
+        if len(lp) == 4:
+            if edges is None:
+                e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+                edges = set(map(tuple, np.sort(e, axis=1).tolist()))
+            if tuple(sorted((int(lp[0]), int(lp[2])))) in edges:  # the diagonal exists elsewhere
+                continue
+            extra.append([lp[0], lp[2], lp[3]])
+        extra.append([lp[0], lp[1], lp[2]])
+    if not extra:
+        return F
+    return np.vstack([F, np.asarray(extra, dtype=np.int64)])
+
+
+def fill_mesh_holes(vertices, faces, max_perimeter: float, uv=None):
+    """Fill small holes of a mesh scan (loops other than each component's outer border).
+
+    Parameters
+    ----------
+    vertices : (N, 3) float
+    faces : (M, 3) int
+    max_perimeter : float
+        Loops with a longer perimeter (scan units) stay open.
+    uv : (N, 2) float, optional
+        Texture coordinates, extended to the new vertices by the same fairing.
+
+    Returns
+    -------
+    vertices, faces, uv, synthetic (N', ) bool, HoleReport
+    """
+    from scipy.spatial import Delaunay
+
+    V = np.asarray(vertices, dtype=np.float64)
+    F = np.asarray(faces, dtype=np.int64)
+    loops = boundary_loops(F)
+    rep = HoleReport()
+    n0 = len(V)
+    if not loops:
+        return V, F, uv, np.zeros(n0, bool), rep
+    # the outer border of a component is its longest loop
+    from scipy.sparse.csgraph import connected_components
+
+    ncomp, comp = connected_components(_mesh_laplacian(n0, F) != 0, directed=False)
+    per = [float(np.linalg.norm(V[lp] - V[np.roll(lp, -1)], axis=1).sum()) for lp in loops]
+    outer = {}
+    for k, lp in enumerate(loops):
+        c = comp[lp[0]]
+        if c not in outer or per[k] > per[outer[c]]:
+            outer[c] = k
+    outer_ids = set(outer.values())
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    mean_edge = float(np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1).mean())
+    newV, newF, newUV = [V], [F], [None if uv is None else np.asarray(uv, dtype=np.float64)]
+    nV = n0
+    existing = set(map(tuple, e.tolist()))  # directed edges already in the mesh
+    for k, lp in enumerate(loops):
+        if k in outer_ids:
+            continue
+        if per[k] > max_perimeter or len(set(lp.tolist())) < len(lp):  # too big, or pinched
+            rep.skipped += 1
+            continue
+        P = V[lp]
+        c = P.mean(axis=0)
+        _, _, vt = np.linalg.svd(P - c)
+        ax = vt[:2]
+        q = (P - c) @ ax.T  # loop in its best-fit plane
+        # interior lattice points at the mesh's edge length, kept well inside the loop
+        lo, hi = q.min(axis=0), q.max(axis=0)
+        gx, gy = np.meshgrid(np.arange(lo[0], hi[0], mean_edge), np.arange(lo[1], hi[1], mean_edge))
+        g = np.stack([gx.ravel(), gy.ravel()], axis=1)
+        if len(g):
+            inside = _inside_polygon(g, q)
+            g = g[inside]
+            if len(g):
+                d = np.min(np.linalg.norm(g[:, None, :] - q[None, :, :], axis=2), axis=1)
+                g = g[d > 0.5 * mean_edge]
+        pts2 = np.vstack([q, g])
+        try:
+            tri = Delaunay(pts2)
+        except Exception:
+            rep.skipped += 1
+            continue
+        s = tri.simplices
+        cen = pts2[s].mean(axis=1)
+        s = s[_inside_polygon(cen, q)]
+        if len(s) == 0:
+            rep.skipped += 1
+            continue
+        kl = len(lp)
+        idx = np.concatenate([lp, nV + np.arange(len(g))])
+        fs = idx[s]
+        # orient like the surrounding faces: the loop runs opposite to the faces' winding
+        a, b = pts2[s[:, 1]] - pts2[s[:, 0]], pts2[s[:, 2]] - pts2[s[:, 0]]
+        ccw = (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]) > 0
+        fs[~ccw] = fs[~ccw][:, [0, 2, 1]]
+        # boundary_loops walks each loop against the surrounding faces' edges, so the patch must
+        # traverse the loop in loop order: CCW triangles when the loop is CCW in this plane
+        area = 0.5 * np.sum(q[:, 0] * np.roll(q[:, 1], -1) - np.roll(q[:, 0], -1) * q[:, 1])
+        if area < 0:
+            fs = fs[:, [0, 2, 1]]
+        # a patch must only add edges: in a non-simple projection (noisy borders, pinched
+        # loops) a triangle could reuse an existing edge and make the mesh non-manifold
+        loop_edges = set(zip(lp.tolist(), np.roll(lp, -1).tolist()))
+        pe = [(int(a), int(b)) for a, b in np.concatenate([fs[:, [0, 1]], fs[:, [1, 2]], fs[:, [2, 0]]]).tolist()]
+        if any(ed in existing or ((ed[1], ed[0]) in existing and ed not in loop_edges) for ed in pe):
+            rep.skipped += 1
+            continue
+        existing.update(pe)
+        newV.append(c + g @ ax)
+        newF.append(fs)
+        if uv is not None:
+            newUV.append(np.zeros((len(g), 2)))
+        nV += len(g)
+        rep.filled.append(kl)
+        rep.areas.append(float(abs(area)))
+    if not rep.filled:
+        return V, F, uv, np.zeros(n0, bool), rep
+    V2 = np.vstack(newV)
+    F2 = _close_slivers(np.vstack(newF), outer_loops=len(outer_ids))
+    synth = np.zeros(len(V2), bool)
+    synth[n0:] = True
+    if synth.any():
+        # biharmonic fairing of the new vertices with everything else fixed
+        L = _mesh_laplacian(len(V2), F2).tocsc()
+        u = np.flatnonzero(synth)
+        rows = np.unique(sp.csr_matrix(L[:, u]).nonzero()[0])
+        Lr = L[rows]
+        X0 = V2.copy()
+        X0[u] = 0
+        Lu = Lr[:, u]
+        A = (Lu.T @ Lu).tocsc()
+        lu = splu_spd(A)
+        V2[u] = lu.solve(np.asarray(Lu.T @ (-(Lr @ X0))))
+        UV2 = None
+        if uv is not None:
+            U0 = np.vstack(newUV)
+            U0[u] = 0
+            U0[u] = lu.solve(np.asarray(Lu.T @ (-(Lr @ U0))))
+            UV2 = U0
+        return V2, F2, UV2, synth, rep
+    return V2, F2, (np.vstack(newUV) if uv is not None else None), synth, rep
+
+
+__all__ = ["HoleReport", "fill_grid_holes", "grid_hole_labels", "fill_mesh_holes", "boundary_loops"]

@@ -1,0 +1,75 @@
+"""Triangle-mesh geometry every stage shares: face and vertex normals, row norms, corners.
+
+The one home of triangle geometry (as trimesh's ``triangles.py``): meshing, lifting, the local
+fit, the muscle rig, the glTF writer and the renderer all take their normals from here. The
+corners are gathered coordinate by coordinate (1-D gathers of contiguous columns), which numpy
+does fastest; the arithmetic is the same as the row-wise ``np.cross`` / ``np.linalg.norm``
+forms, term by term, so the results are the same values.
+
+Examples
+--------
+>>> import numpy as np
+>>> v = np.array([[0., 0, 0], [1, 0, 0], [0, 1, 0]]); f = np.array([[0, 1, 2]])
+>>> face_normals(v, f)
+array([[0., 0., 1.]])
+>>> vertex_normals(v, f)[0]
+array([0., 0., 1.])
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def face_normals(vertices, faces) -> np.ndarray:
+    """Unnormalised (area-weighted) triangle normals, (M, 3): ``np.cross`` of the two edges
+    from the first corner, the same products and differences coordinate by coordinate."""
+    return np.column_stack(corner_normals(*corner_columns(vertices, faces)))
+
+
+def corner_columns(vertices, faces) -> list:
+    """The triangles' corners coordinate by coordinate: ``p[j][k]`` is coordinate ``k`` of every
+    triangle's corner ``j`` (row gathers such as ``vertices[faces]`` and reductions along their
+    short axis cost several times more)."""
+    vT = np.ascontiguousarray(np.asarray(vertices, float).T)
+    f = np.asarray(faces, np.int64)
+    return [[np.take(vT[k], f[:, j]) for k in range(3)] for j in range(3)]
+
+
+def centroid_columns(p) -> list:
+    """The triangles' centroids coordinate by coordinate from :func:`corner_columns` ``p``: the
+    same sums as ``vertices[faces].mean(1)``."""
+    return [(p[0][k] + p[1][k] + p[2][k]) / 3 for k in range(3)]
+
+
+def corner_normals(p0, p1, p2) -> list:
+    """:func:`face_normals` from the corners given coordinate by coordinate (``p0 = [x, y, z]``
+    of every triangle's first corner, …): its three components, for callers that have the
+    corners' columns already."""
+    a = [p1[c] - p0[c] for c in range(3)]
+    b = [p2[c] - p0[c] for c in range(3)]
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+
+
+def row_norms(a, keepdims: bool = False) -> np.ndarray:
+    """``np.linalg.norm(a, axis=1)`` of an (n, 3) float array, the same values: the squares
+    summed column by column in the same order (x² + y²) + z², without norm's slow reduction
+    along the short axis."""
+    a = np.asarray(a)
+    if a.ndim != 2 or a.shape[1] != 3 or a.dtype.kind != "f":
+        return np.linalg.norm(a, axis=1, keepdims=keepdims)
+    x, y, z = a[:, 0], a[:, 1], a[:, 2]
+    out = np.sqrt(x * x + y * y + z * z)
+    return out[:, None] if keepdims else out
+
+
+def vertex_normals(vertices, faces, fn=None) -> np.ndarray:
+    """Area-weighted unit vertex normals (outward for a consistently oriented skin); ``fn``:
+    :func:`face_normals` of the same mesh, when the caller has them."""
+    v = np.asarray(vertices, float)
+    f = np.asarray(faces, np.int64)
+    fn = face_normals(v, f) if fn is None else fn
+    vn = np.zeros_like(v)
+    for k in range(3):
+        vn += np.stack([np.bincount(f[:, k], fn[:, c], len(v)) for c in range(3)], axis=1)
+    return vn / np.maximum(row_norms(vn, keepdims=True), 1e-300)
