@@ -507,13 +507,7 @@ def adapt_scan(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_land
     HeadfitError
         Bad scan, landmarks or prototype; nothing is written then.
     """
-    from adapt.export import outputs
-
-    # the cyclic collector paused for the whole call, as for writing the outputs: a scan makes
-    # tens of thousands of short-lived acyclic containers (Embree's index rows, the glb's
-    # JSON) that only trip collections; reference counting frees them anyway
-    with outputs.gc_paused():
-        return _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, method, preview)
+    return _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, method, preview)
 
 
 def _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, method, preview) -> dict:

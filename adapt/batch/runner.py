@@ -25,6 +25,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import dataclasses
+import gc
 import hashlib
 import importlib
 import importlib.util
@@ -450,6 +451,9 @@ def _pool_init(job_fn, prototype, warm, parent_pid, threads=None) -> None:
         for var in THREAD_VARS:
             os.environ.setdefault(var, str(threads))
     _POOL_ARGS[:] = [job_fn, prototype, warm]
+    # a worker process of our own: its scans' short-lived containers are freed by reference
+    # counting, so the cyclic collector only costs time (see headfit.collector)
+    gc.disable()
     _warm_up(job_fn, prototype, warm)
 
 

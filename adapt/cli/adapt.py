@@ -37,8 +37,11 @@ def run(args) -> int:
 
     # the command line's output rule: also no missing parent folder (a typo makes no folders)
     check_output_dir(args.output, inputs=[args.scan, args.landmarks, args.prototype], kind=KIND)
-    rep = adapt_scan(args.scan, args.output, prototype=args.prototype, landmarks_file=args.landmarks,
-                     auto_landmarks=args.auto_landmarks, method=args.method, preview=not args.no_preview)
+    from headfit.collector import collector_paused
+
+    with collector_paused():  # this process is ours: see headfit.collector
+        rep = adapt_scan(args.scan, args.output, prototype=args.prototype, landmarks_file=args.landmarks,
+                         auto_landmarks=args.auto_landmarks, method=args.method, preview=not args.no_preview)
     if args.json:
         print(json.dumps(rep, indent=2, default=str))
         return 0

@@ -26,7 +26,10 @@ def run(args) -> int:
 
     out = Path(args.output)
     check_output_dir(out, kind=KIND)  # the command line's rule: the parent folder must exist
-    rep = run_demo(out, seed=args.seed, method=args.method)
+    from headfit.collector import collector_paused
+
+    with collector_paused():  # this process is ours: see headfit.collector
+        rep = run_demo(out, seed=args.seed, method=args.method)
     c = rep.get("counts", {})
     print(f"simulated a scan of a varied head (seed {args.seed}) -> {out / 'scan'}")
     print(f"adapted the prototype (method {rep['method']}): {c.get('fitted', 0)} vertices fitted, "

@@ -14,8 +14,6 @@
 
 from __future__ import annotations
 
-import contextlib
-import gc
 import time
 from pathlib import Path
 
@@ -189,23 +187,6 @@ def _glb(head, path, texture_png=None) -> str:
     return "adapt.export.gltf"
 
 
-@contextlib.contextmanager
-def gc_paused():
-    """Python's cyclic garbage collector off for the block (back on after, if it was on).
-
-    Adapting a scan and writing its outputs make tens of thousands of short-lived, acyclic
-    containers (Embree's index rows, the glb's JSON tree): they only trip collections, ~1 ms a
-    call and now and then a full one (~30 ms: every object of the process is traversed);
-    reference counting frees them all anyway."""
-    was = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if was:
-            gc.enable()
-
-
 #: The kind of output folder :func:`write_outputs` writes (see :func:`headfit.atomic.check_output_dir`).
 KIND = "adapt"
 
@@ -216,11 +197,6 @@ def write_outputs(head, out_dir, units: str = "mm", timings: dict | None = None,
 
     ``inputs``: the paths the head was made from; ``out_dir`` may not be, hold or lie in one.
     """
-    with gc_paused():
-        return _write_outputs(head, out_dir, units, timings, t_start, preview, inputs)
-
-
-def _write_outputs(head, out_dir, units, timings, t_start, preview, inputs) -> dict:
     rep = head.report
     timings = rep.setdefault("timings", {}) if timings is None else timings
     rep["timings"] = timings
