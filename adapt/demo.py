@@ -13,8 +13,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 
+from adapt.pipeline import adapt_scan, load_prototype
+from adapt.scan.simulate import simulate_scan
+from headfit.atomic import check_output_dir, os_errors_as_user_errors, write_marker
 from landmarks.names import PAPER_SIX
 
 #: Skin tones (linear-ish RGB in [0, 1]) the demo picks from.
@@ -78,8 +82,6 @@ def random_identity(proto, seed: int = 0) -> Identity:
 
 def skin_texture(proto, seed: int = 0, size: int = 512) -> np.ndarray:
     """The prototype's texture re-toned to a random skin colour, with soft blotches."""
-    import cv2
-
     rng = np.random.default_rng(seed + 1)
     tone = SKIN_TONES[rng.integers(len(SKIN_TONES))] * rng.uniform(0.95, 1.05, 3)
     tex = getattr(proto, "texture", None)
@@ -103,9 +105,6 @@ def make_demo_scan(scan_dir, seed: int = 0, prototype=None, landmark_names=None,
     ``dropouts`` (off by default, so the demo's clicks never land on a hole) turns on the
     simulator's grazing, dark-region and blob dropouts.
     """
-    from adapt.pipeline import load_prototype
-    from adapt.scan.simulate import simulate_scan
-
     proto = load_prototype(prototype)
     ident = random_identity(proto, seed)
     V = ident(proto.vertices)
@@ -146,9 +145,6 @@ KIND = "demo"
 
 def run_demo(out_dir, seed: int = 0, prototype=None, method=None) -> dict:
     """Simulate a scan into ``OUT/scan`` and adapt the prototype to it into ``OUT/head``."""
-    from headfit.atomic import check_output_dir, os_errors_as_user_errors, write_marker
-    from adapt.pipeline import adapt_scan
-
     out_dir = check_output_dir(out_dir, kind=KIND, parents=True)
     with os_errors_as_user_errors(out_dir):
         out_dir.mkdir(parents=True, exist_ok=True)

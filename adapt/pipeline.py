@@ -9,18 +9,34 @@ whole call (imports and interpreter start-up excluded).
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 from pathlib import Path
 
 import numpy as np
 
+import prototype as proto_mod
+from adapt.export import outputs
+from adapt.export import texture as tx
+from adapt.fit import local
+from adapt.fit.global_align import DEFAULT_METHOD, EYE_CORNERS, METHODS, align, apply, eye_centres
+from adapt.fit.intersect import TargetIntersector
+from adapt.fit.lips import LIP_POINTS, mouth_corners
+from adapt.fit.profile import PROFILE_POINTS, profile_points
+from adapt.head import Head
+from adapt.scan.folder import load_scan
+from adapt.scan.meshing import build_target
+from headfit.atomic import check_output_dir
 from headfit.errors import HeadfitError
 from headfit.jsonio import jsonable
 from headfit.units import mm_per_unit
-from adapt.fit.global_align import DEFAULT_METHOD, EYE_CORNERS, METHODS, align, apply, eye_centres
-from adapt.head import Head
+from landmarks import auto
 from landmarks.checks import check_head_size, check_lifted
+from landmarks.io import Landmarks, read_landmarks
+from landmarks.lift import Lifter, lift_landmarks
+from landmarks.names import PAPER_SIX
+from prototype.muscles import embed_points
 
 
 _PROTO_CACHE: dict = {}
@@ -33,7 +49,6 @@ def load_prototype(prototype=None):
     key = "default" if prototype is None else str(Path(prototype).resolve())
     if key in _PROTO_CACHE:
         return _PROTO_CACHE[key]
-    import prototype as proto_mod
 
     try:
         p = proto_mod.load_default() if prototype is None else proto_mod.load(prototype)
@@ -60,8 +75,6 @@ def place_parts(proto, head_vertices, to_head, bound=None, aligned_head=None) ->
     by the adapted eye-contour size; teeth and the mouth socket follow the mean local
     displacement of the lips, so they stay behind them.
     """
-    from dataclasses import replace
-
     parts = {}
     if not getattr(proto, "parts", None):
         return parts
@@ -105,7 +118,7 @@ def place_parts(proto, head_vertices, to_head, bound=None, aligned_head=None) ->
                 m = None if a is None or b is None else (np.asarray(a) | np.asarray(b))
             shift = disp[np.asarray(m, bool)].mean(0) if m is not None and np.any(m) else np.zeros(3)
             nv = to_head(pv) + shift
-        parts[name] = replace(p, vertices=nv)
+        parts[name] = dataclasses.replace(p, vertices=nv)
     return parts
 
 
@@ -148,10 +161,7 @@ def slit_bridges(proto) -> np.ndarray:
 
 def _relief_points(vertices, faces, lm, intersector=None) -> dict:
     """Points found on a surface's relief in the head frame: the midline profile's
-    (:func:`adapt.fit.global_align.profile_points`) and the mouth corners (:mod:`adapt.fit.lips`)."""
-    from adapt.fit.global_align import profile_points
-    from adapt.fit.lips import mouth_corners
-
+    (:func:`adapt.fit.profile.profile_points`) and the mouth corners (:mod:`adapt.fit.lips`)."""
     lips = mouth_corners(vertices, faces, lm, intersector=intersector)
     st = lips.get("lips_stomion")
     return {**profile_points(vertices, faces, lm, intersector=intersector, stomion=None if st is None else st[1]),
@@ -184,10 +194,6 @@ def refit_eyes(rig, proto, vertices, faces):
 
     Returns ``(rig, bound)``: the new rig and it bound to ``vertices`` (one binding only).
     """
-    import dataclasses
-
-    from prototype import muscles as M
-
     bp = _bound_prototype(proto)
     bound = rig.bind(vertices, faces)
     if bp is None or not getattr(rig, "eyes", None):
@@ -208,7 +214,7 @@ def refit_eyes(rig, proto, vertices, faces):
         sides.append(s)
         centres.append(P1.mean(0) + k * (np.asarray(bp.eye_centres[s], float) - P0.mean(0)))
     if sides:  # both eyes in one call: one proximity index of the skin, not one per eye
-        embedded = M.embed_points(np.array(centres), vertices, faces, scale=scale, normals=bound.normals)
+        embedded = embed_points(np.array(centres), vertices, faces, scale=scale, normals=bound.normals)
         for s, sp in zip(sides, embedded):
             out.eyes[s].centre = sp
     # the binding depends on the eyes only through their centres: update it in place
@@ -231,13 +237,11 @@ def _bound_prototype(proto):
 
 # --------------------------------------------------------------------------- in memory
 def _target_in(target, vertices, scan_to_frame):
-    """F* as a :class:`adapt.fit.local.TargetIntersector` with ``vertices`` (F* moved into another
+    """F* as a :class:`adapt.fit.intersect.TargetIntersector` with ``vertices`` (F* moved into another
     frame by ``scan_to_frame``): rays are mapped into the scan-frame Embree scene that lifting
     built (``TargetMesh.ray_scene``) instead of building a scene of the moved copy."""
-    from adapt.fit import local
-
     own = getattr(target, "ray_scene", None)
-    return local.TargetIntersector(vertices, target.faces, getattr(target, "uv", None),
+    return TargetIntersector(vertices, target.faces, getattr(target, "uv", None),
                                    scene=own() if own is not None else None,
                                    to_scene=np.linalg.inv(scan_to_frame) if own is not None else None)
 
@@ -259,7 +263,7 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
     texture : bool
         Bake the scan texture into the atlas (else the prototype's texture is kept).
     profile : bool
-        ``rbf`` only: add midline-profile points (:func:`adapt.fit.global_align.profile_points`)
+        ``rbf`` only: add midline-profile points (:func:`adapt.fit.profile.profile_points`)
         for nose and chin when no click covers them.
 
     Returns
@@ -268,8 +272,6 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
         In the head frame (mm); ``scan_to_head`` maps the scan onto it; ``report`` holds counts,
         residuals and the method.
     """
-    from adapt.fit import local
-
     timings = {} if timings is None else timings
     warnings = [] if warnings is None else warnings
     t = time.perf_counter()
@@ -287,8 +289,6 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
     ignored = sorted(set(points3d) - set(pts))
     if ignored:
         warnings.append(f"landmarks unknown to the prototype ignored: {', '.join(ignored)}")
-    from landmarks.names import PAPER_SIX
-
     if method == "paper" and not all(n in pts for n in PAPER_SIX):
         missing = [n for n in PAPER_SIX if n not in pts]
         raise HeadfitError(f"method 'paper' needs the six paper landmarks; missing {', '.join(missing)}")
@@ -300,9 +300,6 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
         # Beyond the clicks: midline profile points (nasion, nose tip, subnasale, lower lip, chin)
         # and the mouth corners, found by the same geometric rule on prototype and scan, for the
         # features no click covers.
-        from adapt.fit.global_align import PROFILE_POINTS
-        from adapt.fit.lips import LIP_POINTS
-
         pp = _proto_profile(proto)
         S2H = al.scan_to_head
         lt_h = {n: apply(S2H, p) for n, p in pts.items()}
@@ -386,8 +383,6 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
 
     tex_info = {}
     if texture and getattr(target, "texture", None) is not None:
-        from adapt.export import texture as tx
-
         skin = None
         if "face" in masks:
             skin = np.asarray(masks["face"], bool) & ~interior
@@ -435,15 +430,8 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
 # --------------------------------------------------------------------------- files
 def read_points(scan, target, landmarks_file=None, auto_landmarks=False, warnings=None):
     """Landmarks of a scan: the given file, the folder's landmarks.json, or suggestions; lifted."""
-    from landmarks.io import read_landmarks
-    from landmarks.lift import lift_landmarks
-    from landmarks.names import PAPER_SIX
-
     warnings = [] if warnings is None else warnings
     if auto_landmarks and landmarks_file is None:
-        from landmarks import auto
-        from landmarks.io import Landmarks
-
         sug = auto.suggest(scan.reflectance)
         name = Path(scan.files.get("reflectance", "reflectance.png")).name
         lm = Landmarks(image=name, points=dict(sug.points), extra={"suggested": True})
@@ -462,8 +450,6 @@ def read_points(scan, target, landmarks_file=None, auto_landmarks=False, warning
         return pts, lm
     # Suggested points off the scan (the jaw line beyond the silhouette, say) are dropped with
     # a warning rather than stopping the run; the paper's six must lift.
-    from landmarks.lift import Lifter
-
     lifter = Lifter(target, where="suggested landmarks")
     pts, dropped = {}, []
     for name, xy in lm.points.items():
@@ -511,11 +497,6 @@ def adapt_scan(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_land
 
 
 def _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, method, preview) -> dict:
-    from adapt.export import outputs
-    from headfit.atomic import check_output_dir
-    from adapt.scan.meshing import build_target
-    from adapt.scan.folder import load_scan
-
     t_start = time.perf_counter()
     timings: dict = {}
     warnings: list = []

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from adapt.fit import global_align as ga
+from adapt.fit import profile
 from headfit.errors import HeadfitError
 
 # A synthetic face in the head frame, cylinder axis = y axis. Eye centres at z = 80; the upper lip
@@ -256,7 +257,7 @@ def test_subnasale_is_the_corner_not_the_deepest_point():
     # whose deepest point (y = 8) lies 10 mm below the corner, then the lip top at y = 0
     ys, z = _profile([(-45, -20), (0, 0.0), (8, -3.0), (18, -2.0), (30, 16.0), (35, 14.0)])
     tip, lip = np.array([0, 30.0, 16.0]), np.array([0, 0.0, 0.0])
-    p = ga.subnasale(ys, z, tip, lip, D)
+    p = profile.subnasale(ys, z, tip, lip, D)
     assert abs(p[1] - 18.0) <= 0.5
     s = (ys >= 0.02 * D) & (ys <= 30 - 0.05 * D)
     assert abs(ys[s][np.argmin(z[s])] - 8.0) <= 0.5  # what the deepest-point rule picked
@@ -275,17 +276,17 @@ def _lips(slit=False):
 
 def test_labrale_inferius_is_the_lower_lip_corner():
     ys, z = _lips()
-    p = ga.labrale_inferius(ys, z, np.array([0, 0.0, 0.0]), D)
+    p = profile.labrale_inferius(ys, z, np.array([0, 0.0, 0.0]), D)
     assert abs(p[1] + 18.0) <= 1.0  # the 3 mm smoothing moves an asymmetric corner a little
     # a mouth slit seen through gives the same point
-    q = ga.labrale_inferius(*_lips(slit=True), np.array([0, 0.0, 0.0]), D)
+    q = profile.labrale_inferius(*_lips(slit=True), np.array([0, 0.0, 0.0]), D)
     assert abs(q[1] - p[1]) <= 0.5
 
 
 def test_labrale_inferius_refuses_a_lip_without_a_corner():
     # the profile recedes steadily below the lip top: no notch, no lower lip border
     ys, z = _profile([(-45, -25.0), (0, 0.0), (35, 10.0)])
-    assert ga.labrale_inferius(ys, z, np.array([0, 0.0, 0.0]), D) is None
+    assert profile.labrale_inferius(ys, z, np.array([0, 0.0, 0.0]), D) is None
 
 
 def test_profile_points_on_the_prototype():
@@ -293,8 +294,8 @@ def test_profile_points_on_the_prototype():
 
     proto = prototype.load_default()
     lm = proto.landmarks()
-    pp = ga.profile_points(proto.vertices, proto.faces, lm)
-    assert set(pp) == set(ga.PROFILE_POINTS)
+    pp = profile.profile_points(proto.vertices, proto.faces, lm)
+    assert set(pp) == set(profile.PROFILE_POINTS)
     # the prototype's slit is bridged: the lower border lies on its lower lip, by iBUG 58
     assert np.linalg.norm(pp["profile_labrale_inferius"] - lm["ibug58"]) < 4.0
     assert np.linalg.norm(pp["profile_subnasale"] - lm["ibug34"]) < 4.0
@@ -307,13 +308,13 @@ def test_profile_points_beside_a_long_hole():
     proto = prototype.load_default()
     lm = proto.landmarks()
     V, F = np.asarray(proto.vertices), np.asarray(proto.faces)
-    full = ga.profile_points(V, F, lm)
-    _, _, c, m, d = ga.eyes_and_lip(lm)
+    full = profile.profile_points(V, F, lm)
+    _, _, c, m, d = profile.eyes_and_lip(lm)
     centre = V[F].mean(1)
 
     def holed(lo, hi):  # triangles near the midline between heights m + lo·d and m + hi·d removed
         cut = (np.abs(centre[:, 0] - c[0]) < 6.0) & (centre[:, 1] > m[1] + lo * d) & (centre[:, 1] < m[1] + hi * d)
-        return ga.profile_points(V, F[~cut], lm)
+        return profile.profile_points(V, F[~cut], lm)
 
     under_nose = holed(0.05, 0.25)  # the columella and the subnasale corner gone
     assert "profile_subnasale" not in under_nose

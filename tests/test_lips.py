@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from adapt.fit.global_align import labrale_inferius
+from adapt.fit.profile import labrale_inferius
 from adapt.fit.lips import LIP_POINTS, groove_strength, mouth_corners
 
 #: eye corners and lip top of the synthetic face (head frame, mm): eye–lip height 65, eye

@@ -37,6 +37,10 @@ Examples
 from __future__ import annotations
 
 import numpy as np
+from scipy.ndimage import distance_transform_edt, gaussian_filter
+
+from adapt.fit.intersect import TargetIntersector
+from adapt.fit.profile import eyes_and_lip
 
 #: the corner points, each with the iBUG point it stands for (a click of it makes it unnecessary)
 LIP_POINTS = {"lips_corner_right": "ibug49", "lips_corner_left": "ibug55"}
@@ -63,8 +67,6 @@ def groove_strength(z, h: float, d: float) -> np.ndarray:
         Eye–lip height: the image is smoothed over ``0.02 d`` and the strength is
         ``d · ∂²z/∂y²``, positive in a valley.
     """
-    from scipy.ndimage import gaussian_filter
-
     zs = gaussian_filter(np.asarray(z, float), 0.02 * d / h)
     return np.gradient(np.gradient(zs, h, axis=0), h, axis=0) * d
 
@@ -108,7 +110,7 @@ def mouth_corners(vertices, faces, lm: dict, intersector=None) -> dict:
         The surface (the scan's F* or the prototype skin) in the head frame.
     lm : dict
         At least the four eye corners and ``upper_lip_top``.
-    intersector : adapt.fit.local.TargetIntersector, optional
+    intersector : adapt.fit.intersect.TargetIntersector, optional
         Of the same mesh, to reuse its Embree scene.
 
     Returns
@@ -118,13 +120,8 @@ def mouth_corners(vertices, faces, lm: dict, intersector=None) -> dict:
         corner missing where its end is not seen; {} when there is no lip line (open mouth,
         beard, holes). ``lips_stomion`` is where the line crosses the midline: as an RBF point
         it did not help (ICT identities 10–29, 1.78 mm either way), it places the band of
-        :func:`adapt.fit.global_align.labrale_inferius`.
+        :func:`adapt.fit.profile.labrale_inferius`.
     """
-    from scipy.ndimage import distance_transform_edt
-
-    from adapt.fit.global_align import eyes_and_lip
-    from adapt.fit.local import TargetIntersector
-
     V = np.asarray(vertices, float)
     ref = eyes_and_lip(lm)
     if ref is None or len(faces) == 0:
