@@ -29,7 +29,7 @@ def heads():
     try:
         from prototype import load_default
         from prototype.byo import landmark_positions
-        from prototype.rig import rig_from_landmarks
+        from prototype.rig_placement import rig_from_landmarks
 
         p = load_default()
         rig = p.rig or rig_from_landmarks(p.vertices, p.faces, landmark_positions(p), p.masks)
@@ -38,7 +38,7 @@ def heads():
         print(f"(default prototype not available: {type(e).__name__}: {e})")
     from test_rig import synthetic_face
 
-    from prototype.rig import rig_from_landmarks
+    from prototype.rig_placement import rig_from_landmarks
 
     v, f, lm = synthetic_face(5)
     out.append((f"stand-in ellipsoid ({len(v)} v)", v, f, rig_from_landmarks(v, f, lm)))
@@ -98,7 +98,7 @@ def ict_agreement():
         print(f"(ICT comparison skipped: {e})")
         return
     from prototype.facs import ACTION_UNITS, controls_for
-    from prototype.rig import rig_from_landmarks
+    from prototype.rig_placement import rig_from_landmarks
 
     v, f = m.neutral, m.faces
     rig = rig_from_landmarks(v, f, m.landmarks(v))

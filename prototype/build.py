@@ -178,7 +178,7 @@ def build_prototype(with_rig: bool = True):
     rig = None
     if with_rig:
         try:
-            from prototype.rig import rig_from_landmarks
+            from prototype.rig_placement import rig_from_landmarks
         except ImportError:
             rig_from_landmarks = None
         if rig_from_landmarks is not None:

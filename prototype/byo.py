@@ -13,7 +13,7 @@ spec file. ``landmark_vertices`` is either a list of 68 indices in iBUG order or
 keeps only the first K vertices and the faces among them (drop eyeballs, teeth … that the skin
 does not own). ``masks`` (optional): ``name → list of vertex indices``. ``rig`` (optional): a rig
 JSON file to use instead of placing one automatically; otherwise the rig comes from
-:func:`prototype.rig.rig_from_landmarks` — the same code that rigs the default head.
+:func:`prototype.rig_placement.rig_from_landmarks` — the same code that rigs the default head.
 """
 
 from __future__ import annotations
@@ -85,7 +85,8 @@ def _landmark_tri(vertices, faces, index: dict):
 
 def load_byo(spec_path):
     """Load a bring-your-own prototype spec into a rigged ``Prototype`` (units converted to mm)."""
-    from prototype.rig import Rig, rig_from_landmarks
+    from prototype.rig import Rig
+    from prototype.rig_placement import rig_from_landmarks
 
     sp = Path(spec_path)
     spec = read_json(sp, "prototype spec")

@@ -1,6 +1,6 @@
 """FACS action units and the six universal expressions in terms of the rig's controls.
 
-Muscle names are those of :func:`prototype.rig.rig_from_landmarks`; ``_LR`` below means both
+Muscle names are those of :func:`prototype.rig_placement.rig_from_landmarks`; ``_LR`` below means both
 sides (``name_L`` and ``name_R``). Values are contractions / control values at AU intensity 1
 ("E" in FACS terms). The table was tuned by rendering each AU on the default prototype and the
 ICT head and looking at it, and the brow, cheek, chin and lip-corner muscles' placement against

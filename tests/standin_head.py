@@ -147,7 +147,7 @@ def rigged_face_head(subdiv: int = 4):
     """A Head on ``test_rig.synthetic_face`` with the *real* rig (``prototype.rig``) placed by
     ``rig_from_landmarks``, plus eyeballs at the rig's eye centres and two teeth rows."""
     from adapt.head import Head
-    from prototype.rig import rig_from_landmarks
+    from prototype.rig_placement import rig_from_landmarks
     from test_rig import synthetic_face
 
     v, f, lm = synthetic_face(subdiv)

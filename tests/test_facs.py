@@ -5,7 +5,7 @@ import pytest
 
 from headfit.errors import HeadfitError
 from prototype import facs
-from prototype.rig import rig_from_landmarks
+from prototype.rig_placement import rig_from_landmarks
 from test_rig import synthetic_face
 
 REQUIRED = [1, 2, 4, 5, 6, 7, 9, 10, 12, 15, 17, 20, 23, 25, 26, 27, 45]

@@ -5,6 +5,7 @@ import pytest
 
 from headfit.triangles import row_norms
 from prototype import muscles as M
+from prototype import surface_points as S
 
 
 def test_linear_muscle_hand_values():
@@ -75,12 +76,12 @@ def test_surface_points_roundtrip():
 
     s = trimesh.creation.icosphere(3, radius=50.0)
     targets = np.array([[0, 0, 40.0], [10, 20, 30], [0, 0, 60.0]])
-    pts = M.embed_points(targets, s.vertices, s.faces, scale=90.0)
-    np.testing.assert_allclose(M.evaluate_points(pts, s.vertices, s.faces, 90.0), targets, atol=1e-9)
-    under = M.embed_points(targets[:1], s.vertices, s.faces, depths=[0.1], scale=90.0)
-    p = M.evaluate_points(under, s.vertices, s.faces, 90.0)[0]
+    pts = S.embed_points(targets, s.vertices, s.faces, scale=90.0)
+    np.testing.assert_allclose(S.evaluate_points(pts, s.vertices, s.faces, 90.0), targets, atol=1e-9)
+    under = S.embed_points(targets[:1], s.vertices, s.faces, depths=[0.1], scale=90.0)
+    p = S.evaluate_points(under, s.vertices, s.faces, 90.0)[0]
     assert np.linalg.norm(p) == pytest.approx(50.0 - 9.0, abs=0.3)  # 9 mm under a 50 mm sphere
-    assert M.SurfacePoint.from_json(pts[1].to_json()) == pts[1]
+    assert S.SurfacePoint.from_json(pts[1].to_json()) == pts[1]
 
 
 def test_row_norms_equal_numpy_norm_bit_for_bit():

@@ -7,6 +7,7 @@ import pytest
 
 from headfit.errors import HeadfitError
 from prototype import rig as R
+from prototype.rig_placement import rig_from_landmarks
 
 # A canonical frontal iBUG-68 layout in mm (x, y), nasion at the origin, subject's right at -x.
 _IBUG_XY = {
@@ -42,7 +43,7 @@ def synthetic_face(subdiv: int = 5):
 @pytest.fixture(scope="module")
 def face():
     v, f, lm = synthetic_face()
-    rig = R.rig_from_landmarks(v, f, lm)
+    rig = rig_from_landmarks(v, f, lm)
     return v, f, lm, rig, rig.bind(v, f)
 
 
@@ -198,10 +199,10 @@ def test_blink_and_gaze(face):
 def test_bad_input(face):
     v, f, lm, rig, b = face
     with pytest.raises(HeadfitError, match="missing ibug05"):
-        R.rig_from_landmarks(v, f, {k: p for k, p in lm.items() if k != "ibug05"})
+        rig_from_landmarks(v, f, {k: p for k, p in lm.items() if k != "ibug05"})
     mirrored = {k: p * [1, 1, -1] for k, p in lm.items()}
     with pytest.raises(HeadfitError, match="mirrored"):
-        R.rig_from_landmarks(v * [1, 1, -1], f[:, ::-1], mirrored)
+        rig_from_landmarks(v * [1, 1, -1], f[:, ::-1], mirrored)
     with pytest.raises(HeadfitError, match="unknown rig control"):
         b.deform({"smile": 1.0})
 

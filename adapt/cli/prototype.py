@@ -29,7 +29,7 @@ def _load(args):
     proto = load_default()
     if proto.rig is None:
         from prototype.byo import landmark_positions
-        from prototype.rig import rig_from_landmarks
+        from prototype.rig_placement import rig_from_landmarks
 
         proto.rig = rig_from_landmarks(proto.vertices, proto.faces, landmark_positions(proto), proto.masks)
     return proto
