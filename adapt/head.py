@@ -6,9 +6,33 @@ takes a ``Head``, so the exporters can be built and tested on ``Head.from_protot
 
 from __future__ import annotations
 
+import pickle
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from headfit.memo import LRU, content_key
+
+#: rigs bound to skins, by the content of the rig and of the skin: the bindings a head's
+#: outputs (glTF, previews, rig.json) and the prototype's eyes share
+_BINDINGS = LRU(4)
+
+
+def _binding_key(rig, vertices, faces) -> str:
+    """The content of a rig (its pickle: every muscle, the jaw, lids and eyes) and of a skin."""
+    return content_key(np.asarray(vertices, float), np.asarray(faces, np.int64),
+                       np.frombuffer(pickle.dumps(rig, protocol=pickle.HIGHEST_PROTOCOL), np.uint8))
+
+
+def bind_rig(rig, vertices, faces):
+    """``rig.bind(vertices, faces)``, cached by the content of the three."""
+    return _BINDINGS.get(_binding_key(rig, vertices, faces), lambda: rig.bind(vertices, faces))
+
+
+def remember_binding(rig, vertices, faces, bound) -> None:
+    """Keep ``bound`` (``rig`` already bound to that skin by the caller, e.g. while refitting
+    its eyes) as :func:`bind_rig`'s answer for them."""
+    _BINDINGS.get(_binding_key(rig, vertices, faces), lambda: bound)
 
 
 @dataclass
@@ -76,12 +100,8 @@ class Head:
         )
 
     def bound_rig(self):
-        """The rig bound to this head's skin (cached)."""
-        br = getattr(self, "_bound", None)
-        if br is None and self.rig is not None:
-            br = self.rig.bind(self.vertices, self.faces)
-            object.__setattr__(self, "_bound", br)
-        return br
+        """The rig bound to this head's skin (:func:`bind_rig`: cached by content), or None."""
+        return None if self.rig is None else bind_rig(self.rig, self.vertices, self.faces)
 
     def meshes_for_render(self, vertices=None, part_transforms=None):
         """List of mesh dicts for :func:`prototype.render.render` (skin + parts)."""

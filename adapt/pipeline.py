@@ -24,12 +24,13 @@ from adapt.fit.global_align import DEFAULT_METHOD, EYE_CORNERS, METHODS, align, 
 from adapt.fit.intersect import TargetIntersector
 from adapt.fit.lips import LIP_POINTS, mouth_corners
 from adapt.fit.profile import PROFILE_POINTS, profile_points
-from adapt.head import Head
+from adapt.head import Head, bind_rig, remember_binding
 from adapt.scan.folder import load_scan
 from adapt.scan.meshing import build_target
 from headfit.atomic import check_output_dir
 from headfit.errors import HeadfitError
 from headfit.jsonio import jsonable
+from headfit.memo import LRU, content_key
 from headfit.units import mm_per_unit
 from landmarks import auto
 from landmarks.checks import check_head_size, check_lifted
@@ -39,25 +40,39 @@ from landmarks.names import PAPER_SIX
 from prototype.muscles import embed_points
 
 
-_PROTO_CACHE: dict = {}
+#: Loaded prototypes, by what identifies one: ``"default"`` or the folder's resolved path with
+#: the modification stamps of its files (an asset folder rebuilt in place is read again).
+_PROTOTYPES = LRU(4)
+
+
+def _prototype_key(folder: Path) -> tuple:
+    """The cache key of a prototype folder: its resolved path and its files' (mtime, size)."""
+    stamps = []
+    for name in ("prototype.json", "arrays.npz"):
+        try:
+            st = (folder / name).stat()
+            stamps.append((st.st_mtime_ns, st.st_size))
+        except OSError:
+            stamps.append(None)
+    return (str(folder.resolve()), *stamps)
 
 
 def load_prototype(prototype=None):
     """The prototype: an object is returned as is, a path is loaded (cached), None = the default."""
     if prototype is not None and not isinstance(prototype, (str, Path)):
         return prototype
-    key = "default" if prototype is None else str(Path(prototype).resolve())
-    if key in _PROTO_CACHE:
-        return _PROTO_CACHE[key]
+    key = "default" if prototype is None else _prototype_key(Path(prototype))
+    return _PROTOTYPES.get(key, lambda: _read_prototype(prototype))
 
+
+def _read_prototype(prototype):
+    """Read the default prototype (None) or the asset folder ``prototype``; one-line errors."""
     try:
-        p = proto_mod.load_default() if prototype is None else proto_mod.load(prototype)
+        return proto_mod.load_default() if prototype is None else proto_mod.load(prototype)
     except HeadfitError:
         raise
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise HeadfitError(f"cannot read the prototype ({type(e).__name__}: {e})", path=prototype) from None
-    _PROTO_CACHE[key] = p
-    return p
 
 
 def _timer(timings, name, t0):
@@ -67,6 +82,29 @@ def _timer(timings, name, t0):
 
 
 # --------------------------------------------------------------------------- parts and rig
+def _eye_size(landmarks, side) -> float:
+    """Mean distance of an eye's contour points (iBUG 37–42 / 43–48, else its two corners) from
+    their centre: the eye's size, to scale an eyeball by."""
+    contour = range(37, 43) if side == "R" else range(43, 49)
+    points = [landmarks[f"ibug{i:02d}"] for i in contour if f"ibug{i:02d}" in landmarks]
+    if len(points) < 2:
+        corners = ("right_eye_outer", "right_eye_inner") if side == "R" else ("left_eye_outer", "left_eye_inner")
+        points = [landmarks[k] for k in corners if k in landmarks]
+    points = np.asarray(points, float)
+    return float(np.linalg.norm(points - points.mean(0), axis=1).mean()) if len(points) >= 2 else 1.0
+
+
+def _lip_mask(masks, part_name):
+    """The lip vertices a mouth part follows: the upper lip for the upper teeth, the lower lip
+    for the lower teeth, both for the mouth socket (None without the masks)."""
+    if part_name == "teeth_upper":
+        return masks.get("upper_lip")
+    if part_name == "teeth_lower":
+        return masks.get("lower_lip")
+    upper, lower = masks.get("upper_lip"), masks.get("lower_lip")
+    return None if upper is None or lower is None else (np.asarray(upper) | np.asarray(lower))
+
+
 def place_parts(proto, head_vertices, to_head, bound=None, aligned_head=None) -> dict:
     """Carry the prototype's eyes, teeth and mouth socket over to the adapted skin.
 
@@ -78,47 +116,32 @@ def place_parts(proto, head_vertices, to_head, bound=None, aligned_head=None) ->
     parts = {}
     if not getattr(proto, "parts", None):
         return parts
-    V = np.asarray(head_vertices, float)
-    A = np.asarray(aligned_head, float) if aligned_head is not None else np.asarray(to_head(proto.vertices), float)
-    disp = V - A
+    skin = np.asarray(head_vertices, float)
+    aligned = np.asarray(aligned_head, float) if aligned_head is not None else np.asarray(to_head(proto.vertices), float)
+    local_shift = skin - aligned
     masks = getattr(proto, "masks", {}) or {}
-    lm_new = proto.landmarks(V)
-    lm_old = proto.landmarks(np.asarray(proto.vertices, float))
+    lm_head = proto.landmarks(skin)
+    lm_proto = proto.landmarks(np.asarray(proto.vertices, float))
+    proto_bound = _bound_prototype(proto) if bound is not None else None
 
-    def eye_size(lm, side):
-        idx = range(37, 43) if side == "R" else range(43, 49)
-        pts = [lm[f"ibug{i:02d}"] for i in idx if f"ibug{i:02d}" in lm]
-        if len(pts) < 2:
-            c = ("right_eye_outer", "right_eye_inner") if side == "R" else ("left_eye_outer", "left_eye_inner")
-            pts = [lm[k] for k in c if k in lm]
-        pts = np.asarray(pts, float)
-        return float(np.linalg.norm(pts - pts.mean(0), axis=1).mean()) if len(pts) >= 2 else 1.0
-
-    for name, p in proto.parts.items():
-        pv = np.asarray(p.vertices, float)
+    for name, part in proto.parts.items():
+        part_vertices = np.asarray(part.vertices, float)
         side = name[-1] if name.startswith("eye_") else None
         if side in ("L", "R"):
-            c_old = pv.mean(0)
+            centre_proto = part_vertices.mean(0)
             if bound is not None and side in getattr(bound, "eye_centres", {}):
-                c_new = np.asarray(bound.eye_centres[side], float)
-                if getattr(proto, "_bound_proto", None) is not None:
-                    c_old = np.asarray(proto._bound_proto.eye_centres[side], float)
+                centre_head = np.asarray(bound.eye_centres[side], float)
+                if proto_bound is not None:
+                    centre_proto = np.asarray(proto_bound.eye_centres[side], float)
             else:
-                c_new = to_head(c_old[None])[0]
-            k = eye_size(lm_new, side) / max(eye_size(lm_old, side), 1e-9)
-            nv = c_new + k * (pv - c_old)
+                centre_head = to_head(centre_proto[None])[0]
+            size_ratio = _eye_size(lm_head, side) / max(_eye_size(lm_proto, side), 1e-9)
+            placed = centre_head + size_ratio * (part_vertices - centre_proto)
         else:
-            m = None
-            if name == "teeth_upper":
-                m = masks.get("upper_lip")
-            elif name == "teeth_lower":
-                m = masks.get("lower_lip")
-            else:
-                a, b = masks.get("upper_lip"), masks.get("lower_lip")
-                m = None if a is None or b is None else (np.asarray(a) | np.asarray(b))
-            shift = disp[np.asarray(m, bool)].mean(0) if m is not None and np.any(m) else np.zeros(3)
-            nv = to_head(pv) + shift
-        parts[name] = dataclasses.replace(p, vertices=nv)
+            lips = _lip_mask(masks, name)
+            shift = local_shift[np.asarray(lips, bool)].mean(0) if lips is not None and np.any(lips) else np.zeros(3)
+            placed = to_head(part_vertices) + shift
+        parts[name] = dataclasses.replace(part, vertices=placed)
     return parts
 
 
@@ -126,58 +149,60 @@ SLITS = (("mouth_slit", "upper_lip", "lower_lip"),
          ("eye_opening", "upper_eyelid_L", "lower_eyelid_L"),
          ("eye_opening", "upper_eyelid_R", "lower_eyelid_R"))
 
+#: slit bridges by the content of the skin and the masks they come from
+_BRIDGES = LRU(4)
+
 
 def slit_bridges(proto) -> np.ndarray:
-    """(K, 2) vertex pairs across the mouth slit and the eye openings (cached on the object).
+    """(K, 2) vertex pairs across the mouth slit and the eye openings (cached by content).
 
     Each rim vertex of one side is paired with the nearest rim vertex of the other side, so the
     Laplacian ties the lips (and lids) together and they keep their opening instead of
     crossing when the fitted skin around them moves.
     """
-    b = getattr(proto, "_slit_bridges", None)
-    if b is not None:
-        return b
-    m = getattr(proto, "masks", {}) or {}
-    V = np.asarray(proto.vertices, float)
+    masks = getattr(proto, "masks", {}) or {}
+    skin = np.asarray(proto.vertices, float)
+    slits = [names for names in SLITS if all(k in masks for k in names)]
+    key = content_key(skin, *(np.asarray(masks[k], bool) for names in slits for k in names))
+    return _BRIDGES.get(key, lambda: _slit_pairs(skin, masks, slits))
+
+
+def _slit_pairs(skin, masks, slits) -> np.ndarray:
+    """:func:`slit_bridges` computed: for each ``(slit, upper, lower)`` mask triple, the rim
+    vertices of either side paired with their nearest on the other."""
     pairs = []
-    for slit, up, lo in SLITS:
-        if not all(k in m for k in (slit, up, lo)):
+    for slit, upper, lower in slits:
+        in_slit = np.asarray(masks[slit], bool)
+        upper_rim = np.flatnonzero(in_slit & np.asarray(masks[upper], bool) & ~np.asarray(masks[lower], bool))
+        lower_rim = np.flatnonzero(in_slit & np.asarray(masks[lower], bool) & ~np.asarray(masks[upper], bool))
+        if not len(upper_rim) or not len(lower_rim):
             continue
-        s = np.asarray(m[slit], bool)
-        a = np.flatnonzero(s & np.asarray(m[up], bool) & ~np.asarray(m[lo], bool))
-        c = np.flatnonzero(s & np.asarray(m[lo], bool) & ~np.asarray(m[up], bool))
-        if not len(a) or not len(c):
-            continue
-        d = np.linalg.norm(V[a][:, None] - V[c][None], axis=2)
-        pairs += [(i, c[j]) for i, j in zip(a, d.argmin(1))]
-        pairs += [(a[i], j) for j, i in zip(c, d.argmin(0))]
-    b = np.unique(np.array(pairs, np.int64).reshape(-1, 2), axis=0) if pairs else np.zeros((0, 2), np.int64)
-    try:
-        object.__setattr__(proto, "_slit_bridges", b)
-    except (AttributeError, TypeError):
-        pass
-    return b
+        dist = np.linalg.norm(skin[upper_rim][:, None] - skin[lower_rim][None], axis=2)
+        pairs += [(i, lower_rim[j]) for i, j in zip(upper_rim, dist.argmin(1))]
+        pairs += [(upper_rim[i], j) for j, i in zip(lower_rim, dist.argmin(0))]
+    return np.unique(np.array(pairs, np.int64).reshape(-1, 2), axis=0) if pairs else np.zeros((0, 2), np.int64)
 
 
 def _relief_points(vertices, faces, lm, intersector=None) -> dict:
     """Points found on a surface's relief in the head frame: the midline profile's
     (:func:`adapt.fit.profile.profile_points`) and the mouth corners (:mod:`adapt.fit.lips`)."""
     lips = mouth_corners(vertices, faces, lm, intersector=intersector)
-    st = lips.get("lips_stomion")
-    return {**profile_points(vertices, faces, lm, intersector=intersector, stomion=None if st is None else st[1]),
+    stomion = lips.get("lips_stomion")
+    return {**profile_points(vertices, faces, lm, intersector=intersector,
+                             stomion=None if stomion is None else stomion[1]),
             **lips}
 
 
-def _proto_profile(proto) -> dict:
-    """The prototype's relief points (:func:`_relief_points`, cached on the object)."""
-    pp = getattr(proto, "_profile_points", None)
-    if pp is None:
-        pp = _relief_points(proto.vertices, proto.faces, proto.landmarks())
-        try:
-            object.__setattr__(proto, "_profile_points", pp)
-        except (AttributeError, TypeError):
-            pass
-    return pp
+#: the prototype's relief points by the content of its skin and landmarks
+_PROTO_RELIEF = LRU(4)
+
+
+def _proto_profile(proto, lm_proto) -> dict:
+    """The prototype's relief points (:func:`_relief_points`; ``lm_proto`` its landmarks),
+    cached by content."""
+    key = content_key(proto.vertices, proto.faces, np.array(list(lm_proto)),
+                      np.array([lm_proto[n] for n in lm_proto], float).reshape(-1, 3))
+    return _PROTO_RELIEF.get(key, lambda: _relief_points(proto.vertices, proto.faces, lm_proto))
 
 
 EYE_CONTOURS = {"R": tuple(f"ibug{i:02d}" for i in range(37, 43)),
@@ -194,45 +219,41 @@ def refit_eyes(rig, proto, vertices, faces):
 
     Returns ``(rig, bound)``: the new rig and it bound to ``vertices`` (one binding only).
     """
-    bp = _bound_prototype(proto)
+    proto_bound = _bound_prototype(proto)
     bound = rig.bind(vertices, faces)
-    if bp is None or not getattr(rig, "eyes", None):
+    if proto_bound is None or not getattr(rig, "eyes", None):
         return rig, bound
-    lm_old = proto.landmarks()
-    lm_new = proto.landmarks(vertices)
-    # only the eyes change: a new Rig sharing everything else (a deep copy cost 4 ms a scan)
-    out = dataclasses.replace(rig, eyes={s: dataclasses.replace(e) for s, e in rig.eyes.items()})
-    scale = bound.scale
+    lm_proto = proto.landmarks()
+    lm_head = proto.landmarks(vertices)
+    # only the eyes change: a new Rig sharing everything else, not a deep copy of it
+    out = dataclasses.replace(rig, eyes={side: dataclasses.replace(e) for side, e in rig.eyes.items()})
     sides, centres = [], []
-    for s, eye in out.eyes.items():
-        names = [n for n in EYE_CONTOURS.get(s, ()) if n in lm_old]
-        if len(names) < 3 or s not in bp.eye_centres:
+    for side in out.eyes:
+        names = [n for n in EYE_CONTOURS.get(side, ()) if n in lm_proto]
+        if len(names) < 3 or side not in proto_bound.eye_centres:
             continue
-        P0 = np.array([lm_old[n] for n in names])
-        P1 = np.array([lm_new[n] for n in names])
-        k = np.sqrt(((P1 - P1.mean(0)) ** 2).sum(1).mean() / max(((P0 - P0.mean(0)) ** 2).sum(1).mean(), 1e-12))
-        sides.append(s)
-        centres.append(P1.mean(0) + k * (np.asarray(bp.eye_centres[s], float) - P0.mean(0)))
+        contour_proto = np.array([lm_proto[n] for n in names])
+        contour_head = np.array([lm_head[n] for n in names])
+        size_ratio = np.sqrt(((contour_head - contour_head.mean(0)) ** 2).sum(1).mean()
+                             / max(((contour_proto - contour_proto.mean(0)) ** 2).sum(1).mean(), 1e-12))
+        sides.append(side)
+        centres.append(contour_head.mean(0)
+                       + size_ratio * (np.asarray(proto_bound.eye_centres[side], float) - contour_proto.mean(0)))
     if sides:  # both eyes in one call: one proximity index of the skin, not one per eye
-        embedded = embed_points(np.array(centres), vertices, faces, scale=scale, normals=bound.normals)
-        for s, sp in zip(sides, embedded):
-            out.eyes[s].centre = sp
+        embedded = embed_points(np.array(centres), vertices, faces, scale=bound.scale, normals=bound.normals)
+        for side, surface_point in zip(sides, embedded):
+            out.eyes[side].centre = surface_point
     # the binding depends on the eyes only through their centres: update it in place
     bound.rig = out
-    bound.eye_centres = {s: bound._eval([e.centre])[0] for s, e in out.eyes.items()}
+    bound.eye_centres = {side: bound._eval([e.centre])[0] for side, e in out.eyes.items()}
     return out, bound
 
 
 def _bound_prototype(proto):
-    """The prototype's own rig bound to its own skin (cached on the object)."""
-    b = getattr(proto, "_bound_proto", None)
-    if b is None and getattr(proto, "rig", None) is not None:
-        b = proto.rig.bind(np.asarray(proto.vertices, float), np.asarray(proto.faces, np.int64))
-        try:
-            object.__setattr__(proto, "_bound_proto", b)
-        except (AttributeError, TypeError):
-            pass
-    return b
+    """The prototype's own rig bound to its own skin (cached by content, :func:`adapt.head.bind_rig`)."""
+    if getattr(proto, "rig", None) is None:
+        return None
+    return bind_rig(proto.rig, np.asarray(proto.vertices, float), np.asarray(proto.faces, np.int64))
 
 
 # --------------------------------------------------------------------------- in memory
@@ -242,8 +263,8 @@ def _target_in(target, vertices, scan_to_frame):
     built (``TargetMesh.ray_scene``) instead of building a scene of the moved copy."""
     own = getattr(target, "ray_scene", None)
     return TargetIntersector(vertices, target.faces, getattr(target, "uv", None),
-                                   scene=own() if own is not None else None,
-                                   to_scene=np.linalg.inv(scan_to_frame) if own is not None else None)
+                             scene=own() if own is not None else None,
+                             to_scene=np.linalg.inv(scan_to_frame) if own is not None else None)
 
 
 def adapt_target(target, points3d: dict, prototype=None, method: str | None = None, *,
@@ -281,150 +302,228 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
     if method not in METHODS:
         raise HeadfitError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     units = getattr(target, "units", "mm") or "mm"
-    k = mm_per_unit(units)
-    check_head_size(points3d, units)
-
-    lm_p = proto.landmarks()
-    pts = {n: np.asarray(p, float) for n, p in points3d.items() if n in lm_p}
-    ignored = sorted(set(points3d) - set(pts))
-    if ignored:
-        warnings.append(f"landmarks unknown to the prototype ignored: {', '.join(ignored)}")
-    if method == "paper" and not all(n in pts for n in PAPER_SIX):
-        missing = [n for n in PAPER_SIX if n not in pts]
-        raise HeadfitError(f"method 'paper' needs the six paper landmarks; missing {', '.join(missing)}")
-    al = align(lm_p, pts, proto.vertices, method=method, mm_per_unit=k, proto_faces=proto.faces)
-    clicked = dict(pts)
-    used_profile = []
-    relief_frame = None  # (scan → frame, F* there, its intersector): reused by the local fit
-    if method == "rbf" and profile:
-        # Beyond the clicks: midline profile points (nasion, nose tip, subnasale, lower lip, chin)
-        # and the mouth corners, found by the same geometric rule on prototype and scan, for the
-        # features no click covers.
-        pp = _proto_profile(proto)
-        S2H = al.scan_to_head
-        lt_h = {n: apply(S2H, p) for n, p in pts.items()}
-        # the relief rules measure from the eye corners and the lip top: where one was not
-        # clicked (or could not be lifted), the similarity-aligned prototype's stands in
-        lt_h = {**{n: apply(al.proto_to_frame, lm_p[n]) for n in (*EYE_CORNERS, "upper_lip_top") if n in lm_p}, **lt_h}
-        tv_h = apply(S2H, np.asarray(target.vertices, float))
-        relief_frame = (S2H, tv_h, _target_in(target, tv_h, S2H))
-        tp = _relief_points(tv_h, target.faces, lt_h, intersector=relief_frame[2])
-        H2S = np.linalg.inv(S2H)
-        extra = {n: apply(H2S, tp[n]) for n, ib in {**PROFILE_POINTS, **LIP_POINTS}.items()
-                 if n in tp and n in pp and ib not in pts}
-        if extra:
-            used_profile = sorted(extra)
-            lm_p = {**lm_p, **{n: pp[n] for n in extra}}
-            pts = {**pts, **extra}
-            al = align(lm_p, pts, proto.vertices, method=method, mm_per_unit=k, proto_faces=proto.faces)
-    if method == "rbf" and al.warp is None:
-        warnings.append("the landmarks disagree too much for an RBF pre-warp without folds; similarity only")
-    if al.params.get("outliers"):
-        warnings.append(f"landmarks rejected as outliers by the robust similarity: {', '.join(al.params['outliers'])}")
-    skin0 = np.asarray(proto.vertices, float)
-    faces = np.asarray(proto.faces, np.int64)
-    aligned = al.prototype_in_frame(skin0)
+    scale = mm_per_unit(units)
+    lm_proto, clicked = _known_landmarks(proto, points3d, method, units, warnings)
+    glob = _global_stage(proto, target, lm_proto, clicked, method, scale, profile, warnings)
+    aligned = glob.alignment.prototype_in_frame(np.asarray(proto.vertices, float))
     t = _timer(timings, "global", t)
 
-    if relief_frame is not None and np.array_equal(relief_frame[0], al.scan_to_frame):
-        _, tv, tgt = relief_frame  # the relief points' similarity is the clicks' alone: same frame
-    else:
-        tv = al.scan_in_frame(np.asarray(target.vertices, float))
-        tgt = _target_in(target, tv, al.scan_to_frame)
-    masks = getattr(proto, "masks", {}) or {}
-    interior = np.asarray(masks.get("interior", np.zeros(len(skin0), bool)), bool)
-    scale = float(np.linalg.norm(eye_centres(lm_p)[0] - eye_centres(lm_p)[1])) if "right_eye_outer" in lm_p else 60.0
-    s_head = float(np.linalg.norm(eye_centres({n: apply(al.proto_to_frame, lm_p[n]) for n in lm_p})[0]
-                                  - eye_centres({n: apply(al.proto_to_frame, lm_p[n]) for n in lm_p})[1])) / scale
-    md = max_distance if max_distance is not None else 0.3 * scale * s_head
-    # folds are judged against the prototype under the affine part of the alignment
-    M = al.proto_to_frame[:3, :3]
-    ref = local.face_normals(skin0, faces) @ np.linalg.inv(M) * np.sign(np.linalg.det(M))
-    # the rims of the mouth slit and the eye openings are grazed by their rays, which may
-    # meet the opposite lip or lid: they follow their neighbours instead, so the slits stay open
-    rims = np.zeros(len(skin0), bool)
-    for name in ("mouth_slit", "eye_opening"):
-        if name in masks:
-            rims |= np.asarray(masks[name], bool)
-    # the clicked landmarks stay on the clicks: their triangles' corners are anchored where the
-    # aligned prototype puts them, shifted by what is left between landmark and click
-    lt_frame = {n: al.scan_in_frame(np.asarray(p, float)[None])[0] for n, p in clicked.items()}
-    lm_aligned = proto.landmarks(aligned)
-    a_idx, a_goal = [], []
-    # (the six of the paper only, and not for the paper's own method: anchoring every iBUG
-    # click fights the fit and crumples the skin between close clicks)
-    for n, q in lt_frame.items():
-        if method != "paper" and n in PAPER_SIX and n in proto.landmark_tri and n in lm_aligned:
-            tri_v = faces[proto.landmark_tri[n][0]]
-            a_idx += list(tri_v)
-            a_goal += list(aligned[tri_v] + (q - lm_aligned[n]))
-    anchors = (np.array(a_idx, np.int64), np.array(a_goal, float).reshape(-1, 3))
-    fit = local.adapt_local(aligned, faces, tgt, al.axis, interior=interior, free=rims, max_distance=md,
-                            ref_normals=ref, bridges=slit_bridges(proto), anchors=anchors)
-    V = apply(al.frame_to_head, fit.vertices)
+    target_frame = _target_frame(target, glob)
+    fit, fit_max_distance = _local_stage(proto, glob, target_frame, aligned, clicked, method, max_distance)
+    head_vertices = apply(glob.alignment.frame_to_head, fit.vertices)
     t = _timer(timings, "local", t)
 
-    # rig carry-over: rebinding the skin-relative rig, eyes/teeth refit, landmarks re-evaluated
-    def to_head(p):
-        return apply(al.frame_to_head, al.prototype_in_frame(np.asarray(p, float)))
-
-    rig = getattr(proto, "rig", None)
-    head = Head(vertices=V, faces=faces, uv=np.asarray(proto.uv, float), texture=getattr(proto, "texture", None),
-                parts={}, rig=rig, landmarks={}, masks=dict(masks), scan_to_head=al.scan_to_head,
-                units="mm", name=getattr(proto, "name", "head"), scan_uv=fit.scan_uv,
-                scan_texture=getattr(target, "texture", None), fitted=fit.fitted)
-    bound = None
-    if rig is not None:
-        head.rig, bound = refit_eyes(rig, proto, V, faces)
-        object.__setattr__(head, "_bound", bound)
-    head.parts = place_parts(proto, V, to_head, bound, apply(al.frame_to_head, aligned))
-    head.landmarks = {n: np.asarray(p, float) for n, p in proto.landmarks(V).items()}
+    head = _carry_rig(proto, glob.alignment, fit, head_vertices, apply(glob.alignment.frame_to_head, aligned), target)
     t = _timer(timings, "rig", t)
 
     tex_info = {}
     if texture and getattr(target, "texture", None) is not None:
-        skin = None
-        if "face" in masks:
-            skin = np.asarray(masks["face"], bool) & ~interior
-        # trust the scan colour less where the scanner saw the skin at a grazing angle
-        fwd = np.linalg.inv(al.frame_to_head)[:3, :3] @ np.array([0.0, 0.0, 1.0])
-        ok = fit.tri >= 0
-        conf = np.zeros(len(V))
-        tn = tgt.normals[fit.tri[ok]]
-        facing = tn @ fwd
-        if np.median(facing) < 0:
-            facing = -facing
-        conf[ok] = np.clip((facing - 0.45) / 0.4, 0, 1)
-        head.texture, tex_info = tx.bake(proto.uv, faces, fit.scan_uv, target.texture,
-                                         getattr(proto, "texture", None), skin=skin, confidence=conf)
+        head.texture, tex_info = _bake_texture(proto, glob.alignment, fit, target_frame, target)
     t = _timer(timings, "texture", t)
 
-    # residuals at the landmarks: adapted prototype landmark vs the lifted one (mm)
-    inv = np.linalg.inv(al.scan_to_head)
-    lres = {}
-    for n, p in clicked.items():
-        q = apply(al.scan_to_head, p)
-        lres[n] = float(np.linalg.norm(head.landmarks[n] - q))
-    res = fit.residual if fit.residual is not None and len(fit.residual) else np.zeros(1)
-    head.report = {
+    head.report = _report(head, glob, fit, target, clicked, method, fit_max_distance, tex_info, warnings)
+    return head
+
+
+def _known_landmarks(proto, points3d, method, units, warnings):
+    """``(the prototype's landmarks, the clicks it knows)``: unknown names dropped with a
+    warning, a head of implausible size and ``paper`` without its six refused."""
+    check_head_size(points3d, units)
+    lm_proto = proto.landmarks()
+    known = {n: np.asarray(p, float) for n, p in points3d.items() if n in lm_proto}
+    ignored = sorted(set(points3d) - set(known))
+    if ignored:
+        warnings.append(f"landmarks unknown to the prototype ignored: {', '.join(ignored)}")
+    if method == "paper" and not all(n in known for n in PAPER_SIX):
+        missing = [n for n in PAPER_SIX if n not in known]
+        raise HeadfitError(f"method 'paper' needs the six paper landmarks; missing {', '.join(missing)}")
+    return lm_proto, known
+
+
+@dataclasses.dataclass
+class _GlobalStage:
+    """What the global stage hands on: the alignment, the landmark pairs it used (clicks and
+    relief points), the relief points used, and F* moved into the frame of the relief points'
+    search as ``(scan → frame, F* vertices there, its intersector)`` or None."""
+
+    alignment: object
+    lm_proto: dict
+    lm_target: dict
+    relief_used: list
+    relief_frame: tuple | None
+
+
+def _global_stage(proto, target, lm_proto, clicked, method, scale, profile, warnings) -> _GlobalStage:
+    """Section 4.2 (or the similarity / RBF alignment), with the relief points for ``rbf``;
+    ``scale``: millimetres per scan unit."""
+    alignment = align(lm_proto, clicked, proto.vertices, method=method, mm_per_unit=scale, proto_faces=proto.faces)
+    glob = _GlobalStage(alignment, lm_proto, clicked, [], None)
+    if method == "rbf" and profile:
+        glob = _with_relief_points(proto, target, glob, scale)
+    if method == "rbf" and glob.alignment.warp is None:
+        warnings.append("the landmarks disagree too much for an RBF pre-warp without folds; similarity only")
+    if glob.alignment.params.get("outliers"):
+        warnings.append("landmarks rejected as outliers by the robust similarity: "
+                        f"{', '.join(glob.alignment.params['outliers'])}")
+    return glob
+
+
+def _with_relief_points(proto, target, glob: _GlobalStage, scale) -> _GlobalStage:
+    """Beyond the clicks: midline profile points (nasion, nose tip, subnasale, lower lip, chin)
+    and the mouth corners, found by the same geometric rule on prototype and scan, for the
+    features no click covers; the alignment redone with them."""
+    alignment, lm_proto, clicked = glob.alignment, glob.lm_proto, glob.lm_target
+    proto_relief = _proto_profile(proto, lm_proto)
+    scan_to_head = alignment.scan_to_head
+    clicked_head = {n: apply(scan_to_head, p) for n, p in clicked.items()}
+    # the relief rules measure from the eye corners and the lip top: where one was not
+    # clicked (or could not be lifted), the similarity-aligned prototype's stands in
+    clicked_head = {**{n: apply(alignment.proto_to_frame, lm_proto[n]) for n in (*EYE_CORNERS, "upper_lip_top")
+                       if n in lm_proto}, **clicked_head}
+    target_head = apply(scan_to_head, np.asarray(target.vertices, float))
+    relief_frame = (scan_to_head, target_head, _target_in(target, target_head, scan_to_head))
+    target_relief = _relief_points(target_head, target.faces, clicked_head, intersector=relief_frame[2])
+    head_to_scan = np.linalg.inv(scan_to_head)
+    extra = {n: apply(head_to_scan, target_relief[n]) for n, ibug in {**PROFILE_POINTS, **LIP_POINTS}.items()
+             if n in target_relief and n in proto_relief and ibug not in clicked}
+    if not extra:
+        return _GlobalStage(alignment, lm_proto, clicked, [], relief_frame)
+    lm_proto = {**lm_proto, **{n: proto_relief[n] for n in extra}}
+    lm_target = {**clicked, **extra}
+    alignment = align(lm_proto, lm_target, proto.vertices, method="rbf", mm_per_unit=scale, proto_faces=proto.faces)
+    return _GlobalStage(alignment, lm_proto, lm_target, sorted(extra), relief_frame)
+
+
+def _target_frame(target, glob: _GlobalStage):
+    """F* in the adaptation frame, as an intersector (the relief search's when it is the same
+    frame: the relief points' similarity is the clicks' alone)."""
+    relief_frame = glob.relief_frame
+    if relief_frame is not None and np.array_equal(relief_frame[0], glob.alignment.scan_to_frame):
+        return relief_frame[2]
+    moved = glob.alignment.scan_in_frame(np.asarray(target.vertices, float))
+    return _target_in(target, moved, glob.alignment.scan_to_frame)
+
+
+def _slit_rims(masks, n) -> np.ndarray:
+    """(n,) bool: the rims of the mouth slit and the eye openings. Their rays graze them and may
+    meet the opposite lip or lid: they follow their neighbours instead, so the slits stay open."""
+    rims = np.zeros(n, bool)
+    for name in ("mouth_slit", "eye_opening"):
+        if name in masks:
+            rims |= np.asarray(masks[name], bool)
+    return rims
+
+
+def _landmark_anchors(proto, alignment, aligned, faces, clicked, method):
+    """``(vertex indices, goals)`` holding the clicked landmarks on the clicks: their
+    triangles' corners where the aligned prototype puts them, shifted by what is left between
+    landmark and click. The six of the paper only, and not for the paper's own method:
+    anchoring every iBUG click fights the fit and crumples the skin between close clicks."""
+    clicked_frame = {n: alignment.scan_in_frame(np.asarray(p, float)[None])[0] for n, p in clicked.items()}
+    lm_aligned = proto.landmarks(aligned)
+    indices, goals = [], []
+    for n, click in clicked_frame.items():
+        if method != "paper" and n in PAPER_SIX and n in proto.landmark_tri and n in lm_aligned:
+            corners = faces[proto.landmark_tri[n][0]]
+            indices += list(corners)
+            goals += list(aligned[corners] + (click - lm_aligned[n]))
+    return np.array(indices, np.int64), np.array(goals, float).reshape(-1, 3)
+
+
+def _local_stage(proto, glob: _GlobalStage, target_frame, aligned, clicked, method, max_distance):
+    """Section 4.3: the ``aligned`` prototype skin fitted to F* by :func:`adapt.fit.local.adapt_local`.
+    Returns ``(fit, the hit distance limit used, mm)``."""
+    alignment, lm_proto = glob.alignment, glob.lm_proto
+    skin = np.asarray(proto.vertices, float)
+    faces = np.asarray(proto.faces, np.int64)
+    masks = getattr(proto, "masks", {}) or {}
+    interior = np.asarray(masks.get("interior", np.zeros(len(skin), bool)), bool)
+    if "right_eye_outer" in lm_proto:
+        eyes = eye_centres(lm_proto)
+        eye_distance = float(np.linalg.norm(eyes[0] - eyes[1]))
+    else:
+        eye_distance = 60.0
+    eyes_aligned = eye_centres({n: apply(alignment.proto_to_frame, lm_proto[n]) for n in lm_proto})
+    head_scale = float(np.linalg.norm(eyes_aligned[0] - eyes_aligned[1])) / eye_distance
+    limit = max_distance if max_distance is not None else 0.3 * eye_distance * head_scale
+    # folds are judged against the prototype under the affine part of the alignment
+    affine = alignment.proto_to_frame[:3, :3]
+    ref = local.face_normals(skin, faces) @ np.linalg.inv(affine) * np.sign(np.linalg.det(affine))
+    anchors = _landmark_anchors(proto, alignment, aligned, faces, clicked, method)
+    fit = local.adapt_local(aligned, faces, target_frame, alignment.axis, interior=interior,
+                            free=_slit_rims(masks, len(skin)), max_distance=limit, ref_normals=ref,
+                            bridges=slit_bridges(proto), anchors=anchors)
+    return fit, limit
+
+
+def _carry_rig(proto, alignment, fit, head_vertices, aligned_head, target) -> Head:
+    """The adapted head: the skin-relative rig rebound to the fitted skin (eyes refit), the
+    parts placed and the landmarks re-evaluated (``aligned_head``: the aligned prototype skin
+    in the head frame, before the local fit)."""
+    faces = np.asarray(proto.faces, np.int64)
+
+    def to_head(points):
+        return apply(alignment.frame_to_head, alignment.prototype_in_frame(np.asarray(points, float)))
+
+    rig = getattr(proto, "rig", None)
+    head = Head(vertices=head_vertices, faces=faces, uv=np.asarray(proto.uv, float),
+                texture=getattr(proto, "texture", None), parts={}, rig=rig, landmarks={},
+                masks=dict(getattr(proto, "masks", {}) or {}), scan_to_head=alignment.scan_to_head,
+                units="mm", name=getattr(proto, "name", "head"), scan_uv=fit.scan_uv,
+                scan_texture=getattr(target, "texture", None), fitted=fit.fitted)
+    bound = None
+    if rig is not None:
+        head.rig, bound = refit_eyes(rig, proto, head_vertices, faces)
+        remember_binding(head.rig, head_vertices, faces, bound)
+    head.parts = place_parts(proto, head_vertices, to_head, bound, aligned_head)
+    head.landmarks = {n: np.asarray(p, float) for n, p in proto.landmarks(head_vertices).items()}
+    return head
+
+
+def _bake_texture(proto, alignment, fit, target_frame, target):
+    """Eq 20's scan colours baked into the prototype's atlas, trusting the scan colour less
+    where the scanner saw the skin at a grazing angle. Returns ``(texture, info)``."""
+    masks = getattr(proto, "masks", {}) or {}
+    skin = None
+    if "face" in masks:
+        interior = np.asarray(masks.get("interior", np.zeros(len(proto.vertices), bool)), bool)
+        skin = np.asarray(masks["face"], bool) & ~interior
+    forward = np.linalg.inv(alignment.frame_to_head)[:3, :3] @ np.array([0.0, 0.0, 1.0])
+    hit = fit.tri >= 0
+    confidence = np.zeros(len(fit.vertices))
+    facing = target_frame.normals[fit.tri[hit]] @ forward
+    if np.median(facing) < 0:
+        facing = -facing
+    confidence[hit] = np.clip((facing - 0.45) / 0.4, 0, 1)
+    return tx.bake(proto.uv, np.asarray(proto.faces, np.int64), fit.scan_uv, target.texture,
+                   getattr(proto, "texture", None), skin=skin, confidence=confidence)
+
+
+def _report(head, glob: _GlobalStage, fit, target, clicked, method, fit_max_distance, tex_info, warnings) -> dict:
+    """The adaptation's part of ``report.json``: counts, residuals at the landmarks (adapted
+    prototype landmark against the lifted one, mm) and of the fit, the alignment."""
+    alignment = glob.alignment
+    residuals = {n: float(np.linalg.norm(head.landmarks[n] - apply(alignment.scan_to_head, p)))
+                 for n, p in clicked.items()}
+    fit_residual = fit.residual if fit.residual is not None and len(fit.residual) else np.zeros(1)
+    return {
         "method": method,
-        "counts": {**fit.counts, "skin_vertices": int(len(V)), "skin_triangles": int(len(faces)),
+        "counts": {**fit.counts, "skin_vertices": int(len(head.vertices)), "skin_triangles": int(len(head.faces)),
                    "target_vertices": int(len(target.vertices)), "target_triangles": int(len(target.faces))},
-        "landmark_residuals_mm": lres,
-        "landmark_residual_mean_mm": float(np.mean(list(lres.values()))) if lres else None,
-        "landmark_residual_inlier_mean_mm": float(np.mean([lres[n] for n in al.inliers if n in lres]))
-        if any(n in lres for n in al.inliers) else None,
-        "fit_residual_mm": {"mean": float(np.mean(res)), "median": float(np.median(res)),
-                            "p95": float(np.percentile(res, 95)), "max": float(np.max(res))},
-        "max_distance_mm": float(md),
-        "scan_to_head": al.scan_to_head.tolist(),
-        "head_to_scan": inv.tolist(),
-        "alignment": {"method": al.method, "inliers": al.inliers, "profile_points": used_profile,
-                      **jsonable(al.params)},
+        "landmark_residuals_mm": residuals,
+        "landmark_residual_mean_mm": float(np.mean(list(residuals.values()))) if residuals else None,
+        "landmark_residual_inlier_mean_mm": float(np.mean([residuals[n] for n in alignment.inliers if n in residuals]))
+        if any(n in residuals for n in alignment.inliers) else None,
+        "fit_residual_mm": {"mean": float(np.mean(fit_residual)), "median": float(np.median(fit_residual)),
+                            "p95": float(np.percentile(fit_residual, 95)), "max": float(np.max(fit_residual))},
+        "max_distance_mm": float(fit_max_distance),
+        "scan_to_head": alignment.scan_to_head.tolist(),
+        "head_to_scan": np.linalg.inv(alignment.scan_to_head).tolist(),
+        "alignment": {"method": alignment.method, "inliers": alignment.inliers, "profile_points": glob.relief_used,
+                      **jsonable(alignment.params)},
         "texture": tex_info,
         "warnings": warnings,
     }
-    return head
 
 
 # --------------------------------------------------------------------------- files

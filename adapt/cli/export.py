@@ -80,7 +80,6 @@ def posed_head(head, expression=None):
             p = dataclasses.replace(p, vertices=np.asarray(p.vertices, float) @ M[:3, :3].T + M[:3, 3])
         parts[name] = p
     posed = dataclasses.replace(head, vertices=bound.deform(w), parts=parts)
-    object.__setattr__(posed, "_bound", None)
     return posed
 
 
