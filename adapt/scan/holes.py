@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 from scipy import ndimage
+from scipy.sparse.csgraph import connected_components
 
 from headfit.laplacian import splu_spd
 
@@ -256,8 +257,6 @@ def fill_mesh_holes(vertices, faces, max_perimeter: float, uv=None):
     -------
     vertices, faces, uv, synthetic (N', ) bool, HoleReport
     """
-    from scipy.spatial import Delaunay
-
     V = np.asarray(vertices, dtype=np.float64)
     F = np.asarray(faces, dtype=np.int64)
     loops = boundary_loops(F)
@@ -265,17 +264,8 @@ def fill_mesh_holes(vertices, faces, max_perimeter: float, uv=None):
     n0 = len(V)
     if not loops:
         return V, F, uv, np.zeros(n0, bool), rep
-    # the outer border of a component is its longest loop
-    from scipy.sparse.csgraph import connected_components
-
-    ncomp, comp = connected_components(_mesh_laplacian(n0, F) != 0, directed=False)
-    per = [float(np.linalg.norm(V[lp] - V[np.roll(lp, -1)], axis=1).sum()) for lp in loops]
-    outer = {}
-    for k, lp in enumerate(loops):
-        c = comp[lp[0]]
-        if c not in outer or per[k] > per[outer[c]]:
-            outer[c] = k
-    outer_ids = set(outer.values())
+    perimeters = [float(np.linalg.norm(V[lp] - V[np.roll(lp, -1)], axis=1).sum()) for lp in loops]
+    outer_ids = _outer_loops(n0, F, loops, perimeters)
     e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     mean_edge = float(np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1).mean())
     newV, newF, newUV = [V], [F], [None if uv is None else np.asarray(uv, dtype=np.float64)]
@@ -284,62 +274,20 @@ def fill_mesh_holes(vertices, faces, max_perimeter: float, uv=None):
     for k, lp in enumerate(loops):
         if k in outer_ids:
             continue
-        if per[k] > max_perimeter or len(set(lp.tolist())) < len(lp):  # too big, or pinched
+        if perimeters[k] > max_perimeter or len(set(lp.tolist())) < len(lp):  # too big, or pinched
             rep.skipped += 1
             continue
-        P = V[lp]
-        c = P.mean(axis=0)
-        _, _, vt = np.linalg.svd(P - c)
-        ax = vt[:2]
-        q = (P - c) @ ax.T  # loop in its best-fit plane
-        # interior lattice points at the mesh's edge length, kept well inside the loop
-        lo, hi = q.min(axis=0), q.max(axis=0)
-        gx, gy = np.meshgrid(np.arange(lo[0], hi[0], mean_edge), np.arange(lo[1], hi[1], mean_edge))
-        g = np.stack([gx.ravel(), gy.ravel()], axis=1)
-        if len(g):
-            inside = _inside_polygon(g, q)
-            g = g[inside]
-            if len(g):
-                d = np.min(np.linalg.norm(g[:, None, :] - q[None, :, :], axis=2), axis=1)
-                g = g[d > 0.5 * mean_edge]
-        pts2 = np.vstack([q, g])
-        try:
-            tri = Delaunay(pts2)
-        except Exception:
+        patch = _hole_patch(V, lp, nV, mean_edge, existing)
+        if patch is None:
             rep.skipped += 1
             continue
-        s = tri.simplices
-        cen = pts2[s].mean(axis=1)
-        s = s[_inside_polygon(cen, q)]
-        if len(s) == 0:
-            rep.skipped += 1
-            continue
-        kl = len(lp)
-        idx = np.concatenate([lp, nV + np.arange(len(g))])
-        fs = idx[s]
-        # orient like the surrounding faces: the loop runs opposite to the faces' winding
-        a, b = pts2[s[:, 1]] - pts2[s[:, 0]], pts2[s[:, 2]] - pts2[s[:, 0]]
-        ccw = (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]) > 0
-        fs[~ccw] = fs[~ccw][:, [0, 2, 1]]
-        # boundary_loops walks each loop against the surrounding faces' edges, so the patch must
-        # traverse the loop in loop order: CCW triangles when the loop is CCW in this plane
-        area = 0.5 * np.sum(q[:, 0] * np.roll(q[:, 1], -1) - np.roll(q[:, 0], -1) * q[:, 1])
-        if area < 0:
-            fs = fs[:, [0, 2, 1]]
-        # a patch must only add edges: in a non-simple projection (noisy borders, pinched
-        # loops) a triangle could reuse an existing edge and make the mesh non-manifold
-        loop_edges = set(zip(lp.tolist(), np.roll(lp, -1).tolist()))
-        pe = [(int(a), int(b)) for a, b in np.concatenate([fs[:, [0, 1]], fs[:, [1, 2]], fs[:, [2, 0]]]).tolist()]
-        if any(ed in existing or ((ed[1], ed[0]) in existing and ed not in loop_edges) for ed in pe):
-            rep.skipped += 1
-            continue
-        existing.update(pe)
-        newV.append(c + g @ ax)
+        points, fs, area = patch
+        newV.append(points)
         newF.append(fs)
         if uv is not None:
-            newUV.append(np.zeros((len(g), 2)))
-        nV += len(g)
-        rep.filled.append(kl)
+            newUV.append(np.zeros((len(points), 2)))
+        nV += len(points)
+        rep.filled.append(len(lp))
         rep.areas.append(float(abs(area)))
     if not rep.filled:
         return V, F, uv, np.zeros(n0, bool), rep
@@ -348,25 +296,98 @@ def fill_mesh_holes(vertices, faces, max_perimeter: float, uv=None):
     synth = np.zeros(len(V2), bool)
     synth[n0:] = True
     if synth.any():
-        # biharmonic fairing of the new vertices with everything else fixed
-        L = _mesh_laplacian(len(V2), F2).tocsc()
-        u = np.flatnonzero(synth)
-        rows = np.unique(sp.csr_matrix(L[:, u]).nonzero()[0])
-        Lr = L[rows]
-        X0 = V2.copy()
-        X0[u] = 0
-        Lu = Lr[:, u]
-        A = (Lu.T @ Lu).tocsc()
-        lu = splu_spd(A)
-        V2[u] = lu.solve(np.asarray(Lu.T @ (-(Lr @ X0))))
-        UV2 = None
-        if uv is not None:
-            U0 = np.vstack(newUV)
-            U0[u] = 0
-            U0[u] = lu.solve(np.asarray(Lu.T @ (-(Lr @ U0))))
-            UV2 = U0
+        V2, UV2 = _fair_new_vertices(V2, F2, synth, np.vstack(newUV) if uv is not None else None)
         return V2, F2, UV2, synth, rep
     return V2, F2, (np.vstack(newUV) if uv is not None else None), synth, rep
+
+
+def _outer_loops(n: int, F, loops, perimeters) -> set:
+    """The loops that are a component's outer border: each component's longest loop."""
+    _, comp = connected_components(_mesh_laplacian(n, F) != 0, directed=False)
+    outer = {}
+    for k, lp in enumerate(loops):
+        c = comp[lp[0]]
+        if c not in outer or perimeters[k] > perimeters[outer[c]]:
+            outer[c] = k
+    return set(outer.values())
+
+
+def _hole_patch(V, lp, first_new: int, mean_edge: float, existing: set):
+    """A patch closing the hole bounded by loop ``lp``: ``(new points, triangles, signed area)``
+    or None when the loop cannot be patched.
+
+    The loop is projected onto its best-fit plane, filled with lattice points at the mesh's
+    edge length and Delaunay-triangulated; the new points are numbered from ``first_new``.
+    ``existing``: the mesh's directed edges, extended with the patch's when it is accepted.
+    """
+    from scipy.spatial import Delaunay  # lazy: scipy.spatial is heavy and only mesh scans' holes need it
+
+    P = V[lp]
+    c = P.mean(axis=0)
+    _, _, vt = np.linalg.svd(P - c)
+    ax = vt[:2]
+    q = (P - c) @ ax.T  # loop in its best-fit plane
+    # interior lattice points at the mesh's edge length, kept well inside the loop
+    lo, hi = q.min(axis=0), q.max(axis=0)
+    gx, gy = np.meshgrid(np.arange(lo[0], hi[0], mean_edge), np.arange(lo[1], hi[1], mean_edge))
+    g = np.stack([gx.ravel(), gy.ravel()], axis=1)
+    if len(g):
+        inside = _inside_polygon(g, q)
+        g = g[inside]
+        if len(g):
+            d = np.min(np.linalg.norm(g[:, None, :] - q[None, :, :], axis=2), axis=1)
+            g = g[d > 0.5 * mean_edge]
+    pts2 = np.vstack([q, g])
+    try:
+        tri = Delaunay(pts2)
+    except Exception:
+        return None
+    s = tri.simplices
+    cen = pts2[s].mean(axis=1)
+    s = s[_inside_polygon(cen, q)]
+    if len(s) == 0:
+        return None
+    idx = np.concatenate([lp, first_new + np.arange(len(g))])
+    fs = idx[s]
+    # orient like the surrounding faces: the loop runs opposite to the faces' winding
+    a, b = pts2[s[:, 1]] - pts2[s[:, 0]], pts2[s[:, 2]] - pts2[s[:, 0]]
+    ccw = (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]) > 0
+    fs[~ccw] = fs[~ccw][:, [0, 2, 1]]
+    # boundary_loops walks each loop against the surrounding faces' edges, so the patch must
+    # traverse the loop in loop order: CCW triangles when the loop is CCW in this plane
+    area = 0.5 * np.sum(q[:, 0] * np.roll(q[:, 1], -1) - np.roll(q[:, 0], -1) * q[:, 1])
+    if area < 0:
+        fs = fs[:, [0, 2, 1]]
+    # a patch must only add edges: in a non-simple projection (noisy borders, pinched
+    # loops) a triangle could reuse an existing edge and make the mesh non-manifold
+    loop_edges = set(zip(lp.tolist(), np.roll(lp, -1).tolist()))
+    pe = [(int(a), int(b)) for a, b in np.concatenate([fs[:, [0, 1]], fs[:, [1, 2]], fs[:, [2, 0]]]).tolist()]
+    if any(ed in existing or ((ed[1], ed[0]) in existing and ed not in loop_edges) for ed in pe):
+        return None
+    existing.update(pe)
+    return c + g @ ax, fs, area
+
+
+def _fair_new_vertices(V2, F2, synth, uv):
+    """Biharmonic fairing of the new vertices (``synth``) with everything else fixed: their
+    positions and, when given, their texture coordinates ``uv`` (new rows ignored)."""
+    L = _mesh_laplacian(len(V2), F2).tocsc()
+    u = np.flatnonzero(synth)
+    rows = np.unique(sp.csr_matrix(L[:, u]).nonzero()[0])
+    Lr = L[rows]
+    X0 = V2.copy()
+    X0[u] = 0
+    Lu = Lr[:, u]
+    A = (Lu.T @ Lu).tocsc()
+    lu = splu_spd(A)
+    V2[u] = lu.solve(np.asarray(Lu.T @ (-(Lr @ X0))))
+    UV2 = None
+    if uv is not None:
+        U0 = uv
+        U0[u] = 0
+        U0[u] = lu.solve(np.asarray(Lu.T @ (-(Lr @ U0))))
+        UV2 = U0
+    return V2, UV2
 
 
 __all__ = ["HoleReport", "fill_grid_holes", "grid_hole_labels", "fill_mesh_holes", "boundary_loops"]

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
@@ -30,6 +31,8 @@ from headfit.errors import HeadfitError
 from headfit.units import mm_per_unit
 from adapt.scan.holes import fill_grid_holes, fill_mesh_holes
 from adapt.scan.folder import Scan
+from adapt.scan.rangeio import write_mesh_obj, write_mesh_ply
+from headfit.rays import RayScene
 from headfit.triangles import centroid_columns, corner_columns, corner_normals, face_normals, row_norms
 
 
@@ -51,8 +54,6 @@ class TargetMesh:
         and the local fit cast against the same F* (:class:`headfit.rays.RayScene`)."""
         s = self.__dict__.get("_ray_scene")
         if s is None or s[0] is not self.vertices or s[1] is not self.faces:
-            from headfit.rays import RayScene
-
             s = (self.vertices, self.faces, RayScene(self.vertices, self.faces, robust=True))
             self.__dict__["_ray_scene"] = s
         return s[2]
@@ -62,10 +63,10 @@ class TargetMesh:
         state.pop("_ray_scene", None)
         return state
 
-    def face_normals(self) -> np.ndarray:
-        v = self.vertices[self.faces]
-        n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
-        return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    def unit_normals(self) -> np.ndarray:
+        """Unit triangle normals (M, 3), towards the scanner."""
+        n = face_normals(self.vertices, self.faces)
+        return n / np.maximum(row_norms(n, keepdims=True), 1e-300)
 
 
 DEFAULTS = dict(
@@ -206,7 +207,7 @@ def _lattice_faces(ok: np.ndarray, P: np.ndarray) -> np.ndarray:
 
 def _delaunay_faces(ok: np.ndarray) -> np.ndarray:
     """scipy Delaunay of the valid samples' pixel positions; only lattice-sized triangles kept."""
-    from scipy.spatial import Delaunay
+    from scipy.spatial import Delaunay  # lazy: scipy.spatial is heavy and only the delaunay method needs it
 
     R, C = ok.shape
     rr, cc = np.nonzero(ok)
@@ -303,91 +304,30 @@ def build_target(scan: Scan, **options) -> TargetMesh:
     t0 = time.perf_counter()
     if scan.mesh is not None:
         return _build_from_mesh(scan, opt, t0)
-    P0 = scan.points
-    valid0 = scan.valid
-    R, C = valid0.shape
-    samples_in = int(valid0.sum())
-    esq = _grid_edges_sq(P0)
-    spacing = grid_spacing(P0, esq)
-    mm = mm_per_unit(scan.units)  # scan units → mm
-
-    valid = remove_spikes(P0, valid0, opt["spike"] * spacing, esq)
-    removed_spikes = samples_in - int(valid.sum())
-    P = P0
-    if removed_spikes:
-        P = P0.copy()
-        P[~valid] = np.nan
-    camera = _camera_position(scan, P0, valid0, opt["camera"])
-    if opt["smooth"]:
-        if camera is None:
-            vd = np.broadcast_to([0.0, 0.0, 1.0], P.shape)
-        else:
-            vd = camera - np.nan_to_num(P)
-            vd = vd / np.maximum(np.linalg.norm(vd, axis=-1, keepdims=True), 1e-300)
-        P = smooth_along_rays(P, valid, vd, opt["smooth_sigma"] * spacing, int(opt["smooth"]))
-
-    synth = np.zeros((R, C), bool)
-    labels = None
-    hole_sizes: list[int] = []
-    holes_skipped = 0
-    if opt["fill_holes"]:
-        max_px = int(opt["max_hole_area"] / (mm * mm) / (spacing * spacing))
-        P, labels, hrep = fill_grid_holes(P, valid, max_px)
-        synth = labels > 0
-        hole_sizes, holes_skipped = list(hrep.filled), hrep.skipped
-    ok = valid | synth
-    if opt["method"] == "grid":
-        faces = _lattice_faces(ok, P)
-    elif opt["method"] == "delaunay":
-        faces = _delaunay_faces(ok)
-    else:
-        raise HeadfitError(f"unknown meshing method {opt['method']!r} (grid or delaunay)")
+    R, C = scan.valid.shape
+    samples_in = int(scan.valid.sum())
+    edges_sq = _grid_edges_sq(scan.points)
+    spacing = grid_spacing(scan.points, edges_sq)
+    P, valid, camera = _clean_samples(scan, opt, spacing, edges_sq)
+    holes = _fill_holes(P, valid, opt, spacing, mm_per_unit(scan.units))
+    P = holes.points
+    faces = _triangulate(valid | holes.synthetic, P, opt["method"])
     Pf = P.reshape(-1, 3)
     bad = bad_triangles(Pf, faces, spacing, opt["max_edge"], opt["max_angle"], camera)
-    if labels is not None and synth.any():
-        # A fill that produces discontinuity/grazing triangles interpolated across a jump
-        # (e.g. behind the nose in a profile scan): put that hole back.
-        lf = labels.ravel()[faces]
-        rejected = np.unique(lf[bad[:, None] & (lf > 0)])
-        rejected = rejected[rejected > 0]
-        if len(rejected):
-            back = np.isin(labels, rejected)
-            synth &= ~back
-            touch = back.ravel()[faces].any(axis=1)
-            bad |= touch
-            counts = np.bincount(labels.ravel())
-            counts[rejected] = 0
-            hole_sizes = [int(c) for c in counts[1:] if c > 0]
-            holes_skipped += len(rejected)
+    bad = _reopen_bad_fills(holes, faces, bad)
     n_tri_all = len(faces)
     faces = faces[~bad]
     removed_tri = n_tri_all - len(faces)
     faces, removed_comp = drop_small_components(R * C, faces, opt["min_component"])
     removed_comp_tri = n_tri_all - removed_tri - len(faces)
-    in_use = np.zeros(R * C, bool)
-    in_use[faces.ravel()] = True
-    used = np.flatnonzero(in_use)
-    if len(used) == 0:
-        raise HeadfitError("no triangles left after cleaning (scan too sparse or too noisy)", path=scan.files.get("range"))
-    remap = np.full(R * C, -1, np.int64)
-    remap[used] = np.arange(len(used))
-    faces = remap[faces]
+    used, faces = _used_vertices(R * C, faces, scan)
     V = Pf[used]
     rr, cc = np.divmod(used, C)
     H, W = scan.reflectance.shape[:2]
     uv = uv_from_pixels(scan.pixel_coords(rr, cc), W, H)
-    # Normals towards the scanner: the lattice winding faces +z in a y-up frame; flip the whole
-    # mesh when the data's frame is mirrored or looks the other way.
-    n = face_normals(V, faces)  # = np.cross of the edges, coordinate by coordinate
-    if camera is None:
-        view = np.array([0.0, 0.0, 1.0])
-    else:  # camera − centroids (the same values as from V[faces])
-        cen = centroid_columns(corner_columns(V, faces))
-        view = np.column_stack([camera[k] - cen[k] for k in range(3)])
-    if np.sum(n * view) < 0:
-        faces = faces[:, [0, 2, 1]]
-    synthetic = synth.ravel()[used]
-    filled_sizes = [int(s) for s in hole_sizes]
+    faces = _orient_towards_scanner(V, faces, camera)
+    synthetic = holes.synthetic.ravel()[used]
+    filled_sizes = [int(s) for s in holes.sizes]
     report = {
         "samples_in": samples_in,
         "grid": [R, C],
@@ -396,9 +336,9 @@ def build_target(scan: Scan, **options) -> TargetMesh:
         "holes_filled": len(filled_sizes),
         "largest_hole": max(filled_sizes) if filled_sizes else 0,
         "largest_hole_area": float(max(filled_sizes) * spacing * spacing) if filled_sizes else 0.0,
-        "holes_left_open": int(holes_skipped),
+        "holes_left_open": int(holes.skipped),
         "synthetic_vertices": int(synthetic.sum()),
-        "removed_spikes": int(removed_spikes),
+        "removed_spikes": int(samples_in - int(valid.sum())),
         "removed_triangles": int(removed_tri),
         "removed_components": int(removed_comp),
         "removed_component_triangles": int(removed_comp_tri),
@@ -413,6 +353,105 @@ def build_target(scan: Scan, **options) -> TargetMesh:
     )
 
 
+def _clean_samples(scan: Scan, opt: dict, spacing: float, edges_sq):
+    """The range grid without its spikes (NaN there), smoothed along the view rays when asked:
+    ``(points, valid, camera)``."""
+    P0, valid0 = scan.points, scan.valid
+    valid = remove_spikes(P0, valid0, opt["spike"] * spacing, edges_sq)
+    P = P0
+    if int(valid0.sum()) - int(valid.sum()):
+        P = P0.copy()
+        P[~valid] = np.nan
+    camera = _camera_position(scan, P0, valid0, opt["camera"])
+    if opt["smooth"]:
+        if camera is None:
+            view_dirs = np.broadcast_to([0.0, 0.0, 1.0], P.shape)
+        else:
+            view_dirs = camera - np.nan_to_num(P)
+            view_dirs = view_dirs / np.maximum(np.linalg.norm(view_dirs, axis=-1, keepdims=True), 1e-300)
+        P = smooth_along_rays(P, valid, view_dirs, opt["smooth_sigma"] * spacing, int(opt["smooth"]))
+    return P, valid, camera
+
+
+@dataclass
+class _GridHoles:
+    """The range grid after hole filling: its points, which samples are fills (``synthetic``),
+    each fill's hole label (0: a scanned sample; None when nothing was filled), the filled
+    holes' sizes in samples and how many holes were left open."""
+
+    points: np.ndarray
+    synthetic: np.ndarray
+    labels: np.ndarray | None
+    sizes: list
+    skipped: int
+
+
+def _fill_holes(P, valid, opt: dict, spacing: float, mm: float) -> _GridHoles:
+    """Fill the grid's interior holes up to ``max_hole_area`` (mm², ``mm`` = mm per scan unit)."""
+    if not opt["fill_holes"]:
+        return _GridHoles(P, np.zeros(valid.shape, bool), None, [], 0)
+    max_px = int(opt["max_hole_area"] / (mm * mm) / (spacing * spacing))
+    P, labels, hrep = fill_grid_holes(P, valid, max_px)
+    return _GridHoles(P, labels > 0, labels, list(hrep.filled), hrep.skipped)
+
+
+def _triangulate(ok, P, method: str) -> np.ndarray:
+    """Triangles over the grid samples ``ok`` by ``method`` ("grid" or "delaunay")."""
+    if method == "grid":
+        return _lattice_faces(ok, P)
+    if method == "delaunay":
+        return _delaunay_faces(ok)
+    raise HeadfitError(f"unknown meshing method {method!r} (grid or delaunay)")
+
+
+def _reopen_bad_fills(holes: _GridHoles, faces, bad):
+    """``bad`` with every triangle touching a fill that made discontinuity or grazing triangles:
+    such a fill interpolated across a jump (e.g. behind the nose in a profile scan), so its
+    hole is put back (``holes`` updated in place)."""
+    labels, synth = holes.labels, holes.synthetic
+    if labels is None or not synth.any():
+        return bad
+    label_of_face = labels.ravel()[faces]
+    rejected = np.unique(label_of_face[bad[:, None] & (label_of_face > 0)])
+    rejected = rejected[rejected > 0]
+    if len(rejected):
+        back = np.isin(labels, rejected)
+        synth &= ~back
+        touch = back.ravel()[faces].any(axis=1)
+        bad |= touch
+        counts = np.bincount(labels.ravel())
+        counts[rejected] = 0
+        holes.sizes = [int(c) for c in counts[1:] if c > 0]
+        holes.skipped += len(rejected)
+    return bad
+
+
+def _used_vertices(n_samples: int, faces, scan: Scan):
+    """The grid samples the triangles use (sorted) and the triangles renumbered onto them."""
+    in_use = np.zeros(n_samples, bool)
+    in_use[faces.ravel()] = True
+    used = np.flatnonzero(in_use)
+    if len(used) == 0:
+        raise HeadfitError("no triangles left after cleaning (scan too sparse or too noisy)", path=scan.files.get("range"))
+    remap = np.full(n_samples, -1, np.int64)
+    remap[used] = np.arange(len(used))
+    return used, remap[faces]
+
+
+def _orient_towards_scanner(V, faces, camera):
+    """``faces``, flipped whole when their normals look away from the scanner: the lattice
+    winding faces +z in a y-up frame, a mirrored frame or one looking the other way flips it."""
+    n = face_normals(V, faces)
+    if camera is None:
+        view = np.array([0.0, 0.0, 1.0])
+    else:  # camera − centroids (the same values as from V[faces])
+        cen = centroid_columns(corner_columns(V, faces))
+        view = np.column_stack([camera[k] - cen[k] for k in range(3)])
+    if np.sum(n * view) < 0:
+        faces = faces[:, [0, 2, 1]]
+    return faces
+
+
 def _build_from_mesh(scan: Scan, opt: dict, t0: float) -> TargetMesh:
     """Mesh scans: clean (degenerate/duplicate faces, unused vertices, small parts), fill holes."""
     m = scan.mesh
@@ -423,7 +462,7 @@ def _build_from_mesh(scan: Scan, opt: dict, t0: float) -> TargetMesh:
     if F.min() < 0 or F.max() >= len(V):
         raise HeadfitError("face indices out of range", path=scan.files.get("range"))
     degenerate = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 0] == F[:, 2])
-    area2 = np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+    area2 = row_norms(face_normals(V, F))
     degenerate |= area2 <= 1e-12 * max(float(np.median(area2)), 1e-300)
     F = F[~degenerate]
     srt = np.sort(F, axis=1)
@@ -468,10 +507,6 @@ def _build_from_mesh(scan: Scan, opt: dict, t0: float) -> TargetMesh:
 
 def write_target(target: TargetMesh, path) -> None:
     """Write F* as ``.ply`` (binary, per-vertex s, t and colours) or ``.obj`` (+ .mtl + .png)."""
-    from pathlib import Path
-
-    from adapt.scan.rangeio import write_mesh_obj, write_mesh_ply
-
     path = Path(path)
     ext = path.suffix.lower()
     if ext == ".ply":

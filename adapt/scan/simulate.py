@@ -19,13 +19,19 @@ What real scanners do to the data, and the simulator too:
 
 from __future__ import annotations
 
+import io
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from adapt.scan import rangeio
+from adapt.scan.meshing import sample_texture
+from headfit.atomic import output_dir, write_json
 from headfit.errors import HeadfitError, read_json
+from headfit.rays import RayScene
 from headfit.units import MM_PER_UNIT
 
 PRESETS = {
@@ -132,8 +138,6 @@ def parse_pose(pose) -> dict:
 
 def _as_mesh(vertices, faces, uv, texture, colors):
     """Normalise the mesh inputs: arrays, a trimesh, a RawMesh or a file path."""
-    from adapt.scan import rangeio
-
     if isinstance(vertices, (str, os.PathLike)):
         m = rangeio.read_mesh(vertices)
         return m.vertices, m.faces, m.uv, m.texture, m.colors
@@ -159,8 +163,6 @@ def _as_mesh(vertices, faces, uv, texture, colors):
 def _albedo(tri, bary, faces, uv, texture, colors) -> np.ndarray:
     """Surface colour at ray hits (texture via uv, vertex colours, or the skin tone)."""
     if uv is not None and texture is not None:
-        from adapt.scan.meshing import sample_texture
-
         huv = np.einsum("nk,nkd->nd", bary, uv[faces[tri]])
         out = (huv < 0) | (huv > 1)
         huv[out] -= np.floor(huv[out])  # repeat-wrap like a renderer
@@ -204,15 +206,47 @@ def simulate(
     click_jitter: float = 0.0,
 ) -> SimulatedScan:
     """Simulate a scan in memory; see :func:`simulate_scan` for the parameters."""
-    import trimesh
-
-    from headfit.rays import RayScene
+    import trimesh  # lazy: trimesh is heavy and only simulating a scan needs it
 
     if preset not in PRESETS:
         raise HeadfitError(f"unknown preset {preset!r} (choose {', '.join(PRESETS)})")
     if units not in MM_PER_UNIT:
         raise HeadfitError(f"unknown units {units!r} (mm, cm or m)")
     P = dict(PRESETS[preset])
+    V, F, uv, texture, colors = _checked_mesh(vertices, faces, uv, texture, colors)
+    rng = np.random.default_rng(seed)
+    noise = P["noise"] if noise is None else float(noise)
+    blobs = P["blobs"] if blobs is None else float(blobs)
+    dark = P["dark"] if dark is None else float(dark)
+    grazing = P["grazing"] if grazing is None else tuple(grazing)
+    pz = parse_pose(pose)
+    lm = _mesh_landmarks(vertices, landmarks, V) if landmarks else {}
+    view = _frame_the_head(V, P, pz, units, distance)
+    mesh = trimesh.Trimesh(view.vertices, F, process=False)
+    scene = RayScene(view.vertices, F)
+    vn = np.asarray(mesh.vertex_normals)
+    pts, valid, dropped = _range_grid(mesh, scene, view, F, uv, texture, colors, rng, noise, dropouts, blobs,
+                                      dark, grazing)
+    img, image_camera = _reflectance(mesh, scene, vn, view, F, uv, texture, colors)
+    Rr, Cr = P["range_shape"]
+    camera = {
+        "model": "pinhole",
+        "position": [0.0, 0.0, 0.0],
+        "fx": view.fx, "fy": view.fy, "cx": view.cx, "cy": view.cy,
+        "reflectance": image_camera,
+    }
+    out = SimulatedScan(pts.reshape(Rr, Cr, 3), valid.reshape(Rr, Cr), img, camera, view.to_camera,
+                        dropped=dropped)
+    out.meta = {"preset": preset, "scanner": P["scanner"], "noise": noise, "seed": seed, "pose": pz,
+                "distance": view.distance, "units_in": units}
+    if lm:
+        _place_landmarks(out, lm, mesh, scene, vn, rng, click_jitter)
+    return out
+
+
+def _checked_mesh(vertices, faces, uv, texture, colors):
+    """The mesh to scan as float64 vertices and int64 triangles; UVs and colours that do not
+    match the vertices are dropped, colours scaled to [0, 1]."""
     V, F, uv, texture, colors = _as_mesh(vertices, faces, uv, texture, colors)
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
@@ -230,30 +264,45 @@ def simulate(
             colors = colors / 255.0
         if len(colors) != len(V):
             colors = None
-    rng = np.random.default_rng(seed)
-    noise = P["noise"] if noise is None else float(noise)
-    blobs = P["blobs"] if blobs is None else float(blobs)
-    dark = P["dark"] if dark is None else float(dark)
-    grazing = P["grazing"] if grazing is None else tuple(grazing)
-    pz = parse_pose(pose)
-    lm = {}
-    if landmarks:
-        spec, lm_path = _read_landmark_spec(landmarks)
-        table, mesh_name = V, "the mesh"
-        if isinstance(vertices, (str, os.PathLike)) and any(_is_index(v) for v in spec.values()):
-            # indices count in the file's own vertex order, not in trimesh's (split at UV seams)
-            table, mesh_name = mesh_file_vertices(vertices), Path(vertices).name
-        lm = _landmark_points(spec, table, lm_path, mesh_name)
+    return V, F, uv, texture, colors
 
-    # --- place the mesh in front of the camera -----------------------------------------
+
+def _mesh_landmarks(vertices, landmarks, V) -> dict:
+    """The landmarks' mesh positions (name → (3,)) from their spec (file, dict of vertex
+    indices or points)."""
+    spec, lm_path = _read_landmark_spec(landmarks)
+    table, mesh_name = V, "the mesh"
+    if isinstance(vertices, (str, os.PathLike)) and any(_is_index(v) for v in spec.values()):
+        # indices count in the file's own vertex order, not in trimesh's (split at UV seams)
+        table, mesh_name = mesh_file_vertices(vertices), Path(vertices).name
+    return _landmark_points(spec, table, lm_path, mesh_name)
+
+
+@dataclass
+class _View:
+    """The head placed in front of the scanner: its vertices in the camera frame, the
+    range camera's intrinsics, the head's distance and the mesh → camera transform (4, 4)."""
+
+    vertices: np.ndarray
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    range_shape: tuple
+    image_shape: tuple
+    distance: float
+    to_camera: np.ndarray
+
+
+def _frame_the_head(V, P: dict, pz: dict, units: str, distance) -> _View:
+    """Place the mesh in front of the camera of preset ``P`` in pose ``pz``."""
     s = MM_PER_UNIT[units]
     R3 = rotation(pz["yaw"], pz["pitch"], pz["roll"])
     centre = 0.5 * (V.min(axis=0) + V.max(axis=0))
     Vr = (V - centre) @ R3.T * s
     Rr, Cr = P["range_shape"]
-    H, W = P["image_shape"]
-    tanh = np.tan(np.radians(P["hfov"]) / 2)
-    fx = (Cr / 2) / tanh
+    tan_half_fov = np.tan(np.radians(P["hfov"]) / 2)
+    fx = (Cr / 2) / tan_half_fov
     fy = fx  # square pixels
     cx, cy = Cr / 2.0, Rr / 2.0
     if distance is None:
@@ -264,19 +313,22 @@ def simulate(
     else:
         d = float(distance)
     T = np.array([0.0, 0.0, -d]) + np.asarray(pz["translation"], dtype=np.float64)
-    Vc = Vr + T
     M = np.eye(4)
     M[:3, :3] = R3 * s
     M[:3, 3] = T - R3 @ centre * s
+    return _View(Vr + T, fx, fy, cx, cy, (Rr, Cr), tuple(P["image_shape"]), d, M)
 
-    mesh = trimesh.Trimesh(Vc, F, process=False)
-    isect = RayScene(Vc, F)
+
+def _range_grid(mesh, scene, view: _View, F, uv, texture, colors, rng, noise, dropouts, blobs, dark, grazing):
+    """The range grid ``(points (R·C, 3) NaN where missing, valid (R·C,), dropped counts)``:
+    the first hits of the pixels' rays, less the scanner's ``dropouts`` (grazing angles, dark
+    albedo, random blobs), with noise along the ray."""
+    import trimesh  # lazy: as in simulate
+
+    Rr, Cr = view.range_shape
     fn = np.asarray(mesh.face_normals)
-    vn = np.asarray(mesh.vertex_normals)
-
-    # --- range grid -------------------------------------------------------------------------
-    dirs = _pixel_rays(Rr, Cr, fx, fy, cx, cy)
-    ray, tri, loc = _cast(isect, dirs)
+    dirs = _pixel_rays(Rr, Cr, view.fx, view.fy, view.cx, view.cy)
+    ray, tri, loc = _cast(scene, dirs)
     n_hit = len(ray)
     cosang = np.abs(np.einsum("nd,nd->n", fn[tri], dirs[ray]))
     ang = np.degrees(np.arccos(np.clip(cosang, 0, 1)))
@@ -313,12 +365,20 @@ def simulate(
     pts[ray] = dirs[ray] * t[:, None]
     valid = np.zeros(Rr * Cr, bool)
     valid[ray] = True
+    return pts, valid, dropped
 
-    # --- reflectance -------------------------------------------------------------------------
+
+def _reflectance(mesh, scene, vn, view: _View, F, uv, texture, colors):
+    """The reflectance image (H, W, 3) float32 and its camera (intrinsics and size): the albedo
+    lit by the scanner's own light, at the camera."""
+    import trimesh  # lazy: as in simulate
+
+    Rr, Cr = view.range_shape
+    H, W = view.image_shape
     kx, ky = W / Cr, H / Rr
-    fxi, fyi, cxi, cyi = fx * kx, fy * ky, cx * kx, cy * ky
+    fxi, fyi, cxi, cyi = view.fx * kx, view.fy * ky, view.cx * kx, view.cy * ky
     idirs = _pixel_rays(H, W, fxi, fyi, cxi, cyi)
-    iray, itri, iloc = _cast(isect, idirs)
+    iray, itri, iloc = _cast(scene, idirs)
     img = np.broadcast_to(BACKGROUND, (H * W, 3)).copy()
     if len(iray):
         ib = trimesh.triangles.points_to_barycentric(mesh.triangles[itri], iloc)
@@ -330,36 +390,31 @@ def simulate(
         shade = 0.3 + 0.7 * lam
         img[iray] = alb * shade[:, None]
     img = np.clip(img, 0, 1).reshape(H, W, 3).astype(np.float32)
+    return img, {"fx": fxi, "fy": fyi, "cx": cxi, "cy": cyi, "width": W, "height": H}
 
-    camera = {
-        "model": "pinhole",
-        "position": [0.0, 0.0, 0.0],
-        "fx": fx, "fy": fy, "cx": cx, "cy": cy,
-        "reflectance": {"fx": fxi, "fy": fyi, "cx": cxi, "cy": cyi, "width": W, "height": H},
-    }
-    out = SimulatedScan(pts.reshape(Rr, Cr, 3), valid.reshape(Rr, Cr), img, camera, M, dropped=dropped)
-    out.meta = {"preset": preset, "scanner": P["scanner"], "noise": noise, "seed": seed, "pose": pz,
-                "distance": d, "units_in": units}
 
-    # --- landmarks ----------------------------------------------------------------------------
-    if lm:
-        names = list(lm)
-        P = np.array([M[:3, :3] @ lm[k] + M[:3, 3] for k in names])
-        why = _why_unclickable(P, mesh, isect, vn, camera["reflectance"])
-        for name, pc, reason in zip(names, P, why):
-            depth = -pc[2]
-            x = fxi * pc[0] / depth + cxi
-            y = cyi - fyi * pc[1] / depth
-            out.landmarks_3d[name] = pc
-            out.landmarks_mesh[name] = lm[name]
-            out.landmarks_2d[name] = (float(x), float(y))
-            out.visible[name] = reason is None
-            if reason is None:
-                j = rng.normal(0, click_jitter, 2) if click_jitter > 0 else np.zeros(2)
-                out.clicks[name] = (float(np.clip(x + j[0], 0, W)), float(np.clip(y + j[1], 0, H)))
-            else:
-                out.hidden[name] = reason
-    return out
+def _place_landmarks(out: SimulatedScan, lm: dict, mesh, scene, vn, rng, click_jitter: float) -> None:
+    """The landmarks in the scan (3D, 2D, visibility, why hidden) and the clicks a person would
+    make on the visible ones (with ``click_jitter`` pixels of noise), filled into ``out``."""
+    M = out.mesh_to_scan
+    image = out.camera["reflectance"]
+    fxi, fyi, cxi, cyi, W, H = (image[k] for k in ("fx", "fy", "cx", "cy", "width", "height"))
+    names = list(lm)
+    P = np.array([M[:3, :3] @ lm[k] + M[:3, 3] for k in names])
+    why = _why_unclickable(P, mesh, scene, vn, image)
+    for name, pc, reason in zip(names, P, why):
+        depth = -pc[2]
+        x = fxi * pc[0] / depth + cxi
+        y = cyi - fyi * pc[1] / depth
+        out.landmarks_3d[name] = pc
+        out.landmarks_mesh[name] = lm[name]
+        out.landmarks_2d[name] = (float(x), float(y))
+        out.visible[name] = reason is None
+        if reason is None:
+            j = rng.normal(0, click_jitter, 2) if click_jitter > 0 else np.zeros(2)
+            out.clicks[name] = (float(np.clip(x + j[0], 0, W)), float(np.clip(y + j[1], 0, H)))
+        else:
+            out.hidden[name] = reason
 
 
 #: How far in front of a landmark (scan mm) the surface seen at its pixel may lie for the
@@ -378,7 +433,7 @@ OCCLUSION_TOL_MM = 3.0
 FACING_SLACK_DEG = 20.0
 
 
-def _why_unclickable(P, mesh, isect, vn, image) -> list:
+def _why_unclickable(P, mesh, scene, vn, image) -> list:
     """Why a person could not click each landmark on the reflectance; None where they could.
 
     Only what the colour image shows counts: outside the image, behind the camera, hidden by
@@ -389,10 +444,10 @@ def _why_unclickable(P, mesh, isect, vn, image) -> list:
     Parameters
     ----------
     P : (K, 3) landmark points, scanner frame (camera at the origin looking along -z), mm
-    mesh : trimesh.Trimesh in the scanner frame; isect its RayScene; vn its vertex normals
+    mesh : trimesh.Trimesh in the scanner frame; scene its RayScene; vn its vertex normals
     image : dict with the reflectance camera's ``fx, fy, cx, cy, width, height``
     """
-    import trimesh
+    import trimesh  # lazy: as in simulate
 
     P = np.asarray(P, dtype=np.float64).reshape(-1, 3)
     dist = np.linalg.norm(P, axis=1)
@@ -403,7 +458,7 @@ def _why_unclickable(P, mesh, isect, vn, image) -> list:
     inside = (depth > 0) & (x >= 0) & (x < image["width"]) & (y >= 0) & (y < image["height"])
     # the first surface on the ray through the landmark: what its pixel shows
     dirs = P / np.maximum(dist, 1e-12)[:, None]
-    ray, tri, loc = _cast(isect, dirs)
+    ray, tri, loc = _cast(scene, dirs)
     t_first = np.full(len(P), np.inf)
     t_first[ray] = np.linalg.norm(loc, axis=1)
     occluded = t_first < dist - OCCLUSION_TOL_MM
@@ -466,10 +521,7 @@ def mesh_file_vertices(path) -> np.ndarray:
     -------
     (N, 3) float64 array: for an OBJ, row ``i`` is its ``i``-th ``v`` line (0-based).
     """
-    import io
-    import re
-
-    import trimesh
+    import trimesh  # lazy: as in simulate
 
     path = Path(path)
     try:
@@ -577,8 +629,6 @@ def simulate_scan(
     -------
     Path of the scan folder.
     """
-    from adapt.scan import rangeio
-    from headfit.atomic import output_dir, write_json
 
     if out_dir is None and isinstance(faces, (str, os.PathLike)):
         faces, out_dir = None, faces
