@@ -470,6 +470,26 @@ def prototype_axis(vertices) -> np.ndarray:
     return np.array([(lo[0] + hi[0]) / 2, 0.0, (lo[2] + hi[2]) / 2])
 
 
+def _fold_free_prewarp(centres, goals, sigma, soft, lm_proto, s, proto_vertices, proto_faces):
+    """The RBF pre-warp from ``centres`` to ``goals``, smoothed (ridge ×10 per try) until it
+    folds no triangle of the prototype scaled by ``s``. Returns ``(warp, smoothing)``, or
+    ``(None, None)`` when it would still fold."""
+    smoothing = 1e-3
+    # no level narrower than the floor of rbf_width: dense clicks of a closed mouth would
+    # pull the lips through each other
+    floor = RBF_WIDTH_RANGE[0] * _eye_distance(lm_proto, s, proto_vertices)
+    warp = fit_rbf_levels(centres, goals, sigma, smoothing, soft, min_width=floor)
+    if proto_faces is not None:
+        P = s * np.asarray(proto_vertices, float)
+        ref = face_normals(P, proto_faces)
+        while flipped_triangles(warp(P), proto_faces, ref).any():
+            smoothing *= 10
+            if smoothing > 10:
+                return None, None
+            warp = fit_rbf_levels(centres, goals, sigma, smoothing, soft, min_width=floor)
+    return warp, smoothing
+
+
 def check_landmarks(lm: dict, names, where="landmarks") -> None:
     """Degenerate sets: missing names, coinciding eyes, the mouth above the eyes."""
     missing = [n for n in names if n not in lm]
@@ -522,44 +542,57 @@ def align(lm_proto: dict, lm_target: dict, proto_vertices, method: str = DEFAULT
     """
     if method not in METHODS:
         raise HeadfitError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
-    U = homogeneous(np.eye(3) * mm_per_unit, np.zeros(3))
-    lt = {k: np.asarray(v, float) * mm_per_unit for k, v in lm_target.items()}
+    units = homogeneous(np.eye(3) * mm_per_unit, np.zeros(3))
+    target_mm = {k: np.asarray(v, float) * mm_per_unit for k, v in lm_target.items()}
+    if method == "paper":
+        return _align_paper(lm_proto, target_mm, proto_vertices, units, target_depth, level)
+    return _align_similarity(lm_proto, lm_target, target_mm, proto_vertices, units, method, rbf_sigma, proto_faces)
+
+
+def _align_paper(lm_proto, lt, proto_vertices, U, target_depth, level) -> Alignment:
+    """:func:`align`'s ``paper`` method: eqs 4–17 in the adaptation frame (``lt``: the target
+    landmarks in mm, ``U``: scan units → mm)."""
     ax = prototype_axis(proto_vertices)
     lp = {k: np.asarray(v, float) - ax for k, v in lm_proto.items()}  # axis = y axis
     P0 = homogeneous(np.eye(3), -ax)
-    if method == "paper":
-        check_landmarks(lt, PAPER_SIX)
-        check_landmarks(lp, PAPER_SIX, where="prototype")
-        p_le, p_re, p_c = eye_centres(lp)
-        goal = None
-        if level:  # the prototype's eye→mouth direction after its own eqs 8-10 rotation
-            ry = angle_y(p_le, p_re)
-            goal = rot_z(angle_z(p_le, p_re, ry)) @ rot_y(ry) @ (lp["upper_lip_top"] - p_c)
-        tt = target_transform(lt, None, goal)
+    check_landmarks(lt, PAPER_SIX)
+    check_landmarks(lp, PAPER_SIX, where="prototype")
+    p_le, p_re, p_c = eye_centres(lp)
+    goal = None
+    if level:  # the prototype's eye→mouth direction after its own eqs 8-10 rotation
+        ry = angle_y(p_le, p_re)
+        goal = rot_z(angle_z(p_le, p_re, ry)) @ rot_y(ry) @ (lp["upper_lip_top"] - p_c)
+    tt = target_transform(lt, None, goal)
+    lt_a = {k: tt.R @ (v - tt.C0) + tt.T for k, v in lt.items()}
+    if target_depth == "estimate":
+        # s_y (eq 17) is rotation-invariant, so it can size the target before eq 16 needs it.
+        _, _, q_c = eye_centres(lt_a)
+        s_y = np.linalg.norm(q_c - lt_a["upper_lip_top"]) / np.linalg.norm(p_c - lp["upper_lip_top"])
+        depth = s_y * p_c[2]
+        tt = target_transform(lt, depth, goal)
         lt_a = {k: tt.R @ (v - tt.C0) + tt.T for k, v in lt.items()}
-        if target_depth == "estimate":
-            # s_y (eq 17) is rotation-invariant, so it can size the target before eq 16 needs it.
-            _, _, q_c = eye_centres(lt_a)
-            s_y = np.linalg.norm(q_c - lt_a["upper_lip_top"]) / np.linalg.norm(p_c - lp["upper_lip_top"])
-            depth = s_y * p_c[2]
-            tt = target_transform(lt, depth, goal)
-            lt_a = {k: tt.R @ (v - tt.C0) + tt.T for k, v in lt.items()}
-        pt = prototype_transform(lp, lt_a)
-        # A → head: undo the prototype's rigid part (R, C0 → T) and the axis shift; keep S.
-        Hrig = homogeneous(pt.R, pt.T - pt.R @ pt.C0)
-        frame_to_head = np.linalg.inv(P0) @ np.linalg.inv(Hrig)
-        return Alignment(
-            method="paper",
-            scan_to_frame=tt.matrix @ U,
-            frame_to_head=frame_to_head,
-            proto_to_frame=pt.matrix @ P0,
-            axis=(np.zeros(3), NY.copy()),
-            params={"target": {"r_x": tt.r_x, "r_y": tt.r_y, "r_z": tt.r_z, "T": tt.T.tolist()},
-                    "prototype": {"r_x": pt.angles[0], "r_y": pt.angles[1], "r_z": pt.angles[2],
-                                  "scale": np.diag(pt.S).tolist(), "T": pt.T.tolist()}},
-            inliers=sorted(lt),
-        )
-    # similarity / rbf: in the head frame (A = head), prototype scaled by s about its origin
+    pt = prototype_transform(lp, lt_a)
+    # A → head: undo the prototype's rigid part (R, C0 → T) and the axis shift; keep S.
+    Hrig = homogeneous(pt.R, pt.T - pt.R @ pt.C0)
+    frame_to_head = np.linalg.inv(P0) @ np.linalg.inv(Hrig)
+    return Alignment(
+        method="paper",
+        scan_to_frame=tt.matrix @ U,
+        frame_to_head=frame_to_head,
+        proto_to_frame=pt.matrix @ P0,
+        axis=(np.zeros(3), NY.copy()),
+        params={"target": {"r_x": tt.r_x, "r_y": tt.r_y, "r_z": tt.r_z, "T": tt.T.tolist()},
+                "prototype": {"r_x": pt.angles[0], "r_y": pt.angles[1], "r_z": pt.angles[2],
+                              "scale": np.diag(pt.S).tolist(), "T": pt.T.tolist()}},
+        inliers=sorted(lt),
+    )
+
+
+def _align_similarity(lm_proto, lm_target, lt, proto_vertices, U, method, rbf_sigma, proto_faces) -> Alignment:
+    """:func:`align`'s ``similarity`` / ``rbf`` methods: in the head frame (A = head), the
+    prototype scaled by s about its origin (``lt``: the target landmarks in mm)."""
+    ax = prototype_axis(proto_vertices)
+    lp = {k: np.asarray(v, float) - ax for k, v in lm_proto.items()}
     names = sorted(set(lt) & set(lp))
     if len(names) < 4:
         raise HeadfitError(f"need at least 4 landmarks shared with the prototype, found {len(names)}")
@@ -567,11 +600,9 @@ def align(lm_proto: dict, lm_target: dict, proto_vertices, method: str = DEFAULT
         check_landmarks(lt, EYE_CORNERS + ("upper_lip_top",))
     src = np.array([lm_proto[n] for n in names], float)
     dst = np.array([lt[n] for n in names], float)
-    # points found by a geometric rule (profile_*, adapt.pipeline) are less certain than clicks:
-    # they neither steer the similarity nor are interpolated, they only nudge the RBF warp
-    # (with the prototype's nose and chin calibrated to ICT's average head, interpolating them
-    # exactly added their picking noise: six landmarks on ICT identities 10-21, mean 2.64 ->
-    # 2.24 mm, worst 4.00 -> 2.93)
+    # points found by a geometric rule (profile_*, lips_*) are less certain than clicks: they
+    # neither steer the similarity nor are interpolated, they only nudge the RBF warp
+    # (interpolating them exactly would add their picking noise to the warp)
     geo = np.array([n.startswith(GEOMETRIC_PREFIXES) for n in names])
     if geo.any() and (~geo).sum() >= 4:
         s, R, t, inl0 = robust_similarity(src[~geo], dst[~geo])
@@ -582,29 +613,16 @@ def align(lm_proto: dict, lm_target: dict, proto_vertices, method: str = DEFAULT
     # scan(mm) = s R p + t  →  head = Rᵀ (scan_mm − t) puts the prototype at s·p
     scan_to_head = homogeneous(R.T, -R.T @ t) @ U
     proto = homogeneous(np.eye(3) * s, np.zeros(3))
-    warp = None
+    warp = rbf_smoothing = None
     if method == "rbf":
-        a = s * src[inl]
-        b = apply(scan_to_head, np.array([lm_target[n] for n in np.array(names)[inl]], float))
+        centres = s * src[inl]
+        goals = apply(scan_to_head, np.array([lm_target[n] for n in np.array(names)[inl]], float))
         if rbf_sigma is None:
-            rbf_sigma = rbf_width(a, lm_proto, s, proto_vertices)
-        smoothing = 1e-3
+            rbf_sigma = rbf_width(centres, lm_proto, s, proto_vertices)
         soft = np.array([PROFILE_RIDGE.get(n, PROFILE_RIDGE_DEFAULT) if g else 0.0
                          for n, g in zip(names, geo)])[inl]
-        # no level narrower than the floor of rbf_width: dense clicks of a closed mouth would
-        # pull the lips through each other (68 landmarks: 201 crossing triangles on ICT ids 0–19)
-        floor = RBF_WIDTH_RANGE[0] * _eye_distance(lm_proto, s, proto_vertices)
-        warp = fit_rbf_levels(a, b, rbf_sigma, smoothing, soft, min_width=floor)
-        if proto_faces is not None:
-            P = s * np.asarray(proto_vertices, float)
-            ref = face_normals(P, proto_faces)
-            while flipped_triangles(warp(P), proto_faces, ref).any():
-                smoothing *= 10
-                if smoothing > 10:
-                    warp = None
-                    break
-                warp = fit_rbf_levels(a, b, rbf_sigma, smoothing, soft, min_width=floor)
-        rbf_smoothing = smoothing if warp is not None else None
+        warp, rbf_smoothing = _fold_free_prewarp(centres, goals, rbf_sigma, soft, lm_proto, s, proto_vertices,
+                                                 proto_faces)
     return Alignment(
         method=method,
         scan_to_frame=scan_to_head,

@@ -311,7 +311,55 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
     n = len(V0)
     interior = np.zeros(n, bool) if interior is None else np.asarray(interior, bool)
     never = interior | (np.zeros(n, bool) if free is None else np.asarray(free, bool))
+    rays = _cast_rays(V0, faces, target, axis, never, occlusion_tol)
+    counts = {"vertices": n, "interior": int(interior.sum()), "occluded": int(rays.occluded.sum()),
+              "missed": int(rays.missed.sum())}
+    accept = _accepted_hits(V0, faces, target, rays, max_distance, normal_min, counts)
+    tri, hit = rays.tri, rays.hit
+    tri[~accept] = -1
+    hit[~accept] = np.nan
+    bary, scan_uv = _surface_coordinates(target, tri, hit, accept)
 
+    # Blend (eq 12) and relax fold-overs.
+    ref = face_normals(V0, faces) if ref_normals is None else np.asarray(ref_normals, float)
+    blend = _Blend(V0, faces, accept, hit, weight, feather, rest_weight, bridges)
+    if anchors is not None and len(anchors[0]):
+        counts["anchored"] = blend.anchor(anchors)
+    V = blend.solve()
+    flipped0 = int(flipped_triangles(V, faces, ref).sum())
+    V = blend.relax_folds(V, ref, relax_iterations, fold_cos)
+    V, crossed = blend.untangle(V, ref, untangle_iterations, fold_cos)
+    still = int(flipped_triangles(V, faces, ref).sum())
+    if crossed:
+        counts.update(self_intersecting_before_relax=crossed[0], self_intersecting=crossed[-1])
+    # "fitted" = held to a ray hit on F* (anchors without a hit are not on the scan)
+    on_scan = blend.constrained & accept
+    counts.update(fitted=int(on_scan.sum()), relaxed=int((accept & ~blend.constrained).sum()),
+                  pinned=int(blend.pinned.sum()), blended=int(n - on_scan.sum()),
+                  flipped_before_relax=flipped0,
+                  flipped=still)
+    scan_uv[~on_scan] = np.nan
+    res = np.linalg.norm(V[on_scan] - hit[on_scan], axis=1)
+    return LocalFit(vertices=V, fitted=on_scan, hit=hit, tri=tri, bary=bary, scan_uv=scan_uv,
+                    counts=counts, residual=res)
+
+
+@dataclass
+class _Rays:
+    """The radial rays of the skin vertices and what they met on F* (before the hits are judged)."""
+
+    origins: np.ndarray
+    dirs: np.ndarray
+    tri: np.ndarray       # (N,) hit triangle, −1 for none
+    hit: np.ndarray       # (N, 3) hit point, NaN for none
+    occluded: np.ndarray  # (N,) bool: hidden from the cylinder by the prototype itself
+    missed: np.ndarray    # (N,) bool: cast, but met nothing on this side of the axis
+
+
+def _cast_rays(V0, faces, target, axis, never, occlusion_tol) -> _Rays:
+    """Eq 18–19's rays: from each vertex's point on the cylinder radially towards the axis,
+    cast at F* for the vertices that are neither ``never`` fitted nor occluded."""
+    n = len(V0)
     origins, dirs, ok = cylinder_rays(V0, *axis)
     cast = ~never & ok
     # Vertices hidden from the cylinder by the prototype itself (under the upper lip's
@@ -335,10 +383,15 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
     beyond = (tri >= 0) & (R > np.linalg.norm(origins - _foot(origins, *axis), axis=1))
     tri[beyond] = -1
     hit[beyond] = np.nan
-    got = tri >= 0
+    return _Rays(origins, dirs, tri, hit, occluded, cast & ~(tri >= 0))
 
-    counts = {"vertices": n, "interior": int(interior.sum()), "occluded": int(occluded.sum()),
-              "missed": int((cast & ~got).sum())}
+
+def _accepted_hits(V0, faces, target, rays: _Rays, max_distance, normal_min, counts) -> np.ndarray:
+    """(N,) bool: the hits kept — front faces of F* only, within ``max_distance`` of the
+    aligned vertex, on a surface facing like the prototype's; the rejections counted."""
+    n = len(V0)
+    tri, hit, dirs = rays.tri, rays.hit, rays.dirs
+    got = tri >= 0
     # Front faces only: F*'s normals point towards the scanner, i.e. against the inward rays.
     tn = np.zeros((n, 3))
     tn[got] = target.normals[tri[got]]
@@ -352,10 +405,13 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
     turned = got & ~back & ~far & (np.einsum("ij,ij->i", pn, tn) < normal_min)
     counts.update(rejected_backface=int(back.sum()), rejected_far=int(far.sum()),
                   rejected_normal=int(turned.sum()))
-    accept = got & ~back & ~far & ~turned
-    tri[~accept] = -1
-    hit[~accept] = np.nan
+    return got & ~back & ~far & ~turned
 
+
+def _surface_coordinates(target, tri, hit, accept):
+    """Eq 19's barycentric ``β`` of the accepted hits (the hits snapped onto their triangles in
+    place) and eq 20's scan texture coordinates. Returns ``(bary, scan_uv)``."""
+    n = len(tri)
     bary = np.full((n, 3), np.nan)
     if accept.any():
         tv = target.vertices[target.faces[tri[accept]]]
@@ -364,115 +420,122 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
     scan_uv = np.full((n, 2), np.nan)
     if target.uv is not None and accept.any():
         scan_uv[accept] = np.einsum("ij,ijk->ik", bary[accept], target.uv[target.faces[tri[accept]]])  # eq 20
+    return bary, scan_uv
 
-    # Blend (eq 12) and relax fold-overs.
-    ref = face_normals(V0, faces) if ref_normals is None else np.asarray(ref_normals, float)
-    constrained = accept.copy()
-    goals = np.where(accept[:, None], hit, V0)
-    if anchors is not None and len(anchors[0]):
+
+class _Blend:
+    """Eq 12's blending of the fitted vertices into the aligned prototype, with the state the
+    fold relaxation and the untangling change between solves: which vertices are constrained
+    to their hits, which are pinned (held fold-free at the aligned prototype, moved along
+    with their surroundings) and the last solve (re-solved only where it changed)."""
+
+    def __init__(self, V0, faces, accept, hit, weight, feather, rest_weight, bridges):
+        self.V0, self.faces, self.n = V0, faces, len(V0)
+        self.weight, self.feather, self.rest_weight, self.bridges = weight, feather, rest_weight, bridges
+        self.accept = accept
+        self.constrained = accept.copy()
+        self.goals = np.where(accept[:, None], hit, V0)
+        self.rings = _Rings(faces, self.n)
+        self.grow = self.rings.grow
+        self.pinned = np.zeros(self.n, bool)  # free vertices held at the aligned prototype (fold-free)
+        self.pin_goal = V0.copy()  # ... moved along with their surroundings (see relax_folds)
+        self.last = {}
+
+    def anchor(self, anchors) -> int:
+        """Hold ``(indices, goals)`` at their goals whatever their rays hit; returns how many."""
         ai = np.asarray(anchors[0], np.int64)
-        goals[ai] = np.asarray(anchors[1], float)
-        constrained[ai] = True
-        counts["anchored"] = int(len(np.unique(ai)))
+        self.goals[ai] = np.asarray(anchors[1], float)
+        self.constrained[ai] = True
+        return int(len(np.unique(ai)))
 
-    rings = _Rings(faces, n)
-    grow = rings.grow
-
-    def weights(c):
-        # feather the constraints over a few rings inside the border of what was fitted, so
-        # that noisy grazing hits at the edge of the scan cannot raise a ridge
-        w = np.full(n, float(weight))
+    def weights(self, c):
+        """Constraint weights, feathered over a few rings inside the border of what was fitted
+        so that noisy grazing hits at the edge of the scan cannot raise a ridge."""
+        w = np.full(self.n, float(self.weight))
         out = ~c
-        for k in range(1, feather + 1):
-            ring = c & rings.spread(out) & ~out
-            w[ring] = weight * k / (feather + 1)
+        for k in range(1, self.feather + 1):
+            ring = c & self.rings.spread(out) & ~out
+            w[ring] = self.weight * k / (self.feather + 1)
             out = out | ring
         return w
 
-    pinned = np.zeros(n, bool)  # free vertices held at the aligned prototype (fold-free)
-    pin_goal = V0.copy()  # ... moved along with their surroundings (see the relax loop)
-
-    last = {}
-
-    def solve():
-        c = constrained | pinned
-        g = np.where(pinned[:, None], pin_goal, goals)
-        w = weights(c)
+    def solve(self):
+        """The skin under the current constraints (eq 12)."""
+        c = self.constrained | self.pinned
+        g = np.where(self.pinned[:, None], self.pin_goal, self.goals)
+        w = self.weights(c)
+        last = self.last
         if last:
             # Only the constraints of a patch changed since the last solve: re-solve that patch
             # and a margin of rings around it, the rest held (headfit.laplacian.resolve_region);
             # the whole system again only when the change is not local.
             changed = (c != last["c"]) | (w != last["w"]) | (np.abs(g - last["g"]).max(1) > 0)
-            region = grow(changed, LOCAL_MARGIN)
-            if region.sum() <= LOCAL_MAX_FRACTION * n:
-                out = laplacian.resolve_region(last["V"], region, V0, faces, c, g, weight=w,
-                                               rest_weight=rest_weight, extra_edges=bridges)
+            region = self.grow(changed, LOCAL_MARGIN)
+            if region.sum() <= LOCAL_MAX_FRACTION * self.n:
+                out = laplacian.resolve_region(last["V"], region, self.V0, self.faces, c, g, weight=w,
+                                               rest_weight=self.rest_weight, extra_edges=self.bridges)
                 last.update(c=c, g=g, w=w, V=out)
                 return out
-        out = laplacian.deform(V0, faces, c, g, weight=w, rest_weight=rest_weight, extra_edges=bridges)
+        out = laplacian.deform(self.V0, self.faces, c, g, weight=w, rest_weight=self.rest_weight,
+                               extra_edges=self.bridges)
         last.update(c=c, g=g, w=w, V=out)
         return out
 
-    V = solve()
-    flipped0 = int(flipped_triangles(V, faces, ref).sum())
-    start_constraints = constrained.copy()
-
-    def relax(V, shift):
-        for it in range(relax_iterations):
+    def _relax(self, V, ref, iterations, fold_cos, shift):
+        """Rounds of freeing the constraints around folds (one ring more each round), then
+        pinning the folds that freeing did not undo."""
+        faces, grow, V0 = self.faces, self.grow, self.V0
+        for it in range(iterations):
             bad = flipped_triangles(V, faces, ref, cos_min=fold_cos)
             if not bad.any():
                 break
-            drop = np.zeros(n, bool)
+            drop = np.zeros(self.n, bool)
             drop[faces[bad].ravel()] = True
             # one ring more each round, so the relaxed patch has room to unfold (and reaches
             # the constraints that cause a fold among free vertices)
             region = grow(drop, min(it, 3) + 1)
-            had = bool((constrained & region).any())
-            constrained[region] = False
+            had = bool((self.constrained & region).any())
+            self.constrained[region] = False
             if not (had and it < 3):
                 # a fold that freeing the fit did not undo: hold that patch as aligned
-                newly = grow(drop, 1) & ~pinned
-                pinned[newly] = True
+                newly = grow(drop, 1) & ~self.pinned
+                self.pinned[newly] = True
                 # ... keeping the aligned prototype's shape but following the fit around it
                 # by a translation: held where the prototype was, a patch lies as far from
                 # the scan as the prototype did (10 mm at a mouth corner wider than the
                 # prototype's). A translated patch cannot fold; its rim blends in (eq 12).
-                pin_goal[newly] = V0[newly] + (_patch_shifts(newly, V - V0, pinned, faces, ring_of=rings) if shift else 0.0)
-            V = solve()
+                self.pin_goal[newly] = V0[newly] + (
+                    _patch_shifts(newly, V - V0, self.pinned, faces, ring_of=self.rings) if shift else 0.0)
+            V = self.solve()
         return V
 
-    V = relax(V, shift=True)
-    if pinned.any() and flipped_triangles(V, faces, ref).any():
-        # a moved patch left a fold at its rim: relax again holding patches where they were
-        constrained[:] = start_constraints
-        pinned[:] = False
-        pin_goal[:] = V0
-        last.clear()
-        V = relax(solve(), shift=False)
-    # Self-intersections (lips or lids pushed through each other by constraints on both
-    # sides of a slit, skin folded under the chin without flipping): free the constraints
-    # around them, a wider patch each round (the aligned prototype there is untangled).
-    crossed = []
-    for it in range(untangle_iterations + 1 if untangle_iterations > 0 else 0):
-        cross = self_intersecting(V, faces)
-        crossed.append(int(cross.sum()))
-        if it > 0:  # what untangling freed may fold: relaxed the same way
-            bad = flipped_triangles(V, faces, ref, cos_min=fold_cos)
-            cross[faces[bad].ravel()] = True
-        if not cross.any() or it == untangle_iterations:
-            break
-        constrained &= ~grow(cross, it + 2)
-        V = solve()
-    still = int(flipped_triangles(V, faces, ref).sum())
-    if crossed:
-        counts.update(self_intersecting_before_relax=crossed[0], self_intersecting=crossed[-1])
-    # "fitted" = held to a ray hit on F* (anchors without a hit are not on the scan)
-    on_scan = constrained & accept
-    counts.update(fitted=int(on_scan.sum()), relaxed=int((accept & ~constrained).sum()),
-                  pinned=int(pinned.sum()), blended=int(n - on_scan.sum()),
-                  flipped_before_relax=flipped0,
-                  flipped=still)
-    scan_uv[~on_scan] = np.nan
-    res = np.linalg.norm(V[on_scan] - hit[on_scan], axis=1)
-    return LocalFit(vertices=V, fitted=on_scan, hit=hit, tri=tri, bary=bary, scan_uv=scan_uv,
-                    counts=counts, residual=res)
+    def relax_folds(self, V, ref, iterations, fold_cos):
+        """Fold-over relaxation; when a moved patch leaves a fold at its rim, once more from
+        the start holding the patches where they were."""
+        start_constraints = self.constrained.copy()
+        V = self._relax(V, ref, iterations, fold_cos, shift=True)
+        if self.pinned.any() and flipped_triangles(V, self.faces, ref).any():
+            self.constrained[:] = start_constraints
+            self.pinned[:] = False
+            self.pin_goal[:] = self.V0
+            self.last.clear()
+            V = self._relax(self.solve(), ref, iterations, fold_cos, shift=False)
+        return V
+
+    def untangle(self, V, ref, iterations, fold_cos):
+        """Self-intersections (lips or lids pushed through each other by constraints on both
+        sides of a slit, skin folded under the chin without flipping): free the constraints
+        around them, a wider patch each round (the aligned prototype there is untangled).
+        Returns ``(V, crossing vertex counts per round)``."""
+        crossed = []
+        for it in range(iterations + 1 if iterations > 0 else 0):
+            cross = self_intersecting(V, self.faces)
+            crossed.append(int(cross.sum()))
+            if it > 0:  # what untangling freed may fold: relaxed the same way
+                bad = flipped_triangles(V, self.faces, ref, cos_min=fold_cos)
+                cross[self.faces[bad].ravel()] = True
+            if not cross.any() or it == iterations:
+                break
+            self.constrained &= ~self.grow(cross, it + 2)
+            V = self.solve()
+        return V, crossed
