@@ -318,7 +318,7 @@ class RBFWarp:
         if len(self.centres) == 0:
             return p.copy()
         c = self.centres
-        # |p − c|² expanded (one matrix product, no (N, K, 3) temporary: ~5× faster)
+        # |p − c|² expanded: one matrix product, no (N, K, 3) temporary
         d2 = np.einsum("ij,ij->i", p, p)[:, None] - 2.0 * (p @ c.T) + np.einsum("ij,ij->i", c, c)[None]
         return p + np.exp(np.maximum(d2, 0.0) * (-0.5 / self.sigma**2)) @ self.weights
 
@@ -354,10 +354,8 @@ class RBFChain:
 #: its opposite-signed weights drag what lies beyond (a nose 3–4 mm down with the lower lip
 #: moved up). A wide, smoothed level first, then a narrower one for what is left, never
 #: narrower than the floor of :func:`rbf_width` (below it 68 clicks pulled closed lips through
-#: each other). Six landmarks on ICT identities 10–29: mean 1.755 -> 1.698 mm, worst 2.28 ->
-#: 2.03 (unfloored widths 1–2 / 0.5–0.7 and ridges 0.3–3 all gave 1.675–1.731); unseen
-#: identities 70–89: 1.702 -> 1.654; 68 landmarks 1.010 -> 1.014, 0 crossing triangles. The
-#: eyes lose ~0.1 mm, every other group gains.
+#: each other). Chosen with ``benchmarks/bench_adapt_accuracy.py`` on ICT identities 10–29 and
+#: checked on unseen ones; nearby widths and ridges behave alike.
 RBF_LEVELS = ((1.5, 1.0), (0.6, 0.0))
 
 
@@ -377,10 +375,9 @@ def fit_rbf_levels(src, dst, sigma: float, smoothing: float = 1e-3, soft=None, l
 
 
 #: RBF width = RBF_SPACING × the landmarks' median nearest-neighbour distance, kept within
-#: RBF_WIDTH_RANGE × the eye distance (measured on ICT identities 10–17, not the benchmark's;
-#: the upper end, which the paper's six reach, on identities 10–29 once the midline-profile
-#: points filled in the middle of the face: 0.6 -> 0.42 took the six-landmark mean from 1.98 to
-#: 1.90 mm, the brows from 2.39 to 2.00; 68 landmarks sit at the lower end, unchanged)
+#: RBF_WIDTH_RANGE × the eye distance (tuned on ICT identities, not the benchmark's: the upper
+#: end, which the paper's six reach, is narrow enough once the midline-profile points fill in
+#: the middle of the face; 68 landmarks sit at the lower end)
 RBF_SPACING = 2.0
 RBF_WIDTH_RANGE = (0.3, 0.42)
 #: landmarks named PROFILE_PREFIX… (the midline profile) or "lips_…" (:mod:`adapt.fit.lips`) are
@@ -388,10 +385,8 @@ RBF_WIDTH_RANGE = (0.3, 0.42)
 PROFILE_PREFIX = "profile_"
 GEOMETRIC_PREFIXES = (PROFILE_PREFIX, "lips_")
 PROFILE_RIDGE_DEFAULT = 3.0
-#: the two corner picks (chord rules) are surer than the extremum picks and steer more: six
-#: landmarks on ICT identities 10–29, mean 2.07 -> 1.99 mm, worst 2.91 -> 2.74 (ridge 1: 2.02;
-#: 0.1: 1.99); the mouth corners (adapt.fit.lips, ~1.2 mm from iBUG 49/55) in between: mean 1.90
-#: -> 1.78 mm (ridge 0.3: 1.83, 3: 1.82, 10: 1.87)
+#: the two corner picks (chord rules) are surer than the extremum picks and steer more; the
+#: mouth corners (adapt.fit.lips) lie in between (ridges tuned on ICT identities 10–29)
 PROFILE_RIDGE = {"profile_subnasale": 0.3, "profile_labrale_inferius": 0.3,
                  "lips_corner_right": 1.0, "lips_corner_left": 1.0}
 

@@ -52,9 +52,9 @@ class TargetIntersector:
         ``reach``, (K, 3) points the rays aim at, so are rays whose hit lies farther than ``tol``
         from their point: slipping through there finds what lies behind); the hit is then
         recomputed in double precision on the original ray (ray–plane intersection with the
-        hit triangle), so eq 19's ``β`` does not inherit Embree's rounding. (Re-casting only
-        those rays, not all, is a third of the work: a ray that hit F* — one layer seen from
-        outside — or the vertex it aimed at did not slip through a crack in front of it.)
+        hit triangle), so eq 19's ``β`` does not inherit Embree's rounding. Only those rays are
+        re-cast: a ray that hit F* (one layer seen from outside) or the vertex it aimed at did
+        not slip through a crack in front of it.
         ``exact=False`` keeps Embree's single-precision hit (~1e-5 of the mesh's size: plenty
         for a depth image) and skips the recomputation.
         """

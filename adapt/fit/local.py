@@ -157,9 +157,9 @@ _ADJACENCY = LRU(4)
 
 class _Rings:
     """Rings of vertices around masks on one mesh: the vertex adjacency
-    (:func:`headfit.laplacian.adjacency`) built once, then one sparse product per ring (the local
-    fit grows masks ~60 times; gathering over every triangle each time cost more than the
-    solves it guards).
+    (:func:`headfit.laplacian.adjacency`) built once, then one sparse product per ring: the local
+    fit grows masks many times, and gathering over every triangle each time would cost more
+    than the solves it guards.
 
     Examples
     --------
@@ -188,7 +188,7 @@ class _Rings:
 
 def _edges(f, n) -> np.ndarray:
     """Unique undirected edges (K, 2) of a triangle list, smaller index first (one 1D unique
-    of ``a·n + b`` keys: several times faster than a row-wise unique)."""
+    of ``a·n + b`` keys rather than a row-wise unique)."""
     e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
     key = np.unique(e[:, 0] * np.int64(max(n, 1)) + e[:, 1])
     return np.column_stack([key // max(n, 1), key % max(n, 1)])
@@ -245,10 +245,9 @@ def self_intersecting(V, faces, tol: float = 1e-6, rounds: int = 16) -> np.ndarr
 
 
 #: Rings around a patch whose constraints changed that are re-solved with it (the rest held);
-#: a change is felt a few rings into the fitted region, whose constraints hold it there. (8 -> 5
-#: on ICT identities 10–29, six landmarks: mean 1.779 -> 1.775 mm, worst 2.76 -> 2.69, still 0
-#: flipped and 0 self-intersecting; each region factor ~40% smaller, ~14 ms less per scan. The
-#: relaxation can then free other patches: vertices of a few heads differ by up to 5 mm.)
+#: a change is felt a few rings into the fitted region, whose constraints hold it there (a
+#: wider margin left the accuracy, folds and self-intersections as they were, with larger
+#: region factorisations).
 LOCAL_MARGIN = 5
 #: Above this fraction of the skin the changed patch is re-solved globally instead.
 LOCAL_MAX_FRACTION = 0.5
