@@ -17,6 +17,9 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import copy
+import cProfile
+import pstats
 import sys
 import tempfile
 import time
@@ -29,6 +32,7 @@ from bench_adapt_speed import pin  # noqa: E402  (one core, one BLAS thread)
 
 def make_heads(count: int):
     """``count`` heads adapted from simulated scans of the synthetic face (different poses/seeds)."""
+    # lazy: after pin() in main, so that numpy's BLAS starts with one thread
     import prototype
     from adapt import testdata
     from adapt.scan.meshing import build_target
@@ -53,8 +57,6 @@ def make_heads(count: int):
 
 def _strip(g):
     """The glTF JSON without what depends on the binary layout (views, offsets, lengths)."""
-    import copy
-
     g = copy.deepcopy(g)
     g.pop("bufferViews", None)
     g.pop("buffers", None)
@@ -74,19 +76,19 @@ def _strip(g):
 def compare_glb(a: bytes, b: bytes) -> dict:
     """How two GLBs differ: ``identical`` bytes, ``json_equal`` (layout aside), the largest
     accessor difference relative to its data's scale, sparse indices and images equal."""
-    import numpy as np
+    import numpy as np  # lazy: after pin() in main (one BLAS thread)
 
-    from adapt.export import gltf
+    from adapt.export import glb_read  # lazy: after pin() in main
 
-    ga, ba = gltf.parse_glb(a)
-    gb, bb = gltf.parse_glb(b)
+    ga, ba = glb_read.parse_glb(a)
+    gb, bb = glb_read.parse_glb(b)
     out = {"identical": a == b, "json_equal": _strip(ga) == _strip(gb), "worst_rel": 0.0,
            "sparse_indices_equal": True, "images_equal": True}
     if len(ga["accessors"]) != len(gb["accessors"]):
         out["json_equal"] = False
         return out
     for i, (xa, xb) in enumerate(zip(ga["accessors"], gb["accessors"])):
-        da, db = gltf.read_accessor(ga, ba, i), gltf.read_accessor(gb, bb, i)
+        da, db = glb_read.read_accessor(ga, ba, i), glb_read.read_accessor(gb, bb, i)
         scale = max(float(np.abs(da).max(initial=0.0)), 1e-30)
         out["worst_rel"] = max(out["worst_rel"], float(np.abs(da.astype(float) - db).max(initial=0.0)) / scale)
         sa, sb = xa.get("sparse"), xb.get("sparse")
@@ -111,7 +113,7 @@ def main(argv=None):
     ap.add_argument("--compare", type=Path, default=None)
     args = ap.parse_args(argv)
     pin()
-    from adapt.export import gltf
+    from adapt.export import gltf  # lazy: after pin(), so that numpy's BLAS starts with one thread
 
     heads = make_heads(args.heads)
     for h in heads:
@@ -132,8 +134,6 @@ def main(argv=None):
                   f"{r['sparse_indices_equal']} | {r['images_equal']} |")
     prof = None
     if args.profile:
-        import cProfile
-
         prof = cProfile.Profile()
     cpus = []
     for _ in range(args.rounds):
@@ -150,8 +150,6 @@ def main(argv=None):
     print(f"| {len(heads)} | {t_first:.3f} | {sum(cpus) / len(cpus):.4f} | {min(cpus):.4f} | "
           f"{max(cpus):.4f} | {len(first)} |")
     if prof:
-        import pstats
-
         st = pstats.Stats(prof)
         st.sort_stats("cumulative").print_stats(45)
         st.sort_stats("tottime").print_stats(30)

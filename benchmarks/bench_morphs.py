@@ -23,20 +23,22 @@ import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
+import scipy.sparse as sp  # noqa: E402
+
+import prototype  # noqa: E402
+from adapt.export import rig_targets  # noqa: E402
+from adapt.head import Head  # noqa: E402
+from prototype.muscles import rotation_matrix  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
+from standin_head import standin_head  # noqa: E402  (the tests' stand-in, from tests/)
 
 
 def load_heads():
     """The default prototype (adapted heads share its topology) and a 10k-vertex stand-in."""
-    from standin_head import standin_head
-
     out = []
     try:
-        import prototype
-        from adapt.head import Head
-
         out.append((Head.from_prototype(prototype.load_default()), "default prototype"))
     except (ImportError, AttributeError, FileNotFoundError):
         pass
@@ -53,12 +55,7 @@ def main():
 
 
 def bench(head, label, frames):
-    import scipy.sparse as sp
-
-    from adapt.export import gltf
-    from prototype.muscles import rotation_matrix
-
-    rx = gltf.rig_export(head)
+    rx = rig_targets.rig_export(head)
     n, k = len(head.vertices), len(rx.names)
     D = rx.deltas.reshape(k, 3 * n).astype(np.float32)  # (K, 3N)
     Dt = np.ascontiguousarray(D.T)

@@ -13,7 +13,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from standin_head import standin_head  # noqa: E402
 from test_gltf import EXPR, assert_valid, prototype_head  # noqa: E402
 
-from adapt.export import animate, gltf  # noqa: E402
+from adapt.export import animate, glb_read, gltf  # noqa: E402
 from adapt.cli import main  # noqa: E402
 from headfit.errors import HeadfitError  # noqa: E402
 
@@ -244,8 +244,8 @@ def test_cli_on_prototype(tmp_path, capsys):
     assert main(["export", str(tmp_path), "--format", "glb", "-o", str(tmp_path / "again.glb"),
                  "--no-animations"]) == 0
     assert_valid(tmp_path / "head.glb", tmp_path / "again.glb")
-    s = gltf.read_glb_summary(tmp_path / "again.glb")
-    assert s["meshes"]["skin"]["targets"] == gltf.read_glb_summary(tmp_path / "head.glb")["meshes"]["skin"]["targets"]
+    s = glb_read.read_glb_summary(tmp_path / "again.glb")
+    assert s["meshes"]["skin"]["targets"] == glb_read.read_glb_summary(tmp_path / "head.glb")["meshes"]["skin"]["targets"]
     assert main(["animate", str(tmp_path), "--expression", "nosuch", "-o", str(tmp_path / "g")]) == 2
     kf = tmp_path / "kf.json"
     kf.write_text(json.dumps([{"t": 0.0, "expression": "neutral"}, {"t": 0.5, "AU12": 0.8, "jaw": 0.2},

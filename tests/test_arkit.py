@@ -11,7 +11,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from standin_head import rigged_face_head, standin_head  # noqa: E402
 
-from adapt.export import arkit, gltf  # noqa: E402
+from adapt.export import arkit, rig_targets, rotations  # noqa: E402
 
 # Apple's ARFaceAnchor.BlendShapeLocation raw values, typed out independently of adapt.export.arkit.
 APPLE = """eyeBlinkLeft eyeLookDownLeft eyeLookInLeft eyeLookOutLeft eyeLookUpLeft eyeSquintLeft eyeWideLeft
@@ -40,7 +40,7 @@ def test_split_name(name, base, side):
 @pytest.fixture(scope="module")
 def real():
     h = standin = rigged_face_head()
-    rx = gltf.rig_export(h)
+    rx = rig_targets.rig_export(h)
     return standin, rx
 
 
@@ -77,7 +77,7 @@ def test_gaze_directions(real):
     _, rx = real
 
     def forward(name, eye):
-        return gltf.quat_to_matrix(rx.arkit[name]["eye_rotation"][eye]) @ [0, 0, 1.0]
+        return rotations.quat_to_matrix(rx.arkit[name]["eye_rotation"][eye]) @ [0, 0, 1.0]
 
     assert forward("eyeLookUpLeft", "eye_L")[1] > 0.2
     assert forward("eyeLookDownRight", "eye_R")[1] < -0.2
@@ -104,7 +104,7 @@ def test_synthetic_shapes_are_documented(real):
 def test_a_poor_rig_still_has_all_52_with_reasons():
     """A rig without a FACS table or most muscles: nothing silently missing."""
     h = standin_head(subdiv=3)
-    rx = gltf.rig_export(h)
+    rx = rig_targets.rig_export(h)
     assert [n for n in rx.names if n in arkit.ARKIT_NAMES] == arkit.ARKIT_NAMES
     missing = [n for n, v in rx.arkit.items() if v["kind"] == "unavailable"]
     assert missing  # this stand-in really lacks muscles ...

@@ -14,7 +14,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from standin_head import standin_head  # noqa: E402
 
-from adapt.export import gltf  # noqa: E402
+from adapt.export import clips, glb_read, gltf, morphs, poses, rig_targets, rotations  # noqa: E402
 from adapt.export.arkit import ARKIT_NAMES  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -75,7 +75,7 @@ def validate(*paths):
 
 
 def test_structure_units_and_names(glb, head):
-    s = gltf.read_glb_summary(glb)
+    s = glb_read.read_glb_summary(glb)
     skin = s["meshes"]["skin"]
     assert skin["vertices"] == len(head.vertices) and skin["textured"] and skin["skinned"]
     assert s["asset_extras"]["scale_from_source"] == 0.001 and s["asset_extras"]["units"] == "metres"
@@ -90,8 +90,8 @@ def test_structure_units_and_names(glb, head):
         assert n in s["nodes"]
     assert {"happiness", "anger", "surprise", "demo"} <= set(s["animations"])
     assert skin["sparse_targets"] > 0
-    g, b = gltf.read_glb(glb)
-    pos = gltf.read_accessor(g, b, g["meshes"][0]["primitives"][0]["attributes"]["POSITION"])
+    g, b = glb_read.read_glb(glb)
+    pos = glb_read.read_accessor(g, b, g["meshes"][0]["primitives"][0]["attributes"]["POSITION"])
     np.testing.assert_allclose(pos, head.vertices * 1e-3, atol=1e-7)  # metres, same axes
     # lower teeth hang under the jaw node, eyes are their own rotating nodes
     nodes = g["nodes"]
@@ -114,15 +114,15 @@ def test_validator_zero_errors(glb, head, tmp_path):
 @pytest.mark.parametrize("mtype", ["linear", "sphincter"])
 def test_muscle_morph_is_exact(head, glb, mtype):
     bound = head.bound_rig()
-    rx = gltf.rig_export(head, bound)
-    g, b = gltf.read_glb(glb)
+    rx = rig_targets.rig_export(head, bound)
+    g, b = glb_read.read_glb(glb)
     targets = g["meshes"][0]["primitives"][0]["targets"]
     names = g["meshes"][0]["extras"]["targetNames"]
     muscles = [m for m in head.rig.muscles if m.type == mtype]
     assert muscles
     for m in muscles:
         k = rx.names.index(m.name)
-        stored = gltf.read_accessor(g, b, targets[names.index(m.name)]["POSITION"]) * 1e3  # mm
+        stored = glb_read.read_accessor(g, b, targets[names.index(m.name)]["POSITION"]) * 1e3  # mm
         for a in (0.3, 1.0, 1.7):
             want = bound.deform({m.name: a})
             assert np.abs(head.vertices + a * rx.deltas[k] - want).max() < 1e-6
@@ -133,15 +133,15 @@ def test_muscle_morph_is_exact(head, glb, mtype):
 def _pose_from_file(g, b, head, weights, nodes):
     """Evaluate the glb's skin the way a client does: morphs, then linear-blend skinning."""
     prim = g["meshes"][0]["primitives"][0]
-    v = gltf.read_accessor(g, b, prim["attributes"]["POSITION"]).astype(float)
+    v = glb_read.read_accessor(g, b, prim["attributes"]["POSITION"]).astype(float)
     for w, t in zip(weights, prim["targets"]):
         if w:
-            v = v + w * gltf.read_accessor(g, b, t["POSITION"])
-    jw = gltf.read_accessor(g, b, prim["attributes"]["WEIGHTS_0"])[:, 1].astype(float)
+            v = v + w * glb_read.read_accessor(g, b, t["POSITION"])
+    jw = glb_read.read_accessor(g, b, prim["attributes"]["WEIGHTS_0"])[:, 1].astype(float)
     jaw = next(i for i, n in enumerate(g["nodes"]) if n["name"] == "jaw")
     rest_t = np.array(g["nodes"][jaw]["translation"])
     tr, q = nodes.get(jaw, (rest_t, np.array([0, 0, 0, 1.0])))
-    R = gltf.quat_to_matrix(q)
+    R = rotations.quat_to_matrix(q)
     moved = (v - rest_t) @ R.T + tr  # joint world · inverse bind
     return (v + jw[:, None] * (moved - v)) * 1e3
 
@@ -151,7 +151,7 @@ def _clip_frame(g, b, name, frame):
     weights, nodes = None, {}
     for ch in anim["channels"]:
         smp = anim["samplers"][ch["sampler"]]
-        out = gltf.read_accessor(g, b, smp["output"])
+        out = glb_read.read_accessor(g, b, smp["output"])
         tgt = ch["target"]
         if tgt["path"] == "weights":
             k = len(g["meshes"][0]["primitives"][0]["targets"])
@@ -168,10 +168,10 @@ def _clip_frame(g, b, name, frame):
 
 def test_clip_reproduces_rig(head, glb):
     """The surprise clip's peak (jaw 0.9, gaze) evaluated like a client vs the rig itself."""
-    g, b = gltf.read_glb(glb)
+    g, b = glb_read.read_glb(glb)
     anim = next(a for a in g["animations"] if a["name"] == "surprise")
-    times = gltf.read_accessor(g, b, anim["samplers"][0]["input"])
-    times_ref, frames = gltf.expression_track(EXPR["surprise"])
+    times = glb_read.read_accessor(g, b, anim["samplers"][0]["input"])
+    times_ref, frames = clips.expression_track(EXPR["surprise"])
     np.testing.assert_allclose(times, times_ref, atol=1e-6)
     bound = head.bound_rig()
     for f in (len(times) // 2, len(times) // 5):
@@ -184,11 +184,11 @@ def test_clip_reproduces_rig(head, glb):
         # eye node rotation = the rig's eye transform
         T = bound.part_transforms(frames[f])["eye_L"]
         eye = next(i for i, n in enumerate(g["nodes"]) if n["name"] == "eye_L")
-        np.testing.assert_allclose(gltf.quat_to_matrix(nodes[eye][1]), T[:3, :3], atol=1e-5)
+        np.testing.assert_allclose(rotations.quat_to_matrix(nodes[eye][1]), T[:3, :3], atol=1e-5)
 
 
 def test_jaw_corrective_exact_at_full_open(head, glb):
-    g, b = gltf.read_glb(glb)
+    g, b = glb_read.read_glb(glb)
     names = g["meshes"][0]["extras"]["targetNames"]
     w = np.zeros(len(names))
     w[names.index("jaw_open_corrective")] = 1.0
@@ -196,7 +196,7 @@ def test_jaw_corrective_exact_at_full_open(head, glb):
     jaw = next(i for i, n in enumerate(g["nodes"]) if n["name"] == "jaw")
     p = np.array(g["nodes"][jaw]["translation"]) * 1e3
     tau = (T[:3, 3] + T[:3, :3] @ p) * 1e-3
-    got = _pose_from_file(g, b, head, w, {jaw: (tau, gltf.quat_from_matrix(T[:3, :3]))})
+    got = _pose_from_file(g, b, head, w, {jaw: (tau, rotations.quat_from_matrix(T[:3, :3]))})
     assert np.abs(got - head.bound_rig().deform({"jaw_open": 1.0})).max() < 1e-3
 
 
@@ -205,12 +205,12 @@ def test_sparse_and_dense_decode_identically(head, tmp_path):
     gltf.write_glb(head, a, animations=False)
     gltf.write_glb(head, c, animations=False, sparse=False)
     assert_valid(a, c)
-    ga, ba = gltf.read_glb(a)
-    gc, bc = gltf.read_glb(c)
+    ga, ba = glb_read.read_glb(a)
+    gc, bc = glb_read.read_glb(c)
     ta, tc = ga["meshes"][0]["primitives"][0]["targets"], gc["meshes"][0]["primitives"][0]["targets"]
     for x, y in zip(ta, tc):
-        np.testing.assert_array_equal(gltf.read_accessor(ga, ba, x["POSITION"]),
-                                      gltf.read_accessor(gc, bc, y["POSITION"]))
+        np.testing.assert_array_equal(glb_read.read_accessor(ga, ba, x["POSITION"]),
+                                      glb_read.read_accessor(gc, bc, y["POSITION"]))
     assert a.stat().st_size < c.stat().st_size
 
 
@@ -220,7 +220,7 @@ def test_bad_file_is_headfit_error(tmp_path):
     p = tmp_path / "x.glb"
     p.write_bytes(b"not a glb at all")
     with pytest.raises(HeadfitError, match="x.glb"):
-        gltf.read_glb_summary(p)
+        glb_read.read_glb_summary(p)
 
 
 def test_prototype_head_validates(tmp_path):
@@ -252,8 +252,8 @@ def real(tmp_path_factory):
 def test_real_rig_muscle_morphs_exact(real, mtype):
     h, p = real
     bound = h.bound_rig()
-    rx = gltf.rig_export(h, bound)
-    g, b = gltf.read_glb(p)
+    rx = rig_targets.rig_export(h, bound)
+    g, b = glb_read.read_glb(p)
     names = g["meshes"][0]["extras"]["targetNames"]
     targets = g["meshes"][0]["primitives"][0]["targets"]
     muscles = [m for m in h.rig.muscles if m.type == mtype]
@@ -261,7 +261,7 @@ def test_real_rig_muscle_morphs_exact(real, mtype):
     for m in muscles:
         d = rx.deltas[rx.names.index(m.name)]
         assert np.abs(d).max() > 0.1, m.name  # the muscle does move the skin
-        stored = gltf.read_accessor(g, b, targets[names.index(m.name)]["POSITION"]) * 1e3
+        stored = glb_read.read_accessor(g, b, targets[names.index(m.name)]["POSITION"]) * 1e3
         for a in (0.25, 1.0, 1.5):
             want = bound.deform({m.name: a})
             assert np.abs(h.vertices + a * d - want).max() < 1e-6
@@ -270,14 +270,14 @@ def test_real_rig_muscle_morphs_exact(real, mtype):
 
 def test_real_rig_all_targets_and_validator(real):
     h, p = real
-    s = gltf.read_glb_summary(p)
+    s = glb_read.read_glb_summary(p)
     names = s["meshes"]["skin"]["target_names"]
     from prototype.facs import ACTION_UNITS, UNIVERSAL
 
-    assert {gltf.au_name(a) for a in ACTION_UNITS} <= set(names)
+    assert {rig_targets.au_name(a) for a in ACTION_UNITS} <= set(names)
     assert "AU01" in names and "AU45" in names
     assert set(UNIVERSAL) | {"demo"} <= set(s["animations"])
-    g, _ = gltf.read_glb(p)
+    g, _ = glb_read.read_glb(p)
     ark = g["nodes"][0]["extras"]["headfit"]["arkit"]
     assert set(ark) == set(ARKIT_NAMES)
     assert not [k for k, v in ark.items() if v["kind"] == "unavailable"]
@@ -293,7 +293,7 @@ def test_real_rig_all_targets_and_validator(real):
 def test_real_rig_left_right_split(real):
     """mouthSmileLeft + mouthSmileRight = AU12 (linear muscles), each on its own side."""
     h, _ = real
-    rx = gltf.rig_export(h)
+    rx = rig_targets.rig_export(h)
     d = {n: rx.deltas[rx.names.index(n)] for n in ("mouthSmileLeft", "mouthSmileRight", "AU12")}
     assert np.abs(d["mouthSmileLeft"] + d["mouthSmileRight"] - d["AU12"]).max() < 1e-9
     mag = np.linalg.norm(d["mouthSmileLeft"], axis=1)
@@ -310,12 +310,12 @@ def test_real_rig_clips_follow_the_rig(real):
     in-between targets) and within 0.05 mm in between; lid × muscle cross targets account for
     the rig turning the lids after the muscles moved them (without them: 2.4 mm on surprise)."""
     h, p = real
-    g, b = gltf.read_glb(p)
+    g, b = glb_read.read_glb(p)
     bound = h.bound_rig()
-    rx = gltf.rig_export(h, bound)
+    rx = rig_targets.rig_export(h, bound)
     assert rx.cross_targets
     for name in ("happiness", "surprise", "anger", "demo"):
-        frames = (gltf.demo_track(h, rx)[1] if name == "demo" else gltf.expression_track(rx.expressions[name])[1])
+        frames = (clips.demo_track()[1] if name == "demo" else clips.expression_track(rx.expressions[name])[1])
         worst = 0.0
         for f in range(0, len(frames), 7):
             w, nodes = _clip_frame(g, b, name, f)
@@ -326,14 +326,14 @@ def test_real_rig_clips_follow_the_rig(real):
 def test_real_rig_single_controls_nearly_exact(real):
     h, _ = real
     bound = h.bound_rig()
-    rx = gltf.rig_export(h, bound)
+    rx = rig_targets.rig_export(h, bound)
     assert {"jaw_open", "blink_L", "lid_tighten_R"} <= set(rx.inbetween_targets)
     for c in ("jaw_open", "blink_L", "lid_raise_R", "jaw_forward"):
         for w in (0.3, 0.5, 0.8, 1.0):
-            mw, nodes = gltf.frame_state(h, bound, rx, {c: w})
+            mw, nodes = clips.frame_state(h, bound, rx, {c: w})
             v = h.vertices + np.tensordot(mw, rx.deltas, 1)
             tau, q = nodes["jaw"]
-            moved = (v - rx.pivots["jaw"]) @ gltf.quat_to_matrix(q).T + tau * 1e3
+            moved = (v - rx.pivots["jaw"]) @ rotations.quat_to_matrix(q).T + tau * 1e3
             got = v + rx.jaw_weights[:, None] * (moved - v)
             err = np.abs(got - bound.deform({c: w})).max()
             assert err < (1e-5 if w in (0.5, 1.0) else 0.05), (c, w, err)
@@ -359,7 +359,7 @@ def test_normal_deltas_match_full_recomputation():
     if h is None:
         pytest.skip("no default prototype")
     rest, faces = np.asarray(h.vertices, float), np.asarray(h.faces)
-    nd = gltf.NormalDeltas(rest, faces)
+    nd = morphs.NormalDeltas(rest, faces)
     rng = np.random.default_rng(0)
     n0 = vertex_normals(rest, faces)
     for k in (0, 1, 40, len(rest)):  # nothing moved, one vertex, a patch, everything
@@ -379,35 +379,35 @@ def test_batched_quaternions_match_single_and_identity():
     Rs = [np.eye(3)]
     for _ in range(20):
         q = rng.normal(size=4)
-        Rs.append(gltf.quat_to_matrix(q / np.linalg.norm(q)))
+        Rs.append(rotations.quat_to_matrix(q / np.linalg.norm(q)))
     Rs.append(np.diag([1.0, 1.0, -1.0]) @ Rs[1])  # a reflection: projected to a rotation
-    Q = gltf.quats_from_matrices(np.stack(Rs))
+    Q = rotations.quats_from_matrices(np.stack(Rs))
     assert np.array_equal(Q[0], [0, 0, 0, 1])
     for R, q in zip(Rs, Q):
-        assert np.allclose(q, gltf.quat_from_matrix(R), atol=1e-15)
+        assert np.allclose(q, rotations.quat_from_matrix(R), atol=1e-15)
         assert abs(np.linalg.norm(q) - 1) < 1e-12
     for R, q in zip(Rs[1:-1], Q[1:-1]):
-        assert np.allclose(gltf.quat_to_matrix(q), R, atol=1e-9)
+        assert np.allclose(rotations.quat_to_matrix(q), R, atol=1e-9)
 
 
 def test_cached_frame_states_match_one_by_one(real):
     h, _ = real
     bound = h.bound_rig()
-    rx = gltf.rig_export(h, bound)
+    rx = rig_targets.rig_export(h, bound)
     frames = [{}, {"jaw_open": 0.5}, {"jaw_open": 0.5, "zygomatic_major_L": 0.7}, {"gaze_yaw": -0.3},
               {"jaw_open": 0.5}, {"jaw": 0.25}]
     frames = [{k: v for k, v in f.items() if k in rx.control_targets or k in rx.jaw_controls
                or k in rx.eye_controls or k == "jaw"} for f in frames]
     cache = {}
-    batch = gltf.frame_states(h, bound, rx, frames, cache)
+    batch = clips.frame_states(h, bound, rx, frames, cache)
     for f, (mw, nodes) in zip(frames, batch):
-        mw1, nodes1 = gltf.frame_state(h, bound, rx, f)
+        mw1, nodes1 = clips.frame_state(h, bound, rx, f)
         assert np.array_equal(mw, mw1)
         for key in nodes1:
             assert np.allclose(nodes[key][0], nodes1[key][0], atol=1e-15)
             assert np.allclose(nodes[key][1], nodes1[key][1], atol=1e-15)
-        T = gltf._parts_T(bound, f)
+        T = poses.part_transforms(bound, f)
         if "jaw" in T and "jaw" in nodes:  # the node pose is the rig's own transform
-            R = gltf.quat_to_matrix(nodes["jaw"][1])
+            R = rotations.quat_to_matrix(nodes["jaw"][1])
             assert np.allclose(R, T["jaw"][:3, :3], atol=1e-7)  # the sqrt formula: ~1e-8
     assert len(cache) < len(frames)  # repeated / jaw-free frames share one evaluation

@@ -11,7 +11,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from standin_head import standin_head  # noqa: E402
 
-from adapt.export import gltf  # noqa: E402
+from adapt.export import clips, glb, glb_read, gltf, morphs, png, rig_targets  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +59,7 @@ def test_part_transforms_many_is_part_transforms_bit_for_bit(real):
 def test_normal_deltas_many_is_one_call_per_target(real):
     h, _ = real
     rest, faces = np.asarray(h.vertices, float), np.asarray(h.faces)
-    nd = gltf.NormalDeltas(rest, faces)
+    nd = morphs.NormalDeltas(rest, faces)
     rng = np.random.default_rng(2)
     D = np.zeros((6, len(rest), 3))
     for k, count in enumerate((0, 1, 30, 400, len(rest), 30)):
@@ -72,7 +72,7 @@ def test_normal_deltas_many_is_one_call_per_target(real):
         for pos, t in enumerate(ks):
             # the one-target form, written out as before the batched version existed
             d = D[t]
-            moved = gltf.rowmax_abs(d) > 0
+            moved = morphs.rowmax_abs(d) > 0
             want = np.zeros_like(rest)
             if moved.any():
                 fi = np.flatnonzero(moved[faces[:, 0]] | moved[faces[:, 1]] | moved[faces[:, 2]])
@@ -95,23 +95,23 @@ def test_moved_rows_and_duplicates():
     D[2, 7] = rng.normal(size=3)
     D[3] = D[2]  # a duplicate
     D[4, 9, 0] = -2.0
-    want = gltf._rowmax_abs3(D) > 0
-    assert np.array_equal(gltf._moved_rows(D), want)
-    assert list(gltf._duplicates(D, want)) == [0, 1, 2, 2, 4]
+    want = morphs.rowmax_abs3(D) > 0
+    assert np.array_equal(morphs.moved_rows(D), want)
+    assert list(morphs.first_duplicates(D, want)) == [0, 1, 2, 2, 4]
     D[4, 10] = [np.nan, 0.0, 0.0]  # NaN: what rowmax_abs says (not moved), not "nonzero"
-    assert np.array_equal(gltf._moved_rows(D), gltf._rowmax_abs3(D) > 0)
+    assert np.array_equal(morphs.moved_rows(D), morphs.rowmax_abs3(D) > 0)
 
 
 def test_frame_arrays_match_frame_state_one_by_one(real):
     h, b = real
-    rx = gltf.rig_export(h, b)
+    rx = rig_targets.rig_export(h, b)
     frames = [{c: float(w) for c, w in f.items() if c in h.rig.controls}
-              for f in gltf.expression_track(rx.expressions["surprise"])[1][::5]]
+              for f in clips.expression_track(rx.expressions["surprise"])[1][::5]]
     frames += [{"jaw_open": 0.3, "gaze_yaw": -0.4}, {}, {"jaw_open": 0.3, "gaze_yaw": -0.4}]
-    table = gltf._FrameTable(frames)
-    mw, keys, tau, q = gltf._frame_arrays(b, rx, frames, {}, table)
+    table = clips.FrameTable(frames)
+    mw, keys, tau, q = clips.frame_arrays(b, rx, frames, {}, table)
     for f, w in enumerate(frames):
-        mw1, nodes = gltf.frame_state(h, b, rx, w)
+        mw1, nodes = clips.frame_state(h, b, rx, w)
         assert np.array_equal(mw[f], mw1)
         for i, key in enumerate(keys):
             assert np.array_equal(tau[f, i], nodes[key][0]) and np.array_equal(q[f, i], nodes[key][1])
@@ -120,17 +120,17 @@ def test_frame_arrays_match_frame_state_one_by_one(real):
 def test_write_glb_summary_is_the_files(tmp_path):
     h = standin_head()
     p = tmp_path / "h.glb"
-    assert gltf.write_glb(h, p) == gltf.read_glb_summary(p)
+    assert gltf.write_glb(h, p) == glb_read.read_glb_summary(p)
 
 
 def test_png_cache_gives_the_encoding_of_the_content():
     img = np.zeros((8, 8, 3), np.float32)
     img[2:5] = (0.2, 0.5, 0.9)
-    a = gltf._png_bytes(img)
-    assert a == gltf._encode_png(img)
+    a = png.texture_png(img)
+    assert a == png.encode_png(img)
     img[0, 0] = 1.0  # the same array, changed: a new encoding
-    b = gltf._png_bytes(img)
-    assert b != a and b == gltf._encode_png(img)
+    b = png.texture_png(img)
+    assert b != a and b == png.encode_png(img)
 
 
 def test_writer_is_deterministic_and_repeatable_in_one_process():
@@ -173,16 +173,16 @@ def test_moved_rows_each_is_moved_rows_of_the_stack():
     D[2, rng.choice(40, 9, replace=False)] = rng.normal(size=(9, 3))
     D[4, 10] = [np.nan, 0.0, 0.0]
     D[4, 11] = [0.0, 2.0, 0.0]
-    sums, moved, k, v, vals = gltf._moved_rows_each(list(D), 40)
-    assert np.array_equal(moved, gltf._rowmax_abs3(D) > 0)
+    sums, moved, k, v, vals = morphs.moved_rows_each(list(D), 40)
+    assert np.array_equal(moved, morphs.rowmax_abs3(D) > 0)
     kk, vv = np.divmod(np.flatnonzero(moved), 40)
     assert np.array_equal(k, kk) and np.array_equal(v, vv)
     assert np.array_equal(vals, D.reshape(-1, 3)[kk * 40 + vv])
 
 
 def test_rig_export_deltas_stack_on_demand():
-    assert gltf.RigExport().deltas is None  # as the plain dataclass field was
-    rx = gltf.RigExport(deltas=np.zeros((0, 4, 3)), jaw_weights=np.zeros(4))
+    assert rig_targets.RigExport().deltas is None  # as the plain dataclass field was
+    rx = rig_targets.RigExport(deltas=np.zeros((0, 4, 3)), jaw_weights=np.zeros(4))
     assert rx.deltas.shape == (0, 4, 3) and rx.target_deltas == []
     parts = [np.full((4, 3), float(i)) for i in range(3)]
     rx.deltas = parts  # a list: kept as is, stacked when read
@@ -201,7 +201,7 @@ def test_morph_many_is_morph_rows_one_by_one():
         vals = rng.normal(size=(count, 3)).astype(np.float32)
         rows.append((nz, vals, vals.min(0) if count and count % 2 else None, vals.max(0) if count and count % 2 else None))
     for sparse in (True, False):
-        one, many = gltf._Builder(), gltf._Builder()
+        one, many = glb.GlbBuilder(), glb.GlbBuilder()
         for b in (one, many):
             b.view(b"xyz")  # an unaligned start
         want = [one.morph_rows(*r[:2], n, sparse, *r[2:]) for r in rows]
@@ -216,4 +216,4 @@ def test_texture_bytes_by_bands_are_the_whole_image_conversion():
         img.flat[::7] = 0.5  # exact ties round to even
         x = np.rint(np.asarray(img, float) * 255)
         want = np.ascontiguousarray(np.clip(x, 0, 255).astype(np.uint8)[..., 2::-1])
-        assert np.array_equal(gltf._bgr8(img, rows=16), want), shape
+        assert np.array_equal(png.bgr8(img, rows=16), want), shape

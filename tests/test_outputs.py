@@ -75,11 +75,11 @@ def test_obj_and_glb_readable(run):
 def test_texture_png_is_the_glbs_and_obj_text_is_stable(run, tmp_path):
     # head_texture.png is the very PNG the glb embeds (encoded once); the OBJ text does not
     # depend on whether its prototype-only lines came from the cache
-    from adapt.export import gltf, outputs
+    from adapt.export import glb_read, outputs
     from adapt.head import Head
 
     _, _, out, _, proto = run
-    g, bin_ = gltf.read_glb(out / "head.glb")
+    g, bin_ = glb_read.read_glb(out / "head.glb")
     skin = g["materials"][g["meshes"][0]["primitives"][0]["material"]]
     img = g["images"][g["textures"][skin["pbrMetallicRoughness"]["baseColorTexture"]["index"]]["source"]]
     bv = g["bufferViews"][img["bufferView"]]

@@ -15,7 +15,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from standin_head import standin_head  # noqa: E402
 from test_gltf import EXPR, assert_valid, prototype_head  # noqa: E402
 
-from adapt.export import gltf, viewer  # noqa: E402
+from adapt.export import gltf, rotations, viewer  # noqa: E402
 from adapt.export.arkit import ARKIT_NAMES  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -187,12 +187,12 @@ def test_viewer_end_to_end(browser, server):
     # gaze: eyeLookUpLeft turns the left eye node up, the right one stays; eyeLookInRight
     # turns the right eye towards the nose (+x: the subject's right eye is at −x)
     page.evaluate(f"{api}.setArkit('eyeLookUpLeft', 1.0)")
-    fwd_l = gltf.quat_to_matrix(page.evaluate(f"{api}.eyeQuaternion('eye_L')")) @ [0, 0, 1.0]
-    fwd_r = gltf.quat_to_matrix(page.evaluate(f"{api}.eyeQuaternion('eye_R')")) @ [0, 0, 1.0]
+    fwd_l = rotations.quat_to_matrix(page.evaluate(f"{api}.eyeQuaternion('eye_L')")) @ [0, 0, 1.0]
+    fwd_r = rotations.quat_to_matrix(page.evaluate(f"{api}.eyeQuaternion('eye_R')")) @ [0, 0, 1.0]
     assert fwd_l[1] > 0.2 and abs(fwd_r[1]) < 1e-6
     page.evaluate(f"{api}.setArkit('eyeLookUpLeft', 0.0)")
     page.evaluate(f"{api}.setArkit('eyeLookInRight', 1.0)")
-    assert (gltf.quat_to_matrix(page.evaluate(f"{api}.eyeQuaternion('eye_R')")) @ [0, 0, 1.0])[0] > 0.2
+    assert (rotations.quat_to_matrix(page.evaluate(f"{api}.eyeQuaternion('eye_R')")) @ [0, 0, 1.0])[0] > 0.2
     page.evaluate(f"{api}.setArkit('eyeLookInRight', 0.0)")
 
     # a clip plays: the mixer advances and the morph weights move

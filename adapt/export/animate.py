@@ -8,11 +8,31 @@ glb, whatever else it holds.
 
 from __future__ import annotations
 
+import contextlib
+import itertools
+import subprocess
+import tempfile
+from fractions import Fraction
 from pathlib import Path
 
+import cv2
 import numpy as np
+from PIL import Image
 
+from adapt.export.clips import expression_track
+from adapt.export.glb import MM_TO_M
+from adapt.export.glb_read import read_accessor, read_glb
+from adapt.export.viewer import find_glb
+from adapt.head import Head
+from headfit import atomic
 from headfit.atomic import MARK  # embedded in every movie: how headfit recognises its own files
+from headfit.errors import HeadfitError
+from prototype.facs import UNIVERSAL, controls_for
+from prototype.keyframes import duration, read_keyframes
+from prototype.keyframes import sample as sample_keyframes
+from prototype.model import Part
+from prototype.render import contact_sheet, orbit_camera, render
+from prototype.rig import Rig
 
 MOVIE_SUFFIXES = (".mp4", ".gif")
 
@@ -21,68 +41,20 @@ MOVIE_SUFFIXES = (".mp4", ".gif")
 
 def head_from_glb(path):
     """Rebuild the head (head frame, mm) from a glb written by :func:`adapt.export.gltf.write_glb`."""
-    import cv2
-
-    from adapt.export import gltf
-    from headfit.errors import HeadfitError
-    from adapt.head import Head
-
-    g, b = gltf.read_glb(path)
+    g, b = read_glb(path)
     nodes = g.get("nodes", [])
     try:
         skin_i = next(i for i, n in enumerate(nodes) if n.get("name") == "skin" and "mesh" in n)
     except StopIteration:
         raise HeadfitError("no 'skin' node: not a headfit glb", path=path) from None
     extras = (nodes[skin_i].get("extras") or {}).get("headfit", {})
-
-    def mesh_arrays(mi):
-        p = g["meshes"][mi]["primitives"][0]
-        v = gltf.read_accessor(g, b, p["attributes"]["POSITION"]).astype(float) / gltf.MM_TO_M
-        f = gltf.read_accessor(g, b, p["indices"]).astype(np.int64).reshape(-1, 3)
-        uv = None
-        if "TEXCOORD_0" in p["attributes"]:
-            t = gltf.read_accessor(g, b, p["attributes"]["TEXCOORD_0"]).astype(float)
-            uv = np.column_stack([t[:, 0], 1.0 - t[:, 1]])  # back to v = 1 − y/H
-        mat = g["materials"][p["material"]]["pbrMetallicRoughness"] if "material" in p else {}
-        tex = None
-        if "baseColorTexture" in mat:
-            img_i = g["textures"][mat["baseColorTexture"]["index"]]["source"]
-            bv = g["bufferViews"][g["images"][img_i]["bufferView"]]
-            raw = np.frombuffer(b, np.uint8, bv["byteLength"], bv.get("byteOffset", 0))
-            im = cv2.imdecode(raw, cv2.IMREAD_COLOR)
-            if im is None:
-                raise HeadfitError("embedded texture cannot be decoded", path=path)
-            tex = (im[..., ::-1].astype(np.float32) / 255.0)
-        color = tuple(mat.get("baseColorFactor", [0.9, 0.9, 0.9, 1])[:3])
-        return v, f, uv, tex, color
-
-    v, f, uv, tex, _ = mesh_arrays(nodes[skin_i]["mesh"])
-    # parts: walk the skull hierarchy; rest transforms are translations only (our writer)
-    parts = {}
-
-    def walk(i, offset, holder):
-        n = nodes[i]
-        off = offset + np.asarray(n.get("translation", [0, 0, 0]), float) / gltf.MM_TO_M
-        name = n.get("name", f"node{i}")
-        if name in ("skull", "jaw", "eye_L", "eye_R"):
-            holder = name
-        if "mesh" in n and i != skin_i:
-            pv, pf, puv, ptex, col = mesh_arrays(n["mesh"])
-            pname = name[:-5] if name.endswith("_mesh") else name
-            parts[pname] = _part(pname, pv + off, pf, puv, col, holder, ptex)
-        for c in n.get("children", []):
-            walk(c, off, holder)
-
-    for i, n in enumerate(nodes):
-        if n.get("name") == "skull":
-            walk(i, np.zeros(3), "skull")
+    v, f, uv, tex, _ = _mesh_arrays(g, b, nodes[skin_i]["mesh"], path)
+    parts = _parts(g, b, skin_i, path)
     rig = None
     if extras.get("rig"):
         try:
-            from prototype.rig import Rig
-
             rig = Rig.from_json(extras["rig"], path=path)
-        except (ImportError, HeadfitError):
+        except HeadfitError:
             rig = None
     n = len(v)
     masks = {}
@@ -96,16 +68,57 @@ def head_from_glb(path):
                 name=scene.get("name", Path(path).stem))
 
 
-def _part(name, v, f, uv, color, attach, texture):
-    from prototype.model import Part
+def _mesh_arrays(g, b, mi, path):
+    """``(vertices mm, faces, uv, texture, base colour)`` of mesh ``mi``'s first primitive."""
+    p = g["meshes"][mi]["primitives"][0]
+    v = read_accessor(g, b, p["attributes"]["POSITION"]).astype(float) / MM_TO_M
+    f = read_accessor(g, b, p["indices"]).astype(np.int64).reshape(-1, 3)
+    uv = None
+    if "TEXCOORD_0" in p["attributes"]:
+        t = read_accessor(g, b, p["attributes"]["TEXCOORD_0"]).astype(float)
+        uv = np.column_stack([t[:, 0], 1.0 - t[:, 1]])  # back to v = 1 − y/H
+    mat = g["materials"][p["material"]]["pbrMetallicRoughness"] if "material" in p else {}
+    tex = None
+    if "baseColorTexture" in mat:
+        img_i = g["textures"][mat["baseColorTexture"]["index"]]["source"]
+        bv = g["bufferViews"][g["images"][img_i]["bufferView"]]
+        raw = np.frombuffer(b, np.uint8, bv["byteLength"], bv.get("byteOffset", 0))
+        im = cv2.imdecode(raw, cv2.IMREAD_COLOR)
+        if im is None:
+            raise HeadfitError("embedded texture cannot be decoded", path=path)
+        tex = (im[..., ::-1].astype(np.float32) / 255.0)
+    color = tuple(mat.get("baseColorFactor", [0.9, 0.9, 0.9, 1])[:3])
+    return v, f, uv, tex, color
 
-    return Part(name=name, vertices=v, faces=f, uv=uv, color=color, attach=attach, texture=texture)
+
+def _parts(g, b, skin_i, path) -> dict:
+    """The parts under the skull node, each attached to the nearest holder node above it (rest
+    transforms are translations only: our writer)."""
+    nodes = g.get("nodes", [])
+    parts = {}
+
+    def walk(i, offset, holder):
+        n = nodes[i]
+        off = offset + np.asarray(n.get("translation", [0, 0, 0]), float) / MM_TO_M
+        name = n.get("name", f"node{i}")
+        if name in ("skull", "jaw", "eye_L", "eye_R"):
+            holder = name
+        if "mesh" in n and i != skin_i:
+            pv, pf, puv, ptex, col = _mesh_arrays(g, b, n["mesh"], path)
+            pname = name[:-5] if name.endswith("_mesh") else name
+            parts[pname] = Part(name=pname, vertices=pv + off, faces=pf, uv=puv, color=col, attach=holder,
+                                texture=ptex)
+        for c in n.get("children", []):
+            walk(c, off, holder)
+
+    for i, n in enumerate(nodes):
+        if n.get("name") == "skull":
+            walk(i, np.zeros(3), "skull")
+    return parts
 
 
 def load_head(out):
     """The head of an OUT folder (``OUT/head.glb``) or of a ``.glb`` path."""
-    from adapt.export.viewer import find_glb
-
     return head_from_glb(find_glb(out))
 
 
@@ -113,21 +126,16 @@ def load_head(out):
 
 def expression_frames(head, name: str, seconds: float = 2.0, fps: float = 24.0):
     """(times, control weights per frame): neutral → ``name`` → hold → neutral."""
-    from adapt.export.gltf import expression_track
-    from prototype.facs import controls_for
-
     controls = getattr(head.rig, "controls", None)
     return expression_track(controls_for(name, controls=controls), seconds=seconds, fps=fps)
 
 
 def keyframe_frames(head, path, fps: float = 24.0, seconds: float | None = None):
     """(times, control weights per frame) of a keyframe file (prototype.keyframes format)."""
-    from prototype import keyframes as kfm
-
-    kf = kfm.read_keyframes(path, controls=getattr(head.rig, "controls", None))
-    end = kfm.duration(kf) if seconds is None else float(seconds)
+    kf = read_keyframes(path, controls=getattr(head.rig, "controls", None))
+    end = duration(kf) if seconds is None else float(seconds)
     times = np.arange(0.0, end + 1e-9, 1.0 / fps)
-    return times, [kfm.sample(kf, float(t)) for t in times]
+    return times, [sample_keyframes(kf, float(t)) for t in times]
 
 
 # --------------------------------------------------------------------------- rendering
@@ -137,8 +145,6 @@ def render_frames(head, frames, size=(512, 512), view="front", pitch: float = 0.
 
     The camera is fixed from the rest pose so the head moves, not the framing.
     """
-    from prototype.render import orbit_camera, render
-
     bound = head.bound_rig()
     cam = orbit_camera(np.concatenate([head.vertices] + [p.vertices for p in head.parts.values()]),
                        view, pitch)
@@ -154,8 +160,6 @@ FRAMES_KIND = "frames"
 
 def check_output(output, inputs=()) -> None:
     """The output rule for :func:`write_frames`' ``output``: a movie file or a frames folder."""
-    from headfit import atomic
-
     output = Path(output)
     if output.suffix.lower() in MOVIE_SUFFIXES:
         atomic.check_output_file(output, inputs)
@@ -170,18 +174,11 @@ def write_frames(images, output, fps: float = 24.0) -> dict:
     browsers play; ``.gif`` through Pillow. Both carry the comment :data:`MARK`.
     Returns ``{"frames", "path", "kind"}`` (and ``"frame_size"`` ``[W, H]`` for ``.mp4``).
     """
-    import cv2
-
-    from headfit import atomic
-    from headfit.errors import HeadfitError
-
     output = Path(output)
     suffix = output.suffix.lower()
     if suffix == ".mp4":
         return _write_mp4(images, output, fps)
     if suffix == ".gif":
-        from PIL import Image
-
         ims = [Image.fromarray(img) for img in images]
         if not ims:
             raise HeadfitError("no frames to write", path=output)
@@ -212,17 +209,8 @@ def _even(img):
 def _write_mp4(images, output, fps):
     """H.264 mp4 of uint8 RGB frames, piped to ffmpeg as raw video; stderr kept for the
     one-line error (a temporary file, not a pipe: a pipe nobody reads can stall ffmpeg)."""
-    import contextlib
-    import itertools
-    import subprocess
-    import tempfile
-    from fractions import Fraction
-
-    from headfit import atomic
-    from headfit.errors import HeadfitError
-
     try:
-        import imageio_ffmpeg
+        import imageio_ffmpeg  # lazy: only .mp4 needs it; a missing or broken install is one error line
 
         exe = imageio_ffmpeg.get_ffmpeg_exe()
     except (ImportError, RuntimeError) as e:
@@ -275,8 +263,6 @@ def _write_mp4(images, output, fps):
 def animate(head, output, expression: str | None = None, keyframes=None, fps: float = 24.0,
             size=(512, 512), seconds: float | None = None, view="front") -> dict:
     """Render an expression (``neutral → it → neutral``) or a keyframe file to ``output``."""
-    from headfit.errors import HeadfitError
-
     if head.rig is None:
         raise HeadfitError("the head has no rig to animate")
     if (expression is None) == (keyframes is None):
@@ -292,9 +278,6 @@ def animate(head, output, expression: str | None = None, keyframes=None, fps: fl
 
 def expression_sheet(head, expressions=None, size=(256, 256), view="front", cols: int = 4):
     """Contact sheet (uint8 image): neutral and each expression at full weight, labelled."""
-    from prototype.facs import UNIVERSAL, controls_for
-    from prototype.render import contact_sheet
-
     names = ["neutral", *(expressions or UNIVERSAL)]
     controls = getattr(head.rig, "controls", None)
     frames = [controls_for(n, controls=controls) if n != "neutral" else {} for n in names]

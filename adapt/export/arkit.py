@@ -23,6 +23,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from adapt.export.poses import RigPoses
+from adapt.export.rotations import quat_from_matrix
+from headfit.triangles import vertex_normals
+
 ARKIT_NAMES = [
     "eyeBlinkLeft", "eyeLookDownLeft", "eyeLookInLeft", "eyeLookOutLeft", "eyeLookUpLeft",
     "eyeSquintLeft", "eyeWideLeft",
@@ -173,8 +177,6 @@ def _gaussian(head, centre, radius):
 
 
 def _normals(head):
-    from headfit.triangles import vertex_normals
-
     return vertex_normals(np.asarray(head.vertices, float), np.asarray(head.faces))
 
 
@@ -278,15 +280,14 @@ def _rot(axis, deg):
 def arkit_shapes(head, bound, rx, poses=None) -> dict:
     """Resolve all 52 ARKit shapes for ``head`` (see the module docstring).
 
-    ``rx`` is the partly built :class:`adapt.export.gltf.RigExport` (control targets, AU table, jaw
-    controls and weights); control deltas are read from ``rx`` or recomputed from ``bound``.
-    ``poses`` (an ``adapt.export.gltf._Poses`` of ``bound``) shares evaluated poses with the caller.
+    ``rx`` is the partly built :class:`adapt.export.rig_targets.RigExport` (control targets, AU
+    table, jaw controls and weights); control deltas are read from ``rx`` or recomputed from
+    ``bound``. ``poses`` (a :class:`adapt.export.poses.RigPoses` of ``bound``) shares evaluated
+    poses with the caller.
     """
-    from adapt.export.gltf import _Poses
-
     rest = np.asarray(head.vertices, float)
     n = len(rest)
-    poses = _Poses(bound, rest) if poses is None else poses
+    poses = RigPoses(bound, rest) if poses is None else poses
 
     def deform(w):
         return poses.delta(w) if w else np.zeros((n, 3))
@@ -367,8 +368,6 @@ def arkit_shapes(head, bound, rx, poses=None) -> dict:
 
 def _gaze_shape(name, direction, side, gaze, deform):
     """``eyeLook*``: the eye node's rotation (from the rig's gaze control when it has one)."""
-    from adapt.export.gltf import quat_from_matrix
-
     eye = f"eye_{side}"
     if direction in ("In", "Out"):
         # The left eye looks in (towards the nose) along −x; the right eye along +x.

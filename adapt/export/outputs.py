@@ -17,11 +17,16 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 
+from adapt.export.gltf import write_glb
+from adapt.export.png import image_png, texture_png
 from headfit.atomic import MARK, mark_png, output_dir, write_bytes, write_json, write_text
 from headfit.jsonio import json_default, jsonable
 from headfit.memo import LRU, content_key
+from prototype.facs import controls_for
+from prototype.render import contact_sheet, prepare, render, render_pose
 
 LANDMARKS_FORMAT = "headfit-landmarks3d"
 PREVIEW_EXPRESSIONS = ("happiness", "surprise")
@@ -35,22 +40,6 @@ def landmarks_in_scan(head, units: str) -> dict:
         q = inv[:3, :3] @ np.asarray(p, float) + inv[:3, 3]
         pts[n] = [float(x) for x in q]
     return {"format": LANDMARKS_FORMAT, "version": 1, "units": units, "frame": "scan", "points": pts}
-
-
-def _png(image, fast: bool = False) -> bytes:
-    """PNG bytes of an RGB image (float [0, 1] or uint8). ``fast``: no row filter, zlib level 1
-    — a shaded render (the preview) compresses better so (12% smaller than OpenCV's default)
-    and encodes ~15% faster."""
-    import cv2
-
-    img = np.asarray(image)
-    if img.dtype != np.uint8:
-        img = (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8)
-    opts = [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE, cv2.IMWRITE_PNG_COMPRESSION, 1] if fast else []
-    ok, buf = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR), opts)
-    if not ok:  # pragma: no cover
-        raise RuntimeError("PNG encoding failed")
-    return buf.tobytes()
 
 
 _TEXT = LRU(16)  # OBJ lines that depend on the prototype only (faces, uv): content -> text
@@ -75,13 +64,13 @@ def write_obj(head, folder, stem: str = "head", texture_png: bytes | None = None
         mtl.append(f"map_Kd {stem}_texture.png")
         # the glb's own bytes inside an output folder (its marker lists the file); encoded here
         # for a standalone export, marked so that a rerun may replace it
-        write_bytes(folder / f"{stem}_texture.png", mark_png(_png(tex)) if texture_png is None else texture_png)
+        write_bytes(folder / f"{stem}_texture.png", mark_png(image_png(tex)) if texture_png is None else texture_png)
         files.append(f"{stem}_texture.png")
     off = 0
     out = []
 
     def rows(fmt, arr):
-        # one %-format over the whole array: ~10x faster than a per-row f-string, same text
+        # one %-format over the whole array (one call, not one f-string per row), same text
         arr = np.asarray(arr)
         return ("\n".join([fmt] * len(arr))) % tuple(arr.reshape(-1).tolist()) if len(arr) else ""
 
@@ -129,9 +118,8 @@ def rig_json(head) -> dict:
 
 
 #: Preview tiles are ray cast at this multiple of their size, one ray per pixel, and area-
-#: averaged down: 1.27 rays per output pixel smooth the silhouettes about as well as the
-#: renderer's 2×2 supersampling (4 rays; mean difference 0.5/255) at a third of its cost
-#: (1.0 leaves visible stair-steps along the cheeks).
+#: averaged down: that smooths the silhouettes about as well as the renderer's 2×2
+#: supersampling with far fewer rays (at 1.0 the cheeks' outline shows stair-steps).
 PREVIEW_OVERSAMPLE = 1.125
 
 
@@ -140,8 +128,6 @@ def _render(prepared, view, size):
     :func:`prototype.render.prepare` of the meshes (one Embree scene for several views);
     :func:`prototype.render.render` casts rays only where the head's projection is, the rest is
     background."""
-    from prototype.render import render
-
     big = int(round(size * PREVIEW_OVERSAMPLE))
     img = render(prepared["meshes"], view=view, size=(big, big), supersample=1, prepared=prepared)
     return _tile(img, size), img
@@ -149,15 +135,11 @@ def _render(prepared, view, size):
 
 def _tile(img, size):
     """A full-resolution preview render area-averaged down to the tile size."""
-    import cv2
-
     return img if len(img) == size else cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA)
 
 
 def preview_image(head, size: int = 256) -> np.ndarray:
     """Front, three-quarter and profile of the adapted head, plus two expressions (uint8)."""
-    from prototype.render import contact_sheet, prepare, render_pose
-
     images, labels = [], []
     neutral = prepare(head.meshes_for_render())  # one Embree scene for the three views
     for view in ("front", "three_quarter", "profile"):
@@ -168,8 +150,6 @@ def preview_image(head, size: int = 256) -> np.ndarray:
             quarter = img
     br = head.bound_rig() if head.rig is not None else None
     if br is not None:
-        from prototype.facs import controls_for
-
         for ex in PREVIEW_EXPRESSIONS:
             w = controls_for(ex)
             # only the face moves: the neutral three-quarter render with its pixels cast again
@@ -181,8 +161,6 @@ def preview_image(head, size: int = 256) -> np.ndarray:
 
 def _glb(head, path, texture_png=None) -> str:
     """Write ``head.glb`` (:func:`adapt.export.gltf.write_glb`); returns the writer's name for the report."""
-    from adapt.export.gltf import write_glb
-
     write_glb(head, path, texture_png=texture_png)
     return "adapt.export.gltf"
 
@@ -206,8 +184,6 @@ def write_outputs(head, out_dir, units: str = "mm", timings: dict | None = None,
         # one PNG of the texture for the glb and head_texture.png
         png = None
         if head.texture is not None:
-            from adapt.export.gltf import texture_png
-
             png = texture_png(head.texture)
         rep["glb_writer"] = _glb(head, tmp / "head.glb", png)
         timings["glb"] = time.perf_counter() - t
@@ -220,7 +196,7 @@ def write_outputs(head, out_dir, units: str = "mm", timings: dict | None = None,
         timings["files"] = time.perf_counter() - t
         if preview:
             t = time.perf_counter()
-            write_bytes(tmp / "preview.png", _png(preview_image(head), fast=True))
+            write_bytes(tmp / "preview.png", image_png(preview_image(head), fast=True))
             files.append("preview.png")
             timings["preview"] = time.perf_counter() - t
         files.append("report.json")

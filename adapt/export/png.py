@@ -1,0 +1,76 @@
+"""PNG encoding of the images headfit writes: glb textures, the OBJ's texture, previews.
+
+A glb embeds each texture as PNG bytes. The prototype's small part textures (the eyes) are the
+same for every head, so their encodings are kept (:data:`_TEXTURE_PNGS`, keyed by content); the
+skin's atlas differs per head and is encoded each time.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from headfit.memo import LRU, content_key
+
+#: Images up to this size are small enough to keep the encoding of (the part textures).
+_CACHED_MAX_BYTES = 1 << 20
+_TEXTURE_PNGS = LRU(8)  # content_key of a small image -> its PNG bytes
+
+
+def texture_png(image) -> bytes:
+    """The PNG bytes a glb embeds for a texture (float [0, 1] or uint8 RGB): :func:`encode_png`,
+    kept for small images."""
+    img = np.asarray(image)
+    if img.nbytes > _CACHED_MAX_BYTES:
+        return encode_png(img)
+    return _TEXTURE_PNGS.get(content_key(img), lambda: encode_png(img))
+
+
+def encode_png(img) -> bytes:
+    """PNG bytes of a float [0, 1] or uint8 image (grey, RGB or RGBA; alpha dropped), each
+    float channel rounded to the nearest of 0 … 255."""
+    if img.dtype != np.uint8 and img.ndim == 3 and img.shape[2] >= 3:
+        bgr = bgr8(img)
+    else:
+        if img.dtype != np.uint8:
+            x = np.multiply(img, 255, dtype=float)  # = np.asarray(img, float) * 255, one pass
+            img = np.clip(np.rint(x, out=x), 0, 255, out=x).astype(np.uint8)
+        if img.ndim == 2:
+            img = np.repeat(img[..., None], 3, axis=2)
+        bgr = np.ascontiguousarray(img[..., 2::-1])
+    ok, buf = cv2.imencode(".png", bgr)
+    if not ok:  # pragma: no cover - cv2 fails only on absurd input
+        raise ValueError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def bgr8(img, rows: int = 32) -> np.ndarray:
+    """``uint8(clip(rint(255 · img), 0, 255))`` of a float RGB(A) image as contiguous BGR, a band
+    of rows at a time: the double-precision band stays in cache where the whole image's would
+    be a large temporary, and the channel swap is part of the final cast."""
+    h, w = img.shape[:2]
+    out = np.empty((h, w, 3), np.uint8)
+    buf = np.empty((min(rows, h), w, 3), float)
+    for r in range(0, h, rows):
+        x = buf[:min(rows, h - r)]
+        np.multiply(img[r:r + rows, :, 2::-1], 255, out=x, dtype=float)
+        np.rint(x, out=x)
+        np.clip(x, 0, 255, out=x)
+        np.copyto(out[r:r + rows], x, casting="unsafe")
+    return out
+
+
+def image_png(image, fast: bool = False) -> bytes:
+    """PNG bytes of an RGB image (float [0, 1] or uint8; floats as ``uint8(255 x + 0.5)``).
+
+    ``fast``: no row filter and zlib level 1, for shaded renders (the preview), which compress
+    well without a filter, so the file stays small and the encoding is quick.
+    """
+    img = np.asarray(image)
+    if img.dtype != np.uint8:
+        img = (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8)
+    opts = [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE, cv2.IMWRITE_PNG_COMPRESSION, 1] if fast else []
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR), opts)
+    if not ok:  # pragma: no cover
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()
