@@ -49,7 +49,7 @@ def _build_texels(uv, faces, H, W):
     pts = np.round(P[faces] * 16).astype(np.int32)
     img = np.full((H, W), -1, np.int32)
     fill = cv2.fillConvexPoly
-    for k, q in enumerate(list(pts)):  # (a list of row views: half the loop's overhead)
+    for k, q in enumerate(list(pts)):  # (a list of row views: no array indexing per triangle)
         fill(img, q, k, cv2.LINE_8, 4)
     tri = img.ravel().astype(np.int64)
     bary = np.zeros((H * W, 3))
@@ -120,26 +120,23 @@ def dilate_gutters(image, covered, source=None) -> np.ndarray:
 
 def _items(rows) -> np.ndarray:
     """A C-contiguous (n, c) array as n opaque items of one row each: gathers and scatters of
-    whole rows (texels) then copy one item per row, ~5x faster than numpy's fancy indexing of
-    (k, c) rows and the same bytes."""
+    whole rows (texels) then copy one item per row rather than index the (k, c) elements one by
+    one; the same bytes."""
     rows = np.asarray(rows)
     assert rows.ndim == 2 and rows.flags.c_contiguous
     return rows.view(f"V{rows.shape[1] * rows.itemsize}").reshape(-1)
 
 
-_RESIZED: dict = {}
+_RESIZED = LRU(4)  # (content of a prototype texture, size) -> the texture area-resized to it
 
 
 def _resized(image, wh) -> np.ndarray:
-    """``image`` area-resized to ``wh`` as float32 — a fresh copy, the resize cached per image
-    object (the prototype's texture is resized for every head)."""
-    key = (id(image), tuple(wh))
-    hit = _RESIZED.get(key)
-    if hit is None or hit[0] is not image:  # the reference held in the cache keeps ids unique
-        if len(_RESIZED) > 4:
-            _RESIZED.clear()
-        hit = _RESIZED[key] = (image, cv2.resize(np.asarray(image, np.float32), wh, interpolation=cv2.INTER_AREA))
-    return hit[1].copy()
+    """``image`` area-resized to ``wh`` as float32 — a fresh copy; the resize is kept per image
+    content (the prototype's texture is resized for every head)."""
+    def resize():
+        return cv2.resize(np.asarray(image, np.float32), wh, interpolation=cv2.INTER_AREA)
+
+    return _RESIZED.get((content_key(image), tuple(wh)), resize).copy()
 
 
 def bake(proto_uv, faces, scan_uv, scan_texture, proto_texture=None, size=None, feather: int = 24,
@@ -168,93 +165,22 @@ def bake(proto_uv, faces, scan_uv, scan_texture, proto_texture=None, size=None, 
     atlas : (H, W, 3) float32
     info : dict               ``seen_fraction``, ``skin_tone``
     """
-    if size is None:
-        if proto_texture is not None:
-            H, W = proto_texture.shape[:2]
-            f = min(1.0, MAX_ATLAS / max(H, W))
-            size = (int(round(H * f)), int(round(W * f)))
-        else:
-            size = (512, 512)
+    size = _atlas_size(proto_texture) if size is None else size
     H, W = size
     faces = np.asarray(faces, np.int64)
     scan_uv = np.asarray(scan_uv, float)
     tri, _, _, flat, ftri, fbary, gut, gsrc = _texel_entry(proto_uv, faces, size)
     covered = tri >= 0
     ok_v = np.isfinite(scan_uv).all(1)
-    ok_f = ok_v[faces].all(1)  # per face first: 7.5k lookups instead of one per texel corner
-    sel = ok_f[ftri]
-    seen_idx = flat[sel]  # the texels the scan reaches (flat indices, ascending)
-    ok_t = np.zeros(H * W, bool)
-    ok_t[seen_idx] = True
-    seen = ok_t.reshape(H, W)
-    # per seen texel: its triangle's corners and barycentrics, as columns (1-D gathers)
-    ts = ftri[sel]
-    tv = [np.take(faces[:, j], ts) for j in range(3)]
-    b = [row[sel] for row in fbary]
-    suv0 = np.ascontiguousarray(np.nan_to_num(scan_uv).T)
-    suv = np.column_stack([b[0] * np.take(x, tv[0]) + b[1] * np.take(x, tv[1]) + b[2] * np.take(x, tv[2])
-                           for x in suv0])
-    scan_layer = np.zeros((H * W, 3), np.float32)
-    np.put(_items(scan_layer), seen_idx, _items(np.ascontiguousarray(sample(scan_texture, suv), np.float32)))
-    scan_flat = scan_layer
-    scan_layer = scan_layer.reshape(H, W, 3)
-
-    # skin tone from the vertices (robust: median of the fitted vertices' scan colours)
-    vm = ok_v if skin is None else ok_v & np.asarray(skin, bool)
-    if vm.sum() < 10:
-        vm = ok_v
-    tone = np.median(sample(scan_texture, scan_uv[vm]), axis=0) if vm.any() else np.array([0.8, 0.62, 0.52])
-    if proto_texture is not None:
-        base = _resized(proto_texture, (W, H))
-        ref = (np.median(np.take(_items(base.reshape(-1, 3)), seen_idx).view(np.float32).reshape(-1, 3), axis=0)
-               if len(seen_idx) else np.median(base[covered], axis=0))
-        tint = (tone / np.maximum(ref, 1e-3)).astype(np.float32)
-        cv2.multiply(base, tuple(float(x) for x in tint) + (0.0,), dst=base)  # = base * tint, float32
-        np.clip(base, 0, 1, out=base)
-    else:
-        base = np.broadcast_to(tone.astype(np.float32), (H, W, 3)).copy()
-
-    # The blend ramps from the tinted prototype skin to the scan over ``feather`` texels centred
-    # on the border of what the scan saw; the outer half of the ramp lies where the scan shows
-    # nothing, so the scan layer is continued there by OpenCV inpainting (Telea) — only in that
-    # band, the rest of the atlas held at the base skin, so the inpainting blends the scan's
-    # border colour into the base rather than smearing it across the unseen head.
+    seen_texels = _SeenTexels(faces, ok_v, flat, ftri, fbary, H, W)
+    scan_flat = seen_texels.scan_layer(scan_uv, scan_texture)
+    seen, seen_idx = seen_texels.seen, seen_texels.index
+    tone = _skin_tone(scan_texture, scan_uv, ok_v, skin)
+    base = _tinted_base(proto_texture, tone, seen_idx, covered, H, W)
     if seen.any() and not seen.all():
-        d_in = cv2.distanceTransform(seen.astype(np.uint8), cv2.DIST_L2, 3)
-        d_out = cv2.distanceTransform((~seen).astype(np.uint8), cv2.DIST_L2, 3)
-        band = ~seen & (d_out <= feather / 2)
-        f = max(1, int(np.ceil(max(H, W) / 128)))
-        known = base.copy()  # the scan where it is seen, the base elsewhere
-        seen_rows = np.take(_items(scan_flat), seen_idx)
-        np.put(_items(known.reshape(-1, 3)), seen_idx, seen_rows)
-        small = cv2.resize(known, (W // f, H // f), interpolation=cv2.INTER_AREA)
-        smask = cv2.resize(band.astype(np.float32), (W // f, H // f), interpolation=cv2.INTER_AREA) > 0
-        fill = cv2.inpaint((np.clip(small, 0, 1) * 255).astype(np.uint8), smask.astype(np.uint8),
-                           3, cv2.INPAINT_TELEA).astype(np.float32) / 255
-        ext = cv2.resize(fill, (W, H), interpolation=cv2.INTER_LINEAR)  # continued past the border
-        np.put(_items(ext.reshape(-1, 3)), seen_idx, seen_rows)
-        alpha = np.clip((d_in - d_out + feather / 2) / float(feather), 0, 1)
-        if confidence is not None:
-            cv = np.nan_to_num(np.asarray(confidence, float))
-            ct = np.zeros(H * W)
-            ct[seen_idx] = b[0] * cv[tv[0]] + b[1] * cv[tv[1]] + b[2] * cv[tv[2]]
-            ct = ct.reshape(H, W).astype(np.float32)
-            # normalised convolution: the band outside the seen region takes the confidence of
-            # the border it continues, not a fade to the zero of "unseen". The blur is wide
-            # (feather / 3 texels), so it is taken at the inpainting's 1/f resolution and
-            # interpolated back: ~20x less work than at full size, within ~1% of it.
-            both = cv2.resize(np.dstack([seen.astype(np.float32), ct]), (W // f, H // f),
-                              interpolation=cv2.INTER_AREA)
-            both = cv2.resize(cv2.GaussianBlur(both, (0, 0), feather / 3 / f), (W, H),
-                              interpolation=cv2.INTER_LINEAR)
-            cblur = both[..., 1] / np.maximum(both[..., 0], 1e-3)
-            alpha = alpha * np.clip(cblur, 0, 1)
-        alpha = alpha[..., None]
-        out = alpha * ext
-        base *= 1 - alpha
-        out += base
+        out = _feathered_blend(base, scan_flat, seen_texels, feather, confidence)
     elif seen.all():
-        out = scan_layer
+        out = scan_flat.reshape(H, W, 3)
     else:
         out = base
     # dilate the gutters (dilate_gutters, in place: only the gutter texels change)
@@ -263,3 +189,121 @@ def bake(proto_uv, faces, scan_uv, scan_texture, proto_texture=None, size=None, 
     np.clip(out, 0, 1, out=out)
     return out, {"seen_fraction": float(seen[covered].mean()) if covered.any() else 0.0,
                  "skin_tone": [float(x) for x in tone]}
+
+
+def _atlas_size(proto_texture) -> tuple[int, int]:
+    """The prototype texture's size, at most :data:`MAX_ATLAS` a side (512² without one)."""
+    if proto_texture is None:
+        return (512, 512)
+    H, W = proto_texture.shape[:2]
+    f = min(1.0, MAX_ATLAS / max(H, W))
+    return (int(round(H * f)), int(round(W * f)))
+
+
+class _SeenTexels:
+    """The atlas texels the scan reaches (their triangle's three vertices all fitted), with
+    their triangle's corners and barycentrics as columns (1-D gathers)."""
+
+    def __init__(self, faces, ok_v, flat, ftri, fbary, H, W):
+        self.H, self.W = H, W
+        ok_f = ok_v[faces].all(1)  # per face first: far fewer lookups than one per texel corner
+        sel = ok_f[ftri]
+        self.index = flat[sel]  # the texels the scan reaches (flat indices, ascending)
+        ok_t = np.zeros(H * W, bool)
+        ok_t[self.index] = True
+        self.seen = ok_t.reshape(H, W)
+        ts = ftri[sel]
+        self.corners = [np.take(faces[:, j], ts) for j in range(3)]
+        self.bary = [row[sel] for row in fbary]
+
+    def interpolate(self, per_vertex) -> np.ndarray:
+        """A per-vertex value at each seen texel (the barycentric mix of its corners')."""
+        b, tv = self.bary, self.corners
+        return b[0] * np.take(per_vertex, tv[0]) + b[1] * np.take(per_vertex, tv[1]) + b[2] * np.take(per_vertex, tv[2])
+
+    def scan_layer(self, scan_uv, scan_texture) -> np.ndarray:
+        """(H·W, 3) float32: the scan's reflectance at the seen texels (Zhang eq. 20's
+        coordinates mixed across the texel's triangle), 0 elsewhere."""
+        suv0 = np.ascontiguousarray(np.nan_to_num(scan_uv).T)
+        suv = np.column_stack([self.interpolate(x) for x in suv0])
+        layer = np.zeros((self.H * self.W, 3), np.float32)
+        np.put(_items(layer), self.index, _items(np.ascontiguousarray(sample(scan_texture, suv), np.float32)))
+        return layer
+
+
+def _skin_tone(scan_texture, scan_uv, ok_v, skin) -> np.ndarray:
+    """The scan's skin tone: the median of the fitted (skin) vertices' scan colours (robust to
+    hair, brows and lips)."""
+    vm = ok_v if skin is None else ok_v & np.asarray(skin, bool)
+    if vm.sum() < 10:
+        vm = ok_v
+    return np.median(sample(scan_texture, scan_uv[vm]), axis=0) if vm.any() else np.array([0.8, 0.62, 0.52])
+
+
+def _tinted_base(proto_texture, tone, seen_idx, covered, H, W) -> np.ndarray:
+    """The colour of texels the scan does not reach: the prototype's skin texture tinted so that
+    its median where the scan is seen becomes the scan's tone (a flat tone without one)."""
+    if proto_texture is None:
+        return np.broadcast_to(tone.astype(np.float32), (H, W, 3)).copy()
+    base = _resized(proto_texture, (W, H))
+    ref = (np.median(np.take(_items(base.reshape(-1, 3)), seen_idx).view(np.float32).reshape(-1, 3), axis=0)
+           if len(seen_idx) else np.median(base[covered], axis=0))
+    tint = (tone / np.maximum(ref, 1e-3)).astype(np.float32)
+    cv2.multiply(base, tuple(float(x) for x in tint) + (0.0,), dst=base)  # = base * tint, float32
+    np.clip(base, 0, 1, out=base)
+    return base
+
+
+def _feathered_blend(base, scan_flat, seen_texels: _SeenTexels, feather, confidence) -> np.ndarray:
+    """The scan blended into ``base`` (modified) across the border of what it saw.
+
+    The blend ramps from the tinted prototype skin to the scan over ``feather`` texels centred
+    on the border of what the scan saw; the outer half of the ramp lies where the scan shows
+    nothing, so the scan layer is continued there by OpenCV inpainting (Telea) — only in that
+    band, the rest of the atlas held at the base skin, so the inpainting blends the scan's
+    border colour into the base rather than smearing it across the unseen head.
+    """
+    seen, seen_idx = seen_texels.seen, seen_texels.index
+    H, W = seen.shape
+    d_in = cv2.distanceTransform(seen.astype(np.uint8), cv2.DIST_L2, 3)
+    d_out = cv2.distanceTransform((~seen).astype(np.uint8), cv2.DIST_L2, 3)
+    band = ~seen & (d_out <= feather / 2)
+    f = max(1, int(np.ceil(max(H, W) / 128)))
+    known = base.copy()  # the scan where it is seen, the base elsewhere
+    seen_rows = np.take(_items(scan_flat), seen_idx)
+    np.put(_items(known.reshape(-1, 3)), seen_idx, seen_rows)
+    small = cv2.resize(known, (W // f, H // f), interpolation=cv2.INTER_AREA)
+    smask = cv2.resize(band.astype(np.float32), (W // f, H // f), interpolation=cv2.INTER_AREA) > 0
+    fill = cv2.inpaint((np.clip(small, 0, 1) * 255).astype(np.uint8), smask.astype(np.uint8),
+                       3, cv2.INPAINT_TELEA).astype(np.float32) / 255
+    ext = cv2.resize(fill, (W, H), interpolation=cv2.INTER_LINEAR)  # continued past the border
+    np.put(_items(ext.reshape(-1, 3)), seen_idx, seen_rows)
+    alpha = np.clip((d_in - d_out + feather / 2) / float(feather), 0, 1)
+    if confidence is not None:
+        alpha = alpha * _blurred_confidence(seen_texels, confidence, feather, f)
+    alpha = alpha[..., None]
+    out = alpha * ext
+    base *= 1 - alpha
+    out += base
+    return out
+
+
+def _blurred_confidence(seen_texels: _SeenTexels, confidence, feather, f) -> np.ndarray:
+    """(H, W) the per-vertex confidence at the seen texels, spread by normalised convolution.
+
+    The band outside the seen region takes the confidence of the border it continues, not a
+    fade to the zero of "unseen". The blur is wide (feather / 3 texels), so it is taken at the
+    inpainting's 1/``f`` resolution and interpolated back: a wide blur loses nothing there.
+    """
+    seen = seen_texels.seen
+    H, W = seen.shape
+    cv = np.nan_to_num(np.asarray(confidence, float))
+    ct = np.zeros(H * W)
+    ct[seen_texels.index] = seen_texels.interpolate(cv)
+    ct = ct.reshape(H, W).astype(np.float32)
+    both = cv2.resize(np.dstack([seen.astype(np.float32), ct]), (W // f, H // f),
+                      interpolation=cv2.INTER_AREA)
+    both = cv2.resize(cv2.GaussianBlur(both, (0, 0), feather / 3 / f), (W, H),
+                      interpolation=cv2.INTER_LINEAR)
+    cblur = both[..., 1] / np.maximum(both[..., 0], 1e-3)
+    return np.clip(cblur, 0, 1)
