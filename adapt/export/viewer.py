@@ -19,12 +19,15 @@ from __future__ import annotations
 import html
 import mimetypes
 import secrets
+import sys
 import threading
+import webbrowser
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from urllib.parse import unquote, urlsplit
 
 from headfit import localhttp
+from headfit.errors import HeadfitError
 
 STATIC = Path(__file__).parent / "static" / "viewer"
 # three's addons import the bare specifier 'three'; rewriting it to a relative path at serve
@@ -36,8 +39,6 @@ CSP = ("default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self' 
 
 def find_glb(out) -> Path:
     """The glb to show: ``OUT/head.glb``, or ``OUT`` itself when it is a ``.glb`` file."""
-    from headfit.errors import HeadfitError
-
     p = Path(out)
     if p.is_file() and p.suffix.lower() == ".glb":
         return p
@@ -183,9 +184,6 @@ def _handler(srv: ViewerServer):
 
 def serve(out, port: int = 0, open_browser: bool = True, out_stream=None) -> None:
     """Serve ``out`` (folder with head.glb, or a .glb) until Ctrl-C, printing the URL."""
-    import sys
-    import webbrowser
-
     glb = find_glb(out)
     srv = ViewerServer(glb, port=port).start()
     stream = out_stream or sys.stdout
