@@ -27,6 +27,7 @@ import tempfile
 import zlib
 from pathlib import Path
 
+from headfit import __version__
 from headfit.errors import HeadfitError
 
 #: The byte string every standalone file headfit writes carries near its start (an OBJ/MTL/PLY
@@ -126,8 +127,6 @@ def foreign_files(folder) -> list[str]:
 
 def write_marker(folder, kind: str, files=None) -> None:
     """Write the :data:`MARKER` of an output folder (``files``: default every file in it)."""
-    from headfit import __version__
-
     folder = Path(folder)
     rec = {"written_by": MARK, "version": __version__, "kind": kind,
            "files": _files_under(folder) if files is None else sorted(files)}

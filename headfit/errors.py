@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import os
+from pathlib import Path
 
 
 class HeadfitError(Exception):
@@ -48,9 +50,6 @@ def read_json(path, what: str = "file"):
     ...
     headfit.errors.HeadfitError: /nonexistent.json: landmark file not found
     """
-    import json
-    from pathlib import Path
-
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")

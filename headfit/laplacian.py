@@ -52,14 +52,14 @@ def laplacian_coordinates(L, V) -> np.ndarray:
 _LAPL = LRU(4)
 #: Factors of LᵀL + diag per constraint pattern. A pattern recurs within one adaptation (the
 #: local fit solves again from its first constraints after relaxing), never across scans: two
-#: are kept. Each is ~7 MB; keeping eight held ~60 MB that a new scan's temporaries then had
-#: to take from fresh pages (~10k page faults, 10–20 ms a new scan on this VM) for no reuse.
+#: are kept. A factor is several megabytes, and memory a cache holds for no reuse is memory
+#: the next scan's temporaries must take from fresh pages.
 _FACT = LRU(2)
 
 
 def splu_spd(A, ordering: str = "MMD_AT_PLUS_A"):
     """Sparse LU of the SPD system in SuperLU's symmetric mode (a fill-reducing ordering of
-    ``A + Aᵀ``, pivots kept on the diagonal): the same solution, ~2.5× faster to factor than
+    ``A + Aᵀ``, pivots kept on the diagonal): the same solution, much faster to factor than
     the default column ordering, which matters for a scan whose constraint pattern is new."""
     return spla.splu(A, permc_spec=ordering, diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
 

@@ -34,7 +34,7 @@ def _device():
     """One Embree device per process: creating one per scene starts a thread pool each time."""
     global _DEVICE
     if _DEVICE is None:
-        from embreex import rtcore
+        from embreex import rtcore  # lazy: Embree starts only when a first scene is built
 
         _DEVICE = rtcore.EmbreeDevice()
     return _DEVICE
@@ -48,7 +48,7 @@ def _rows(faces):
 
     embreex reads triangle ``i`` as ``indices[i][0]``, ``[i][1]``, ``[i][2]``: on a 2-D array
     each ``indices[i]`` makes a row view, on this array it is a tuple already made (making them
-    all at once from the columns costs less than the views: F* of a 200×200 scan 8.6 -> 6.0 ms).
+    all at once from the columns costs less than the views).
     """
     f = np.asarray(faces, np.int64)
     return np.fromiter(zip(*f.T.tolist()), dtype=object, count=len(f))
@@ -79,6 +79,7 @@ class RayScene:
     """
 
     def __init__(self, vertices, faces, robust: bool = False, shared_faces: bool = False, rows=None):
+        # lazy: Embree loads only when a scene is built (importing this module stays cheap)
         from embreex import rtcore_scene
         from embreex.mesh_construction import TriangleMesh
 
