@@ -209,3 +209,18 @@ def test_writing_outputs_leaves_the_garbage_collector_as_it_was(run, tmp_path):
             assert gc.isenabled() == enabled
         finally:
             gc.enable()
+
+
+def test_resized_texture_cache_follows_the_content():
+    # the prototype texture's resize is kept by content: a hit is the same pixels (a fresh copy),
+    # an array changed in place is resized again
+    import cv2
+
+    from adapt.export import texture
+
+    img = np.random.default_rng(0).random((64, 48, 3)).astype(np.float32)
+    a, b = texture._resized(img, (24, 32)), texture._resized(img, (24, 32))
+    assert np.array_equal(a, b) and a is not b
+    img[:8] = 0.25
+    c = texture._resized(img, (24, 32))
+    assert np.array_equal(c, cv2.resize(img, (24, 32), interpolation=cv2.INTER_AREA)) and not np.array_equal(c, a)
