@@ -8,19 +8,18 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from headfit.memo import LRU
 from prototype.model import Part, Prototype, load
 
 DEFAULT_ASSETS = Path(__file__).resolve().parent / "assets" / "default"
-_CACHE: dict = {}
+#: The default head, read once: keyed by its asset folder (the committed assets do not change
+#: while a process runs).
+_DEFAULT = LRU(1)
 
 
 def load_default() -> Prototype:
     """The default prototype head from ``prototype/assets/default`` (read once, then cached)."""
-    p = _CACHE.get("default")
-    if p is None:
-        p = load(DEFAULT_ASSETS)
-        _CACHE["default"] = p
-    return p
+    return _DEFAULT.get(str(DEFAULT_ASSETS), lambda: load(DEFAULT_ASSETS))
 
 
 __all__ = ["Part", "Prototype", "load", "load_default", "DEFAULT_ASSETS"]

@@ -18,6 +18,7 @@ from prototype import parametric as pm
 from prototype import parametric_mesh as pmesh
 from prototype import parametric_parts as pparts
 from prototype.model import Part, Prototype, landmark_tri_from_points, save
+from prototype.rig_placement import rig_from_landmarks
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "assets" / "default"
 
@@ -46,6 +47,32 @@ def surf_point(x, y):
 
 def landmark_points(skin) -> dict:
     """3D positions of the named landmarks on the skin, by their topological definition."""
+    P = {}
+    _eye_points(skin, P)
+    _jaw_points(P)
+    _brow_points(P)
+    _nose_points(P)
+    _mouth_points(P)
+    out = {f"ibug{i:02d}": P[f"ibug{i:02d}"] for i in range(1, 69)}
+    # the paper's six and a few named anthropometric points
+    out["right_eye_outer"] = P["ibug37"]
+    out["right_eye_inner"] = P["ibug40"]
+    out["left_eye_inner"] = P["ibug43"]
+    out["left_eye_outer"] = P["ibug46"]
+    out["upper_lip_top"] = P["ibug52"]
+    out["hairline"] = surf_point(0.0, pm.Y_HAIRLINE)
+    out["alare_R"] = surf_point(-pm.ALARE_X, pm.Y_ALARE)
+    out["alare_L"] = surf_point(pm.ALARE_X, pm.Y_ALARE)
+    out["nasion"] = P["ibug28"]
+    out["pronasale"] = P["ibug31"]
+    out["subnasale"] = P["ibug34"]
+    out["gnathion"] = P["ibug09"]
+    out["stomion"] = 0.5 * (P["ibug63"] + P["ibug67"])
+    return out
+
+
+def _eye_points(skin, P: dict) -> None:
+    """iBUG 37–48 into ``P``: the eye corners and lid points on the eye's first ring."""
     half = skin["half"]
     eye = half["eye"]
     p3 = eye["p3"]
@@ -53,7 +80,6 @@ def landmark_points(skin) -> dict:
     n = pmesh.EYE_HALF
     upper = r0[: n + 1]                            # lateral -> medial
     lower = np.concatenate([r0[n:n + 1], r0[n + 1:], r0[:1]])   # medial -> lateral
-    P = {}
     # right eye (subject's right, -x): 37 outer corner, 38/39 upper lid, 40 inner, 41/42 lower lid
     P["ibug37"] = upper[0]
     P["ibug40"] = upper[-1]
@@ -69,11 +95,9 @@ def landmark_points(skin) -> dict:
     P["ibug47"] = _mirror_pts(P["ibug42"])
     P["ibug48"] = _mirror_pts(P["ibug41"])
 
-    surf = surf_point
 
-    def side(alpha_deg, y):
-        return pm.surface_point(np.radians(alpha_deg), np.asarray(y, float))
-
+def _jaw_points(P: dict) -> None:
+    """iBUG 1–17 into ``P``."""
     # jawline 1..17 from the subject's right: cheek side in front of the ear, along the lower
     # border of the mandible, round the chin (9 = gnathion) and up the left side
     jaw_a = [64, 64, 63, 61, 55, 45, 32, 16, 0]
@@ -86,29 +110,41 @@ def landmark_points(skin) -> dict:
             y = float(np.interp(np.radians(a), pm._JAW_A, pm._JAW_Y)) + 3.0
         else:
             y = pm.Y_GNATHION
-        P[f"ibug{i + 1:02d}"] = side(a, y)
+        P[f"ibug{i + 1:02d}"] = pm.surface_point(np.radians(a), np.asarray(y, float))
         if i < 8:
             P[f"ibug{17 - i:02d}"] = _mirror_pts(P[f"ibug{i + 1:02d}"])
+
+
+def _brow_points(P: dict) -> None:
+    """iBUG 18–27 into ``P``."""
     # brows 18..22 (right, lateral -> medial), 23..27 (left, medial -> lateral), on the upper
     # margin of the eyebrow (iBUG convention): lateral distance and height above the eye-corner
     # midpoint from pm.BROW_IBUG (measured on the average ICT head, see there)
     y0 = 0.5 * (pm.EX[1] + pm.EN[1])  # height of the eye-corner midpoint
     brow = [(-lat, y0 + h) for lat, h in pm.BROW_IBUG]
     for i, (x, y) in enumerate(brow):
-        P[f"ibug{18 + i:02d}"] = surf(x, y)
-        P[f"ibug{27 - i:02d}"] = surf(-x, y)
+        P[f"ibug{18 + i:02d}"] = surf_point(x, y)
+        P[f"ibug{27 - i:02d}"] = surf_point(-x, y)
+
+
+def _nose_points(P: dict) -> None:
+    """iBUG 28–36 into ``P``."""
     # nose 28..31 on the ridge (28 nasion, 31 pronasale), 32..36 along the base (34 subnasale)
     # (29/30 at ICT's fractions of the nasion-to-tip height, pm.IBUG_RIDGE_T)
     y_tip = -31.0
-    P["ibug28"], P["ibug31"] = surf(0.0, pm.Y_NASION), surf(0.0, y_tip)
+    P["ibug28"], P["ibug31"] = surf_point(0.0, pm.Y_NASION), surf_point(0.0, y_tip)
     for name, t in pm.IBUG_RIDGE_T.items():
-        P[name] = surf(0.0, pm.Y_NASION + t * (y_tip - pm.Y_NASION))
+        P[name] = surf_point(0.0, pm.Y_NASION + t * (y_tip - pm.Y_NASION))
     # (32/33 where ICT's average head has them relative to the subnasale, pm.IBUG_NOSE_BASE)
-    P["ibug34"] = surf(0.0, pm.Y_SUBNASALE)
+    P["ibug34"] = surf_point(0.0, pm.Y_SUBNASALE)
     for i, name in enumerate(("ibug32", "ibug33")):
         lat, h = pm.IBUG_NOSE_BASE[name]
-        P[name] = surf(-lat, pm.Y_SUBNASALE + h)
-        P[f"ibug{36 - i:02d}"] = surf(lat, pm.Y_SUBNASALE + h)
+        P[name] = surf_point(-lat, pm.Y_SUBNASALE + h)
+        P[f"ibug{36 - i:02d}"] = surf_point(lat, pm.Y_SUBNASALE + h)
+
+
+def _mouth_points(P: dict) -> None:
+    """iBUG 49–68 into ``P``."""
     # mouth: 49 / 55 the corners of the first visible lip ring, 61 / 65 the slit corners
     k_lip = pmesh.MOUTH_INTERIOR
     kv = pmesh.MOUTH_VERMILION
@@ -133,22 +169,6 @@ def landmark_points(skin) -> dict:
     u61 = -np.round(pm.IBUG_LIP_X["ibug61"] / pmesh.MOUTH_X[0] * n_mouth) / n_mouth
     P["ibug61"] = pmesh.mouth_point(0, np.array([u61]), True)[0]
     P["ibug65"] = _mirror_pts(P["ibug61"])
-    out = {f"ibug{i:02d}": P[f"ibug{i:02d}"] for i in range(1, 69)}
-    # the paper's six and a few named anthropometric points
-    out["right_eye_outer"] = P["ibug37"]
-    out["right_eye_inner"] = P["ibug40"]
-    out["left_eye_inner"] = P["ibug43"]
-    out["left_eye_outer"] = P["ibug46"]
-    out["upper_lip_top"] = P["ibug52"]
-    out["hairline"] = surf(0.0, pm.Y_HAIRLINE)
-    out["alare_R"] = surf(-pm.ALARE_X, pm.Y_ALARE)
-    out["alare_L"] = surf(pm.ALARE_X, pm.Y_ALARE)
-    out["nasion"] = P["ibug28"]
-    out["pronasale"] = P["ibug31"]
-    out["subnasale"] = P["ibug34"]
-    out["gnathion"] = P["ibug09"]
-    out["stomion"] = 0.5 * (P["ibug63"] + P["ibug67"])
-    return out
 
 
 def build_parts() -> dict:
@@ -177,20 +197,14 @@ def build_prototype(with_rig: bool = True):
     proto = Prototype("default", V, F, uv, masks, landmark_tri, parts, None, texture, "mm")
     rig = None
     if with_rig:
-        try:
-            from prototype.rig_placement import rig_from_landmarks
-        except ImportError:
-            rig_from_landmarks = None
-        if rig_from_landmarks is not None:
-            ec = {"R": parts["eye_R"].vertices.mean(axis=0), "L": parts["eye_L"].vertices.mean(axis=0)}
-            ec = {"R": np.array([pm.EYE_CENTRE[0], pm.EYE_CENTRE[1], pm.EYE_Z]),
-                  "L": np.array([-pm.EYE_CENTRE[0], pm.EYE_CENTRE[1], pm.EYE_Z])}
-            # the frontalis reaches up to the galea, which the rig takes from the hairline; it was
-            # tuned (bench_ict_expressions) with the trichion 1.1 n-sn above the nasion, and the
-            # clickable hairline landmark's facial-thirds height (1.0 n-sn) would shorten it
-            lm = proto.landmarks()
-            lm["hairline"] = surf_point(0.0, pm.Y_NASION + 1.1 * (pm.Y_NASION - pm.Y_SUBNASALE))
-            rig = rig_from_landmarks(V, F, lm, masks=masks, eye_centres=ec)
+        ec = {"R": np.array([pm.EYE_CENTRE[0], pm.EYE_CENTRE[1], pm.EYE_Z]),
+              "L": np.array([-pm.EYE_CENTRE[0], pm.EYE_CENTRE[1], pm.EYE_Z])}
+        # the frontalis reaches up to the galea, which the rig takes from the hairline; it was
+        # tuned (bench_ict_expressions) with the trichion 1.1 n-sn above the nasion, and the
+        # clickable hairline landmark's facial-thirds height (1.0 n-sn) would shorten it
+        lm = proto.landmarks()
+        lm["hairline"] = surf_point(0.0, pm.Y_NASION + 1.1 * (pm.Y_NASION - pm.Y_SUBNASALE))
+        rig = rig_from_landmarks(V, F, lm, masks=masks, eye_centres=ec)
     proto.rig = rig
     info = {"generator": "prototype.build", "half_vertices": int(skin["n_half"]),
             "seconds": round(time.perf_counter() - t0, 2)}

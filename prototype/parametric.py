@@ -33,6 +33,9 @@ never reads ../shared. The trichion (hairline) is one nasion-subnasale length ab
 from __future__ import annotations
 
 import numpy as np
+from scipy.interpolate import PchipInterpolator
+
+from headfit.memo import LRU, content_key
 
 # ----------------------------------------------------------------------------- landmarks
 # Farkas-derived key positions (x, y) in the frontal plane, mm.
@@ -102,7 +105,8 @@ _JAW_Y = np.array([-112.0, -110, -104, -96, -86, -72, -64, -62])
 _JAW_W = np.array([24.0, 22, 17, 12, 10, 14, 22, 25])
 
 
-_PCHIP: dict = {}
+#: The profile tables' interpolators, by the tables' values (a few dozen small tables).
+_PCHIP = LRU(64)
 
 
 def _interp(y, ys, vs):
@@ -110,12 +114,7 @@ def _interp(y, ys, vs):
     constant beyond its ends."""
     ys = np.asarray(ys, float)
     vs = np.asarray(vs, float)
-    key = (ys.tobytes(), vs.tobytes())      # by value: tables are small
-    f = _PCHIP.get(key)
-    if f is None:
-        from scipy.interpolate import PchipInterpolator
-
-        f = _PCHIP[key] = PchipInterpolator(ys, vs)
+    f = _PCHIP.get(content_key(ys, vs), lambda: PchipInterpolator(ys, vs))
     return f(np.clip(y, ys[0], ys[-1]))
 
 

@@ -24,127 +24,14 @@ checks it with a triangle-triangle intersection test anyway.
 from __future__ import annotations
 
 import numpy as np
-from scipy.interpolate import RegularGridInterpolator
+import scipy.sparse as sp
 from scipy.spatial import Delaunay
 
+from headfit.triangles import face_normals
+
 from prototype import parametric as pm
-
-Y_CAP = 78.0
-
-# ----------------------------------------------------------------------------- chart tables
-_TY = np.linspace(pm.Y_NECK, pm.Y_TOP, 1197)
-_TA = np.linspace(0.0, np.pi, 721)
-
-
-def _tables():
-    yy, aa = np.meshgrid(_TY, _TA, indexing="ij")
-    p = pm.section_point(aa, yy, with_ears=True)      # ears in the metric: no slivers on them
-    seg = np.linalg.norm(np.diff(p, axis=1), axis=-1)
-    s = np.concatenate([np.zeros((len(_TY), 1)), np.cumsum(seg, axis=1)], axis=1)
-    length = s[:, -1]
-    frac = s / np.maximum(length[:, None], 1e-9)
-    frac[length < 1e-6] = _TA / np.pi
-    # front midline profile arc length (t) from the neck cut up to the vertex
-    prof = p[:, 0, :]
-    t = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(prof, axis=0), axis=1))])
-    fgrid = np.linspace(0.0, 1.0, 721)
-    inv = np.empty((len(_TY), len(fgrid)))
-    for i in range(len(_TY)):
-        f = np.maximum.accumulate(frac[i])
-        f = f + np.arange(len(f)) * 1e-12
-        inv[i] = np.interp(fgrid, f, _TA)
-    # vertical chart coordinate: arc length up every column (fixed alpha), scaled so that every
-    # column reaches T_CAP at Y_CAP; this keeps the steep parts (under the jaw) unsquashed
-    # (columns without the ears: a column through an ear would be longer than its neighbours
-    # and, scaled to the common top, shear the chart below the ear)
-    q = pm.section_point(aa, yy, with_ears=False)
-    col = np.concatenate([np.zeros((1, len(_TA))),
-                          np.cumsum(np.linalg.norm(np.diff(q, axis=0), axis=-1), axis=0)], axis=0)
-    return frac, length, t, fgrid, inv, col
-
-
-_FRAC, _LEN, _T, _FG, _INV, _COL = _tables()
-L_REF = float(np.interp(0.0, _TY, _LEN))
-_frac_i = RegularGridInterpolator((_TY, _TA), _FRAC, bounds_error=False, fill_value=None)
-_inv_i = RegularGridInterpolator((_TY, _FG), _INV, bounds_error=False, fill_value=None)
-T_TOP = float(_T[-1])
-T_CAP = float(np.interp(Y_CAP, _TY, _T))
-_COL = _COL / np.array([np.interp(Y_CAP, _TY, _COL[:, j]) for j in range(len(_TA))])[None] * T_CAP
-_col_i = RegularGridInterpolator((_TY, _TA), _COL, bounds_error=False, fill_value=None)
-_TG = np.linspace(0.0, T_CAP, 1201)
-_YCOL = np.stack([np.interp(_TG, _COL[:, j], _TY) for j in range(len(_TA))])
-_ycol_i = RegularGridInterpolator((_TA, _TG), _YCOL, bounds_error=False, fill_value=None)
-
-
-def t_of_y(y):
-    return np.interp(y, _TY, _T)
-
-
-def y_of_t(t):
-    return np.interp(t, _T, _TY)
-
-
-def chart_of(alpha, y):
-    """Cylinder-chart coordinates (sigma, t) of section parameters (alpha, y)."""
-    alpha = np.clip(np.abs(alpha), 0.0, np.pi)
-    y = np.clip(y, pm.Y_NECK, pm.Y_TOP)
-    q = np.stack([y, alpha], -1)
-    f = np.clip(_frac_i(q), 0.0, 1.0)
-    return np.stack([f * L_REF, _col_i(q)], -1)
-
-
-def params_of_chart(sigma, t, iters=6):
-    """Inverse of :func:`chart_of`: section parameters (alpha, y) of cylinder-chart points."""
-    sigma = np.asarray(sigma, float)
-    t = np.clip(np.asarray(t, float), 0.0, T_CAP)
-    y = y_of_t(t)
-    for _ in range(iters):
-        a = alpha_of(sigma, y)
-        y = np.clip(_ycol_i(np.stack([a, t], -1)), pm.Y_NECK, Y_CAP)
-    return alpha_of(sigma, y), y
-
-
-def alpha_of(sigma, y):
-    f = np.clip(np.asarray(sigma) / L_REF, 0.0, 1.0)
-    return np.clip(_inv_i(np.stack([np.clip(y, pm.Y_NECK, pm.Y_TOP), f], -1)), 0.0, np.pi)
-
-
-def cap_chart(alpha, y):
-    """Cap chart (half disk around the vertex): X = -rho sin(beta), Y = rho cos(beta)."""
-    f = chart_of(alpha, y)[..., 0] / L_REF
-    beta = np.pi * f
-    rho = T_TOP - t_of_y(y)
-    return np.stack([-rho * np.sin(beta), rho * np.cos(beta)], -1)
-
-
-# ----------------------------------------------------------------------------- density
-def spacing(p):
-    """Target edge length (mm) at 3D points ``p``: fine where the face articulates."""
-    x, y, z = p[..., 0], p[..., 1], p[..., 2]
-    ax = np.abs(x)
-    front = pm._smooth((z + 45.0) / 35.0) * pm._smooth((y + 130.0) / 15.0) * pm._smooth((90.0 - y) / 25.0)
-    h = 12.0 - 6.0 * front
-    nose = np.exp(-((x / 13.0) ** 2 + ((y + 30.0) / 20.0) ** 2))
-    h = h * (1.0 - nose) + 3.6 * nose
-    nostril = np.exp(-(((ax - pm.NOSTRIL[0]) / 5.0) ** 2 + ((y - pm.NOSTRIL[1]) / 3.5) ** 2))
-    h = h * (1.0 - nostril) + 2.2 * nostril
-    chin = np.exp(-((x / 45.0) ** 2 + ((y + 118.0) / 16.0) ** 2)) * pm._smooth((z + 50.0) / 20.0)
-    h = h * (1.0 - chin) + 5.0 * chin
-    # under the jaw the skin turns sharply from face to neck: keep triangles short there
-    alpha = np.arctan2(ax, z - pm.axis_z(y))
-    yj = pm._interp(alpha, pm._JAW_A, pm._JAW_Y)
-    wj = pm._interp(alpha, pm._JAW_A, pm._JAW_W)
-    jaw = np.exp(-(((y - (yj - 0.5 * wj)) / (0.8 * wj)) ** 2)) * pm._smooth((np.radians(100.0) - alpha) / 0.3)
-    h = np.minimum(h, h * (1.0 - jaw) + 4.2 * jaw)
-    # the neck bends into the jaw: medium triangles all round it (long chords would cut through)
-    neck = pm._smooth((-95.0 - y) / 15.0)
-    h = np.minimum(h, h * (1.0 - neck) + 8.0 * neck)
-    lips = np.exp(-((x / 34.0) ** 2 + ((y + 70.0) / 22.0) ** 2))
-    h = h * (1.0 - lips) + 4.4 * lips
-    ear = np.exp(-((((alpha - pm.EAR_ALPHA) * 80.0 / 24.0) ** 2 + ((y - pm.EAR_Y) / 38.0) ** 2) ** 2))
-    h = h * (1.0 - ear) + 3.2 * ear
-    return h
-
+from prototype.parametric_charts import (L_REF, T_CAP, T_TOP, Y_CAP, alpha_of, chart_of, params_of_chart,
+                                         spacing, t_of_y, y_of_t)
 
 # ----------------------------------------------------------------------------- eye rings
 EYE_Q = np.array([0.0, 0.7, 1.6, 2.8, 4.3, 6.1, 8.3, 11.0, 14.0])
@@ -401,6 +288,32 @@ def build_half():
     """Vertices, faces of the right half (x <= 0) and per-vertex bookkeeping."""
     eye = eye_rings()
     mouth = mouth_rings()
+    groups = _structural_groups(mouth)
+    cand, cand3, capc, cap3, acc_cyl, acc_cap, rho_cap = _poisson_candidates(eye, mouth, groups)
+    V, kind, offs, cyl_grid, cap_grid = _assemble_vertices(eye, mouth, groups, cand3, cap3, acc_cyl, acc_cap)
+    n_eye, n_mouth = len(eye["p3"]), len(mouth["p3"])
+    F1, c2, cyl_idx = _triangulate_cylinder(V, eye, mouth, groups, offs, cand, acc_cyl, cyl_grid)
+    F2, cc, cap_idx = _triangulate_cap(V, groups, offs, capc, acc_cap, cap_grid, rho_cap)
+    # chart position of every vertex as (fraction of the half section, distance from the vertex)
+    cf = np.zeros(len(V))
+    crho = np.zeros(len(V))
+    cf[cyl_idx] = c2[:, 0] / L_REF
+    crho[cyl_idx] = T_TOP - c2[:, 1]
+    cf[cap_idx] = np.arctan2(np.abs(cc[:, 0]), cc[:, 1]) / np.pi   # abs: no -0.0 on the seam
+    crho[cap_idx] = np.hypot(cc[:, 0], cc[:, 1])
+    cf[offs["apex"]] = 0.0
+    info = dict(eye=eye, mouth=mouth, n_eye=n_eye, n_mouth=n_mouth, offs=offs,
+                kind=np.concatenate(kind), chart_f=np.clip(cf, 0, 1), chart_rho=crho)
+    F1 = _orient_out(V, F1)
+    F2 = _orient_out(V, F2)
+    return V, np.concatenate([F1, F2]), info
+
+
+def _structural_groups(mouth) -> dict:
+    """Parameters (alpha, y) of the structural points, by group: the boundary rows (``top`` at
+    the cap's edge, ``bottom`` at the neck), the midline columns (``front``, ``back``; the
+    mouth rings own the front midline between their outer upper and lower points), the cap's
+    midline columns (``capf``, ``capb``) and its ``apex``, shared with the mirror and the cap."""
     # -- boundary rows and midline columns (shared with the mirror / the cap)
     dense = np.linspace(0.0, np.pi, 2001)
     top_a_idx = _curve_samples(pm.surface_point(dense, np.full_like(dense, Y_CAP)), spacing)
@@ -425,7 +338,6 @@ def build_half():
     capb_idx = _curve_samples(pm.surface_point(np.full_like(yc, np.pi), yc), spacing)
     capb_y = np.interp(capb_idx, np.arange(len(yc)), yc)[1:-1]
 
-    # parameters (alpha, y) of the structural points
     groups = {}
     groups["top"] = (top_a, np.full_like(top_a, Y_CAP))
     groups["bottom"] = (bot_a, np.full_like(bot_a, pm.Y_NECK))
@@ -434,8 +346,13 @@ def build_half():
     groups["capf"] = (np.zeros_like(capf_y), capf_y)
     groups["capb"] = (np.full_like(capb_y, np.pi), capb_y)
     groups["apex"] = (np.zeros(1), np.array([pm.Y_TOP]))
+    return groups
 
-    # -- Poisson candidates on both charts
+
+def _poisson_candidates(eye, mouth, groups):
+    """Poisson-disk samples on both charts (the cylinder's, outside the eye and mouth rings,
+    and the cap's): ``(cylinder chart candidates, their 3D points, cap chart candidates, their
+    3D points, accepted cylinder candidates, accepted cap candidates, the cap chart's radius)``."""
     rng = np.random.default_rng(20240607)
     step = 1.7
     sg, tg = np.meshgrid(np.arange(step, L_REF - step * 0.5, step),
@@ -466,8 +383,12 @@ def build_half():
     acc = _poisson(all_c3, all_h, fixed_p, fixed_h)
     acc_cyl = acc[acc < len(cand3)]
     acc_cap = acc[acc >= len(cand3)] - len(cand3)
+    return cand, cand3, capc, cap3, acc_cyl, acc_cap, rho_cap
 
-    # -- assemble vertex list: [eye rings, mouth rings, groups..., cylinder grid, cap grid]
+
+def _assemble_vertices(eye, mouth, groups, cand3, cap3, acc_cyl, acc_cap):
+    """The vertex list [eye rings, mouth rings, groups..., cylinder grid, cap grid], each
+    vertex's kind (1 … 5 in that order), each group's vertex numbers and the two grids'."""
     verts = [eye["p3"], mouth["p3"]]
     kind = [np.full(len(eye["p3"]), 1), np.full(len(mouth["p3"]), 2)]
     for g in groups:
@@ -488,7 +409,14 @@ def build_half():
     cyl_grid = np.arange(o, o + len(acc_cyl))
     o += len(acc_cyl)
     cap_grid = np.arange(o, o + len(acc_cap))
+    return V, kind, offs, cyl_grid, cap_grid
 
+
+def _triangulate_cylinder(V, eye, mouth, groups, offs, cand, acc_cyl, cyl_grid):
+    """Triangles of the cylinder chart (the face and the sides up to the cap): Delaunay
+    outside the rings, strips across them; the grid vertices are relaxed on the chart and
+    moved in ``V``. Returns the triangles, the chart coordinates and their vertex numbers."""
+    n_eye, n_mouth = len(eye["p3"]), len(mouth["p3"])
     # chart coordinates for the cylinder triangulation
     cyl_idx = np.concatenate([np.arange(n_eye + n_mouth), offs["top"], offs["bottom"], offs["front"],
                               offs["back"], cyl_grid])
@@ -538,7 +466,15 @@ def build_half():
     ca, cy = params_of_chart(c2[movable, 0], c2[movable, 1])
     V[cyl_grid] = pm.surface_point(ca, cy)
     F1 = cyl_idx[Floc]
+    return F1, c2, cyl_idx
 
+
+def _triangulate_cap(V, groups, offs, capc, acc_cap, cap_grid, rho_cap):
+    """Triangles of the cap chart (a disc around the apex); the grid vertices are relaxed on
+    the chart and moved in ``V``. Returns the triangles, the chart coordinates and their
+    vertex numbers."""
+    capf_y = groups["capf"][1]
+    capb_y = groups["capb"][1]
     # cap triangulation
     cap_idx = np.concatenate([offs["top"], offs["capf"], offs["capb"], offs["apex"], cap_grid])
     a_top, _ = groups["top"]
@@ -558,27 +494,13 @@ def build_half():
     cap_y = y_of_t(T_TOP - rr)
     V[cap_grid] = pm.surface_point(alpha_of(beta / np.pi * L_REF, cap_y), cap_y)
     F2 = cap_idx[Fc]
-    # chart position of every vertex as (fraction of the half section, distance from the vertex)
-    cf = np.zeros(len(V))
-    crho = np.zeros(len(V))
-    cf[cyl_idx] = c2[:, 0] / L_REF
-    crho[cyl_idx] = T_TOP - c2[:, 1]
-    cf[cap_idx] = np.arctan2(np.abs(cc[:, 0]), cc[:, 1]) / np.pi   # abs: no -0.0 on the seam
-    crho[cap_idx] = np.hypot(cc[:, 0], cc[:, 1])
-    cf[offs["apex"]] = 0.0
-    info = dict(eye=eye, mouth=mouth, n_eye=n_eye, n_mouth=n_mouth, offs=offs,
-                kind=np.concatenate(kind), chart_f=np.clip(cf, 0, 1), chart_rho=crho)
-    F1 = _orient_out(V, F1)
-    F2 = _orient_out(V, F2)
-    return V, np.concatenate([F1, F2]), info
+    return F2, cc, cap_idx
 
 
 def _relax_chart(c2, F, movable, iters=3, step=0.5):
     """A few damped Laplacian steps of the sampled (non-structural) vertices in the chart: evens
     out the Poisson scatter so shading is less noisy. Steps that would turn a triangle over are
     undone for the vertices of that triangle."""
-    import scipy.sparse as sp
-
     n = len(c2)
     e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     A = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
@@ -636,7 +558,7 @@ def _orient_chart(c2, F):
 
 
 def _orient_out(V, F):
-    n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    n = face_normals(V, F)
     c = V[F].mean(axis=1)
     ref = c - np.array([0.0, c[:, 1].mean() * 0 + 0.0, -80.0])
     ref[:, 1] = c[:, 1] - np.clip(c[:, 1], -120.0, 40.0)
@@ -705,9 +627,6 @@ def mirror(V, F):
 # ----------------------------------------------------------------------------- whole skin
 HAIR_A = np.radians([0, 30, 50, 70, 85, 100, 115, 130, 150, 180])
 HAIR_Y = np.array([pm.Y_HAIRLINE, 58, 50, 38, 26, 20, 8, -20, -55, -72])
-
-
-_UV_T = None
 
 
 def uv_of(f, rho):

@@ -3,8 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy import ndimage
 
+from headfit.triangles import face_normals
 from prototype import parametric as pm
+from prototype.parametric import (BROW_IBUG, EN, EX, MOUTH_HALF, _smooth, axis_z, mouth_line, vermilion_lower,
+                                  vermilion_upper)
+from prototype.parametric_mesh import HAIR_A, HAIR_Y
 
 IRIS_ANGLE = np.arcsin(6.0 / pm.EYE_RADIUS)      # iris ~12 mm across
 PUPIL_ANGLE = np.arcsin(2.0 / pm.EYE_RADIUS)     # pupil ~4 mm across (rest, room light)
@@ -91,7 +96,7 @@ def teeth_row(upper: bool):
 
 
 def _orient_closed(V, F):
-    import trimesh
+    import trimesh  # lazy: trimesh is heavy and only the eyeball's orientation check needs it
 
     m = trimesh.Trimesh(V, F, process=False)
     trimesh.repair.fix_normals(m)
@@ -122,7 +127,7 @@ def mouth_socket(n_u=18, n_v=10):
         F.append([a, b, pole])
     F = np.array(F, np.int64)
     # make normals point to the inside of the cup (towards +z at the back pole)
-    n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    n = face_normals(V, F)
     inward = c - V[F].mean(axis=1)
     if np.sum(np.einsum("ij,ij->i", n, inward)) < 0:
         F = F[:, ::-1]
@@ -151,8 +156,7 @@ def skin_texture(uv, faces, vertices, masks, size=512):
     """Paint the default skin into the atlas: every texel gets the 3D point it shows (barycentric
     rasterisation of the UV triangles), coloured by smooth functions of that point, so brows and
     hairline are not limited by the mesh resolution. Empty texels copy their nearest painted one."""
-    import cv2
-    from scipy import ndimage
+    import cv2  # lazy: cv2 is heavy and only painting the skin texture needs it
 
     H = W = size
     tri = np.full((H, W), -1, np.int32)
@@ -184,9 +188,6 @@ def skin_colors(P, soft):
     """Default colours at skin points ``P``: skin, darker lips and brows, short dark hair.
 
     ``soft`` holds interpolated (0..1) ``vermilion``, ``interior`` and ``eyelid_rim`` weights."""
-    from prototype.parametric import _JAW_A, BROW_IBUG, EN, EX, _smooth, axis_z
-    from prototype.parametric_mesh import HAIR_A, HAIR_Y
-
     skin = np.array([0.80, 0.62, 0.52])
     col = np.tile(skin, (len(P), 1))
     x, y, z = np.abs(P[:, 0]), P[:, 1], P[:, 2]
@@ -202,8 +203,6 @@ def skin_colors(P, soft):
     brow = brow * (z > -30)
     col = col * (1 - 0.6 * brow[:, None]) + np.array([0.28, 0.20, 0.15]) * 0.6 * brow[:, None]
     # vermilion: analytic, from the lip outline, so its border is as sharp as the texture allows
-    from prototype.parametric import MOUTH_HALF, mouth_line, vermilion_lower, vermilion_upper
-
     u = P[:, 0] / (MOUTH_HALF + 1.0)
     v = y - mouth_line(P[:, 0])
     bu = vermilion_upper(np.clip(u, -1, 1))
@@ -222,5 +221,4 @@ def skin_colors(P, soft):
     ear = np.exp(-(((alpha - 1.71) * 80 / 20) ** 2 + ((y + 16) / 34) ** 2) * 4)
     hair = hair * (1 - ear)
     col = col * (1 - hair[:, None]) + np.array([0.22, 0.16, 0.12]) * hair[:, None]
-    del _JAW_A
     return np.clip(col, 0, 1)

@@ -21,6 +21,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from headfit.atomic import write_bytes
+from headfit.rays import RayScene
+from headfit.triangles import face_normals, vertex_normals
+
 VIEWS = {"front": 0.0, "three_quarter": 35.0, "profile": 90.0, "left_profile": -90.0, "back": 180.0}
 BACKGROUND = (0.93, 0.93, 0.94)
 
@@ -92,7 +96,7 @@ def orbit_camera(vertices, view="front", pitch: float = 0.0, fov: float = 18.0, 
     """
     yaw = VIEWS[view] if isinstance(view, str) else float(view)
     v = np.asarray(vertices, float)
-    # column by column: numpy's min/max down the long axis of an (N, 3) array is 7x slower
+    # column by column: numpy's min/max down the long axis of an (N, 3) array is much slower
     lo = np.array([v[:, i].min() for i in range(3)])
     hi = np.array([v[:, i].max() for i in range(3)])
     c = (lo + hi) / 2 if target is None else np.asarray(target, float)
@@ -114,8 +118,8 @@ def orbit_camera(vertices, view="front", pitch: float = 0.0, fov: float = 18.0, 
 
 
 def _cross(a, b) -> np.ndarray:
-    """``np.cross`` of two 3-vectors (the same products and differences, without its ~15 µs of
-    set-up per call)."""
+    """``np.cross`` of two 3-vectors (the same products and differences, without its per-call
+    set-up, which dominates for one pair of vectors)."""
     a0, a1, a2 = np.asarray(a, float).tolist()
     b0, b1, b2 = np.asarray(b, float).tolist()
     return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
@@ -134,14 +138,12 @@ def _merge(meshes):
 
 def _vertex_normals(v, f):
     """Unit vertex normals and the (unnormalised) face normals, for smooth and flat shading."""
-    from headfit.triangles import face_normals, vertex_normals
-
     fn = face_normals(v, f)
     return vertex_normals(v, f, fn), fn
 
 
 def _sample_texture(tex, uv):
-    import cv2
+    import cv2  # lazy: cv2 is heavy and only texture sampling and PNG output need it
 
     tex = np.asarray(tex, np.float32)
     h, w = tex.shape[:2]
@@ -173,8 +175,6 @@ def _footprint(vertices, fT, camera, width, height):
 def prepare(meshes):
     """Merge meshes and build their Embree scene once, for several :func:`render` calls of the
     same geometry (views from different sides)."""
-    from headfit.rays import RayScene
-
     meshes = [m for m in meshes if len(m["faces"])]
     v, f, offsets = _merge(meshes)
     # what is rendered is nearly always a head of the prototype's topology (views, expressions)
@@ -229,7 +229,7 @@ def render(meshes, view="front", size=(512, 512), pitch: float = 0.0, camera: Ca
     -------
     image : (height, width, 3) uint8
     """
-    import cv2
+    import cv2  # lazy: cv2 is heavy and only texture sampling and PNG output need it
 
     w, h = size
     meshes = [m for m in meshes if len(m["faces"])] if prepared is None else prepared["meshes"]
@@ -276,83 +276,21 @@ def _trace(pre, camera, W, H, pixels, light, specular):
     idx = hits if pixels is None else pixels[hits]  # pixels
     if not len(idx):
         return idx, None
-    # light in camera space (right, up, towards viewer) -> world
-    r, u, fwd = camera.basis()
-    L = light[0] * r + light[1] * u - light[2] * fwd
-    L = (L / np.linalg.norm(L)).astype(np.float32)
-    fill = -0.6 * r + 0.2 * u - 0.5 * fwd
-    fill = (fill / np.linalg.norm(fill)).astype(np.float32)
+    key, fill = _lights(camera, light)
     fi = np.take(tri, hits)
     # Everything per hit is coordinate by coordinate on 1-D arrays: numpy's gathers and
-    # products are fastest so (row gathers and (n, 3) broadcasts cost ~2x as much).
-    b1, b2 = np.take(bu, hits), np.take(bv, hits)
-    b0 = 1 - b1 - b2
-    fT = sd["fT"]
-    corners = [np.take(fT[j], fi) for j in range(3)]
+    # products are fastest so (row gathers and (n, 3) broadcasts cost more).
+    hit = _Hits(np.take(bu, hits), np.take(bv, hits), [np.take(sd["fT"][j], fi) for j in range(3)])
     attr = sd["attr"]
-
-    def interpolate(row):  # barycentric interpolation of one per-vertex attribute
-        x = b0 * np.take(row, corners[0])
-        x += b1 * np.take(row, corners[1])
-        x += b2 * np.take(row, corners[2])
-        return x
-
-    n = [interpolate(attr[x]) for x in range(3)]
+    n = [hit.interpolate(attr[x]) for x in range(3)]
     wi = np.take(sd["face_mesh"], fi)
     if sd["fn"] is not None:
         flat = np.flatnonzero(sd["flat"][wi])
         for x in range(3):
             n[x][flat] = sd["fn"][fi[flat], x]
     di = [np.take(d[:, x], hits) for x in range(3)]
-
-    def dot(p, q):
-        return p[0] * q[0] + p[1] * q[1] + p[2] * q[2]
-
-    inv = 1 / np.maximum(np.sqrt(dot(n, n)), np.float32(1e-12))
-    nd = dot(n, di)
-    nd *= inv
-    nL = dot(n, L)
-    nL *= inv
-    nF = dot(n, fill)
-    nF *= inv
-    back = nd > 0  # the inside of a surface: shade it with the flipped normal
-    nd = -np.abs(nd)
-    np.negative(nL, out=nL, where=back)
-    np.negative(nF, out=nF, where=back)
-    # Blinn half vector L − d (d is unit): n·(L − d) / |L − d|, |L − d|² = 2 − 2 L·d
-    spec = nL - nd
-    spec /= np.sqrt(np.maximum(2 - 2 * dot(di, L), np.float32(1e-12)))
-    np.clip(spec, 0, None, out=spec)
-    for _ in range(3):  # ** 8 by squaring, then ** 5: ** 40 without the slow general power
-        spec *= spec
-    spec = spec * spec * spec * spec * spec
-    # The textured mesh with the most hits is sampled at every hit (no gather and scatter
-    # of its share); the other meshes then overwrite their own hits.
-    textured = [m.get("texture") is not None and m.get("uv") is not None for m in meshes]
-    counts = np.bincount(wi, minlength=len(meshes))
-    base = max((k for k in range(len(meshes)) if textured[k]), key=lambda k: counts[k], default=None)
-    uv = None
-    if base is not None:
-        uv = np.stack([interpolate(attr[3]), interpolate(attr[4])], axis=1)
-        col = _sample_texture(meshes[base]["texture"], uv)
-    else:
-        col = np.empty((len(idx), 3), np.float32)
-    # the other meshes' hits picked out of the few that are not the base's (one pass over all)
-    rest = np.flatnonzero(wi != base) if base is not None else np.arange(len(wi))
-    w_rest = np.take(wi, rest)
-    for k, m in enumerate(meshes):
-        if k == base or not counts[k]:
-            continue
-        sel = np.take(rest, np.flatnonzero(w_rest == k))
-        if textured[k]:
-            col[sel] = _sample_texture(m["texture"], uv[sel])
-        elif m.get("colors") is not None:
-            mc = [c[sel] - sd["v_offsets"][k] for c in corners]  # the mesh's own vertex numbers
-            cols = np.asarray(m["colors"], np.float32)
-            col[sel] = (b0[sel, None] * cols[mc[0]] + b1[sel, None] * cols[mc[1]]
-                        + b2[sel, None] * cols[mc[2]])
-        else:
-            col[sel] = m.get("color", (0.78, 0.62, 0.54))
+    nL, nF, spec, back = _light_terms(n, di, key, fill)
+    col = _hit_colours(meshes, sd, hit, wi, attr, len(idx))
     ks = np.take(np.array([m.get("specular", specular) for m in meshes], np.float32), wi)
     np.clip(nL, 0, None, out=nL)
     np.clip(nF, 0, None, out=nF)
@@ -367,6 +305,94 @@ def _trace(pre, camera, W, H, pixels, light, specular):
     c += ks[:, None]
     np.clip(c, 0, 1, out=c)
     return idx, c
+
+
+def _lights(camera, light):
+    """The key light ``light`` (camera space: right, up, towards the viewer) and the fixed fill
+    light as float32 unit vectors in the world."""
+    r, u, fwd = camera.basis()
+    key = light[0] * r + light[1] * u - light[2] * fwd
+    key = (key / np.linalg.norm(key)).astype(np.float32)
+    fill = -0.6 * r + 0.2 * u - 0.5 * fwd
+    fill = (fill / np.linalg.norm(fill)).astype(np.float32)
+    return key, fill
+
+
+class _Hits:
+    """The hits' barycentric coordinates and their triangles' corners (vertex numbers of the
+    merged scene), for interpolating per-vertex attributes."""
+
+    def __init__(self, b1, b2, corners):
+        self.b0, self.b1, self.b2 = 1 - b1 - b2, b1, b2
+        self.corners = corners
+
+    def interpolate(self, row):
+        """Barycentric interpolation of one per-vertex attribute ``row``."""
+        x = self.b0 * np.take(row, self.corners[0])
+        x += self.b1 * np.take(row, self.corners[1])
+        x += self.b2 * np.take(row, self.corners[2])
+        return x
+
+
+def _dot(p, q):
+    return p[0] * q[0] + p[1] * q[1] + p[2] * q[2]
+
+
+def _light_terms(n, di, key, fill):
+    """Per hit: n·key and n·fill (unit ``n``), the Blinn specular term and whether the ray sees
+    the inside of the surface (shaded with the flipped normal)."""
+    inv = 1 / np.maximum(np.sqrt(_dot(n, n)), np.float32(1e-12))
+    nd = _dot(n, di)
+    nd *= inv
+    nL = _dot(n, key)
+    nL *= inv
+    nF = _dot(n, fill)
+    nF *= inv
+    back = nd > 0  # the inside of a surface: shade it with the flipped normal
+    nd = -np.abs(nd)
+    np.negative(nL, out=nL, where=back)
+    np.negative(nF, out=nF, where=back)
+    # Blinn half vector L − d (d is unit): n·(L − d) / |L − d|, |L − d|² = 2 − 2 L·d
+    spec = nL - nd
+    spec /= np.sqrt(np.maximum(2 - 2 * _dot(di, key), np.float32(1e-12)))
+    np.clip(spec, 0, None, out=spec)
+    for _ in range(3):  # ** 8 by squaring, then ** 5: ** 40 without the slow general power
+        spec *= spec
+    spec = spec * spec * spec * spec * spec
+    return nL, nF, spec, back
+
+
+def _hit_colours(meshes, sd, hit: _Hits, wi, attr, count: int):
+    """The unlit colour (count, 3) float32 of every hit: its mesh's texture, vertex colours or
+    flat colour (``wi``: the mesh of each hit)."""
+    # The textured mesh with the most hits is sampled at every hit (no gather and scatter
+    # of its share); the other meshes then overwrite their own hits.
+    textured = [m.get("texture") is not None and m.get("uv") is not None for m in meshes]
+    counts = np.bincount(wi, minlength=len(meshes))
+    base = max((k for k in range(len(meshes)) if textured[k]), key=lambda k: counts[k], default=None)
+    uv = None
+    if base is not None:
+        uv = np.stack([hit.interpolate(attr[3]), hit.interpolate(attr[4])], axis=1)
+        col = _sample_texture(meshes[base]["texture"], uv)
+    else:
+        col = np.empty((count, 3), np.float32)
+    # the other meshes' hits picked out of the few that are not the base's (one pass over all)
+    rest = np.flatnonzero(wi != base) if base is not None else np.arange(len(wi))
+    w_rest = np.take(wi, rest)
+    for k, m in enumerate(meshes):
+        if k == base or not counts[k]:
+            continue
+        sel = np.take(rest, np.flatnonzero(w_rest == k))
+        if textured[k]:
+            col[sel] = _sample_texture(m["texture"], uv[sel])
+        elif m.get("colors") is not None:
+            mc = [c[sel] - sd["v_offsets"][k] for c in hit.corners]  # the mesh's own vertex numbers
+            cols = np.asarray(m["colors"], np.float32)
+            col[sel] = (hit.b0[sel, None] * cols[mc[0]] + hit.b1[sel, None] * cols[mc[1]]
+                        + hit.b2[sel, None] * cols[mc[2]])
+        else:
+            col[sel] = m.get("color", (0.78, 0.62, 0.54))
+    return col
 
 
 def render_pose(meshes, base, image, view="front", pitch: float = 0.0, fov: float = 18.0,
@@ -387,8 +413,6 @@ def render_pose(meshes, base, image, view="front", pitch: float = 0.0, fov: floa
     -------
     image : (height, width, 3) uint8
     """
-    from headfit.rays import RayScene
-
     H, W = image.shape[:2]
     meshes = [m for m in meshes if len(m["faces"])]
     pre = None
@@ -454,7 +478,7 @@ def _pixel_boxes(xy, fT, W, H, faces=None):
 
 def _cover(W, H, boxes):
     """(H, W) bool: the pixels in any of the boxes (lists of :func:`_pixel_boxes`)."""
-    import cv2
+    import cv2  # lazy: cv2 is heavy and only texture sampling and PNG output need it
 
     # +1 / -1 at the corners of each box, summed down and across: the count of boxes over
     # each pixel (no loop over boxes)
@@ -465,14 +489,14 @@ def _cover(W, H, boxes):
     at = np.concatenate([y0 * n + x0, y1 * n + x1, y0 * n + x1, y1 * n + x0])
     sign = np.repeat(np.array([1.0, 1.0, -1.0, -1.0]), len(y0))
     d = np.bincount(at, sign, (H + 1) * n).reshape(H + 1, n).astype(np.float32)
-    # small integers: exact in single precision; OpenCV's sums ~10x faster than two cumsums
+    # small integers: exact in single precision; OpenCV's sums beat two cumsums
     return cv2.integral(d, sdepth=cv2.CV_32F)[1:H + 1, 1:W + 1] > 0.5
 
 
 def _background_bytes(bg, n):
     """``n`` pixels of the colour ``bg`` as (n, 3) uint8."""
     px = (np.clip(bg, 0, 1) * 255 + 0.5).astype(np.uint8)
-    # one repeated 3-byte pattern: ~15x faster than broadcasting the colour into the rows
+    # one repeated 3-byte pattern rather than broadcasting the colour into the rows
     return np.frombuffer(bytearray(px.tobytes() * n), np.uint8).reshape(n, 3)
 
 
@@ -487,7 +511,7 @@ def _put_bytes(out, idx, c):
 
 def contact_sheet(images, labels=None, cols: int = 4, pad: int = 6, background=255):
     """Tile equally sized uint8 images into one sheet with a label under each."""
-    import cv2
+    import cv2  # lazy: cv2 is heavy and only texture sampling and PNG output need it
 
     images = [np.asarray(i) for i in images]
     h, w = images[0].shape[:2]
@@ -506,9 +530,7 @@ def contact_sheet(images, labels=None, cols: int = 4, pad: int = 6, background=2
 
 def save_png(path, image) -> None:
     """Write an RGB uint8 image as PNG atomically."""
-    import cv2
-
-    from headfit.atomic import write_bytes
+    import cv2  # lazy: cv2 is heavy and only texture sampling and PNG output need it
 
     ok, buf = cv2.imencode(".png", np.ascontiguousarray(np.asarray(image)[..., ::-1]))
     if not ok:  # pragma: no cover

@@ -13,6 +13,7 @@ import prototype
 from headfit.errors import HeadfitError
 from landmarks.names import IBUG68, PAPER_SIX
 from prototype import parametric as pm
+from prototype import parametric_charts as charts
 from prototype.model import load, save
 
 REQUIRED_MASKS = ["interior", "upper_lip", "lower_lip", "upper_eyelid_L", "upper_eyelid_R",
@@ -508,12 +509,10 @@ def test_parametric_model_is_symmetric_and_smooth():
 def test_cylinder_chart_does_not_fold():
     """The chart -> section-parameter map is one-to-one (positive Jacobian everywhere), which is
     what keeps chart triangulations from folding on the skin."""
-    from prototype import parametric_mesh as pmesh
-
-    A, Y = np.meshgrid(np.radians(np.linspace(1, 179, 179)), np.linspace(pm.Y_NECK + 3, pmesh.Y_CAP - 1, 263))
-    c = pmesh.chart_of(A.ravel(), Y.ravel()).reshape(A.shape + (2,))
+    A, Y = np.meshgrid(np.radians(np.linspace(1, 179, 179)), np.linspace(pm.Y_NECK + 3, charts.Y_CAP - 1, 263))
+    c = charts.chart_of(A.ravel(), Y.ravel()).reshape(A.shape + (2,))
     det = (np.gradient(c[..., 0], axis=1) * np.gradient(c[..., 1], axis=0)
            - np.gradient(c[..., 0], axis=0) * np.gradient(c[..., 1], axis=1))
     assert det.min() > 0
-    a, y = pmesh.params_of_chart(c[..., 0].ravel(), c[..., 1].ravel())
-    assert np.allclose(pmesh.chart_of(a, y), c.reshape(-1, 2), atol=0.1)   # table resolution
+    a, y = charts.params_of_chart(c[..., 0].ravel(), c[..., 1].ravel())
+    assert np.allclose(charts.chart_of(a, y), c.reshape(-1, 2), atol=0.1)   # table resolution
