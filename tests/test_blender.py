@@ -18,7 +18,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from standin_head import standin_head  # noqa: E402
 from test_gltf import EXPR, assert_valid, prototype_head  # noqa: E402
 
-from adapt.export import gltf  # noqa: E402
+from adapt.export import glb_read, gltf  # noqa: E402
 from adapt.export.arkit import ARKIT_NAMES  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -34,7 +34,7 @@ def test_blender_import(tmp_path):
     else:
         gltf.write_glb(h, glb)
     assert_valid(glb)
-    names = gltf.read_glb_summary(glb)["meshes"]["skin"]["target_names"]
+    names = glb_read.read_glb_summary(glb)["meshes"]["skin"]["target_names"]
     out = tmp_path / "blender.json"
     # Debian's Blender finds its Python home through PATH: keep a pyenv/venv python from
     # shadowing the system one it was built against.
