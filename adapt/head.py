@@ -29,12 +29,6 @@ def bind_rig(rig, vertices, faces):
     return _BINDINGS.get(_binding_key(rig, vertices, faces), lambda: rig.bind(vertices, faces))
 
 
-def remember_binding(rig, vertices, faces, bound) -> None:
-    """Keep ``bound`` (``rig`` already bound to that skin by the caller, e.g. while refitting
-    its eyes) as :func:`bind_rig`'s answer for them."""
-    _BINDINGS.get(_binding_key(rig, vertices, faces), lambda: bound)
-
-
 @dataclass
 class Head:
     """An adapted head in the head frame (+y up, looking along +z, millimetres).
@@ -66,6 +60,11 @@ class Head:
         The scan's reflectance that ``scan_uv`` points into.
     fitted : (N,) bool or None
         Skin vertices constrained to the scan by local adaptation (None for the prototype).
+    binding : prototype.rig.BoundRig or None
+        ``rig`` bound to ``vertices`` and ``faces``, when whoever made the head has it (the
+        pipeline binds while refitting the eyes). Used only while it is the binding of this very
+        rig, vertex and face array (a head made by ``dataclasses.replace`` with new vertices
+        binds anew); a head's arrays are not edited in place.
     """
 
     vertices: np.ndarray
@@ -83,6 +82,7 @@ class Head:
     scan_uv: np.ndarray | None = None
     scan_texture: np.ndarray | None = None
     fitted: np.ndarray | None = None
+    binding: object = field(default=None, compare=False, repr=False)
 
     @classmethod
     def from_prototype(cls, proto) -> "Head":
@@ -100,8 +100,14 @@ class Head:
         )
 
     def bound_rig(self):
-        """The rig bound to this head's skin (:func:`bind_rig`: cached by content), or None."""
-        return None if self.rig is None else bind_rig(self.rig, self.vertices, self.faces)
+        """The rig bound to this head's skin, or None: :attr:`binding` when it is this skin's,
+        else :func:`bind_rig` (cached by content)."""
+        if self.rig is None:
+            return None
+        b = self.binding
+        if b is not None and b.rig is self.rig and b.rest is self.vertices and b.faces is self.faces:
+            return b
+        return bind_rig(self.rig, self.vertices, self.faces)
 
     def meshes_for_render(self, vertices=None, part_transforms=None):
         """List of mesh dicts for :func:`prototype.render.render` (skin + parts)."""

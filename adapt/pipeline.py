@@ -24,7 +24,7 @@ from adapt.fit.global_align import DEFAULT_METHOD, EYE_CORNERS, METHODS, align, 
 from adapt.fit.intersect import TargetIntersector
 from adapt.fit.lips import LIP_POINTS, mouth_corners
 from adapt.fit.profile import PROFILE_POINTS, profile_points
-from adapt.head import Head, bind_rig, remember_binding
+from adapt.head import Head, bind_rig
 from adapt.scan.folder import load_scan
 from adapt.scan.meshing import build_target
 from headfit.atomic import check_output_dir
@@ -105,7 +105,7 @@ def _lip_mask(masks, part_name):
     return None if upper is None or lower is None else (np.asarray(upper) | np.asarray(lower))
 
 
-def place_parts(proto, head_vertices, to_head, bound=None, aligned_head=None) -> dict:
+def place_parts(proto, head_vertices, to_head, bound=None, aligned_head=None, proto_bound=None) -> dict:
     """Carry the prototype's eyes, teeth and mouth socket over to the adapted skin.
 
     ``to_head`` maps prototype points to the globally aligned head (the global stage, no local
@@ -122,7 +122,10 @@ def place_parts(proto, head_vertices, to_head, bound=None, aligned_head=None) ->
     masks = getattr(proto, "masks", {}) or {}
     lm_head = proto.landmarks(skin)
     lm_proto = proto.landmarks(np.asarray(proto.vertices, float))
-    proto_bound = _bound_prototype(proto) if bound is not None else None
+    if bound is None:
+        proto_bound = None
+    elif proto_bound is None:
+        proto_bound = _bound_prototype(proto)
 
     for name, part in proto.parts.items():
         part_vertices = np.asarray(part.vertices, float)
@@ -209,7 +212,7 @@ EYE_CONTOURS = {"R": tuple(f"ibug{i:02d}" for i in range(37, 43)),
                 "L": tuple(f"ibug{i:02d}" for i in range(43, 49))}
 
 
-def refit_eyes(rig, proto, vertices, faces):
+def refit_eyes(rig, proto, vertices, faces, proto_bound=None):
     """A copy of ``rig`` whose eyeball centres sit in the adapted eye openings.
 
     The prototype's eye centre keeps its place relative to the eye contour (iBUG 37–42 /
@@ -217,9 +220,10 @@ def refit_eyes(rig, proto, vertices, faces):
     contour's size ratio; it is re-attached to the adapted skin so that the glTF writer, the
     previews and ``rig.json`` all pivot the eyes (gaze, lids) about the same point.
 
+    ``proto_bound``: the prototype's own rig bound to its skin, when the caller has it.
     Returns ``(rig, bound)``: the new rig and it bound to ``vertices`` (one binding only).
     """
-    proto_bound = _bound_prototype(proto)
+    proto_bound = _bound_prototype(proto) if proto_bound is None else proto_bound
     bound = rig.bind(vertices, faces)
     if proto_bound is None or not getattr(rig, "eyes", None):
         return rig, bound
@@ -473,9 +477,12 @@ def _carry_rig(proto, alignment, fit, head_vertices, aligned_head, target) -> He
                 scan_texture=getattr(target, "texture", None), fitted=fit.fitted)
     bound = None
     if rig is not None:
-        head.rig, bound = refit_eyes(rig, proto, head_vertices, faces)
-        remember_binding(head.rig, head_vertices, faces, bound)
-    head.parts = place_parts(proto, head_vertices, to_head, bound, aligned_head)
+        proto_bound = _bound_prototype(proto)  # one lookup for both steps
+        head.rig, bound = refit_eyes(rig, proto, head_vertices, faces, proto_bound=proto_bound)
+        head.binding = bound
+    else:
+        proto_bound = None
+    head.parts = place_parts(proto, head_vertices, to_head, bound, aligned_head, proto_bound=proto_bound)
     head.landmarks = {n: np.asarray(p, float) for n, p in proto.landmarks(head_vertices).items()}
     return head
 
