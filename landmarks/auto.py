@@ -112,8 +112,8 @@ def _import_detector():
     ``mediapipe`` itself is found (``certifi``, imported by its tasks' ``BaseOptions``).
     """
     os.environ.setdefault("GLOG_minloglevel", "2")  # MediaPipe's start-up chatter
-    import mediapipe as mp
-    from mediapipe.tasks.python import BaseOptions, vision
+    import mediapipe as mp  # lazy: optional 'auto' extra
+    from mediapipe.tasks.python import BaseOptions, vision  # lazy: optional 'auto' extra
 
     return mp, BaseOptions, vision
 

@@ -20,6 +20,10 @@ from __future__ import annotations
 import numpy as np
 
 from headfit.errors import HeadfitError
+from headfit.triangles import centroid_columns, corner_columns, face_normals
+from headfit.units import MM_PER_UNIT
+from landmarks.io import Landmarks
+from landmarks.names import IBUG_MIRROR
 
 # (right name, left name) pairs whose x order is known in a frontal image: right < left
 _PAIRS = [("right_eye_outer", "left_eye_outer"), ("right_eye_inner", "left_eye_inner")]
@@ -94,8 +98,6 @@ EYE_DISTANCE_MM = (40.0, 90.0)
 
 def check_head_size(points3d: dict, units: str, where=None) -> None:
     """Catch a scan whose declared units are wrong (metres given as mm and the like)."""
-    from headfit.units import MM_PER_UNIT
-
     if not all(k in points3d for k in EYE_CORNERS):
         return
     le, re, _ = eye_centres(points3d)
@@ -142,8 +144,6 @@ def validate_points(points3d: dict, target=None, where=None, lm=None) -> None:
         return
     V = np.asarray(target.vertices, float)
     F = np.asarray(target.faces, np.int64)
-    from headfit.triangles import centroid_columns, corner_columns, face_normals
-
     cen = centroid_columns(corner_columns(V, F))  # 5x faster than V[F].mean(1), the same values
     d2 = 0.0
     for k in range(3):
@@ -234,9 +234,6 @@ SWAP = {"right_eye_outer": "left_eye_outer", "right_eye_inner": "left_eye_inner"
 
 def swap_left_right(lm):
     """A copy of ``lm`` with the subject's right and left landmark names exchanged (iBUG too)."""
-    from landmarks.io import Landmarks
-    from landmarks.names import IBUG_MIRROR
-
     m = dict(SWAP)
     m.update({b: a for a, b in SWAP.items()})
     m.update(IBUG_MIRROR)

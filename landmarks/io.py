@@ -26,6 +26,7 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from headfit.atomic import os_errors_as_user_errors, write_json, write_text
 from headfit.errors import HeadfitError, read_json
 from landmarks.names import IBUG68
 
@@ -130,8 +131,6 @@ def backup(path) -> Path | None:
     >>> backup(f).name, backup(f).name
     ('landmarks.json.~1~', 'landmarks.json.~2~')
     """
-    from headfit.atomic import os_errors_as_user_errors
-
     path = Path(path)
     if not path.is_file():
         return None
@@ -159,8 +158,6 @@ def write_landmarks(path, lm: Landmarks) -> Path | None:
     clicking session saves a scan many times; the version before it is what matters).
     Returns the backup's path, if one was made.
     """
-    from headfit.atomic import write_json
-
     path = Path(path)
     if path.is_dir():
         path = path / "landmarks.json"
@@ -252,8 +249,6 @@ def read_pts(path, image: str | None = None, names=IBUG68) -> Landmarks:
 
 def write_pts(path, lm: Landmarks, names=IBUG68) -> None:
     """Write the iBUG-68 points of ``lm`` as a ``.pts`` file (inverse of :func:`read_pts`)."""
-    from headfit.atomic import write_text
-
     missing = [n for n in names if n not in lm.points]
     if missing:
         raise HeadfitError(f"cannot write .pts: {len(missing)} points missing (first {missing[0]})", path=path)

@@ -40,9 +40,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from headfit.errors import HeadfitError
-from headfit.units import mm_per_unit, mm_to_units
-from landmarks.names import PAPER_SIX
+from headfit.rays import RayScene
 from headfit.triangles import face_normals  # (M, 3) unnormalised, area-weighted
+from headfit.units import mm_per_unit, mm_to_units
+from landmarks.checks import check_landmarks
+from landmarks.io import Landmarks
+from landmarks.names import PAPER_SIX
 
 #: Typical distance from the face surface to the head's vertical axis (mm); see module docstring.
 HEAD_RADIUS_MM = 80.0
@@ -347,8 +350,6 @@ class Lifter:
     # ------------------------------------------------------------------ cylindrical (eqs 1-2)
     def _raycaster(self):
         if self._ray is None:
-            from headfit.rays import RayScene
-
             own = getattr(self._target, "ray_scene", None)
             same = own is not None and self.v is self._target.vertices and np.array_equal(self.f, self._target.faces)
             self._ray = own() if same else RayScene(self.v, self.f)
@@ -458,7 +459,7 @@ class Lifter:
 
     def lift_cylindrical(self, name, p, iterations: int = 30):
         """The paper's lifting (eqs 1–2) of resolved pixel ``p`` through the cylindrical image."""
-        from scipy import ndimage
+        from scipy import ndimage  # lazy: scipy is heavy and only the cylindrical lift's gap filling needs it
 
         grid, pix, tri = self.cylindrical_image()
         p = np.asarray(p, float)
@@ -559,8 +560,6 @@ def lift_landmarks(target, lm, method: str = "cylindrical", required=PAPER_SIX, 
         A required landmark missing, a landmark outside the image or on a hole beyond the
         tolerance; one line naming the landmark and the file.
     """
-    from landmarks.checks import check_landmarks
-
     if method not in ("cylindrical", "texture"):
         raise HeadfitError(f"unknown lifting method {method!r} (expected 'cylindrical' or 'texture')")
     where = lm.where() if hasattr(lm, "where") else None
@@ -623,8 +622,6 @@ def mark_from_render(vertices, faces, points2d, camera, size, method: str = "tex
     -------
     points3d, warnings : as :func:`lift_landmarks`.
     """
-    from landmarks.io import Landmarks
-
     v = np.asarray(vertices, float)
     f = np.asarray(faces, np.int64)
     w, h = size
@@ -648,8 +645,6 @@ def mark_from_render(vertices, faces, points2d, camera, size, method: str = "tex
 
 def _seen_faces(v, f, camera, w, h):
     """Faces hit first by a pixel ray of the camera, or whose centre the camera sees."""
-    from headfit.rays import RayScene
-
     scene = RayScene(v, f)
     seen = np.zeros(len(f), bool)
     o, d = camera.rays(int(w), int(h))

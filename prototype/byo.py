@@ -25,6 +25,9 @@ import numpy as np
 
 from headfit.errors import HeadfitError, read_json
 from headfit.units import mm_per_unit
+from prototype.model import Prototype
+from prototype.rig import Rig
+from prototype.rig_placement import rig_from_landmarks
 
 FORMAT = "headfit-byo-prototype"
 VERSION = 1
@@ -50,7 +53,7 @@ def read_mesh(path):
             raise HeadfitError(f"malformed OBJ: {e}", path=p) from None
         v, f = np.asarray(verts, float).reshape(-1, 3), np.asarray(faces, np.int64).reshape(-1, 3)
     elif p.suffix.lower() == ".ply":
-        import trimesh
+        import trimesh  # lazy: trimesh is heavy and only PLY files need it
 
         try:
             m = trimesh.load(p, process=False, force="mesh")
@@ -85,9 +88,6 @@ def _landmark_tri(vertices, faces, index: dict):
 
 def load_byo(spec_path):
     """Load a bring-your-own prototype spec into a rigged ``Prototype`` (units converted to mm)."""
-    from prototype.rig import Rig
-    from prototype.rig_placement import rig_from_landmarks
-
     sp = Path(spec_path)
     spec = read_json(sp, "prototype spec")
     if not isinstance(spec, dict) or spec.get("format") != FORMAT:
@@ -128,7 +128,7 @@ def load_byo(spec_path):
         m[np.asarray(idx, np.int64)] = True
         masks[name] = m
     try:
-        lt = _landmark_tri(v, f, index)
+        landmark_tri = _landmark_tri(v, f, index)
     except HeadfitError as e:
         raise HeadfitError(e.message, path=sp) from None
     lm = {k: v[j] for k, j in index.items()}
@@ -140,16 +140,8 @@ def load_byo(spec_path):
             raise HeadfitError(f"cannot read rig: {e}", path=rp) from None
     else:
         rig = rig_from_landmarks(v, f, lm, masks or None)
-    from prototype.model import Prototype as P
-    kw = dict(name=str(spec.get("name", sp.stem)), vertices=v, faces=f, uv=None, masks=masks, landmark_tri=lt,
-              parts={}, rig=rig, texture=None, units="mm")
-    try:
-        return P(**kw)
-    except TypeError:  # the real dataclass may order/require fields differently
-        import dataclasses
-
-        names = {fl.name for fl in dataclasses.fields(P)}
-        return P(**{k: val for k, val in kw.items() if k in names})
+    return Prototype(name=str(spec.get("name", sp.stem)), vertices=v, faces=f, uv=None, masks=masks,
+                     landmark_tri=landmark_tri, parts={}, rig=rig, texture=None, units="mm")
 
 
 def landmark_positions(proto, vertices=None) -> dict:

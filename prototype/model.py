@@ -22,7 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
+from headfit.atomic import output_dir
 from headfit.errors import HeadfitError
+from prototype.rig import Rig
 
 FORMAT = "headfit-prototype"
 VERSION = 1
@@ -104,7 +106,7 @@ def closest_surface_points(vertices, faces, points, tol: float = TIE_TOL):
     tri : (K,) int64
         The chosen triangles.
     """
-    from trimesh.triangles import closest_point as on_triangles
+    from trimesh.triangles import closest_point as on_triangles  # lazy: trimesh is heavy; loading a prototype needs none
 
     v = np.asarray(vertices, float)
     f = np.asarray(faces, np.int64)
@@ -134,7 +136,7 @@ def landmark_tri_from_points(vertices, faces, points: dict) -> dict:
     The triangle follows :func:`closest_surface_points`' rule (ties go to the lowest triangle
     index), so the result does not depend on the library versions' rounding.
     """
-    import trimesh
+    import trimesh  # lazy: trimesh is heavy; loading a prototype needs none
 
     names = list(points)
     v = np.asarray(vertices, float)
@@ -148,7 +150,7 @@ def landmark_tri_from_points(vertices, faces, points: dict) -> dict:
 
 
 def _png_bytes(img: np.ndarray) -> bytes:
-    import cv2
+    import cv2  # lazy: cv2 is heavy and only the texture PNG needs it
 
     u8 = np.clip(np.round(np.asarray(img, np.float32) * 255.0), 0, 255).astype(np.uint8)
     ok, buf = cv2.imencode(".png", u8[:, :, ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 9])
@@ -158,7 +160,7 @@ def _png_bytes(img: np.ndarray) -> bytes:
 
 
 def _read_png(path: Path) -> np.ndarray:
-    import cv2
+    import cv2  # lazy: cv2 is heavy and only the texture PNG needs it
 
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
@@ -176,8 +178,6 @@ def save(proto: Prototype, folder, extra_textures: dict | None = None, build_inf
     ``extra_textures`` maps part names to (H, W, 3) float images stored as ``<name>.png`` and
     referenced from the part's ``texture`` entry (eyeballs' iris and pupil).
     """
-    from headfit.atomic import output_dir
-
     extra_textures = extra_textures or {}
     names = list(proto.landmark_tri)
     arrays = {
@@ -297,11 +297,6 @@ def load(folder, with_textures: bool = True, with_rig: bool = True) -> Prototype
         texture = _read_png(folder / meta["texture"])
     rig = None
     if with_rig and meta.get("rig") is not None:
-        try:
-            from prototype.rig import Rig
-        except ImportError:
-            Rig = None
-        if Rig is not None and hasattr(Rig, "from_json"):
-            rig = Rig.from_json(meta["rig"], path=jp)
+        rig = Rig.from_json(meta["rig"], path=jp)
     return Prototype(meta.get("name", folder.name), V, F, uv, masks, landmark_tri, parts, rig, texture,
                      meta.get("units", "mm"))

@@ -18,13 +18,16 @@ mesh scans (PLY, OBJ)
 
 from __future__ import annotations
 
+import contextlib
 import gzip
 import io
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from headfit.atomic import MARK, mark_png, output_file, write_bytes
 from headfit.errors import HeadfitError
 
 ABS_INVALID = -999999.0
@@ -95,8 +98,6 @@ def parse_abs(data: bytes, path=None) -> tuple[np.ndarray, np.ndarray]:
     if vals is None:
         # np.fromstring in text mode stops at the first token it cannot parse; the count check
         # below then reports it. Splitting + np.array is ~3x slower, per-value Python ~30x.
-        import warnings
-
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", DeprecationWarning)
             try:
@@ -178,8 +179,6 @@ def format_abs(points: np.ndarray, valid: np.ndarray | None = None, fmt: str = "
 
 def write_abs(path, points: np.ndarray, valid: np.ndarray | None = None) -> None:
     """Write an ``.abs`` (or, by the name, ``.abs.gz``) range grid atomically."""
-    from headfit.atomic import write_bytes
-
     data = format_abs(points, valid)
     if suffix(path) == ".abs.gz":
         data = gzip.compress(data, compresslevel=6, mtime=0)
@@ -191,7 +190,7 @@ def write_abs(path, points: np.ndarray, valid: np.ndarray | None = None) -> None
 # --------------------------------------------------------------------------------------------
 def read_float_image(path) -> np.ndarray:
     """Read any image OpenImageIO understands as float32 ``(H, W, channels)``."""
-    import OpenImageIO as oiio
+    import OpenImageIO as oiio  # lazy: OpenImageIO is heavy and only EXR/TIFF images need it
 
     path = Path(path)
     if not path.is_file():
@@ -234,9 +233,7 @@ def read_image(path) -> np.ndarray:
 
 def write_image(path, image: np.ndarray) -> None:
     """Write a float RGB image atomically: 8-bit for PNG/JPEG/PPM, float for EXR/TIFF/PFM."""
-    import OpenImageIO as oiio
-
-    from headfit.atomic import output_file
+    import OpenImageIO as oiio  # lazy: OpenImageIO is heavy and only EXR/TIFF images need it
 
     path = Path(path)
     img = np.asarray(image)
@@ -347,7 +344,7 @@ def _image_from_pil(img) -> np.ndarray:
 
 def read_mesh(path) -> RawMesh:
     """Read a mesh scan (PLY/OBJ) with its texture (uv + image) or vertex colours."""
-    import trimesh
+    import trimesh  # lazy: trimesh is heavy and only mesh scans need it
 
     path = Path(path)
     if not path.is_file():
@@ -383,8 +380,6 @@ def read_mesh(path) -> RawMesh:
 
 def write_mesh_ply(path, vertices, faces, uv=None, colors=None) -> None:
     """Write a binary PLY with optional per-vertex ``s, t`` texture coordinates and colours."""
-    from headfit.atomic import write_bytes
-
     v = np.asarray(vertices, dtype=np.float32)
     f = np.asarray(faces, dtype=np.int32)
     props = [("x", "f4"), ("y", "f4"), ("z", "f4")]
@@ -403,8 +398,6 @@ def write_mesh_ply(path, vertices, faces, uv=None, colors=None) -> None:
     face["n"] = 3
     face["i"] = f
     tname = {"f": "float", "u": "uchar"}
-    from headfit.atomic import MARK
-
     head = ["ply", "format binary_little_endian 1.0", f"comment {MARK}", f"element vertex {len(v)}"]
     head += [f"property {tname[vert.dtype[n].kind]} {n}" for n in vert.dtype.names]
     head += [f"element face {len(f)}", "property list uchar int vertex_indices", "end_header"]
@@ -417,15 +410,9 @@ def write_mesh_obj(path, vertices, faces, uv=None, texture=None, colors=None) ->
     All files are written under temporary names and renamed only when every one is complete.
     Vertex colours, when given and there is no texture, go on the ``v`` lines (x y z r g b).
     """
-    import contextlib
-
-    from headfit.atomic import output_file
-
     path = Path(path)
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64) + 1
-    from headfit.atomic import MARK, mark_png
-
     parts = [f"# {MARK} (scan frame and units)\n"]
     stem = path.stem
     if texture is not None:
