@@ -9,29 +9,33 @@ Rows:
 * ``dask 1/2 workers`` — the same on a loopback LocalCluster (processes, 1 thread each).
 
 Wall time includes starting the workers (and the prototype load in each); ``per scan`` is the
-mean in-worker time of one scan and ``steady/min`` the rate once the workers are warm. The target of issue 7 is >= 200 scans/min with -j 2 on this
+mean in-worker time of one scan and ``steady/min`` the rate once the workers are warm. The target of issue 7 is >= 200 scans/min with -j 2 on a
 2-core machine. The stage table shows where the time goes (``report.json`` ``timings``).
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
+import os
 import shutil
 import statistics
 import sys
 import time
 from pathlib import Path
 
+from adapt.batch.runner import run_batch
+from adapt.scan.simulate import simulate_scan
+from adapt.testdata import face_mesh
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))  # the no-op job lives with the tests
+from batch_jobs import make_fake_scan  # noqa: E402
 
 
 def make_scans(folder: Path, n: int) -> Path:
     """n simulated VIVID-700 scans (200x200 range, 400x400 colour) of the synthetic face."""
-    from adapt.scan.simulate import simulate_scan
-    from adapt.testdata import face_mesh
-
     folder.mkdir(parents=True, exist_ok=True)
     have = sorted(p for p in folder.iterdir() if (p / "range.abs").exists())
     if len(have) >= n:
@@ -44,8 +48,6 @@ def make_scans(folder: Path, n: int) -> Path:
 
 
 def make_fake(folder: Path, n: int, behaviour=None) -> Path:
-    from batch_jobs import make_fake_scan
-
     shutil.rmtree(folder, ignore_errors=True)
     for i in range(n):
         make_fake_scan(folder, f"scan{i:03d}", behaviour or {})
@@ -53,8 +55,6 @@ def make_fake(folder: Path, n: int, behaviour=None) -> Path:
 
 
 def timed(label, scans, out, **kw):
-    from adapt.batch.runner import run_batch
-
     shutil.rmtree(out, ignore_errors=True)
     t0 = time.perf_counter()
     res = run_batch(scans, out, force=True, **kw)
@@ -71,7 +71,7 @@ def timed(label, scans, out, **kw):
 
 
 def _dask_workers(address) -> int:
-    from distributed import Client
+    from distributed import Client  # lazy: optional 'batch' extra
 
     with Client(address) as c:
         return len(c.scheduler_info()["workers"])
@@ -95,7 +95,6 @@ def main(argv=None):
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "batch.md"),
                     help="where the table is written ('' for nowhere)")
     args = ap.parse_args(argv)
-    import os
 
     load0 = os.getloadavg()[0]
     work = Path(args.work)
@@ -110,7 +109,7 @@ def main(argv=None):
     for j in (1, 2):
         rows.append(timed(f"sleep-0.25s job, -j {j}", sleepy, work / f"out_sleep{j}", workers=j, **fake_kw))
     # the local rows run before any LocalCluster: a cluster's event-loop threads linger in this
-    # process after it closes and slowed the local rows by ~30 % when they ran after it
+    # process after it closes and slow down local rows run after it
     scans = None
     if not args.skip_real:
         t0 = time.perf_counter()
@@ -120,13 +119,12 @@ def main(argv=None):
             rows.append(timed(f"local -j {j}", scans, work / f"out_j{j}", workers=j))
             print(f"  {rows[-1]['label']}: {rows[-1]['per_min']:.1f} scans/min", flush=True)
     if not args.skip_dask:
-        import os
-
+        # lazy: optional 'batch' extra
         import dask
         from distributed import LocalCluster
 
         # the worker settings docs/batch_dask.md recommends (profiler off, glibc's trim threshold
-        # back to a sane size): Dask's defaults cost a CPU-bound worker about a fifth
+        # back to a sane size): Dask's defaults slow a CPU-bound worker down
         dask.config.set({"distributed.worker.profile.enabled": False,
                          "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": 128 * 1024 * 1024})
 
@@ -175,9 +173,6 @@ def main(argv=None):
                     out(f"  {k:<12} {v:7.3f} s  {100 * v / total:5.1f} %")
             out(f"  {'total':<12} {total:7.3f} s")
     if args.out:
-        import datetime
-        import os
-
         head = (f"# Batch throughput — {datetime.datetime.now():%Y-%m-%d %H:%M}\n\n"
                 f"`python benchmarks/bench_batch.py --n {args.n}{' --skip-dask' if args.skip_dask else ''}` on "
                 f"{os.cpu_count()} shared cores, load average {load0:.1f} at the start and "

@@ -12,15 +12,26 @@ Every run appends ``"<name> <pid> <id(prototype)>"`` to the file named by ``$HEA
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
 import sys
+import tempfile
 import time
+import zlib
 from pathlib import Path
 
+import numpy as np
+
+import headfit.atomic as atomic
+import prototype
+from adapt.batch.runner import _resolve as resolve_job
+from adapt.scan.folder import load_scan
 from headfit.atomic import output_dir
 from headfit.errors import HeadfitError
+from landmarks.io import read_landmarks
+from landmarks.lift import lift_landmarks
 
 LANDMARKS = {
     "image": "reflectance.png",
@@ -32,7 +43,7 @@ LANDMARKS = {
 
 
 def make_fake_scan(root, name, behaviour=None, landmarks=True) -> Path:
-    """A folder that :func:`adapt.batch.runner.find_scans` sees as a scan, for :func:`fake_job`."""
+    """A folder that :func:`adapt.scan.discovery.find_scans` sees as a scan, for :func:`fake_job`."""
     d = Path(root) / name
     d.mkdir(parents=True, exist_ok=True)
     (d / "range.abs").write_text(f"fake range of {name}\n")
@@ -89,10 +100,7 @@ def fake_job(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_landma
 
 def _fake_preview(path, name):
     """A small picture of a 'head' (an ellipse whose colour depends on the name)."""
-    import zlib
-
-    import cv2
-    import numpy as np
+    import cv2  # lazy: cv2 is heavy; only the fake jobs asked for a preview draw one
 
     h = zlib.crc32(name.encode())
     img = np.full((160, 160, 3), 235, np.uint8)
@@ -116,10 +124,6 @@ class FaultyWrites:
     def __call__(self, scan_dir, out_dir, **kw):
         if Path(scan_dir).name not in self.names:
             return _resolve(self.job)(scan_dir, out_dir, **kw)
-        import contextlib
-
-        import headfit.atomic as atomic
-
         count = [0]
         orig_bytes, orig_file = atomic.write_bytes, atomic.output_file
 
@@ -138,7 +142,8 @@ class FaultyWrites:
                 yield tmp
 
         # Modules bind these by name (`from headfit.atomic import write_bytes`): patch every binding.
-        import adapt.export.outputs  # noqa: F401  (imported now so that its bindings are patched, not created patched)
+        # lazy: imported now so that its bindings are patched, not created patched
+        import adapt.export.outputs  # noqa: F401
 
         patched = []
         for mod in list(sys.modules.values()):
@@ -166,8 +171,6 @@ class ReadOnlyOutput:
     def __call__(self, scan_dir, out_dir, **kw):
         if Path(scan_dir).name not in self.names:
             return _resolve(self.job)(scan_dir, out_dir, **kw)
-        import tempfile
-
         orig = tempfile.mkdtemp
 
         def ro(*a, dir=None, **k):
@@ -183,19 +186,15 @@ class ReadOnlyOutput:
 
 
 def _resolve(job):
-    from adapt.batch.runner import _resolve as resolve
-
-    return resolve(job)
+    return resolve_job(job)
 
 
 def ingest_job(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_landmarks=False, method=None):
     """The real front of the pipeline — load_scan, build_target, read + lift landmarks — with a
     small result folder. Used by the corpus test when :func:`adapt.pipeline.adapt_scan` is not
     importable, so the real readers' errors are what the batch records either way."""
+    # lazy: meshing loads SciPy; the fake jobs' workers import this module too
     from adapt.scan.meshing import build_target
-    from adapt.scan.folder import load_scan
-    from landmarks.io import read_landmarks
-    from landmarks.lift import lift_landmarks
 
     _log(Path(scan_dir).name, prototype)
     scan = load_scan(scan_dir)
@@ -204,8 +203,6 @@ def ingest_job(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_land
     if lm_path is None:
         raise HeadfitError("no landmarks.json", path=scan_dir)
     pts3d, warnings = lift_landmarks(target, read_landmarks(lm_path))
-    import headfit.atomic as atomic
-
     report = {"landmarks3d": {k: [float(c) for c in v] for k, v in pts3d.items()}, "warnings": warnings,
               "target": {k: v for k, v in target.report.items() if isinstance(v, (int, float, str))}}
     with output_dir(out_dir) as tmp:
@@ -217,8 +214,8 @@ def ingest_job(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_land
 def real_job():
     """The job the corpus runs: the real adapt_scan once it exists, else :func:`ingest_job`."""
     try:
+        # lazy: the whole pipeline is heavy; only the corpus test asks for the real job
         from adapt.pipeline import adapt_scan  # noqa: F401
-        import prototype
 
         prototype.load_default  # noqa: B018  (the default prototype must exist too)
     except (ImportError, AttributeError):

@@ -6,26 +6,25 @@ Uses the fast fake job of tests/batch_jobs.py (spawned workers import it by name
 from __future__ import annotations
 
 import csv
+import fcntl
+import io
 import json
 import os
+import shutil
+import time
 from pathlib import Path
 
 import pytest
+from rich.console import Console
 
 import adapt.batch.runner as batch
-from adapt.batch.runner import (
-    SUMMARY_COLUMNS,
-    Manifest,
-    clean_leftovers,
-    find_scans,
-    hash_inputs,
-    job_key,
-    landmarks_look_swapped,
-    qc_flags,
-    report_metrics,
-    run_batch,
-)
+from adapt.batch.jobs import hash_inputs, job_key, prototype_identity
+from adapt.batch.manifest import LOCK_NAME, Manifest, clean_leftovers
+from adapt.batch.qc import SUMMARY_COLUMNS, QCThresholds, landmarks_look_swapped, qc_flags, report_metrics
+from adapt.batch.runner import run_batch
 from adapt.cli import main
+from adapt.cli.batch import RichProgress
+from adapt.scan.discovery import find_scans
 from headfit.errors import HeadfitError
 from batch_jobs import LANDMARKS, make_fake_scan
 
@@ -94,8 +93,6 @@ def test_input_hash_and_key_follow_every_input(tmp_path):
 
 
 def test_prototype_identity_follows_its_files(tmp_path):
-    from adapt.batch.runner import prototype_identity
-
     d = tmp_path / "proto"
     d.mkdir()
     (d / "prototype.json").write_text(json.dumps({"name": "mine", "version": 3}))
@@ -184,7 +181,6 @@ def test_manifest_resume_skips_finished_and_redoes_changed(mixed, tmp_path, runl
 
     # a result deleted by hand is redone
     runlog.unlink()
-    import shutil
 
     shutil.rmtree(out / "s01_good")
     run_batch(mixed, out, workers=1, job_fn=FAKE, warm=False)
@@ -257,8 +253,6 @@ def test_worker_crash_of_a_co_runner_is_not_blamed_on_others(tmp_path, runlog):
 
 
 def test_a_hanging_scan_is_stopped_at_the_timeout_and_the_rest_finish(tmp_path, runlog):
-    import time
-
     root = tmp_path / "scans"
     make_fake_scan(root, "a_good", {"sleep": 0.2})
     make_fake_scan(root, "b_hangs", {"sleep": 600})
@@ -330,8 +324,6 @@ def test_qc_flags_from_report_fields():
 
 
 def test_reused_rows_get_flags_of_the_current_thresholds(tmp_path, runlog):
-    from adapt.batch.runner import QCThresholds
-
     root = tmp_path / "scans"
     make_fake_scan(root, "a", {"report": {"coverage": {"fraction": 0.5}}})
     out = tmp_path / "out"
@@ -435,8 +427,6 @@ def test_cli_json_progress_lines(tmp_path, fake_cli, capsys):
 
 
 def test_second_batch_on_same_output_is_refused(tmp_path):
-    import fcntl
-
     root = tmp_path / "scans"
     make_fake_scan(root, "a")
     out = tmp_path / "o"
@@ -448,7 +438,7 @@ def test_second_batch_on_same_output_is_refused(tmp_path):
             run_batch(root, out, workers=1, job_fn=FAKE, warm=False, force=True)
     finally:
         os.close(fd)
-    assert not (out / batch.LOCK_NAME).exists()
+    assert not (out / LOCK_NAME).exists()
 
 
 def test_output_root_of_a_user_is_refused_untouched(tmp_path):
@@ -463,12 +453,6 @@ def test_output_root_of_a_user_is_refused_untouched(tmp_path):
 
 
 def test_rich_progress_bar_on_a_terminal(tmp_path, runlog):
-    import io
-
-    from rich.console import Console
-
-    from adapt.cli.batch import RichProgress
-
     root = tmp_path / "scans"
     make_fake_scan(root, "a")
     make_fake_scan(root, "b [red]", {"raise": "headfit"})  # markup in names is shown, not interpreted

@@ -12,18 +12,20 @@ import json
 import shutil
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
+from adapt.batch.jobs import duplicated_landmark_names
 from adapt.batch.runner import run_batch
+from adapt.scan.rangeio import format_abs, read_abs, write_abs
+from adapt.scan.simulate import simulate_scan
+from adapt.testdata import face_mesh
 from batch_jobs import FaultyWrites, ReadOnlyOutput, real_job
 
 
 @pytest.fixture(scope="module")
 def good_scan(tmp_path_factory):
-    from adapt.scan.simulate import simulate_scan
-    from adapt.testdata import face_mesh
-
     fm = face_mesh()
     d = tmp_path_factory.mktemp("sim") / "good"
     simulate_scan(fm.vertices, fm.faces, d, uv=fm.uv, texture=fm.texture, landmarks=fm.landmarks, seed=1)
@@ -41,15 +43,11 @@ def _truncate(d):
 
 
 def _nan_filled(d):
-    from adapt.scan.rangeio import format_abs, read_abs
-
     p, v = read_abs(d / "range.abs")
     (d / "range.abs").write_bytes(format_abs(np.full_like(p, np.nan), np.ones_like(v)))
 
 
 def _no_valid(d):
-    from adapt.scan.rangeio import read_abs, write_abs
-
     p, v = read_abs(d / "range.abs")
     write_abs(d / "range.abs", p, np.zeros_like(v))
 
@@ -81,8 +79,6 @@ def _duplicated_names(d):
 
 
 def _huge_reflectance(d):
-    import cv2
-
     img = cv2.imread(str(d / "reflectance.png"))
     big = cv2.resize(img, (8000, 8000), interpolation=cv2.INTER_NEAREST)
     cv2.imwrite(str(d / "reflectance.png"), big, [cv2.IMWRITE_PNG_COMPRESSION, 1])
@@ -147,8 +143,6 @@ def test_every_broken_scan_is_a_clear_row_and_the_batch_goes_on(good_scan, tmp_p
 
 
 def test_duplicated_names_found_before_running(tmp_path):
-    from adapt.batch.runner import duplicated_landmark_names
-
     p = tmp_path / "landmarks.json"
     p.write_text('{"image": "r.png", "points": {"hairline": [1, 2], "ibug01": [3, 4], "hairline": [5, 6]}}')
     assert duplicated_landmark_names(p) == ["hairline"]

@@ -10,9 +10,12 @@ import pytest
 
 distributed = pytest.importorskip("distributed")
 import dask  # noqa: E402
+from distributed import Client  # noqa: E402
 
+import adapt.batch.runner  # noqa: E402
 from adapt.batch.runner import run_batch  # noqa: E402
 from batch_jobs import make_fake_scan  # noqa: E402
+from headfit.errors import HeadfitError  # noqa: E402
 
 FAKE = "batch_jobs:fake_job"
 TESTS = str(Path(__file__).resolve().parent)
@@ -65,7 +68,6 @@ def test_dask_worker_killed_by_a_scan_is_recorded_and_batch_goes_on(cluster, tmp
     make_fake_scan(root, "a_good", {})
     make_fake_scan(root, "b_segfault", {"crash": "segv"})
     make_fake_scan(root, "c_good", {"sleep": 0.2})
-    from distributed import Client
 
     with Client(cluster.scheduler_address) as client:  # a Client works as well as an address
         res = run_batch(root, out, scheduler=client, job_fn=FAKE, warm=False)
@@ -76,9 +78,6 @@ def test_dask_worker_killed_by_a_scan_is_recorded_and_batch_goes_on(cluster, tmp
 
 
 def test_unreachable_scheduler_is_a_usage_error(tmp_path, monkeypatch):
-    import adapt.batch.runner
-    from headfit.errors import HeadfitError
-
     monkeypatch.setattr(adapt.batch.runner, "SCHEDULER_TIMEOUT", 1)
     make_fake_scan(tmp_path / "scans", "a")
     with pytest.raises(HeadfitError, match="cannot connect to the Dask scheduler"):

@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import html
 import json
+import sys
 from pathlib import Path
 
+from adapt.batch.qc import FLAG_TEXT, OK, QCThresholds, severity
 from headfit.atomic import write_text
 
 #: Files of an adapted head that the page links to, if present.
@@ -136,8 +138,6 @@ def _fmt(v, unit="", digits=2):
 
 
 def _card(row: dict, out_root: Path, flag_text: dict, limit: float) -> str:
-    from adapt.batch.runner import OK
-
     name = row["name"]
     status = row["status"]
     flags = row.get("flags") or []
@@ -196,8 +196,6 @@ def _card(row: dict, out_root: Path, flag_text: dict, limit: float) -> str:
 
 def render_report(out_root, rows: list[dict], title: str = "headfit batch report") -> str:
     """The report page's HTML for ``rows`` (summary rows); sorted worst first."""
-    from adapt.batch.runner import FLAG_TEXT, QCThresholds, severity
-
     out_root = Path(out_root)
     limit = QCThresholds().landmark_residual_mm
     rows = sorted(rows, key=severity)
@@ -235,7 +233,5 @@ def write_report(out_root, rows: list[dict]) -> Path:
 
 
 if __name__ == "__main__":  # python -m adapt.batch.report_page OUT_ROOT: rebuild from summary.json
-    import sys
-
     root = Path(sys.argv[1])
     print(write_report(root, json.loads((root / "summary.json").read_text())["scans"]))

@@ -1,7 +1,11 @@
 """``headfit batch``: adapt a whole folder of scan folders."""
 
 import argparse
+import json
 import sys
+import time
+
+from headfit.atomic import check_output_dir
 
 HELP = "adapt a whole folder of scan folders"
 
@@ -56,8 +60,9 @@ def register(sub):
 
 
 def run(args) -> int:
-    from headfit.atomic import check_output_dir
-    from adapt.batch.runner import KIND, run_batch
+    # lazy: the command line's start-up stays light; only this command needs the batch engine
+    from adapt.batch.manifest import KIND
+    from adapt.batch.runner import run_batch
 
     # the command line's output rule: also no missing parent folder (a typo makes no folders)
     check_output_dir(args.out_root, kind=KIND, deep=False)
@@ -85,8 +90,6 @@ def run(args) -> int:
 # --- progress displays (imported only by run) ------------------------------------------------
 class _Base:
     def __init__(self):
-        import time
-
         self._time = time.perf_counter
         self.t0 = self._time()
         self.total = self.running = self.reused = 0
@@ -153,8 +156,6 @@ class JsonProgress(_Base):
     """One JSON object per line: events "start", "scan", "end"."""
 
     def _emit(self, obj):
-        import json
-
         print(json.dumps(obj, default=str), flush=True)
 
     def start(self, total, reused, running):
@@ -182,6 +183,7 @@ class RichProgress(_Base):
 
     def start(self, total, reused, running):
         super().start(total, reused, running)
+        # lazy: rich is only for interactive terminals; logs and --json never load it
         from rich.console import Console
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
@@ -199,7 +201,7 @@ class RichProgress(_Base):
 
     def update(self, row, done, total, failures):
         if row["status"] != "ok":
-            from rich.markup import escape
+            from rich.markup import escape  # lazy: as in start
 
             self.console.print(f"[red]{row['status']}[/red] {escape(row['name'])}: {escape(row['error'])}")
         self.bar.update(self.task, completed=done,
