@@ -4,13 +4,24 @@ from __future__ import annotations
 
 import http.client
 import json
+import os
+import re
+import shutil
+import subprocess
+import sys
 import time
+import urllib.request
 
 import pytest
 
-from landmarks.io import read_landmarks
+import landmarks.auto as auto
+from adapt.cli import main
+from adapt.click.session import ClickSession
+from adapt.scan.discovery import expand_scan_dirs
+from adapt.scan.simulate import simulate_scan
+from adapt.testdata import face_mesh
+from landmarks.io import Landmarks, read_landmarks, write_landmarks
 from landmarks.names import PAPER_SIX
-from adapt.click.session import ClickSession, expand_scan_dirs
 
 # pixel positions on the simulated head's reflectance where the six are clicked (any pixels on
 # the face work; these are near the real features)
@@ -21,9 +32,6 @@ TARGETS = {"right_eye_outer": (149.25, 171.5), "right_eye_inner": (178.5, 171.75
 @pytest.fixture(scope="module")
 def scans(tmp_path_factory):
     """Three simulated scans without landmark files (the simulator's are removed)."""
-    from adapt.scan.simulate import simulate_scan
-    from adapt.testdata import face_mesh
-
     root = tmp_path_factory.mktemp("scans")
     fm = face_mesh()
     out = []
@@ -38,8 +46,6 @@ def scans(tmp_path_factory):
 @pytest.fixture()
 def fresh(scans, tmp_path):
     """Copies of the scans (tests write landmark files)."""
-    import shutil
-
     out = []
     for d in scans:
         shutil.copytree(d, tmp_path / d.name)
@@ -166,7 +172,6 @@ def test_accept_suggestions_in_few_actions(browser, fresh):
     fake = {n: [TARGETS[n][0] + 1.0, TARGETS[n][1] - 1.0] for n in PAPER_SIX}
     sess.want_suggest = True
     sess._suggest = {0: {"points": fake, "confidence": {n: 0.9 for n in PAPER_SIX}}, 1: {"points": {}, "confidence": {}}}
-    import landmarks.auto as auto
 
     real = auto.available
     auto.available = lambda: True
@@ -195,8 +200,6 @@ def test_accept_suggestions_in_few_actions(browser, fresh):
 
 @pytest.mark.browser
 def test_multi_scan_progression_skip_and_summary(browser, fresh):
-    from landmarks.io import Landmarks, write_landmarks
-
     # scan1 is finished already: skipped without --redo
     write_landmarks(fresh[1] / "landmarks.json", Landmarks(points={n: TARGETS[n] for n in PAPER_SIX}))
     sess = ClickSession(expand_scan_dirs([fresh[0].parent]), suggest=False).start()
@@ -299,8 +302,6 @@ def test_lift_endpoint_flags_holes(scans):
 
 
 def test_cli_errors(tmp_path, capsys):
-    from adapt.cli import main
-
     assert main(["click", str(tmp_path / "missing"), "--no-browser"]) == 2
     assert "does not exist" in capsys.readouterr().err
     (tmp_path / "empty").mkdir()
@@ -308,7 +309,7 @@ def test_cli_errors(tmp_path, capsys):
 
 
 @pytest.mark.browser
-@pytest.mark.skipif(not __import__("landmarks.auto").auto.available(), reason="the 'auto' extra is not installed")
+@pytest.mark.skipif(not auto.available(), reason="the 'auto' extra is not installed")
 def test_real_suggestions_accepted_with_enter(browser, fresh):
     """With the extra, MediaPipe's suggestions are pre-placed; opening the page + Enter saves them."""
     sess = ClickSession(fresh[:1], suggest=True).start()
@@ -333,13 +334,6 @@ def test_real_suggestions_accepted_with_enter(browser, fresh):
 
 def test_command_no_browser_prints_url_and_summary(fresh):
     """`headfit click --no-browser` as a user runs it: URL on stdout, summary after the page quits."""
-    import os
-    import re
-    import subprocess
-    import sys
-    import urllib.request
-    from pathlib import Path
-
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}  # the installed headfit
     p = subprocess.Popen([sys.executable, "-m", "adapt", "click", str(fresh[0]), "--no-browser", "--no-suggest"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=fresh[0].parent)
@@ -402,10 +396,6 @@ def test_zoom_pan_and_subpixel_click(browser, fresh):
 
 def test_favicon_is_served_without_the_token(scans):
     """The browser asks for /favicon.ico without the session's token: an icon, not 403 or 404."""
-    import urllib.request
-
-    from adapt.click.session import ClickSession
-
     sess = ClickSession(scans, suggest=False)
     try:
         sess.start()

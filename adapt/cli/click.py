@@ -16,8 +16,10 @@ def register(sub):
 
 
 def run(args) -> int:
+    # lazy: the command line's start-up stays light; only this command needs the page
+    from adapt.click.session import ClickSession, format_summary
+    from adapt.scan.discovery import expand_scan_dirs
     from landmarks import auto
-    from adapt.click.session import ClickSession, expand_scan_dirs, format_summary
 
     scans = expand_scan_dirs(args.scans)
     sess = ClickSession(scans, redo=args.redo, suggest=not args.no_suggest, port=args.port)

@@ -65,12 +65,12 @@ def _suggest(args) -> int:
     from landmarks import auto
     from landmarks.io import Landmarks, read_landmarks, write_landmarks
     from landmarks.names import IBUG68, PAPER_SIX
-    from adapt.click.session import _reflectance_path, expand_scan_dirs
+    from adapt.scan.discovery import expand_scan_dirs, reflectance_path
 
     auto.require()  # one line naming the missing module and the pinned install command
     failed = 0
     for d in expand_scan_dirs(args.scans):
-        img_path = _reflectance_path(d)
+        img_path = reflectance_path(d)
         try:
             s = auto.suggest(read_image(img_path))
         except HeadfitError as e:
@@ -102,7 +102,7 @@ def _check(args) -> int:
     from landmarks.checks import check_lifted
     from landmarks.io import read_landmarks
     from landmarks.lift import lift_landmarks
-    from adapt.click.session import expand_scan_dirs
+    from adapt.scan.discovery import expand_scan_dirs
 
     bad = 0
     for d in expand_scan_dirs(args.scans):

@@ -27,21 +27,35 @@ from __future__ import annotations
 
 import json
 import secrets
+import sys
 import threading
 import time
 import urllib.parse
+import webbrowser
 from dataclasses import dataclass, field
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
+import numpy as np
+
+import prototype
+from adapt.scan.discovery import reflectance_path
+from adapt.scan.folder import load_scan
+from adapt.scan.rangeio import read_image
 from headfit import localhttp
 from headfit.errors import HeadfitError
+from headfit.memo import LRU
+from landmarks import auto
+from landmarks.checks import check_left_right
+from landmarks.io import Landmarks, read_landmarks, write_landmarks
+from landmarks.lift import Lifter
 from landmarks.names import DESCRIPTIONS, PAPER_SIX
+from prototype.render import orbit_camera, render
 
 STATIC = Path(__file__).with_name("static")
 _TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
           ".css": "text/css; charset=utf-8", ".png": "image/png", ".svg": "image/svg+xml", ".json": "application/json"}
-_REFERENCES = {}  # guide pictures, rendered once per process (names -> reference)
+_REFERENCES = LRU(2)  # guide pictures, rendered once per process (names -> reference)
 _CSP = ("default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self' blob: data:; "
         "connect-src 'self'; base-uri 'none'; form-action 'none'; frame-ancestors 'none'")
 
@@ -61,8 +75,6 @@ class ScanItem:
 
 def is_finished(lm_file: Path, names=PAPER_SIX) -> bool:
     """A scan is finished when its landmarks.json has all ``names`` (the paper's six)."""
-    from landmarks.io import read_landmarks
-
     if not lm_file.is_file():
         return False
     try:
@@ -72,62 +84,13 @@ def is_finished(lm_file: Path, names=PAPER_SIX) -> bool:
     return all(n in lm.points for n in names)
 
 
-def expand_scan_dirs(paths) -> list[Path]:
-    """Scan folders from the command line: each path is a scan or a folder of scans (sorted)."""
-    from adapt.scan.folder import find_scan_files
-
-    out = []
-    for p in map(Path, paths):
-        try:
-            find_scan_files(p)
-            out.append(p)
-            continue
-        except HeadfitError as e:
-            if not p.is_dir():
-                raise
-            subs = []
-            for q in sorted(x for x in p.iterdir() if x.is_dir() and not x.name.startswith(".")):
-                try:
-                    find_scan_files(q)
-                    subs.append(q)
-                except HeadfitError:
-                    pass
-            if not subs:
-                raise HeadfitError(f"neither a scan nor a folder of scans ({e.message})", path=p) from None
-            out.extend(subs)
-    seen, uniq = set(), []
-    for p in out:
-        r = p.resolve()
-        if r not in seen:
-            seen.add(r)
-            uniq.append(p)
-    return uniq
-
-
-def _reflectance_path(folder: Path) -> Path:
-    from adapt.scan.folder import find_scan_files
-
-    files = find_scan_files(folder)
-    lm = folder / "landmarks.json"
-    if lm.is_file():  # the file names the image its pixels refer to
-        try:
-            name = json.loads(lm.read_text()).get("image")
-            if isinstance(name, str) and (folder / name).is_file() and ".." not in Path(name).parts:
-                return folder / name
-        except (OSError, ValueError, AttributeError):
-            pass
-    if files.get("reflectance") is None:
-        raise HeadfitError("no reflectance image to click on", path=folder)
-    return files["reflectance"]
-
-
 class ClickSession:
     """State and server of one clicking session.
 
     Parameters
     ----------
     scan_dirs : list of path
-        Scan folders (see :func:`expand_scan_dirs`).
+        Scan folders (see :func:`adapt.scan.discovery.expand_scan_dirs`).
     redo : bool
         Revisit scans whose landmarks.json already has the six landmarks.
     suggest : bool
@@ -141,7 +104,7 @@ class ClickSession:
         self.items = []
         for d in scan_dirs:
             d = Path(d)
-            img = _reflectance_path(d)
+            img = reflectance_path(d)
             lm = d / "landmarks.json"
             self.items.append(ScanItem(folder=d, image=img, landmarks_file=lm, done=is_finished(lm, names)))
         if not self.items:
@@ -187,15 +150,10 @@ class ClickSession:
             self.thread = None
         self.server.server_close()
         if self._suggest:
-            from landmarks import auto
-
             auto.close()
 
     def serve(self, open_browser: bool = True, out=None):
         """Serve until the page says the session is over or Ctrl-C; returns the summary."""
-        import sys
-        import webbrowser
-
         out = out or sys.stdout
         if self.thread is None:
             self.start()
@@ -224,8 +182,6 @@ class ClickSession:
         return None
 
     def state(self):
-        from landmarks import auto
-
         return {
             "scans": [{"index": i, "name": it.folder.name, "done": it.done, "seconds": it.seconds}
                       for i, it in enumerate(self.items)],
@@ -241,11 +197,8 @@ class ClickSession:
     def _image(self, i):
         it = self.items[i]
         if i not in self._png:
-            from adapt.scan.rangeio import read_image
-
             img = read_image(it.image)  # float32 RGB [0, 1], whatever the file format
-            import cv2
-            import numpy as np
+            import cv2  # lazy: cv2 is heavy; the session serves its page before any image
 
             u8 = np.clip(img * 255 + 0.5, 0, 255).astype(np.uint8)
             ok, buf = cv2.imencode(".png", np.ascontiguousarray(u8[..., ::-1]))
@@ -255,8 +208,6 @@ class ClickSession:
         return self._png[i]
 
     def scan(self, i):
-        from landmarks.io import read_landmarks
-
         it = self.items[i]
         _, img = self._image(i)
         h, w = img.shape[:2]
@@ -292,16 +243,12 @@ class ClickSession:
     def suggestions(self, i):
         if not self.want_suggest:
             return None
-        from landmarks import auto
-
         if not auto.available():
             return None
         with self._sug_lock:
             return self._suggestions(i)
 
     def _suggestions(self, i):
-        from landmarks import auto
-
         if i not in self._suggest:
             _, img = self._image(i)
             try:
@@ -316,11 +263,9 @@ class ClickSession:
     def lifter(self, i):
         """The scan's Lifter (meshes the scan on first use); None when meshing is unavailable."""
         if i not in self._lifters:
-            from landmarks.lift import Lifter
-
             try:
+                # lazy: meshing loads SciPy; the session starts without it, the first lift needs it
                 from adapt.scan.meshing import build_target
-                from adapt.scan.folder import load_scan
 
                 target = build_target(load_scan(self.items[i].folder))
                 self._lifters[i] = Lifter(target, where=str(self.items[i].landmarks_file))
@@ -348,9 +293,6 @@ class ClickSession:
         return {"available": True, "units": lf.units, "points": res}
 
     def save(self, i, points, seconds=None):
-        from landmarks.checks import check_left_right
-        from landmarks.io import Landmarks, read_landmarks, write_landmarks
-
         it = self.items[i]
         clean = {}
         for name, xy in points.items():
@@ -385,7 +327,7 @@ class ClickSession:
     def reference(self, wait: bool = True):
         """Guide picture: the prototype rendered from the front with its landmarks projected.
 
-        Rendered in a background thread started when the page is opened (it takes seconds); with
+        Rendered in a background thread started when the page is opened (rendering is slow); with
         ``wait=False`` returns ``{"pending": True}`` until it is ready.
         """
         if self._reference is None and not wait:
@@ -394,41 +336,8 @@ class ClickSession:
             return self._make_reference()
 
     def _make_reference(self):
-        key = tuple(self.names)
-        if self._reference is None and key in _REFERENCES:
-            self._reference = _REFERENCES[key]
         if self._reference is None:
-            try:
-                import cv2
-                import numpy as np
-
-                import prototype
-                from prototype.render import render
-
-                proto = prototype.load_default()
-                size = (360, 420)
-                # flat skin + the eyes and teeth: a shaded guide reads better than the atlas
-                meshes = [{"vertices": proto.vertices, "faces": proto.faces, "color": (0.86, 0.72, 0.62)}]
-                for part in proto.parts.values():
-                    meshes.append({"vertices": part.vertices, "faces": part.faces,
-                                   "color": tuple(part.color) if part.color is not None else (0.9, 0.9, 0.9)})
-                from prototype.render import orbit_camera
-
-                face = proto.masks.get("face") if proto.masks else None
-                frame = proto.vertices[face] if face is not None and face.any() else proto.vertices
-                lms = proto.landmarks()
-                frame = np.vstack([frame] + [np.asarray(lms[n])[None] for n in self.names if n in lms])
-                cam = orbit_camera(frame, view="front", margin=0.92)
-                img = render(meshes, size=size, camera=cam)
-                lms = proto.landmarks()
-                names = [n for n in self.names if n in lms]
-                xy, _ = cam.project(np.array([lms[n] for n in names]), *size)
-                ok, buf = cv2.imencode(".png", np.ascontiguousarray(img[..., ::-1]))
-                self._reference = {"png": buf.tobytes(), "width": size[0], "height": size[1],
-                                   "points": {n: [float(a), float(b)] for n, (a, b) in zip(names, xy)}}
-            except Exception:  # noqa: BLE001 - no prototype yet: the page draws a schematic
-                self._reference = {"png": None}
-            _REFERENCES[key] = self._reference
+            self._reference = _REFERENCES.get(tuple(self.names), lambda: _render_reference(self.names))
         return self._reference
 
     def summary(self):
@@ -437,6 +346,38 @@ class ClickSession:
         return {"scans": rows, "done": sum(r["done"] for r in rows), "total": len(rows),
                 "clicked": len(times), "mean_seconds": round(sum(times) / len(times), 2) if times else None,
                 "session_seconds": round(time.time() - self.started, 1)}
+
+
+def _render_reference(names) -> dict:
+    """The guide picture: the default prototype from the front, ``names`` projected onto it.
+
+    ``{"png", "width", "height", "points"}``; ``{"png": None}`` when it cannot be made (the
+    page then draws a schematic).
+    """
+    try:
+        import cv2  # lazy: cv2 is heavy; the session serves its page before the guide
+
+        proto = prototype.load_default()
+        size = (360, 420)
+        # flat skin + the eyes and teeth: a shaded guide reads better than the atlas
+        meshes = [{"vertices": proto.vertices, "faces": proto.faces, "color": (0.86, 0.72, 0.62)}]
+        for part in proto.parts.values():
+            meshes.append({"vertices": part.vertices, "faces": part.faces,
+                           "color": tuple(part.color) if part.color is not None else (0.9, 0.9, 0.9)})
+        face = proto.masks.get("face") if proto.masks else None
+        frame = proto.vertices[face] if face is not None and face.any() else proto.vertices
+        lms = proto.landmarks()
+        frame = np.vstack([frame] + [np.asarray(lms[n])[None] for n in names if n in lms])
+        cam = orbit_camera(frame, view="front", margin=0.92)
+        img = render(meshes, size=size, camera=cam)
+        lms = proto.landmarks()
+        shown = [n for n in names if n in lms]
+        xy, _ = cam.project(np.array([lms[n] for n in shown]), *size)
+        ok, buf = cv2.imencode(".png", np.ascontiguousarray(img[..., ::-1]))
+        return {"png": buf.tobytes(), "width": size[0], "height": size[1],
+                "points": {n: [float(a), float(b)] for n, (a, b) in zip(shown, xy)}}
+    except Exception:  # noqa: BLE001 - no prototype yet: the page draws a schematic
+        return {"png": None}
 
 
 def format_summary(s) -> str:
@@ -456,152 +397,207 @@ def _bad_path(raw: str) -> bool:
             or "//" in raw)
 
 
+class _Handler(BaseHTTPRequestHandler):
+    """The session's HTTP API (the module docstring's table); :func:`_handler` binds a session.
+
+    Every request passes :meth:`_guard` (Host, path, token, and for POSTs the header and
+    origin) before a route handler (``_get_*``, ``_post_*``) answers it.
+    """
+
+    server_version = "headfit-click"
+    sys_version = ""
+    sess: ClickSession  # set on the subclass :func:`_handler` makes
+
+    #: GET paths answered as a whole, and their handlers.
+    GET_ROUTES = {
+        "/": "_get_page",
+        "/index.html": "_get_page",
+        "/api/state": "_get_state",
+        "/api/summary": "_get_summary",
+        "/api/reference": "_get_reference",
+        "/api/reference.png": "_get_reference_png",
+    }
+
+    def log_message(self, fmt, *args):  # quiet: the terminal shows the URL and the summary
+        pass
+
+    # ---------------------------------------------------------- plumbing
+    def _send(self, code, body: bytes, ctype="application/json", headers=()):
+        localhttp.send(self, code, body, ctype, _CSP, headers)
+
+    def _json(self, obj, code=200):
+        self._send(code, json.dumps(obj).encode())
+
+    def _error(self, code, msg):
+        self._json({"error": msg}, code)
+
+    def _host_ok(self):
+        return localhttp.loopback_host_ok(self.headers, self.sess.port)
+
+    def _token(self, query):
+        t = self.headers.get("X-Headfit-Token")
+        src = "header"
+        if not t and "token" in query:
+            t, src = query["token"][0], "query"
+        if not t:
+            for part in (self.headers.get("Cookie") or "").split(";"):
+                k, _, v = part.strip().partition("=")
+                if k == "headfit_token":
+                    t, src = v, "cookie"
+        return localhttp.token_ok(t, self.sess.token), src
+
+    def _guard(self, post=False):
+        """``(path, query)`` of an allowed request; None once a refusal has been sent."""
+        raw = self.path
+        if not self._host_ok():
+            self._error(403, "refused: wrong Host header")
+            return None
+        if _bad_path(raw.split("?", 1)[0]):
+            self._error(403, "refused: path traversal")
+            return None
+        parsed = urllib.parse.urlsplit(raw)
+        query = urllib.parse.parse_qs(parsed.query)
+        ok, src = self._token(query)
+        if not ok:
+            self._error(403, "forbidden: missing or wrong session token")
+            return None
+        if post and not self._post_allowed(src):
+            return None
+        return urllib.parse.unquote(parsed.path), query
+
+    def _post_allowed(self, token_source: str) -> bool:
+        # State changes need the header (a cookie alone cannot forge them) and our own origin.
+        if token_source != "header":
+            self._error(403, "forbidden: POST needs the X-Headfit-Token header")
+            return False
+        port = self.sess.port
+        origin = self.headers.get("Origin")
+        if origin and origin.lower() not in (f"http://127.0.0.1:{port}", f"http://localhost:{port}"):
+            self._error(403, "refused: cross-origin request")
+            return False
+        return True
+
+    def _index(self, path, n):
+        try:
+            i = int(path.rsplit("/", 1)[1])
+        except ValueError:
+            return None
+        return i if 0 <= i < n else None
+
+    # ---------------------------------------------------------- GET
+    def do_HEAD(self):
+        self.do_GET()
+
+    def do_GET(self):
+        if self._host_ok() and urllib.parse.urlsplit(self.path).path == "/favicon.ico":
+            return localhttp.send_icon(self, _CSP)  # the browser asks without the token
+        g = self._guard()
+        if g is None:
+            return None
+        path, _ = g
+        try:
+            route = self.GET_ROUTES.get(path)
+            if route is not None:
+                return getattr(self, route)()
+            if path.startswith("/static/"):
+                return self._get_static(path[len("/static/"):])
+            if path.startswith("/api/scan/") or path.startswith("/api/image/"):
+                return self._get_scan(path)
+            return self._error(404, "not found")
+        except HeadfitError as e:
+            return self._error(400, str(e))
+
+    def _get_page(self):
+        self.sess.start_reference()
+        body = (STATIC / "session.html").read_bytes()
+        cookie = f"headfit_token={self.sess.token}; HttpOnly; SameSite=Strict; Path=/"
+        return self._send(200, body, _TYPES[".html"], headers=[("Set-Cookie", cookie)])
+
+    def _get_static(self, name):
+        f = self.sess.static.get(name)
+        if f is None:
+            return self._error(404, "not found")
+        return self._send(200, f.read_bytes(), _TYPES[f.suffix])
+
+    def _get_state(self):
+        return self._json(self.sess.state())
+
+    def _get_summary(self):
+        return self._json(self.sess.summary())
+
+    def _get_reference(self):
+        ref = self.sess.reference(wait=False)
+        return self._json({k: v for k, v in ref.items() if k != "png"} | {"image": bool(ref["png"])})
+
+    def _get_reference_png(self):
+        ref = self.sess.reference()
+        if not ref["png"]:
+            return self._error(404, "no reference picture")
+        return self._send(200, ref["png"], "image/png")
+
+    def _get_scan(self, path):
+        # /api/scan/<i>: the scan's JSON; /api/image/<i>: its reflectance as PNG
+        i = self._index(path, len(self.sess.items))
+        if i is None:
+            return self._error(404, "no such scan")
+        if path.startswith("/api/image/"):
+            return self._send(200, self.sess._image(i)[0], "image/png")
+        return self._json(self.sess.scan(i))
+
+    # ---------------------------------------------------------- POST
+    def do_POST(self):
+        g = self._guard(post=True)
+        if g is None:
+            return None
+        path, _ = g
+        body = self._json_body()
+        if body is None:
+            return None
+        try:
+            if path == "/api/quit":
+                return self._post_quit()
+            return self._post_points(path, body)
+        except HeadfitError as e:
+            return self._error(400, str(e))
+        except (TypeError, ValueError) as e:
+            return self._error(400, f"bad request: {e}")
+
+    def _json_body(self):
+        """The request's JSON object; None once an error has been sent."""
+        try:
+            n = int(self.headers.get("Content-Length") or 0)
+            if n > 1_000_000:
+                self._error(413, "request too large")
+                return None
+            body = json.loads(self.rfile.read(n) or b"{}")
+            if not isinstance(body, dict):
+                raise ValueError
+        except ValueError:
+            self._error(400, "expected a JSON object")
+            return None
+        return body
+
+    def _post_quit(self):
+        # answer first: once `finished` is set the process may exit mid-response
+        self._json(self.sess.summary())
+        self.wfile.flush()
+        self.sess.finished.set()
+
+    def _post_points(self, path, body):
+        # /api/lift/<i> and /api/save/<i>: both take {"points": {name: [x, y]}}
+        i = self._index(path, len(self.sess.items))
+        if i is None:
+            return self._error(404, "no such scan")
+        pts = body.get("points") or {}
+        if not isinstance(pts, dict):
+            return self._error(400, "'points' must be an object")
+        if path.startswith("/api/lift/"):
+            return self._json(self.sess.lift(i, pts))
+        if path.startswith("/api/save/"):
+            return self._json(self.sess.save(i, pts, body.get("seconds")))
+        return self._error(404, "not found")
+
+
 def _handler(sess: ClickSession):
-    class Handler(BaseHTTPRequestHandler):
-        server_version = "headfit-click"
-        sys_version = ""
-
-        def log_message(self, fmt, *args):  # quiet: the terminal shows the URL and the summary
-            pass
-
-        # ---------------------------------------------------------- plumbing
-        def _send(self, code, body: bytes, ctype="application/json", headers=()):
-            localhttp.send(self, code, body, ctype, _CSP, headers)
-
-        def _json(self, obj, code=200):
-            self._send(code, json.dumps(obj).encode())
-
-        def _error(self, code, msg):
-            self._json({"error": msg}, code)
-
-        def _host_ok(self):
-            return localhttp.loopback_host_ok(self.headers, sess.port)
-
-        def _token(self, query):
-            t = self.headers.get("X-Headfit-Token")
-            src = "header"
-            if not t and "token" in query:
-                t, src = query["token"][0], "query"
-            if not t:
-                for part in (self.headers.get("Cookie") or "").split(";"):
-                    k, _, v = part.strip().partition("=")
-                    if k == "headfit_token":
-                        t, src = v, "cookie"
-            return localhttp.token_ok(t, sess.token), src
-
-        def _guard(self, post=False):
-            raw = self.path
-            if not self._host_ok():
-                self._error(403, "refused: wrong Host header")
-                return None
-            if _bad_path(raw.split("?", 1)[0]):
-                self._error(403, "refused: path traversal")
-                return None
-            parsed = urllib.parse.urlsplit(raw)
-            query = urllib.parse.parse_qs(parsed.query)
-            ok, src = self._token(query)
-            if not ok:
-                self._error(403, "forbidden: missing or wrong session token")
-                return None
-            if post:
-                if src != "header":
-                    self._error(403, "forbidden: POST needs the X-Headfit-Token header")
-                    return None
-                origin = self.headers.get("Origin")
-                if origin and origin.lower() not in (f"http://127.0.0.1:{sess.port}", f"http://localhost:{sess.port}"):
-                    self._error(403, "refused: cross-origin request")
-                    return None
-            return urllib.parse.unquote(parsed.path), query
-
-        def _index(self, path, n):
-            try:
-                i = int(path.rsplit("/", 1)[1])
-            except ValueError:
-                return None
-            return i if 0 <= i < n else None
-
-        # ---------------------------------------------------------- GET
-        def do_HEAD(self):
-            self.do_GET()
-
-        def do_GET(self):
-            if self._host_ok() and urllib.parse.urlsplit(self.path).path == "/favicon.ico":
-                return localhttp.send_icon(self, _CSP)  # the browser asks without the token
-            g = self._guard()
-            if g is None:
-                return
-            path, query = g
-            try:
-                if path in ("/", "/index.html"):
-                    sess.start_reference()
-                    body = (STATIC / "session.html").read_bytes()
-                    cookie = f"headfit_token={sess.token}; HttpOnly; SameSite=Strict; Path=/"
-                    return self._send(200, body, _TYPES[".html"], headers=[("Set-Cookie", cookie)])
-                if path.startswith("/static/"):
-                    name = path[len("/static/"):]
-                    f = sess.static.get(name)
-                    if f is None:
-                        return self._error(404, "not found")
-                    return self._send(200, f.read_bytes(), _TYPES[f.suffix])
-                if path == "/api/state":
-                    return self._json(sess.state())
-                if path == "/api/summary":
-                    return self._json(sess.summary())
-                if path == "/api/reference":
-                    ref = sess.reference(wait=False)
-                    return self._json({k: v for k, v in ref.items() if k != "png"} | {"image": bool(ref["png"])})
-                if path == "/api/reference.png":
-                    ref = sess.reference()
-                    if not ref["png"]:
-                        return self._error(404, "no reference picture")
-                    return self._send(200, ref["png"], "image/png")
-                if path.startswith("/api/scan/") or path.startswith("/api/image/"):
-                    i = self._index(path, len(sess.items))
-                    if i is None:
-                        return self._error(404, "no such scan")
-                    if path.startswith("/api/image/"):
-                        return self._send(200, sess._image(i)[0], "image/png")
-                    return self._json(sess.scan(i))
-                return self._error(404, "not found")
-            except HeadfitError as e:
-                return self._error(400, str(e))
-
-        # ---------------------------------------------------------- POST
-        def do_POST(self):
-            g = self._guard(post=True)
-            if g is None:
-                return
-            path, _ = g
-            try:
-                n = int(self.headers.get("Content-Length") or 0)
-                if n > 1_000_000:
-                    return self._error(413, "request too large")
-                body = json.loads(self.rfile.read(n) or b"{}")
-                if not isinstance(body, dict):
-                    raise ValueError
-            except ValueError:
-                return self._error(400, "expected a JSON object")
-            try:
-                if path == "/api/quit":
-                    # answer first: once `finished` is set the process may exit mid-response
-                    self._json(sess.summary())
-                    self.wfile.flush()
-                    sess.finished.set()
-                    return None
-                i = self._index(path, len(sess.items))
-                if i is None:
-                    return self._error(404, "no such scan")
-                pts = body.get("points") or {}
-                if not isinstance(pts, dict):
-                    return self._error(400, "'points' must be an object")
-                if path.startswith("/api/lift/"):
-                    return self._json(sess.lift(i, pts))
-                if path.startswith("/api/save/"):
-                    return self._json(sess.save(i, pts, body.get("seconds")))
-                return self._error(404, "not found")
-            except HeadfitError as e:
-                return self._error(400, str(e))
-            except (TypeError, ValueError) as e:
-                return self._error(400, f"bad request: {e}")
-
-    return Handler
+    """The request handler class of ``sess``'s server (the server makes one per request)."""
+    return type("Handler", (_Handler,), {"sess": sess})
