@@ -31,13 +31,14 @@ from headfit.atomic import check_output_dir
 from headfit.errors import HeadfitError
 from headfit.jsonio import jsonable
 from headfit.memo import LRU, content_key
+from headfit.triangles import unit_face_normals
 from headfit.units import mm_per_unit
 from landmarks import auto
 from landmarks.checks import check_head_size, check_lifted
 from landmarks.io import Landmarks, read_landmarks
 from landmarks.lift import Lifter, lift_landmarks
 from landmarks.names import PAPER_SIX
-from prototype.muscles import embed_points
+from prototype.surface_points import embed_points
 
 
 #: Loaded prototypes, by what identifies one: ``"default"`` or the folder's resolved path with
@@ -452,7 +453,7 @@ def _local_stage(proto, glob: _GlobalStage, target_frame, aligned, clicked, meth
     limit = max_distance if max_distance is not None else 0.3 * eye_distance * head_scale
     # folds are judged against the prototype under the affine part of the alignment
     affine = alignment.proto_to_frame[:3, :3]
-    ref = local.face_normals(skin, faces) @ np.linalg.inv(affine) * np.sign(np.linalg.det(affine))
+    ref = unit_face_normals(skin, faces) @ np.linalg.inv(affine) * np.sign(np.linalg.det(affine))
     anchors = _landmark_anchors(proto, alignment, aligned, faces, clicked, method)
     fit = local.adapt_local(aligned, faces, target_frame, alignment.axis, interior=interior,
                             free=_slit_rims(masks, len(skin)), max_distance=limit, ref_normals=ref,

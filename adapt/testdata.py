@@ -15,7 +15,7 @@ import numpy as np
 
 def sphere(radius: float = 80.0, subdivisions: int = 5):
     """Icosphere ``(vertices, faces)`` centred at the origin."""
-    import trimesh
+    import trimesh  # lazy: only the sphere needs it, the face and height field do not
 
     m = trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius)
     return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)

@@ -27,6 +27,13 @@ def face_normals(vertices, faces) -> np.ndarray:
     return np.column_stack(corner_normals(*corner_columns(vertices, faces)))
 
 
+def unit_face_normals(vertices, faces) -> np.ndarray:
+    """Unit triangle normals, (M, 3); zero for degenerate triangles."""
+    n = face_normals(vertices, faces)
+    ln = np.sqrt(np.einsum("ij,ij->i", n, n))[:, None]
+    return np.divide(n, ln, out=np.zeros_like(n), where=ln > 0)
+
+
 def corner_columns(vertices, faces) -> list:
     """The triangles' corners coordinate by coordinate: ``p[j][k]`` is coordinate ``k`` of every
     triangle's corner ``j`` (row gathers such as ``vertices[faces]`` and reductions along their

@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from headfit.triangles import row_norms
-from prototype.surface_points import SurfacePoint, embed_points  # noqa: F401 (embed_points: adapt.pipeline imports it from here)
+from prototype.surface_points import SurfacePoint
 
 HALF_PI = np.pi / 2
 

@@ -472,3 +472,15 @@ def test_click_command_for_missing_and_auto_landmarks(tmp_path, runlog):
     assert res.click_command() == f"headfit click '{root}'"
     res = run_batch(root, tmp_path / "o2", workers=1, job_fn=FAKE, warm=False, auto_landmarks=True)
     assert res.auto_landmarks == ["a"] and res.click_command() == f"headfit click --redo '{root / 'a'}'"
+
+
+def test_a_worker_sets_thread_counts_before_numpy_loads():
+    """The pool initializer's module loads no NumPy, so the BLAS thread counts it sets count."""
+    import subprocess
+    import sys
+
+    code = ("import sys, adapt.batch.worker_start as w; w.start_worker('m:f', None, False, 1, threads=1); "
+            "import os; print('numpy' in sys.modules, os.environ['OPENBLAS_NUM_THREADS'])")
+    env = {k: v for k, v in os.environ.items() if k not in batch.worker_start.THREAD_VARS}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True).stdout
+    assert out.split() == ["False", "1"]

@@ -23,7 +23,6 @@ Pieces
 from __future__ import annotations
 
 import contextlib
-import gc
 import importlib
 import json
 import multiprocessing as mp
@@ -53,6 +52,7 @@ from adapt.batch.qc import (
     summary_row,
     write_summary,
 )
+from adapt.batch import worker_start
 from adapt.batch.report_page import write_report
 from adapt.scan.discovery import RANGE_SUFFIXES, find_scans, is_scan_folder
 from headfit.errors import HeadfitError
@@ -121,37 +121,6 @@ def _warm_up(job_fn, prototype, warm: bool) -> dict:
         return state
 
 
-def _parent_watchdog(parent_pid: int) -> None:
-    # Pool workers are not told when the batch process is SIGKILLed; exit instead of idling.
-    def watch():
-        while True:
-            time.sleep(0.25)
-            if os.getppid() != parent_pid:
-                os._exit(0)
-
-    threading.Thread(target=watch, daemon=True, name="headfit-parent-watchdog").start()
-
-
-#: Thread-count variables of the numeric libraries, set in each worker before NumPy loads
-#: (what dask's nanny does too): N workers x all-core BLAS would oversubscribe the CPU.
-THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
-
-
-def _pool_init(job_fn, prototype, warm, parent_pid, threads=None) -> None:
-    _parent_watchdog(parent_pid)
-    if threads:
-        for var in THREAD_VARS:
-            os.environ.setdefault(var, str(threads))
-    _POOL_ARGS[:] = [job_fn, prototype, warm]
-    # a worker process of our own: its scans' short-lived containers are freed by reference
-    # counting, so the cyclic collector only costs time (see headfit.collector)
-    gc.disable()
-    _warm_up(job_fn, prototype, warm)
-
-
-_POOL_ARGS: list = []
-
-
 def _describe(e: BaseException) -> str:
     if isinstance(e, HeadfitError):
         return str(e)
@@ -165,8 +134,8 @@ def run_job(payload: dict, job_fn=None, prototype=None, warm=True) -> dict:
     ``payload``: ``{"name", "scan_dir", "out_dir", "landmarks_file", "auto_landmarks", "method"}``.
     Returns ``{"name", "status", "error", "error_type", "seconds", "report", "pid"}``.
     """
-    if _POOL_ARGS and job_fn is None:
-        job_fn, prototype, warm = _POOL_ARGS
+    if worker_start.settings and job_fn is None:  # a pool worker: the batch's own settings
+        job_fn, prototype, warm = (worker_start.settings[k] for k in ("job_fn", "prototype", "warm"))
     state = _warm_up(job_fn, prototype, warm)
     out = {"name": payload["name"], "pid": os.getpid(), "report": None, "error": "", "error_type": ""}
     t0 = time.perf_counter()
@@ -518,7 +487,7 @@ def _run_local(todo, workers, job_fn, prototype, warm, method, finished, timeout
         return ProcessPoolExecutor(
             max_workers=n,
             mp_context=ctx,
-            initializer=_pool_init,
+            initializer=worker_start.start_worker,
             initargs=(job_fn, prototype, warm, os.getpid(), max(1, (os.cpu_count() or 1) // n)),
             max_tasks_per_child=None,
         )

@@ -1,4 +1,4 @@
-"""Triangle orientation: unit face normals and the triangles a deformation turned over.
+"""Triangle orientation: the triangles a deformation turned over.
 
 The global pre-warp (:mod:`adapt.fit.global_align`) is refused when it folds the prototype, and
 the local fit (:mod:`adapt.fit.local`) relaxes the folds its ray hits make: both judge a fold
@@ -11,13 +11,6 @@ import numpy as np
 
 from headfit.triangles import face_normals as _area_normals
 from headfit.triangles import row_norms
-
-
-def face_normals(V, faces) -> np.ndarray:
-    """Unit normals of triangles (zero for degenerate ones)."""
-    n = _area_normals(V, faces)
-    ln = np.sqrt(np.einsum("ij,ij->i", n, n))[:, None]
-    return np.divide(n, ln, out=np.zeros_like(n), where=ln > 0)
 
 
 def flipped_triangles(V, faces, ref_normals, cos_min: float = 0.0, area_min: float = 1e-10) -> np.ndarray:

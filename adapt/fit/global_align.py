@@ -39,7 +39,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from adapt.fit.folds import face_normals, flipped_triangles
+from adapt.fit.folds import flipped_triangles
+from headfit.triangles import unit_face_normals
 from headfit.errors import HeadfitError
 from landmarks.checks import eye_centres  # section 4.1 reference points (also a landmark check's)
 from landmarks.names import PAPER_SIX
@@ -476,7 +477,7 @@ def _fold_free_prewarp(centres, goals, sigma, soft, lm_proto, s, proto_vertices,
     warp = fit_rbf_levels(centres, goals, sigma, smoothing, soft, min_width=floor)
     if proto_faces is not None:
         P = s * np.asarray(proto_vertices, float)
-        ref = face_normals(P, proto_faces)
+        ref = unit_face_normals(P, proto_faces)
         while flipped_triangles(warp(P), proto_faces, ref).any():
             smoothing *= 10
             if smoothing > 10:

@@ -11,7 +11,7 @@ import functools
 
 import numpy as np
 
-from adapt.fit.folds import face_normals
+from headfit.triangles import unit_face_normals
 from headfit.rays import RayScene
 
 
@@ -35,7 +35,7 @@ class TargetIntersector:
     def normals(self) -> np.ndarray:
         """Unit face normals (computed on first use: the occlusion test of the prototype by
         itself never asks)."""
-        return face_normals(self.vertices, self.faces)
+        return unit_face_normals(self.vertices, self.faces)
 
     @functools.cached_property
     def _jitter(self) -> float:

@@ -32,7 +32,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from adapt.fit.folds import face_normals, flipped_triangles
+from adapt.fit.folds import flipped_triangles
+from headfit.triangles import unit_face_normals
 from adapt.fit.intersect import TargetIntersector
 from headfit import laplacian
 from headfit.memo import LRU, content_key
@@ -320,7 +321,7 @@ def adapt_local(aligned, faces, target: TargetIntersector, axis=((0, 0, 0), (0, 
     bary, scan_uv = _surface_coordinates(target, tri, hit, accept)
 
     # Blend (eq 12) and relax fold-overs.
-    ref = face_normals(V0, faces) if ref_normals is None else np.asarray(ref_normals, float)
+    ref = unit_face_normals(V0, faces) if ref_normals is None else np.asarray(ref_normals, float)
     blend = _Blend(V0, faces, accept, hit, weight, feather, rest_weight, bridges)
     if anchors is not None and len(anchors[0]):
         counts["anchored"] = blend.anchor(anchors)
