@@ -458,27 +458,22 @@ def _why_unclickable(P, mesh, scene, vn, image) -> list:
     inside = (depth > 0) & (x >= 0) & (x < image["width"]) & (y >= 0) & (y < image["height"])
     # the first surface on the ray through the landmark: what its pixel shows
     dirs = P / np.maximum(dist, 1e-12)[:, None]
-    ray, tri, loc = _cast(scene, dirs)
+    ray, _, loc = _cast(scene, dirs)
     t_first = np.full(len(P), np.inf)
     t_first[ray] = np.linalg.norm(loc, axis=1)
     occluded = t_first < dist - OCCLUSION_TOL_MM
     # Facing away: the pixel shows the back of the surface (the inside of an open shell seen from
     # behind). Normals are oriented outwards by the sign of sum(area * n . (centroid - centre)):
     # 3x the signed volume for a closed mesh (divergence theorem), positive for an outward-wound
-    # open face shell as well. A ray's first hit on a closed, consistently wound mesh is always a
-    # front face, so this never hides a point that only a silhouette's tolerance let through.
+    # open face shell as well. The smoothed normal at the landmark's nearest surface point
+    # judges it, with slack for the silhouette: not the one triangle its ray meets first, which
+    # at a crease (an eye corner, where the lid folds in) may be the fold's back while a person
+    # still sees and clicks the corner.
     centre = 0.5 * (mesh.vertices.min(axis=0) + mesh.vertices.max(axis=0))
     fn = mesh.face_normals
     outward = 1.0 if np.sum(mesh.area_faces * np.einsum("nd,nd->n", fn, mesh.triangles_center - centre)) >= 0 else -1.0
-    at = np.zeros(len(P), bool)  # the first hit is the landmark's own surface
-    at[ray] = np.abs(t_first[ray] - dist[ray]) <= OCCLUSION_TOL_MM
     away = np.zeros(len(P), bool)
-    hit_tri = np.full(len(P), -1)
-    hit_tri[ray] = tri
-    away[at] = outward * np.einsum("nd,nd->n", fn[hit_tri[at]], -dirs[at]) < 0
-    # a ray that passes the landmark (a silhouette, the rim of a hole, a point off the surface):
-    # the smoothed normal at the nearest surface point instead, with slack for the silhouette
-    rest = np.flatnonzero(~at & ~occluded & inside)
+    rest = np.flatnonzero(~occluded & inside)
     if len(rest):
         closest, _, ctri = trimesh.proximity.closest_point(mesh, P[rest])
         bary = trimesh.triangles.points_to_barycentric(mesh.triangles[ctri], closest)
