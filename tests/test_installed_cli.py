@@ -55,7 +55,8 @@ def test_the_package_is_installed_not_the_checkout(tmp_path):
     # the package data every command needs at run time
     pkg = {f.parent.name: f.parent for f in files}
     needed = [pkg["prototype"] / "assets" / "default" / n for n in ("prototype.json", "arrays.npz")]
-    needed += [pkg["adapt"] / "static" / "viewer" / "index.html", pkg["landmarks"] / "static"]
+    needed += [pkg["adapt"] / "export" / "static" / "viewer" / "index.html",
+               pkg["adapt"] / "click" / "static" / "session.html"]
     assert [n for n in needed if not n.exists()] == []
 
 
