@@ -144,7 +144,7 @@ def validate_points(points3d: dict, target=None, where=None, lm=None) -> None:
         return
     V = np.asarray(target.vertices, float)
     F = np.asarray(target.faces, np.int64)
-    cen = centroid_columns(corner_columns(V, F))  # 5x faster than V[F].mean(1), the same values
+    cen = centroid_columns(corner_columns(V, F))  # the same values as V[F].mean(1), column by column
     d2 = 0.0
     for k in range(3):
         ck = cen[k] - c[k]

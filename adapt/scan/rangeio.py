@@ -97,7 +97,7 @@ def parse_abs(data: bytes, path=None) -> tuple[np.ndarray, np.ndarray]:
     vals = _four_lines(body, n)
     if vals is None:
         # np.fromstring in text mode stops at the first token it cannot parse; the count check
-        # below then reports it. Splitting + np.array is ~3x slower, per-value Python ~30x.
+        # below then reports it; splitting into Python values first would be much slower.
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", DeprecationWarning)
             try:
