@@ -549,7 +549,8 @@ def read_points(scan, target, landmarks_file=None, auto_landmarks=False, warning
             scan.files.get("landmarks") or Path(scan.folder) / "landmarks.json")
         if landmarks_file is None and not Path(f).exists():
             raise HeadfitError("no landmarks.json in the scan folder (click them with `headfit click`, "
-                               "or pass --landmarks FILE or --auto-landmarks)", path=scan.folder)
+                               "or give a landmark file, or ask for automatic landmarks)", path=scan.folder,
+                               options=("landmarks_file", "auto_landmarks"))
         lm = read_landmarks(f)  # refuses names given twice (json would keep the last silently)
     if not (auto_landmarks and landmarks_file is None):
         pts, w = lift_landmarks(target, lm, required=PAPER_SIX)

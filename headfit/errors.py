@@ -18,12 +18,17 @@ class HeadfitError(Exception):
         The file or folder the problem is in; it is named first in the message.
     exit_code : int
         Exit status of the CLI (2 = bad input / usage, as documented in the README).
+    options : tuple of str
+        The parameters the message speaks of (``"auto_landmarks"``, ``"timeout"``): the library
+        names no command-line flag; the ``headfit`` command adds its own spelling of them.
     """
 
-    def __init__(self, message: str, path: str | os.PathLike | None = None, exit_code: int = 2):
+    def __init__(self, message: str, path: str | os.PathLike | None = None, exit_code: int = 2,
+                 options: tuple = ()):
         self.message = message
         self.path = None if path is None else os.fspath(path)
         self.exit_code = exit_code
+        self.options = tuple(options)
         super().__init__(str(self))
 
     def __str__(self) -> str:

@@ -391,7 +391,7 @@ def test_cli_usage_errors_exit_2(tmp_path, fake_cli, capsys):
         ([str(tmp_path / "scans"), "-o", str(tmp_path)], "did not write"),
         ([str(tmp_path / "scans"), "-o", str(tmp_path / "scans" / "a" / "out")], "lies inside the input"),
         ([str(tmp_path / "scans"), "-o", str(tmp_path / "scans")], "did not write"),
-        ([str(tmp_path / "scans"), "-o", str(tmp_path / "o"), "-j", "0"], "-j must be"),
+        ([str(tmp_path / "scans"), "-o", str(tmp_path / "o"), "-j", "0"], "workers must be at least 1, got 0 (--jobs)"),
         ([str(tmp_path / "o_empty_src"), "-o", str(tmp_path / "o")], "not a folder"),
     ]
     (tmp_path / "empty").mkdir()

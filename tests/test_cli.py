@@ -2,6 +2,8 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 
 def test_help_lists_commands_and_is_fast():
     t = time.perf_counter()
@@ -60,3 +62,16 @@ def test_a_negative_number_list_works_as_typed():
     assert _join_number_lists(["--pose", "-1.5e1, 2,-3"]) == ["--pose=-1.5e1, 2,-3"]
     assert _join_number_lists(["-o", "-1,2"]) == ["-o", "-1,2"]  # short options are left alone
     assert _join_number_lists(["--pose", "10,5,0"]) == ["--pose", "10,5,0"]
+
+
+def test_library_errors_name_parameters_and_the_cli_adds_its_flags(capsys):
+    """The library's messages name no command-line flag; the command adds its own spelling."""
+    from adapt.batch.runner import run_batch
+    from adapt.cli import main
+    from headfit.errors import HeadfitError
+
+    with pytest.raises(HeadfitError) as e:
+        run_batch(".", "out", workers=0)
+    assert "--" not in e.value.message and e.value.options == ("workers",)
+    assert main(["batch", ".", "-o", "nowhere-out", "-j", "0"]) == 2
+    assert capsys.readouterr().err.rstrip().endswith("got 0 (--jobs)")

@@ -351,9 +351,10 @@ def _check_arguments(scans_root: Path, out_root: Path, workers: int, timeout, pr
     if not scans_root.is_dir():
         raise HeadfitError("scans root is not a folder", path=scans_root)
     if workers < 1:
-        raise HeadfitError(f"-j must be at least 1, got {workers}")
+        raise HeadfitError(f"the number of workers must be at least 1, got {workers}", options=("workers",))
     if timeout is not None and not timeout >= 0:  # NaN too
-        raise HeadfitError(f"--timeout must be 0 (no limit) or a number of seconds, got {timeout:g}")
+        raise HeadfitError(f"the timeout must be 0 (no limit) or a number of seconds, got {timeout:g}",
+                           options=("timeout",))
     if out_root.resolve() == scans_root.resolve():
         raise HeadfitError("output root must differ from the scans root", path=out_root)
     # (an output root inside the scans root is allowed: scan discovery skips it)
@@ -451,7 +452,7 @@ def _settle_without_running(jobs: list[Job], recorder: _Recorder, force: bool) -
             recorder.decide(job, {
                 "status": NEEDS_LANDMARKS,
                 "error": f"{job.scan_dir}: no landmarks.json (click them with `headfit click "
-                         f"{job.scan_dir.parent}` or rerun with --auto-landmarks)",
+                         f"{job.scan_dir.parent}`, or run the batch with automatic landmarks)",
                 "error_type": "NoLandmarks",
                 "seconds": 0.0,
             })
@@ -464,7 +465,7 @@ CRASH_MESSAGE = "worker process died while adapting this scan (crash, out-of-mem
 
 
 def _timeout_outcome(timeout: float) -> dict:
-    return {"status": FAILED, "error": f"took longer than {timeout:g} s (--timeout); its worker was stopped",
+    return {"status": FAILED, "error": f"took longer than the batch's timeout of {timeout:g} s; its worker was stopped",
             "error_type": "Timeout", "seconds": float(timeout)}
 
 
@@ -559,7 +560,8 @@ def _run_dask(todo, scheduler, job_fn, prototype, warm, method, finished) -> Non
     try:
         from distributed import Client, as_completed  # lazy: optional 'batch' extra
     except ImportError:
-        raise HeadfitError("--scheduler needs dask.distributed: pip install 'headfit[batch]'") from None
+        raise HeadfitError("a Dask scheduler needs dask.distributed: pip install 'headfit[batch]'",
+                           options=("scheduler",)) from None
     own = not hasattr(scheduler, "submit")
     if own:
         try:

@@ -60,6 +60,18 @@ def _join_number_lists(argv: list[str]) -> list[str]:
     return out
 
 
+def _flags_of(options, parser, args) -> str:
+    """`` (--landmarks, --auto-landmarks)``: this command's spelling of the parameters an error
+    names (the library's messages name none)."""
+    if not options:
+        return ""
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    command = sub.choices.get(getattr(args, "command", None))
+    flags = [a.option_strings[-1] for name in options for a in (command._actions if command else [])
+             if a.dest == name and a.option_strings]
+    return f" ({', '.join(flags)})" if flags else ""
+
+
 def main(argv=None) -> int:
     from headfit.errors import HeadfitError
 
@@ -71,7 +83,7 @@ def main(argv=None) -> int:
     try:
         return int(args._module.run(args) or 0)
     except HeadfitError as e:
-        print(f"headfit {args.command}: error: {e}", file=sys.stderr)
+        print(f"headfit {args.command}: error: {e}{_flags_of(e.options, parser, args)}", file=sys.stderr)
         return e.exit_code
     except KeyboardInterrupt:
         print("headfit: interrupted", file=sys.stderr)

@@ -9,7 +9,7 @@ def register(sub):
     p.add_argument("-o", "--output", required=True, metavar="OUT",
                    help="output folder: head.glb, head.obj, rig.json, landmarks3d.json, report.json, preview.png")
     p.add_argument("--prototype", default=None, metavar="P", help="prototype folder (default: the built-in head)")
-    p.add_argument("--landmarks", default=None, metavar="FILE",
+    p.add_argument("--landmarks", dest="landmarks_file", default=None, metavar="FILE",
                    help="landmark file (default: SCAN_DIR/landmarks.json); .json or iBUG .pts")
     p.add_argument("--auto-landmarks", action="store_true",
                    help="suggest the landmarks automatically (needs the 'auto' extra)")
@@ -28,7 +28,7 @@ def run(args) -> int:
     from headfit.errors import HeadfitError
     from adapt.pipeline import adapt_scan
 
-    if args.landmarks and args.auto_landmarks:
+    if args.landmarks_file and args.auto_landmarks:
         raise HeadfitError("give either --landmarks or --auto-landmarks, not both")
     if not Path(args.scan).is_dir():
         raise HeadfitError("scan folder not found", path=args.scan)
@@ -36,11 +36,11 @@ def run(args) -> int:
     from adapt.export.outputs import KIND
 
     # the command line's output rule: also no missing parent folder (a typo makes no folders)
-    check_output_dir(args.output, inputs=[args.scan, args.landmarks, args.prototype], kind=KIND)
+    check_output_dir(args.output, inputs=[args.scan, args.landmarks_file, args.prototype], kind=KIND)
     from headfit.collector import collector_paused
 
     with collector_paused():  # this process is ours: see headfit.collector
-        rep = adapt_scan(args.scan, args.output, prototype=args.prototype, landmarks_file=args.landmarks,
+        rep = adapt_scan(args.scan, args.output, prototype=args.prototype, landmarks_file=args.landmarks_file,
                          auto_landmarks=args.auto_landmarks, method=args.method, preview=not args.no_preview)
     if args.json:
         print(json.dumps(rep, indent=2, default=str))

@@ -45,7 +45,7 @@ def register(sub):
     p.add_argument("scans_root", metavar="SCANS_ROOT", help="folder of scan folders")
     p.add_argument("-o", "--output", dest="out_root", metavar="OUT_ROOT", required=True,
                    help="output root: one folder per scan, manifest.json, summary.csv, report.html")
-    p.add_argument("-j", "--jobs", type=int, default=2, metavar="N", help="local worker processes (default 2)")
+    p.add_argument("-j", "--jobs", dest="workers", type=int, default=2, metavar="N", help="local worker processes (default 2)")
     p.add_argument("--auto-landmarks", action="store_true",
                    help="detect landmarks for scans that have none (flagged for review)")
     p.add_argument("--force", action="store_true", help="redo every scan, even finished ones")
@@ -76,7 +76,7 @@ def run(args) -> int:
     result = run_batch(
         args.scans_root,
         args.out_root,
-        workers=args.jobs,
+        workers=args.workers,
         auto_landmarks=args.auto_landmarks,
         force=args.force,
         scheduler=args.scheduler,
