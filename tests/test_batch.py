@@ -264,11 +264,11 @@ def test_a_hanging_scan_is_stopped_at_the_timeout_and_the_rest_finish(tmp_path, 
     rows = {r["name"]: r for r in res.rows}
     assert {n: r["status"] for n, r in rows.items()} == {"a_good": "ok", "b_hangs": "failed", "c_good": "ok",
                                                          "d_good": "ok"}
-    assert rows["b_hangs"]["error_type"] == "Timeout" and "longer than 4 s" in rows["b_hangs"]["error"]
+    assert rows["b_hangs"]["error_type"] == "Timeout" and "timeout of 4 s" in rows["b_hangs"]["error"]
     assert not (tmp_path / "out" / "b_hangs").exists()  # nothing half-written
     assert res.exit_code == 1
     # a negative limit is a usage error, not a batch of timeouts
-    with pytest.raises(HeadfitError, match="--timeout"):
+    with pytest.raises(HeadfitError, match="timeout must be 0"):
         run_batch(root, tmp_path / "out", workers=1, job_fn=FAKE, warm=False, timeout=-5)
     # a rerun retries the timed-out scan (only "ok" counts as finished)
     res2 = run_batch(root, tmp_path / "out", workers=1, job_fn=FAKE, warm=False, timeout=1)
