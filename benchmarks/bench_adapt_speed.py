@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import gc
 import json
 import os
 import shutil
@@ -93,6 +94,9 @@ def make_scan(out_dir: Path, seed: int = 0, identity: int = 0) -> dict:
 
 def worker_inprocess(scan_dir: str, repeat: int, method: str | None, scan2: str | None = None) -> dict:
     pin()
+    # measured as the adapt command and a batch's worker processes run it: this process is ours,
+    # so its cyclic collector is off (headfit.collector; the library itself never pauses it)
+    gc.disable()
     t0 = time.perf_counter()
     import numpy as np
 
