@@ -370,6 +370,12 @@ def _global_stage(proto, target, lm_proto, clicked, method, scale, profile, warn
     if glob.alignment.params.get("outliers"):
         warnings.append("landmarks rejected as outliers by the robust similarity: "
                         f"{', '.join(glob.alignment.params['outliers'])}")
+    hairline = glob.alignment.params.get("hairline") or {}
+    if hairline.get("used") == "estimate":
+        change = hairline["scale_with_click"] / hairline["scale_without"] - 1.0
+        warnings.append(f"the clicked hairline lies {hairline['distance_mm']:.0f} mm from where the eyes and the "
+                        f"upper lip put it (the facial-thirds estimate) and would have scaled the head by "
+                        f"{100 * change:+.0f}%: the estimate was used (a receding hairline, a fringe?)")
     return glob
 
 

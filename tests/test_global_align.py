@@ -323,3 +323,38 @@ def test_profile_points_beside_a_long_hole():
     over_tip = holed(0.2, 0.75)  # the nose tip gone: no tip, and nothing found from it
     assert not {"profile_pronasale", "profile_nasion", "profile_subnasale"} & set(over_tip)
     np.testing.assert_allclose(over_tip["profile_pogonion"], full["profile_pogonion"])
+
+
+def _similar(lm, s, seed=3):
+    R = random_rotation(np.random.default_rng(seed))
+    return {k: s * R @ v + np.array([4.0, -7.0, 12.0]) for k, v in lm.items()}
+
+
+@pytest.mark.parametrize("method", ["similarity", "rbf"])
+def test_a_hairline_that_agrees_counts_little_and_keeps_the_scale(method):
+    target = _similar(FACE, 1.08)
+    al = ga.align(FACE, target, np.array(list(FACE.values())), method=method)
+    assert al.params["hairline"]["used"] == "clicked"
+    assert al.params["scale"] == pytest.approx(1.08, rel=1e-9)
+
+
+@pytest.mark.parametrize("shift_mm", [-25.0, 30.0, 60.0])  # a fringe, a receding hairline, a bald head
+def test_a_hairline_far_from_the_facial_thirds_never_rescales_the_head(shift_mm):
+    """The scale stays what the eyes and the lip say, whatever the hairline click does."""
+    target = dict(FACE, hairline=FACE["hairline"] + [0.0, shift_mm, -0.3 * shift_mm])
+    target = _similar(target, 0.95)
+    for method in ("similarity", "rbf"):
+        al = ga.align(FACE, target, np.array(list(FACE.values())), method=method)
+        h = al.params["hairline"]
+        assert h["used"] == "estimate" and h["distance_mm"] > 20, h
+        assert al.params["scale"] == pytest.approx(0.95, rel=1e-9)
+        assert abs(h["scale_with_click"] / h["scale_without"] - 1) > ga.HAIRLINE_MAX_SCALE_CHANGE
+        assert "hairline" not in al.inliers and "hairline" not in al.params["outliers"]
+
+
+def test_a_slightly_off_hairline_moves_the_scale_by_at_most_a_few_percent():
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        target = dict(FACE, hairline=FACE["hairline"] + rng.normal(0, 6, 3))
+        al = ga.align(FACE, _similar(target, 1.0), np.array(list(FACE.values())), method="similarity")
+        assert abs(al.params["scale"] - 1.0) <= ga.HAIRLINE_MAX_SCALE_CHANGE + 1e-12

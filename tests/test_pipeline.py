@@ -246,3 +246,29 @@ def test_relief_points_without_an_eye_corner(tmp_path, proto):
     five = {n: p for n, p in six.items() if n != "left_eye_inner"}
     got = adapt_target(tg, five, proto, "rbf", texture=False).report["alignment"]["profile_points"]
     assert full and set(got) == set(full), (full, got)
+
+
+def test_a_receding_hairline_click_leaves_the_scale_to_the_eyes_and_lip(tmp_path):
+    """A hairline clicked high on the scalp (receding, or a bald head) used to rescale the head;
+    now the facial-thirds estimate stands in for it, with a warning that says so."""
+    import json
+
+    from adapt.demo import make_demo_scan
+    from adapt.pipeline import adapt_scan
+
+    scan = make_demo_scan(tmp_path / "scan")
+    base = adapt_scan(scan, tmp_path / "out0", preview=False)
+    lm_file = scan / "landmarks.json"
+    lm = json.loads(lm_file.read_text())
+    x, y = lm["points"]["hairline"]
+    for up_px in (14.0, 28.0):  # ~1 and ~2 cm higher up the head (the old rule rescaled by 6% at 14)
+        lm["points"]["hairline"] = [x, y - up_px]
+        lm_file.write_text(json.dumps(lm))
+        moved = adapt_scan(scan, tmp_path / f"out{up_px:.0f}", preview=False)
+        ratio = moved["alignment"]["scale"] / base["alignment"]["scale"]
+        assert abs(ratio - 1) <= 0.03, (up_px, ratio)
+    h = moved["alignment"]["hairline"]
+    assert h["used"] == "estimate" and base["alignment"]["hairline"]["used"] == "clicked"
+    assert moved["alignment"]["scale"] == pytest.approx(base["alignment"]["scale"], rel=0.01)
+    assert any("facial-thirds estimate" in w for w in moved["warnings"])
+    assert not any("facial-thirds" in w for w in base["warnings"])

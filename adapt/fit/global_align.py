@@ -280,6 +280,42 @@ def umeyama(src, dst, weights=None, scale=True):
 OUTLIER_FLOOR_MM = 8.0
 
 
+#: The hairline (trichion) is the least reliable of the six clicks: it recedes, hides under a
+#: fringe, and on a bald head it is a guess. It counts this much of a click in the similarity...
+HAIRLINE_WEIGHT = 0.5
+#: ...and may change the head's scale against the eyes and the lip by at most this fraction;
+#: beyond, it disagrees with the facial-thirds estimate (the prototype's forehead height carried
+#: by the eyes and the lip) and is left out, with a warning.
+HAIRLINE_MAX_SCALE_CHANGE = 0.03
+
+
+def hairline_similarity(src, dst, names, floor: float = OUTLIER_FLOOR_MM):
+    """The robust similarity with the hairline kept in its place (issue 16).
+
+    The other clicks fix the similarity (:func:`robust_similarity`); the hairline then joins the
+    inliers with :data:`HAIRLINE_WEIGHT` when that changes the scale by at most
+    :data:`HAIRLINE_MAX_SCALE_CHANGE`, and is left out otherwise. Returns
+    ``(s, R, t, inliers, report)``; ``report`` says which hairline was used (``"clicked"`` or
+    ``"estimate"``), how far the click lies from the estimate (mm) and the scale it would have given.
+    """
+    names = list(names)
+    h = names.index("hairline")
+    rest = np.array([i for i in range(len(names)) if i != h])
+    s0, R0, t0, inl_rest = robust_similarity(src[rest], dst[rest], floor=floor)
+    estimate = s0 * R0 @ src[h] + t0  # the prototype's hairline carried by the eyes and the lip
+    distance = float(np.linalg.norm(dst[h] - estimate))
+    keep = rest[inl_rest]
+    w = np.r_[np.ones(len(keep)), HAIRLINE_WEIGHT]
+    s1, R1, t1 = umeyama(src[np.r_[keep, h]], dst[np.r_[keep, h]], weights=w)
+    inl = np.zeros(len(names), bool)
+    inl[keep] = True
+    report = {"distance_mm": distance, "scale_with_click": float(s1), "scale_without": float(s0)}
+    if abs(s1 / s0 - 1.0) <= HAIRLINE_MAX_SCALE_CHANGE:
+        inl[h] = True
+        return s1, R1, t1, inl, {**report, "used": "clicked"}
+    return s0, R0, t0, inl, {**report, "used": "estimate"}
+
+
 def robust_similarity(src, dst, iterations: int = 10, k: float = 3.0, floor: float = OUTLIER_FLOOR_MM):
     """Similarity with outlier rejection: refit on points within ``max(k·1.4826·MAD, floor)``.
 
@@ -600,7 +636,14 @@ def _align_similarity(lm_proto, lm_target, lt, proto_vertices, U, method, rbf_si
     # neither steer the similarity nor are interpolated, they only nudge the RBF warp
     # (interpolating them exactly would add their picking noise to the warp)
     geo = np.array([n.startswith(GEOMETRIC_PREFIXES) for n in names])
-    if geo.any() and (~geo).sum() >= 4:
+    hairline = None
+    clicked = np.flatnonzero(~geo)
+    if "hairline" in names and len(clicked) >= 5:
+        s, R, t, inl0, hairline = hairline_similarity(src[clicked], dst[clicked],
+                                                      [names[i] for i in clicked])
+        inl = np.ones(len(names), bool)
+        inl[clicked] = inl0
+    elif geo.any() and (~geo).sum() >= 4:
         s, R, t, inl0 = robust_similarity(src[~geo], dst[~geo])
         inl = np.ones(len(names), bool)
         inl[~geo] = inl0
@@ -626,7 +669,9 @@ def _align_similarity(lm_proto, lm_target, lt, proto_vertices, U, method, rbf_si
         proto_to_frame=proto,
         axis=(s * ax, NY.copy()),
         warp=warp,
-        params={"scale": float(s), "rbf_sigma": rbf_sigma, "outliers": [n for n, i in zip(names, inl) if not i],
+        params={"scale": float(s), "rbf_sigma": rbf_sigma,
+                "outliers": [n for n, i in zip(names, inl) if not i and n != "hairline"],
+                **({"hairline": hairline} if hairline is not None else {}),
                 **({"rbf_smoothing": rbf_smoothing,
                     "rbf_level_widths": [w.sigma for w in warp.warps] if warp is not None else []}
                    if method == "rbf" else {})},
