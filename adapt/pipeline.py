@@ -37,6 +37,7 @@ from landmarks import auto
 from landmarks.checks import check_head_size, check_lifted
 from landmarks.io import Landmarks, read_landmarks
 from landmarks.lift import Lifter, lift_landmarks
+from landmarks.merge import merge_clicks_and_suggestions
 from landmarks.names import PAPER_SIX
 from prototype.surface_points import embed_points
 
@@ -542,28 +543,48 @@ def _report(head, glob: _GlobalStage, fit, target, clicked, method, fit_max_dist
 
 # --------------------------------------------------------------------------- files
 def read_points(scan, target, landmarks_file=None, auto_landmarks=False, warnings=None):
-    """Landmarks of a scan: the given file, the folder's landmarks.json, or suggestions; lifted."""
+    """Landmarks of a scan, lifted: the clicks (the given file or the folder's landmarks.json),
+    the detector's suggestions (``auto_landmarks``), or both — the clicks win and the detector
+    supplies the rest, carried onto the clicks (:mod:`landmarks.merge`)."""
     warnings = [] if warnings is None else warnings
-    if auto_landmarks and landmarks_file is None:
-        sug = auto.suggest(scan.reflectance)
-        name = Path(scan.files.get("reflectance", "reflectance.png")).name
-        lm = Landmarks(image=name, points=dict(sug.points), extra={"suggested": True})
-        if sug.low_confidence:
-            warnings.append(f"low-confidence suggested landmarks: {', '.join(sug.low_confidence)}")
-    else:
-        f = landmarks_file if landmarks_file is not None else (
-            scan.files.get("landmarks") or Path(scan.folder) / "landmarks.json")
-        if landmarks_file is None and not Path(f).exists():
+    f = landmarks_file if landmarks_file is not None else (
+        scan.files.get("landmarks") or Path(scan.folder) / "landmarks.json")
+    has_clicks = landmarks_file is not None or Path(f).exists()
+    if not auto_landmarks:
+        if not has_clicks:
             raise HeadfitError("no landmarks.json in the scan folder (click them with `headfit click`, "
                                "or give a landmark file, or ask for automatic landmarks)", path=scan.folder,
                                options=("landmarks_file", "auto_landmarks"))
         lm = read_landmarks(f)  # refuses names given twice (json would keep the last silently)
-    if not (auto_landmarks and landmarks_file is None):
         pts, w = lift_landmarks(target, lm, required=PAPER_SIX)
         warnings.extend(w)
         return pts, lm
-    # Suggested points off the scan (the jaw line beyond the silhouette, say) are dropped with
-    # a warning rather than stopping the run; the paper's six must lift.
+    suggestion = auto.suggest(scan.reflectance)
+    image = Path(scan.files.get("reflectance", "reflectance.png")).name
+    clicks = read_landmarks(f) if has_clicks else None
+    if clicks is not None and clicks.image != image:
+        warnings.append(f"the clicks are on {clicks.image}, the detector ran on {image}: clicks only")
+        pts, w = lift_landmarks(target, clicks, required=PAPER_SIX)
+        warnings.extend(w)
+        return pts, clicks
+    if clicks is None:
+        lm = Landmarks(image=image, points=dict(suggestion.points), extra={"suggested": True})
+        low = list(suggestion.low_confidence)
+    else:
+        points, source, _ = merge_clicks_and_suggestions(clicks.points, suggestion.points, suggestion.confidence)
+        suggested = sorted(n for n, s in source.items() if s == "suggested")
+        lm = Landmarks(image=image, points=points, extra={**clicks.extra, "suggested": suggested})
+        warnings.append(f"{len(points) - len(suggested)} clicked landmarks, {len(suggested)} more from the "
+                        "detector carried onto the clicks")
+        low = [n for n in suggestion.low_confidence if source.get(n) == "suggested"]
+    if low:
+        warnings.append(f"low-confidence suggested landmarks: {', '.join(low)}")
+    return _lift_keeping_what_lifts(target, lm, warnings), lm
+
+
+def _lift_keeping_what_lifts(target, lm, warnings) -> dict:
+    """Lift every point; one that does not lift (the jaw line beyond the silhouette, say) is
+    dropped with a warning rather than stopping the run, unless it is one of the paper's six."""
     lifter = Lifter(target, where="suggested landmarks")
     pts, dropped = {}, []
     for name, xy in lm.points.items():
@@ -579,7 +600,7 @@ def read_points(scan, target, landmarks_file=None, auto_landmarks=False, warning
             warnings.append(w)
     if dropped:
         warnings.append(f"{len(dropped)} suggested landmarks off the scan dropped: {', '.join(dropped)}")
-    return pts, lm
+    return pts
 
 
 def _prototype_label(prototype) -> str:

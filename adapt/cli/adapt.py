@@ -12,7 +12,9 @@ def register(sub):
     p.add_argument("--landmarks", dest="landmarks_file", default=None, metavar="FILE",
                    help="landmark file (default: SCAN_DIR/landmarks.json); .json or iBUG .pts")
     p.add_argument("--auto-landmarks", action="store_true",
-                   help="suggest the landmarks automatically (needs the 'auto' extra)")
+                   help="suggest the landmarks automatically (needs the 'auto' extra); with clicks "
+                        "(the scan's landmarks.json or --landmarks) the clicks win and the detector "
+                        "supplies the rest, carried onto the clicks")
     p.add_argument("--method", default=None, choices=["paper", "similarity", "rbf"],
                    help="global adaptation: paper (Zhang eqs 4-17), similarity (robust LSQ) or rbf "
                         "(similarity + RBF pre-warp); default: rbf")
@@ -28,8 +30,6 @@ def run(args) -> int:
     from headfit.errors import HeadfitError
     from adapt.pipeline import adapt_scan
 
-    if args.landmarks_file and args.auto_landmarks:
-        raise HeadfitError("give either --landmarks or --auto-landmarks, not both")
     if not Path(args.scan).is_dir():
         raise HeadfitError("scan folder not found", path=args.scan)
     from headfit.atomic import check_output_dir
