@@ -552,13 +552,16 @@ def lift_landmarks(target, lm, method: str = "cylindrical", required=PAPER_SIX, 
     points3d : dict of str to (3,) ndarray
         In the target's frame and units.
     warnings : list of str
-        Snapped landmarks, suspected left/right swaps.
+        Snapped landmarks, suspected left/right swaps, and the optional landmarks dropped:
+        a landmark not in ``required`` that does not lift (on a hole, off the scan, beyond the
+        silhouette — a jaw-contour point, say) is left out with a warning naming it; only the
+        required ones can stop a run.
 
     Raises
     ------
     HeadfitError
-        A required landmark missing, a landmark outside the image or on a hole beyond the
-        tolerance; one line naming the landmark and the file.
+        A required landmark missing, outside the image or on a hole beyond the tolerance; one
+        line naming the landmark and the file.
     """
     if method not in ("cylindrical", "texture"):
         raise HeadfitError(f"unknown lifting method {method!r} (expected 'cylindrical' or 'texture')")
@@ -566,12 +569,20 @@ def lift_landmarks(target, lm, method: str = "cylindrical", required=PAPER_SIX, 
     if lifter is None:
         lifter = Lifter(target, snap_mm=snap_mm, where=where)
     warnings = check_landmarks(lm, lifter.width, lifter.height, required=required)
-    out = {}
+    out, dropped = {}, []
     for name, xy in lm.points.items():
-        P, w = lifter.lift(name, xy, method)
+        try:
+            P, w = lifter.lift(name, xy, method)
+        except HeadfitError as e:
+            if name in required:
+                raise
+            dropped.append(f"{name} ({e.message.split(': ', 1)[0] if ': ' in e.message else e.message})")
+            continue
         out[name] = P
         if w:
             warnings.append(w)
+    if dropped:
+        warnings.append(f"{len(dropped)} optional landmarks that do not lift were left out: {'; '.join(dropped)}")
     return out, warnings
 
 

@@ -273,6 +273,9 @@ def test_snap_refused_at_a_depth_edge():
     the same gap between two surfaces at about the same depth snaps with a warning."""
     click = {"p": (205.0, 200.0)}  # x = 0.5 mm: in the 1 mm gap, 0.5 mm from both sheets
     with pytest.raises(HeadfitError, match="depth edge"):
-        lift_landmarks(_two_sheets(60.0, 0.0), Landmarks(points=click), required=())
+        lift_landmarks(_two_sheets(60.0, 0.0), Landmarks(points=click), required=("p",))
+    # not required: left out with a warning naming it, the run goes on (issue 17)
+    pts, warns = lift_landmarks(_two_sheets(60.0, 0.0), Landmarks(points=click), required=())
+    assert pts == {} and len(warns) == 1 and "left out: p (" in warns[0] and "depth edge" in warns[0]
     pts, warns = lift_landmarks(_two_sheets(60.0, 59.0), Landmarks(points=click), required=())
     assert len(warns) == 1 and "snapped" in warns[0] and abs(pts["p"][2] - 59.5) <= 0.5
