@@ -39,9 +39,15 @@ def run(args) -> int:
     check_output_dir(args.output, inputs=[args.scan, args.landmarks_file, args.prototype], kind=KIND)
     from headfit.collector import collector_paused
 
-    with collector_paused():  # this process is ours: see headfit.collector
-        rep = adapt_scan(args.scan, args.output, prototype=args.prototype, landmarks_file=args.landmarks_file,
-                         auto_landmarks=args.auto_landmarks, method=args.method, preview=not args.no_preview)
+    try:
+        with collector_paused():  # this process is ours: see headfit.collector
+            rep = adapt_scan(args.scan, args.output, prototype=args.prototype, landmarks_file=args.landmarks_file,
+                             auto_landmarks=args.auto_landmarks, method=args.method, preview=not args.no_preview)
+    finally:
+        if args.auto_landmarks:
+            from landmarks import auto
+
+            auto.close()  # before the interpreter exits: MediaPipe's own clean-up then fails noisily
     if args.json:
         print(json.dumps(rep, indent=2, default=str))
         return 0
