@@ -81,6 +81,8 @@ def check_landmarks(lm, width: int, height: int, required=()) -> list[str]:
 
 
 EYE_CORNERS = ("right_eye_outer", "right_eye_inner", "left_eye_inner", "left_eye_outer")
+
+
 def eye_centres(lm: dict):
     """Reference points of section 4.1: ``p^le``, ``p^re`` and their midpoint ``p^c``.
 

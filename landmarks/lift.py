@@ -576,7 +576,7 @@ def lift_landmarks(target, lm, method: str = "cylindrical", required=PAPER_SIX, 
         except HeadfitError as e:
             if name in required:
                 raise
-            dropped.append(f"{name} ({e.message.split(': ', 1)[0] if ': ' in e.message else e.message})")
+            dropped.append(f"{name} ({e.message.rsplit(': ', 1)[0]})")  # without the advice to move it
             continue
         out[name] = P
         if w:
