@@ -102,6 +102,8 @@ VIEWS = {
         "tq_r": View(-40.0, 0.0, (0.0, 40.0, 0.0), 0.22),
         "tq_l": View(40.0, 0.0, (0.0, 40.0, 0.0), 0.22),
         "profile_r": View(-90.0, 0.0, (0.0, 60.0, 0.0), 0.26),
+        # from 40 degrees above: the forehead and the shaved scalp's front, for the trichion
+        "top_front": View(0.0, 40.0, (0.0, 120.0, 0.0), 0.2),
     },
     "fran": {
         "front": View(0.0, 0.0, (18.0, -130.0, 0.0), 0.17),
@@ -143,6 +145,9 @@ OVERRIDES = {
         "ibug03": ("tq_r", 345, 540, "below the lobe, front of the ramus"),
         "ibug04": ("tq_r", 400, 625, "ramus, towards the jaw angle"),
         "ibug34": ("front", 487, 492, "subnasale: the columella's base, detector 1.8 mm low on the lip"),
+        # the forehead skin meets the scalp's stubble: along the midline the texture's redness
+        # (r - (g + b) / 2) / (r + g + b) drops from 0.093 to 0.077 between y = 164 and 171 mm
+        "trichion": ("top_front", 487, 600, "midpoint of the forehead-to-stubble colour change"),
     },
     "fran": {
         # closed mouth: the inner-lip points lie on the line where the lips meet; the detector's
@@ -150,8 +155,49 @@ OVERRIDES = {
         "ibug66": ("front", 550, 635, "on the lips' meeting line"),
         "ibug67": ("front", 503, 636, "on the lips' meeting line"),
         "ibug68": ("front", 459, 635, "on the lips' meeting line"),
+        # brows: the blurred brow's dark band starts 1.5-2.0 mm above the detector's points
+        # (the project's map takes the brow's middle; iBUG its upper edge)
+        "ibug19": ("front", 219, 197, "brow's upper edge, detector 1.5 mm low"),
+        "ibug20": ("front", 270, 181, "brow's upper edge, detector 1.6 mm low"),
+        "ibug21": ("front", 342, 182, "brow's upper edge, detector 1.7 mm low"),
+        "ibug24": ("front", 695, 174, "brow's upper edge, detector 2.0 mm low"),
+        "ibug25": ("front", 766, 173, "brow's upper edge, detector 1.7 mm low"),
+        # fran's columella is almost horizontal: the detector's 34 lifted onto its front, 16 mm
+        # before the subnasale (midline section: the columella meets the lip at y = -138, z = 120)
+        "ibug34": ("front", 509, 561, "subnasale: where the columella meets the lip"),
+        "ibug33": ("front", 452, 551, "nostril sill: lower edge of the nose's underside"),
+        "ibug35": ("front", 562, 549, "nostril sill: lower edge of the nose's underside"),
     },
-    "demoface": {},
+    "demoface": {
+        # the midline section's deepest point between the eyes (flat within 0.3 mm over 3 mm)
+        "ibug28": ("front", 490, 306, "nasion: deepest point of the bridge, detector 2.2 mm low"),
+        # the nose meets the lip (midline section's corner; lower edge of the nose's underside)
+        "ibug33": ("front", 459, 504, "nostril sill, detector 1.4 mm low on the lip"),
+        "ibug34": ("front", 490, 500, "subnasale: the columella-lip corner, detector 2.0 mm low"),
+        "ibug35": ("front", 520, 505, "nostril sill, detector 0.9 mm low on the lip"),
+        # the detector's point lies on the spike artefact, 3-4 mm proud of the lid
+        "ibug45": ("front", 640, 338, "on the upper lid beside the spike artefact"),
+        # closed mouth: the line where the lips meet is the groove's bottom (deepest point of
+        # each column); the detector's inner lips sat 1.3-2.4 mm above it on the upper lip
+        "ibug62": ("front", 465, 615, "on the lips' meeting line"),
+        "ibug63": ("front", 490, 614, "on the lips' meeting line"),
+        "ibug64": ("front", 515, 616, "on the lips' meeting line"),
+        "ibug66": ("front", 516, 616, "on the lips' meeting line"),
+        "ibug67": ("front", 490, 614, "on the lips' meeting line"),
+        "ibug68": ("front", 465, 615, "on the lips' meeting line"),
+        "ibug61": ("front", 391, 629, "inner corner on the meeting line"),
+        "ibug65": ("front", 584, 632, "inner corner on the meeting line"),
+        "ibug49": ("front", 381, 632, "commissure: where the lips' groove ends, detector 2.7 mm high"),
+        "ibug55": ("front", 593, 636, "commissure: where the lips' groove ends, detector 2.6 mm high"),
+        # lower lip: the detector's contour lay on the lip's upper, upward-facing slope (4.8 mm
+        # below the meeting line); moved down onto the lip's front, where the surface turns
+        # from facing up to facing down (9 mm below the meeting line at the midline)
+        "ibug56": ("front", 543, 650, "lower lip's front, detector 4.4-5.1 mm high"),
+        "ibug57": ("front", 516, 652, "lower lip's front, detector 4.4-5.1 mm high"),
+        "ibug58": ("front", 487, 652, "lower lip's front, detector 4.4-5.1 mm high"),
+        "ibug59": ("front", 459, 650, "lower lip's front, detector 4.4-5.1 mm high"),
+        "ibug60": ("front", 433, 648, "lower lip's front, detector 4.4-5.1 mm high"),
+    },
 }
 
 #: Points left out, with the reason (a jaw point outside a face patch, ...).
@@ -164,15 +210,16 @@ OMIT = {
 
 #: How each scan's trichion was placed (README), and its pick, or None when it is omitted.
 TRICHION_NOTE = {
-    "leeperrysmith": "shaved head: NOT yet placed on the stubble/forehead boundary (not checked "
-                     "in the time box); it is the detector's facial-thirds extrapolation "
-                     "(nasion + (nasion - subnasale)), uncertain by 10-15 mm vertically",
+    "leeperrysmith": "shaved head: placed by hand on the midline where the forehead skin meets "
+                     "the scalp's stubble (the texture's colour change, about 7 mm wide, taken "
+                     "at its middle), uncertain by about 5 mm along the forehead",
     "fran": "omitted: the patch ends at the brows, the hairline is outside it",
     "demoface": "omitted: no colour, and the scan's smooth geometry shows no hairline on the "
                 "forehead",
 }
 
-#: crops for the review: region -> (base view, iBUG numbers whose box it frames, margin px)
+#: crops for the review: region -> (base view, iBUG numbers (or names) whose box it frames,
+#: margin px); skipped when the scan lacks the base view or a named point
 CROPS = {
     "eyes": ("front", list(range(37, 49)), 60),
     "eye_r": ("front", list(range(37, 43)), 40),
@@ -185,6 +232,8 @@ CROPS = {
     "forehead": ("front", [20, 25, 28], 180),
     "jaw_r": ("tq_r", list(range(1, 10)), 60),
     "jaw_l": ("tq_l", list(range(9, 18)), 60),
+    "hairline": ("top_front", ["trichion", 20, 25], 200),
+    "hairline_profile": ("profile_r", ["trichion", 28], 200),
 }
 
 MIRROR_PAIRS = [(1, 17), (3, 15), (5, 13), (7, 11), (18, 27), (20, 25), (22, 23), (32, 36),
@@ -216,8 +265,11 @@ class Scene:
         tri, pts = self.rays.hits(o, d)
         return pts, tri
 
-    def render(self, view: View) -> np.ndarray:
-        """(H, W, 3) float image of the scan from ``view``."""
+    def render(self, view: View, light: tuple | None = None) -> np.ndarray:
+        """(H, W, 3) float image of the scan from ``view``: the texture (or skin colour) under a
+        light near the camera; with ``light = (a, b)``, grey Lambert shading alone under the
+        light ``a * towards_camera + b * up`` (``b < 0``: from below), the side the light
+        faces only (the scans' triangles are not all wound alike, so normals face the camera)."""
         w, h = view.size
         xs, ys = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
         o, d = view.rays(np.stack([xs.ravel(), ys.ravel()], axis=1))
@@ -229,6 +281,12 @@ class Scene:
         n = np.einsum("kj,kjc->kc", b, self.normals[f])
         n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
         r, u, c = view.basis()
+        if light is not None:
+            n *= np.where(n @ c < 0, -1.0, 1.0)[:, None]  # fran's are wound inwards
+            lv = light[0] * c + light[1] * u
+            lam = np.clip(n @ (lv / np.linalg.norm(lv)), 0.0, 1.0)
+            img[k] = (0.05 + 0.9 * lam)[:, None]
+            return img.reshape(h, w, 3)
         light = c + 0.35 * u - 0.25 * r
         light /= np.linalg.norm(light)
         lam = np.abs(n @ light)
@@ -334,30 +392,50 @@ def draw(img, view: View, points: dict, scene: Scene, grid_of: View | None = Non
     return out
 
 
+def redness(img: np.ndarray) -> np.ndarray:
+    """Grey picture of the skin's redness ``(r - (g + b) / 2) / (r + g + b)`` of a render,
+    stretched over 0.06-0.12 (the forehead's skin is redder than the scalp's stubble)."""
+    r, g, b = np.moveaxis(img, 2, 0)
+    red = (r - 0.5 * (g + b)) / np.maximum(r + g + b, 1e-3)
+    grey = np.clip((red - 0.06) / 0.06, 0.0, 1.0)
+    return np.repeat(grey[..., None], 3, axis=2)
+
+
 def crops(name: str, scene: Scene, points: dict, out: Path, detected: dict | None = None):
     """Zoomed renders of each :data:`CROPS` region with the points and a base-view pixel grid;
-    with ``detected``, the detector's points are drawn too (small, grey) for comparison."""
+    with ``detected``, the detector's points are drawn too (small, grey) for comparison. A scan
+    without colour gets a second picture per region, lit by two grazing lights (from above,
+    then from below: a crease or an edge shows as a change between light and dark); the
+    hairline regions of a textured scan get a second one of the texture's redness."""
     import cv2  # lazy: pictures only
 
     written = []
     for region, (base, nums, margin) in CROPS.items():
-        view = VIEWS[name][base]
-        keys = [ibug(i) for i in nums if ibug(i) in points]
-        if not keys:
+        view = VIEWS[name].get(base)
+        keys = [k for k in (n if isinstance(n, str) else ibug(n) for n in nums) if k in points]
+        named = [n for n in nums if isinstance(n, str)]
+        if view is None or not keys or any(n not in points for n in named):
             continue
         xy = view.project(np.array([points[k] for k in keys]))
         x0, y0 = np.floor(xy.min(0) - margin)
         x1, y1 = np.ceil(xy.max(0) + margin)
         z = view.zoom(x0, y0, x1, y1, width=900)
-        img = scene.render(z)
-        pic = draw(img, z, {k: points[k] for k in points}, scene, grid_of=view, window=(x0, y0, x1, y1))
-        if detected is not None:
-            dxy = z.project(np.array([detected[k] for k in keys if k in detected]))
-            for (x, y) in dxy:
-                cv2.drawMarker(pic, (int(round(x)), int(round(y))), (90, 90, 90), cv2.MARKER_CROSS, 7, 1)
-        p = out / f"{name}_crop_{region}.png"
-        cv2.imwrite(str(p), pic)
-        written.append(p)
+        pictures = [[scene.render(z)]]
+        if scene.scan.texture is None:
+            pictures.append([scene.render(z, light=(0.25, 1.0)), scene.render(z, light=(0.25, -1.0))])
+        elif region.startswith("hairline"):  # the stubble is a faint change of hue: stretch it
+            pictures.append([redness(scene.render(z))])
+        for n, images in enumerate(pictures):
+            pic = np.vstack([draw(img, z, points, scene, grid_of=view, window=(x0, y0, x1, y1))
+                             for img in images])
+            if detected is not None:
+                dxy = z.project(np.array([detected[k] for k in keys if k in detected]))
+                for (x, y) in dxy:
+                    cv2.drawMarker(pic, (int(round(x)), int(round(y))), (90, 90, 90), cv2.MARKER_CROSS, 7, 1)
+            extra = ("_redness" if scene.scan.texture is not None else "_graze") if n else ""
+            p = out / f"{name}_crop_{region}{extra}.png"
+            cv2.imwrite(str(p), pic)
+            written.append(p)
     return written
 
 
