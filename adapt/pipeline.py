@@ -19,7 +19,8 @@ import numpy as np
 import prototype as proto_mod
 from adapt.export import outputs
 from adapt.export import texture as tx
-from adapt.fit import local
+from adapt.fit import local, refine
+from adapt.fit.brows import BROW_POINTS, brow_points
 from adapt.fit.global_align import DEFAULT_METHOD, EYE_CORNERS, METHODS, align, apply, eye_centres
 from adapt.fit.intersect import TargetIntersector
 from adapt.fit.lips import LIP_POINTS, mouth_corners
@@ -38,7 +39,7 @@ from landmarks.checks import check_head_size, check_lifted
 from landmarks.io import Landmarks, read_landmarks
 from landmarks.lift import Lifter, lift_landmarks
 from landmarks.merge import merge_clicks_and_suggestions
-from landmarks.names import PAPER_SIX
+from landmarks.names import PAPER_SIX, REQUIRED
 from prototype.surface_points import embed_points
 
 
@@ -275,7 +276,7 @@ def _target_in(target, vertices, scan_to_frame):
 
 def adapt_target(target, points3d: dict, prototype=None, method: str | None = None, *,
                  texture: bool = True, timings: dict | None = None, warnings: list | None = None,
-                 max_distance: float | None = None, profile: bool = True) -> Head:
+                 max_distance: float | None = None, profile: bool = True, dense: bool = True) -> Head:
     """Adapt the prototype to a target mesh F* with lifted landmarks (no files).
 
     Parameters
@@ -292,6 +293,10 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
     profile : bool
         ``rbf`` only: add midline-profile points (:func:`adapt.fit.profile.profile_points`)
         for nose and chin when no click covers them.
+    dense : bool
+        Register the aligned prototype onto F* densely (:func:`adapt.fit.refine.refine`)
+        before the ray cast, so features between the landmarks land on the scan's (not for
+        ``paper``, which stays the paper's method).
 
     Returns
     -------
@@ -315,7 +320,16 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
     t = _timer(timings, "global", t)
 
     target_frame = _target_frame(target, glob)
-    fit, fit_max_distance = _local_stage(proto, glob, target_frame, aligned, clicked, method, max_distance)
+    start = aligned
+    dense = dense and method != "paper"  # the paper's method stays the paper's
+    if dense:
+        refined = _refine_stage(proto, glob, target_frame, aligned, clicked)
+        start = refined.vertices
+        refine_counts = refined.counts
+    t = _timer(timings, "refine", t)
+    fit, fit_max_distance = _local_stage(proto, glob, target_frame, start, clicked, method, max_distance)
+    if dense:
+        fit.counts["refine"] = refine_counts
     head_vertices = apply(glob.alignment.frame_to_head, fit.vertices)
     t = _timer(timings, "local", t)
 
@@ -343,6 +357,9 @@ def _known_landmarks(proto, points3d, method, units, warnings):
     if method == "paper" and not all(n in known for n in PAPER_SIX):
         missing = [n for n in PAPER_SIX if n not in known]
         raise HeadfitError(f"method 'paper' needs the six paper landmarks; missing {', '.join(missing)}")
+    if "hairline" not in known and all(n in known for n in REQUIRED):
+        warnings.append("no hairline landmark: the head's height comes from the eyes and the upper lip "
+                        "(the facial-thirds estimate)")
     return lm_proto, known
 
 
@@ -398,12 +415,31 @@ def _with_relief_points(proto, target, glob: _GlobalStage, scale) -> _GlobalStag
     head_to_scan = np.linalg.inv(scan_to_head)
     extra = {n: apply(head_to_scan, target_relief[n]) for n, ibug in {**PROFILE_POINTS, **LIP_POINTS}.items()
              if n in target_relief and n in proto_relief and ibug not in clicked}
+    brows_scan, brows_proto = _scan_brows(target, target_head, relief_frame[2], clicked_head, alignment, lm_proto,
+                                          clicked, head_to_scan)
+    extra.update(brows_scan)
     if not extra:
         return _GlobalStage(alignment, lm_proto, clicked, [], relief_frame)
-    lm_proto = {**lm_proto, **{n: proto_relief[n] for n in extra}}
+    lm_proto = {**lm_proto, **{n: proto_relief[n] for n in extra if n in proto_relief}, **brows_proto}
     lm_target = {**clicked, **extra}
     alignment = align(lm_proto, lm_target, proto.vertices, method="rbf", mm_per_unit=scale, proto_faces=proto.faces)
     return _GlobalStage(alignment, lm_proto, lm_target, sorted(extra), relief_frame)
+
+
+def _scan_brows(target, target_head, intersector, clicked_head, alignment, lm_proto, clicked, head_to_scan):
+    """The brows' upper margins found in the scan's colour (:mod:`adapt.fit.brows`) for the brow
+    points no click covers, as ``({"brows_ibugNN": scan point}, {"brows_ibugNN": the prototype's
+    ibugNN})``: pairs for the pre-warp that do not steer the similarity."""
+    texture = getattr(target, "texture", None)
+    proto_brows = {n: apply(alignment.proto_to_frame, lm_proto[n]) for n in BROW_POINTS
+                   if n in lm_proto and n not in clicked}
+    if texture is None or not proto_brows:
+        return {}, {}
+    found = brow_points(target_head, target.faces, getattr(target, "uv", None), texture, clicked_head, proto_brows,
+                        intersector=intersector)
+    names = [n for n in proto_brows if n in found]
+    return ({f"brows_{n}": apply(head_to_scan, found[n]) for n in names},
+            {f"brows_{n}": lm_proto[n] for n in names})
 
 
 def _target_frame(target, glob: _GlobalStage):
@@ -414,6 +450,21 @@ def _target_frame(target, glob: _GlobalStage):
         return relief_frame[2]
     moved = glob.alignment.scan_in_frame(np.asarray(target.vertices, float))
     return _target_in(target, moved, glob.alignment.scan_to_frame)
+
+
+def _refine_stage(proto, glob: _GlobalStage, target_frame, aligned, clicked):
+    """The dense refinement (:mod:`adapt.fit.refine`) of the aligned skin onto F*, the clicks held."""
+    alignment = glob.alignment
+    masks = getattr(proto, "masks", {}) or {}
+    n = len(aligned)
+    never = np.asarray(masks.get("interior", np.zeros(n, bool)), bool) | _slit_rims(masks, n)
+    names = [m for m in clicked if m in proto.landmark_tri]
+    rows = refine.landmark_rows(proto.faces, n, proto.landmark_tri, names)
+    goals = np.array([alignment.scan_in_frame(np.asarray(clicked[m], float)[None])[0] for m in names]).reshape(-1, 3)
+    eyes = eye_centres(proto.landmarks(aligned))
+    return refine.refine(aligned, proto.faces, target_frame.vertices, target_frame.faces,
+                         float(np.linalg.norm(eyes[0] - eyes[1])), never=never, bridges=slit_bridges(proto),
+                         landmarks=(rows, goals))
 
 
 def _slit_rims(masks, n) -> np.ndarray:
@@ -556,7 +607,7 @@ def read_points(scan, target, landmarks_file=None, auto_landmarks=False, warning
                                "or give a landmark file, or ask for automatic landmarks)", path=scan.folder,
                                options=("landmarks_file", "auto_landmarks"))
         lm = read_landmarks(f)  # refuses names given twice (json would keep the last silently)
-        pts, w = lift_landmarks(target, lm, required=PAPER_SIX)
+        pts, w = lift_landmarks(target, lm, required=REQUIRED)
         warnings.extend(w)
         return pts, lm
     suggestion = auto.suggest(scan.reflectance)
@@ -564,7 +615,7 @@ def read_points(scan, target, landmarks_file=None, auto_landmarks=False, warning
     clicks = read_landmarks(f) if has_clicks else None
     if clicks is not None and clicks.image != image:
         warnings.append(f"the clicks are on {clicks.image}, the detector ran on {image}: clicks only")
-        pts, w = lift_landmarks(target, clicks, required=PAPER_SIX)
+        pts, w = lift_landmarks(target, clicks, required=REQUIRED)
         warnings.extend(w)
         return pts, clicks
     if clicks is None:
@@ -584,14 +635,14 @@ def read_points(scan, target, landmarks_file=None, auto_landmarks=False, warning
 
 def _lift_keeping_what_lifts(target, lm, warnings) -> dict:
     """Lift every point; one that does not lift (the jaw line beyond the silhouette, say) is
-    dropped with a warning rather than stopping the run, unless it is one of the paper's six."""
+    dropped with a warning rather than stopping the run, unless it is a required one (eyes, lip)."""
     lifter = Lifter(target, where="suggested landmarks")
     pts, dropped = {}, []
     for name, xy in lm.points.items():
         try:
             P, w = lifter.lift(name, xy, "cylindrical")
         except HeadfitError:
-            if name in PAPER_SIX:
+            if name in REQUIRED:
                 raise
             dropped.append(name)
             continue

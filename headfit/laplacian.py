@@ -72,7 +72,7 @@ def _factor_spd(A):
 _ORDER = LRU(4)
 
 
-def _factor_spd_ordered(A, key):
+def factor_spd_ordered(A, key):
     """:func:`_factor_spd` of ``A`` with its fill-reducing ordering cached under ``key``.
 
     ``LᵀL + diag`` has one sparsity pattern for every constraint set of a topology (the
@@ -160,7 +160,7 @@ def deform(V, faces, constrained, targets, weight: float = 10.0, rest=None, rest
         return rest.copy()
     w2, diag = _weights(c, weight, rest_weight)
     key = (lk, _key(np.packbits(c), diag))
-    solve = _FACT.get(key, lambda: _factor_spd_ordered((LtL + sp.diags(diag)).tocsc(), lk))
+    solve = _FACT.get(key, lambda: factor_spd_ordered((LtL + sp.diags(diag)).tocsc(), lk))
     U = np.where(c[:, None], np.asarray(targets, float), 0.0)
     # Solve for the displacement from rest: better conditioned right-hand side, same system.
     rhs = w2[:, None] * np.where(c[:, None], U - rest, 0.0)

@@ -102,7 +102,7 @@ def test_ordered_factor_matches_superlu_and_reuses_its_ordering():
     for seed in (0, 1):  # two constraint sets: one pattern, one cached ordering
         c = np.random.default_rng(seed).random(n) < 0.5
         A = (LtL + sp.diags(np.where(c, 100.0, 4e-4) + 1e-8)).tocsc()
-        x = lp._factor_spd_ordered(A, ("test-order", key))(b)
+        x = lp.factor_spd_ordered(A, ("test-order", key))(b)
         np.testing.assert_allclose(A @ x, b, atol=1e-8)
         np.testing.assert_allclose(x, lp._factor_spd(A)(b), rtol=1e-9, atol=1e-9)
     assert ("test-order", key) in lp._ORDER.items

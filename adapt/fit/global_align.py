@@ -420,12 +420,14 @@ RBF_WIDTH_RANGE = (0.3, 0.42)
 #: landmarks named PROFILE_PREFIX… (the midline profile) or "lips_…" (:mod:`adapt.fit.lips`) are
 #: geometric picks: extra RBF ridge (kernel value at 0 = 1)
 PROFILE_PREFIX = "profile_"
-GEOMETRIC_PREFIXES = (PROFILE_PREFIX, "lips_")
+GEOMETRIC_PREFIXES = (PROFILE_PREFIX, "lips_", "brows_")
 PROFILE_RIDGE_DEFAULT = 3.0
 #: the two corner picks (chord rules) are surer than the extremum picks and steer more; the
 #: mouth corners (adapt.fit.lips) lie in between (ridges tuned on ICT identities 10–29)
 PROFILE_RIDGE = {"profile_subnasale": 0.3, "profile_labrale_inferius": 0.3,
-                 "lips_corner_right": 1.0, "lips_corner_left": 1.0}
+                 "lips_corner_right": 1.0, "lips_corner_left": 1.0,
+                 # the brows' margins from colour (adapt.fit.brows), as sure as the corners
+                 **{f"brows_ibug{i}": 1.0 for i in range(18, 28)}}
 
 
 def _eye_distance(lm_proto, scale: float = 1.0, proto_vertices=None) -> float:

@@ -1,0 +1,199 @@
+"""The brows from the scan's colour: the upper margin of each eyebrow above the clicked eyes.
+
+Six clicks say nothing about the brows, and brows differ between people by more than any other
+feature near the eyes: on a real scan (Lee Perry-Smith, eyes closed) the prototype's brows,
+placed by the eye corners alone, sat 7–8 mm above the person's (issue 16). The relief hardly
+shows a brow; its colour does: brow hair is darker than the forehead skin above it. So, in the
+head frame (+y up, +z forwards), for each of the prototype's brow points (iBUG 18–27, on the
+upper margin of the eyebrow):
+
+1. frontal rays down a vertical strip of F* at the point's lateral position, from just above the
+   eye corners up the forehead, and the reflectance's luminance at every hit;
+2. the scanner's shading taken out: the luminance over the whole brow region is fitted as
+   ``a + b·n`` (first-order shading in the surface normal, a light from any direction), robustly
+   (the brows and the hair are the outliers), and divided out;
+3. the upper margin: the strongest step along the strip from dark below to light above
+   (:func:`upper_margin`), its contrast a fraction of the skin's luminance above;
+4. a point counts only when its margin is contrasted enough (:data:`CONTRAST_MIN`) and moves with
+   its brow's other points (:data:`ARC_TOL`, :func:`_agreeing`); a brow needs two of its five.
+
+Points that fail are left to the prototype: a blond brow, a colourless scan, a fringe over the
+forehead give no brows rather than wrong ones.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.ndimage import gaussian_filter1d
+
+from adapt.fit.intersect import TargetIntersector
+from adapt.fit.local import barycentric
+from adapt.fit.profile import eyes_and_lip
+from adapt.scan.meshing import sample_texture
+from headfit.triangles import vertex_normals
+
+#: The brow points, subject's right (18–22) then left (23–27).
+BROW_POINTS = tuple(f"ibug{i}" for i in range(18, 28))
+#: Contrast of the brow's margin against the forehead (a fraction of the skin's luminance) below
+#: which no brow is seen: skin texture and freckles stay under 0.05.
+CONTRAST_MIN = 0.12
+#: Largest difference (in eye–lip heights ``d``) between a brow point's shift from the
+#: prototype's brow and its brow's median shift.
+ARC_TOL = 0.05
+#: The search strip above the eye-corner line, in eye–lip heights ``d``: brows' upper margins
+#: lie 0.15–0.45 d above it (ICT's generic head: 0.26–0.41 d).
+STRIP = (0.06, 0.62)
+#: How far (eye–lip heights ``d``) below and above the prototype's brow point its margin is
+#: sought: about 14 mm down, 10 mm up; lower lies the upper lid's edge.
+REACH = (0.2, 0.15)
+#: The width of the brow band and of the skin above it that the margin's step compares, in
+#: eye–lip heights ``d`` (about 4 mm).
+EDGE = 0.06
+
+
+def _luminance(rgb) -> np.ndarray:
+    rgb = np.asarray(rgb, float)
+    return rgb @ np.array([0.2126, 0.7152, 0.0722])
+
+
+def _shading_removed(L, normals, ok) -> np.ndarray:
+    """``L / (a + b·n)`` with the first-order shading fitted robustly over ``ok`` samples."""
+    A = np.column_stack([np.ones(len(L)), normals])
+    w = ok.astype(float)
+    coef = None
+    for _ in range(4):
+        if w.sum() < 20:
+            return L
+        coef, *_ = np.linalg.lstsq(A * w[:, None], L * w, rcond=None)
+        r = L - A @ coef
+        s = 1.4826 * np.median(np.abs(r[w > 0])) + 1e-6
+        w = ok * (np.abs(r) < 2.5 * s)
+    shade = A @ coef
+    return L / np.maximum(shade, 1e-3 * max(float(np.median(shade[ok])), 1e-6))
+
+
+def upper_margin(L, ys, d: float):
+    """``(y of the upper margin, contrast)`` of the brow in a luminance strip, or None.
+
+    The margin is the strongest step from dark below to light above: the mean luminance over
+    :data:`EDGE` d above a height minus the mean below it, over the luminance above (so the
+    contrast is a fraction of the forehead's skin).
+
+    Examples
+    --------
+    >>> ys = np.linspace(0.0, 40.0, 161)
+    >>> L = np.where((ys > 12) & (ys < 20), 0.3, 0.7)
+    >>> y, contrast = upper_margin(L, ys, d=70.0)
+    >>> round(y, 1), round(contrast, 2)
+    (19.9, 0.57)
+    """
+    h = ys[1] - ys[0]
+    w = max(2, int(round(EDGE * d / h)))
+    if len(L) < 2 * w + 1:
+        return None
+    c = np.concatenate([[0.0], np.cumsum(L)])
+    k = np.arange(w, len(L) - w + 1)  # the step between samples k - 1 and k
+    above = (c[k + w] - c[k]) / w
+    below = (c[k] - c[k - w]) / w
+    score = (above - below) / np.maximum(above, 1e-6)
+    i = int(np.argmax(score))
+    return float(0.5 * (ys[k[i] - 1] + ys[k[i]])), float(score[i])
+
+
+def _agreeing(shift, d: float) -> np.ndarray:
+    """(n,) bool: the points of one brow whose shift from the prototype's brow (found height minus
+    the prototype's) lies within :data:`ARC_TOL` d of the brow's median shift: a person's brow
+    sits higher or lower and tilts, its arc keeps its shape; a point off it caught another edge.
+
+    >>> _agreeing(np.array([-6.0, -5.5, -7.0, 4.0]), d=70.0).tolist()
+    [True, True, True, False]
+    """
+    return np.abs(shift - np.median(shift)) <= ARC_TOL * d
+
+
+def brow_points(vertices, faces, uv, texture, lm: dict, proto_brows: dict, intersector=None,
+                step: float | None = None) -> dict:
+    """The upper margins of the brows on a textured surface, in the head frame.
+
+    Parameters
+    ----------
+    vertices, faces, uv, texture
+        The scan's F* in the head frame with its texture coordinates (v = 1 − y/H) and
+        reflectance.
+    lm : dict
+        At least the four eye corners and ``upper_lip_top`` (head frame).
+    proto_brows : dict
+        The prototype's brow points (``ibug18`` … ``ibug27``) where the similarity puts them: the
+        lateral position of each strip.
+    intersector : TargetIntersector, optional
+        Of the same mesh, to reuse its Embree scene.
+
+    Returns
+    -------
+    dict
+        ``ibugNN`` → (3,) point on F* for every brow point that passed, and ``"contrast"`` →
+        {name: peak darkness} for every strip that had a band (passed or not).
+    """
+    ref = eyes_and_lip(lm)
+    if ref is None or texture is None or uv is None or not proto_brows:
+        return {}
+    le, re, c, m, d = ref
+    h = step or d / 200
+    eye_y = 0.5 * (le[1] + re[1])
+    ys = eye_y + STRIP[0] * d + h * np.arange(int((STRIP[1] - STRIP[0]) * d / h) + 1)
+    names = [n for n in BROW_POINTS if n in proto_brows]
+    xs = np.array([proto_brows[n][0] for n in names])
+    offsets = np.array([-0.01, 0.0, 0.01]) * d  # three columns per strip, averaged
+    gx = (xs[:, None, None] + offsets[None, None, :]) * np.ones((1, len(ys), 1))
+    gy = np.broadcast_to(ys[None, :, None], gx.shape)
+    V = np.asarray(vertices, float)
+    o = np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, V[:, 2].max() + 10.0)])
+    target = intersector or TargetIntersector(V, faces, uv)
+    tri, loc = target.first_hits(o, np.tile([0.0, 0.0, -1.0], (len(o), 1)), exact=False)
+    hit = tri >= 0
+    if hit.mean() < 0.5:
+        return {}
+    f = np.asarray(faces, np.int64)
+    t = np.maximum(tri, 0)
+    bary = barycentric(np.nan_to_num(loc), V[f[t]])
+    st = np.einsum("nk,nkc->nc", bary, np.asarray(uv, float)[f[t]])
+    L = _luminance(sample_texture(texture, st))
+    normals = np.einsum("nk,nkc->nc", bary, vertex_normals(V, f)[f[t]])  # smooth: facets would show
+    L = np.where(hit, _shading_removed(L, normals, hit & np.isfinite(L)), np.nan)
+    L = np.nanmean(L.reshape(gx.shape), axis=2)
+    out, contrast = {}, {}
+    found = []
+    for i, name in enumerate(names):
+        col = L[i]
+        ok = np.isfinite(col)
+        if ok.sum() < 0.8 * len(col):
+            continue
+        col = np.interp(ys, ys[ok], col[ok])
+        yp = proto_brows[name][1]
+        near = (ys >= yp - REACH[0] * d - EDGE * d) & (ys <= yp + REACH[1] * d + EDGE * d)
+        res = upper_margin(gaussian_filter1d(col, sigma=max(1.0, 0.01 * d / h))[near], ys[near], d)
+        if res is None:
+            continue
+        y, peak = res
+        contrast[name] = round(peak, 3)
+        if peak >= CONTRAST_MIN:
+            found.append((name, xs[i], y))
+    for side in (BROW_POINTS[:5], BROW_POINTS[5:]):
+        pts = [p for p in found if p[0] in side]
+        if len(pts) < 2:
+            continue
+        shift = np.array([p[2] - proto_brows[p[0]][1] for p in pts])
+        keep = _agreeing(shift, d)
+        if keep.sum() < 2:
+            continue
+        for (name, xi, yi), k in zip(pts, keep):
+            if k:
+                out[name] = (xi, yi)
+    if not out:
+        return {"contrast": contrast} if contrast else {}
+    names_out = list(out)
+    o = np.array([[out[n][0], out[n][1], V[:, 2].max() + 10.0] for n in names_out])
+    tri, loc = target.first_hits(o, np.tile([0.0, 0.0, -1.0], (len(o), 1)))
+    res = {n: loc[i] for i, n in enumerate(names_out) if tri[i] >= 0}
+    res["contrast"] = contrast
+    return res
