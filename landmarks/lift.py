@@ -45,7 +45,7 @@ from headfit.triangles import face_normals  # (M, 3) unnormalised, area-weighted
 from headfit.units import mm_per_unit, mm_to_units
 from landmarks.checks import check_landmarks
 from landmarks.io import Landmarks
-from landmarks.names import PAPER_SIX
+from landmarks.names import REQUIRED
 
 #: Typical distance from the face surface to the head's vertical axis (mm); see module docstring.
 HEAD_RADIUS_MM = 80.0
@@ -530,7 +530,7 @@ class Lifter:
         return P, warn
 
 
-def lift_landmarks(target, lm, method: str = "cylindrical", required=PAPER_SIX, snap_mm: float = SNAP_MM,
+def lift_landmarks(target, lm, method: str = "cylindrical", required=REQUIRED, snap_mm: float = SNAP_MM,
                    lifter: Lifter | None = None):
     """Lift 2D landmarks on the reflectance image to 3D points on the target mesh.
 
@@ -543,7 +543,8 @@ def lift_landmarks(target, lm, method: str = "cylindrical", required=PAPER_SIX, 
     method : {"cylindrical", "texture"}
         The paper's cylindrical projection (eqs 1–2) or the direct texture-space lookup.
     required : sequence of str
-        Landmarks that must be present (the paper's six by default).
+        Landmarks that must be present (by default the eye corners and the upper lip,
+        :data:`landmarks.names.REQUIRED`: a missing hairline is estimated at adaptation).
     snap_mm : float
         Tolerance for snapping landmarks that fall on holes.
 

@@ -15,6 +15,11 @@ PAPER_SIX = (
     "hairline",
 )
 
+#: The clicks an adaptation cannot do without. The hairline, the least reliable of the six (it
+#: recedes, hides under a fringe, is not in iBUG-68), is estimated from the eyes and the upper
+#: lip by the facial thirds when it is absent (:func:`adapt.fit.global_align.hairline_similarity`).
+REQUIRED = PAPER_SIX[:5]
+
 IBUG68 = tuple(f"ibug{i:02d}" for i in range(1, 69))
 
 DESCRIPTIONS = {

@@ -176,10 +176,14 @@ def test_cli_check_simulated_scan(tmp_path, capsys):
     assert main(["landmarks", "check", str(d)]) == 0
     assert "ok" in capsys.readouterr().out
     lm = read_landmarks(d)
-    lm.points.pop("hairline")
+    lm.points.pop("hairline")  # estimated by the adaptation: not required
+    write_landmarks(d / "landmarks.json", lm)
+    assert main(["landmarks", "check", str(d)]) == 0
+    capsys.readouterr()
+    lm.points.pop("upper_lip_top")
     write_landmarks(d / "landmarks.json", lm)
     assert main(["landmarks", "check", str(d)]) == 1
-    assert "required landmark hairline is missing" in capsys.readouterr().out
+    assert "required landmark upper_lip_top is missing" in capsys.readouterr().out
 
 
 def test_cli_suggest_without_extra(tmp_path, capsys, monkeypatch):

@@ -137,9 +137,12 @@ def test_filled_hole_counts_as_hole():
 
 def test_errors_missing_outside_method():
     tgt = synthetic_target(step=5.0)
-    pts = {k: v for k, v in CLICKS.items() if k != "hairline"}
-    with pytest.raises(HeadfitError, match="required landmark hairline is missing"):
+    pts = {k: v for k, v in CLICKS.items() if k != "upper_lip_top"}
+    with pytest.raises(HeadfitError, match="required landmark upper_lip_top is missing"):
         lift_landmarks(tgt, Landmarks(points=pts, path="a.json"))
+    # the hairline is not required: adaptation estimates it from the eyes and the lip
+    pts = {k: v for k, v in CLICKS.items() if k != "hairline"}
+    assert "hairline" not in lift_landmarks(tgt, Landmarks(points=pts, path="a.json"))[0]
     with pytest.raises(HeadfitError, match=r"a.json: landmark hairline at \(10, 600\) is outside"):
         lift_landmarks(tgt, Landmarks(points={**CLICKS, "hairline": (10, 600)}, path="a.json"))
     with pytest.raises(HeadfitError, match="unknown lifting method"):
