@@ -48,8 +48,23 @@ def _cast(mesh, xs, ys, z0):
     return ~np.isnan(pts[:, 0]), pts, tris, X.shape
 
 
+def _texture_colours(texture, uv, faces, tri, bary):
+    """Colours of the hit points from a texture image: the hit's uv (barycentric blend of its
+    triangle's corners; (0, 0) = the image's top-left) sampled bilinearly."""
+    import cv2
+
+    h, w = texture.shape[:2]
+    st = np.einsum("nk,nkc->nc", bary, np.asarray(uv, float)[faces[tri]])
+    n, cols = len(st), 1024  # remap's maps must stay under 32767 in each dimension
+    pad = -n % cols
+    mx = np.r_[st[:, 0] * w - 0.5, np.zeros(pad)].astype(np.float32).reshape(-1, cols)
+    my = np.r_[st[:, 1] * h - 0.5, np.zeros(pad)].astype(np.float32).reshape(-1, cols)
+    col = cv2.remap(np.asarray(texture, np.float32), mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return col.reshape(-1, 3)[:n].astype(float)
+
+
 def scan(vertices, faces, colors, out_dir, landmarks: dict, click_names, pose=(0.0, 0.0),
-         spacing: float = 1.0, seed: int = 0, click_jitter_px: float = 0.7) -> dict:
+         spacing: float = 1.0, seed: int = 0, click_jitter_px: float = 0.7, uv=None, texture=None) -> dict:
     """Scan a head mesh (mm, +y up, looking along +z) into ``out_dir``.
 
     Parameters
@@ -59,6 +74,8 @@ def scan(vertices, faces, colors, out_dir, landmarks: dict, click_names, pose=(0
     click_names : the landmarks written to ``landmarks.json`` as a person's clicks
     pose : (yaw, pitch) of the head in degrees
     spacing : range grid spacing (mm)
+    uv, texture : per-vertex texture coordinates ((0, 0) = top-left) and an (H, W, 3) RGB
+        image in [0, 1]: the reflectance samples the texture instead of ``colors``
 
     Returns
     -------
@@ -79,8 +96,10 @@ def scan(vertices, faces, colors, out_dir, landmarks: dict, click_names, pose=(0
     ys = np.arange(hi[1] + 5, lo[1] - 5, -spacing)  # rows top to bottom
     z0 = hi[2] + 100.0
     hit, pts, tri, shape = _cast(mesh, xs, ys, z0)
+    # a scanner sees either side of a surface: the mesh's winding (fran's faces point inwards)
+    # must not decide what it measures
     n = mesh.face_normals[np.maximum(tri, 0)]
-    grazing = np.degrees(np.arccos(np.clip(n[:, 2], -1, 1))) > GRAZING_DEG
+    grazing = np.degrees(np.arccos(np.clip(np.abs(n[:, 2]), 0, 1))) > GRAZING_DEG
     # the laser's shadow: points the light cannot reach
     light = LIGHT / np.linalg.norm(LIGHT)
     probe = np.flatnonzero(hit)
@@ -95,8 +114,13 @@ def scan(vertices, faces, colors, out_dir, landmarks: dict, click_names, pose=(0
     ys2 = ys[0] - (np.arange(2 * len(ys)) + 0.5 - 1.0) * spacing / 2
     hit2, pts2, tri2, shape2 = _cast(mesh, xs2, ys2, z0)
     bary = trimesh.triangles.points_to_barycentric(mesh.triangles[np.maximum(tri2, 0)], np.nan_to_num(pts2))
-    col = np.einsum("nk,nkc->nc", bary, np.asarray(colors, float)[faces[np.maximum(tri2, 0)]])
-    shade = 0.25 + 0.75 * np.clip(mesh.face_normals[np.maximum(tri2, 0)] @ light, 0, 1)
+    if texture is not None:
+        col = _texture_colours(texture, uv, np.asarray(faces), np.maximum(tri2, 0), bary)
+    else:
+        col = np.einsum("nk,nkc->nc", bary, np.asarray(colors, float)[faces[np.maximum(tri2, 0)]])
+    n2 = mesh.face_normals[np.maximum(tri2, 0)]
+    n2 = n2 * np.where(n2[:, 2:] < 0, -1.0, 1.0)  # towards the scanner, whatever the winding
+    shade = 0.25 + 0.75 * np.clip(n2 @ light, 0, 1)
     img = np.where(hit2[:, None], np.clip(col * shade[:, None], 0, 1), 0.05).reshape(shape2 + (3,))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -107,7 +131,7 @@ def scan(vertices, faces, colors, out_dir, landmarks: dict, click_names, pose=(0
                                                "scanner": "independent orthographic laser grid"}))
     truth = {k: np.asarray(p, float) @ R.T for k, p in landmarks.items()}
     clicks = {}
-    for name in click_names:
+    for name in [c for c in click_names if c in truth]:
         p = truth[name]
         # image pixel of the point: column/row on the 2x grid, our corner-origin convention
         x = (p[0] - xs2[0]) / (spacing / 2) + 0.5 + rng.normal(0, click_jitter_px)
