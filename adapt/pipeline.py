@@ -453,14 +453,18 @@ def _target_frame(target, glob: _GlobalStage):
 
 
 def _refine_stage(proto, glob: _GlobalStage, target_frame, aligned, clicked):
-    """The dense refinement (:mod:`adapt.fit.refine`) of the aligned skin onto F*, the clicks held."""
+    """The dense refinement (:mod:`adapt.fit.refine`) of the aligned skin onto F*, the clicks (and
+    the brows found in the colour) held."""
     alignment = glob.alignment
     masks = getattr(proto, "masks", {}) or {}
     n = len(aligned)
     never = np.asarray(masks.get("interior", np.zeros(n, bool)), bool) | _slit_rims(masks, n)
-    names = [m for m in clicked if m in proto.landmark_tri]
-    rows = refine.landmark_rows(proto.faces, n, proto.landmark_tri, names)
-    goals = np.array([alignment.scan_in_frame(np.asarray(clicked[m], float)[None])[0] for m in names]).reshape(-1, 3)
+    # the clicks, and the brows found in the colour (which the relief cannot show the refinement)
+    held = {**clicked, **{m: p for m, p in glob.lm_target.items() if m.startswith("brows_")}}
+    names = [m for m in held if m.removeprefix("brows_") in proto.landmark_tri]
+    tri = {m: proto.landmark_tri[m.removeprefix("brows_")] for m in names}
+    rows = refine.landmark_rows(proto.faces, n, tri, names)
+    goals = np.array([alignment.scan_in_frame(np.asarray(held[m], float)[None])[0] for m in names]).reshape(-1, 3)
     eyes = eye_centres(proto.landmarks(aligned))
     return refine.refine(aligned, proto.faces, target_frame.vertices, target_frame.faces,
                          float(np.linalg.norm(eyes[0] - eyes[1])), never=never, bridges=slit_bridges(proto),

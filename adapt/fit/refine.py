@@ -117,22 +117,21 @@ def _pull(V, N, target: _Target, proto_tree, active, reach):
     k = k[:: max(1, len(k) // (2 * len(V)))]  # a scan denser than the skin: every few of its vertices
     dist, j = proto_tree.query(target.vertices[k], distance_upper_bound=reach)
     ok = np.isfinite(dist)
-    k, j = k[ok], proto_tree.indices_of[j[ok]]
+    k, j = k[ok], j[ok]
     ok = active[j] & (np.einsum("ij,ij->i", N[j], target.normals[k]) >= NORMAL_MIN)
     return j[ok], target.vertices[k[ok]]
 
 
 class _ProtoTree:
-    """A KD-tree of the active prototype vertices with their indices."""
+    """A KD-tree of the prototype's vertices; a query's misses (``d = inf``) get a valid index."""
 
-    def __init__(self, V, active):
-        self.indices_of = np.flatnonzero(active)
-        self.tree = cKDTree(V[self.indices_of])
+    def __init__(self, V):
+        self.n = len(V)
+        self.tree = cKDTree(V)
 
     def query(self, points, distance_upper_bound):
         d, j = self.tree.query(points, distance_upper_bound=distance_upper_bound)
-        j = np.minimum(j, len(self.indices_of) - 1)  # misses carry d = inf; their j is unused
-        return d, j
+        return d, np.minimum(j, self.n - 1)
 
 
 def _correspondences(V, faces, target, active, reach):
@@ -141,7 +140,7 @@ def _correspondences(V, faces, target, active, reach):
     n = len(V)
     N = vertex_normals(V, faces)
     i, foot = _push(V, N, target, active, reach)
-    tree = _ProtoTree(V, np.ones(n, bool))  # all of them: a pull nearest an inactive vertex is dropped
+    tree = _ProtoTree(V)  # every vertex: a pull nearest an inactive one is dropped, not moved to a neighbour
     j, q = _pull(V, N, target, tree, active, reach)
     w = np.zeros(n)
     goal = np.zeros((n, 3))
