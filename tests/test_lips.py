@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from adapt.fit.profile import labrale_inferius
-from adapt.fit.lips import LIP_POINTS, groove_strength, mouth_corners
+from adapt.fit.lips import LIP_POINTS, groove_strength, lip_colour_ends, mouth_corners
 
 #: eye corners and lip top of the synthetic face (head frame, mm): eye–lip height 65, eye
 #: distance 62
@@ -112,3 +112,52 @@ def test_labrale_band_follows_the_stomion():
     new = labrale_inferius(ys, z, lip, d, stomion=-0.08 * d)
     assert new is not None and abs(new[1] - border) < 1.5
     assert old is None or abs(old[1] - border) > 1.5
+
+
+def textured(V, lip_half_width, stomion=-6.0, size=(280, 240)):
+    """Texture coordinates of the grid (OBJ convention: v up) and a reflectance whose lips,
+    redder than the skin, span ``|x| < lip_half_width`` and 5 mm either side of the stomion."""
+    uv = np.column_stack([(V[:, 0] + 60) / 120, (V[:, 1] + 60) / 140])
+    H, W = size
+    x = (np.arange(W) + 0.5) / W * 120 - 60
+    y = (1 - (np.arange(H) + 0.5) / H) * 140 - 60
+    lip = (np.abs(x)[None, :] < lip_half_width) & (np.abs(y - stomion)[:, None] < 5.0)
+    tex = np.where(lip[..., None], [0.62, 0.30, 0.30], [0.80, 0.62, 0.52]).astype(np.float32)
+    return uv, tex
+
+
+def test_groove_beyond_the_lips_colour_stops_at_the_colour():
+    """A groove that runs on 12 mm beyond the coloured lips on each side (a smile line): the
+    corners stop where the colour ends; without the colour the groove's ends are taken."""
+    V, F = grid_mesh(lips(34.0))
+    uv, tex = textured(V, 22.0)
+    got = mouth_corners(V, F, LM, uv=uv, texture=tex)
+    assert abs(got["lips_corner_right"][0] + 22.0) < 2.0 and abs(got["lips_corner_left"][0] - 22.0) < 2.0
+    blind = mouth_corners(V, F, LM)
+    assert abs(blind["lips_corner_right"][0] + 34.0) < 3.0 and abs(blind["lips_corner_left"][0] - 34.0) < 3.0
+    # the corners stay on the traced line
+    assert abs(got["lips_corner_right"][1] - blind["lips_corner_right"][1]) < 1.0
+
+
+def test_colourless_texture_leaves_the_groove():
+    V, F = grid_mesh(lips(24.0))
+    uv, tex = textured(V, 0.0)  # all skin: the colour has nothing to say
+    got = mouth_corners(V, F, LM, uv=uv, texture=tex)
+    blind = mouth_corners(V, F, LM)
+    for name in LIP_POINTS:
+        assert np.allclose(got[name], blind[name])
+    ys = np.arange(100)
+    assert lip_colour_ends(np.full((100, 80), 0.1), np.full(80, 50), 40, 0.5, 60.0) is None
+    assert lip_colour_ends(np.where((np.abs(ys - 50) < 4)[:, None] & (np.abs(np.arange(80) - 40) < 20)[None], 0.3, 0.1),
+                           np.full(80, 50), 40, 0.5, 60.0) == (21, 59)
+
+
+def test_implausibly_wide_a_mouth_is_refused():
+    """A line 80 mm long under eyes whose outer corners lie 94 mm apart (0.85 of it; adult
+    mouths 0.45–0.68): no corners, the stomion kept."""
+    got = mouth_corners(*grid_mesh(lips(40.0)), LM)
+    assert "lips_stomion" in got and not set(LIP_POINTS) & set(got)
+    # the same line under eyes 1.2 times as far apart (0.71) is a mouth
+    wide = {k: [1.2 * v[0], v[1], v[2]] if "eye" in k else v for k, v in LM.items()}
+    got = mouth_corners(*grid_mesh(lips(40.0)), wide)
+    assert abs(got["lips_corner_left"][0] - 40.0) < 3.0 and abs(got["lips_corner_right"][0] + 40.0) < 3.0

@@ -13,7 +13,14 @@ the mouth to the other and fades out in the cheek. So, in the head frame (+y up,
 3. the groove traced from the midline outwards, column by column, always to the strongest
    valley within two pixels of the last;
 4. each corner where the strength stays below :data:`GROOVE_MIN` for :data:`GROOVE_GAP`
-   columns (0.08 d).
+   columns (0.08 d);
+5. checks before a corner is trusted (issue 16: "every relief point needs a confidence and a
+   check against the scan's colour and geometry"): where the surface has a texture and its lips
+   are redder than the skin around (:func:`lip_colour_ends`), a line that runs on beyond the
+   lips' colour stops where the colour does (a smile line or a nasolabial crease continues the
+   groove, not the lips); and a mouth must be as wide as adult mouths are, relative to the
+   outer eye corners (:data:`WIDTH_RANGE`), each corner within :data:`HALF_WIDTH_MAX` of the
+   midline, or its corners are dropped.
 
 The same function runs on the prototype and on the scan, so the pairs correspond by
 construction (the prototype's own slit is open: the rays see into it, which counts as
@@ -22,6 +29,9 @@ groove). On ICT identities 10–29 (the tuning set) the corners found lie 1.2 mm
 the adapted head put them 3.6 mm off. On the one real scan at hand (MeshMonk's DemoFace) the
 crease runs on about 5 mm beyond each annotated corner, and the corners come out that much
 wider: they only nudge the pre-warp (ridge 1), but real faces may want a stricter end.
+On the real-scan benchmark's fran (independent scanner) the groove at the midline is too weak
+(11.6 < :data:`GROOVE_MIN`) and no corner is found at all: its mouth, 0.69 outer-eye distances
+wide, keeps the prototype's width (benchmarks/results/realscans.md).
 
 Examples
 --------
@@ -36,11 +46,14 @@ Examples
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 from scipy.ndimage import distance_transform_edt, gaussian_filter
 
 from adapt.fit.intersect import TargetIntersector
 from adapt.fit.profile import eyes_and_lip
+from adapt.scan.meshing import sample_texture
 
 #: the corner points, each with the iBUG point it stands for (a click of it makes it unnecessary)
 LIP_POINTS = {"lips_corner_right": "ibug49", "lips_corner_left": "ibug55"}
@@ -52,6 +65,27 @@ GROOVE_MIN = 16.0
 #: (15 loses a corner); 3 stopped 11 mm short on a fresh identity whose groove fades for
 #: 3 mm. The middle of that range.
 GROOVE_GAP = 8
+#: mouth width (corner to corner, along x) as a fraction of the outer eye corners' distance:
+#: ICT identities 0–49 span 0.445–0.677 (median 0.56), the real scans' annotations 0.46 (Lee
+#: Perry-Smith), 0.55 (DemoFace) and 0.69 (fran); the range leaves a margin on both sides
+#: (the brief's 0.45–0.65 would refuse fran's own mouth)
+WIDTH_RANGE = (0.38, 0.8)
+#: a corner's largest distance from the lip top's x, in outer-eye distances (half the widest
+#: mouth plus the asymmetry of a slightly turned or lopsided mouth)
+HALF_WIDTH_MAX = 0.45
+#: redness ``(R − G) / (R + G + B)`` of the lips above the skin's (a chromaticity: the
+#: scanner's shading divides out) below which the colour says nothing: the real scans' lips
+#: stand 0.16 (Lee Perry-Smith) and 0.05 (fran) above their skin; the ICT benchmark's skin is
+#: one colour, lips included (about 0)
+COLOUR_MIN = 0.03
+#: a column is still lip where its redness is above this fraction of the way from the skin's
+#: to the lips' (the middle: on Lee Perry-Smith, independent scanner, the colour ends 2.1 and
+#: 0.4 mm inside the annotated corners, the groove 0.5 mm inside and 0.7 mm outside)
+COLOUR_LEVEL = 0.5
+#: how far (eye–lip heights ``d``) the groove may run on beyond the colour's end before the
+#: colour's end is taken instead: the colour ends a little inside the corner, where the
+#: vermilion thins out (about 3 mm)
+COLOUR_TOL = 0.06
 
 
 def groove_strength(z, h: float, d: float) -> np.ndarray:
@@ -101,7 +135,89 @@ def _end(strength, start: int, sgn: int) -> int | None:
     return None
 
 
-def mouth_corners(vertices, faces, lm: dict, intersector=None) -> dict:
+def _redness(vertices, faces, uv, texture, tri, loc) -> np.ndarray:
+    """``(R − G) / (R + G + B)`` of ``texture`` where the rays hit (``tri``, ``loc``); NaN for
+    a miss."""
+    f = np.asarray(faces, np.int64)[np.maximum(tri, 0)]
+    a, b, c = (np.asarray(vertices, float)[f[:, k]] for k in range(3))
+    p = np.nan_to_num(loc)
+    # barycentric weights from sub-triangle areas (the hits lie in their triangles)
+    n = np.cross(b - a, c - a)
+    nn = np.maximum((n * n).sum(1), 1e-30)
+    wb = (np.cross(p - a, c - a) * n).sum(1) / nn
+    wc = (np.cross(b - a, p - a) * n).sum(1) / nn
+    t = np.asarray(uv, float)
+    st = (1 - wb - wc)[:, None] * t[f[:, 0]] + wb[:, None] * t[f[:, 1]] + wc[:, None] * t[f[:, 2]]
+    rgb = sample_texture(np.asarray(texture, np.float32), st).astype(float)
+    red = (rgb[:, 0] - rgb[:, 1]) / np.maximum(rgb.sum(1), 1e-6)
+    return np.where(tri >= 0, red, np.nan)
+
+
+def lip_colour_ends(red, rows, col: int, h: float, d: float):
+    """Where the lips' colour ends along a traced lip line.
+
+    Parameters
+    ----------
+    red : (H, W) array
+        Redness of the depth image's pixels (NaN where unknown).
+    rows : (W,) int array
+        The traced line's row in every column; ``col`` its midline column.
+    h, d : float
+        Pixel size and eye–lip height.
+
+    Returns
+    -------
+    (right, left) or None
+        The last lip-coloured column on each side of ``col`` (a side None where the colour
+        runs off the image); None when the lips are not redder than the skin by
+        :data:`COLOUR_MIN` (no texture worth the name, lipstick-free pale lips, a grey scan).
+    """
+    ny, nx = red.shape
+    dist = np.abs(np.arange(ny)[:, None] - np.asarray(rows)[None, :])
+    with warnings.catch_warnings():  # columns all holes are NaN, and say so
+        warnings.simplefilter("ignore", RuntimeWarning)
+        # the lips' colour in a band about the line (±0.05 d: the vermilion's height near
+        # the corners), its upper quartile: the slit's shadow and a dark lip line must not
+        # hide it
+        lipcol = np.nanpercentile(np.where(dist <= 0.05 * d / h, red, np.nan), 75, axis=0)
+        # the skin: what lies 0.25 d or more from the line (the chin, the cheeks)
+        skin = np.nanmedian(np.where(dist >= 0.25 * d / h, red, np.nan))
+        reach = int(0.1 * d / h)
+        lip = np.nanmedian(lipcol[max(col - reach, 0):col + reach + 1])
+    if not np.isfinite(lip) or not np.isfinite(skin) or lip - skin < COLOUR_MIN:
+        return None
+    is_lip = np.nan_to_num(lipcol, nan=-np.inf) > skin + COLOUR_LEVEL * (lip - skin)
+    ends = []
+    for sgn in (-1, 1):
+        last, weak, j, end = col, 0, col, None
+        while 0 <= j + sgn < nx:
+            j += sgn
+            if is_lip[j]:
+                weak, last = 0, j
+            else:
+                weak += 1
+                if weak >= GROOVE_GAP:
+                    end = last
+                    break
+        ends.append(end)
+    return tuple(ends)
+
+
+def _plausible(out: dict, m, outer: float) -> dict:
+    """``out`` without the corners a mouth cannot have: each within :data:`HALF_WIDTH_MAX`
+    outer-eye distances of the lip top, both together :data:`WIDTH_RANGE` wide."""
+    for name in LIP_POINTS:
+        if name in out and abs(out[name][0] - m[0]) > HALF_WIDTH_MAX * outer:
+            del out[name]
+    if all(n in out for n in LIP_POINTS):
+        w = out["lips_corner_left"][0] - out["lips_corner_right"][0]
+        if not WIDTH_RANGE[0] * outer <= w <= WIDTH_RANGE[1] * outer:
+            for name in LIP_POINTS:
+                del out[name]
+    return out
+
+
+def mouth_corners(vertices, faces, lm: dict, intersector=None, *, uv=None, texture=None) -> dict:
     """The mouth corners at the ends of the lip line (head frame: +y up, +z forwards).
 
     Parameters
@@ -111,14 +227,19 @@ def mouth_corners(vertices, faces, lm: dict, intersector=None) -> dict:
     lm : dict
         At least the four eye corners and ``upper_lip_top``.
     intersector : adapt.fit.intersect.TargetIntersector, optional
-        Of the same mesh, to reuse its Embree scene.
+        Of the same mesh, to reuse its Embree scene (and its ``uv`` when ``uv`` is not given).
+    uv, texture : arrays, optional
+        The surface's texture coordinates (per vertex, OBJ convention) and its reflectance
+        (``(H, W, 3)`` float RGB): where given, the lips' colour bounds the groove
+        (:func:`lip_colour_ends`).
 
     Returns
     -------
     dict
         ``{"lips_corner_right": (3,), "lips_corner_left": (3,), "lips_stomion": (3,)}``, a
-        corner missing where its end is not seen; {} when there is no lip line (open mouth,
-        beard, holes). ``lips_stomion`` is where the line crosses the midline: as an RBF point
+        corner missing where its end is not seen or not trusted (a line that stopped short,
+        wandered off, or makes a mouth too narrow or too wide for the eyes); {} when there is
+        no lip line (open mouth, beard, holes). ``lips_stomion`` is where the line crosses the midline: as an RBF point
         it did not help (ICT identities 10–29, 1.78 mm either way), it places the band of
         :func:`adapt.fit.profile.labrale_inferius`.
     """
@@ -135,8 +256,8 @@ def mouth_corners(vertices, faces, lm: dict, intersector=None) -> dict:
     ys = m[1] - 0.5 * d + h * np.arange(int(0.52 * d / h) + 1)
     gx, gy = np.meshgrid(xs, ys)
     o = np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, V[:, 2].max() + 10.0)])
-    tri, loc = (intersector or TargetIntersector(V, faces)).first_hits(o, np.tile([0.0, 0.0, -1.0], (len(o), 1)),
-                                                                        exact=False)
+    target = intersector or TargetIntersector(V, faces, uv)
+    tri, loc = target.first_hits(o, np.tile([0.0, 0.0, -1.0], (len(o), 1)), exact=False)
     hole = (tri < 0).reshape(gx.shape)
     if hole.mean() > 0.3:
         return {}
@@ -154,11 +275,22 @@ def mouth_corners(vertices, faces, lm: dict, intersector=None) -> dict:
     rows = trace_groove(s, row, col)
     strength = s[rows, np.arange(len(xs))]
     out = {"lips_stomion": np.array([xs[col], ys[row], z[row, col]])}
-    for name, sgn in (("lips_corner_right", -1), ("lips_corner_left", 1)):  # right = −x
+    uv = target.uv if uv is None else uv
+    colour = None
+    if uv is not None and texture is not None:
+        colour = lip_colour_ends(_redness(V, faces, uv, texture, tri, loc).reshape(gx.shape), rows, col, h, d)
+    for k, (name, sgn) in enumerate((("lips_corner_right", -1), ("lips_corner_left", 1))):  # right = −x
         j = _end(strength, col, sgn)
+        c_end = None if colour is None else colour[k]
+        if c_end is not None and (j is None or sgn * (j - c_end) * h > COLOUR_TOL * d):
+            j = c_end  # the groove runs on beyond the lips: the colour's end is the corner
         # a mouth is at least 0.4 eye distances wide and its corners within 0.2 d of the
         # height where the lips meet (ICT ids 10–29: 0.54–0.97 e wide, within 0.07 d): a line
         # that stopped short or wandered off into another crease is not a mouth's
         if j is not None and abs(xs[j] - m[0]) >= 0.2 * e and abs(ys[rows[j]] - ys[row]) <= 0.2 * d:
             out[name] = np.array([xs[j], ys[rows[j]], z[rows[j], j]])
-    return out
+    try:
+        outer = abs(float(lm["left_eye_outer"][0]) - float(lm["right_eye_outer"][0]))
+    except KeyError:  # eye centres without the corners: outer corners lie ~1.45 times as far apart
+        outer = 1.45 * e
+    return _plausible(out, m, outer)
