@@ -39,10 +39,10 @@ from headfit.triangles import row_norms, vertex_normals
 #: Stiffness α² per stage, from a displacement field that may only tilt, stretch and bend over
 #: the whole face to one that follows the nose and the lips. The last stage stays stiff enough
 #: to keep the prototype's own small relief; the ray cast that follows places the surface.
-STIFFNESS = (30.0, 10.0, 3.0, 1.0)
+STIFFNESS = (10.0, 3.0, 1.0)
 ITERATIONS = 1
 #: Largest accepted correspondence distance per stage, in eye distances (so it is scale-free).
-REACH = (0.25, 0.15, 0.10, 0.07)
+REACH = (0.20, 0.10, 0.07)
 NORMAL_MIN = 0.5
 LANDMARK_WEIGHT = 10.0
 
