@@ -189,10 +189,11 @@ def _slit_pairs(skin, masks, slits) -> np.ndarray:
     return np.unique(np.array(pairs, np.int64).reshape(-1, 2), axis=0) if pairs else np.zeros((0, 2), np.int64)
 
 
-def _relief_points(vertices, faces, lm, intersector=None) -> dict:
+def _relief_points(vertices, faces, lm, intersector=None, texture=None) -> dict:
     """Points found on a surface's relief in the head frame: the midline profile's
-    (:func:`adapt.fit.profile.profile_points`) and the mouth corners (:mod:`adapt.fit.lips`)."""
-    lips = mouth_corners(vertices, faces, lm, intersector=intersector)
+    (:func:`adapt.fit.profile.profile_points`) and the mouth corners (:mod:`adapt.fit.lips`,
+    checked against the lips' colour where the surface has a ``texture``)."""
+    lips = mouth_corners(vertices, faces, lm, intersector=intersector, texture=texture)
     stomion = lips.get("lips_stomion")
     return {**profile_points(vertices, faces, lm, intersector=intersector,
                              stomion=None if stomion is None else stomion[1]),
@@ -411,7 +412,8 @@ def _with_relief_points(proto, target, glob: _GlobalStage, scale) -> _GlobalStag
                        if n in lm_proto}, **clicked_head}
     target_head = apply(scan_to_head, np.asarray(target.vertices, float))
     relief_frame = (scan_to_head, target_head, _target_in(target, target_head, scan_to_head))
-    target_relief = _relief_points(target_head, target.faces, clicked_head, intersector=relief_frame[2])
+    target_relief = _relief_points(target_head, target.faces, clicked_head, intersector=relief_frame[2],
+                                   texture=getattr(target, "texture", None))
     head_to_scan = np.linalg.inv(scan_to_head)
     extra = {n: apply(head_to_scan, target_relief[n]) for n, ibug in {**PROFILE_POINTS, **LIP_POINTS}.items()
              if n in target_relief and n in proto_relief and ibug not in clicked}
