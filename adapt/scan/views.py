@@ -1,0 +1,181 @@
+"""Views of a mesh scan: the picture a person clicks on and the detector looks at (issue 17).
+
+A range scanner hands over a registered colour image of the face; a mesh scan (OBJ, PLY, glb
+…) does not: its texture, when it has one, is an atlas no person or detector recognises as a
+face, and a colourless scan has nothing at all. So headfit renders the mesh itself, with the
+project's CPU renderer (:mod:`prototype.render`): in its texture or vertex colours where it has
+them, shaded grey where it has none (and says so), from in front of the face. A point clicked
+or detected on such a view is lifted back onto the mesh by the view's own camera
+(:func:`landmarks.lift.mark_from_render`, the paper's lifting applied to a render).
+
+The face's direction comes from ``scan.json`` (``"up"``, ``"front"``: 3-vectors in the scan's
+frame; default +y up, +z front, the project's convention). The detector looks from several yaws
+around it (:data:`SEARCH_YAWS`, then the whole turn when none of those sees a face), so a
+three-quarter or cropped scan still gets its landmarks; each point is taken from the view that
+sees its surface most squarely.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from headfit.errors import HeadfitError
+from headfit.triangles import face_normals
+from landmarks import auto
+from landmarks.lift import mark_from_render
+
+#: Yaws (degrees, about the face's up axis) the detector looks from first, then all round.
+SEARCH_YAWS = (0.0, -30.0, 30.0)
+ALL_ROUND = (60.0, -60.0, 90.0, -90.0, 135.0, -135.0, 180.0)
+#: The view's size in pixels (the detector's input is resized to ~256 anyway; clicks need more).
+VIEW_SIZE = (768, 768)
+#: Grey of a colourless scan's shaded view.
+GREY = (0.72, 0.72, 0.72)
+
+
+@dataclass
+class MeshView:
+    """A rendered view of a mesh scan.
+
+    ``image`` (H, W, 3) uint8; ``camera`` a :class:`prototype.render.Camera` in the view frame;
+    ``size`` (W, H); ``to_view`` the 3×3 rotation from the scan's frame into the view frame
+    (+y up, +z towards the face's front); ``yaw`` degrees; ``shaded`` True when the mesh had no
+    colour and the view is grey shading.
+    """
+
+    image: np.ndarray
+    camera: object
+    size: tuple
+    to_view: np.ndarray
+    yaw: float
+    shaded: bool
+
+
+def face_axes(meta: dict | None, where=None) -> np.ndarray:
+    """The 3×3 rotation taking the scan's frame to the view frame, from ``scan.json``'s
+    ``"up"`` and ``"front"`` (default +y and +z).
+
+    >>> face_axes({"up": [0, 0, 1], "front": [1, 0, 0]}) @ [1.0, 0.0, 0.0]
+    array([0., 0., 1.])
+    """
+    meta = meta or {}
+    try:
+        up = np.asarray(meta.get("up", (0.0, 1.0, 0.0)), float).reshape(3)
+        front = np.asarray(meta.get("front", (0.0, 0.0, 1.0)), float).reshape(3)
+    except (TypeError, ValueError):
+        raise HeadfitError("scan.json 'up' and 'front' must be 3-vectors", path=where) from None
+    up = up / max(np.linalg.norm(up), 1e-12)
+    front = front - up * (front @ up)
+    if np.linalg.norm(front) < 1e-6:
+        raise HeadfitError("scan.json 'front' must not be parallel to 'up'", path=where)
+    front /= np.linalg.norm(front)
+    right = np.cross(up, front)  # the view's +x
+    return np.stack([right, up, front])
+
+
+def outward_faces(vertices, faces) -> np.ndarray:
+    """``faces`` wound so their normals point away from the mesh's centroid on the whole: some
+    scanners write their triangles the other way round (VTK's Fran), and what faces the camera
+    decides what a view may lift onto.
+
+    >>> import trimesh
+    >>> s = trimesh.creation.icosphere(1)
+    >>> bool((outward_faces(s.vertices, s.faces[:, ::-1]) == s.faces).all())
+    True
+    """
+    v, f = np.asarray(vertices, float), np.asarray(faces, np.int64)
+    out = np.einsum("ij,ij->", face_normals(v, f), v[f].mean(1) - v.mean(0))
+    return f[:, ::-1].copy() if out < 0 else f
+
+
+def _meshes(mesh, R):
+    """The mesh in the view frame as :func:`prototype.render.render` takes it."""
+    m = {"vertices": np.asarray(mesh.vertices, float) @ R.T, "faces": outward_faces(mesh.vertices, mesh.faces)}
+    if getattr(mesh, "texture", None) is not None and getattr(mesh, "uv", None) is not None:
+        m.update(texture=np.asarray(mesh.texture, np.float32), uv=np.asarray(mesh.uv, float))
+        return [m], False
+    if getattr(mesh, "colors", None) is not None:
+        m["colors"] = np.asarray(mesh.colors, np.float32)
+        return [m], False
+    m["color"] = GREY
+    return [m], True
+
+
+def mesh_view(mesh, meta=None, yaw: float = 0.0, size=VIEW_SIZE, where=None) -> MeshView:
+    """Render ``mesh`` (``vertices``, ``faces``, optional ``texture`` + ``uv`` or ``colors``) from
+    ``yaw`` degrees round the face's front (``meta``: the scan.json keys of :func:`face_axes`)."""
+    from prototype.render import render  # lazy: the renderer builds an Embree scene; only mesh scans need views
+
+    R = face_axes(meta, where)
+    meshes, shaded = _meshes(mesh, R)
+    image, camera = render(meshes, view=float(yaw), size=tuple(size), return_camera=True)
+    return MeshView(image=image, camera=camera, size=tuple(size), to_view=R, yaw=float(yaw), shaded=shaded)
+
+
+def lift_on_view(mesh, view: MeshView, points2d: dict, required=()):
+    """Points clicked (or detected) on ``view`` lifted onto ``mesh``: ``(points3d in the scan's
+    frame, warnings)`` as :func:`landmarks.lift.lift_landmarks` gives them."""
+    w, h = view.size
+    inside = {n: xy for n, xy in points2d.items() if 0 <= xy[0] <= w and 0 <= xy[1] <= h}
+    missing = [n for n in required if n not in inside]
+    if missing:
+        raise HeadfitError(f"landmark {missing[0]} is outside the view")
+    warns0 = [f"landmarks outside the view left out: {', '.join(sorted(set(points2d) - set(inside)))}"] \
+        if len(inside) < len(points2d) else []
+    points2d = inside
+    V = np.asarray(mesh.vertices, float) @ view.to_view.T
+    pts, warns = mark_from_render(V, outward_faces(V, mesh.faces), points2d, view.camera, view.size,
+                                  required=required)
+    return {n: np.asarray(p, float) @ view.to_view for n, p in pts.items()}, warns0 + warns
+
+
+def _detect(mesh, meta, yaw, where):
+    """``(suggestion, points3d, view)`` of the detector on the view from ``yaw``, or None."""
+    view = mesh_view(mesh, meta, yaw, where=where)
+    try:
+        s = auto.suggest(view.image)
+        pts, _ = lift_on_view(mesh, view, s.points)
+    except HeadfitError:
+        return None
+    return (s, pts, view) if pts else None
+
+
+def suggest_on_mesh(mesh, meta=None, where=None, yaws=SEARCH_YAWS):
+    """The detector's landmarks on a mesh scan, from rendered views.
+
+    The views of :data:`SEARCH_YAWS` (then all round when none sees a face) are searched; the one
+    where the face looks most straight at the camera (the detector's own head-yaw estimate) is
+    turned to face it squarely and gives the points; a point it could not place comes from the
+    next best view. Returns ``(points3d in the scan's frame, info)``; ``info``: ``views`` (the
+    yaws that found the face, the one used first), ``shaded``, ``yaw`` (of the view used).
+
+    Raises
+    ------
+    HeadfitError
+        No view found a face (or the detector is not installed).
+    """
+    auto.require()
+    found = []
+    for ring in (tuple(yaws), ALL_ROUND):
+        found = [(yaw, d) for yaw in ring if (d := _detect(mesh, meta, yaw, where)) is not None]
+        if found:
+            break
+    if not found:
+        shaded = _meshes(mesh, face_axes(meta, where))[1]
+        raise HeadfitError("no face found in any rendered view of the mesh scan"
+                           + (" (it has no colour: shaded views only)" if shaded else ""), path=where)
+    yaw, best = min(found, key=lambda f: abs(f[1][0].yaw_deg))
+    # turn the view by the face's remaining yaw, whichever way makes it more frontal
+    for turn in (yaw - best[0].yaw_deg, yaw + best[0].yaw_deg):
+        if abs(best[0].yaw_deg) < 5.0:
+            break
+        d = _detect(mesh, meta, turn, where)
+        if d is not None and abs(d[0].yaw_deg) < abs(best[0].yaw_deg):
+            yaw, best = turn, d
+            found.append((turn, d))
+    points = dict(best[1])
+    for _, (_, pts, _) in sorted(found, key=lambda f: abs(f[1][0].yaw_deg)):
+        points.update({n: p for n, p in pts.items() if n not in points})
+    return points, {"views": [f[0] for f in found], "shaded": best[2].shaded, "yaw": yaw}

@@ -1,0 +1,86 @@
+"""Rendered views of mesh scans (adapt/scan/views.py): what is clicked on and detected when the
+scan is a mesh without a face image."""
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from adapt.scan import views
+from landmarks import auto
+
+
+def _rot_y(deg):
+    a = np.radians(deg)
+    return np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+
+
+@pytest.fixture(scope="module")
+def head():
+    """The default prototype's skin as a textured mesh scan (our own data)."""
+    from adapt.pipeline import load_prototype
+
+    p = load_prototype()
+    return SimpleNamespace(vertices=np.asarray(p.vertices, float), faces=np.asarray(p.faces, np.int64),
+                           uv=np.asarray(p.uv, float), texture=np.asarray(p.texture, np.float32), colors=None,
+                           landmarks=p.landmarks())
+
+
+def test_face_axes_default_and_stated():
+    assert np.allclose(views.face_axes(None), np.eye(3))
+    R = views.face_axes({"up": [0, 0, 1], "front": [0, -1, 0]})
+    assert np.allclose(R @ [0, 0, 1], [0, 1, 0]) and np.allclose(R @ [0, -1, 0], [0, 0, 1])
+    assert np.isclose(np.linalg.det(R), 1.0)
+
+
+def test_bad_axes_are_one_line_errors():
+    from headfit.errors import HeadfitError
+
+    with pytest.raises(HeadfitError, match="parallel"):
+        views.face_axes({"up": [0, 1, 0], "front": [0, 2, 0]})
+    with pytest.raises(HeadfitError, match="3-vectors"):
+        views.face_axes({"up": [0, 1]})
+
+
+def test_view_points_lift_back_onto_the_mesh(head):
+    view = views.mesh_view(head, {}, yaw=20.0, size=(384, 384))
+    assert not view.shaded and view.image.shape == (384, 384, 3)
+    names = ["right_eye_outer", "left_eye_inner", "upper_lip_top", "ibug31", "ibug58"]
+    xy, _ = view.camera.project(np.array([head.landmarks[n] for n in names]) @ view.to_view.T, 384, 384)
+    pts, _ = views.lift_on_view(head, view, {n: tuple(p) for n, p in zip(names, xy)})
+    err = [np.linalg.norm(pts[n] - head.landmarks[n]) for n in names]
+    assert max(err) < 1.0, err
+
+
+def test_a_turned_scan_with_inward_faces_in_its_own_axes(head):
+    # the same head stored lying on its back, facing -y, triangles wound inwards
+    R = views.face_axes({"up": [0, 0, 1], "front": [0, -1, 0]})
+    turned = SimpleNamespace(vertices=head.vertices @ R, faces=head.faces[:, ::-1], uv=head.uv,
+                             texture=head.texture, colors=None)
+    meta = {"up": [0, 0, 1], "front": [0, -1, 0]}
+    view = views.mesh_view(turned, meta, size=(384, 384))
+    n = "ibug31"
+    xy, _ = view.camera.project((head.landmarks[n] @ R) @ view.to_view.T[None], 384, 384)
+    pts, _ = views.lift_on_view(turned, view, {n: tuple(xy[0])})
+    assert np.linalg.norm(pts[n] - head.landmarks[n] @ R) < 1.0
+
+
+def test_a_colourless_mesh_is_shaded():
+    import trimesh
+
+    s = trimesh.creation.icosphere(3, radius=90.0)
+    view = views.mesh_view(SimpleNamespace(vertices=s.vertices, faces=s.faces, uv=None, texture=None, colors=None),
+                           size=(64, 64))
+    assert view.shaded
+    centre = view.image[28:36, 28:36].astype(float)
+    assert np.ptp(centre[..., 0] - centre[..., 2]) < 3  # grey
+
+
+@pytest.mark.skipif(not auto.available(), reason=auto.INSTALL_HINT)
+def test_detector_finds_the_face_of_a_turned_mesh(head):
+    turned = SimpleNamespace(vertices=head.vertices @ _rot_y(40.0).T, faces=head.faces, uv=head.uv,
+                             texture=head.texture, colors=None)
+    pts, info = views.suggest_on_mesh(turned, {})
+    truth = {n: p @ _rot_y(40.0).T for n, p in head.landmarks.items()}
+    err = [np.linalg.norm(pts[n] - truth[n]) for n in ("right_eye_outer", "left_eye_outer", "upper_lip_top", "ibug31")]
+    assert info["views"] and max(err) < 6.0, (info, err)
