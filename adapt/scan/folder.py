@@ -16,7 +16,7 @@ import numpy as np
 
 from adapt.scan import rangeio
 from headfit.errors import HeadfitError, read_json
-from headfit.units import mm_per_unit
+from headfit.units import guess_units, mm_per_unit
 from adapt.scan.rangeio import RawMesh
 
 
@@ -158,6 +158,44 @@ def _palette_texture(colors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return tex.reshape(h, w, 3), uv
 
 
+def head_extent(points: np.ndarray) -> float:
+    """The largest extent along x, y or z of ``points`` (N, 3), in their own units.
+
+    From the 0.5th to the 99.5th percentile per axis, so that a few stray samples (a speck of
+    dust in front of a laser scanner, a mesh's forgotten far vertex) do not decide it.
+    """
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    p = p[np.isfinite(p).all(axis=1)]
+    if len(p) < 2:
+        return float("nan")
+    lo, hi = np.percentile(p, [0.5, 99.5], axis=0)
+    return float((hi - lo).max())
+
+
+def _guessed_units(points, meta: dict) -> tuple[str, dict]:
+    """Units for a scan whose ``scan.json`` states none: guessed from the head's size.
+
+    Returns the units and ``meta`` with the guess recorded (``_units``) and, when the guess is
+    not the documented default (mm) or nothing fits, a warning in ``_warnings`` that the report
+    shows: what was assumed and how to state it.
+    """
+    extent = head_extent(points)
+    guess = guess_units(extent)
+    meta = {**meta, "_units": {"guessed": guess or "mm", "extent": extent}}
+    how = 'state the units in scan.json, e.g. {"units": "mm"} (mm, cm, m, in or inch)'
+    if guess == "mm":
+        return "mm", meta  # the documented default, and the size agrees: nothing to say
+    if guess is None:
+        msg = (f"units: scan.json gives none and the scan is {extent:.3g} units across, which no unit "
+               f"(mm, cm, m, in) makes head-sized; assumed mm: {how}")
+        guess = "mm"
+    else:
+        msg = (f"units: scan.json gives none; the scan is {extent:.3g} units across, a head-sized "
+               f"{extent * mm_per_unit(guess):.0f} mm if in {guess!r}, so {guess!r} was assumed: {how}")
+    meta["_warnings"] = list(meta.get("_warnings", [])) + [msg]
+    return guess, meta
+
+
 def load_scan(folder) -> Scan:
     """Load a scan folder into a :class:`Scan`.
 
@@ -169,6 +207,10 @@ def load_scan(folder) -> Scan:
     Returns
     -------
     Scan
+        Its ``units`` are ``scan.json``'s ``units`` when given (never second-guessed); else they
+        are guessed from the head's size (:func:`headfit.units.guess_units` on
+        :func:`head_extent` of the valid points or the mesh's vertices), recorded in
+        ``meta["_units"]``, and a guess other than mm leaves a warning in ``meta["_warnings"]``.
 
     Raises
     ------
@@ -181,7 +223,8 @@ def load_scan(folder) -> Scan:
     found = find_scan_files(folder)
     meta = found.pop("_meta")
     files = found
-    units = str(meta.get("units", "mm"))
+    stated = meta.get("units") is not None
+    units = str(meta["units"]) if stated else "mm"
     mm_per_unit(units, where=files["scan_json"])  # one line for an unknown unit
     rng = files["range"]
     ext = rangeio.suffix(rng)
@@ -204,6 +247,8 @@ def load_scan(folder) -> Scan:
             if mesh.colors is None:
                 raise HeadfitError("mesh scan has a reflectance image but no texture coordinates", path=rng)
             refl, mesh.uv = _palette_texture(mesh.colors)
+        if not stated:
+            units, meta = _guessed_units(mesh.vertices, meta)
         return Scan(folder, None, None, refl, np.eye(2, 3), units, mesh, files, meta)
 
     if ext in (".abs", ".abs.gz"):
@@ -232,7 +277,9 @@ def load_scan(folder) -> Scan:
                 path=files["reflectance"],
             )
         A = default_range_to_image(R, C, H, W)
+    if not stated:
+        units, meta = _guessed_units(points[valid], meta)
     return Scan(folder, points, valid, refl, A, units, None, files, meta)
 
 
-__all__ = ["Scan", "load_scan", "find_scan_files", "default_range_to_image"]
+__all__ = ["Scan", "load_scan", "find_scan_files", "default_range_to_image", "head_extent"]
