@@ -84,3 +84,39 @@ def test_detector_finds_the_face_of_a_turned_mesh(head):
     truth = {n: p @ _rot_y(40.0).T for n, p in head.landmarks.items()}
     err = [np.linalg.norm(pts[n] - truth[n]) for n in ("right_eye_outer", "left_eye_outer", "upper_lip_top", "ibug31")]
     assert info["views"] and max(err) < 6.0, (info, err)
+
+
+def _mesh_scan(folder, head, colours=True):
+    """A mesh scan folder of our own head: an OBJ (+ texture) and scan.json."""
+    import json
+
+    from adapt.scan.rangeio import write_mesh_obj
+
+    folder.mkdir(parents=True)
+    write_mesh_obj(folder / "head.obj", head.vertices, head.faces, uv=head.uv if colours else None,
+                   texture=head.texture if colours else None)
+    (folder / "scan.json").write_text(json.dumps({"units": "mm", "range": "head.obj"}))
+    return folder
+
+
+def test_click_session_on_a_mesh_scan_clicks_its_front_view(tmp_path, head):
+    from adapt.click.session import ClickSession
+    from landmarks.io import read_landmarks
+
+    d = _mesh_scan(tmp_path / "mesh", head)
+    assert views.clicked_on_view(d)
+    sess = ClickSession([d], suggest=False)
+    try:
+        info = sess.scan(0)
+        view = sess._view(0)[0]
+        assert (info["width"], info["height"]) == view.size
+        names = ["right_eye_outer", "upper_lip_top"]
+        xy, _ = view.camera.project(np.array([head.landmarks[n] for n in names]) @ view.to_view.T, *view.size)
+        got = sess.lift(0, {n: list(p) for n, p in zip(names, xy)})["points"]
+        for n in names:
+            assert got[n]["ok"] and np.linalg.norm(np.array(got[n]["point"]) - head.landmarks[n]) < 1.0
+        sess.save(0, {n: list(p) for n, p in zip(names, xy)})
+    finally:
+        sess.server.server_close()
+    lm = read_landmarks(d / "landmarks.json")
+    assert lm.image == views.VIEW_IMAGE and lm.extra["view"]["size"] == list(view.size)

@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 import prototype
+from adapt.scan import views
 from adapt.scan.discovery import reflectance_path
 from adapt.scan.folder import load_scan
 from adapt.scan.rangeio import read_image
@@ -65,7 +66,7 @@ class ScanItem:
     """One scan of the session."""
 
     folder: Path
-    image: Path
+    image: Path | None  # None: a mesh scan, clicked on its rendered front view (adapt.scan.views)
     landmarks_file: Path
     done: bool = False
     seconds: float | None = None  # time spent on it in this session
@@ -104,7 +105,7 @@ class ClickSession:
         self.items = []
         for d in scan_dirs:
             d = Path(d)
-            img = reflectance_path(d)
+            img = None if views.clicked_on_view(d) else reflectance_path(d)
             lm = d / "landmarks.json"
             self.items.append(ScanItem(folder=d, image=img, landmarks_file=lm, done=is_finished(lm, names)))
         if not self.items:
@@ -118,6 +119,7 @@ class ClickSession:
         self.lock = threading.Lock()
         self._png = {}
         self._lifters = {}
+        self._views = {}
         self._suggest = {}
         self._reference = None
         self._ref_lock = threading.Lock()
@@ -194,10 +196,20 @@ class ClickSession:
             "redo": self.redo,
         }
 
+    def _view(self, i):
+        """The rendered front view of a mesh scan and its mesh (made once)."""
+        if i not in self._views:
+            scan = load_scan(self.items[i].folder)
+            self._views[i] = (views.mesh_view(scan.mesh, scan.meta, where=scan.files.get("range")), scan.mesh)
+        return self._views[i]
+
     def _image(self, i):
         it = self.items[i]
         if i not in self._png:
-            img = read_image(it.image)  # float32 RGB [0, 1], whatever the file format
+            if it.image is None:
+                img = self._view(i)[0].image.astype(np.float32) / 255.0
+            else:
+                img = read_image(it.image)  # float32 RGB [0, 1], whatever the file format
             import cv2  # lazy: cv2 is heavy; the session serves its page before any image
 
             u8 = np.clip(img * 255 + 0.5, 0, 255).astype(np.uint8)
@@ -275,7 +287,21 @@ class ClickSession:
                 self._lifters[i] = HeadfitError(f"cannot mesh the scan here ({e})")
         return self._lifters[i]
 
+    def _lift_on_view(self, i, points):
+        view, mesh = self._view(i)
+        res = {}
+        for name, xy in points.items():
+            try:
+                P, warns = views.lift_on_view(mesh, view, {name: (float(xy[0]), float(xy[1]))}, required=(name,))
+                res[name] = {"ok": True, "point": [round(float(c), 3) for c in P[name]],
+                             "warning": "; ".join(warns) or None}
+            except HeadfitError as e:
+                res[name] = {"ok": False, "error": e.message}
+        return {"available": True, "units": load_scan(self.items[i].folder).units, "points": res}
+
     def lift(self, i, points):
+        if self.items[i].image is None:
+            return self._lift_on_view(i, points)
         lf = self.lifter(i)
         if isinstance(lf, HeadfitError):
             return {"available": False, "error": str(lf), "points": {}}
@@ -307,8 +333,12 @@ class ClickSession:
                 old = None
         merged = dict(old.points) if old else {}
         merged.update(clean)  # points this page does not edit (iBUG, prototype extras) are kept
-        lm = Landmarks(image=it.image.name, points=merged, extra=dict(old.extra) if old else {},
-                       path=it.landmarks_file)
+        extra = dict(old.extra) if old else {}
+        if it.image is None:  # the pixels are the front view's: say which view
+            view = self._view(i)[0]
+            extra["view"] = {"yaw": view.yaw, "size": list(view.size)}
+        lm = Landmarks(image=views.VIEW_IMAGE if it.image is None else it.image.name, points=merged,
+                       extra=extra, path=it.landmarks_file)
         with self.lock:
             write_landmarks(it.landmarks_file, lm)
             it.saves += 1

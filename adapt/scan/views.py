@@ -17,20 +17,29 @@ sees its surface most squarely.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
+from adapt.scan.folder import find_scan_files
+from adapt.scan.rangeio import suffix
 from headfit.errors import HeadfitError
 from headfit.triangles import face_normals
 from landmarks import auto
 from landmarks.lift import mark_from_render
 
+#: Range files that are meshes (the scan has no registered face image of its own).
+MESH_SUFFIXES = (".ply", ".obj")
 #: Yaws (degrees, about the face's up axis) the detector looks from first, then all round.
 SEARCH_YAWS = (0.0, -30.0, 30.0)
 ALL_ROUND = (60.0, -60.0, 90.0, -90.0, 135.0, -135.0, 180.0)
 #: The view's size in pixels (the detector's input is resized to ~256 anyway; clicks need more).
 VIEW_SIZE = (768, 768)
+#: The name a landmark file gives for "the pixels of the mesh scan's rendered front view" (not a
+#: file: the view is rendered again from the mesh, the same way, whenever it is needed).
+VIEW_IMAGE = "front-view.png"
 #: Grey of a colourless scan's shaded view.
 GREY = (0.72, 0.72, 0.72)
 
@@ -88,6 +97,24 @@ def outward_faces(vertices, faces) -> np.ndarray:
     v, f = np.asarray(vertices, float), np.asarray(faces, np.int64)
     out = np.einsum("ij,ij->", face_normals(v, f), v[f].mean(1) - v.mean(0))
     return f[:, ::-1].copy() if out < 0 else f
+
+
+def clicked_on_view(folder) -> bool:
+    """True when the scan in ``folder`` is a mesh scan, whose clicks belong on its rendered front
+    view (its texture, if any, is an atlas, not a picture of the face), unless its landmark file
+    names an image file of the folder."""
+    folder = Path(folder)
+    if suffix(find_scan_files(folder)["range"]) not in MESH_SUFFIXES:
+        return False
+    lm = folder / "landmarks.json"
+    if lm.is_file():
+        try:
+            name = json.loads(lm.read_text()).get("image")
+        except (OSError, ValueError, AttributeError):
+            name = None
+        if isinstance(name, str) and name != VIEW_IMAGE and (folder / name).is_file():
+            return False
+    return True
 
 
 def _meshes(mesh, R):
