@@ -64,3 +64,29 @@ PAPER_SIX_IBUG = {
     "left_eye_outer": "ibug46",
     "upper_lip_top": "ibug52",
 }
+
+
+def required_from_ibug(points: dict, required=PAPER_SIX[:5]) -> tuple[dict, list]:
+    """Fill the required points a file lacks from their iBUG-68 equivalents (:data:`PAPER_SIX_IBUG`).
+
+    An iBUG-68 annotation (a ``.pts`` file, a detector's output, an ``.npy`` array) has no
+    paper names; five of the six are iBUG points (the hairline is estimated when absent).
+
+    Returns
+    -------
+    points : dict
+        A new dict: ``points`` plus each missing required name whose iBUG point is there.
+    taken : list of str
+        The names filled in this way (empty when nothing was missing or nothing could be).
+
+    Examples
+    --------
+    >>> pts, taken = required_from_ibug({"ibug37": (1, 2), "ibug40": (3, 4)})
+    >>> taken, pts["right_eye_outer"]
+    (['right_eye_outer', 'right_eye_inner'], (1, 2))
+    """
+    out = dict(points)
+    taken = [n for n in required if n not in points and PAPER_SIX_IBUG.get(n) in points]
+    for n in taken:
+        out[n] = points[PAPER_SIX_IBUG[n]]
+    return out, taken
