@@ -29,7 +29,10 @@ Landmarks on a hole of the scan (no measured triangle under the point, or only h
 triangles) are snapped to the nearest measured surface within ``snap_mm`` with a warning; farther
 away they fail naming the landmark and the file. On a filled hole the distance is measured in
 3D from the fill surface; off the scan, a click whose nearest surfaces differ in depth by more
-than :data:`EDGE_MM` (a silhouette) fails instead of snapping onto the wrong surface.
+than :data:`EDGE_MM` (a silhouette) fails instead of snapping onto the wrong surface. A
+*required* landmark (:meth:`Lifter.lift_required`) over a hole is placed instead: on the hole's
+fill, or on the measured surface within :data:`REQUIRED_SNAP_FACTOR` times ``snap_mm``.
+Landmarks read in 3D are not lifted, only checked to lie on F* (:func:`check_points3d`).
 """
 
 from __future__ import annotations
@@ -46,11 +49,15 @@ from headfit.units import mm_per_unit, mm_to_units
 from landmarks.checks import check_landmarks
 from landmarks.io import Landmarks
 from landmarks.names import REQUIRED
+from prototype.model import closest_surface_points
 
 #: Typical distance from the face surface to the head's vertical axis (mm); see module docstring.
 HEAD_RADIUS_MM = 80.0
 #: Default snapping tolerance for landmarks on holes, in millimetres.
 SNAP_MM = 3.0
+#: A required landmark over an unfilled hole is placed on the nearest measured surface up to this
+#: many times the snapping tolerance away (an eye corner at the edge of the eye's dropout).
+REQUIRED_SNAP_FACTOR = 3.0
 #: Depth jump (mm) beside a landmark off the scan above which snapping is refused (silhouette).
 EDGE_MM = 10.0
 #: Resolution of the cylindrical landmark image (the paper uses 512 x 512). It only has to show
@@ -279,16 +286,19 @@ class Lifter:
         k = int(np.argmax(score))
         return int(cand[k]), bary[k], pts[k]
 
-    def resolve(self, name, xy):
+    def resolve(self, name, xy, snap_mm: float | None = None):
         """Check a landmark against the surface; returns ``(pixel point, warning or None)``.
 
         A landmark whose pixel lies on no measured triangle is snapped to the nearest measured
-        surface if that is within ``snap_mm``; otherwise a :class:`HeadfitError` names it.
+        surface if that is within ``snap_mm`` (default: the lifter's); otherwise a
+        :class:`HeadfitError` names it.
         """
         p = np.asarray(xy, float)
         cand, _ = self._containing(p, self.measured)
         if len(cand):
             return p, None
+        tol_mm = self.snap_mm if snap_mm is None else snap_mm
+        tol = mm_to_units(tol_mm, self.units)
         if self._centres is None:
             self._mi = np.nonzero(self.measured)[0]
             if not len(self._mi):
@@ -307,10 +317,10 @@ class Lifter:
         mm = mm_per_unit(self.units)
         where = f"landmark {name} at ({p[0]:.1f}, {p[1]:.1f})"
         img_dist = float(d[j]) * self.units_per_px
-        if img_dist > self.snap:
+        if img_dist > tol:
             raise HeadfitError(
                 f"{where} lies on a hole of the scan, {img_dist * mm:.1f} mm from the nearest measured surface "
-                f"(tolerance {self.snap_mm:g} mm): move it onto the face", path=self.where)
+                f"(tolerance {tol_mm:g} mm): move it onto the face", path=self.where)
         # nudge a hair inside the triangle so the point location below is unambiguous
         qj = q[j] + 1e-6 * (t[j].mean(0) - q[j])
         Q = self.lift_texture(name, qj)
@@ -331,10 +341,10 @@ class Lifter:
                     f"{where} lies off the scan at a depth edge (the nearest surfaces are {spread * mm:.0f} mm "
                     "apart in depth): move it onto the face", path=self.where)
             dist = img_dist
-        if dist > self.snap:
+        if dist > tol:
             raise HeadfitError(
                 f"{where} lies on a hole of the scan; the nearest measured surface is {dist * mm:.1f} mm away "
-                f"in 3D (tolerance {self.snap_mm:g} mm): move it onto the face", path=self.where)
+                f"in 3D (tolerance {tol_mm:g} mm): move it onto the face", path=self.where)
         warn = (f"{name} at ({p[0]:.1f}, {p[1]:.1f}) lies on a hole of the scan; snapped {dist * mm:.2f} mm "
                 f"({d[j]:.1f} px) to the nearest measured surface")
         return qj, warn
@@ -529,6 +539,53 @@ class Lifter:
             raise HeadfitError(f"unknown lifting method {method!r} (expected 'cylindrical' or 'texture')")
         return P, warn
 
+    def lift_required(self, name, xy, method="cylindrical"):
+        """Lift a landmark the run cannot do without: as :meth:`lift`, and over a hole placed
+        rather than refused. Returns ``(point3d, warning or None)``.
+
+        Scanners lose the eyes (dark, specular), so an eye corner often sits at a hole's edge,
+        beyond the snapping tolerance. Such a point goes onto the hole's fill where F* has one
+        under it (its synthetic vertices: F*'s own estimate of the surface there), else onto the
+        nearest measured surface if that is within :data:`REQUIRED_SNAP_FACTOR` times the
+        tolerance, with a warning naming it and the distance. Beyond that, or when
+        :meth:`lift` refused it for another reason (a depth edge, a measured surface the
+        cylinder cannot see), its error stands.
+        """
+        try:
+            return self.lift(name, xy, method)
+        except HeadfitError as e:
+            refused = e
+        p = np.asarray(xy, float)
+        allc, allb = self._containing(p)
+        if len(allc) and self.measured[allc].any():
+            raise refused  # not a hole: measured triangles are under it
+        mm = mm_per_unit(self.units)
+        if len(allc):  # a filled hole
+            P = self.lift_cylindrical(name, p) if method == "cylindrical" else self._pick_front(allc, allb)[2]
+            d = self.distance_to_measured(P) * mm
+            return P, (f"required landmark {name} at ({p[0]:.1f}, {p[1]:.1f}) lies on a filled hole of the scan, "
+                       f"{d:.1f} mm from the nearest measured surface (snap tolerance {self.snap_mm:g} mm): "
+                       "placed on the hole's fill")
+        wide = REQUIRED_SNAP_FACTOR * self.snap_mm
+        try:
+            q, warn = self.resolve(name, p, snap_mm=wide)
+        except HeadfitError as e:
+            tol = f"(tolerance {wide:g} mm)"
+            if tol not in e.message:  # a depth edge: no surface to place it on
+                raise
+            raise HeadfitError(e.message.replace(tol, f"(tolerance {wide:g} mm for a required landmark)"),
+                               path=self.where) from None
+        P = self.lift_cylindrical(name, q) if method == "cylindrical" else self.lift_texture(name, q)
+        return P, (f"required landmark {warn} (beyond the {self.snap_mm:g} mm snap tolerance; a required "
+                   f"landmark is placed up to {wide:g} mm away)")
+
+    def distance_to_measured(self, P) -> float:
+        """Distance (scan units) in 3D from ``P`` to the nearest measured (not hole-fill) triangle."""
+        if not self.measured.any():
+            raise HeadfitError("the target mesh has no measured triangles", path=self.where)
+        q, _ = closest_surface_points(self.v, self.f[self.measured], np.asarray(P, float)[None])
+        return float(np.linalg.norm(q[0] - P))
+
 
 def lift_landmarks(target, lm, method: str = "cylindrical", required=REQUIRED, snap_mm: float = SNAP_MM,
                    lifter: Lifter | None = None):
@@ -573,7 +630,7 @@ def lift_landmarks(target, lm, method: str = "cylindrical", required=REQUIRED, s
     out, dropped = {}, []
     for name, xy in lm.points.items():
         try:
-            P, w = lifter.lift(name, xy, method)
+            P, w = lifter.lift_required(name, xy, method) if name in required else lifter.lift(name, xy, method)
         except HeadfitError as e:
             if name in required:
                 raise
@@ -584,6 +641,64 @@ def lift_landmarks(target, lm, method: str = "cylindrical", required=REQUIRED, s
             warnings.append(w)
     if dropped:
         warnings.append(f"{len(dropped)} optional landmarks that do not lift were left out: {'; '.join(dropped)}")
+    return out, warnings
+
+
+def check_points3d(target, points: dict, required=REQUIRED, snap_mm: float = SNAP_MM, where=None):
+    """Check 3D landmarks (a 3D landmark file, already in the target's units) against F*.
+
+    Nothing is lifted or moved: each point is kept as given if it lies within ``snap_mm`` of F*
+    (hole fills included, measured in 3D to the closest surface point).
+
+    Parameters
+    ----------
+    target : TargetMesh-like
+        ``vertices``, ``faces`` and optionally ``units``.
+    points : dict of str to (3,) array
+        In the target's frame and units.
+    required : sequence of str
+        Names that must be present and on the scan.
+    snap_mm : float
+        How far from F* a point may be (millimetres).
+    where : str, optional
+        The landmark file, for messages.
+
+    Returns
+    -------
+    points3d : dict of str to (3,) ndarray
+        The points on the scan, unchanged.
+    warnings : list of str
+        One naming the optional points left out and their distances, if any.
+
+    Raises
+    ------
+    HeadfitError
+        A required point missing, or farther than ``snap_mm`` from F* (naming it and the distance).
+    """
+    missing = [n for n in required if n not in points]
+    if missing:
+        more = f" (and {len(missing) - 1} more: {', '.join(missing[1:])})" if len(missing) > 1 else ""
+        raise HeadfitError(f"required landmark {missing[0]} is missing{more}", path=where)
+    if not points:
+        return {}, []
+    units = getattr(target, "units", "mm") or "mm"
+    names = list(points)
+    x = np.array([np.asarray(points[n], float) for n in names])
+    q, _ = closest_surface_points(target.vertices, target.faces, x)
+    dist = np.linalg.norm(q - x, axis=1) * mm_per_unit(units)
+    out, dropped = {}, []
+    for n, p, d in zip(names, x, dist):
+        if d <= snap_mm:
+            out[n] = p
+        elif n in required:
+            raise HeadfitError(f"landmark {n} is {d:.1f} mm from the scan's surface (tolerance {snap_mm:g} mm): "
+                               "is the file in the scan's frame and units?", path=where)
+        else:
+            dropped.append(f"{n} ({d:.1f} mm)")
+    warnings = []
+    if dropped:
+        warnings.append(f"{len(dropped)} 3D landmarks farther than {snap_mm:g} mm from the scan were "
+                        f"left out: {', '.join(dropped)}")
     return out, warnings
 
 
