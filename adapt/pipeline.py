@@ -36,10 +36,10 @@ from headfit.triangles import unit_face_normals
 from headfit.units import mm_per_unit
 from landmarks import auto
 from landmarks.checks import check_head_size, check_lifted
-from landmarks.io import Landmarks, read_landmarks
-from landmarks.lift import Lifter, lift_landmarks
+from landmarks.io import Landmarks, Points3D, read_landmark_file
+from landmarks.lift import Lifter, check_points3d, lift_landmarks
 from landmarks.merge import merge_clicks_and_suggestions
-from landmarks.names import PAPER_SIX, REQUIRED
+from landmarks.names import PAPER_SIX, PAPER_SIX_IBUG, REQUIRED, required_from_ibug
 from prototype.surface_points import embed_points
 
 
@@ -602,23 +602,51 @@ def _report(head, glob: _GlobalStage, fit, target, clicked, method, fit_max_dist
 def read_points(scan, target, landmarks_file=None, auto_landmarks=False, warnings=None):
     """Landmarks of a scan, lifted: the clicks (the given file or the folder's landmarks.json),
     the detector's suggestions (``auto_landmarks``), or both — the clicks win and the detector
-    supplies the rest, carried onto the clicks (:mod:`landmarks.merge`)."""
+    supplies the rest, carried onto the clicks (:mod:`landmarks.merge`).
+
+    The file may be any landmark file (:func:`landmarks.io.read_landmark_file`): 2D clicks
+    (``landmarks.json``, an iBUG ``.pts`` on the scan's reflectance) are lifted; 3D points
+    (``.pp``, ``.npy``, ``.txt``, a JSON of ``[x, y, z]``, in the scan's units unless the JSON
+    says otherwise) are only checked to lie on F* (:func:`landmarks.lift.check_points3d`). A
+    file with iBUG-68 names only gives the required points from ibug37/40/43/46/52, with a
+    warning. Returns ``(points3d, landmarks)``: the lifted points and what was read."""
     warnings = [] if warnings is None else warnings
     f = landmarks_file if landmarks_file is not None else (
         scan.files.get("landmarks") or Path(scan.folder) / "landmarks.json")
     has_clicks = landmarks_file is not None or Path(f).exists()
-    if not auto_landmarks:
-        if not has_clicks:
-            raise HeadfitError("no landmarks.json in the scan folder (click them with `headfit click`, "
-                               "or give a landmark file, or ask for automatic landmarks)", path=scan.folder,
-                               options=("landmarks_file", "auto_landmarks"))
-        lm = read_landmarks(f)  # refuses names given twice (json would keep the last silently)
-        pts, w = lift_landmarks(target, lm, required=REQUIRED)
-        warnings.extend(w)
-        return pts, lm
-    suggestion = auto.suggest(scan.reflectance)
+    if not auto_landmarks and not has_clicks:
+        raise HeadfitError("no landmarks.json in the scan folder (click them with `headfit click`, "
+                           "or give a landmark file, or ask for automatic landmarks)", path=scan.folder,
+                           options=("landmarks_file", "auto_landmarks"))
     image = Path(scan.files.get("reflectance", "reflectance.png")).name
-    clicks = read_landmarks(f) if has_clicks else None
+    # refuses names given twice (json would keep the last silently)
+    clicks = read_landmark_file(f, image=image) if has_clicks else None
+    if isinstance(clicks, Points3D):
+        given, taken = required_from_ibug(clicks.in_units(target.units or "mm"), REQUIRED)
+    elif clicks is not None:
+        given, taken = required_from_ibug(clicks.points, REQUIRED)
+        clicks = dataclasses.replace(clicks, points=given)
+    if clicks is not None and taken:
+        warnings.append(f"{clicks.where()}: {', '.join(taken)} taken from their iBUG-68 points "
+                        f"({', '.join(PAPER_SIX_IBUG[n] for n in taken)})")
+    if isinstance(clicks, Points3D):
+        pts, w = check_points3d(target, given, required=() if auto_landmarks else REQUIRED, where=clicks.where())
+        warnings.extend(w)
+        if not auto_landmarks:
+            return pts, clicks
+        # 3D points win; the detector's suggestions, lifted, supply the rest (no 2D warp to carry
+        # them onto the file's points: those are not on the image)
+        suggestion = auto.suggest(scan.reflectance)
+        rest = {n: xy for n, xy in suggestion.points.items() if n not in pts}
+        lm = Landmarks(image=image, points=rest, extra={"suggested": sorted(rest)}, path=clicks.path)
+        lifted = _lift_keeping_what_lifts(target, lm, warnings, required=[n for n in REQUIRED if n not in pts])
+        warnings.append(f"{len(pts)} landmarks from the 3D file, {len(lifted)} more from the detector")
+        return {**lifted, **pts}, clicks
+    if not auto_landmarks:
+        pts, w = lift_landmarks(target, clicks, required=REQUIRED)
+        warnings.extend(w)
+        return pts, clicks
+    suggestion = auto.suggest(scan.reflectance)
     if clicks is not None and clicks.image != image:
         warnings.append(f"the clicks are on {clicks.image}, the detector ran on {image}: clicks only")
         pts, w = lift_landmarks(target, clicks, required=REQUIRED)
@@ -639,16 +667,21 @@ def read_points(scan, target, landmarks_file=None, auto_landmarks=False, warning
     return _lift_keeping_what_lifts(target, lm, warnings), lm
 
 
-def _lift_keeping_what_lifts(target, lm, warnings) -> dict:
+def _lift_keeping_what_lifts(target, lm, warnings, required=REQUIRED) -> dict:
     """Lift every point; one that does not lift (the jaw line beyond the silhouette, say) is
-    dropped with a warning rather than stopping the run, unless it is a required one (eyes, lip)."""
+    dropped with a warning rather than stopping the run, unless it is a required one (eyes,
+    lip), which is placed over a hole rather than refused where it can be
+    (:meth:`landmarks.lift.Lifter.lift_required`)."""
     lifter = Lifter(target, where="suggested landmarks")
     pts, dropped = {}, []
     for name, xy in lm.points.items():
         try:
-            P, w = lifter.lift(name, xy, "cylindrical")
+            if name in required:
+                P, w = lifter.lift_required(name, xy, "cylindrical")
+            else:
+                P, w = lifter.lift(name, xy, "cylindrical")
         except HeadfitError:
-            if name in REQUIRED:
+            if name in required:
                 raise
             dropped.append(name)
             continue
