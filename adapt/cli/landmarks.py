@@ -9,8 +9,12 @@ def register(sub):
     scans = "scan folders, or folders of scan folders"
     s = acts.add_parser("suggest", help="detect landmarks automatically (needs the 'auto' extra)",
                         description="Detect the six landmarks (and iBUG-68 with --ibug) on each scan's "
-                        "reflectance and write them into its landmarks.json.")
-    s.add_argument("scans", nargs="+", metavar="SCAN_DIR", help=scans)
+                        "reflectance and write them into its landmarks.json; on a plain image (PNG, JPEG, "
+                        "PPM, TIFF...) write IMAGE_STEM.landmarks.json beside it (or -o FILE for one image). "
+                        "Grey and low-contrast photos are normalised first; in a photo of several people "
+                        "the largest face is used. Exit 2 if a face is not found in an image.")
+    s.add_argument("scans", nargs="+", metavar="SCAN_DIR|IMAGE", help=scans + ", or image files")
+    s.add_argument("-o", "--output", metavar="FILE", help="landmark file to write (one image only)")
     s.add_argument("--force", action="store_true", help="overwrite the six landmarks of an existing landmarks.json")
     s.add_argument("--ibug", action="store_true", help="also write ibug01..ibug68")
     c = acts.add_parser("convert", help="convert an iBUG .pts file to landmarks.json (pixel convention fixed)")
@@ -60,39 +64,143 @@ def _swap(args) -> int:
 
 
 def _suggest(args) -> int:
+    from pathlib import Path
+
     from headfit.errors import HeadfitError
-    from adapt.scan.rangeio import read_image
     from landmarks import auto
-    from landmarks.io import Landmarks, read_landmarks, write_landmarks
-    from landmarks.names import IBUG68, PAPER_SIX
+    from landmarks.io import Landmarks, read_landmarks
     from adapt.scan.discovery import expand_scan_dirs, reflectance_path
 
+    images = [Path(p) for p in args.scans if _is_image(p)]
+    scan_args = [p for p in args.scans if not _is_image(p)]
+    if args.output and (len(images) != 1 or scan_args):
+        raise HeadfitError("-o names the landmark file of one image: give exactly one image with it")
+    outs = [_image_output(img, args.output) for img in images]  # refusals before any detection
+    paths = [o.resolve() for o, _ in outs]
+    for i, o in enumerate(paths):
+        if o in paths[:i]:
+            raise HeadfitError(f"two images would write the same landmark file ({images[paths.index(o)]}, "
+                               f"{images[i]}): suggest on them one at a time with -o", path=outs[i][0])
+    scan_dirs = expand_scan_dirs(scan_args) if scan_args else []
     auto.require()  # one line naming the missing module and the pinned install command
     failed = 0
-    for d in expand_scan_dirs(args.scans):
+    missed = _suggest_images(images, outs, args) if images else 0
+    for d in scan_dirs:
         img_path = reflectance_path(d)
-        try:
-            s = auto.suggest(read_image(img_path))
-        except HeadfitError as e:
-            print(f"{d}: {e.message}")
+        s = _detected(auto.suggest, img_path, d)
+        if s is None:
             failed += 1
             continue
         f = d / "landmarks.json"
-        lm = read_landmarks(f) if f.is_file() else Landmarks(image=img_path.name)
-        names = list(PAPER_SIX) + (list(IBUG68) if args.ibug else [])
-        kept = [n for n in names if n in lm.points and not args.force]
-        for n in names:
-            if n not in kept:
-                lm.points[n] = s.points[n]
-        backup = write_landmarks(f, lm)
-        if backup:
-            print(f"{f}: the previous file is kept as {backup.name}")
-        low = ", ".join(f"{n} ({s.confidence[n]:.2f})" for n in s.low_confidence)
-        print(f"{f}: {len(names) - len(kept)} suggested in {s.seconds * 1000:.0f} ms"
-              + (f", kept {len(kept)} existing (--force to replace)" if kept else "")
-              + (f"; check first: {low}" if low else ""))
+        _write_suggestion(f, read_landmarks(f) if f.is_file() else Landmarks(image=img_path.name), s, args)
     auto.close()
-    return 1 if failed else 0
+    return 2 if missed else 1 if failed else 0
+
+
+#: What ``suggest`` takes for a plain image rather than a scan folder (by suffix).
+_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".ppm", ".pgm", ".pnm", ".bmp", ".tif", ".tiff", ".exr", ".webp")
+
+
+def _is_image(arg) -> bool:
+    from pathlib import Path
+
+    p = Path(arg)
+    return p.suffix.lower() in _IMAGE_SUFFIXES and not p.is_dir()
+
+
+def _image_output(image, output):
+    """The landmark file for a plain image, checked before any work: ``-o`` or
+    ``<stem>.landmarks.json`` beside it; returns ``(path, existing Landmarks or None)``. An
+    existing landmark file of the same image is edited (its points kept unless --force, the
+    earlier version backed up, as for scans); anything else there is never replaced unless
+    headfit wrote it (the output rule)."""
+    from pathlib import Path
+
+    from headfit.atomic import check_output_file
+    from headfit.errors import HeadfitError
+    from landmarks.io import read_landmarks
+
+    img = Path(image)
+    if not img.is_file():
+        raise HeadfitError("image not found", path=img)
+    out = Path(output) if output else img.with_name(f"{img.stem}.landmarks.json")
+    if out.suffix.lower() != ".json":
+        raise HeadfitError("landmark files are JSON: name it FILE.json", path=out)
+    name = _image_name(img, out)
+    if out.is_file():
+        try:
+            old = read_landmarks(out)
+        except HeadfitError:
+            old = None  # not a landmark file: the output rule below decides
+        if old is not None:
+            if old.image != name:
+                raise HeadfitError(f"holds the landmarks of {old.image}, not of {name}: choose another file",
+                                   path=out)
+            return out, old
+    check_output_file(out, inputs=[img])
+    return out, None
+
+
+def _image_name(img, out) -> str:
+    """The image's name relative to the landmark file's folder (what the file records)."""
+    import os
+    from pathlib import Path
+
+    from headfit.errors import HeadfitError
+
+    rel = Path(os.path.relpath(img.resolve(), out.resolve().parent))
+    if ".." in rel.parts:
+        raise HeadfitError(f"a landmark file names its image relative to its own folder: write it in "
+                           f"{img.resolve().parent} or a folder above it", path=out)
+    return rel.as_posix()
+
+
+def _suggest_images(images, outs, args) -> int:
+    """Suggest on each plain image and write its landmark file; the number missed (one line each)."""
+    from landmarks import auto
+    from landmarks.io import Landmarks
+
+    missed = 0
+    for img, (out, old) in zip(images, outs):
+        s = _detected(auto.suggest_photo, img, img)
+        if s is None:
+            missed += 1
+            continue
+        name = _image_name(img, out)
+        _write_suggestion(out, old if old is not None else Landmarks(image=name), s, args, f" on {name}")
+    return missed
+
+
+def _detected(detect, image_path, label):
+    """``detect(image)``, or None after one line naming ``label`` (no face, unreadable image)."""
+    from adapt.scan.rangeio import read_image
+    from headfit.errors import HeadfitError
+
+    try:
+        return detect(read_image(image_path))
+    except HeadfitError as e:
+        print(f"{label}: {e.message}")
+        return None
+
+
+def _write_suggestion(path, lm, s, args, on="") -> None:
+    """Put suggestion ``s`` into ``lm`` (points there kept unless --force), write it, say so."""
+    from landmarks.io import write_landmarks
+    from landmarks.names import IBUG68, PAPER_SIX
+
+    names = list(PAPER_SIX) + (list(IBUG68) if args.ibug else [])
+    kept = [n for n in names if n in lm.points and not args.force]
+    for n in names:
+        if n not in kept:
+            lm.points[n] = s.points[n]
+    backup = write_landmarks(path, lm)
+    if backup:
+        print(f"{path}: the previous file is kept as {backup.name}")
+    low = ", ".join(f"{n} ({s.confidence[n]:.2f})" for n in s.low_confidence)
+    print(f"{path}: {len(names) - len(kept)} suggested{on} in {s.seconds * 1000:.0f} ms"
+          + (f", kept {len(kept)} existing (--force to replace)" if kept else "")
+          + (f" ({'; '.join(s.notes)})" if getattr(s, "notes", None) else "")
+          + (f"; check first: {low}" if low else ""))
 
 
 def _check(args) -> int:
