@@ -26,6 +26,7 @@ from adapt.fit.intersect import TargetIntersector
 from adapt.fit.lips import LIP_POINTS, mouth_corners
 from adapt.fit.profile import PROFILE_POINTS, profile_points
 from adapt.head import Head, bind_rig
+from adapt.points import read_points
 from adapt.scan.folder import load_scan
 from adapt.scan.meshing import build_target
 from headfit.atomic import check_output_dir
@@ -34,12 +35,8 @@ from headfit.jsonio import jsonable
 from headfit.memo import LRU, content_key
 from headfit.triangles import unit_face_normals
 from headfit.units import mm_per_unit
-from landmarks import auto
 from landmarks.checks import check_head_size, check_lifted
-from landmarks.io import Landmarks, Points3D, read_landmark_file
-from landmarks.lift import Lifter, check_points3d, lift_landmarks
-from landmarks.merge import merge_clicks_and_suggestions
-from landmarks.names import PAPER_SIX, PAPER_SIX_IBUG, REQUIRED, required_from_ibug
+from landmarks.names import PAPER_SIX, REQUIRED
 from prototype.surface_points import embed_points
 
 
@@ -329,6 +326,14 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
         refine_counts = refined.counts
     t = _timer(timings, "refine", t)
     fit, fit_max_distance = _local_stage(proto, glob, target_frame, start, clicked, method, max_distance)
+    if dense and fit.counts.get("flipped", 0):
+        # the refined start left folds the local fit could not relax: the fit from the aligned
+        # prototype instead, when it has fewer (a scan with surfaces inside the mouth, say)
+        plain, _ = _local_stage(proto, glob, target_frame, aligned, clicked, method, max_distance)
+        if plain.counts.get("flipped", 0) < fit.counts["flipped"]:
+            warnings.append(f"the dense refinement left {fit.counts['flipped']} triangles turned over; "
+                            "the head is fitted without it")
+            fit, refine_counts = plain, {**refine_counts, "used": False}
     if dense:
         fit.counts["refine"] = refine_counts
     head_vertices = apply(glob.alignment.frame_to_head, fit.vertices)
@@ -461,8 +466,11 @@ def _refine_stage(proto, glob: _GlobalStage, target_frame, aligned, clicked):
     masks = getattr(proto, "masks", {}) or {}
     n = len(aligned)
     never = np.asarray(masks.get("interior", np.zeros(n, bool)), bool) | _slit_rims(masks, n)
-    # the clicks, and the brows found in the colour (which the relief cannot show the refinement)
-    held = {**clicked, **{m: p for m, p in glob.lm_target.items() if m.startswith("brows_")}}
+    # the clicks, and the brows found in the colour (which the relief cannot show the refinement);
+    # not the jaw contour (iBUG 1–17): the face's outline in the image, not a point of the surface
+    jaw = {f"ibug{i:02d}" for i in range(1, 18)}
+    held = {**{m: p for m, p in clicked.items() if m not in jaw},
+            **{m: p for m, p in glob.lm_target.items() if m.startswith("brows_")}}
     names = [m for m in held if m.removeprefix("brows_") in proto.landmark_tri]
     tri = {m: proto.landmark_tri[m.removeprefix("brows_")] for m in names}
     rows = refine.landmark_rows(proto.faces, n, tri, names)
@@ -598,101 +606,6 @@ def _report(head, glob: _GlobalStage, fit, target, clicked, method, fit_max_dist
     }
 
 
-# --------------------------------------------------------------------------- files
-def read_points(scan, target, landmarks_file=None, auto_landmarks=False, warnings=None):
-    """Landmarks of a scan, lifted: the clicks (the given file or the folder's landmarks.json),
-    the detector's suggestions (``auto_landmarks``), or both — the clicks win and the detector
-    supplies the rest, carried onto the clicks (:mod:`landmarks.merge`).
-
-    The file may be any landmark file (:func:`landmarks.io.read_landmark_file`): 2D clicks
-    (``landmarks.json``, an iBUG ``.pts`` on the scan's reflectance) are lifted; 3D points
-    (``.pp``, ``.npy``, ``.txt``, a JSON of ``[x, y, z]``, in the scan's units unless the JSON
-    says otherwise) are only checked to lie on F* (:func:`landmarks.lift.check_points3d`). A
-    file with iBUG-68 names only gives the required points from ibug37/40/43/46/52, with a
-    warning. Returns ``(points3d, landmarks)``: the lifted points and what was read."""
-    warnings = [] if warnings is None else warnings
-    f = landmarks_file if landmarks_file is not None else (
-        scan.files.get("landmarks") or Path(scan.folder) / "landmarks.json")
-    has_clicks = landmarks_file is not None or Path(f).exists()
-    if not auto_landmarks and not has_clicks:
-        raise HeadfitError("no landmarks.json in the scan folder (click them with `headfit click`, "
-                           "or give a landmark file, or ask for automatic landmarks)", path=scan.folder,
-                           options=("landmarks_file", "auto_landmarks"))
-    image = Path(scan.files.get("reflectance", "reflectance.png")).name
-    # refuses names given twice (json would keep the last silently)
-    clicks = read_landmark_file(f, image=image) if has_clicks else None
-    if isinstance(clicks, Points3D):
-        given, taken = required_from_ibug(clicks.in_units(target.units or "mm"), REQUIRED)
-    elif clicks is not None:
-        given, taken = required_from_ibug(clicks.points, REQUIRED)
-        clicks = dataclasses.replace(clicks, points=given)
-    if clicks is not None and taken:
-        warnings.append(f"{clicks.where()}: {', '.join(taken)} taken from their iBUG-68 points "
-                        f"({', '.join(PAPER_SIX_IBUG[n] for n in taken)})")
-    if isinstance(clicks, Points3D):
-        pts, w = check_points3d(target, given, required=() if auto_landmarks else REQUIRED, where=clicks.where())
-        warnings.extend(w)
-        if not auto_landmarks:
-            return pts, clicks
-        # 3D points win; the detector's suggestions, lifted, supply the rest (no 2D warp to carry
-        # them onto the file's points: those are not on the image)
-        suggestion = auto.suggest(scan.reflectance)
-        rest = {n: xy for n, xy in suggestion.points.items() if n not in pts}
-        lm = Landmarks(image=image, points=rest, extra={"suggested": sorted(rest)}, path=clicks.path)
-        lifted = _lift_keeping_what_lifts(target, lm, warnings, required=[n for n in REQUIRED if n not in pts])
-        warnings.append(f"{len(pts)} landmarks from the 3D file, {len(lifted)} more from the detector")
-        return {**lifted, **pts}, clicks
-    if not auto_landmarks:
-        pts, w = lift_landmarks(target, clicks, required=REQUIRED)
-        warnings.extend(w)
-        return pts, clicks
-    suggestion = auto.suggest(scan.reflectance)
-    if clicks is not None and clicks.image != image:
-        warnings.append(f"the clicks are on {clicks.image}, the detector ran on {image}: clicks only")
-        pts, w = lift_landmarks(target, clicks, required=REQUIRED)
-        warnings.extend(w)
-        return pts, clicks
-    if clicks is None:
-        lm = Landmarks(image=image, points=dict(suggestion.points), extra={"suggested": True})
-        low = list(suggestion.low_confidence)
-    else:
-        points, source, _ = merge_clicks_and_suggestions(clicks.points, suggestion.points, suggestion.confidence)
-        suggested = sorted(n for n, s in source.items() if s == "suggested")
-        lm = Landmarks(image=image, points=points, extra={**clicks.extra, "suggested": suggested})
-        warnings.append(f"{len(points) - len(suggested)} clicked landmarks, {len(suggested)} more from the "
-                        "detector carried onto the clicks")
-        low = [n for n in suggestion.low_confidence if source.get(n) == "suggested"]
-    if low:
-        warnings.append(f"low-confidence suggested landmarks: {', '.join(low)}")
-    return _lift_keeping_what_lifts(target, lm, warnings), lm
-
-
-def _lift_keeping_what_lifts(target, lm, warnings, required=REQUIRED) -> dict:
-    """Lift every point; one that does not lift (the jaw line beyond the silhouette, say) is
-    dropped with a warning rather than stopping the run, unless it is a required one (eyes,
-    lip), which is placed over a hole rather than refused where it can be
-    (:meth:`landmarks.lift.Lifter.lift_required`)."""
-    lifter = Lifter(target, where="suggested landmarks")
-    pts, dropped = {}, []
-    for name, xy in lm.points.items():
-        try:
-            if name in required:
-                P, w = lifter.lift_required(name, xy, "cylindrical")
-            else:
-                P, w = lifter.lift(name, xy, "cylindrical")
-        except HeadfitError:
-            if name in required:
-                raise
-            dropped.append(name)
-            continue
-        pts[name] = P
-        if w:
-            warnings.append(w)
-    if dropped:
-        warnings.append(f"{len(dropped)} suggested landmarks off the scan dropped: {', '.join(dropped)}")
-    return pts
-
-
 def _prototype_label(prototype) -> str:
     """How report.json names the prototype: its path, "default", or an object's name (not its
     repr, which prints every array and costs more than the adaptation)."""
@@ -721,6 +634,28 @@ def adapt_scan(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_land
     return _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, method, preview)
 
 
+#: The skin of a head whose scan has no colour, unless scan.json says otherwise (RGB in [0, 1]).
+DEFAULT_SKIN_TONE = (0.80, 0.62, 0.52)
+
+
+def skin_tone(scan) -> tuple:
+    """scan.json's ``"skin_tone"`` (three numbers in [0, 1], or ``"#rrggbb"``), else
+    :data:`DEFAULT_SKIN_TONE`."""
+    tone = scan.meta.get("skin_tone")
+    if tone is None:
+        return DEFAULT_SKIN_TONE
+    where = scan.files.get("scan_json")
+    if isinstance(tone, str) and len(tone) == 7 and tone.startswith("#"):
+        try:
+            return tuple(int(tone[i:i + 2], 16) / 255.0 for i in (1, 3, 5))
+        except ValueError:
+            pass
+    elif isinstance(tone, (list, tuple)) and len(tone) == 3 and all(isinstance(c, (int, float)) for c in tone) \
+            and all(0.0 <= c <= 1.0 for c in tone):
+        return tuple(float(c) for c in tone)
+    raise HeadfitError("'skin_tone' must be [r, g, b] in 0..1 or \"#rrggbb\"", path=where)
+
+
 def _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, method, preview) -> dict:
     t_start = time.perf_counter()
     timings: dict = {}
@@ -732,13 +667,20 @@ def _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, me
     proto = load_prototype(prototype)
     t = _timer(timings, "prototype", t)
     scan = load_scan(scan_dir)
+    warnings.extend(scan.meta.get("_warnings", []))  # what loading assumed (units guessed, say)
     t = _timer(timings, "load", t)
     target = build_target(scan)
     t = _timer(timings, "mesh", t)
     pts, lm = read_points(scan, target, landmarks_file, auto_landmarks, warnings)
     check_lifted(pts, target, lm, scan)  # the checks `headfit landmarks check` runs too
     t = _timer(timings, "landmarks", t)
-    head = adapt_target(target, pts, proto, method, timings=timings, warnings=warnings)
+    colourless = str(scan.meta.get("_texture", "")).startswith("none")
+    head = adapt_target(target, pts, proto, method, timings=timings, warnings=warnings, texture=not colourless)
+    if colourless:
+        tone = skin_tone(scan)
+        head.texture = tx.tinted(proto.texture, tone)
+        warnings.append("the mesh scan has no colour: the head has the prototype's skin in the tone "
+                        f"({', '.join(f'{c:.2f}' for c in tone)}); scan.json \"skin_tone\": [r, g, b] sets it")
     t = time.perf_counter()
     rep = head.report
     rep["inputs"] = {"scan": str(Path(scan_dir)), "landmarks": str(landmarks_file or lm.where()),

@@ -46,7 +46,7 @@ def test_few_clicks_still_carry_the_detector_over(n_clicks):
 def test_adapt_with_clicks_and_the_detector_merges_them(tmp_path, monkeypatch):
     """``--auto-landmarks`` beside a landmarks.json: the six as clicked, the other 68 from the
     detector carried onto them; no error, a warning that says so."""
-    from adapt import pipeline
+    from adapt import pipeline, points
     from adapt.demo import make_demo_scan
     from adapt.scan.folder import load_scan
     from adapt.scan.meshing import build_target
@@ -59,7 +59,7 @@ def test_adapt_with_clicks_and_the_detector_merges_them(tmp_path, monkeypatch):
     lm_file.write_text(json.dumps({"image": everything["image"], "points": clicks}))
     found = _affine({n: gt[n] for n in list(IBUG68) + list(PAPER_SIX) if n in gt}, scale=1.03, shift=(4.0, 3.0))
     fake = SimpleNamespace(points=found, confidence={n: 0.9 for n in found}, low_confidence=[])
-    monkeypatch.setattr(pipeline.auto, "suggest", lambda image: fake)
+    monkeypatch.setattr(points.auto, "suggest", lambda image: fake)
     scan = load_scan(scan_dir)
     warnings = []
     pts, lm = pipeline.read_points(scan, build_target(scan), auto_landmarks=True, warnings=warnings)

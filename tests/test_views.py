@@ -120,3 +120,62 @@ def test_click_session_on_a_mesh_scan_clicks_its_front_view(tmp_path, head):
         sess.server.server_close()
     lm = read_landmarks(d / "landmarks.json")
     assert lm.image == views.VIEW_IMAGE and lm.extra["view"]["size"] == list(view.size)
+
+
+def test_adapt_a_mesh_scan_clicked_on_its_view(tmp_path, head):
+    """Clicks saved on the front view (as the clicking page saves them) adapt a mesh scan; a
+    colourless one keeps the prototype's skin in a tone scan.json can set, and says so."""
+    import json
+
+    from adapt.pipeline import adapt_scan
+    from landmarks.io import Landmarks, write_landmarks
+    from landmarks.names import REQUIRED
+
+    for colours in (True, False):
+        d = _mesh_scan(tmp_path / f"mesh{colours}", head, colours=colours)
+        if not colours:
+            meta = json.loads((d / "scan.json").read_text())
+            (d / "scan.json").write_text(json.dumps({**meta, "skin_tone": "#c08060"}))
+        view = views.mesh_view(SimpleNamespace(vertices=head.vertices, faces=head.faces, uv=None, texture=None,
+                                               colors=None), {})
+        names = list(REQUIRED) + ["ibug31", "ibug09", "ibug58"]
+        xy, _ = view.camera.project(np.array([head.landmarks[n] for n in names]) @ view.to_view.T, *view.size)
+        write_landmarks(d / "landmarks.json", Landmarks(image=views.VIEW_IMAGE, points={n: tuple(p) for n, p in
+                                                                                          zip(names, xy)},
+                                                        extra={"view": {"yaw": 0.0, "size": list(view.size)}}))
+        rep = adapt_scan(d, tmp_path / f"out{colours}", preview=False)
+        assert rep["landmark_residual_mean_mm"] < 2.0
+        grey = [w for w in rep["warnings"] if "no colour" in w]
+        assert bool(grey) is (not colours), rep["warnings"]
+        if not colours:
+            assert "0.75, 0.50, 0.38" in grey[0]
+
+
+@pytest.mark.skipif(not auto.available(), reason=auto.INSTALL_HINT)
+def test_a_colourless_mesh_scan_adapts_fully_automatically(tmp_path, head):
+    from adapt.pipeline import adapt_scan
+
+    d = _mesh_scan(tmp_path / "grey", head, colours=False)
+    rep = adapt_scan(d, tmp_path / "out", auto_landmarks=True, preview=False)
+    assert any("shaded views" in w for w in rep["warnings"]), rep["warnings"]
+    from landmarks.names import REQUIRED
+
+    # the eye corners and the lip top land where the detector put them (its jaw contour, an
+    # outline in the picture, is not expected to)
+    res = rep["landmark_residuals_mm"]
+    assert rep["counts"]["flipped"] == 0 and max(res[n] for n in REQUIRED) < 3.0, res
+
+
+@pytest.mark.skipif(not auto.available(), reason=auto.INSTALL_HINT)
+def test_landmarks_suggest_on_a_mesh_scan_then_adapt(tmp_path, head, capsys):
+    from adapt.cli import main
+    from adapt.pipeline import adapt_scan
+    from landmarks.io import read_landmarks
+
+    d = _mesh_scan(tmp_path / "mesh", head)
+    assert main(["landmarks", "suggest", str(d)]) == 0
+    assert "rendered front view" in capsys.readouterr().out
+    lm = read_landmarks(d / "landmarks.json")
+    assert lm.image == views.VIEW_IMAGE and "right_eye_outer" in lm.points
+    rep = adapt_scan(d, tmp_path / "out", preview=False)
+    assert rep["counts"]["flipped"] == 0

@@ -69,6 +69,7 @@ def _suggest(args) -> int:
     from headfit.errors import HeadfitError
     from landmarks import auto
     from landmarks.io import Landmarks, read_landmarks
+    from adapt.scan import views
     from adapt.scan.discovery import expand_scan_dirs, reflectance_path
 
     images = [Path(p) for p in args.scans if _is_image(p)]
@@ -81,11 +82,14 @@ def _suggest(args) -> int:
         if o in paths[:i]:
             raise HeadfitError(f"two images would write the same landmark file ({images[paths.index(o)]}, "
                                f"{images[i]}): suggest on them one at a time with -o", path=outs[i][0])
-    scan_dirs = expand_scan_dirs(scan_args) if scan_args else []
     auto.require()  # one line naming the missing module and the pinned install command
+    scan_dirs = expand_scan_dirs(scan_args) if scan_args else []
     failed = 0
     missed = _suggest_images(images, outs, args) if images else 0
     for d in scan_dirs:
+        if views.clicked_on_view(d):  # a mesh scan: on its rendered front view, as it is clicked
+            failed += not _suggest_on_view(d, args)
+            continue
         img_path = reflectance_path(d)
         s = _detected(auto.suggest, img_path, d)
         if s is None:
@@ -169,6 +173,30 @@ def _suggest_images(images, outs, args) -> int:
         name = _image_name(img, out)
         _write_suggestion(out, old if old is not None else Landmarks(image=name), s, args, f" on {name}")
     return missed
+
+
+def _suggest_on_view(folder, args) -> bool:
+    """Suggestions on a mesh scan's rendered front view into its landmarks.json; False after one
+    line when the detector finds no face there."""
+    from adapt.scan import views
+    from adapt.scan.folder import load_scan
+    from headfit.errors import HeadfitError
+    from landmarks import auto
+    from landmarks.io import Landmarks, read_landmarks
+
+    scan = load_scan(folder)
+    view = views.mesh_view(scan.mesh, scan.meta, where=scan.files.get("range"))
+    try:
+        s = auto.suggest(view.image)
+    except HeadfitError as e:
+        print(f"{folder}: {e.message} (the mesh's rendered front view)")
+        return False
+    f = folder / "landmarks.json"
+    lm = read_landmarks(f) if f.is_file() else Landmarks(image=views.VIEW_IMAGE)
+    lm.image = views.VIEW_IMAGE
+    lm.extra["view"] = {"yaw": view.yaw, "size": list(view.size)}
+    _write_suggestion(f, lm, s, args, " on the rendered front view" + (" (shaded: no colour)" if view.shaded else ""))
+    return True
 
 
 def _detected(detect, image_path, label):

@@ -254,6 +254,14 @@ def _tinted_base(proto_texture, tone, seen_idx, covered, H, W) -> np.ndarray:
     return base
 
 
+def tinted(proto_texture, tone) -> np.ndarray:
+    """The prototype's texture tinted so that its median becomes ``tone`` (RGB in [0, 1]): the
+    head of a scan with no colour of its own."""
+    tex = np.ascontiguousarray(proto_texture, np.float32)
+    H, W = tex.shape[:2]
+    return _tinted_base(tex, np.asarray(tone, np.float32), np.zeros(0, np.int64), np.ones((H, W), bool), H, W)
+
+
 def _feathered_blend(base, scan_flat, seen_texels: _SeenTexels, feather, confidence) -> np.ndarray:
     """The scan blended into ``base`` (modified) across the border of what it saw.
 
