@@ -32,9 +32,10 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
+from adapt.fit.folds import flipped_triangles
 from headfit.laplacian import adjacency, factor_spd_ordered
 from headfit.memo import content_key
-from headfit.triangles import row_norms, vertex_normals
+from headfit.triangles import row_norms, unit_face_normals, vertex_normals
 
 #: Stiffness α² per stage, from a displacement field that may only tilt, stretch and bend over
 #: the whole face to one that follows the nose and the lips. The last stage stays stiff enough
@@ -45,6 +46,8 @@ ITERATIONS = 1
 REACH = (0.20, 0.10, 0.07)
 NORMAL_MIN = 0.5
 LANDMARK_WEIGHT = 10.0
+#: Times a stage is solved again with the correspondences around a fold dropped.
+FOLD_RETRIES = 3
 
 
 @dataclass
@@ -226,14 +229,29 @@ def refine(aligned, faces, target_vertices, target_faces, eye_distance: float, *
         rhs_extra = b2 * (B.T @ (np.asarray(q, float) - B @ V0))
     D = np.zeros_like(V0)
     counts = {}
+    ref = unit_face_normals(V0, faces)
+    ring = adjacency(faces, n, bridges)
+    freed = np.zeros(n, bool)
     for alpha2, r in zip(stiffness, reach):
         for _ in range(iterations):
             V = V0 + D
-            w, goal, counts = _correspondences(V, faces, target, active, r * eye_distance)
-            A = (sp.diags(w + 1e-8) + alpha2 * K + extra).tocsc()
-            solve = factor_spd_ordered(A, pattern)
-            rhs = w[:, None] * (goal - V0) * (w[:, None] > 0) + rhs_extra
-            D = np.column_stack([solve(np.ascontiguousarray(rhs[:, c])) for c in range(3)])
+            w, goal, counts = _correspondences(V, faces, target, active & ~freed, r * eye_distance)
+            # a correspondence that turns triangles over (a surface inside the scan's mouth or
+            # nostril, say) is dropped around the fold and the stage solved again
+            for _retry in range(FOLD_RETRIES + 1):
+                A = (sp.diags(w + 1e-8) + alpha2 * K + extra).tocsc()
+                solve = factor_spd_ordered(A, pattern)
+                rhs = w[:, None] * (goal - V0) * (w[:, None] > 0) + rhs_extra
+                D_new = np.column_stack([solve(np.ascontiguousarray(rhs[:, c])) for c in range(3)])
+                folded = np.zeros(n, bool)
+                folded[faces[flipped_triangles(V0 + D_new, faces, ref)].ravel()] = True
+                if not folded.any():
+                    break
+                grown = folded | (ring @ folded.astype(float) > 0)
+                freed |= grown
+                w = np.where(grown, 0.0, w)
+            D = D_new
     moved = row_norms(D)
-    counts.update(moved_mean=float(moved.mean()) if n else 0.0, moved_max=float(moved.max()) if n else 0.0)
+    counts.update(moved_mean=float(moved.mean()) if n else 0.0, moved_max=float(moved.max()) if n else 0.0,
+                  fold_freed=int(freed.sum()))
     return Refinement(vertices=V0 + D, counts=counts)
