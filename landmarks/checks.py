@@ -41,10 +41,16 @@ def check_required(lm, required) -> None:
         raise HeadfitError(f"required landmark {missing[0]} is missing{more}", path=_where(lm))
 
 
-def check_in_image(lm, width: int, height: int) -> None:
-    """Raise if a landmark lies outside the ``width`` x ``height`` image (pixel convention)."""
+def in_image(xy, width: int, height: int) -> bool:
+    """Whether a pixel position lies in the ``width`` x ``height`` image (pixel convention: the far
+    borders are inside)."""
+    return 0 <= xy[0] <= width and 0 <= xy[1] <= height
+
+
+def check_in_image(lm, width: int, height: int, names=None) -> None:
+    """Raise if a landmark (of ``names``, default all) lies outside the ``width`` x ``height`` image."""
     for name, (x, y) in lm.points.items():
-        if not (0 <= x <= width and 0 <= y <= height):
+        if (names is None or name in names) and not in_image((x, y), width, height):
             raise HeadfitError(f"landmark {name} at ({x:g}, {y:g}) is outside the {width}x{height} image",
                                path=_where(lm))
 
@@ -73,10 +79,11 @@ def check_left_right(lm) -> list[str]:
     return out
 
 
-def check_landmarks(lm, width: int, height: int, required=()) -> list[str]:
-    """All image-level checks: raises on errors, returns warnings."""
+def check_landmarks(lm, width: int, height: int, required=(), optional_outside_ok: bool = False) -> list[str]:
+    """All image-level checks: raises on errors, returns warnings. ``optional_outside_ok``: only
+    the required landmarks must lie in the image (the caller drops the others)."""
     check_required(lm, required)
-    check_in_image(lm, width, height)
+    check_in_image(lm, width, height, names=required if optional_outside_ok else None)
     return check_left_right(lm)
 
 

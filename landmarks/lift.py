@@ -46,7 +46,7 @@ from headfit.errors import HeadfitError
 from headfit.rays import RayScene
 from headfit.triangles import face_normals  # (M, 3) unnormalised, area-weighted
 from headfit.units import mm_per_unit, mm_to_units
-from landmarks.checks import check_landmarks
+from landmarks.checks import check_landmarks, in_image
 from landmarks.io import Landmarks
 from landmarks.names import REQUIRED
 from prototype.model import closest_surface_points
@@ -626,9 +626,12 @@ def lift_landmarks(target, lm, method: str = "cylindrical", required=REQUIRED, s
     where = lm.where() if hasattr(lm, "where") else None
     if lifter is None:
         lifter = Lifter(target, snap_mm=snap_mm, where=where)
-    warnings = check_landmarks(lm, lifter.width, lifter.height, required=required)
+    warnings = check_landmarks(lm, lifter.width, lifter.height, required=required, optional_outside_ok=True)
     out, dropped = {}, []
     for name, xy in lm.points.items():
+        if not in_image(xy, lifter.width, lifter.height):  # an optional one (required ones were checked)
+            dropped.append(f"{name} (outside the image)")
+            continue
         try:
             P, w = lifter.lift_required(name, xy, method) if name in required else lifter.lift(name, xy, method)
         except HeadfitError as e:

@@ -143,8 +143,11 @@ def test_errors_missing_outside_method():
     # the hairline is not required: adaptation estimates it from the eyes and the lip
     pts = {k: v for k, v in CLICKS.items() if k != "hairline"}
     assert "hairline" not in lift_landmarks(tgt, Landmarks(points=pts, path="a.json"))[0]
-    with pytest.raises(HeadfitError, match=r"a.json: landmark hairline at \(10, 600\) is outside"):
-        lift_landmarks(tgt, Landmarks(points={**CLICKS, "hairline": (10, 600)}, path="a.json"))
+    # an optional point outside the image is left out with a warning; a required one stops the run
+    got, warns = lift_landmarks(tgt, Landmarks(points={**CLICKS, "hairline": (10, 600)}, path="a.json"))
+    assert "hairline" not in got and any("hairline (outside the image)" in w for w in warns)
+    with pytest.raises(HeadfitError, match=r"a.json: landmark upper_lip_top at \(10, 600\) is outside"):
+        lift_landmarks(tgt, Landmarks(points={**CLICKS, "upper_lip_top": (10, 600)}, path="a.json"))
     with pytest.raises(HeadfitError, match="unknown lifting method"):
         lift_landmarks(tgt, Landmarks(points=CLICKS), method="ortho")
     # nothing required: any subset lifts

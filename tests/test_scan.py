@@ -43,11 +43,11 @@ def test_default_registration_pixel_centres():
 
 
 def test_folder_without_scan_json_uses_default_mapping(tmp_path):
-    P = height_field(30, 40)
+    P = height_field(30, 40, spacing=3.0)  # a head-sized grid (~120 mm): no units to guess
     write_abs(tmp_path / "face.abs", P)
     write_image(tmp_path / "photo.png", np.full((60, 80, 3), 0.5, np.float32))
     s = load_scan(tmp_path)
-    assert s.meta == {} and s.units == "mm"
+    assert s.units == "mm" and not s.meta.get("_warnings")  # head-sized in mm: nothing to warn
     np.testing.assert_allclose(s.range_to_image, [[2, 0, 0], [0, 2, 0]])
     np.testing.assert_allclose(s.points, P, atol=1e-4)
 

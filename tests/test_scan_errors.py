@@ -141,7 +141,7 @@ def _case_bad_scan_json(d):
 
 def _case_bad_units(d):
     _good(d)
-    (d / "scan.json").write_text(json.dumps({"units": "inch"}))
+    (d / "scan.json").write_text(json.dumps({"units": "furlong"}))
     return "scan.json", "unknown units"
 
 
