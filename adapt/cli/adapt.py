@@ -10,7 +10,8 @@ def register(sub):
                    help="output folder: head.glb, head.obj, rig.json, landmarks3d.json, report.json, preview.png")
     p.add_argument("--prototype", default=None, metavar="P", help="prototype folder (default: the built-in head)")
     p.add_argument("--landmarks", dest="landmarks_file", default=None, metavar="FILE",
-                   help="landmark file (default: SCAN_DIR/landmarks.json); .json or iBUG .pts")
+                   help="landmark file (default: SCAN_DIR/landmarks.json): 2D clicks (.json, iBUG .pts) or 3D "
+                        "points in the scan's units (.json of [x, y, z], MeshLab .pp, 68x3 .npy/.txt in iBUG order)")
     p.add_argument("--auto-landmarks", action="store_true",
                    help="suggest the landmarks automatically (needs the 'auto' extra); with clicks "
                         "(the scan's landmarks.json or --landmarks) the clicks win and the detector "
@@ -61,5 +62,6 @@ def run(args) -> int:
     print(f"  landmark residual mean {lr:.2f} mm; fit residual median {fr.get('median', 0):.3f} mm")
     for w in rep.get("warnings", []):
         print(f"  warning: {w}")
-    print(f"  open {Path(args.output) / 'preview.png'} or {Path(args.output) / 'head.glb'}")
+    look = ([Path(args.output) / "preview.png"] if not args.no_preview else []) + [Path(args.output) / "head.glb"]
+    print(f"  open {' or '.join(str(p) for p in look)}")
     return 0

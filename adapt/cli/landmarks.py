@@ -235,19 +235,27 @@ def _check(args) -> int:
     from headfit.errors import HeadfitError
     from adapt.scan.meshing import build_target
     from adapt.scan.folder import load_scan
+    from adapt.points import read_points
+    from adapt.scan import views
     from landmarks.checks import check_lifted
-    from landmarks.io import read_landmarks
+    from landmarks.io import Landmarks, read_landmark_file
     from landmarks.lift import lift_landmarks
+    from landmarks.names import REQUIRED, required_from_ibug
     from adapt.scan.discovery import expand_scan_dirs
 
     bad = 0
     for d in expand_scan_dirs(args.scans):
         warns = []
         try:
-            lm = read_landmarks(d / "landmarks.json")
+            f = d / "landmarks.json"
+            lm = read_landmark_file(f)
             scan = load_scan(d)
             target = build_target(scan)
-            pts, warns = lift_landmarks(target, lm, method=args.method, snap_mm=args.snap_mm)
+            if isinstance(lm, Landmarks) and lm.image != views.VIEW_IMAGE:  # clicks on the reflectance
+                lm.points, _ = required_from_ibug(lm.points, REQUIRED)
+                pts, warns = lift_landmarks(target, lm, method=args.method, snap_mm=args.snap_mm)
+            else:  # 3D points, or clicks on a mesh scan's view: as adapt reads them
+                pts, lm = read_points(scan, target, f, warnings=warns)
             check_lifted(pts, target, lm, scan)  # what adapt checks before it adapts
         except HeadfitError as e:
             print(f"FAIL {e}")
