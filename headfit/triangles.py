@@ -80,3 +80,19 @@ def vertex_normals(vertices, faces, fn=None) -> np.ndarray:
     for k in range(3):
         vn += np.stack([np.bincount(f[:, k], fn[:, c], len(v)) for c in range(3)], axis=1)
     return vn / np.maximum(row_norms(vn, keepdims=True), 1e-300)
+
+
+def outward_faces(vertices, faces) -> np.ndarray:
+    """``faces`` wound so that their normals point away from the mesh's centroid on the whole:
+    some scanners write their triangles the other way round (VTK's Fran), and which way a
+    surface faces decides what a view may lift onto and which side the checks call outside.
+
+    >>> import trimesh
+    >>> s = trimesh.creation.icosphere(1)
+    >>> bool((outward_faces(s.vertices, s.faces[:, ::-1]) == s.faces).all())
+    True
+    """
+    v, f = np.asarray(vertices, float), np.asarray(faces, np.int64)
+    out = np.einsum("ij,ij->", face_normals(v, f), v[f].mean(1) - v.mean(0))
+    return f[:, ::-1].copy() if out < 0 else f
+

@@ -26,12 +26,12 @@ import numpy as np
 from adapt.scan.folder import find_scan_files
 from adapt.scan.rangeio import suffix
 from headfit.errors import HeadfitError
-from headfit.triangles import face_normals
+from headfit.triangles import outward_faces
 from landmarks import auto
 from landmarks.lift import mark_from_render
 
 #: Range files that are meshes (the scan has no registered face image of its own).
-MESH_SUFFIXES = (".ply", ".obj")
+MESH_SUFFIXES = (".ply", ".obj", ".stl", ".off", ".glb", ".gltf", ".vtk")
 #: Yaws (degrees, about the face's up axis) the detector looks from first, then all round.
 SEARCH_YAWS = (0.0, -30.0, 30.0)
 ALL_ROUND = (60.0, -60.0, 90.0, -90.0, 135.0, -135.0, 180.0)
@@ -82,21 +82,6 @@ def face_axes(meta: dict | None, where=None) -> np.ndarray:
     front /= np.linalg.norm(front)
     right = np.cross(up, front)  # the view's +x
     return np.stack([right, up, front])
-
-
-def outward_faces(vertices, faces) -> np.ndarray:
-    """``faces`` wound so their normals point away from the mesh's centroid on the whole: some
-    scanners write their triangles the other way round (VTK's Fran), and what faces the camera
-    decides what a view may lift onto.
-
-    >>> import trimesh
-    >>> s = trimesh.creation.icosphere(1)
-    >>> bool((outward_faces(s.vertices, s.faces[:, ::-1]) == s.faces).all())
-    True
-    """
-    v, f = np.asarray(vertices, float), np.asarray(faces, np.int64)
-    out = np.einsum("ij,ij->", face_normals(v, f), v[f].mean(1) - v.mean(0))
-    return f[:, ::-1].copy() if out < 0 else f
 
 
 def clicked_on_view(folder) -> bool:
