@@ -23,7 +23,8 @@ from adapt.scan.folder import find_scan_files
 from headfit.errors import HeadfitError
 
 #: Suffixes of range files; a folder holding one is a scan (``.abs.gz`` checked by name).
-RANGE_SUFFIXES = (".abs", ".abs.gz", ".exr", ".tif", ".tiff", ".pfm", ".ply", ".obj")
+RANGE_SUFFIXES = (".abs", ".abs.gz", ".exr", ".tif", ".tiff", ".pfm", ".ply", ".obj", ".stl", ".off", ".glb", ".gltf",
+                  ".vtk")
 
 
 def _hidden(path: Path) -> bool:

@@ -1,7 +1,8 @@
 """Scan folders: find the range file and the reflectance image, read them, register them.
 
-A scan folder holds one range file (``.abs``/``.abs.gz``, an EXR/TIFF/PFM float image, or a
-PLY/OBJ mesh scan), one reflectance image, and optionally ``landmarks.json`` and ``scan.json``.
+A scan folder holds one range file (``.abs``/``.abs.gz``, an EXR/TIFF/PFM float image, a
+depth camera's 16-bit PNG, or a PLY/OBJ/STL/OFF/glb/glTF/VTK mesh scan), one reflectance image,
+and optionally ``landmarks.json`` and ``scan.json``.
 See ``docs/scan_folder.md`` for the format. Everything wrong with a folder is a one-line
 :class:`~headfit.errors.HeadfitError` naming the file.
 """
@@ -21,12 +22,17 @@ from adapt.scan.rangeio import RawMesh
 
 
 # Extensions that are only ever one thing; EXR/TIFF can be either a range or a reflectance.
-_RANGE_ONLY = (".abs", ".abs.gz", ".pfm", ".ply", ".obj")
+_RANGE_ONLY = (".abs", ".abs.gz", ".pfm", ".ply", ".obj", ".stl", ".off", ".glb", ".gltf", ".vtk")
 _IMAGE_ONLY = (".png", ".jpg", ".jpeg", ".ppm", ".pgm", ".pnm", ".bmp")
 _EITHER = (".exr", ".tif", ".tiff")
 _RANGE_HINT = re.compile(r"range|depth|xyz|points|abs", re.I)
 _IMAGE_HINT = re.compile(r"reflect|texture|colou?r|rgb|image|photo|albedo|tex", re.I)
 _IGNORED = {"landmarks.json", "scan.json", "gt.json"}
+#: Without scan.json "range", a PNG whose name starts with this is a depth camera's depth image.
+_DEPTH_PNG = re.compile(r"^depth", re.I)
+#: scan.json keys that make a 1-channel depth image a depth camera's (smoothed, mirrored,
+#: registered); a 16-bit PNG is one anyway. Laser range data never has them.
+DEPTH_CAMERA_KEYS = ("depth_scale", "quantization_mm", "mirrored", "color_projection", "depth_to_color")
 
 
 @dataclass
@@ -39,9 +45,12 @@ class Scan:
     reflectance: np.ndarray  # (H, W, 3) float32 RGB [0, 1]
     range_to_image: np.ndarray  # (2, 3) affine: [x, y] = A @ [c + 0.5, r + 0.5, 1]
     units: str = "mm"
-    mesh: RawMesh | None = None  # mesh scans (PLY/OBJ)
+    mesh: RawMesh | None = None  # mesh scans (PLY/OBJ/STL/OFF/glb/VTK)
     files: dict = field(default_factory=dict)
     meta: dict = field(default_factory=dict)
+    #: (H, W) bool over ``reflectance``: False where the colour is no colour (a depth camera's
+    #: black or unregistered pixels) and must not be sampled as skin; None: all of it is colour.
+    reflectance_valid: np.ndarray | None = None
 
     @property
     def shape(self) -> tuple[int, int] | None:
@@ -103,7 +112,7 @@ def find_scan_files(folder) -> dict:
         if p.name in _IGNORED or p in (rng, refl):
             continue
         ext = rangeio.suffix(p)
-        if ext in _RANGE_ONLY:
+        if ext in _RANGE_ONLY or (ext == ".png" and _DEPTH_PNG.match(p.name)):
             ranges.append(p)
         elif ext in _IMAGE_ONLY:
             images.append(p)
@@ -128,7 +137,8 @@ def find_scan_files(folder) -> dict:
             )
         if not ranges:
             raise HeadfitError(
-                "no range file (.abs, .abs.gz, EXR/TIFF/PFM float image, PLY/OBJ mesh) in the folder", path=folder
+                "no range file (.abs, .abs.gz, EXR/TIFF/PFM float image, depth*.png, PLY/OBJ/STL/OFF/glb/glTF/VTK "
+                "mesh) in the folder", path=folder
             )
         rng = ranges[0]
     if refl is None and images:
@@ -229,7 +239,7 @@ def load_scan(folder) -> Scan:
     rng = files["range"]
     ext = rangeio.suffix(rng)
 
-    if ext in (".ply", ".obj"):
+    if ext in rangeio.MESH_EXT:
         mesh = rangeio.read_mesh(rng)
         if files["reflectance"] is not None:
             refl = rangeio.read_image(files["reflectance"])
@@ -251,6 +261,8 @@ def load_scan(folder) -> Scan:
             units, meta = _guessed_units(mesh.vertices, meta)
         return Scan(folder, None, None, refl, np.eye(2, 3), units, mesh, files, meta)
 
+    if ext == ".png" or any(k in meta for k in DEPTH_CAMERA_KEYS):
+        return _load_depth_camera(folder, files, meta, units if stated else None)
     if ext in (".abs", ".abs.gz"):
         points, valid = rangeio.read_abs(rng)
     else:
@@ -260,26 +272,101 @@ def load_scan(folder) -> Scan:
     if files["reflectance"] is None:
         raise HeadfitError("no reflectance image (PNG, JPEG, TIFF, PPM, EXR) in the folder", path=folder)
     refl = rangeio.read_image(files["reflectance"])
-    R, C = valid.shape
-    H, W = refl.shape[:2]
-    if "range_to_image" in meta:
-        try:
-            A = np.asarray(meta["range_to_image"], dtype=np.float64)
-            if A.shape != (2, 3) or not np.isfinite(A).all():
-                raise ValueError
-        except (TypeError, ValueError):
-            raise HeadfitError("'range_to_image' must be a 2x3 matrix of numbers", path=files["scan_json"]) from None
-    else:
+    A = _range_to_image(meta, files, valid.shape, refl.shape[:2])
+    if not stated:
+        units, meta = _guessed_units(points[valid], meta)
+    return Scan(folder, points, valid, refl, A, units, None, files, meta)
+
+
+def _range_to_image(meta: dict, files: dict, grid, image, mirrored: bool = False) -> np.ndarray:
+    """scan.json's ``range_to_image`` (for the stored images; flipped with them when
+    ``mirrored``), else the same field of view, which needs the same aspect ratio."""
+    (R, C), (H, W) = grid, image
+    if "range_to_image" not in meta:
         if abs(W / C - H / R) > 0.01 * max(W / C, H / R):
             raise HeadfitError(
                 f"reflectance is {W}x{H} but the range grid is {C}x{R} (different aspect ratio) and scan.json gives no "
                 "'range_to_image' mapping",
                 path=files["reflectance"],
             )
-        A = default_range_to_image(R, C, H, W)
-    if not stated:
-        units, meta = _guessed_units(points[valid], meta)
-    return Scan(folder, points, valid, refl, A, units, None, files, meta)
+        return default_range_to_image(R, C, H, W)
+    try:
+        A = np.asarray(meta["range_to_image"], dtype=np.float64)
+        if A.shape != (2, 3) or not np.isfinite(A).all():
+            raise ValueError
+    except (TypeError, ValueError):
+        raise HeadfitError("'range_to_image' must be a 2x3 matrix of numbers", path=files["scan_json"]) from None
+    if mirrored:  # x → W − x in the image after c → C − c in the grid (pixel coordinates)
+        A = np.array([[-1.0, 0.0, W], [0.0, 1.0, 0.0]]) @ np.vstack([A, [0, 0, 1]]) @ np.array(
+            [[-1.0, 0.0, C], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+    return A
+
+
+def _depth_step(depth, valid, meta: dict, mm: float, where) -> tuple[float | None, str]:
+    """The depth camera's quantisation step in scan units and where it came from: scan.json's
+    ``quantization_mm`` (0 or false: none), else inferred from the depth differences."""
+    q = meta.get("quantization_mm")
+    if q is None:
+        step = rangeio.quantization_step(depth, valid)
+        return step, "inferred" if step else "none found"
+    if q is False or q == 0:
+        return None, "off"
+    q = rangeio.positive_number(q, "'quantization_mm' must be a positive number of mm (0 or false: no smoothing)",
+                                where)
+    return q / mm, "scan.json"
+
+
+def _load_depth_camera(folder: Path, files: dict, meta: dict, units: str | None) -> Scan:
+    """A depth camera's capture (docs/scan_folder.md, *Depth cameras*): the depth image (16-bit
+    PNG or 1-channel float) mirrored back when ``mirrored``, smoothed by its quantisation step,
+    turned into points by its pinhole ``projection``; the colour registered onto the depth grid
+    when ``color_projection`` + ``depth_to_color`` are given; black/unregistered colour marked in
+    :attr:`Scan.reflectance_valid`. A PNG's depth is metric (``depth_scale``): its units default
+    to mm instead of being guessed."""
+    rng, sj = files["range"], files["scan_json"]
+    png = rangeio.suffix(rng) == ".png"
+    unit = units or "mm"
+    mm = mm_per_unit(unit)
+    depth = rangeio.read_depth(rng, meta.get("depth_scale"), mm)
+    proj = meta.get("projection")
+    if not isinstance(proj, dict):
+        raise HeadfitError("a depth image needs scan.json 'projection': "
+                           '{"type": "pinhole", "fx", "fy", "cx", "cy"} (or orthographic spacing)', path=sj or rng)
+    if files["reflectance"] is None:
+        raise HeadfitError("no reflectance (colour) image in the folder", path=folder)
+    refl = rangeio.read_image(files["reflectance"])
+    mirrored = meta.get("mirrored", False)
+    if not isinstance(mirrored, bool):
+        raise HeadfitError("'mirrored' must be true or false", path=sj)
+    cproj, d2c = meta.get("color_projection"), meta.get("depth_to_color")
+    if (cproj is None) != (d2c is None):
+        raise HeadfitError("colour registration needs both 'color_projection' and 'depth_to_color'", path=sj)
+    (R, C), (H, W) = depth.shape, refl.shape[:2]
+    if mirrored:  # everything in scan.json describes the stored (mirrored) images: flip it too
+        depth, refl = depth[:, ::-1].copy(), np.ascontiguousarray(refl[:, ::-1])
+        proj = rangeio.mirror_projection(proj, C)
+        if cproj is not None:
+            cproj = rangeio.mirror_projection(cproj, W) if isinstance(cproj, dict) else cproj
+            d2c = rangeio.mirror_transform(d2c) if np.shape(d2c) == (4, 4) else d2c
+    valid = depth > 0
+    if not valid.any():
+        raise HeadfitError("no valid samples in the depth image (all 0)", path=rng)
+    step, how = _depth_step(depth, valid, meta, mm, sj)
+    if step:
+        depth = rangeio.smooth_quantized_depth(depth, valid, step)
+    points = rangeio.depth_to_points(depth, proj, sj or rng)
+    points[~valid] = np.nan
+    if cproj is not None:
+        refl, refl_valid = rangeio.register_color(depth, valid, proj, refl, cproj, d2c, mm / 1000.0, sj)
+        A = default_range_to_image(R, C, R, C)
+    else:
+        A = _range_to_image(meta, files, (R, C), (H, W), mirrored)
+        refl_valid = ~rangeio.black_pixels(refl)
+    meta = {**meta, "_depth": {"mirrored": mirrored, "registered": cproj is not None,
+                               "quantization": step, "quantization_from": how}}
+    if units is None and not png:
+        unit, meta = _guessed_units(points[valid], meta)
+    return Scan(folder, points, valid, refl, A, unit, None, files, meta, reflectance_valid=refl_valid)
 
 
 __all__ = ["Scan", "load_scan", "find_scan_files", "default_range_to_image", "head_extent"]

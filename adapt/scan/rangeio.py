@@ -12,8 +12,13 @@ Formats
 float images (EXR, TIFF, PFM)
     3 channels X, Y, Z (NaN or a zero/negative-depth marks invalid), or 1 channel depth plus a
     projection (orthographic pixel spacing or pinhole fx, fy, cx, cy) given by ``scan.json``.
-mesh scans (PLY, OBJ)
-    vertices, faces and a texture (OBJ + MTL + image, PLY with UVs) or vertex colours.
+16-bit PNG depth images
+    depth cameras' exports (Kinect, RealSense, TrueDepth): one channel of integer depth, 0 where
+    invalid, ``depth_scale`` metres per unit (default 0.001: millimetres), plus the pinhole
+    projection of ``scan.json``; see :func:`read_depth` and the depth-camera helpers below.
+mesh scans (PLY, OBJ, STL, OFF, glb/glTF; legacy VTK through meshio when installed)
+    vertices, faces and a texture (OBJ + MTL + image, PLY with UVs, glb's base colour) or vertex
+    colours.
 """
 
 from __future__ import annotations
@@ -33,7 +38,9 @@ from headfit.errors import HeadfitError
 ABS_INVALID = -999999.0
 _ABS_EXT = (".abs", ".abs.gz")
 FLOAT_RANGE_EXT = (".exr", ".tif", ".tiff", ".pfm")
-MESH_EXT = (".ply", ".obj")
+MESH_EXT = (".ply", ".obj", ".stl", ".off", ".glb", ".gltf", ".vtk")
+#: RealSense's and Kinect's 16-bit depth unit: metres per stored unit (millimetres).
+DEFAULT_DEPTH_SCALE = 0.001
 IMAGE_EXT = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".ppm", ".pgm", ".pnm", ".bmp", ".exr")
 
 
@@ -335,6 +342,173 @@ def write_range_image(path, points: np.ndarray, valid: np.ndarray | None = None)
 
 
 # --------------------------------------------------------------------------------------------
+# depth cameras (Kinect, RealSense, TrueDepth exports)
+# --------------------------------------------------------------------------------------------
+def read_depth(path, depth_scale=None, mm_per_scan_unit: float = 1.0) -> np.ndarray:
+    """A depth camera's 1-channel depth image in scan units, 0 where invalid.
+
+    A PNG must hold 16-bit integers (the cameras' export; 8 bits give 256 depth levels): a value
+    times ``depth_scale`` (metres per unit, default :data:`DEFAULT_DEPTH_SCALE`) is metres.
+    A float TIFF/EXR/PFM is in scan units already unless ``depth_scale`` is given.
+    """
+    path = Path(path)
+    if suffix(path) == ".png":
+        import cv2  # lazy: only depth PNGs need it
+
+        if not path.is_file():
+            raise HeadfitError("file not found", path=path)
+        raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if raw is None:
+            raise HeadfitError("cannot read the depth PNG", path=path)
+        if raw.dtype != np.uint16 or raw.ndim != 2:
+            raise HeadfitError(f"a depth PNG must be 1-channel 16-bit (this one is {raw.dtype}, "
+                               f"{1 if raw.ndim == 2 else raw.shape[2]} channel(s))", path=path)
+        depth = raw.astype(np.float64)
+        scale = DEFAULT_DEPTH_SCALE if depth_scale is None else depth_scale
+    else:
+        pix = read_float_image(path).astype(np.float64)
+        if pix.shape[2] != 1:
+            raise HeadfitError(f"a depth image must have 1 channel, found {pix.shape[2]}", path=path)
+        depth = pix[:, :, 0]
+        scale = depth_scale
+    if scale is not None:
+        scale = positive_number(scale, "scan.json 'depth_scale' must be a positive number (metres per unit)", path)
+        depth = depth * (scale * 1000.0 / mm_per_scan_unit)
+    return np.where(np.isfinite(depth) & (depth > 0), depth, 0.0)
+
+
+def positive_number(value, message: str, where=None) -> float:
+    """``value`` as a float > 0, else a one-line :class:`HeadfitError` saying ``message``."""
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        out = float("nan")
+    if not out > 0 or not np.isfinite(out) or isinstance(value, bool):
+        raise HeadfitError(message, where)
+    return out
+
+
+def mirror_projection(projection: dict, width: int) -> dict:
+    """Pinhole intrinsics of an image flipped left-right: ``cx → W − cx`` (our pixel convention,
+    origin at the top-left corner, so the flip is ``x → W − x``)."""
+    out = dict(projection)
+    if str(out.get("type", "pinhole")).lower() == "pinhole" and "cx" in out:
+        out["cx"] = width - float(out["cx"])
+    return out
+
+
+def mirror_transform(T) -> np.ndarray:
+    """A rigid transform between two cameras as seen in their left-right flipped images:
+    ``M T M`` with ``M = diag(−1, 1, 1, 1)`` (still a rotation: det M² = 1)."""
+    M = np.diag([-1.0, 1.0, 1.0, 1.0])
+    return M @ np.asarray(T, np.float64) @ M
+
+
+def quantization_step(depth: np.ndarray, valid: np.ndarray) -> float | None:
+    """The depth step of a quantised depth image, from the histogram of neighbour differences.
+
+    On a quantised surface most non-zero differences between adjacent pixels are one step (the
+    terraces' risers) and nearly all are whole multiples of it; the most common small non-zero
+    difference is taken and accepted when ≥ 80 % of the differences below 20 steps are within
+    0.1 step of a multiple. None for continuous (not quantised) depth.
+    """
+    d = np.concatenate([np.abs(np.diff(depth, axis=a))[valid[1:] & valid[:-1] if a == 0 else
+                                                       valid[:, 1:] & valid[:, :-1]] for a in (0, 1)])
+    d = d[d > 0]
+    if d.size < 50:
+        return None
+    lo = np.percentile(d, 2)
+    counts, edges = np.histogram(d, bins=160, range=(0.0, 40.0 * lo))
+    k = int(np.argmax(counts))
+    inbin = d[(d >= edges[k]) & (d <= edges[k + 1])]
+    q = float(inbin.mean()) if inbin.size else 0.0
+    if not q > 0:
+        return None
+    r = d[d < 20 * q] / q
+    return q if r.size and np.mean(np.abs(r - np.round(r)) < 0.1) >= 0.8 else None
+
+
+def smooth_quantized_depth(depth, valid, step: float, spatial: float = 2.0, edge_steps: float = 10.0) -> np.ndarray:
+    """Edge-preserving smoothing of a quantised depth grid (the terraces of a depth camera).
+
+    A bilateral filter on depth: spatial sigma ``spatial`` px (window ±2σ), range sigma 1.5
+    steps (so a terrace's neighbours, one step off, count), no weight across invalid pixels
+    nor across a depth difference over ``edge_steps`` steps (a real edge: nose, chin, head
+    against background). Invalid pixels are returned unchanged.
+    """
+    depth = np.asarray(depth, np.float64)
+    R, C = depth.shape
+    r = int(np.ceil(2 * spatial))
+    sr2 = 2.0 * (1.5 * step) ** 2
+    D = np.pad(np.where(valid, depth, 0.0), r)
+    V = np.pad(valid, r)
+    acc = np.zeros((R, C))
+    wsum = np.zeros((R, C))
+    base = np.where(valid, depth, 0.0)
+    for dy in range(-r, r + 1):
+        for dx in range(-r, r + 1):
+            ws = np.exp(-(dx * dx + dy * dy) / (2.0 * spatial * spatial))
+            nb = D[r + dy: r + dy + R, r + dx: r + dx + C]
+            diff = nb - base
+            w = ws * np.exp(-diff * diff / sr2) * (V[r + dy: r + dy + R, r + dx: r + dx + C]
+                                                   & (np.abs(diff) <= edge_steps * step))
+            acc += w * nb
+            wsum += w
+    return np.where(valid & (wsum > 0), acc / np.maximum(wsum, 1e-300), depth)
+
+
+def black_pixels(image, threshold: float = 0.02) -> np.ndarray:
+    """(H, W) bool: pixels with every channel below ``threshold``, a depth camera's colour
+    where nothing was registered (no colour, not black skin)."""
+    return (np.asarray(image) < threshold).all(axis=-1)
+
+
+def register_color(depth, valid, depth_projection: dict, color, color_projection: dict, depth_to_color,
+                   m_per_unit: float, path=None) -> tuple[np.ndarray, np.ndarray]:
+    """The colour image resampled onto the depth grid: each depth pixel's point projected into
+    the colour camera and the colour sampled there (bilinear).
+
+    ``depth_to_color`` is the 4×4 rigid transform from the depth camera's frame to the colour
+    camera's, both in the computer-vision convention (x right, y down, z forward, what
+    calibration tools give), translation in metres; ``m_per_unit`` turns scan units to metres.
+
+    Returns ``(reflectance (R, C, 3) float32, registered (R, C) bool)``: registered is False for
+    invalid depth, a point behind the colour camera or outside its image, and for colour pixels
+    that are black (:func:`black_pixels`) or blend with one.
+    """
+    import cv2  # lazy: only registered depth captures need it
+
+    try:
+        T = np.asarray(depth_to_color, np.float64)
+        if T.shape != (4, 4) or not np.isfinite(T).all():
+            raise ValueError
+        fx, fy = float(color_projection["fx"]), float(color_projection["fy"])
+        cx, cy = float(color_projection["cx"]), float(color_projection["cy"])
+    except (KeyError, TypeError, ValueError):
+        raise HeadfitError("'depth_to_color' must be a 4x4 matrix and 'color_projection' pinhole fx, fy, cx, cy",
+                           path) from None
+    P = depth_to_points(depth, depth_projection, path).reshape(-1, 3) * m_per_unit
+    P[:, 1:] *= -1.0  # our camera frame (y up, looking along −z) → x right, y down, z forward
+    Q = P @ T[:3, :3].T + T[:3, 3]
+    z = Q[:, 2]
+    front = z > 1e-9
+    zs = np.where(front, z, 1.0)
+    u = (fx * Q[:, 0] / zs + cx).reshape(depth.shape)
+    v = (fy * Q[:, 1] / zs + cy).reshape(depth.shape)
+    H, W = color.shape[:2]
+    inside = front.reshape(depth.shape) & (u >= 0) & (u <= W) & (v >= 0) & (v <= H) & valid
+    # pixel centres sit at +0.5 in our convention; cv2.remap samples at integer centres
+    mx, my = (u - 0.5).astype(np.float32), (v - 0.5).astype(np.float32)
+    img = cv2.remap(np.ascontiguousarray(color, np.float32), mx, my, cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_REPLICATE)
+    black = cv2.remap(black_pixels(color).astype(np.float32), mx, my, cv2.INTER_LINEAR,
+                      borderMode=cv2.BORDER_REPLICATE)
+    registered = inside & (black == 0)
+    img[~inside] = 0.0
+    return np.clip(img, 0.0, 1.0), registered
+
+
+# --------------------------------------------------------------------------------------------
 # mesh scans
 # --------------------------------------------------------------------------------------------
 def _image_from_pil(img) -> np.ndarray:
@@ -343,18 +517,35 @@ def _image_from_pil(img) -> np.ndarray:
 
 
 def read_mesh(path) -> RawMesh:
-    """Read a mesh scan (PLY/OBJ) with its texture (uv + image) or vertex colours."""
+    """Read a mesh scan (PLY/OBJ/STL/OFF/glb/glTF, legacy VTK with meshio) with its texture
+    (uv + image) or vertex colours.
+
+    The vertices keep the file's order (``process=False``) except in STL, which stores every
+    triangle's corners apart: those are merged (first occurrence first) so the scan is one
+    connected surface. A glb/glTF scene's geometries are merged with their node transforms
+    applied; the base-colour texture and its uv are kept.
+    """
     import trimesh  # lazy: trimesh is heavy and only mesh scans need it
 
     path = Path(path)
     if not path.is_file():
         raise HeadfitError("file not found", path=path)
+    ext = suffix(path)
+    if ext == ".vtk":
+        return _read_vtk(path)
     try:
-        m = trimesh.load(str(path), process=False, force="mesh")
+        if ext in (".glb", ".gltf"):
+            m = _scene_mesh(trimesh.load(str(path), process=False), path)
+        else:
+            m = trimesh.load(str(path), process=False, force="mesh")
+    except HeadfitError:
+        raise
     except Exception as e:  # trimesh raises many types for bad files
         raise HeadfitError(f"cannot read mesh: {e}".splitlines()[0], path=path) from None
     if not isinstance(m, trimesh.Trimesh) or len(m.faces) == 0:
         raise HeadfitError("no triangles in the mesh", path=path)
+    if ext == ".stl":
+        m.merge_vertices()
     v = np.asarray(m.vertices, dtype=np.float64)
     f = np.asarray(m.faces, dtype=np.int64)
     if not np.isfinite(v).all():
@@ -376,6 +567,44 @@ def read_mesh(path) -> RawMesh:
     elif getattr(vis, "kind", None) == "vertex":
         colors = np.asarray(vis.vertex_colors[:, :3], dtype=np.float32) / 255.0
     return RawMesh(v, f, uv, colors, texture, tpath)
+
+
+def _scene_mesh(loaded, path):
+    """One mesh of a glTF scene: its geometries with their node transforms applied, merged
+    (trimesh packs several base-colour textures into one atlas)."""
+    import trimesh  # lazy: trimesh is heavy and only mesh scans need it
+
+    if isinstance(loaded, trimesh.Trimesh):
+        return loaded
+    parts = [g for g in loaded.dump(concatenate=False) if isinstance(g, trimesh.Trimesh) and len(g.faces)]
+    if not parts:
+        raise HeadfitError("no triangles in the glTF scene", path=path)
+    return parts[0] if len(parts) == 1 else trimesh.util.concatenate(parts)
+
+
+def _read_vtk(path) -> RawMesh:
+    """A legacy VTK mesh through meshio (optional: not a dependency of headfit)."""
+    try:
+        import meshio  # lazy: optional extra, only legacy VTK scans need it
+    except ImportError:
+        raise HeadfitError("reading legacy VTK meshes needs meshio: pip install meshio", path=path) from None
+    try:
+        m = meshio.read(str(path))
+    except Exception as e:  # meshio raises many types for bad files
+        raise HeadfitError(f"cannot read mesh: {e}".splitlines()[0], path=path) from None
+    faces = []
+    for block in m.cells:
+        data = np.asarray(block.data, dtype=np.int64)
+        if block.type == "triangle":
+            faces.append(data)
+        elif block.type == "quad":  # two triangles per quad, on the 0-2 diagonal
+            faces += [data[:, [0, 1, 2]], data[:, [0, 2, 3]]]
+    if not faces:
+        raise HeadfitError("no triangles in the mesh", path=path)
+    v = np.asarray(m.points, dtype=np.float64)[:, :3]
+    if not np.isfinite(v).all():
+        raise HeadfitError("NaN or infinite vertex coordinates", path=path)
+    return RawMesh(v, np.concatenate(faces), None, None, None, None)
 
 
 def write_mesh_ply(path, vertices, faces, uv=None, colors=None) -> None:
@@ -471,7 +700,15 @@ __all__ = [
     "write_range_image",
     "depth_to_points",
     "read_mesh",
+    "read_depth",
+    "mirror_projection",
+    "mirror_transform",
+    "quantization_step",
+    "smooth_quantized_depth",
+    "black_pixels",
+    "register_color",
     "write_mesh_ply",
     "write_mesh_obj",
     "suffix",
+    "positive_number",
 ]
