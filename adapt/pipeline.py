@@ -466,6 +466,13 @@ def _refine_stage(proto, glob: _GlobalStage, target_frame, aligned, clicked):
     masks = getattr(proto, "masks", {}) or {}
     n = len(aligned)
     never = np.asarray(masks.get("interior", np.zeros(n, bool)), bool) | _slit_rims(masks, n)
+    # nor the lids: a scan's eyes are open or shut, lashed, often lost; the prototype's lids pulled
+    # onto shut ones fold at their rims. They move as their surroundings do, without shear.
+    lids = np.zeros(n, bool)
+    for name in ("upper_eyelid_R", "upper_eyelid_L", "lower_eyelid_R", "lower_eyelid_L", "eyelid_rim", "eye_opening"):
+        if name in masks:
+            lids |= np.asarray(masks[name], bool)
+    never |= lids
     # the clicks, and the brows found in the colour (which the relief cannot show the refinement);
     # not the jaw contour (iBUG 1–17): the face's outline in the image, not a point of the surface
     jaw = {f"ibug{i:02d}" for i in range(1, 18)}
@@ -478,7 +485,7 @@ def _refine_stage(proto, glob: _GlobalStage, target_frame, aligned, clicked):
     eyes = eye_centres(proto.landmarks(aligned))
     return refine.refine(aligned, proto.faces, target_frame.vertices, target_frame.faces,
                          float(np.linalg.norm(eyes[0] - eyes[1])), never=never, bridges=slit_bridges(proto),
-                         landmarks=(rows, goals))
+                         landmarks=(rows, goals), filled=lids)
 
 
 def _slit_rims(masks, n) -> np.ndarray:

@@ -58,7 +58,7 @@ def test_byo_landmark_triangles_follow_the_tie_rule(tmp_path):
 
 @pytest.mark.parametrize("edit,match", [
     (lambda s: s.pop("format"), "not a headfit-byo-prototype"),
-    (lambda s: s.update(units="inch"), "units"),
+    (lambda s: s.update(units="furlong"), "units"),
     (lambda s: s.update(landmark_vertices=[1, 2, 3]), "expected 68"),
     (lambda s: s.update(mesh="nope.obj"), "not found"),
     (lambda s: s["landmark_vertices"].__setitem__(3, 10 ** 7), "out of range"),

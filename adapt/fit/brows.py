@@ -160,7 +160,9 @@ def brow_points(vertices, faces, uv, texture, lm: dict, proto_brows: dict, inter
     L = _luminance(sample_texture(texture, st))
     normals = np.einsum("nk,nkc->nc", bary, vertex_normals(V, f)[f[t]])  # smooth: facets would show
     L = np.where(hit, _shading_removed(L, normals, hit & np.isfinite(L)), np.nan)
-    L = np.nanmean(L.reshape(gx.shape), axis=2)
+    L = L.reshape(gx.shape)
+    seen = np.isfinite(L)
+    L = np.where(seen, L, 0.0).sum(axis=2) / np.where(seen.any(axis=2), seen.sum(axis=2), np.nan)  # mean of the seen
     out, contrast = {}, {}
     found = []
     for i, name in enumerate(names):

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 from scipy.spatial import cKDTree
 
 from adapt.fit.folds import flipped_triangles
@@ -48,6 +49,10 @@ NORMAL_MIN = 0.5
 LANDMARK_WEIGHT = 10.0
 #: Times a stage is solved again with the correspondences around a fold dropped.
 FOLD_RETRIES = 3
+#: A triangle counts as folding when its normal has turned to within this cosine of
+#: perpendicular to the aligned prototype's: the ray cast that follows turns such a triangle
+#: over where the local fit's relaxation cannot undo it.
+FOLD_COS = 0.3
 
 
 @dataclass
@@ -173,9 +178,23 @@ def landmark_rows(faces, n: int, landmark_tri: dict, names) -> sp.csr_matrix:
     return sp.csr_matrix((vals, (rows, cols)), shape=(len(names), n))
 
 
+def _filled(D, K, region) -> np.ndarray:
+    """``D`` with its rows in ``region`` replaced by the harmonic extension of the rest (the
+    membrane's minimiser with the region's surroundings fixed): smooth, without shear."""
+    r = np.flatnonzero(region)
+    if not len(r):
+        return D
+    rest = np.flatnonzero(~region)
+    Krr = K[r][:, r].tocsc()
+    rhs = -(K[r][:, rest] @ D[rest])
+    out = D.copy()
+    out[r] = spla.splu(Krr + sp.identity(len(r), format="csc") * 1e-9).solve(np.ascontiguousarray(rhs))
+    return out
+
+
 def refine(aligned, faces, target_vertices, target_faces, eye_distance: float, *, never=None,
            bridges=None, landmarks=None, stiffness=STIFFNESS, reach=REACH,
-           iterations: int = ITERATIONS, landmark_weight: float = LANDMARK_WEIGHT) -> Refinement:
+           iterations: int = ITERATIONS, landmark_weight: float = LANDMARK_WEIGHT, filled=None) -> Refinement:
     """Register the aligned prototype skin onto F* by a smooth displacement field.
 
     Parameters
@@ -191,6 +210,9 @@ def refine(aligned, faces, target_vertices, target_faces, eye_distance: float, *
     never : (N,) bool, optional
         Vertices that take no correspondence (inner lips, lid rims, nostrils, hair-covered
         scalp): they follow their neighbours.
+    filled : (N,) bool, optional
+        Vertices whose displacement is the harmonic extension of their surroundings' after
+        every stage (the lids and their rims: thin, folded structures that any shear turns over).
     bridges : (K, 2) int, optional
         Vertex pairs across slits, coupled in the Laplacian.
     landmarks : (rows (K, N) sparse, goals (K, 3)), optional
@@ -244,13 +266,13 @@ def refine(aligned, faces, target_vertices, target_faces, eye_distance: float, *
                 rhs = w[:, None] * (goal - V0) * (w[:, None] > 0) + rhs_extra
                 D_new = np.column_stack([solve(np.ascontiguousarray(rhs[:, c])) for c in range(3)])
                 folded = np.zeros(n, bool)
-                folded[faces[flipped_triangles(V0 + D_new, faces, ref)].ravel()] = True
+                folded[faces[flipped_triangles(V0 + D_new, faces, ref, cos_min=FOLD_COS)].ravel()] = True
                 if not folded.any():
                     break
                 grown = folded | (ring @ folded.astype(float) > 0)
                 freed |= grown
                 w = np.where(grown, 0.0, w)
-            D = D_new
+            D = _filled(D_new, K, filled) if filled is not None else D_new
     moved = row_norms(D)
     counts.update(moved_mean=float(moved.mean()) if n else 0.0, moved_max=float(moved.max()) if n else 0.0,
                   fold_freed=int(freed.sum()))
