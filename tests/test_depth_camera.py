@@ -228,3 +228,15 @@ def test_bad_depth_keys_are_one_line_errors(tmp_path, key, value, match):
     with pytest.raises(HeadfitError, match=match) as e:
         load_scan(d)
     assert "\n" not in str(e.value)
+
+
+def test_depth_capture_folders_are_found_by_batch_discovery(tmp_path):
+    from adapt.scan.discovery import find_scans
+
+    a, b, c = tmp_path / "a", tmp_path / "b", tmp_path / "c"
+    for d in (a, b, c):
+        d.mkdir()
+    (a / "depth_0001.png").write_bytes(b"")
+    (b / "scan.json").write_text('{"range": "frame.png"}')
+    (c / "notes.txt").write_text("not a scan")
+    assert find_scans(tmp_path) == [a, b]

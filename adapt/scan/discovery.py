@@ -41,19 +41,24 @@ def _subfolders(root: Path) -> list[Path]:
 
 
 def is_range_file(path) -> bool:
-    """True when ``path`` has one of :data:`RANGE_SUFFIXES` (case-insensitive)."""
+    """True when ``path`` has one of :data:`RANGE_SUFFIXES`, or is a depth camera's ``depth*.png``
+    (case-insensitive)."""
     name = Path(path).name.lower()
-    return name.endswith(RANGE_SUFFIXES)
+    return name.endswith(RANGE_SUFFIXES) or (name.startswith("depth") and name.endswith(".png"))
 
 
 def is_scan_folder(folder) -> bool:
-    """A scan is a folder holding a range file (``.abs``, ``.exr``, ``.ply``, ...)."""
+    """A scan is a folder holding a range file (``.abs``, ``.exr``, ``.ply``, ``depth.png`` ...) or a
+    ``scan.json`` that names its ``"range"``."""
     folder = Path(folder)
     try:
-        return folder.is_dir() and any(
-            p.is_file() and not _hidden(p) and is_range_file(p) for p in folder.iterdir()
-        )
-    except OSError:
+        if not folder.is_dir():
+            return False
+        if any(p.is_file() and not _hidden(p) and is_range_file(p) for p in folder.iterdir()):
+            return True
+        meta = folder / "scan.json"
+        return meta.is_file() and "range" in (json.loads(meta.read_text()) or {})
+    except (OSError, ValueError, TypeError):  # an unreadable scan.json: not found here, reported when loaded
         return False
 
 
