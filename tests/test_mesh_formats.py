@@ -103,10 +103,10 @@ def test_legacy_vtk_needs_meshio(tmp_path, face):
         with pytest.raises(HeadfitError, match="pip install meshio") as e:
             load_scan(d)
         assert "\n" not in str(e.value)
-    else:
-        m = load_scan(d).mesh
-        np.testing.assert_allclose(m.vertices, face.vertices, atol=1e-4)
-        np.testing.assert_array_equal(m.faces, face.faces)
+    else:  # meshio reads unstructured grids, not the POLYDATA mesh scans are written as
+        with pytest.raises(HeadfitError, match="POLYDATA: convert the mesh to PLY or OBJ") as e:
+            load_scan(d)
+        assert "\n" not in str(e.value)
 
 
 def test_headfit_adapt_works_on_a_glb_scan(tmp_path, face):

@@ -17,6 +17,7 @@ import numpy as np
 
 from adapt.scan import rangeio
 from headfit.errors import HeadfitError, read_json
+from headfit.triangles import outward_faces
 from headfit.units import guess_units, mm_per_unit
 from adapt.scan.rangeio import RawMesh
 
@@ -241,6 +242,9 @@ def load_scan(folder) -> Scan:
 
     if ext in rangeio.MESH_EXT:
         mesh = rangeio.read_mesh(rng)
+        # F*'s normals face outwards whichever way the scanner wound its triangles (the fit's
+        # normal tests and the landmark checks' handedness read them)
+        mesh.faces = outward_faces(mesh.vertices, mesh.faces)
         if files["reflectance"] is not None:
             refl = rangeio.read_image(files["reflectance"])
         elif mesh.texture is not None:

@@ -590,7 +590,10 @@ def _read_vtk(path) -> RawMesh:
         raise HeadfitError("reading legacy VTK meshes needs meshio: pip install meshio", path=path) from None
     try:
         m = meshio.read(str(path))
-    except Exception as e:  # meshio raises many types for bad files
+    except (Exception, SystemExit) as e:  # meshio raises many types for bad files, and exits on POLYDATA
+        if b"POLYDATA" in Path(path).read_bytes()[:4096]:
+            raise HeadfitError("meshio does not read legacy VTK POLYDATA: convert the mesh to PLY or OBJ "
+                               "(e.g. ParaView, or VTK's vtkPLYWriter)", path=path) from None
         raise HeadfitError(f"cannot read mesh: {e}".splitlines()[0], path=path) from None
     faces = []
     for block in m.cells:
