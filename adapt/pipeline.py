@@ -468,14 +468,17 @@ def _refine_stage(proto, glob: _GlobalStage, target_frame, aligned, clicked):
     never = np.asarray(masks.get("interior", np.zeros(n, bool)), bool) | _slit_rims(masks, n)
     # nor the lids: a scan's eyes are open or shut, lashed, often lost; the prototype's lids pulled
     # onto shut ones fold at their rims. They move as their surroundings do, without shear.
+    # The same for the inner lips and the mouth slit: a closed mouth puts the inner lip line's
+    # clicks of both lips on one line, and the prototype's open slit pulled shut there folds.
     lids = np.zeros(n, bool)
-    for name in ("upper_eyelid_R", "upper_eyelid_L", "lower_eyelid_R", "lower_eyelid_L", "eyelid_rim", "eye_opening"):
+    for name in ("upper_eyelid_R", "upper_eyelid_L", "lower_eyelid_R", "lower_eyelid_L", "eyelid_rim", "eye_opening",
+                 "inner_lips", "mouth_slit"):
         if name in masks:
             lids |= np.asarray(masks[name], bool)
     never |= lids
     # the clicks, and the brows found in the colour (which the relief cannot show the refinement);
     # not the jaw contour (iBUG 1–17): the face's outline in the image, not a point of the surface
-    jaw = {f"ibug{i:02d}" for i in range(1, 18)}
+    jaw = {f"ibug{i:02d}" for i in (*range(1, 18), *range(61, 69))}  # and the inner lip line, on the slit
     held = {**{m: p for m, p in clicked.items() if m not in jaw},
             **{m: p for m, p in glob.lm_target.items() if m.startswith("brows_")}}
     names = [m for m in held if m.removeprefix("brows_") in proto.landmark_tri]

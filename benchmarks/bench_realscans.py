@@ -10,7 +10,8 @@ MeshMonk's DemoFace; :mod:`realscans`), each made into scan folders twice:
 The clicks are the ground truth's own points projected into the reflectance (0.7 px jitter for
 the independent scanner, none for the simulator): ``six`` (the paper's six: iBUG 37, 40, 43, 46,
 52 and the trichion where the truth has one; otherwise the hairline is estimated), ``68`` (the six
-plus iBUG 1–68) and ``none`` (the detector's suggestions, ``--auto-landmarks``). Every
+plus iBUG 1–68), ``ibug`` (an iBUG-68 file alone: the required points come from its 37/40/43/46/52,
+the hairline is estimated) and ``none`` (the detector's suggestions, ``--auto-landmarks``). Every
 configuration adapts the same prototype to the same F* from the same lifted points; MeshMonk
 (rigid + pyramid, :func:`common.meshmonk_fit`) registers the same prototype skin after the same
 landmark similarity from the six clicks. Errors: adapted landmark vs. truth, scan frame, mm;
@@ -91,7 +92,8 @@ def click_files(folder: Path) -> dict:
     lm = json.loads((folder / "landmarks.json").read_text())
     pts = lm["points"]
     out = {}
-    for name, keep in (("six", SIX), ("68", SIX + [f"ibug{i:02d}" for i in range(1, 69)])):
+    for name, keep in (("six", SIX), ("68", SIX + [f"ibug{i:02d}" for i in range(1, 69)]),
+                       ("ibug", [f"ibug{i:02d}" for i in range(1, 69)])):
         f = folder.parent / f"{folder.name}_{name}.json"
         f.write_text(json.dumps({**lm, "points": {k: v for k, v in pts.items() if k in keep}}))
         out[name] = f
@@ -121,12 +123,16 @@ def points_for(folder: Path, target, clicks: str, files: dict, warnings: list):
     return pts
 
 
-def run_headfit(target, points, proto, kw) -> dict:
+def run_headfit(target, points, proto, kw):
+    """``(landmarks in the scan frame, {"flipped": n, "dense": used})``."""
     from adapt.pipeline import adapt_target
 
     head = adapt_target(target, points, proto, texture=False, **kw)
     inv = np.linalg.inv(np.asarray(head.scan_to_head, float))
-    return {k: C.apply(inv, np.asarray(p, float)[None])[0] for k, p in head.landmarks.items()}
+    counts = head.report["counts"]
+    used = "refine" in counts and counts["refine"].get("used", True)
+    return ({k: C.apply(inv, np.asarray(p, float)[None])[0] for k, p in head.landmarks.items()},
+            {"flipped": int(counts.get("flipped", 0)), "dense": "yes" if used else "no"})
 
 
 def run_case(scan: R.RealScan, scanner: str, root: Path, configs, proto, previews) -> list:
@@ -142,7 +148,7 @@ def run_case(scan: R.RealScan, scanner: str, root: Path, configs, proto, preview
         return [{"scan": scan.name, "scanner": scanner, "clicks": "-", "config": "(scan)",
                  "error": f"{type(e).__name__}: {str(e)[:90]}"}]
     rows = []
-    for clicks in ("six", "68", "none"):
+    for clicks in ("six", "68", "ibug", "none"):
         warnings = []
         base = {"scan": scan.name, "scanner": scanner, "clicks": clicks}
         try:
@@ -152,7 +158,8 @@ def run_case(scan: R.RealScan, scanner: str, root: Path, configs, proto, preview
             continue
         for name in configs:
             try:
-                rows.append({**base, "config": name, **errors(run_headfit(target, points, proto, CONFIGS[name]), truth)})
+                pred, extra = run_headfit(target, points, proto, CONFIGS[name])
+                rows.append({**base, "config": name, **errors(pred, truth), **extra})
             except Exception as e:
                 rows.append({**base, "config": name, "error": f"{type(e).__name__}: {str(e)[:90]}"})
             print(json.dumps(rows[-1]), flush=True)
@@ -197,7 +204,9 @@ def summarise(rows) -> list:
         out.append({"clicks": clicks, "config": config, "scans": len(ok), "failed": len(rs) - len(ok),
                     **{c: float(np.nanmean([r[c] for r in ok])) if ok else float("nan")
                        for c in ("mean", *REGIONS)},
-                    "worst": max((r["mean"] for r in ok), default=float("nan"))})
+                    "worst": max((r["mean"] for r in ok), default=float("nan")),
+                    "flipped": sum(r.get("flipped", 0) for r in ok),
+                    "dense used": f"{sum(r.get('dense') == 'yes' for r in ok)}/{len(ok)}" if ok and "dense" in ok[0] else "–"})
     return out
 
 
@@ -229,7 +238,9 @@ def main(argv=None) -> int:
             " Errors in mm, scan frame; `mean` over iBUG 18–68, `jaw` 1–17 where annotated. Configs: `default` the"
             " pipeline as shipped; `no-dense` without the dense refinement; `no-relief` without the midline"
             " relief points; `similarity` the similarity method; MeshMonk rigid + pyramid from the same six"
-            " clicks.\n\n## Summary (mean over scans and scanners)\n\n" + C.fmt_table(summary)
+            " clicks. `flipped`: turned-over skin triangles of the adapted heads (summed); `dense used`: heads whose"
+            " dense refinement was kept (it is dropped when its fit has folds the plain fit has not).\n\n"
+            "## Summary (mean over scans and scanners)\n\n" + C.fmt_table(summary)
             + "\n\n## Per scan\n\n" + C.fmt_table(rows) + "\n")
     C.save_result(args.out, text)
     print(C.fmt_table(summary))
