@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from adapt.scan.holes import boundary_loops, fill_grid_holes, fill_mesh_holes
+from adapt.scan.holes import boundary_loops, fill_grid_holes, fill_interior_holes, fill_mesh_holes
 from adapt.scan.meshing import build_target
 from adapt.scan.folder import load_scan
 from adapt.scan.simulate import simulate, simulate_scan
@@ -73,7 +73,7 @@ def test_outer_border_stays_open_and_big_holes_are_left(tmp_path):
     V, F = sphere(80, 5)
     out = simulate_scan(V, F, tmp_path / "s", noise=0.0, dropouts=False)
     s = load_scan(out)
-    _punch(s, [(100, 100)], 30)  # ~45 mm wide: larger than max_hole_area
+    _punch(s, [(100, 100)], 36)  # ~66 mm wide (~3300 mm²): larger than max_hole_area and max_fill_diameter
     _punch(s, [(40, 100)], 4)
     t = build_target(s, max_hole_area=2500)
     assert t.report["holes_filled"] == 1 and t.report["holes_left_open"] == 1
@@ -123,3 +123,69 @@ def test_fill_mesh_holes_on_a_sphere():
     # a perimeter limit below the holes' sizes fills nothing
     *_, rep2 = fill_mesh_holes(V2, F2, max_perimeter=10.0)
     assert rep2.count == 0 and rep2.skipped == 2
+
+
+def _sphere_with_holes(centres_radii, below=-20.0):
+    """A sphere mesh (r = 80) cut open below ``z = below`` (its outer border) and at discs."""
+    V, F = sphere(80, 5)
+    c = V[F].mean(axis=1)
+    cut = c[:, 2] < below
+    for centre, r in centres_radii:
+        cut |= np.linalg.norm(c - centre, axis=1) < r
+    F2 = F[~cut]
+    used = np.unique(F2)
+    remap = np.full(len(V), -1)
+    remap[used] = np.arange(len(used))
+    return V[used], remap[F2]
+
+
+def test_fill_interior_holes_closes_all_but_the_outer_border():
+    V, F = _sphere_with_holes([([0, 0, 80], 10), ([40, 40, 56], 18)])
+    assert len(boundary_loops(F)) == 3
+    uv = V[:, :2] / 200 + 0.5
+    V2, F2, uv2, syn, rep = fill_interior_holes(V, F, max_diameter=60.0, uv=uv)
+    assert rep.count == 2 and rep.skipped == 0
+    assert len(boundary_loops(F2)) == 1  # the border below is not closed
+    assert not syn[: len(V)].any() and syn[len(V):].all() and syn.sum() > 50
+    np.testing.assert_array_equal(V2[: len(V)], V)  # measured vertices untouched
+    m = trimesh.Trimesh(V2, F2, process=False)
+    assert m.is_winding_consistent
+    assert (np.einsum("ij,ij->i", m.face_normals, m.triangles_center) > 0).all()
+    assert np.abs(np.linalg.norm(V2[syn], axis=1) - 80).max() < 0.3  # faired onto the sphere
+    np.testing.assert_allclose(uv2[syn], V2[syn, :2] / 200 + 0.5, atol=0.003)
+    e = np.sort(np.concatenate([F2[:, [0, 1]], F2[:, [1, 2]], F2[:, [2, 0]]]), axis=1)
+    assert np.unique(e, axis=0, return_counts=True)[1].max() <= 2
+    # the diameter limit and the acceptance test leave holes open
+    *_, rep2 = fill_interior_holes(V, F, max_diameter=25.0)
+    assert rep2.count == 1 and rep2.skipped == 1
+    V3, F3, _, syn3, rep3 = fill_interior_holes(V, F, max_diameter=60.0, accept=lambda P, T, n: False)
+    assert rep3.count == 0 and rep3.skipped == 2 and len(F3) == len(F) and not syn3.any()
+
+
+def test_a_hole_beside_the_nose_the_grid_fill_undoes_is_filled_in_3d(tmp_path):
+    """A 30 mm dropout on the side of the nose facing a scanner turned 20 degrees: the grid fill's
+    patch is steep there and is put back, the 3D fill closes the hole on the skin."""
+    fm = face_mesh(texture=False, nose=1.5)
+    kw = dict(noise=0.0, seed=1, dropouts=False, pose=(20, 0, 0))
+    out = simulate_scan(fm.vertices, fm.faces, tmp_path / "f", **kw)
+    src, _ = _scan_frame_mesh(fm.vertices, fm.faces, **kw)
+    sim = simulate(fm.vertices, fm.faces, landmarks=fm.landmarks, **kw)
+    s = load_scan(out)
+    base = build_target(s)
+    r0, c0 = sim.landmarks_2d["nose_tip"][1] / 2, sim.landmarks_2d["nose_tip"][0] / 2  # reflectance px -> range
+    spacing = base.report["spacing"]
+    hole = _punch(s, [(r0, c0 - 16 / spacing)], 15 / spacing)
+    assert hole.sum() > 250
+    grid_only = build_target(s, max_fill_diameter=0.0)
+    big = lambda t: sum(len(lp) > 20 for lp in boundary_loops(t.faces))  # noqa: E731
+    assert big(grid_only) == big(base) + 1  # the grid fill left it open
+    t = build_target(s)
+    assert t.report["holes_filled_3d"] >= 1
+    # the hole is closed; what is left is what the unpunched scan has: its outer border and the
+    # cheek the nose hides (a depth jump, not skin the scanner missed)
+    assert len(boundary_loops(t.faces)) == len(boundary_loops(base.faces))
+    new = t.grid_index[:, 0] < 0
+    assert new.sum() > 100 and t.synthetic[new].all()
+    _, d, _ = trimesh.proximity.closest_point(src, t.vertices[new])
+    assert d.max() < 1.0 and d.mean() < 0.4
+    assert np.all((t.uv[new] >= 0) & (t.uv[new] <= 1))

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from adapt.scan.meshing import build_target, sample_texture, write_target
+from adapt.scan.holes import boundary_loops, face_components
+from adapt.scan.meshing import build_target, drop_small_components, sample_texture, write_target
 from adapt.scan.rangeio import read_mesh, write_abs, write_image
 from adapt.scan.folder import load_scan
 from adapt.scan.simulate import simulate, simulate_scan
@@ -258,4 +259,51 @@ def test_demo_face_as_a_mesh_scan(shared_data, tmp_path):
     e = np.sort(np.concatenate([t.faces[:, [0, 1]], t.faces[:, [1, 2]], t.faces[:, [2, 0]]]), axis=1)
     _, counts = np.unique(e, axis=0, return_counts=True)
     assert counts.max() <= 2  # filling never made an edge non-manifold
-    assert t.report["holes_filled"] >= 5 and t.report["vertices"] >= 10000
+    assert t.report["holes_filled"] >= 5 and t.report["vertices"] >= 9900
+    # its islands of 6, 8 and 25 triangles hang on by single vertices: dropped all the same
+    assert t.report["removed_components"] == 3
+    assert len(np.unique(face_components(build_target(s, fill_holes=False).faces))) == 1
+
+
+def _sheet_with_islands(sizes=(5, 20)):
+    """A 40 x 40 height-field sheet and, beyond its border, islands of ``sizes`` triangles that
+    each share one corner vertex with it (as a range grid leaves them beside a dropout)."""
+    P = height_field(40, 40, spacing=1.0, amplitude=5.0).reshape(-1, 3)
+    idx = np.arange(1600).reshape(40, 40)
+    a, b, c, d = idx[:-1, :-1], idx[:-1, 1:], idx[1:, :-1], idx[1:, 1:]
+    F = [np.stack([a, c, d], -1).reshape(-1, 3), np.stack([a, d, b], -1).reshape(-1, 3)]
+    V = [P]
+    for k, size in enumerate(sizes):
+        corner = idx[39, 39] if k == 0 else idx[0, 39]
+        cols = (size + 1) // 2 + 1  # a strip of cells, two triangles each (the last one half)
+        gx, gy = np.meshgrid(np.arange(cols) + 1.0, [0.0, 1.0] if k == 0 else [0.0, -1.0])
+        pts = P[corner] + np.stack([gx.ravel(), gy.ravel() + (1.0 if k == 0 else -1.0), 0 * gx.ravel()], 1)
+        n = sum(len(v) for v in V)
+        ids = (n - 1 + np.arange(2 * cols)).reshape(2, cols)
+        ids[0, 0] = corner  # the one vertex it shares with the sheet; its own point 0 is not used
+        ia, ib, ic, idd = ids[0, :-1], ids[0, 1:], ids[1, :-1], ids[1, 1:]
+        tri = np.concatenate([np.stack([ia, ic, idd], 1), np.stack([ia, idd, ib], 1)])
+        F.append(tri[:size])
+        V.append(pts[1:])
+    return np.vstack(V), np.vstack(F).astype(np.int64)
+
+
+def test_islands_that_touch_the_surface_at_one_vertex_are_dropped():
+    V, F = _sheet_with_islands((5, 20))
+    lab = face_components(F)
+    assert sorted(np.bincount(lab)) == [5, 20, 39 * 39 * 2]
+    kept, removed = drop_small_components(F, 0.01, 200)
+    assert removed == 2 and len(kept) == 39 * 39 * 2
+    # a fraction of the largest component alone drops them too; min_triangles alone as well
+    assert drop_small_components(F, 0.01, 0)[1] == 2 and drop_small_components(F, 0.0, 200)[1] == 2
+    assert drop_small_components(F, 0.0, 0)[1] == 0
+
+
+def test_mesh_scan_islands_are_dropped(tmp_path):
+    from adapt.scan.rangeio import write_mesh_obj
+
+    V, F = _sheet_with_islands((5, 20))
+    write_mesh_obj(tmp_path / "scan.obj", V, F, uv=np.clip(V[:, :2] / 60 + 0.5, 0, 1))
+    t = build_target(load_scan(tmp_path))
+    assert t.report["removed_components"] == 2 and t.report["removed_component_triangles"] == 25
+    assert len(t.vertices) == 1600 and len(np.unique(face_components(t.faces))) == 1

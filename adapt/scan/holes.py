@@ -161,7 +161,10 @@ def boundary_loops(faces: np.ndarray) -> list[np.ndarray]:
     n = int(f.max()) + 1 if len(f) else 0
     key = e[:, 0] * n + e[:, 1]
     rkey = e[:, 1] * n + e[:, 0]
-    b = e[~np.isin(key, rkey)]
+    # one sort finds the reverse of every edge (np.isin sorts both arrays: twice the time)
+    order = np.argsort(key, kind="stable")
+    pos = np.minimum(np.searchsorted(key[order], rkey), len(key) - 1)
+    b = e[key[order][pos] != rkey]
     if len(b) == 0:
         return []
     # follow edges: boundary loops run opposite to the faces' winding, so walk b[:,1] -> b[:,0]
@@ -390,4 +393,307 @@ def _fair_new_vertices(V2, F2, synth, uv):
     return V2, UV2
 
 
-__all__ = ["HoleReport", "fill_grid_holes", "grid_hole_labels", "fill_mesh_holes", "boundary_loops"]
+# --------------------------------------------------------------------------------------------
+# interior holes of a meshed range scan, filled in 3D
+# --------------------------------------------------------------------------------------------
+def face_components(faces: np.ndarray) -> np.ndarray:
+    """Edge-connected component label of each face.
+
+    Faces join only through a shared edge: a patch hanging off the surface by one vertex (what a
+    range grid leaves where a few triangles survive beside a dropout) is a component of its own.
+    """
+    f = np.asarray(faces, dtype=np.int64)
+    if len(f) == 0:
+        return np.zeros(0, np.int64)
+    e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    key = e[:, 0] * (int(f.max()) + 1) + e[:, 1]
+    fid = np.tile(np.arange(len(f)), 3)
+    order = np.argsort(key, kind="stable")
+    k, fo = key[order], fid[order]
+    same = k[1:] == k[:-1]  # consecutive copies of one edge: the faces on either side
+    m = len(f)
+    g = sp.coo_matrix((np.ones(int(same.sum()), np.int8), (fo[:-1][same], fo[1:][same])), shape=(m, m))
+    _, lab = connected_components(g, directed=False)
+    return lab
+
+
+def interior_loops(vertices, faces, max_diameter: float, outer_fraction: float = 0.5):
+    """The boundary loops of a mesh that are holes inside its surface, not its border.
+
+    Each edge-connected component's longest loop is its outer border (the silhouette of the
+    scan, which must stay open); another loop is an interior hole when it is a simple loop whose
+    extent (largest distance between two of its vertices) is at most ``max_diameter`` and at most
+    ``outer_fraction`` of its component's border extent (a small part's holes stay small).
+
+    Returns
+    -------
+    loops : list of ordered vertex index arrays
+    skipped : int, interior loops left out (too large or pinched)
+    """
+    V = np.asarray(vertices, dtype=np.float64)
+    F = np.asarray(faces, dtype=np.int64)
+    loops = boundary_loops(F)
+    if len(loops) < 2:
+        return [], 0
+    comp_of_face = face_components(F)
+    comp_of_vertex = np.full(len(V), -1, np.int64)
+    comp_of_vertex[F.ravel()] = np.repeat(comp_of_face, 3)
+    perim = [float(np.linalg.norm(V[lp] - V[np.roll(lp, -1)], axis=1).sum()) for lp in loops]
+    outer = {}
+    for k, lp in enumerate(loops):
+        c = int(comp_of_vertex[lp[0]])
+        if c not in outer or perim[k] > perim[outer[c]]:
+            outer[c] = k
+    chosen, skipped, border_extent = [], 0, {}
+    for k, lp in enumerate(loops):
+        c = int(comp_of_vertex[lp[0]])
+        if outer[c] == k:
+            continue
+        if c not in border_extent:
+            border_extent[c] = _extent(V[loops[outer[c]]])
+        limit = min(max_diameter, outer_fraction * border_extent[c])
+        # a loop's extent is at most half its perimeter: most need no pairwise distances
+        ok = perim[k] / 2 <= limit or _extent(V[lp]) <= limit
+        if ok and len(set(lp.tolist())) == len(lp):
+            chosen.append(lp)
+        else:
+            skipped += 1
+    return chosen, skipped
+
+
+def _extent(P: np.ndarray) -> float:
+    """Largest distance between two of the points (in blocks: a scan's border has thousands)."""
+    best = 0.0
+    for i in range(0, len(P), 256):
+        d = P[i : i + 256, None, :] - P[None, :, :]
+        best = max(best, float(np.einsum("ijk,ijk->ij", d, d).max()))
+    return float(np.sqrt(best))
+
+
+def _disk_patch(V, lp, first_new: int, edge: float, existing: set):
+    """Triangles closing the loop ``lp``, built on a disk: ``(number of new points, triangles)``
+    or None.
+
+    The loop is laid out on a circle by arc length and the circle filled with lattice points at
+    the surrounding edge length; their Delaunay triangulation has every loop edge on its convex
+    hull, so it closes any simple loop, however it folds in 3D (a plane projection of a loop
+    round the side of a nose is not simple). Where the new points go in 3D is the fairing's job
+    (:func:`_fair_new_vertices`), as in Liepa's fill: triangulate, refine to the surrounding
+    density, fair.
+    """
+    from scipy.spatial import Delaunay  # lazy: scipy.spatial is heavy and only holes need it
+
+    P = V[lp]
+    seg = np.linalg.norm(P - np.roll(P, -1, axis=0), axis=1)
+    perim = float(seg.sum())
+    if perim <= 0 or (seg <= 1e-9 * perim).any():
+        return None
+    theta = 2.0 * np.pi * np.concatenate([[0.0], np.cumsum(seg)[:-1]]) / perim
+    radius = perim / (2.0 * np.pi)
+    q = radius * np.stack([np.cos(theta), np.sin(theta)], axis=1)  # counter-clockwise, loop order
+    # an elongated loop spans less than its disk: the lattice is spread by the ratio of the
+    # disk's area to the loop's vector area (at most 3x), so the patch keeps about the
+    # surrounding density instead of crowding its middle
+    vec_area = 0.5 * np.linalg.norm(np.cross(P, np.roll(P, -1, axis=0)).sum(axis=0))
+    edge = edge * float(np.clip(np.sqrt(np.pi * radius**2 / max(vec_area, 1e-300)), 1.0, 3.0))
+    # interior lattice (rows offset by half a step: near-equilateral triangles)
+    h = edge * np.sqrt(3.0) / 2.0
+    ys = np.arange(-radius, radius + h, h)
+    rows = []
+    for i, y in enumerate(ys):
+        x = np.arange(-radius, radius + edge, edge) + (i % 2) * edge / 2
+        rows.append(np.stack([x, np.full(len(x), y)], axis=1))
+    g = np.vstack(rows) if rows else np.zeros((0, 2))
+    g = g[np.linalg.norm(g, axis=1) < radius - 0.5 * edge]
+    pts2 = np.vstack([q, g])
+    try:
+        s = Delaunay(pts2).simplices
+    except Exception:  # qhull refuses degenerate input: leave the hole open
+        return None
+    if len(np.unique(s)) != len(pts2):  # a point Delaunay dropped: no valid patch
+        return None
+    a, b = pts2[s[:, 1]] - pts2[s[:, 0]], pts2[s[:, 2]] - pts2[s[:, 0]]
+    cw = (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]) < 0
+    s[cw] = s[cw][:, [0, 2, 1]]
+    # boundary_loops walks a loop against its faces' edges: triangles counter-clockwise in
+    # loop order on the disk take each loop edge in the opposite direction to its face
+    idx = np.concatenate([lp, first_new + np.arange(len(g))])
+    fs = idx[s]
+    pe = [(int(x), int(y)) for x, y in np.concatenate([fs[:, [0, 1]], fs[:, [1, 2]], fs[:, [2, 0]]]).tolist()]
+    # a chord between two loop vertices that the mesh already has would make it non-manifold
+    loop_edges = set(zip(lp.tolist(), np.roll(lp, -1).tolist()))
+    if any(ed in existing or ((ed[1], ed[0]) in existing and ed not in loop_edges) for ed in pe):
+        return None
+    return len(g), fs
+
+
+def fill_interior_holes(vertices, faces, max_diameter: float, uv=None, accept=None):
+    """Fill the interior holes of a mesh in 3D (loops chosen by :func:`interior_loops`).
+
+    Each hole is closed by :func:`_disk_patch` at the mesh's mean edge length around it and its
+    new vertices faired with the loop and the surface around it fixed (minimal squared umbrella
+    Laplacian, so the patch continues the surrounding slope, as Liepa's fairing does).
+
+    Parameters
+    ----------
+    vertices : (N, 3) float
+    faces : (M, 3) int
+    max_diameter : float
+        Largest hole extent to fill (scan units).
+    uv : (N, 2) float, optional
+        Texture coordinates, extended to the new vertices by the same fairing.
+    accept : callable, optional
+        ``accept(points, triangles, n_loop) -> bool`` on a faired patch (local indices: the
+        loop's ``n_loop`` vertices first, then the new points): a patch it refuses is left out
+        and its hole stays open.
+
+    Returns
+    -------
+    vertices, faces, uv, synthetic (N',) bool, HoleReport
+        ``HoleReport.filled`` holds the loops' vertex counts, ``areas`` the patches' areas.
+    """
+    V = np.asarray(vertices, dtype=np.float64)
+    F = np.asarray(faces, dtype=np.int64)
+    UV = None if uv is None else np.asarray(uv, dtype=np.float64)
+    rep = HoleReport()
+    chosen, rep.skipped = interior_loops(V, F, max_diameter)
+    if not chosen:
+        return V, F, UV, np.zeros(len(V), bool), rep
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    # a patch's edge can only clash with an edge between two loop vertices (its other vertices
+    # are new): those are the directed edges kept
+    on_loop = np.zeros(len(V), bool)
+    on_loop[np.concatenate(chosen)] = True
+    existing = set(map(tuple, e[on_loop[e[:, 0]] & on_loop[e[:, 1]]].tolist()))
+    incidence = sp.csr_matrix((np.ones(3 * len(F)), (F.ravel(), np.repeat(np.arange(len(F)), 3))),
+                              shape=(len(V), len(F)))
+    newV, newF, newUV, nV = [V], [F], [UV], len(V)
+    for lp in chosen:
+        ring = F[np.unique(incidence[lp].indices)]  # the faces round the loop: its vertices' rows
+        closed = _close_loop(V, UV, ring, lp, nV, existing)
+        if closed is None or (accept is not None and not accept(*_local(V, closed[0], closed[2], lp, nV), len(lp))):
+            rep.skipped += 1
+            continue
+        pts, puv, fs, area = closed
+        n_new = len(pts)
+        existing.update(map(tuple, np.concatenate([fs[:, [0, 1]], fs[:, [1, 2]], fs[:, [2, 0]]]).tolist()))
+        newV.append(pts)
+        newF.append(fs)
+        newUV.append(puv)
+        nV += n_new
+        rep.filled.append(len(lp))
+        rep.areas.append(area)
+    V2 = np.vstack(newV)
+    synth = np.zeros(len(V2), bool)
+    synth[len(V):] = True
+    return V2, np.vstack(newF), (None if UV is None else np.vstack(newUV)), synth, rep
+
+
+def _close_loop(V, UV, ring, lp, first_new: int, existing: set):
+    """One hole's patch, faired: ``(new points, their uv or None, triangles, area)`` or None.
+
+    Liepa's three steps: triangulate (:func:`_disk_patch`, refined to the mean edge length of
+    the faces ``ring`` round the loop), fair, then relax (flip to Delaunay in 3D) and fair again.
+    """
+    re = np.concatenate([ring[:, [0, 1]], ring[:, [1, 2]], ring[:, [2, 0]]])
+    edge = float(np.linalg.norm(V[re[:, 0]] - V[re[:, 1]], axis=1).mean())
+    patch = _disk_patch(V, lp, first_new, edge, existing)
+    if patch is None:
+        return None
+    n_new, fs = patch
+    pts, puv, area = _fair_patch(V, UV, ring, fs, lp, first_new, n_new)
+
+    def is_mesh_edge(i, j):  # local loop vertices i, j already joined in the mesh
+        return (int(lp[i]), int(lp[j])) in existing or (int(lp[j]), int(lp[i])) in existing
+
+    for _ in range(2):
+        T = _flip_to_delaunay(*_local(V, pts, fs, lp, first_new), is_mesh_edge, len(lp))
+        if T is None:
+            break
+        fs = np.where(T < len(lp), lp[np.minimum(T, len(lp) - 1)], first_new + T - len(lp))
+        pts, puv, area = _fair_patch(V, UV, ring, fs, lp, first_new, n_new)
+    return pts, puv, fs, area
+
+
+def _flip_to_delaunay(P, T, is_mesh_edge, n_loop: int):
+    """The patch ``T`` (local indices, loop vertices ``< n_loop``) with its inner edges flipped
+    until the angles opposite each sum to at most pi (the intrinsic Delaunay condition), or None
+    when nothing flips. A flip that would duplicate an edge (of the patch, or a chord the mesh
+    already has between two loop vertices) is skipped."""
+    T = T.copy()
+    changed = False
+    for _ in range(10):
+        flips = 0
+        e = np.concatenate([T[:, [0, 1]], T[:, [1, 2]], T[:, [2, 0]]])
+        opp = np.concatenate([T[:, 2], T[:, 0], T[:, 1]])
+        ang = _corner_angles(P, T)
+        opp_angle = np.concatenate([ang[:, 2], ang[:, 0], ang[:, 1]]).tolist()
+        fid = np.tile(np.arange(len(T)), 3)
+        half = {(a, b): (f, o, w) for (a, b), f, o, w in zip(e.tolist(), fid.tolist(), opp.tolist(), opp_angle)}
+        edges = {frozenset(k) for k in half}
+        done = set()
+        for (a, b), (f1, c, w1) in list(half.items()):
+            if (b, a) not in half or frozenset((a, b)) in done:
+                continue
+            f2, d, w2 = half[(b, a)]
+            if w1 + w2 <= np.pi + 1e-9:
+                continue
+            if c == d or frozenset((c, d)) in edges or (c < n_loop and d < n_loop and is_mesh_edge(c, d)):
+                continue
+            if set(T[f1].tolist()) != {a, b, c} or set(T[f2].tolist()) != {a, b, d}:
+                continue  # a face changed by an earlier flip in this pass
+            T[f1], T[f2] = (a, d, c), (d, b, c)
+            edges.discard(frozenset((a, b)))
+            edges.add(frozenset((c, d)))
+            done.update({frozenset((c, d)), frozenset((a, d)), frozenset((d, b)), frozenset((b, c)), frozenset((c, a))})
+            flips += 1
+        changed |= flips > 0
+        if not flips:
+            break
+    return T if changed else None
+
+
+def _corner_angles(P, T) -> np.ndarray:
+    """(k, 3) angles of the triangles ``T`` at their three corners."""
+    out = np.empty(T.shape)
+    for k in range(3):
+        x = P[T[:, (k + 1) % 3]] - P[T[:, k]]
+        y = P[T[:, (k + 2) % 3]] - P[T[:, k]]
+        out[:, k] = np.arctan2(np.linalg.norm(np.cross(x, y), axis=1), np.einsum("ij,ij->i", x, y))
+    return out
+
+
+def _local(V, pts, fs, lp, first_new):
+    """A patch in local indices: ``(points, triangles)`` with the loop's vertices first."""
+    P = np.vstack([V[lp], pts])
+    remap = {int(v): i for i, v in enumerate(lp)}
+    loc = np.where(fs >= first_new, fs - first_new + len(lp), 0)
+    old = fs < first_new
+    loc[old] = [remap[int(v)] for v in fs[old]]
+    return P, loc
+
+
+def _fair_patch(V, UV, ring, fs, lp, first_new: int, n_new: int):
+    """Faired positions (and texture coordinates) of one patch's new vertices, and its area.
+
+    Solved on the patch and the faces round its loop only: the Laplacian rows that involve the
+    new vertices are theirs and the loop's, and the loop vertices' neighbours are all in ``ring``.
+    """
+    ids = np.unique(np.concatenate([ring.ravel(), lp]))
+    n_old = len(ids)
+    remap = {int(v): i for i, v in enumerate(ids)}
+    lf = np.vectorize(lambda v: remap[int(v)] if v < first_new else n_old + int(v) - first_new, otypes=[np.int64])
+    Floc = np.vstack([lf(ring), lf(fs)])
+    Vloc = np.vstack([V[ids], np.repeat(V[lp].mean(axis=0, keepdims=True), n_new, axis=0)])
+    synth = np.zeros(n_old + n_new, bool)
+    synth[n_old:] = True
+    UVloc = None if UV is None else np.vstack([UV[ids], np.zeros((n_new, 2))])
+    if n_new:
+        Vloc, UVloc = _fair_new_vertices(Vloc, Floc, synth, UVloc)
+    T = Vloc[lf(fs)]
+    area = 0.5 * float(np.linalg.norm(np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0]), axis=1).sum())
+    return Vloc[n_old:], (None if UVloc is None else UVloc[n_old:]), area
+
+
+__all__ = ["HoleReport", "fill_grid_holes", "grid_hole_labels", "fill_mesh_holes", "boundary_loops",
+           "face_components", "interior_loops", "fill_interior_holes"]

@@ -13,8 +13,12 @@ here it is automatic:
    missing data); ``method="grid"`` (default) produces the same lattice triangulation directly,
    two triangles per cell of four valid samples (one for three), which is much faster;
 5. remove triangles that span depth discontinuities (an edge much longer than the sampling
-   spacing) or graze the view direction, then small components;
-6. texture coordinates of every vertex from the range↔reflectance registration.
+   spacing) or graze the view direction, then small components (joined by edges: an island
+   touching the surface at one vertex is still an island);
+6. texture coordinates of every vertex from the range↔reflectance registration;
+7. fill in 3D the interior holes the grid fill left open or had to undo (a laser's shadow
+   round the side of the nose, whose grid patch would be steep): a fair mesh-space fill,
+   :func:`adapt.scan.holes.fill_interior_holes`.
 """
 
 from __future__ import annotations
@@ -24,12 +28,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
 from headfit.errors import HeadfitError
 from headfit.units import mm_per_unit
-from adapt.scan.holes import fill_grid_holes, fill_mesh_holes
+from adapt.scan.holes import (HoleReport, face_components, fill_grid_holes, fill_interior_holes, fill_mesh_holes,
+                              interior_loops)
 from adapt.scan.folder import Scan
 from adapt.scan.rangeio import write_mesh_obj, write_mesh_ply
 from headfit.rays import RayScene
@@ -47,7 +50,7 @@ class TargetMesh:
     synthetic: np.ndarray  # (N,) bool, True for hole-fill vertices
     units: str = "mm"
     report: dict = field(default_factory=dict)
-    grid_index: np.ndarray | None = None  # (N, 2) int (row, col) of each vertex in the range grid
+    grid_index: np.ndarray | None = None  # (N, 2) int (row, col) of each vertex in the range grid; -1 for 3D fills
 
     def ray_scene(self):
         """Embree scene of this mesh (scan frame), built on first use and kept: landmark lifting
@@ -74,9 +77,11 @@ DEFAULTS = dict(
     max_edge=6.0,  # discontinuity: longest edge > max_edge × sampling spacing
     max_angle=80.0,  # grazing: angle between the triangle normal and the view ray, degrees
     spike=4.0,  # spike: farther than spike × spacing from every neighbouring sample
-    min_component=0.01,  # drop components with fewer than this fraction of the triangles
+    min_component=0.01,  # drop components with fewer than this fraction of the largest one's triangles
+    min_component_triangles=200,  # ... or fewer triangles than this (the largest is always kept)
     fill_holes=True,
     max_hole_area=2500.0,  # mm² — larger interior holes stay open (eyes, nostrils fit)
+    max_fill_diameter=60.0,  # mm — extent of the largest interior hole filled in 3D
     smooth=0,  # bilateral smoothing iterations along the view ray
     smooth_sigma=1.0,  # × spacing: depth differences well above this are detail, not noise
     camera=None,  # scanner position (scan frame); None = from scan.json or guessed
@@ -253,25 +258,20 @@ def bad_triangles(P: np.ndarray, faces: np.ndarray, spacing: float, max_edge: fl
     return (longest > max_edge * spacing) | (cosang < np.cos(np.radians(max_angle)))
 
 
-def _components(nv: int, faces: np.ndarray) -> np.ndarray:
-    """Connected-component label of each face (through shared vertices)."""
-    i = np.concatenate([faces[:, 0], faces[:, 1]])
-    j = np.concatenate([faces[:, 1], faces[:, 2]])
-    g = sp.coo_matrix((np.ones(len(i), np.int8), (i, j)), shape=(nv, nv)).tocsr()
-    _, lab = connected_components(g, directed=False)
-    return lab[faces[:, 0]]
+def drop_small_components(faces: np.ndarray, min_fraction: float, min_triangles: int = 0):
+    """Faces of the components (joined through shared edges) holding at least ``min_fraction``
+    of the largest component's faces and at least ``min_triangles``; and #removed components.
 
-
-def drop_small_components(nv: int, faces: np.ndarray, min_fraction: float):
-    """Faces of components holding at least ``min_fraction`` of all faces; and #removed comps."""
+    Components are edge-connected: through shared vertices, the 2–25-triangle islands a range
+    grid leaves beside its dropouts hang on to the surface by a corner and were kept.
+    """
     if len(faces) == 0:
         return faces, 0
-    lab = _components(nv, faces)
+    lab = face_components(faces)
     counts = np.bincount(lab)
-    present = counts > 0
-    keep_comp = counts >= max(min_fraction * len(faces), 1)
+    keep_comp = (counts >= min_fraction * counts.max()) & (counts >= min_triangles)
     keep_comp[np.argmax(counts)] = True
-    removed = int((present & ~keep_comp).sum())
+    removed = int((~keep_comp).sum())
     return faces[keep_comp[lab]], removed
 
 
@@ -289,9 +289,11 @@ def build_target(scan: Scan, **options) -> TargetMesh:
         From :func:`adapt.scan.folder.load_scan`.
     **options
         ``method`` ("grid" default, or "delaunay"), ``max_edge`` (× spacing, 6), ``max_angle``
-        (degrees, 80), ``spike`` (× spacing, 4), ``min_component`` (fraction of triangles,
-        0.01), ``fill_holes`` (True), ``max_hole_area`` (mm², 2500), ``smooth`` (iterations, 0),
-        ``smooth_sigma`` (× spacing, 1), ``camera`` (scanner position or None).
+        (degrees, 80), ``spike`` (× spacing, 4), ``min_component`` (fraction of the largest
+        component's triangles, 0.01), ``min_component_triangles`` (200), ``fill_holes`` (True),
+        ``max_hole_area`` (mm², 2500), ``max_fill_diameter`` (mm, 60: interior holes filled in
+        3D), ``smooth`` (iterations, 0), ``smooth_sigma`` (× spacing, 1), ``camera`` (scanner
+        position or None).
 
     Returns
     -------
@@ -318,7 +320,7 @@ def build_target(scan: Scan, **options) -> TargetMesh:
     n_tri_all = len(faces)
     faces = faces[~bad]
     removed_tri = n_tri_all - len(faces)
-    faces, removed_comp = drop_small_components(R * C, faces, opt["min_component"])
+    faces, removed_comp = drop_small_components(faces, opt["min_component"], opt["min_component_triangles"])
     removed_comp_tri = n_tri_all - removed_tri - len(faces)
     used, faces = _used_vertices(R * C, faces, scan)
     V = Pf[used]
@@ -328,15 +330,20 @@ def build_target(scan: Scan, **options) -> TargetMesh:
     faces = _orient_towards_scanner(V, faces, camera)
     synthetic = holes.synthetic.ravel()[used]
     filled_sizes = [int(s) for s in holes.sizes]
+    grid_index = np.stack([rr, cc], 1)
+    n_grid = len(V)
+    V, faces, uv, synthetic, fills = _fill_in_3d(V, faces, uv, synthetic, opt, camera, mm_per_unit(scan.units), spacing)
+    grid_index = np.vstack([grid_index, np.full((len(V) - n_grid, 2), -1, grid_index.dtype)])
     report = {
         "samples_in": samples_in,
         "grid": [R, C],
         "vertices": int(len(V)),
         "triangles": int(len(faces)),
-        "holes_filled": len(filled_sizes),
+        "holes_filled": len(filled_sizes) + fills.count,
+        "holes_filled_3d": fills.count,
         "largest_hole": max(filled_sizes) if filled_sizes else 0,
-        "largest_hole_area": float(max(filled_sizes) * spacing * spacing) if filled_sizes else 0.0,
-        "holes_left_open": int(holes.skipped),
+        "largest_hole_area": max([float(n * spacing * spacing) for n in filled_sizes] + fills.areas + [0.0]),
+        "holes_left_open": int(fills.skipped),
         "synthetic_vertices": int(synthetic.sum()),
         "removed_spikes": int(samples_in - int(valid.sum())),
         "removed_triangles": int(removed_tri),
@@ -347,10 +354,48 @@ def build_target(scan: Scan, **options) -> TargetMesh:
         "units": scan.units,
         "seconds": time.perf_counter() - t0,
     }
-    return TargetMesh(
-        V.astype(np.float64), faces, uv, scan.reflectance, synthetic, scan.units, report,
-        np.stack([rr, cc], 1),
-    )
+    return TargetMesh(V.astype(np.float64), faces, uv, scan.reflectance, synthetic, scan.units, report, grid_index)
+
+
+def _fill_in_3d(V, faces, uv, synthetic, opt: dict, camera, mm: float, spacing: float):
+    """F* with its interior holes up to ``max_fill_diameter`` filled in 3D (the patches'
+    vertices synthetic), and the HoleReport.
+
+    A patch is refused when it is larger than ``max_hole_area``, or when, as a whole, it grazes
+    the view ray (its area-weighted mean cosine to the ray below cos(``max_angle`` − 5°); parts
+    turned away from the scanner count negative) while its loop spans more
+    depth than the discontinuity limit (``max_edge`` × spacing): that is a curtain across a
+    depth jump (the cheek behind a nose), not skin the scanner failed to record. A small steep
+    slit, where only grazing triangles were dropped, is filled. ``faces`` must already face the
+    scanner.
+    """
+    if not opt["fill_holes"]:
+        chosen, skipped = interior_loops(V, faces, np.inf)
+        return V, faces, uv, synthetic, HoleReport(skipped=len(chosen) + skipped)
+    max_area = opt["max_hole_area"] / (mm * mm)
+    # a patch must be seen, on the whole, well inside the angle at which single triangles are
+    # dropped: a fair fill of a deep fold seen edge-on (an eye socket in a profile scan) is off
+    # the skin by millimetres, and so is a curtain across a jump
+    cos_fill = np.cos(np.radians(opt["max_angle"] - 5.0))
+
+    def accept(P, T, n_loop):  # P: the loop's n_loop vertices first, then the patch's new ones
+        n = face_normals(P, T)
+        cen = P[T].mean(axis=1)
+        view = np.broadcast_to([0.0, 0.0, 1.0], cen.shape) if camera is None else camera - cen
+        area2 = row_norms(n)
+        cos = np.einsum("ij,ij->i", n, view) / np.maximum(area2 * row_norms(view), 1e-300)
+        total = 0.5 * float(area2.sum())
+        if total > max_area:
+            return False
+        if float(np.sum(area2 * cos)) >= cos_fill * 2.0 * total:
+            return True
+        loop = P[:n_loop]
+        depth = loop[:, 2] if camera is None else row_norms(loop - camera)
+        return float(depth.max() - depth.min()) <= opt["max_edge"] * spacing
+
+    V2, F2, uv2, synth, rep = fill_interior_holes(V, faces, opt["max_fill_diameter"] / mm, uv=uv, accept=accept)
+    synth[: len(V)] = synthetic
+    return V2, F2, uv2, synth, rep
 
 
 def _clean_samples(scan: Scan, opt: dict, spacing: float, edges_sq):
@@ -469,7 +514,7 @@ def _build_from_mesh(scan: Scan, opt: dict, t0: float) -> TargetMesh:
     _, first = np.unique(srt, axis=0, return_index=True)
     F = F[np.sort(first)]
     removed_tri = n_in - len(F)
-    F, removed_comp = drop_small_components(len(V), F, opt["min_component"])
+    F, removed_comp = drop_small_components(F, opt["min_component"], opt["min_component_triangles"])
     removed_comp_tri = n_in - removed_tri - len(F)
     used = np.unique(F)
     remap = np.full(len(V), -1, np.int64)
