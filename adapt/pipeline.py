@@ -585,7 +585,15 @@ def _bake_texture(proto, alignment, fit, target_frame, target):
     if np.median(facing) < 0:
         facing = -facing
     confidence[hit] = np.clip((facing - 0.45) / 0.4, 0, 1)
-    return tx.bake(proto.uv, np.asarray(proto.faces, np.int64), fit.scan_uv, target.texture,
+    scan_uv = fit.scan_uv
+    valid = getattr(target, "texture_valid", None)
+    if valid is not None:  # texels without a colour (black, unregistered) are unseen, not skin
+        scan_uv = scan_uv.copy()
+        ok = np.isfinite(scan_uv).all(1)
+        have = np.zeros(len(scan_uv))
+        have[ok] = tx.sample(np.asarray(valid, np.float32)[..., None], scan_uv[ok])[:, 0]
+        scan_uv[have < 0.999] = np.nan
+    return tx.bake(proto.uv, np.asarray(proto.faces, np.int64), scan_uv, target.texture,
                    getattr(proto, "texture", None), skin=skin, confidence=confidence)
 
 

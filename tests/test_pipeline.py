@@ -272,3 +272,25 @@ def test_a_receding_hairline_click_leaves_the_scale_to_the_eyes_and_lip(tmp_path
     assert moved["alignment"]["scale"] == pytest.approx(base["alignment"]["scale"], rel=0.01)
     assert any("facial-thirds estimate" in w for w in moved["warnings"])
     assert not any("facial-thirds" in w for w in base["warnings"])
+
+
+def test_colourless_texels_are_not_baked_as_skin(tmp_path, proto):
+    """A depth camera's black, unregistered colour pixels (TargetMesh.texture_valid False) are
+    unseen for the bake: they neither darken the skin tone nor paint the head."""
+    from adapt.pipeline import adapt_target, read_points
+    from adapt.scan.folder import load_scan
+    from adapt.scan.meshing import build_target
+
+    scan = load_scan(_simulated(tmp_path, proto))
+    tones = {}
+    for masked in (False, True):
+        tg = build_target(scan)
+        pts, _ = read_points(scan, tg)
+        tg.texture = tg.texture.copy()
+        H, W = tg.texture.shape[:2]
+        tg.texture[:, : W // 2] = 0.0  # the image's left half lost
+        if masked:
+            tg.texture_valid = np.ones((H, W), bool)
+            tg.texture_valid[:, : W // 2] = False
+        tones[masked] = np.array(adapt_target(tg, pts, proto, "rbf").report["texture"]["skin_tone"])
+    assert tones[True].mean() > 1.5 * tones[False].mean(), tones

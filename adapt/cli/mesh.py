@@ -48,7 +48,8 @@ def run(args) -> int:
     write_target(target, out)
     r = target.report
     print(f"{scan.folder}: {r['samples_in']} samples in -> {r['vertices']} vertices, {r['triangles']} triangles ({r['method']})")
-    print(f"  holes filled: {r['holes_filled']} (largest {r['largest_hole']} samples), left open: {r['holes_left_open']}")
+    print(f"  holes filled: {r['holes_filled']} ({r.get('holes_filled_3d', 0)} in 3D; largest grid hole "
+          f"{r['largest_hole']} samples), left open: {r['holes_left_open']}")
     print(f"  removed: {r['removed_spikes']} spikes, {r['removed_triangles']} triangles, "
           f"{r['removed_components']} small components ({r['removed_component_triangles']} triangles)")
     print(f"  {r['seconds'] * 1000:.0f} ms -> {out}")

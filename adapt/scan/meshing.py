@@ -51,6 +51,7 @@ class TargetMesh:
     units: str = "mm"
     report: dict = field(default_factory=dict)
     grid_index: np.ndarray | None = None  # (N, 2) int (row, col) of each vertex in the range grid; -1 for 3D fills
+    texture_valid: np.ndarray | None = None  # (H, W) bool: texels with a colour (a depth camera's registered pixels)
 
     def ray_scene(self):
         """Embree scene of this mesh (scan frame), built on first use and kept: landmark lifting
@@ -354,7 +355,8 @@ def build_target(scan: Scan, **options) -> TargetMesh:
         "units": scan.units,
         "seconds": time.perf_counter() - t0,
     }
-    return TargetMesh(V.astype(np.float64), faces, uv, scan.reflectance, synthetic, scan.units, report, grid_index)
+    return TargetMesh(V.astype(np.float64), faces, uv, scan.reflectance, synthetic, scan.units, report, grid_index,
+                      getattr(scan, "reflectance_valid", None))
 
 
 def _fill_in_3d(V, faces, uv, synthetic, opt: dict, camera, mm: float, spacing: float):
