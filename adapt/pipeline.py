@@ -459,6 +459,13 @@ def _target_frame(target, glob: _GlobalStage):
     return _target_in(target, moved, glob.alignment.scan_to_frame)
 
 
+#: What the dense refinement moves only as its surroundings move (harmonically, no shear): the
+#: lid rims, the eye openings, the inner lips and the mouth slit. The lids themselves take
+#: correspondences (open eyes are followed); shut ones can still fold the fit, which then falls
+#: back to the plain one.
+LID_AND_SLIT_MASKS = ("eyelid_rim", "eye_opening", "inner_lips", "mouth_slit")
+
+
 def _refine_stage(proto, glob: _GlobalStage, target_frame, aligned, clicked):
     """The dense refinement (:mod:`adapt.fit.refine`) of the aligned skin onto F*, the clicks (and
     the brows found in the colour) held."""
@@ -466,13 +473,11 @@ def _refine_stage(proto, glob: _GlobalStage, target_frame, aligned, clicked):
     masks = getattr(proto, "masks", {}) or {}
     n = len(aligned)
     never = np.asarray(masks.get("interior", np.zeros(n, bool)), bool) | _slit_rims(masks, n)
-    # nor the lids: a scan's eyes are open or shut, lashed, often lost; the prototype's lids pulled
-    # onto shut ones fold at their rims. They move as their surroundings do, without shear.
-    # The same for the inner lips and the mouth slit: a closed mouth puts the inner lip line's
-    # clicks of both lips on one line, and the prototype's open slit pulled shut there folds.
+    # nor the lid rims, eye openings, inner lips and mouth slit (LID_AND_SLIT_MASKS): thin folded
+    # structures that any shear turns over (a closed mouth puts the inner lip line's clicks of
+    # both lips on one line); they move as their surroundings do
     lids = np.zeros(n, bool)
-    for name in ("upper_eyelid_R", "upper_eyelid_L", "lower_eyelid_R", "lower_eyelid_L", "eyelid_rim", "eye_opening",
-                 "inner_lips", "mouth_slit"):
+    for name in LID_AND_SLIT_MASKS:
         if name in masks:
             lids |= np.asarray(masks[name], bool)
     never |= lids
