@@ -476,15 +476,15 @@ def _refine_stage(proto, glob: _GlobalStage, target_frame, aligned, clicked):
     # nor the lid rims, eye openings, inner lips and mouth slit (LID_AND_SLIT_MASKS): thin folded
     # structures that any shear turns over (a closed mouth puts the inner lip line's clicks of
     # both lips on one line); they move as their surroundings do
-    lids = np.zeros(n, bool)
+    thin = np.zeros(n, bool)
     for name in LID_AND_SLIT_MASKS:
         if name in masks:
-            lids |= np.asarray(masks[name], bool)
-    never |= lids
+            thin |= np.asarray(masks[name], bool)
+    never |= thin
     # the clicks, and the brows found in the colour (which the relief cannot show the refinement);
     # not the jaw contour (iBUG 1–17): the face's outline in the image, not a point of the surface
-    jaw = {f"ibug{i:02d}" for i in (*range(1, 18), *range(61, 69))}  # and the inner lip line, on the slit
-    held = {**{m: p for m, p in clicked.items() if m not in jaw},
+    not_held = {f"ibug{i:02d}" for i in (*range(1, 18), *range(61, 69))}  # and the inner lip line, on the slit
+    held = {**{m: p for m, p in clicked.items() if m not in not_held},
             **{m: p for m, p in glob.lm_target.items() if m.startswith("brows_")}}
     names = [m for m in held if m.removeprefix("brows_") in proto.landmark_tri]
     tri = {m: proto.landmark_tri[m.removeprefix("brows_")] for m in names}
@@ -493,7 +493,7 @@ def _refine_stage(proto, glob: _GlobalStage, target_frame, aligned, clicked):
     eyes = eye_centres(proto.landmarks(aligned))
     return refine.refine(aligned, proto.faces, target_frame.vertices, target_frame.faces,
                          float(np.linalg.norm(eyes[0] - eyes[1])), never=never, bridges=slit_bridges(proto),
-                         landmarks=(rows, goals), filled=lids)
+                         landmarks=(rows, goals), filled=thin)
 
 
 def _slit_rims(masks, n) -> np.ndarray:
@@ -657,16 +657,12 @@ def adapt_scan(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_land
     return _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, method, preview)
 
 
-#: The skin of a head whose scan has no colour, unless scan.json says otherwise (RGB in [0, 1]).
-DEFAULT_SKIN_TONE = (0.80, 0.62, 0.52)
-
-
 def skin_tone(scan) -> tuple:
     """scan.json's ``"skin_tone"`` (three numbers in [0, 1], or ``"#rrggbb"``), else
-    :data:`DEFAULT_SKIN_TONE`."""
+    :data:`adapt.export.texture.SKIN_TONE`."""
     tone = scan.meta.get("skin_tone")
     if tone is None:
-        return DEFAULT_SKIN_TONE
+        return tx.SKIN_TONE
     where = scan.files.get("scan_json")
     if isinstance(tone, str) and len(tone) == 7 and tone.startswith("#"):
         try:
@@ -698,9 +694,9 @@ def _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, me
     check_lifted(pts, target, lm, scan)  # the checks `headfit landmarks check` runs too
     t = _timer(timings, "landmarks", t)
     colourless = str(scan.meta.get("_texture", "")).startswith("none")
+    tone = skin_tone(scan) if colourless else None  # a bad scan.json value stops the run before the work
     head = adapt_target(target, pts, proto, method, timings=timings, warnings=warnings, texture=not colourless)
     if colourless:
-        tone = skin_tone(scan)
         head.texture = tx.tinted(proto.texture, tone)
         warnings.append("the mesh scan has no colour: the head has the prototype's skin in the tone "
                         f"({', '.join(f'{c:.2f}' for c in tone)}); scan.json \"skin_tone\": [r, g, b] sets it")

@@ -96,3 +96,20 @@ def outward_faces(vertices, faces) -> np.ndarray:
     out = np.einsum("ij,ij->", face_normals(v, f), v[f].mean(1) - v.mean(0))
     return f[:, ::-1].copy() if out < 0 else f
 
+
+def barycentric(points, tri_vertices) -> np.ndarray:
+    """Barycentric coordinates of (N, 3) points in (N, 3, 3) triangles (Zhang eq 19's ``β``;
+    points off their triangle's plane are projected onto it)."""
+    p = np.asarray(points, float)
+    a, b, c = tri_vertices[:, 0], tri_vertices[:, 1], tri_vertices[:, 2]
+    v0, v1, v2 = b - a, c - a, p - a
+    d00 = (v0 * v0).sum(1)
+    d01 = (v0 * v1).sum(1)
+    d11 = (v1 * v1).sum(1)
+    d20 = (v2 * v0).sum(1)
+    d21 = (v2 * v1).sum(1)
+    den = d00 * d11 - d01 * d01
+    den = np.where(np.abs(den) < 1e-30, 1e-30, den)
+    v = (d11 * d20 - d01 * d21) / den
+    w = (d00 * d21 - d01 * d20) / den
+    return np.column_stack([1 - v - w, v, w])

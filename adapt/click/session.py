@@ -197,10 +197,11 @@ class ClickSession:
         }
 
     def _view(self, i):
-        """The rendered front view of a mesh scan and its mesh (made once)."""
+        """The rendered front view of a mesh scan, its mesh and units (the scan read once)."""
         if i not in self._views:
             scan = load_scan(self.items[i].folder)
-            self._views[i] = (views.mesh_view(scan.mesh, scan.meta, where=scan.files.get("range")), scan.mesh)
+            self._views[i] = (views.mesh_view(scan.mesh, scan.meta, where=scan.files.get("range")), scan.mesh,
+                              scan.units)
         return self._views[i]
 
     def _image(self, i):
@@ -288,7 +289,7 @@ class ClickSession:
         return self._lifters[i]
 
     def _lift_on_view(self, i, points):
-        view, mesh = self._view(i)
+        view, mesh, units = self._view(i)
         res = {}
         for name, xy in points.items():
             try:
@@ -297,7 +298,7 @@ class ClickSession:
                              "warning": "; ".join(warns) or None}
             except HeadfitError as e:
                 res[name] = {"ok": False, "error": e.message}
-        return {"available": True, "units": load_scan(self.items[i].folder).units, "points": res}
+        return {"available": True, "units": units, "points": res}
 
     def lift(self, i, points):
         if self.items[i].image is None:

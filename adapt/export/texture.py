@@ -231,13 +231,17 @@ class _SeenTexels:
         return layer
 
 
+#: The skin of a head the scan gives no colour for (RGB in [0, 1]; the prototype's painted skin).
+SKIN_TONE = (0.80, 0.62, 0.52)
+
+
 def _skin_tone(scan_texture, scan_uv, ok_v, skin) -> np.ndarray:
     """The scan's skin tone: the median of the fitted (skin) vertices' scan colours (robust to
     hair, brows and lips)."""
     vm = ok_v if skin is None else ok_v & np.asarray(skin, bool)
     if vm.sum() < 10:
         vm = ok_v
-    return np.median(sample(scan_texture, scan_uv[vm]), axis=0) if vm.any() else np.array([0.8, 0.62, 0.52])
+    return np.median(sample(scan_texture, scan_uv[vm]), axis=0) if vm.any() else np.array(SKIN_TONE)
 
 
 def _tinted_base(proto_texture, tone, seen_idx, covered, H, W) -> np.ndarray:

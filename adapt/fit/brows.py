@@ -27,10 +27,9 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
 from adapt.fit.intersect import TargetIntersector
-from adapt.fit.local import barycentric
 from adapt.fit.profile import eyes_and_lip
 from adapt.scan.meshing import sample_texture
-from headfit.triangles import vertex_normals
+from headfit.triangles import barycentric, vertex_normals
 
 #: The brow points, subject's right (18–22) then left (23–27).
 BROW_POINTS = tuple(f"ibug{i}" for i in range(18, 28))

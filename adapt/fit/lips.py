@@ -54,6 +54,7 @@ from scipy.ndimage import distance_transform_edt, gaussian_filter
 from adapt.fit.intersect import TargetIntersector
 from adapt.fit.profile import eyes_and_lip
 from adapt.scan.meshing import sample_texture
+from headfit.triangles import barycentric
 
 #: the corner points, each with the iBUG point it stands for (a click of it makes it unnecessary)
 LIP_POINTS = {"lips_corner_right": "ibug49", "lips_corner_left": "ibug55"}
@@ -139,15 +140,8 @@ def _redness(vertices, faces, uv, texture, tri, loc) -> np.ndarray:
     """``(R − G) / (R + G + B)`` of ``texture`` where the rays hit (``tri``, ``loc``); NaN for
     a miss."""
     f = np.asarray(faces, np.int64)[np.maximum(tri, 0)]
-    a, b, c = (np.asarray(vertices, float)[f[:, k]] for k in range(3))
-    p = np.nan_to_num(loc)
-    # barycentric weights from sub-triangle areas (the hits lie in their triangles)
-    n = np.cross(b - a, c - a)
-    nn = np.maximum((n * n).sum(1), 1e-30)
-    wb = (np.cross(p - a, c - a) * n).sum(1) / nn
-    wc = (np.cross(b - a, p - a) * n).sum(1) / nn
-    t = np.asarray(uv, float)
-    st = (1 - wb - wc)[:, None] * t[f[:, 0]] + wb[:, None] * t[f[:, 1]] + wc[:, None] * t[f[:, 2]]
+    bary = barycentric(np.nan_to_num(loc), np.asarray(vertices, float)[f])
+    st = np.einsum("nk,nkc->nc", bary, np.asarray(uv, float)[f])
     rgb = sample_texture(np.asarray(texture, np.float32), st).astype(float)
     red = (rgb[:, 0] - rgb[:, 1]) / np.maximum(rgb.sum(1), 1e-6)
     return np.where(tri >= 0, red, np.nan)

@@ -38,7 +38,7 @@ from adapt.fit.intersect import TargetIntersector
 from headfit import laplacian
 from headfit.memo import LRU, content_key
 from headfit.rays import RayScene
-from headfit.triangles import row_norms, vertex_normals
+from headfit.triangles import barycentric, row_norms, vertex_normals
 
 
 @dataclass
@@ -110,23 +110,6 @@ def cylindrical_uv(points, axis_point=(0, 0, 0), axis_dir=(0, 1, 0)):
     e1 /= np.linalg.norm(e1)
     e2 = np.cross(a, e1)
     return np.column_stack([np.arctan2(p @ e2, p @ e1), p @ a])
-
-
-def barycentric(points, tri_vertices) -> np.ndarray:
-    """Barycentric coordinates of (N, 3) points in (N, 3, 3) triangles (eq 19's ``β``)."""
-    p = np.asarray(points, float)
-    a, b, c = tri_vertices[:, 0], tri_vertices[:, 1], tri_vertices[:, 2]
-    v0, v1, v2 = b - a, c - a, p - a
-    d00 = (v0 * v0).sum(1)
-    d01 = (v0 * v1).sum(1)
-    d11 = (v1 * v1).sum(1)
-    d20 = (v2 * v0).sum(1)
-    d21 = (v2 * v1).sum(1)
-    den = d00 * d11 - d01 * d01
-    den = np.where(np.abs(den) < 1e-30, 1e-30, den)
-    v = (d11 * d20 - d01 * d21) / den
-    w = (d00 * d21 - d01 * d20) / den
-    return np.column_stack([1 - v - w, v, w])
 
 
 def _patch_shifts(mask, displacement, exclude, faces, rings: int = 2, ring_of=None) -> np.ndarray:

@@ -34,6 +34,7 @@ import scipy.sparse.linalg as spla
 from scipy.spatial import cKDTree
 
 from adapt.fit.folds import flipped_triangles
+from adapt.scan.holes import boundary_loops
 from headfit.laplacian import adjacency, factor_spd_ordered
 from headfit.memo import content_key
 from headfit.triangles import row_norms, unit_face_normals, vertex_normals
@@ -76,15 +77,11 @@ def membrane(faces, n: int, bridges=None) -> sp.csc_matrix:
 
 
 def border_vertices(faces, n: int) -> np.ndarray:
-    """(n,) bool: vertices on an open border (an edge used by one triangle only)."""
-    f = np.asarray(faces, np.int64)
-    e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-    key = e[:, 0] * n + e[:, 1]
-    uniq, count = np.unique(key, return_counts=True)
-    open_edges = uniq[count == 1]
+    """(n,) bool: vertices on an open border (:func:`adapt.scan.holes.boundary_loops`)."""
     out = np.zeros(n, bool)
-    out[open_edges // n] = True
-    out[open_edges % n] = True
+    loops = boundary_loops(faces)
+    if loops:
+        out[np.concatenate(loops)] = True
     return out
 
 
@@ -118,28 +115,17 @@ def _push(V, N, target: _Target, active, reach):
     return i, foot
 
 
-def _pull(V, N, target: _Target, proto_tree, active, reach):
+def _pull(V, N, target: _Target, active, reach):
     """For each F* vertex near the prototype (not on F*'s border), its nearest prototype vertex
     and the point, where that vertex is active."""
     k = target.index[target.usable[target.index]]
     k = k[:: max(1, len(k) // (2 * len(V)))]  # a scan denser than the skin: every few of its vertices
-    dist, j = proto_tree.query(target.vertices[k], distance_upper_bound=reach)
-    ok = np.isfinite(dist)
+    # every prototype vertex in the tree: a pull nearest an inactive one is dropped, not moved on
+    dist, j = cKDTree(V).query(target.vertices[k], distance_upper_bound=reach)
+    ok = np.isfinite(dist)  # a miss has d = inf and an index past the end
     k, j = k[ok], j[ok]
     ok = active[j] & (np.einsum("ij,ij->i", N[j], target.normals[k]) >= NORMAL_MIN)
     return j[ok], target.vertices[k[ok]]
-
-
-class _ProtoTree:
-    """A KD-tree of the prototype's vertices; a query's misses (``d = inf``) get a valid index."""
-
-    def __init__(self, V):
-        self.n = len(V)
-        self.tree = cKDTree(V)
-
-    def query(self, points, distance_upper_bound):
-        d, j = self.tree.query(points, distance_upper_bound=distance_upper_bound)
-        return d, np.minimum(j, self.n - 1)
 
 
 def _correspondences(V, faces, target, active, reach):
@@ -148,8 +134,7 @@ def _correspondences(V, faces, target, active, reach):
     n = len(V)
     N = vertex_normals(V, faces)
     i, foot = _push(V, N, target, active, reach)
-    tree = _ProtoTree(V)  # every vertex: a pull nearest an inactive one is dropped, not moved to a neighbour
-    j, q = _pull(V, N, target, tree, active, reach)
+    j, q = _pull(V, N, target, active, reach)
     w = np.zeros(n)
     goal = np.zeros((n, 3))
     w[i] += 1.0
@@ -178,18 +163,24 @@ def landmark_rows(faces, n: int, landmark_tri: dict, names) -> sp.csr_matrix:
     return sp.csr_matrix((vals, (rows, cols)), shape=(len(names), n))
 
 
-def _filled(D, K, region) -> np.ndarray:
-    """``D`` with its rows in ``region`` replaced by the harmonic extension of the rest (the
-    membrane's minimiser with the region's surroundings fixed): smooth, without shear."""
+def _harmonic_fill(K, region):
+    """A function ``D ↦ D`` with its rows in ``region`` replaced by the harmonic extension of
+    the rest (the membrane's minimiser with the region's surroundings fixed): smooth, without
+    shear. The region's system is factored once."""
     r = np.flatnonzero(region)
-    if not len(r):
-        return D
     rest = np.flatnonzero(~region)
-    Krr = K[r][:, r].tocsc()
-    rhs = -(K[r][:, rest] @ D[rest])
-    out = D.copy()
-    out[r] = spla.splu(Krr + sp.identity(len(r), format="csc") * 1e-9).solve(np.ascontiguousarray(rhs))
-    return out
+    if not len(r):
+        return lambda D: D
+    Kr = K[r]
+    lu = spla.splu((Kr[:, r] + sp.identity(len(r), format="csc") * 1e-9).tocsc())
+    K_rest = Kr[:, rest]
+
+    def fill(D):
+        out = D.copy()
+        out[r] = lu.solve(np.ascontiguousarray(-(K_rest @ D[rest])))
+        return out
+
+    return fill
 
 
 def refine(aligned, faces, target_vertices, target_faces, eye_distance: float, *, never=None,
@@ -254,6 +245,7 @@ def refine(aligned, faces, target_vertices, target_faces, eye_distance: float, *
     ref = unit_face_normals(V0, faces)
     ring = adjacency(faces, n, bridges)
     freed = np.zeros(n, bool)
+    fill = _harmonic_fill(K, np.zeros(n, bool) if filled is None else np.asarray(filled, bool))
     for alpha2, r in zip(stiffness, reach):
         for _ in range(iterations):
             V = V0 + D
@@ -272,7 +264,7 @@ def refine(aligned, faces, target_vertices, target_faces, eye_distance: float, *
                 grown = folded | (ring @ folded.astype(float) > 0)
                 freed |= grown
                 w = np.where(grown, 0.0, w)
-            D = _filled(D_new, K, filled) if filled is not None else D_new
+            D = fill(D_new)
     moved = row_norms(D)
     counts.update(moved_mean=float(moved.mean()) if n else 0.0, moved_max=float(moved.max()) if n else 0.0,
                   fold_freed=int(freed.sum()))
