@@ -15,7 +15,9 @@ upper margin of the eyebrow):
 3. the upper margin: the strongest step along the strip from dark below to light above
    (:func:`upper_margin`), its contrast a fraction of the skin's luminance above;
 4. a point counts only when its margin is contrasted enough (:data:`CONTRAST_MIN`) and moves with
-   its brow's other points (:data:`ARC_TOL`, :func:`_agreeing`); a brow needs two of its five.
+   its brow's other points (:data:`ARC_TOL`, :func:`_agreeing`); a brow needs two of its five,
+   and its other points (a faint end, a gap in the hair) move as the found ones do
+   (:func:`_carried`).
 
 Points that fail are left to the prototype: a blond brow, a colourless scan, a fringe over the
 forehead give no brows rather than wrong ones.
@@ -97,6 +99,23 @@ def upper_margin(L, ys, d: float):
     score = (above - below) / np.maximum(above, 1e-6)
     i = int(np.argmax(score))
     return float(0.5 * (ys[k[i] - 1] + ys[k[i]])), float(score[i])
+
+
+def _carried(side, out: dict, proto_brows: dict) -> dict:
+    """The points of one brow that no margin was found for, moved as the found ones moved: the
+    found points' vertical shift from the prototype's brow, interpolated along the brow and held
+    constant beyond its found ends (a brow keeps its arc, step 4). ``{name: (x, y)}``.
+
+    >>> proto = {"a": (0.0, 20.0), "b": (10.0, 22.0), "c": (20.0, 24.0)}
+    >>> _carried(("a", "b", "c"), {"a": (0.0, 12.0), "b": (10.0, 15.0)}, proto)
+    {'c': (20.0, 17.0)}
+    """
+    found = sorted((proto_brows[n][0], out[n][1] - proto_brows[n][1]) for n in side if n in out)
+    if len(found) < 2:
+        return {}
+    x, shift = np.array(found).T
+    return {n: (proto_brows[n][0], float(proto_brows[n][1] + np.interp(proto_brows[n][0], x, shift)))
+            for n in side if n not in out and n in proto_brows}
 
 
 def _agreeing(shift, d: float) -> np.ndarray:
@@ -190,6 +209,7 @@ def brow_points(vertices, faces, uv, texture, lm: dict, proto_brows: dict, inter
         for (name, xi, yi), k in zip(pts, keep):
             if k:
                 out[name] = (xi, yi)
+        out.update(_carried(side, out, proto_brows))
     if not out:
         return {"contrast": contrast} if contrast else {}
     names_out = list(out)

@@ -83,6 +83,10 @@ COLOUR_MIN = 0.03
 #: to the lips' (the middle: on Lee Perry-Smith, independent scanner, the colour ends 2.1 and
 #: 0.4 mm inside the annotated corners, the groove 0.5 mm inside and 0.7 mm outside)
 COLOUR_LEVEL = 0.5
+#: where the relief shows no groove and the colour's dark line stands in, the line has ended
+#: where its strength falls below this fraction of its strength at the midline (the colour
+#: has no absolute scale: exposure, skin and scanner differ)
+DARK_LINE_END = 0.25
 #: how far (eye–lip heights ``d``) the groove may run on beyond the colour's end before the
 #: colour's end is taken instead: the colour ends a little inside the corner, where the
 #: vermilion thins out (about 3 mm)
@@ -121,13 +125,13 @@ def trace_groove(s, row: int, col: int, step: int = 2):
     return rows
 
 
-def _end(strength, start: int, sgn: int) -> int | None:
-    """Last strong column walking from ``start`` in direction ``sgn`` (None: the line runs
-    off the image, so its end is not seen)."""
+def _end(strength, start: int, sgn: int, floor: float = GROOVE_MIN) -> int | None:
+    """Last column at least ``floor`` strong walking from ``start`` in direction ``sgn`` (None:
+    the line runs off the image, so its end is not seen)."""
     last, weak, j = start, 0, start
     while 0 <= j + sgn < len(strength):
         j += sgn
-        if strength[j] < GROOVE_MIN:
+        if strength[j] < floor:
             weak += 1
             if weak >= GROOVE_GAP:
                 return last
@@ -136,15 +140,48 @@ def _end(strength, start: int, sgn: int) -> int | None:
     return None
 
 
-def _redness(vertices, faces, uv, texture, tri, loc) -> np.ndarray:
-    """``(R − G) / (R + G + B)`` of ``texture`` where the rays hit (``tri``, ``loc``); NaN for
-    a miss."""
+def _colours(vertices, faces, uv, texture, tri, loc) -> np.ndarray:
+    """(n, 3) RGB of ``texture`` where the rays hit (``tri``, ``loc``)."""
     f = np.asarray(faces, np.int64)[np.maximum(tri, 0)]
     bary = barycentric(np.nan_to_num(loc), np.asarray(vertices, float)[f])
     st = np.einsum("nk,nkc->nc", bary, np.asarray(uv, float)[f])
-    rgb = sample_texture(np.asarray(texture, np.float32), st).astype(float)
+    return sample_texture(np.asarray(texture, np.float32), st).astype(float)
+
+
+def _redness(vertices, faces, uv, texture, tri, loc) -> np.ndarray:
+    """``(R − G) / (R + G + B)`` of ``texture`` where the rays hit (``tri``, ``loc``); NaN for
+    a miss."""
+    rgb = _colours(vertices, faces, uv, texture, tri, loc)
     red = (rgb[:, 0] - rgb[:, 1]) / np.maximum(rgb.sum(1), 1e-6)
     return np.where(tri >= 0, red, np.nan)
+
+
+def _luminance(vertices, faces, uv, texture, tri, loc) -> np.ndarray:
+    """Mean of R, G, B where the rays hit, NaN for a miss."""
+    return np.where(tri >= 0, _colours(vertices, faces, uv, texture, tri, loc).mean(1), np.nan)
+
+
+def dark_line_strength(lum, h: float, d: float) -> np.ndarray:
+    """Strength of a horizontal dark line at every pixel of a luminance image: the colour's
+    counterpart of :func:`groove_strength` (the shadow where the lips meet).
+
+    ``lum`` is divided by its median (a number without units, whatever the exposure) and its
+    holes take the nearest seen value; the strength is then :func:`groove_strength` of it
+    scaled by ``d``, positive along a line darker than above and below it.
+
+    >>> y = np.linspace(-10, 10, 81)
+    >>> lum = 0.5 + 0.02 * np.abs(y)[:, None] * np.ones((1, 5))  # darkest along y = 0
+    >>> s = dark_line_strength(lum, h=0.25, d=50.0)
+    >>> int(np.argmax(s[:, 2])), bool(s[40, 2] > 0)
+    (40, True)
+    """
+    lum = np.asarray(lum, float)
+    bad = ~np.isfinite(lum)
+    if bad.all():
+        return np.zeros_like(lum)
+    near = distance_transform_edt(bad, return_distances=False, return_indices=True)
+    lum = lum[near[0], near[1]]
+    return groove_strength(lum / max(float(np.median(lum)), 1e-6) * d, h, d)
 
 
 def lip_colour_ends(red, rows, col: int, h: float, d: float):
@@ -264,17 +301,27 @@ def mouth_corners(vertices, faces, lm: dict, intersector=None, *, uv=None, textu
     col = int(np.argmin(np.abs(xs - m[0])))
     band = np.flatnonzero((ys >= m[1] - 0.4 * d) & (ys <= m[1] - 0.02 * d))
     row = band[np.argmax(s[band, col])]
+    uv = target.uv if uv is None else uv
+    textured = uv is not None and texture is not None
+    floor = GROOVE_MIN
     if s[row, col] < GROOVE_MIN:
-        return {}
+        if not textured:
+            return {}
+        # the relief shows no line where the lips meet (a soft mouth, a smoothing scanner):
+        # the colour's dark line between the lips stands in for it
+        s = dark_line_strength(_luminance(V, faces, uv, texture, tri, loc).reshape(gx.shape), h, d)
+        row = band[np.argmax(s[band, col])]
+        if not s[row, col] > 0:
+            return {}
+        floor = DARK_LINE_END * s[row, col]
     rows = trace_groove(s, row, col)
     strength = s[rows, np.arange(len(xs))]
     out = {"lips_stomion": np.array([xs[col], ys[row], z[row, col]])}
-    uv = target.uv if uv is None else uv
     colour = None
-    if uv is not None and texture is not None:
+    if textured:
         colour = lip_colour_ends(_redness(V, faces, uv, texture, tri, loc).reshape(gx.shape), rows, col, h, d)
     for k, (name, sgn) in enumerate((("lips_corner_right", -1), ("lips_corner_left", 1))):  # right = −x
-        j = _end(strength, col, sgn)
+        j = _end(strength, col, sgn, floor)
         c_end = None if colour is None else colour[k]
         if c_end is not None and (j is None or sgn * (j - c_end) * h > COLOUR_TOL * d):
             j = c_end  # the groove runs on beyond the lips: the colour's end is the corner
