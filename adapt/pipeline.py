@@ -35,7 +35,7 @@ from headfit.jsonio import jsonable
 from headfit.memo import LRU, content_key
 from headfit.triangles import unit_face_normals
 from headfit.units import mm_per_unit
-from landmarks.checks import check_head_size, check_lifted
+from landmarks.checks import OUTER_EYES_MM, check_head_size, check_lifted, units_from_eyes
 from landmarks.names import PAPER_SIX, REQUIRED
 from prototype.surface_points import embed_points
 
@@ -657,6 +657,26 @@ def adapt_scan(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_land
     return _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, method, preview)
 
 
+def _units_from_eyes(scan, target, pts: dict, warnings: list):
+    """``target``, remeshed in the units the eyes give when ``scan.json`` states none and the
+    size guess made the eyes no adult's (an exporter's unit of its own, such as a model in
+    units of 5 cm): :func:`landmarks.checks.units_from_eyes`. The loading's guess gives way to
+    one warning saying what was assumed; stated units are never second-guessed."""
+    if "_units" not in scan.meta:
+        return target
+    units = units_from_eyes(pts, scan.units)
+    if units is None or units == scan.units:
+        return target
+    outer = float(np.linalg.norm(np.asarray(pts["left_eye_outer"], float) - np.asarray(pts["right_eye_outer"], float)))
+    warnings[:] = [w for w in warnings if not str(w).startswith("units:")]
+    warnings.append(f"units: scan.json gives none; the outer eye corners are {outer:.3g} units apart (an adult's "
+                    f"about {OUTER_EYES_MM:.0f} mm), so {units!r} was assumed: state it in scan.json, e.g. "
+                    f'{{"units": "{units}"}}')
+    scan.units = units
+    scan.meta["_units"] = {**scan.meta["_units"], "guessed": units, "from": "eyes"}
+    return build_target(scan)
+
+
 def skin_tone(scan) -> tuple:
     """scan.json's ``"skin_tone"`` (three numbers in [0, 1], or ``"#rrggbb"``), else
     :data:`adapt.export.texture.SKIN_TONE`."""
@@ -691,6 +711,7 @@ def _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, me
     target = build_target(scan)
     t = _timer(timings, "mesh", t)
     pts, lm = read_points(scan, target, landmarks_file, auto_landmarks, warnings)
+    target = _units_from_eyes(scan, target, pts, warnings)
     check_lifted(pts, target, lm, scan)  # the checks `headfit landmarks check` runs too
     t = _timer(timings, "landmarks", t)
     colourless = str(scan.meta.get("_texture", "")).startswith("none")

@@ -12,6 +12,7 @@ Examples
 from __future__ import annotations
 
 import math
+import re
 
 from headfit.errors import HeadfitError
 
@@ -33,13 +34,36 @@ HEAD_EXTENT_MM = (80.0, 800.0)
 TYPICAL_EXTENT_MM = 220.0
 
 
+#: A scaled unit: a positive number and a unit of :data:`MM_PER_UNIT` ("50 mm": each of the
+#: file's units is 50 mm), for files whose exporter chose a unit of its own.
+_SCALED = re.compile(r"^\s*(\d+\.?\d*(?:[eE][-+]?\d+)?|\.\d+(?:[eE][-+]?\d+)?)\s*([A-Za-z]+)\s*$")
+
+
 def mm_per_unit(units: str, where=None) -> float:
-    """Millimetres per ``units``; an unknown unit is one :class:`HeadfitError` line naming ``where``."""
-    try:
-        return MM_PER_UNIT[units]
-    except (KeyError, TypeError):
-        raise HeadfitError(f"unknown units {units!r} (expected one of {', '.join(MM_PER_UNIT)})",
-                           path=where) from None
+    """Millimetres per ``units``: a unit of :data:`MM_PER_UNIT` or a scaled one such as
+    ``"50 mm"`` (each unit of the file is 50 mm); anything else is one :class:`HeadfitError`
+    line naming ``where``.
+
+    >>> mm_per_unit("m"), mm_per_unit("50 mm"), mm_per_unit("0.05 m"), mm_per_unit("2 in")
+    (1000.0, 50.0, 50.0, 50.8)
+    """
+    if isinstance(units, str):
+        if units in MM_PER_UNIT:
+            return MM_PER_UNIT[units]
+        m = _SCALED.match(units)
+        if m and m.group(2) in MM_PER_UNIT and float(m.group(1)) > 0:
+            return float(m.group(1)) * MM_PER_UNIT[m.group(2)]
+    raise HeadfitError(f"unknown units {units!r} (expected one of {', '.join(MM_PER_UNIT)}, "
+                       "or a number and one of them, such as \"50 mm\")", path=where) from None
+
+
+def scaled_mm(mm: float) -> str:
+    """A unit of ``mm`` millimetres as :func:`mm_per_unit` reads it, to two significant digits.
+
+    >>> scaled_mm(49.7), scaled_mm(1234.0), scaled_mm(0.0312)
+    ('50 mm', '1200 mm', '0.031 mm')
+    """
+    return f"{float(f'{mm:.2g}'):g} mm"
 
 
 def mm_to_units(mm: float, units: str, where=None) -> float:

@@ -21,7 +21,7 @@ import numpy as np
 
 from headfit.errors import HeadfitError
 from headfit.triangles import centroid_columns, corner_columns, face_normals
-from headfit.units import MM_PER_UNIT
+from headfit.units import GUESSED_UNITS, mm_per_unit, scaled_mm
 from landmarks.io import Landmarks
 from landmarks.names import IBUG_MIRROR
 
@@ -105,19 +105,51 @@ def eye_centres(lm: dict):
 EYE_DISTANCE_MM = (40.0, 90.0)
 
 
+#: The outer eye corners' distance of an adult, mm (Farkas: 91 men, 87 women; the prototype's
+#: ex-ex is 90): what :func:`units_from_eyes` takes a unit-less scan's scale from.
+OUTER_EYES_MM = 90.0
+
+
+def units_from_eyes(points3d: dict, units: str) -> str | None:
+    """The units that make the eyes of ``points3d`` (in ``units``) an adult's: ``units`` when
+    they already do, else the first of :data:`headfit.units.GUESSED_UNITS` that does, else a
+    scaled unit (``"50 mm"``) that puts the outer eye corners :data:`OUTER_EYES_MM` apart. None
+    without the four eye corners.
+
+    >>> pts = {"right_eye_outer": [-0.9, 0, 0], "right_eye_inner": [-0.33, 0, 0],
+    ...        "left_eye_inner": [0.33, 0, 0], "left_eye_outer": [0.9, 0, 0]}
+    >>> units_from_eyes(pts, "mm")  # 1.8 units between the outer corners: no unit fits
+    '50 mm'
+    >>> scaled = lambda f: {k: [x[0] * f, 0, 0] for k, x in pts.items()}
+    >>> units_from_eyes(scaled(5), "mm"), units_from_eyes(scaled(50), "mm")
+    ('cm', 'mm')
+    """
+    if not all(k in points3d for k in EYE_CORNERS):
+        return None
+    le, re, _ = eye_centres(points3d)
+    d = float(np.linalg.norm(le - re))  # in the file's units
+    lo, hi = EYE_DISTANCE_MM
+    for u in (units, *GUESSED_UNITS):
+        if lo <= d * mm_per_unit(u) <= hi:
+            return u
+    outer = float(np.linalg.norm(np.asarray(points3d["left_eye_outer"], float)
+                                 - np.asarray(points3d["right_eye_outer"], float)))
+    return scaled_mm(OUTER_EYES_MM / outer) if outer > 0 else None
+
+
 def check_head_size(points3d: dict, units: str, where=None) -> None:
     """Catch a scan whose declared units are wrong (metres given as mm and the like)."""
     if not all(k in points3d for k in EYE_CORNERS):
         return
     le, re, _ = eye_centres(points3d)
-    d = float(np.linalg.norm(le - re)) * MM_PER_UNIT[units]
+    d = float(np.linalg.norm(le - re)) * mm_per_unit(units)
     lo, hi = EYE_DISTANCE_MM
     if lo <= d <= hi:
         return
-    for u, f in MM_PER_UNIT.items():
-        if u != units and lo <= d / MM_PER_UNIT[units] * f <= hi:
-            raise HeadfitError(f"the eyes are {d:.3g} mm apart if the scan is in {units!r}; the head size says "
-                               f"the scan is in {u!r} (set \"units\": \"{u}\" in scan.json)", path=where)
+    u = units_from_eyes(points3d, units)
+    if u is not None:
+        raise HeadfitError(f"the eyes are {d:.3g} mm apart if the scan is in {units!r}; the head size says "
+                           f"the scan is in {u!r} (set \"units\": \"{u}\" in scan.json)", path=where)
     raise HeadfitError(f"the eyes are {d:.3g} mm apart: not a plausible head at the scan's units {units!r}",
                        path=where)
 

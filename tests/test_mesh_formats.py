@@ -1,10 +1,11 @@
 """Mesh scans in more formats (issue 17): STL, OFF, glb/glTF through trimesh, legacy VTK through
-meshio when it is installed. Fixtures: our own face_mesh(), written by trimesh."""
+VTK (the vtk extra) when it is installed. Fixtures: our own face_mesh(), written by trimesh."""
 
 from __future__ import annotations
 
 import json
 
+import cv2
 import numpy as np
 import pytest
 
@@ -88,25 +89,69 @@ def test_glb_scene_geometries_merged_with_their_transforms(tmp_path, face):
     assert m.texture is not None
 
 
-def test_legacy_vtk_needs_meshio(tmp_path, face):
-    pytest.importorskip("trimesh")
-    d = tmp_path / "vtk"
-    d.mkdir()
+def _vtk_polydata(path, face, tcoords=True):
+    """Our face as a legacy ASCII VTK POLYDATA file (the format VTK's own writers and VTKData's
+    scans such as fran_cut.vtk use), with TEXTURE_COORDINATES."""
     lines = ["# vtk DataFile Version 3.0", "head", "ASCII", "DATASET POLYDATA", f"POINTS {len(face.vertices)} float"]
     lines += [" ".join(f"{x:.5f}" for x in v) for v in face.vertices]
     lines += [f"POLYGONS {len(face.faces)} {4 * len(face.faces)}"] + [f"3 {a} {b} {c}" for a, b, c in face.faces]
-    (d / "head.vtk").write_text("\n".join(lines) + "\n")
+    if tcoords:
+        uv = (face.vertices[:, :2] - face.vertices[:, :2].min(0)) / np.ptp(face.vertices[:, :2], 0)
+        lines += [f"POINT_DATA {len(face.vertices)}", "TEXTURE_COORDINATES tcoords 2 float"]
+        lines += [f"{u:.5f} {v:.5f}" for u, v in uv]
+    path.write_text("\n".join(lines) + "\n")
+    return uv if tcoords else None
+
+
+def test_vtk_polydata_is_read_with_its_texture_coordinates(tmp_path, face):
+    pytest.importorskip("vtkmodules")
+    d = tmp_path / "vtk"
+    d.mkdir()
+    uv = _vtk_polydata(d / "head.vtk", face)
+    cv2.imwrite(str(d / "head.png"), np.full((16, 16, 3), 128, np.uint8))
     assert discovery.is_scan_folder(d)
-    try:
-        import meshio  # noqa: F401
-    except ImportError:
-        with pytest.raises(HeadfitError, match="pip install meshio") as e:
-            load_scan(d)
-        assert "\n" not in str(e.value)
-    else:  # meshio reads unstructured grids, not the POLYDATA mesh scans are written as
-        with pytest.raises(HeadfitError, match="POLYDATA: convert the mesh to PLY or OBJ") as e:
-            load_scan(d)
-        assert "\n" not in str(e.value)
+    s = load_scan(d)
+    np.testing.assert_allclose(s.mesh.vertices, face.vertices, atol=1e-4)
+    assert len(s.mesh.faces) == len(face.faces)
+    np.testing.assert_allclose(s.mesh.uv, uv, atol=1e-4)
+    assert s.reflectance.shape[:2] == (16, 16)
+
+
+def test_flip_v_turns_the_texture_coordinates(tmp_path, face):
+    """scan.json "flip_v": a mesh whose texture image follows the other v convention."""
+    pytest.importorskip("trimesh")
+    d = _folder(tmp_path, "head.obj", lambda p: _trimesh(face).export(p))
+    plain = load_scan(d).mesh.uv
+    (d / "scan.json").write_text('{"units": "mm", "flip_v": true}')
+    np.testing.assert_allclose(load_scan(d).mesh.uv, np.c_[plain[:, 0], 1.0 - plain[:, 1]])
+    (d / "scan.json").write_text('{"units": "mm", "flip_v": "yes"}')
+    with pytest.raises(HeadfitError, match="flip_v"):
+        load_scan(d)
+
+
+def test_vtk_without_the_extra_or_garbage_is_one_line(tmp_path, face, monkeypatch):
+    d = tmp_path / "vtk"
+    d.mkdir()
+    _vtk_polydata(d / "head.vtk", face, tcoords=False)
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_vtk(name, *a, **k):
+        if name.startswith("vtkmodules"):
+            raise ImportError(name)
+        return real_import(name, *a, **k)
+
+    monkeypatch.setattr(builtins, "__import__", no_vtk)
+    with pytest.raises(HeadfitError, match=r"pip install \"headfit\[vtk\]\"") as e:
+        load_scan(d)
+    assert "\n" not in str(e.value) and "head.vtk" in str(e.value)
+    monkeypatch.undo()
+    pytest.importorskip("vtkmodules")
+    (d / "head.vtk").write_text("# vtk DataFile Version 3.0\nhead\nASCII\nDATASET POLYDATA\nPOINTS 3 float\n1 2\n")
+    with pytest.raises(HeadfitError) as e:
+        load_scan(d)
+    assert "\n" not in str(e.value) and "head.vtk" in str(e.value)
 
 
 def test_headfit_adapt_works_on_a_glb_scan(tmp_path, face):

@@ -103,3 +103,50 @@ def test_head_extent_ignores_stray_points():
     p = rng.uniform(0, 200, (5000, 3))
     p[0] = (1e5, 0, 0)  # one speck far away
     assert head_extent(p) == pytest.approx(200, rel=0.02)
+
+
+def test_scaled_units_are_read():
+    """A unit of the exporter's own, stated as a number and a unit."""
+    assert mm_per_unit("50 mm") == 50.0 and mm_per_unit("0.05 m") == 50.0 and mm_per_unit("2in") == 50.8
+    for bad in ("-5 mm", "50 furlongs", "mm 50", "", "0 mm"):
+        with pytest.raises(HeadfitError, match="unknown units"):
+            mm_per_unit(bad)
+
+
+def test_units_from_the_eyes_when_no_unit_fits(tmp_path):
+    """A mesh in units of 50 mm (Lee Perry-Smith's head is about that): the size guess says
+    inches, the eyes say no standard unit; the run takes 50 mm from the eyes, says so once, and
+    the glb head has the right size in metres."""
+    from adapt.cli import main
+    from adapt.export import glb_read
+    from landmarks.names import REQUIRED
+
+    fm = face_mesh(n_theta=60, n_phi=40)
+    d = tmp_path / "scan"
+    d.mkdir()
+    rangeio.write_mesh_obj(d / "head.obj", fm.vertices / 50.0, fm.faces, uv=fm.uv, texture=fm.texture)
+    lm = tmp_path / "points.json"
+    lm.write_text(json.dumps({"points": {n: list(map(float, fm.landmarks[n] / 50.0)) for n in REQUIRED}}))
+    out = tmp_path / "out"
+    assert main(["adapt", str(d), "-o", str(out), "--landmarks", str(lm), "--no-preview"]) == 0
+    rep = json.loads((out / "report.json").read_text())
+    units = [w for w in rep["warnings"] if w.startswith("units:")]
+    outer = np.linalg.norm(fm.landmarks["left_eye_outer"] - fm.landmarks["right_eye_outer"])
+    expect = float(f"{90.0 / (outer / 50.0):.2g}")
+    assert len(units) == 1 and f"'{expect:g} mm' was assumed" in units[0], rep["warnings"]
+    assert rep["inputs"]["units"] == f"{expect:g} mm"
+    # the same head in millimetres, stated: the glb heads differ by the rounding of the unit only
+    ref = tmp_path / "mm"
+    ref.mkdir()
+    rangeio.write_mesh_obj(ref / "head.obj", fm.vertices, fm.faces, uv=fm.uv, texture=fm.texture)
+    (ref / "scan.json").write_text('{"units": "mm"}')
+    lm.write_text(json.dumps({"points": {n: list(map(float, fm.landmarks[n])) for n in REQUIRED}}))
+    assert main(["adapt", str(ref), "-o", str(tmp_path / "out_mm"), "--landmarks", str(lm), "--no-preview"]) == 0
+
+    def skin_size(glb):
+        g, bin_ = glb_read.read_glb(glb)
+        mesh = next(m for m in g["meshes"] if m["name"] == "skin")
+        return np.ptp(glb_read.read_accessor(g, bin_, mesh["primitives"][0]["attributes"]["POSITION"]), axis=0)
+
+    ratio = skin_size(out / "head.glb") / skin_size(tmp_path / "out_mm" / "head.glb")
+    np.testing.assert_allclose(ratio, expect / 50.0, rtol=0.02)

@@ -179,3 +179,18 @@ def test_landmarks_suggest_on_a_mesh_scan_then_adapt(tmp_path, head, capsys):
     assert lm.image == views.VIEW_IMAGE and "right_eye_outer" in lm.points
     rep = adapt_scan(d, tmp_path / "out", preview=False)
     assert rep["counts"]["flipped"] == 0
+
+
+def test_face_like_refuses_a_face_seen_from_behind(head):
+    """The prototype's own landmarks are a face; the same points with the nose pushed through
+    to the back (what lifting gives when the detector takes a hollow mask for a face), or the
+    eyes run together (a detection on the scan's edge), are not."""
+    lm = {n: np.asarray(p, float) for n, p in head.landmarks.items()}
+    assert views.face_like(lm)
+    c = 0.5 * (lm["right_eye_outer"] + lm["left_eye_outer"])
+    hollow = {**lm, "ibug31": lm["ibug31"] - np.array([0, 0, 2 * (lm["ibug31"][2] - c[2])])}
+    assert not views.face_like(hollow)
+    squeezed = {**lm, "left_eye_outer": lm["right_eye_outer"] + np.array([5.0, 0, 0])}
+    assert not views.face_like(squeezed)
+    turned = {n: _rot_y(70) @ p for n, p in lm.items()}  # a pose does not matter
+    assert views.face_like(turned)

@@ -24,7 +24,7 @@ from headfit.errors import HeadfitError
 
 #: Suffixes of range files; a folder holding one is a scan (``.abs.gz`` checked by name).
 RANGE_SUFFIXES = (".abs", ".abs.gz", ".exr", ".tif", ".tiff", ".pfm", ".ply", ".obj", ".stl", ".off", ".glb", ".gltf",
-                  ".vtk")
+                  ".vtk", ".vtp")
 
 
 def _hidden(path: Path) -> bool:

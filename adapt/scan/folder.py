@@ -23,7 +23,7 @@ from adapt.scan.rangeio import RawMesh
 
 
 # Extensions that are only ever one thing; EXR/TIFF can be either a range or a reflectance.
-_RANGE_ONLY = (".abs", ".abs.gz", ".pfm", ".ply", ".obj", ".stl", ".off", ".glb", ".gltf", ".vtk")
+_RANGE_ONLY = (".abs", ".abs.gz", ".pfm", ".ply", ".obj", ".stl", ".off", ".glb", ".gltf", ".vtk", ".vtp")
 _IMAGE_ONLY = (".png", ".jpg", ".jpeg", ".ppm", ".pgm", ".pnm", ".bmp")
 _EITHER = (".exr", ".tif", ".tiff")
 _RANGE_HINT = re.compile(r"range|depth|xyz|points|abs", re.I)
@@ -245,8 +245,14 @@ def load_scan(folder) -> Scan:
         # F*'s normals face outwards whichever way the scanner wound its triangles (the fit's
         # normal tests and the landmark checks' handedness read them)
         mesh.faces = outward_faces(mesh.vertices, mesh.faces)
+        if meta.get("flip_v") and mesh.uv is not None:
+            if not isinstance(meta["flip_v"], bool):
+                raise HeadfitError("'flip_v' must be true or false", path=files["scan_json"])
+            mesh.uv = np.c_[mesh.uv[:, 0], 1.0 - mesh.uv[:, 1]]  # texture coordinates of the other convention
         if files["reflectance"] is not None:
             refl = rangeio.read_image(files["reflectance"])
+            if mesh.texture is None and mesh.uv is not None:
+                mesh.texture = refl  # a texture image beside the mesh (VTK, PLY with uv): its views show it
         elif mesh.texture is not None:
             refl = mesh.texture
         elif mesh.colors is not None:

@@ -16,7 +16,7 @@ float images (EXR, TIFF, PFM)
     depth cameras' exports (Kinect, RealSense, TrueDepth): one channel of integer depth, 0 where
     invalid, ``depth_scale`` metres per unit (default 0.001: millimetres), plus the pinhole
     projection of ``scan.json``; see :func:`read_depth` and the depth-camera helpers below.
-mesh scans (PLY, OBJ, STL, OFF, glb/glTF; legacy VTK through meshio when installed)
+mesh scans (PLY, OBJ, STL, OFF, glb/glTF; VTK's legacy .vtk and XML .vtp with the ``vtk`` extra)
     vertices, faces and a texture (OBJ + MTL + image, PLY with UVs, glb's base colour) or vertex
     colours.
 """
@@ -38,7 +38,7 @@ from headfit.errors import HeadfitError
 ABS_INVALID = -999999.0
 _ABS_EXT = (".abs", ".abs.gz")
 FLOAT_RANGE_EXT = (".exr", ".tif", ".tiff", ".pfm")
-MESH_EXT = (".ply", ".obj", ".stl", ".off", ".glb", ".gltf", ".vtk")
+MESH_EXT = (".ply", ".obj", ".stl", ".off", ".glb", ".gltf", ".vtk", ".vtp")
 #: RealSense's and Kinect's 16-bit depth unit: metres per stored unit (millimetres).
 DEFAULT_DEPTH_SCALE = 0.001
 IMAGE_EXT = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".ppm", ".pgm", ".pnm", ".bmp", ".exr")
@@ -517,7 +517,7 @@ def _image_from_pil(img) -> np.ndarray:
 
 
 def read_mesh(path) -> RawMesh:
-    """Read a mesh scan (PLY/OBJ/STL/OFF/glb/glTF, legacy VTK with meshio) with its texture
+    """Read a mesh scan (PLY/OBJ/STL/OFF/glb/glTF; .vtk/.vtp with the ``vtk`` extra) with its texture
     (uv + image) or vertex colours.
 
     The vertices keep the file's order (``process=False``) except in STL, which stores every
@@ -531,7 +531,7 @@ def read_mesh(path) -> RawMesh:
     if not path.is_file():
         raise HeadfitError("file not found", path=path)
     ext = suffix(path)
-    if ext == ".vtk":
+    if ext in (".vtk", ".vtp"):
         return _read_vtk(path)
     try:
         if ext in (".glb", ".gltf"):
@@ -583,31 +583,54 @@ def _scene_mesh(loaded, path):
 
 
 def _read_vtk(path) -> RawMesh:
-    """A legacy VTK mesh through meshio (optional: not a dependency of headfit)."""
+    """A VTK mesh (legacy ``.vtk`` of any dataset type, XML ``.vtp``) through VTK itself, the
+    ``vtk`` extra: its surface as triangles, with its texture coordinates and its RGB point
+    colours when it has them."""
     try:
-        import meshio  # lazy: optional extra, only legacy VTK scans need it
+        # lazy: the vtk wheel is large and optional; only VTK scans need it
+        from vtkmodules.util.numpy_support import vtk_to_numpy
+        from vtkmodules.vtkCommonCore import vtkObject
+        from vtkmodules.vtkFiltersCore import vtkTriangleFilter
+        from vtkmodules.vtkFiltersGeometry import vtkGeometryFilter
+        from vtkmodules.vtkIOLegacy import vtkDataSetReader
+        from vtkmodules.vtkIOXML import vtkXMLPolyDataReader
     except ImportError:
-        raise HeadfitError("reading legacy VTK meshes needs meshio: pip install meshio", path=path) from None
-    try:
-        m = meshio.read(str(path))
-    except (Exception, SystemExit) as e:  # meshio raises many types for bad files, and exits on POLYDATA
-        if b"POLYDATA" in Path(path).read_bytes()[:4096]:
-            raise HeadfitError("meshio does not read legacy VTK POLYDATA: convert the mesh to PLY or OBJ "
-                               "(e.g. ParaView, or VTK's vtkPLYWriter)", path=path) from None
-        raise HeadfitError(f"cannot read mesh: {e}".splitlines()[0], path=path) from None
-    faces = []
-    for block in m.cells:
-        data = np.asarray(block.data, dtype=np.int64)
-        if block.type == "triangle":
-            faces.append(data)
-        elif block.type == "quad":  # two triangles per quad, on the 0-2 diagonal
-            faces += [data[:, [0, 1, 2]], data[:, [0, 2, 3]]]
-    if not faces:
+        raise HeadfitError('reading VTK meshes needs VTK: pip install "headfit[vtk]"', path=path) from None
+    vtkObject.GlobalWarningDisplayOff()  # a bad file is our one line, not VTK's console dump
+    if suffix(path) == ".vtp":
+        reader = vtkXMLPolyDataReader()
+    else:
+        reader = vtkDataSetReader()
+        reader.ReadAllTCoordsOn()
+        reader.ReadAllScalarsOn()
+    reader.SetFileName(str(path))
+    reader.Update()
+    data = reader.GetOutputDataObject(0)
+    if reader.GetErrorCode() or data is None or not data.GetNumberOfPoints():
+        raise HeadfitError("cannot read mesh: not a VTK dataset with points", path=path)
+    surface = vtkGeometryFilter()
+    surface.SetInputData(data)
+    triangles = vtkTriangleFilter()  # polygons and strips to triangles; lines and vertices dropped
+    triangles.SetInputConnection(surface.GetOutputPort())
+    triangles.PassLinesOff()
+    triangles.PassVertsOff()
+    triangles.Update()
+    mesh = triangles.GetOutput()
+    if not mesh.GetNumberOfPolys():
         raise HeadfitError("no triangles in the mesh", path=path)
-    v = np.asarray(m.points, dtype=np.float64)[:, :3]
+    v = vtk_to_numpy(mesh.GetPoints().GetData()).astype(np.float64)
+    f = vtk_to_numpy(mesh.GetPolys().GetConnectivityArray()).astype(np.int64).reshape(-1, 3)
     if not np.isfinite(v).all():
         raise HeadfitError("NaN or infinite vertex coordinates", path=path)
-    return RawMesh(v, np.concatenate(faces), None, None, None, None)
+    pd = mesh.GetPointData()
+    uv = colors = None
+    if pd.GetTCoords() is not None and pd.GetTCoords().GetNumberOfComponents() >= 2:
+        uv = vtk_to_numpy(pd.GetTCoords())[:, :2].astype(np.float64)  # VTK's v runs up, as OBJ's
+    sc = pd.GetScalars()
+    if sc is not None and sc.GetNumberOfComponents() in (3, 4):
+        c = vtk_to_numpy(sc)[:, :3].astype(np.float32)
+        colors = c / 255.0 if sc.GetDataTypeAsString() == "unsigned char" else np.clip(c, 0.0, 1.0)
+    return RawMesh(v, f, uv, colors, None, None)
 
 
 def write_mesh_ply(path, vertices, faces, uv=None, colors=None) -> None:

@@ -31,7 +31,7 @@ from landmarks import auto
 from landmarks.lift import mark_from_render
 
 #: Range files that are meshes (the scan has no registered face image of its own).
-MESH_SUFFIXES = (".ply", ".obj", ".stl", ".off", ".glb", ".gltf", ".vtk")
+MESH_SUFFIXES = (".ply", ".obj", ".stl", ".off", ".glb", ".gltf", ".vtk", ".vtp")
 #: Yaws (degrees, about the face's up axis) the detector looks from first, then all round.
 SEARCH_YAWS = (0.0, -30.0, 30.0)
 ALL_ROUND = (60.0, -60.0, 90.0, -90.0, 135.0, -135.0, 180.0)
@@ -143,15 +143,49 @@ def lift_on_view(mesh, view: MeshView, points2d: dict, required=()):
     return {n: np.asarray(p, float) @ view.to_view for n, p in pts.items()}, warns0 + warns
 
 
+#: The outer eye corners' distance over the eye-to-upper-lip height that a face the detector
+#: found may have: adults about 1.3 (90 / 70 mm); a detection whose lifted points fall far
+#: outside caught the scan's edge or its inside, not the face.
+EYES_OVER_LIP = (0.8, 2.5)
+
+
+def face_like(points3d: dict) -> bool:
+    """Whether lifted points make a face seen from its front: the outer eye corners as far apart,
+    for the eye-to-lip height, as a face's (:data:`EYES_OVER_LIP`), and the nose tip (iBUG 31)
+    in front of the eyes and lip, not behind them. An open scan (a face patch, a mask) seen from
+    behind looks like a face to the detector (the hollow-face illusion), but its points, on the
+    real surface, then have the nose behind the eyes. True when the points to judge are missing.
+
+    >>> pts = {"right_eye_outer": [-45, 0, 0], "left_eye_outer": [45, 0, 0],
+    ...        "upper_lip_top": [0, -60, 5], "ibug31": [0, -30, 25]}
+    >>> face_like(pts), face_like({**pts, "ibug31": [0, -30, -25]})
+    (True, False)
+    """
+    try:
+        r, l, lip = (np.asarray(points3d[n], float) for n in ("right_eye_outer", "left_eye_outer", "upper_lip_top"))
+    except KeyError:
+        return True
+    mid = 0.5 * (r + l)
+    across, down = l - r, lip - mid
+    e, h = np.linalg.norm(across), np.linalg.norm(down)
+    if h <= 0 or not EYES_OVER_LIP[0] <= e / h <= EYES_OVER_LIP[1]:
+        return False
+    if "ibug31" not in points3d:
+        return True
+    out = np.cross(down, across)  # out of the face for a face labelled as seen from its front
+    return float((np.asarray(points3d["ibug31"], float) - mid) @ out) > 0.0
+
+
 def _detect(mesh, meta, yaw, where):
-    """``(suggestion, points3d, view)`` of the detector on the view from ``yaw``, or None."""
+    """``(suggestion, points3d, view)`` of the detector on the view from ``yaw``, or None (no
+    face, or none whose points are :func:`face_like`)."""
     view = mesh_view(mesh, meta, yaw, where=where)
     try:
         s = auto.suggest(view.image)
         pts, _ = lift_on_view(mesh, view, s.points)
     except HeadfitError:
         return None
-    return (s, pts, view) if pts else None
+    return (s, pts, view) if pts and face_like(pts) else None
 
 
 def suggest_on_mesh(mesh, meta=None, where=None, yaws=SEARCH_YAWS):
