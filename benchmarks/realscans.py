@@ -20,8 +20,7 @@ the file's origin, scaled and rotated (not recentred), so each transform below i
     ``B = [[0, 0, -1], [0, 1, 0], [1, 0, 0]]`` (+X -> +z, and file -Z, the subject's left for a
     right-handed, unmirrored scan, -> +x) and ``R_y(a)`` the right-handed rotation by ``a``
     degrees about +y. UV: VTK's v = 0 at the image bottom, so the image convention uv is
-    ``(u, 1 - v)``. Read by the small legacy-ASCII reader below (:func:`read_vtk_polydata`;
-    meshio is not installed, and not needed).
+    ``(u, 1 - v)``. Read by headfit's own mesh reader (VTK's, the ``vtk`` extra).
 ``demoface``  ``meshmonk/DemoFace_10K.obj``
     Millimetres (the annotated outer eye corners lie 93 mm apart): 1 mm per unit. +Y up and
     the face along +Z already (the bust's shoulders are slanted, the head is not: the eyes are level in the
@@ -95,50 +94,6 @@ def transform(name: str) -> np.ndarray:
     return MM_PER_UNIT[name] * ROTATION[name]
 
 
-def read_vtk_polydata(path):
-    """Legacy ASCII VTK PolyData: ``(points, triangles, texture_coords or None)``.
-
-    Reads POINTS, POLYGONS (fan-triangulated) and POINT_DATA TEXTURE_COORDINATES; other
-    sections are skipped by their declared sizes.
-    """
-    tok = Path(path).read_text(errors="replace").split()
-    i, pts, tris, tc = 0, None, [], None
-    n_point_data = None
-    while i < len(tok):
-        t = tok[i].upper()
-        if t == "POINTS":
-            n = int(tok[i + 1])
-            pts = np.asarray(tok[i + 3:i + 3 + 3 * n], float).reshape(n, 3)
-            i += 3 + 3 * n
-        elif t in ("POLYGONS", "TRIANGLE_STRIPS", "LINES", "VERTICES"):
-            size = int(tok[i + 2])
-            body = np.asarray(tok[i + 3:i + 3 + size], np.int64)
-            i += 3 + size
-            if t != "POLYGONS":
-                continue
-            k = 0
-            while k < len(body):
-                c = int(body[k])
-                poly = body[k + 1:k + 1 + c]
-                tris.extend((poly[0], poly[j], poly[j + 1]) for j in range(1, c - 1))
-                k += 1 + c
-        elif t == "POINT_DATA":
-            n_point_data = int(tok[i + 1])
-            i += 2
-        elif t == "CELL_DATA":
-            i += 2
-        elif t == "TEXTURE_COORDINATES":
-            dim = int(tok[i + 2])
-            n = n_point_data if n_point_data is not None else len(pts)
-            tc = np.asarray(tok[i + 4:i + 4 + dim * n], float).reshape(n, dim)[:, :2]
-            i += 4 + dim * n
-        else:
-            i += 1
-    if pts is None:
-        raise ValueError(f"{path}: no POINTS in the VTK file")
-    return pts, np.asarray(tris, np.int64).reshape(-1, 3), tc
-
-
 def read_image(path) -> np.ndarray:
     """An image file as (H, W, 3) float32 RGB in [0, 1]."""
     import cv2  # lazy: only the textured scans need it
@@ -181,7 +136,10 @@ def _read_file(name: str, data: Path):
         return v, np.asarray(g.faces, np.int64), uv, read_image(d / "Map-COL.jpg")
     if name == "fran":
         d = data / "realscans" / "fran"
-        v, f, tc = read_vtk_polydata(d / "fran_cut.vtk")
+        from adapt.scan.rangeio import read_mesh  # the product's reader: VTK's own (the vtk extra)
+
+        m = read_mesh(d / "fran_cut.vtk")
+        v, f, tc = m.vertices, m.faces, m.uv
         uv = np.stack([tc[:, 0], 1.0 - tc[:, 1]], axis=1)  # VTK v = 0 at the bottom
         return v, f, uv, read_image(d / "fran_cut.png")
     if name == "demoface":
