@@ -25,8 +25,10 @@ points on the side of the face turned away from the camera (from the model's hea
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import os
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -217,6 +219,29 @@ _DETECTOR = None
 _MAX_FACES = 4
 
 
+@contextlib.contextmanager
+def _native_stderr_quiet():
+    """The process's stderr (file descriptor 2) sent to the null device while MediaPipe's native
+    code runs: its C++ logging writes start-up and per-inference notices ("Created TensorFlow Lite
+    XNNPACK delegate", "Feedback manager requires ...") straight to the descriptor, past Python
+    and past ``GLOG_minloglevel``, into every ``headfit`` run's output. Python exceptions are
+    untouched; callers hold :data:`_LOCK`."""
+    try:
+        saved = os.dup(2)
+    except OSError:  # no stderr at all: nothing to keep quiet
+        yield
+        return
+    null = os.open(os.devnull, os.O_WRONLY)
+    try:
+        sys.stderr.flush()
+        os.dup2(null, 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(null)
+
+
 def _detector():
     global _DETECTOR
     if _DETECTOR is None:
@@ -226,7 +251,8 @@ def _detector():
         opts = vision.FaceLandmarkerOptions(base_options=BaseOptions(model_asset_path=model_path()),
                                             num_faces=_MAX_FACES, output_facial_transformation_matrixes=True,
                                             min_face_detection_confidence=0.3, min_face_presence_confidence=0.3)
-        _DETECTOR = vision.FaceLandmarker.create_from_options(opts)
+        with _native_stderr_quiet():
+            _DETECTOR = vision.FaceLandmarker.create_from_options(opts)
     return _DETECTOR
 
 
@@ -286,7 +312,9 @@ def _detect_all(rgb, pad_frac) -> list:
     else:
         img = rgb
     with _LOCK:
-        res = _detector().detect(mp.Image(image_format=mp.ImageFormat.SRGB, data=np.ascontiguousarray(img)))
+        detector = _detector()
+        with _native_stderr_quiet():
+            res = detector.detect(mp.Image(image_format=mp.ImageFormat.SRGB, data=np.ascontiguousarray(img)))
     H, W = img.shape[:2]
     mats = list(res.facial_transformation_matrixes or [])
     out = []
