@@ -117,10 +117,7 @@ class Head:
             skin.update(uv=self.uv, texture=self.texture)
         out = [skin]
         for name, p in self.parts.items():
-            pv = np.asarray(p.vertices, float)
-            T = (part_transforms or {}).get(p.attach)
-            if T is not None:
-                pv = pv @ T[:3, :3].T + T[:3, 3]
+            pv = p.posed(part_transforms or {})
             m = {"vertices": pv, "faces": p.faces, "color": p.color or (0.9, 0.9, 0.9)}
             tex = getattr(p, "texture", None)
             if tex is not None and p.uv is not None:

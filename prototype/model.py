@@ -41,6 +41,30 @@ class Part:
     color: tuple | None
     attach: str                    # "skull" | "jaw" | "eye_L" | "eye_R"
     texture: np.ndarray | None = None  # e.g. the eyeballs' iris and pupil, in the part's UVs
+    #: (n,) share of the jaw's motion per vertex, for a skull-attached part that stretches as the
+    #: mouth opens (the mouth socket: its floor goes with the jaw, its roof stays); None: rigid
+    jaw_weight: np.ndarray | None = None
+
+    def posed(self, transforms: dict) -> np.ndarray:
+        """The vertices under the rig's part transforms (:meth:`prototype.rig.BoundRig.part_transforms`):
+        the attach node's rigid motion, and with :attr:`jaw_weight` each vertex that share of the
+        jaw's (a linear blend of skull and jaw, as glTF skinning does it).
+
+        >>> p = Part("p", np.array([[0.0, 0, 0], [0, -10, 0]]), np.zeros((0, 3), int), None, None, "skull",
+        ...          jaw_weight=np.array([0.0, 1.0]))
+        >>> down = np.eye(4); down[1, 3] = -5.0
+        >>> p.posed({"jaw": down}).tolist()
+        [[0.0, 0.0, 0.0], [0.0, -15.0, 0.0]]
+        """
+        v = np.asarray(self.vertices, float)
+        T = transforms.get(self.attach)
+        if T is not None:
+            v = v @ T[:3, :3].T + T[:3, 3]
+        J = transforms.get("jaw") if self.jaw_weight is not None and self.attach != "jaw" else None
+        if J is not None:
+            w = np.asarray(self.jaw_weight, float)[:, None]
+            v = v + w * (v @ J[:3, :3].T + J[:3, 3] - v)
+        return v
 
 
 @dataclass
@@ -196,6 +220,8 @@ def save(proto: Prototype, folder, extra_textures: dict | None = None, build_inf
         arrays[f"part_{name}_faces"] = np.asarray(p.faces, np.int32)
         if p.uv is not None:
             arrays[f"part_{name}_uv"] = np.asarray(p.uv, np.float32)
+        if p.jaw_weight is not None:
+            arrays[f"part_{name}_jaw_weight"] = np.asarray(p.jaw_weight, np.float32)
         tex = None
         for key, img in extra_textures.items():
             if key == name or (key == "eye" and name.startswith("eye_")):
@@ -290,8 +316,12 @@ def load(folder, with_textures: bool = True, with_rig: bool = True) -> Prototype
             if pm["texture"] not in part_images:
                 part_images[pm["texture"]] = _read_png(folder / pm["texture"])
             ptex = part_images[pm["texture"]]
+        jw = arr.get(f"part_{name}_jaw_weight")
+        if jw is not None and jw.shape != (len(pv),):
+            raise HeadfitError(f"part {name}: jaw weights do not match its vertices", path=npz)
         parts[name] = Part(name, pv, pf, None if puv is None else puv.astype(np.float64),
-                           tuple(pm["color"]) if pm.get("color") is not None else None, pm["attach"], ptex)
+                           tuple(pm["color"]) if pm.get("color") is not None else None, pm["attach"], ptex,
+                           None if jw is None else jw.astype(np.float64))
     texture = None
     if with_textures and meta.get("texture"):
         texture = _read_png(folder / meta["texture"])

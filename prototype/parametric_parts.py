@@ -103,6 +103,19 @@ def _orient_closed(V, F):
     return np.asarray(m.vertices), np.asarray(m.faces, np.int64)
 
 
+def mouth_socket_jaw_weight(V) -> np.ndarray:
+    """The socket's share of the jaw's motion per vertex: its floor (below the mouth slit) goes
+    with the jaw, its roof (above it) stays with the skull, with a smooth band of 8 mm between,
+    so the open mouth shows a cavity that opens with it, not a fixed cup behind moving lips.
+
+    >>> w = mouth_socket_jaw_weight(np.array([[0, pm.Y_STOMION + 5, 0], [0, pm.Y_STOMION - 10, 0]]))
+    >>> w.round(2).tolist()
+    [0.0, 1.0]
+    """
+    s = np.clip((pm.Y_STOMION + 2.0 - np.asarray(V, float)[:, 1]) / 8.0, 0.0, 1.0)
+    return s * s * (3.0 - 2.0 * s)
+
+
 def mouth_socket(n_u=18, n_v=10):
     """Back half of an ellipsoid behind the mouth, open towards the lips, normals facing into the
     cup (towards a viewer looking into the open mouth)."""

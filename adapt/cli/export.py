@@ -64,8 +64,6 @@ def posed_head(head, expression=None):
     """A copy of ``head`` with the skin and parts in ``expression`` (unchanged when None)."""
     import dataclasses
 
-    import numpy as np
-
     if not expression:
         return head
     from prototype.facs import controls_for
@@ -75,10 +73,7 @@ def posed_head(head, expression=None):
     T = bound.part_transforms(w)
     parts = {}
     for name, p in head.parts.items():
-        M = T.get(p.attach)
-        if M is not None:
-            p = dataclasses.replace(p, vertices=np.asarray(p.vertices, float) @ M[:3, :3].T + M[:3, 3])
-        parts[name] = p
+        parts[name] = dataclasses.replace(p, vertices=p.posed(T))
     posed = dataclasses.replace(head, vertices=bound.deform(w), parts=parts)
     return posed
 
