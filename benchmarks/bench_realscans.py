@@ -11,7 +11,9 @@ The clicks are the ground truth's own points projected into the reflectance (0.7
 the independent scanner, none for the simulator): ``six`` (the paper's six: iBUG 37, 40, 43, 46,
 52 and the trichion where the truth has one; otherwise the hairline is estimated), ``68`` (the six
 plus iBUG 1–68), ``ibug`` (an iBUG-68 file alone: the required points come from its 37/40/43/46/52,
-the hairline is estimated) and ``none`` (the detector's suggestions, ``--auto-landmarks``). Every
+the hairline is estimated), ``none`` (the detector's suggestions, ``--auto-landmarks``) and
+``six+auto`` (the six clicks with the detector supplying the rest: ``--auto-landmarks`` with the
+six in ``landmarks.json``, clicks winning, the detector's points warped onto them). Every
 configuration adapts the same prototype to the same F* from the same lifted points; MeshMonk
 (rigid + pyramid, :func:`common.meshmonk_fit`) registers the same prototype skin after the same
 landmark similarity from the six clicks. Errors: adapted landmark vs. truth, scan frame, mm;
@@ -118,6 +120,8 @@ def points_for(folder: Path, target, clicks: str, files: dict, warnings: list):
     scan = load_scan(folder)
     if clicks == "none":
         pts, _ = read_points(scan, target, auto_landmarks=True, warnings=warnings)
+    elif clicks == "six+auto":  # the six clicks and the detector (--auto-landmarks with a landmarks.json)
+        pts, _ = read_points(scan, target, landmarks_file=files["six"], auto_landmarks=True, warnings=warnings)
     else:
         pts, _ = read_points(scan, target, landmarks_file=files[clicks], warnings=warnings)
     return pts
@@ -148,7 +152,7 @@ def run_case(scan: R.RealScan, scanner: str, root: Path, configs, proto, preview
         return [{"scan": scan.name, "scanner": scanner, "clicks": "-", "config": "(scan)",
                  "error": f"{type(e).__name__}: {str(e)[:90]}"}]
     rows = []
-    for clicks in ("six", "68", "ibug", "none"):
+    for clicks in ("six", "six+auto", "68", "ibug", "none"):
         warnings = []
         base = {"scan": scan.name, "scanner": scanner, "clicks": clicks}
         try:

@@ -164,36 +164,45 @@ def test_viewer_end_to_end(browser, server):
     clips = page.evaluate(f"{api}.clips")
     assert "demo" in clips and "happiness" in clips
 
-    # an ARKit slider through the rig: jawOpen turns the jaw joint and drives the corrective
+    # ARKit and AU sliders play the file as a morph-only client does: jawOpen sets the skin's,
+    # the lower teeth's and the mouth socket's jawOpen targets, and turns no joint
     page.evaluate(f"{api}.setArkit('jawOpen', 1.0)")
-    q = page.evaluate(f"{api}.jawQuaternion()")
-    assert abs(q[3]) < 0.999
+    assert page.evaluate(f"{api}.influences()")[names.index("jawOpen")] == 1.0
+    assert page.evaluate(f"{api}.partInfluences('teeth_lower')")["jawOpen"] == 1.0
+    assert page.evaluate(f"{api}.partInfluences('mouth_socket')")["jawOpen"] == 1.0
+    assert abs(page.evaluate(f"{api}.jawQuaternion()")[3]) == 1.0
     page.evaluate(f"{api}.setArkit('jawOpen', 0.0)")
-    # a shape without jaw/eyes sets the file's own target; one with the jaw goes through the rig
+    assert page.evaluate(f"{api}.partInfluences('teeth_lower')")["jawOpen"] == 0.0
     page.evaluate(f"{api}.setArkit('mouthPressLeft', 0.5)")
     infl = page.evaluate(f"{api}.influences()")
     assert abs(infl[names.index("mouthPressLeft")] - 0.5) < 1e-6
     page.evaluate(f"{api}.setArkit('mouthPressLeft', 0.0)")
     page.evaluate(f"{api}.setAU('AU27', 1.0)")
-    assert page.evaluate(f"{api}.influences()")[names.index("AU27")] == 0
-    assert abs(page.evaluate(f"{api}.jawQuaternion()")[3]) < 0.999
+    assert page.evaluate(f"{api}.influences()")[names.index("AU27")] == 1.0
+    assert page.evaluate(f"{api}.partInfluences('teeth_lower')")["AU27"] == 1.0
     page.evaluate(f"{api}.setAU('AU27', 0.0)")
+    # a rig control turns the jaw joint and drives the socket's jaw-control target with it
+    page.evaluate(f"{api}.setControl('jaw_open', 1.0)")
+    assert abs(page.evaluate(f"{api}.jawQuaternion()")[3]) < 0.999
+    assert page.evaluate(f"{api}.partInfluences('mouth_socket')")["jaw_open"] == 1.0
+    page.evaluate(f"{api}.setControl('jaw_open', 0.0)")
     # a synthetic shape sets its own target
     page.evaluate(f"{api}.setArkit('cheekPuff', 0.7)")
     infl = page.evaluate(f"{api}.influences()")
     assert abs(infl[names.index("cheekPuff")] - 0.7) < 1e-6
     page.evaluate(f"{api}.setArkit('cheekPuff', 0.0)")
 
-    # gaze: eyeLookUpLeft turns the left eye node up, the right one stays; eyeLookInRight
-    # turns the right eye towards the nose (+x: the subject's right eye is at −x)
+    # gaze: eyeLookUpLeft sets the left eyeball's own target (the eye nodes stay), the right
+    # eyeball has no such target; the gaze control turns the eye nodes
     page.evaluate(f"{api}.setArkit('eyeLookUpLeft', 1.0)")
-    fwd_l = rotations.quat_to_matrix(page.evaluate(f"{api}.eyeQuaternion('eye_L')")) @ [0, 0, 1.0]
-    fwd_r = rotations.quat_to_matrix(page.evaluate(f"{api}.eyeQuaternion('eye_R')")) @ [0, 0, 1.0]
-    assert fwd_l[1] > 0.2 and abs(fwd_r[1]) < 1e-6
+    assert page.evaluate(f"{api}.partInfluences('eye_L')")["eyeLookUpLeft"] == 1.0
+    assert "eyeLookUpLeft" not in page.evaluate(f"{api}.partInfluences('eye_R')")
+    assert abs(page.evaluate(f"{api}.eyeQuaternion('eye_L')")[3]) == 1.0
     page.evaluate(f"{api}.setArkit('eyeLookUpLeft', 0.0)")
-    page.evaluate(f"{api}.setArkit('eyeLookInRight', 1.0)")
-    assert (rotations.quat_to_matrix(page.evaluate(f"{api}.eyeQuaternion('eye_R')")) @ [0, 0, 1.0])[0] > 0.2
-    page.evaluate(f"{api}.setArkit('eyeLookInRight', 0.0)")
+    page.evaluate(f"{api}.setControl('gaze_pitch', 1.0)")
+    fwd_l = rotations.quat_to_matrix(page.evaluate(f"{api}.eyeQuaternion('eye_L')")) @ [0, 0, 1.0]
+    assert fwd_l[1] > 0.2
+    page.evaluate(f"{api}.setControl('gaze_pitch', 0.0)")
 
     # a clip plays: the mixer advances and the morph weights move
     page.evaluate(f"{api}.playClip('happiness')")

@@ -3,18 +3,13 @@
     blender -b --factory-startup --python tools/blender_import_check.py -- IN.glb OUT.json
 """
 import json
+import os
 import sys
 
 import bpy
-import numpy as np
 
-# Debian's Blender 3.4 glTF importer uses np.bool, removed in the NumPy 1.24 it ships with
-# (its default "NORMALS" shading path); restore the alias so the default import runs.
-if not hasattr(np, "bool") or np.bool is not bool:
-    try:
-        np.bool = bool
-    except Exception:
-        pass
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import blender_numpy  # noqa: E402,F401  (Debian's Blender and its NumPy)
 
 argv = sys.argv[sys.argv.index("--") + 1:]
 src, dst = argv[0], argv[1]

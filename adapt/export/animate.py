@@ -106,8 +106,9 @@ def _parts(g, b, skin_i, path) -> dict:
         if "mesh" in n and i != skin_i:
             pv, pf, puv, ptex, col = _mesh_arrays(g, b, n["mesh"], path)
             pname = name[:-5] if name.endswith("_mesh") else name
+            jw = ((n.get("extras") or {}).get("headfit") or {}).get("jaw_weight")
             parts[pname] = Part(name=pname, vertices=pv + off, faces=pf, uv=puv, color=col, attach=holder,
-                                texture=ptex)
+                                texture=ptex, jaw_weight=None if jw is None or len(jw) != len(pv) else np.asarray(jw, float))
         for c in n.get("children", []):
             walk(c, off, holder)
 

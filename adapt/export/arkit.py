@@ -93,6 +93,10 @@ class Shape:
     kind: str                       # "au" | "controls" | "gaze" | "synthetic" | "unavailable"
     note: str
     eye_rotation: dict = field(default_factory=dict)   # eye node -> quaternion (x, y, z, w)
+    #: a synthetic shape's motion of the jaw (4x4, head frame, mm), which the parts on the jaw
+    #: follow as the jaw-weighted skin does (a jaw shift, the tongue's quarter jaw drop); None:
+    #: the jaw moves only as the shape's controls move it
+    jaw: np.ndarray | None = None
 
 
 def split_name(name: str):
@@ -362,8 +366,22 @@ def arkit_shapes(head, bound, rx, poses=None) -> dict:
         if isinstance(s, tuple):
             d, note = _synthetic(s[1], head, rx, jaw_open_delta, geo, nrm)
             # no rig controls reproduce a synthetic shape: clients set its target directly
-            shapes[name] = Shape(name, {}, d, "synthetic", note)
+            shapes[name] = Shape(name, {}, d, "synthetic", note, jaw=_synthetic_jaw(s[1], geo, jaw_open_w, poses))
     return shapes
+
+
+def _synthetic_jaw(kind, geo, jaw_open_w, poses):
+    """The jaw motion a synthetic shape implies (:attr:`Shape.jaw`), for the parts it carries:
+    a jaw shift's translation (as :func:`_synthetic` moves the jaw-weighted skin), the tongue's
+    quarter of ``jawOpen`` (its skin is 0.25 × jawOpen's delta); None for the others."""
+    if kind.startswith("jaw_shift"):
+        axis = {"z": [0, 0, 1.0], "x+": [1.0, 0, 0], "x-": [-1.0, 0, 0]}[kind.split("_")[-1]]
+        T = np.eye(4)
+        T[:3, 3] = np.asarray(axis) * 0.05 * geo["size"]
+        return T
+    if kind == "tongue_out" and jaw_open_w:
+        return poses.parts({c: 0.25 * w for c, w in jaw_open_w.items()}).get("jaw")
+    return None
 
 
 def _gaze_shape(name, direction, side, gaze, deform):

@@ -46,6 +46,33 @@ def demo_track(fps: float = 30.0):
     return times, [{k: float(v) for k, v in keyframes.sample(kf, float(t)).items()} for t in times]
 
 
+#: The ARKit-only demo clip: ARKit weights by name over time, what a face tracker sends (jaw,
+#: gaze, smile, blink), played on the targets of those names alone: no joint, no rig control.
+ARKIT_DEMO_KEYS = [
+    (0.0, {}),
+    (0.5, {"jawOpen": 0.8}),
+    (1.0, {"jawOpen": 0.8, "eyeLookUpLeft": 1.0, "eyeLookUpRight": 1.0}),
+    (1.5, {"mouthSmileLeft": 0.8, "mouthSmileRight": 0.8, "eyeLookInLeft": 1.0, "eyeLookOutRight": 1.0}),
+    (2.0, {"eyeBlinkLeft": 1.0, "eyeBlinkRight": 1.0}),
+    (2.5, {}),
+]
+
+
+def named_track(keys, fps: float = 30.0):
+    """Weights by target name, linear between ``keys`` ``[(t, {name: weight})]`` (a name a key
+    leaves out is 0 there), sampled at ``fps``: ``(times, [{name: weight} per frame])``.
+
+    >>> t, frames = named_track([(0.0, {}), (1.0, {"jawOpen": 1.0})], fps=2)
+    >>> t.tolist(), [f["jawOpen"] for f in frames]
+    ([0.0, 0.5, 1.0], [0.0, 0.5, 1.0])
+    """
+    ts = np.array([t for t, _ in keys], float)
+    names = sorted({n for _, w in keys for n in w})
+    times = np.arange(0.0, ts[-1] + 1e-9, 1.0 / fps)
+    cols = {n: np.interp(times, ts, [w.get(n, 0.0) for _, w in keys]) for n in names}
+    return times, [{n: float(cols[n][i]) for n in names} for i in range(len(times))]
+
+
 def demo_key():
     """What :func:`demo_track` depends on: the resolved demo keys."""
     kf = keyframes.parse_keyframes(DEMO_KEYS)

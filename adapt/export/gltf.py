@@ -13,14 +13,22 @@ Layout of the file (metres, +Y up, looking along +Z — the head frame scaled by
 
   AU and ARKit targets are the *whole* skin deformation of their controls at weight 1,
   including the jaw's share, so a morph-only client (ARKit-driven engines, Blender shape keys)
-  opens the mouth with ``jawOpen``. The clips instead drive the per-control targets plus the
-  jaw joint, which reproduces the rig; do not combine ``jawOpen`` with a rotated jaw joint.
-  Target names are in ``mesh.extras.targetNames``.
+  opens the mouth with ``jawOpen``. Target names are in ``mesh.extras.targetNames``.
+* the parts that move carry targets of the same names (``RigExport.part_targets``): the lower
+  teeth every AU/ARKit shape that moves the jaw, each eyeball its ``eyeLook*`` (the rotation
+  baked) and gaze AUs, the mouth socket (skull-held, its floor following the jaw by
+  ``Part.jaw_weight``) the jaw shapes and one target per jaw control.
 * ``skull`` (joint, identity) → ``jaw`` (joint at the jaw pivot; ``teeth_lower`` and any part
   attached to the jaw are its children, so they follow it), ``eye_L``/``eye_R`` (nodes at the
   eye centres, rotate them for gaze), and the skull-fixed parts.
 * Animations: the six universal expressions and a demo sequence, as morph weights of the
-  control targets plus jaw/eye rotations and translations.
+  control targets (and the socket's jaw-control targets) plus jaw/eye rotations and
+  translations; ``arkit_demo``, ARKit weights by name alone on every mesh that has them.
+
+**One convention, so nothing moves twice:** drive *either* the AU/ARKit targets by name on
+every mesh (a face tracker, Blender shape keys; the joints stay at rest) *or* the per-control
+targets with the joints (the clips, skinning users). A ``jawOpen`` weight together with a
+rotated jaw joint opens the jaw twice.
 * ``extras.headfit`` on the skin node: controls, muscles (``to_json``), the rig itself, the
   AU/ARKit/expression → control tables, per-target kind, and notes. ``asset.extras`` records
   the unit conversion.
@@ -37,7 +45,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from adapt.export.clips import clip_track, demo_key, demo_track, eye_samples, expression_track, frame_arrays, jaw_samples
+from adapt.export.clips import (ARKIT_DEMO_KEYS, FrameTable, clip_track, demo_key, demo_track, eye_samples,
+                                expression_track, frame_arrays, jaw_samples, named_track)
 from adapt.export.glb import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, FLOAT, MM_TO_M, UBYTE, UINT, GlbBuilder, mat4
 from adapt.export.glb_read import read_glb_summary, summarize
 from adapt.export.morphs import NormalDeltas, first_duplicates, moved_rows_each, target_rows
@@ -107,9 +116,13 @@ def _build(head, morphs: bool = True, animations: bool = True, sparse: bool = Tr
     b = _new_document(head)
     bound, rx = _rig_export_for(head, morphs, animations, rx, expressions)
     skin_node, skinned, n_sparse = _skin(b, head, rx, sparse, eps, normal_morphs, texture_png)
-    holders, pivots_m = _skeleton(b, head, rx, skin_node, skinned)
+    holders, pivots_m, part_nodes = _skeleton(b, head, rx, skin_node, skinned, (sparse, eps, normal_morphs))
     if animations and bound is not None:
-        _clips(b, head, bound, rx, fps, skin_node, holders)
+        _clips(b, head, bound, rx, fps, skin_node, holders, part_nodes)
+    if animations and rx.names:
+        meshes = [(skin_node, list(rx.names))] + [(part_nodes[n], [t for t, _, _ in rx.part_targets.get(n, [])])
+                                                  for n in part_nodes]
+        add_named_clip(b, "arkit_demo", *named_track(ARKIT_DEMO_KEYS, fps), meshes)
     b.g["nodes"][skin_node]["extras"] = {"headfit": _headfit_extras(head, bound, rx, pivots_m, n_sparse)}
     for key in [k for k, v in b.g.items() if isinstance(v, list) and not v]:
         del b.g[key]  # glTF forbids empty arrays
@@ -195,7 +208,7 @@ def _skin(b: GlbBuilder, head, rx: RigExport, sparse, eps, normal_morphs, png) -
     prim = _primitive(b, rest * MM_TO_M, head.faces, head.uv, skin_mat)
     n_sparse = 0
     if rx.names:
-        prim["targets"], n_sparse = _morph_targets(b, rest, head.faces, rx, sparse, eps, normal_morphs)
+        prim["targets"], n_sparse = _morph_targets(b, rest, head.faces, rx.target_deltas, sparse, eps, normal_morphs)
     skinned = _jaw_skinning(b, prim, rx.jaw_weights)
     mesh = {"name": "skin", "primitives": [prim]}
     if rx.names:
@@ -205,10 +218,10 @@ def _skin(b: GlbBuilder, head, rx: RigExport, sparse, eps, normal_morphs, png) -
     return _node(b, name="skin", mesh=0), skinned, n_sparse
 
 
-def _morph_targets(b: GlbBuilder, rest, faces, rx: RigExport, sparse, eps, normal_morphs) -> tuple[list, int]:
-    """The skin's morph targets (POSITION and, with ``normal_morphs``, NORMAL deltas in metres)
-    and how many are sparse."""
-    D = [np.asarray(d, float) for d in rx.target_deltas]
+def _morph_targets(b: GlbBuilder, rest, faces, deltas, sparse, eps, normal_morphs) -> tuple[list, int]:
+    """A mesh's morph targets from its per-target ``deltas`` (mm): POSITION and, with
+    ``normal_morphs``, NORMAL deltas in metres; and how many are sparse."""
+    D = [np.asarray(d, float) for d in deltas]
     K, n = len(D), len(rest)
     sums, moved, k, v, vals = moved_rows_each(D, n)
     # All targets' rows at once (a row that does not move is zero in every output).
@@ -254,9 +267,9 @@ def _jaw_skinning(b: GlbBuilder, prim: dict, jaw_weights) -> bool:
     return skinned
 
 
-def _skeleton(b: GlbBuilder, head, rx: RigExport, skin_node: int, skinned: bool) -> tuple[dict, dict]:
+def _skeleton(b: GlbBuilder, head, rx: RigExport, skin_node: int, skinned: bool, morph_opts) -> tuple[dict, dict, dict]:
     """skull → jaw and the eyes, the parts under the node they follow, the skin's joints, the
-    scene. Returns ``(node of each holder, pivots in metres)``."""
+    scene. Returns ``(node of each holder, pivots in metres, node of each part)``."""
     g = b.g
     skull = _node(b, name="skull", children=[])
     pivots_m = {k: np.asarray(p, float) * MM_TO_M for k, p in rx.pivots.items()}
@@ -267,8 +280,8 @@ def _skeleton(b: GlbBuilder, head, rx: RigExport, skin_node: int, skinned: bool)
         if eye in pivots_m:
             holders[eye] = _node(b, name=eye, translation=[float(x) for x in pivots_m[eye]], children=[])
             g["nodes"][skull]["children"].append(holders[eye])
-    for name, p in head.parts.items():
-        _part(b, name, p, holders, pivots_m)
+    part_nodes = {name: _part(b, name, p, holders, pivots_m, rx.part_targets.get(name, []), morph_opts)
+                  for name, p in head.parts.items()}
     for nd in g["nodes"]:
         if nd.get("children") == []:
             del nd["children"]
@@ -281,11 +294,13 @@ def _skeleton(b: GlbBuilder, head, rx: RigExport, skin_node: int, skinned: bool)
         g["nodes"][skin_node]["skin"] = 0
     g["scenes"] = [{"name": head.name, "nodes": [skin_node, skull]}]
     g["scene"] = 0
-    return holders, pivots_m
+    return holders, pivots_m, part_nodes
 
 
-def _part(b: GlbBuilder, name, p, holders: dict, pivots_m: dict):
-    """A part's mesh, as a child of the node it is attached to (relative to that node's pivot)."""
+def _part(b: GlbBuilder, name, p, holders: dict, pivots_m: dict, targets=(), morph_opts=(True, 1e-7, True)):
+    """A part's mesh, as a child of the node it is attached to (relative to that node's pivot),
+    with its own morph targets (:attr:`adapt.export.rig_targets.RigExport.part_targets`: the
+    ARKit, AU and, for the socket, jaw-control targets that move it) named in ``extras``."""
     g = b.g
     attach = p.attach if p.attach in holders else "skull"
     origin = pivots_m.get(attach, np.zeros(3)) if attach != "skull" else np.zeros(3)
@@ -294,12 +309,23 @@ def _part(b: GlbBuilder, name, p, holders: dict, pivots_m: dict):
                     rough=0.25 if attach.startswith("eye") else 0.5)
     pv = np.asarray(p.vertices, float) * MM_TO_M - origin
     uv = np.asarray(p.uv, float) if (p.uv is not None and tex is not None) else None
-    g["meshes"].append({"name": name, "primitives": [_primitive(b, pv, p.faces, uv, mat)]})
+    prim = _primitive(b, pv, p.faces, uv, mat)
+    mesh = {"name": name, "primitives": [prim]}
+    if targets:
+        sparse, eps, normal_morphs = morph_opts
+        prim["targets"], _ = _morph_targets(b, np.asarray(p.vertices, float), p.faces, [d for _, _, d in targets],
+                                            sparse, eps, normal_morphs)
+        mesh["weights"] = [0.0] * len(targets)
+        mesh["extras"] = {"targetNames": [t for t, _, _ in targets]}
+    g["meshes"].append(mesh)
     child = _node(b, name=name if name not in holders else f"{name}_mesh", mesh=len(g["meshes"]) - 1)
+    if p.jaw_weight is not None:  # read back by adapt.export.animate
+        g["nodes"][child]["extras"] = {"headfit": {"jaw_weight": [round(float(w), 6) for w in p.jaw_weight]}}
     g["nodes"][holders[attach]]["children"].append(child)
+    return child
 
 
-def _clips(b: GlbBuilder, head, bound, rx: RigExport, fps, skin_node: int, holders: dict):
+def _clips(b: GlbBuilder, head, bound, rx: RigExport, fps, skin_node: int, holders: dict, part_nodes: dict):
     """The expression clips and the demo sequence."""
     # The tracks depend only on the expression table and fps: made once per process.
     clips = [(e, *clip_track(("expression", tuple(rx.expressions[e].items()), fps),
@@ -310,12 +336,15 @@ def _clips(b: GlbBuilder, head, bound, rx: RigExport, fps, skin_node: int, holde
     cache = {}
     nodes = {k: holders[k] for k in _NODES if k in holders}
     for name, times, table in clips:
-        _add_clip(b, bound, rx, name, times, table.frames, skin_node, nodes, cache, table)
+        _add_clip(b, bound, rx, name, times, table.frames, skin_node, nodes, cache, table, part_nodes)
 
 
-def _add_clip(b: GlbBuilder, bound, rx: RigExport, name, times, frames, skin_node, nodes, cache=None, table=None):
-    """One animation: the skin's morph weights and the moving nodes' translations and rotations."""
+def _add_clip(b: GlbBuilder, bound, rx: RigExport, name, times, frames, skin_node, nodes, cache=None, table=None,
+              part_nodes=None):
+    """One animation: the skin's morph weights, the moving nodes' translations and rotations, and
+    the weights of the parts no node carries (the mouth socket's jaw-control targets)."""
     g = b.g
+    table = FrameTable(frames) if table is None else table
     mws, keys, taus, qs = frame_arrays(bound, rx, frames, cache, table)
     t_acc = b.accessor(np.asarray(times, np.float32), FLOAT, "SCALAR", minmax=True)
     samplers, channels = [], []
@@ -323,6 +352,16 @@ def _add_clip(b: GlbBuilder, bound, rx: RigExport, name, times, frames, skin_nod
         samplers.append({"input": t_acc, "output": b.accessor(mws.reshape(-1), FLOAT, "SCALAR"),
                          "interpolation": "LINEAR"})
         channels.append({"sampler": 0, "target": {"node": skin_node, "path": "weights"}})
+    for pname, node in (part_nodes or {}).items():
+        targets = rx.part_targets.get(pname, [])
+        ctl = [(j, table.cols[t]) for j, (t, kind, _) in enumerate(targets) if kind == "control" and t in table.cols]
+        if not ctl:
+            continue
+        pw = np.zeros((len(frames), len(targets)))
+        pw[:, [j for j, _ in ctl]] = table.W[:, [c for _, c in ctl]]
+        samplers.append({"input": t_acc, "output": b.accessor(pw.reshape(-1).astype(np.float32), FLOAT, "SCALAR"),
+                         "interpolation": "LINEAR"})
+        channels.append({"sampler": len(samplers) - 1, "target": {"node": node, "path": "weights"}})
     # per node: every frame's quaternion np.isclose to the identity (finite (0, 0, 0, 1): the
     # test reduces to |q − id| <= atol + rtol |id|), all nodes at once
     still = (np.abs(qs - _QUAT_ID) <= _QUAT_TOL).all(axis=(0, 2)) if len(mws) else None
@@ -341,6 +380,33 @@ def _add_clip(b: GlbBuilder, bound, rx: RigExport, name, times, frames, skin_nod
             channels.append({"sampler": len(samplers) - 1, "target": {"node": nd, "path": path}})
     if channels:
         g["animations"].append({"name": name, "samplers": samplers, "channels": channels})
+
+
+def add_named_clip(b: GlbBuilder, name, times, frames, meshes):
+    """An animation of morph weights by target name alone (ARKit weights from a face tracker):
+    ``frames`` ``[{target name: weight}]`` at ``times``, a weights channel for each of ``meshes``
+    ``[(node, its target names)]`` that has one of the names. No joint and no node is keyed: the
+    file's ARKit and AU targets carry the parts themselves (:mod:`adapt.export.rig_targets`,
+    ``part_targets``). Returns the animation's index, or None when no mesh has any name."""
+    t_acc = None
+    samplers, channels = [], []
+    for node, names in meshes:
+        col = {n: j for j, n in enumerate(names)}
+        hit = sorted({n for f in frames for n in f if n in col})
+        if not hit:
+            continue
+        w = np.zeros((len(frames), len(names)), np.float32)
+        for i, f in enumerate(frames):
+            for n in hit:
+                w[i, col[n]] = f.get(n, 0.0)
+        if t_acc is None:
+            t_acc = b.accessor(np.asarray(times, np.float32), FLOAT, "SCALAR", minmax=True)
+        samplers.append({"input": t_acc, "output": b.accessor(w.reshape(-1), FLOAT, "SCALAR"), "interpolation": "LINEAR"})
+        channels.append({"sampler": len(samplers) - 1, "target": {"node": node, "path": "weights"}})
+    if not channels:
+        return None
+    b.g["animations"].append({"name": name, "samplers": samplers, "channels": channels})
+    return len(b.g["animations"]) - 1
 
 
 def _headfit_extras(head, bound, rx: RigExport, pivots_m: dict, n_sparse: int) -> dict:

@@ -21,7 +21,7 @@ import numpy as np
 from adapt.export import arkit
 from adapt.export.morphs import absmax, rowmax_abs
 from adapt.export.poses import RigPoses
-from adapt.export.rotations import fixed_point
+from adapt.export.rotations import fixed_point, quat_to_matrix
 from prototype import facs
 
 _EYE4 = np.eye(4)
@@ -90,6 +90,9 @@ class RigExport:
     deltas_by_control: dict = field(default_factory=dict)
     inbetween_targets: dict = field(default_factory=dict)
     cross_targets: dict = field(default_factory=dict)
+    #: part name → ``[(target name, kind, (n, 3) delta mm)]``: the part's own targets, so that
+    #: a client that drives morphs alone moves it (:func:`_part_targets`)
+    part_targets: dict = field(default_factory=dict)
 
     @property
     def target_deltas(self) -> list:
@@ -198,6 +201,7 @@ def rig_export(head, bound=None, eps: float = 1e-9, cross_tol: float = 0.05) -> 
     _cross_targets(out, targets, poses, bound, eps, cross_tol)
     _facs_targets(out, targets, poses, controls)
     _arkit_targets(out, targets, head, bound, poses)
+    _part_targets(out, targets, head, poses, eps)
     out.names, out.kinds, out.target_controls = targets.names, targets.kinds, targets.controls
     out.deltas = targets.deltas if targets.deltas else np.zeros((0, n, 3))  # stacked only if read (see RigExport)
     return out
@@ -401,3 +405,39 @@ def _arkit_targets(out: RigExport, targets: _TargetList, head, bound, poses: Rig
         out.notes[name] = s.note
         out.arkit[name] = {"controls": s.controls, "kind": s.kind, "note": s.note,
                            "eye_rotation": {k: list(map(float, q)) for k, q in s.eye_rotation.items()}}
+        if s.jaw is not None:
+            out.arkit[name]["jaw"] = np.asarray(s.jaw, float).tolist()
+
+
+def _part_targets(out: RigExport, targets: _TargetList, head, poses: RigPoses, eps):
+    """The moving parts' own morph targets (issue 18: every ARKit and AU target self-sufficient
+    as a morph). A morph-only client (a face tracker driving ARKit weights by name, Blender shape
+    keys) rotates no joint, so each part that moves gets the targets of the skin's that move it,
+    under the same names: the lower teeth the jaw's, each eyeball its gaze (``eyeLook*``: the
+    node rotation baked), the mouth socket its share of the jaw's (:attr:`prototype.model.Part.jaw_weight`).
+    The socket hangs from the skull, so no joint carries it: it also gets one target per jaw
+    control, which the clips drive along with the joint."""
+    arkit_rot = {name: s.get("eye_rotation", {}) for name, s in out.arkit.items()}
+    arkit_jaw = {name: np.asarray(s["jaw"], float) for name, s in out.arkit.items() if s.get("jaw") is not None}
+    for pname, part in head.parts.items():
+        if part.attach == "skull" and part.jaw_weight is None:
+            continue
+        rest = np.asarray(part.vertices, float)
+        cands = [(c, "control", {c: 1.0}) for c in out.jaw_controls] if part.attach == "skull" else []
+        cands += [(n, k, w) for n, k, w in zip(targets.names, targets.kinds, targets.controls) if k in ("au", "arkit")]
+        poses.prefetch_parts([w for _, _, w in cands])
+        items = []
+        for name, kind, w in cands:
+            T = poses.parts(w)
+            if kind == "arkit" and name in arkit_jaw:  # a synthetic shape's own jaw motion
+                T = {**T, "jaw": arkit_jaw[name]}
+            moved = part.posed(T)
+            q = arkit_rot.get(name, {}).get(part.attach) if kind == "arkit" else None
+            if q is not None:  # the eye's own turn of an eyeLook shape, about the eye's centre
+                c = out.pivots.get(part.attach, rest.mean(0))
+                moved = (moved - c) @ quat_to_matrix(q).T + c
+            d = moved - rest
+            if absmax(d) > eps:
+                items.append((name, kind, d))
+        out.part_targets[pname] = items
+

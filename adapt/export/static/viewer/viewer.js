@@ -1,8 +1,11 @@
 // headfit viewer: loads head.glb (served beside this page), shows it lit and textured, and
 // drives it from sliders (rig controls, FACS AUs, ARKit shapes), expression buttons and the
-// file's animation clips. Everything is computed as rig-control weights, then applied as the
-// per-control morph targets + the jaw joint + the eye nodes (the same recipe as the clips), so
-// the lower teeth follow the jaw. Synthetic ARKit shapes (cheekPuff, …) set their own target.
+// file's animation clips, each the way the file says it is meant to be driven:
+// - rig controls and expressions (and the clips) as the per-control morph targets + the jaw
+//   joint + the eye nodes;
+// - AU and ARKit sliders as the file's own targets of those names, on every mesh that has one
+//   (skin, lower teeth, mouth socket, eyeballs), exactly as a morph-only client (a face tracker
+//   driving ARKit weights by name) plays the file: no joint moves for them.
 import * as THREE from './vendor/three.module.min.js';
 import { GLTFLoader } from './vendor/addons/loaders/GLTFLoader.js';
 import { OrbitControls } from './vendor/addons/controls/OrbitControls.js';
@@ -40,7 +43,7 @@ window.addEventListener('resize', resize);
 resize();
 
 const state = { ctrl: {}, au: {}, ark: {}, expr: null, exprAmount: 0, exprTarget: 0, playing: null };
-let skin, rig, jawNode, eyeNodes = {}, mixer, clips = [], restJaw;
+let skin, rig, jawNode, eyeNodes = {}, mixer, clips = [], restJaw, morphMeshes = [];
 
 function lerpPose(poses, w) {
   // poses: [{w, t, q}] at increasing w; linear in t, slerp in q, clamped to the sampled range
@@ -59,24 +62,24 @@ function addWeights(acc, weights, k) {
   for (const [c, w] of Object.entries(weights || {})) acc[c] = (acc[c] || 0) + k * w;
 }
 
-// AU / ARKit sliders set the file's own target (what any glTF client shows) unless the shape
-// moves the jaw or the eyes: those go through the rig controls so the teeth and eyeballs follow.
-function throughRig(controls) {
-  return Object.keys(controls || {}).some((c) => rig.jaw_controls.includes(c) || rig.eye_controls.includes(c));
-}
-
 function controlWeights() {
   const w = {};
   addWeights(w, state.ctrl, 1);
-  for (const [au, a] of Object.entries(state.au)) {
-    if (a && throughRig(rig.action_units[au])) addWeights(w, rig.action_units[au], a);
-  }
-  for (const [name, a] of Object.entries(state.ark)) {
-    const s = rig.arkit[name];
-    if (a && s && s.kind !== 'synthetic' && throughRig(s.controls)) addWeights(w, s.controls, a);
-  }
   if (state.expr && state.exprAmount) addWeights(w, rig.expressions[state.expr], state.exprAmount);
   return w;
+}
+
+// the AU and ARKit sliders: each sets the target of its name on every mesh that has one
+function namedTargets() {
+  for (const group of [state.au, state.ark]) {
+    for (const [name, a] of Object.entries(group)) {
+      if (!a) continue;
+      for (const m of morphMeshes) {
+        const i = m.morphTargetDictionary[name];
+        if (i !== undefined) m.morphTargetInfluences[i] += a;
+      }
+    }
+  }
 }
 
 function applyRig() {
@@ -92,13 +95,13 @@ function applyRig() {
   }
   // lid × muscle cross terms (the rig turns the lids after the muscles moved them)
   for (const [c, m, i] of rig.cross_targets || []) infl[i] = (w[c] || 0) * (w[m] || 0);
-  for (const [name, a] of Object.entries(state.ark)) {
-    const s = rig.arkit[name];
-    if (a && s && (s.kind === 'synthetic' || !throughRig(s.controls))) infl[skin.morphTargetDictionary[name]] += a;
+  // the mouth socket hangs from the skull: its jaw-control targets follow the jaw controls
+  for (const m of morphMeshes) {
+    if (m === skin) continue;
+    m.morphTargetInfluences.fill(0);
+    for (const [c, i] of Object.entries(m.morphTargetDictionary)) if (w[c]) m.morphTargetInfluences[i] = w[c];
   }
-  for (const [au, a] of Object.entries(state.au)) {
-    if (a && !throughRig(rig.action_units[au])) infl[skin.morphTargetDictionary[au]] += a;
-  }
+  namedTargets();
   // jaw: each jaw control's sampled pose, composed (translations add, rotations multiply)
   const pos = restJaw.clone(), quat = new THREE.Quaternion();
   for (const jc of rig.jaw_rotations) {
@@ -113,10 +116,6 @@ function applyRig() {
     for (const ec of rig.eye_rotations) {
       const poses = ec.poses.map((p) => ({ w: p.w, t: [0, 0, 0], q: p[eye] }));
       q.multiply(lerpPose(poses, w[ec.control] || 0).q);
-    }
-    for (const [name, a] of Object.entries(state.ark)) {
-      const r = rig.arkit[name] && rig.arkit[name].eye_rotation[eye];
-      if (a && r) q.multiply(new THREE.Quaternion().slerp(new THREE.Quaternion().fromArray(r), Math.min(a, 1)));
     }
     node.quaternion.copy(q);
   }
@@ -234,6 +233,7 @@ function headLoaded(gltf) {
   turntable.add(gltf.scene);
   skin = gltf.scene.getObjectByName('skin');
   rig = skin.userData.headfit;
+  gltf.scene.traverse((o) => { if (o.isMesh && o.morphTargetDictionary && o.morphTargetInfluences) morphMeshes.push(o); });
   jawNode = gltf.scene.getObjectByName('jaw');
   restJaw = jawNode.position.clone();
   for (const e of ['eye_L', 'eye_R']) { const n = gltf.scene.getObjectByName(e); if (n) eyeNodes[e] = n; }
@@ -250,6 +250,10 @@ function headLoaded(gltf) {
     targetNames: Object.keys(skin.morphTargetDictionary),
     clips: clips.map((c) => c.name),
     influences: () => Array.from(skin.morphTargetInfluences),
+    partInfluences: (name) => {
+      const m = morphMeshes.find((o) => o.name === name || o.name === `${name}_mesh`);
+      return m ? Object.fromEntries(Object.entries(m.morphTargetDictionary).map(([k, i]) => [k, m.morphTargetInfluences[i]])) : null;
+    },
     jawQuaternion: () => jawNode.quaternion.toArray(),
     eyeQuaternion: (e) => eyeNodes[e].quaternion.toArray(),
     setControl: (c, v) => { stopClip(); state.ctrl[c] = v; applyRig(); },
