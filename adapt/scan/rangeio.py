@@ -588,19 +588,15 @@ def _read_vtk(path) -> RawMesh:
     colours when it has them."""
     try:
         # lazy: the vtk wheel is large and optional; only VTK scans need it
-        from vtkmodules.util.numpy_support import vtk_to_numpy
-        from vtkmodules.vtkCommonCore import vtkObject
-        from vtkmodules.vtkFiltersCore import vtkTriangleFilter
-        from vtkmodules.vtkFiltersGeometry import vtkGeometryFilter
-        from vtkmodules.vtkIOLegacy import vtkDataSetReader
-        from vtkmodules.vtkIOXML import vtkXMLPolyDataReader
+        from vtkmodules import vtkCommonCore, vtkFiltersCore, vtkFiltersGeometry, vtkIOLegacy, vtkIOXML
+        from vtkmodules.util.numpy_support import vtk_to_numpy  # lazy: as above
     except ImportError:
         raise HeadfitError('reading VTK meshes needs VTK: pip install "headfit[vtk]"', path=path) from None
-    vtkObject.GlobalWarningDisplayOff()  # a bad file is our one line, not VTK's console dump
+    vtkCommonCore.vtkObject.GlobalWarningDisplayOff()  # a bad file is our one line, not VTK's console dump
     if suffix(path) == ".vtp":
-        reader = vtkXMLPolyDataReader()
+        reader = vtkIOXML.vtkXMLPolyDataReader()
     else:
-        reader = vtkDataSetReader()
+        reader = vtkIOLegacy.vtkDataSetReader()
         reader.ReadAllTCoordsOn()
         reader.ReadAllScalarsOn()
     reader.SetFileName(str(path))
@@ -608,9 +604,9 @@ def _read_vtk(path) -> RawMesh:
     data = reader.GetOutputDataObject(0)
     if reader.GetErrorCode() or data is None or not data.GetNumberOfPoints():
         raise HeadfitError("cannot read mesh: not a VTK dataset with points", path=path)
-    surface = vtkGeometryFilter()
+    surface = vtkFiltersGeometry.vtkGeometryFilter()
     surface.SetInputData(data)
-    triangles = vtkTriangleFilter()  # polygons and strips to triangles; lines and vertices dropped
+    triangles = vtkFiltersCore.vtkTriangleFilter()  # polygons and strips to triangles; lines and vertices dropped
     triangles.SetInputConnection(surface.GetOutputPort())
     triangles.PassLinesOff()
     triangles.PassVertsOff()
