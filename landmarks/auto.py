@@ -256,16 +256,48 @@ def _detector():
     return _DETECTOR
 
 
+_BLEND_DETECTOR = None
+
+
+def blendshapes(rgb) -> dict | None:
+    """MediaPipe's blendshape scores of the largest face in ``rgb`` (uint8 RGB, or anything
+    :func:`to_rgb8` takes): ``{ARKit name: score in [0, 1]}`` (51 of ARKit's 52 names; MediaPipe
+    has no ``tongueOut``), None when no face is found. MediaPipe names them as ARKit does.
+
+    Raises
+    ------
+    HeadfitError
+        The detector is not installed (the ``auto`` extra).
+    """
+    global _BLEND_DETECTOR
+    require()
+    mp, BaseOptions, vision = _import_detector()
+    img = np.ascontiguousarray(to_rgb8(rgb))
+    with _LOCK:
+        if _BLEND_DETECTOR is None:
+            opts = vision.FaceLandmarkerOptions(base_options=BaseOptions(model_asset_path=model_path()), num_faces=1,
+                                                output_face_blendshapes=True, min_face_detection_confidence=0.3,
+                                                min_face_presence_confidence=0.3)
+            with _native_stderr_quiet():
+                _BLEND_DETECTOR = vision.FaceLandmarker.create_from_options(opts)
+        with _native_stderr_quiet():
+            res = _BLEND_DETECTOR.detect(mp.Image(image_format=mp.ImageFormat.SRGB, data=img))
+    if not res.face_blendshapes:
+        return None
+    return {c.category_name: float(c.score) for c in res.face_blendshapes[0] if not c.category_name.startswith("_")}
+
+
 def close():
-    """Release the detector. Call it before the interpreter exits: MediaPipe's own clean-up in
+    """Release the detectors. Call it before the interpreter exits: MediaPipe's own clean-up in
     ``__del__`` fails noisily at shutdown."""
-    global _DETECTOR
-    if _DETECTOR is not None:
-        try:
-            _DETECTOR.close()
-        except Exception:  # noqa: BLE001
-            pass
-        _DETECTOR = None
+    global _DETECTOR, _BLEND_DETECTOR
+    for det in (_DETECTOR, _BLEND_DETECTOR):
+        if det is not None:
+            try:
+                det.close()
+            except Exception:  # noqa: BLE001
+                pass
+    _DETECTOR = _BLEND_DETECTOR = None
 
 
 def to_rgb8(image) -> np.ndarray:

@@ -32,6 +32,17 @@ class GlbBuilder:
         self.g = {"asset": {"version": "2.0", "generator": "headfit"}, "buffers": [],
                   "bufferViews": [], "accessors": []}
 
+    @classmethod
+    def from_glb(cls, g: dict, bin_: bytes) -> "GlbBuilder":
+        """A builder that goes on from a parsed GLB (:func:`adapt.export.glb_read.parse_glb`):
+        new accessors are appended after its binary chunk (to add an animation to a file)."""
+        b = cls()
+        b.g = g
+        for key in ("buffers", "bufferViews", "accessors"):
+            g.setdefault(key, [])
+        b.bin.write(bin_)
+        return b
+
     def view(self, data: bytes, target=None) -> int:
         """Append ``data`` (4-byte aligned) as a buffer view; returns its index."""
         pad = (-self.bin.tell()) % 4

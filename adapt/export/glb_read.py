@@ -65,6 +65,18 @@ def read_accessor(g, bin_, index) -> np.ndarray:
     return out[:, 0] if w == 1 else out
 
 
+def morph_targets(g, bin_) -> dict:
+    """Every mesh's morph targets by name: ``{mesh name: {target name: (n, 3) float64}}``, in
+    the file's units (metres for our files), the names from ``mesh.extras.targetNames``."""
+    out = {}
+    for m in g.get("meshes", []):
+        names = (m.get("extras") or {}).get("targetNames", [])
+        targets = m["primitives"][0].get("targets", [])
+        if names and len(names) == len(targets):
+            out[m["name"]] = {n: read_accessor(g, bin_, t["POSITION"]).astype(np.float64) for n, t in zip(names, targets)}
+    return out
+
+
 def summarize(g, bin_) -> dict:
     """What a glTF document holds: per mesh its counts, target names and kinds of data; the
     node, animation, skin and image lists; ``asset.extras``; the binary chunk's size."""
