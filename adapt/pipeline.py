@@ -96,10 +96,10 @@ def _eye_size(landmarks, side) -> float:
 
 def _lip_mask(masks, part_name):
     """The lip vertices a mouth part follows: the upper lip for the upper teeth, the lower lip
-    for the lower teeth, both for the mouth socket (None without the masks)."""
+    for the lower teeth and the tongue, both for the mouth socket (None without the masks)."""
     if part_name == "teeth_upper":
         return masks.get("upper_lip")
-    if part_name == "teeth_lower":
+    if part_name in ("teeth_lower", "tongue"):
         return masks.get("lower_lip")
     upper, lower = masks.get("upper_lip"), masks.get("lower_lip")
     return None if upper is None or lower is None else (np.asarray(upper) | np.asarray(lower))

@@ -180,6 +180,8 @@ def build_parts() -> dict:
     parts["teeth_upper"] = Part("teeth_upper", v, f, None, (0.93, 0.90, 0.80), "skull")
     v, f = pparts.teeth_row(False)
     parts["teeth_lower"] = Part("teeth_lower", v, f, None, (0.92, 0.89, 0.79), "jaw")
+    v, f = pparts.tongue()
+    parts["tongue"] = Part("tongue", v, f, None, (0.72, 0.38, 0.40), "jaw")
     v, f = pparts.mouth_socket()
     parts["mouth_socket"] = Part("mouth_socket", v, f, None, (0.22, 0.07, 0.07), "skull",
                                  jaw_weight=pparts.mouth_socket_jaw_weight(v))

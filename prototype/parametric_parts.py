@@ -103,6 +103,40 @@ def _orient_closed(V, F):
     return np.asarray(m.vertices), np.asarray(m.faces, np.int64)
 
 
+#: The tongue at rest (mm, head frame): the centre of its body, its half-width, half-height
+#: and half-length. It lies on the mouth's floor behind the lower front teeth (their front at
+#: z = 10.6, their top 1.3 mm below the slit), its top 3 mm below the slit, its root at the
+#: socket's back wall.
+TONGUE = {"centre": (0.0, pm.Y_STOMION - 9.0, -15.0), "axes": (17.0, 6.0, 20.0)}
+
+
+def tongue(n_u=20, n_v=12):
+    """A closed, outward-wound body lying on the mouth's floor, narrowing to a rounded tip
+    towards the front (+z): an ellipsoid whose width falls to 55 % at the tip."""
+    c = np.asarray(TONGUE["centre"], float)
+    ax = np.asarray(TONGUE["axes"], float)
+    th = np.linspace(0.0, np.pi, n_v)  # from the tip (+z) to the root
+    ph = np.linspace(0, 2 * np.pi, n_u, endpoint=False)
+    T, P = np.meshgrid(th[1:-1], ph, indexing="ij")
+    d = np.stack([np.sin(T) * np.cos(P), np.sin(T) * np.sin(P), np.cos(T)], -1).reshape(-1, 3)
+    d = np.concatenate([[[0, 0, 1.0]], d, [[0, 0, -1.0]]])
+    taper = 1.0 - 0.45 * np.clip(d[:, 2], 0, 1) ** 2  # narrower towards the tip
+    V = d * ax * np.c_[taper, np.ones(len(d)), np.ones(len(d))] + c
+    F = []
+    rows = n_v - 2
+    for j in range(n_u):  # the tip's cap
+        F.append([0, 1 + (j + 1) % n_u, 1 + j])
+    for i in range(rows - 1):
+        for j in range(n_u):
+            a, b = 1 + i * n_u + j, 1 + i * n_u + (j + 1) % n_u
+            F += [[a, b, b + n_u], [a, b + n_u, a + n_u]]
+    last = len(V) - 1
+    for j in range(n_u):  # the root's cap
+        a, b = 1 + (rows - 1) * n_u + j, 1 + (rows - 1) * n_u + (j + 1) % n_u
+        F.append([a, b, last])
+    return _orient_closed(V, np.array(F, np.int64))
+
+
 def mouth_socket_jaw_weight(V) -> np.ndarray:
     """The socket's share of the jaw's motion per vertex: its floor (below the mouth slit) goes
     with the jaw, its roof (above it) stays with the skull, with a smooth band of 8 mm between,

@@ -343,11 +343,14 @@ def _inside_polygon(xy, poly):
 
 def test_parts(proto):
     P = proto.parts
-    assert set(P) == {"eye_L", "eye_R", "teeth_upper", "teeth_lower", "mouth_socket"}
+    assert set(P) == {"eye_L", "eye_R", "teeth_upper", "teeth_lower", "tongue", "mouth_socket"}
     assert P["eye_L"].attach == "eye_L" and P["eye_R"].attach == "eye_R"
     assert P["teeth_upper"].attach == "skull" and P["teeth_lower"].attach == "jaw"
-    assert P["mouth_socket"].attach == "skull"
+    assert P["mouth_socket"].attach == "skull" and P["tongue"].attach == "jaw"
     L = proto.landmarks()
+    # the tongue lies on the mouth's floor: behind the lower front teeth, below the slit
+    tl, tg = P["teeth_lower"].vertices, P["tongue"].vertices
+    assert tg[:, 2].max() < tl[:, 2].max() - 4 and tg[:, 1].max() < L["ibug63"][1] - 1
     for s, (inner, outer) in (("R", ("ibug40", "ibug37")), ("L", ("ibug43", "ibug46"))):
         e = P[f"eye_{s}"]
         ext = e.vertices.max(0) - e.vertices.min(0)

@@ -10,7 +10,7 @@ in the head frame the subject's left is +x. Each shape is resolved, in order, fr
 3. the eye controls' measured directions (gaze: ``eyeLook*`` rotate the eye nodes);
 4. a geometric approximation for what Waters' muscles cannot make (kind ``"synthetic"``):
    ``cheekPuff`` (cheeks pushed out along their normals — no air pressure in the model),
-   ``tongueOut`` (no tongue mesh: the jaw drops a little and the lower lip is pushed forward),
+   ``tongueOut`` (the tongue mesh pushed out, the jaw dropped a little to let it through),
    ``mouthClose`` (lips together against an open jaw), ``mouthRoll*`` (lips rolled in),
    ``jawLeft``/``jawRight``/``jawForward`` when the rig's jaw only rotates open.
 
@@ -97,6 +97,9 @@ class Shape:
     #: follow as the jaw-weighted skin does (a jaw shift, the tongue's quarter jaw drop); None:
     #: the jaw moves only as the shape's controls move it
     jaw: np.ndarray | None = None
+    #: a synthetic shape's own motion of a part (part name -> 4x4, head frame, mm), after the
+    #: jaw's: the tongue pushed out for ``tongueOut``
+    parts: dict = field(default_factory=dict)
 
 
 def split_name(name: str):
@@ -240,10 +243,8 @@ def _synthetic(kind, head, rx, jaw_open_delta, geo=None, normals=None):
         return nrm * (0.1 * s * w * _not_interior(head))[:, None], \
             "synthetic: cheeks pushed out along their normals (air pressure is outside the muscle model)"
     if kind == "tongue_out":
-        w = _lip_weight(head, "lower", geo)
-        d = 0.25 * jaw_open_delta + np.outer(w, [0.0, -0.02 * s, 0.05 * s])
-        return d, ("synthetic: no tongue mesh — jaw dropped by 25% and the lower lip pushed "
-                   "forward and down where the tongue would show")
+        return 0.25 * jaw_open_delta, ("synthetic: the tongue pushed out between the lips (its own target on "
+                                       "the tongue mesh), the jaw dropped by 25% to let it through")
     if kind == "mouth_close":
         w = _lip_weight(head, "lower", geo)
         d = -jaw_open_delta * np.clip(w, 0, 1)[:, None]
@@ -366,8 +367,24 @@ def arkit_shapes(head, bound, rx, poses=None) -> dict:
         if isinstance(s, tuple):
             d, note = _synthetic(s[1], head, rx, jaw_open_delta, geo, nrm)
             # no rig controls reproduce a synthetic shape: clients set its target directly
-            shapes[name] = Shape(name, {}, d, "synthetic", note, jaw=_synthetic_jaw(s[1], geo, jaw_open_w, poses))
+            shapes[name] = Shape(name, {}, d, "synthetic", note, jaw=_synthetic_jaw(s[1], geo, jaw_open_w, poses),
+                                 parts=_synthetic_parts(s[1], geo))
     return shapes
+
+
+#: ``tongueOut``'s push of the tongue (mm forward and down for an eye span of 90 mm): its tip
+#: ends about 20 mm in front of the lower front teeth, over the lower lip.
+TONGUE_OUT_MM = (24.0, 5.0)
+
+
+def _synthetic_parts(kind, geo) -> dict:
+    """The parts a synthetic shape moves itself (:attr:`Shape.parts`)."""
+    if kind != "tongue_out":
+        return {}
+    T = np.eye(4)
+    k = geo["size"] / 90.0
+    T[1, 3], T[2, 3] = TONGUE_OUT_MM[1] * k, TONGUE_OUT_MM[0] * k
+    return {"tongue": T}
 
 
 def _synthetic_jaw(kind, geo, jaw_open_w, poses):

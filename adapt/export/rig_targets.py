@@ -407,6 +407,8 @@ def _arkit_targets(out: RigExport, targets: _TargetList, head, bound, poses: Rig
                            "eye_rotation": {k: list(map(float, q)) for k, q in s.eye_rotation.items()}}
         if s.jaw is not None:
             out.arkit[name]["jaw"] = np.asarray(s.jaw, float).tolist()
+        if s.parts:
+            out.arkit[name]["parts"] = {k: np.asarray(T, float).tolist() for k, T in s.parts.items()}
 
 
 def _part_targets(out: RigExport, targets: _TargetList, head, poses: RigPoses, eps):
@@ -419,6 +421,7 @@ def _part_targets(out: RigExport, targets: _TargetList, head, poses: RigPoses, e
     control, which the clips drive along with the joint."""
     arkit_rot = {name: s.get("eye_rotation", {}) for name, s in out.arkit.items()}
     arkit_jaw = {name: np.asarray(s["jaw"], float) for name, s in out.arkit.items() if s.get("jaw") is not None}
+    arkit_parts = {name: s.get("parts", {}) for name, s in out.arkit.items()}
     for pname, part in head.parts.items():
         if part.attach == "skull" and part.jaw_weight is None:
             continue
@@ -432,6 +435,10 @@ def _part_targets(out: RigExport, targets: _TargetList, head, poses: RigPoses, e
             if kind == "arkit" and name in arkit_jaw:  # a synthetic shape's own jaw motion
                 T = {**T, "jaw": arkit_jaw[name]}
             moved = part.posed(T)
+            own = arkit_parts.get(name, {}).get(pname) if kind == "arkit" else None
+            if own is not None:  # a synthetic shape's own push of this part (the tongue out)
+                own = np.asarray(own, float)
+                moved = moved @ own[:3, :3].T + own[:3, 3]
             q = arkit_rot.get(name, {}).get(part.attach) if kind == "arkit" else None
             if q is not None:  # the eye's own turn of an eyeLook shape, about the eye's centre
                 c = out.pivots.get(part.attach, rest.mean(0))
