@@ -26,6 +26,12 @@ MIN_FOR_SPLINE = 4
 #: The spline's smoothing, in squared pixels: clicks themselves are a pixel or so off, so the
 #: warp need not pass through them exactly.
 SMOOTHING = 1.0
+#: Points the detector does not find but extrapolates (the hairline: the facial thirds from
+#: its nasion and subnasale, :mod:`landmarks.auto`). Their clicks win as any click does, but
+#: they fit no warp: a clicked hairline 40 mm above the extrapolated one (a receding hairline)
+#: would drag the detector's brows up with it (real-scan benchmark, issue 16: brows 5.1 mm with
+#: the six clicks and the detector, 2.7 with the detector alone).
+EXTRAPOLATED = ("hairline",)
 
 
 def _warp(src: np.ndarray, dst: np.ndarray):
@@ -42,7 +48,8 @@ def _warp(src: np.ndarray, dst: np.ndarray):
     return lambda p: np.broadcast_to(shift, p.shape)
 
 
-def merge_clicks_and_suggestions(clicked: dict, suggested: dict, confidence: dict | None = None):
+def merge_clicks_and_suggestions(clicked: dict, suggested: dict, confidence: dict | None = None,
+                                 extrapolated=EXTRAPOLATED):
     """Merge clicked landmarks with the detector's suggestions for the same image.
 
     Parameters
@@ -53,6 +60,9 @@ def merge_clicks_and_suggestions(clicked: dict, suggested: dict, confidence: dic
         The detector's points on the same image.
     confidence : dict of str to float, optional
         The detector's confidence per point (default 1).
+    extrapolated : sequence of str
+        Suggested points that are extrapolations, not detections (:data:`EXTRAPOLATED`): they
+        take no part in fitting the warp.
 
     Returns
     -------
@@ -64,7 +74,7 @@ def merge_clicks_and_suggestions(clicked: dict, suggested: dict, confidence: dic
         1 for a click, the detector's confidence for the others.
     """
     confidence = confidence or {}
-    common = [n for n in clicked if n in suggested]
+    common = [n for n in clicked if n in suggested and n not in extrapolated]
     src = np.array([suggested[n] for n in common], float).reshape(-1, 2)
     dst = np.array([clicked[n] for n in common], float).reshape(-1, 2)
     others = [n for n in suggested if n not in clicked]

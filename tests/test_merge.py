@@ -73,3 +73,16 @@ def test_adapt_with_clicks_and_the_detector_merges_them(tmp_path, monkeypatch):
     assert set(PAPER_SIX) <= set(pts) and len(pts) > 40
     rep = pipeline.adapt_scan(scan_dir, tmp_path / "out", auto_landmarks=True, preview=False)
     assert len(rep["inputs"]["landmark_names"]) > 40
+
+
+def test_an_extrapolated_point_fits_no_warp():
+    """A clicked hairline far above the detector's extrapolated one (a receding hairline) wins
+    for the hairline but does not drag the detector's brow up with it."""
+    clicked = {"a": (10.0, 50.0), "b": (30.0, 50.0), "c": (20.0, 80.0), "e": (20.0, 60.0), "hairline": (20.0, -30.0)}
+    found = {"a": (10.0, 50.0), "b": (30.0, 50.0), "c": (20.0, 80.0), "e": (20.0, 60.0), "hairline": (20.0, 10.0),
+             "brow": (15.0, 40.0)}
+    points, source, _ = merge_clicks_and_suggestions(clicked, found)
+    assert points["hairline"] == (20.0, -30.0) and source["hairline"] == "clicked"
+    np.testing.assert_allclose(points["brow"], (15.0, 40.0), atol=1e-6)
+    dragged, _, _ = merge_clicks_and_suggestions(clicked, found, extrapolated=())
+    assert dragged["brow"][1] < 35.0  # fitted on the hairline too, the brow would move up
