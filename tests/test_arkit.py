@@ -111,3 +111,29 @@ def test_a_poor_rig_still_has_all_52_with_reasons():
     for n in missing:  # ... and says so for each shape
         assert rx.arkit[n]["note"].startswith("unavailable:")
         assert np.abs(rx.deltas[rx.names.index(n)]).max() == 0
+
+
+def test_mouth_left_slides_the_whole_mouth_to_the_subjects_left():
+    """mouthLeft moves both corners and both lips towards +x (the subject's left), the far
+    (right) corner the most, the nose and the eyes hardly; mouthRight mirrors it."""
+    from test_gltf import prototype_head
+
+    from adapt.export.rig_targets import rig_export
+
+    h = prototype_head()
+    if h is None:
+        pytest.skip("needs the default prototype")
+    rx = rig_export(h)
+    lm = h.landmarks
+    d = {n: rx.deltas[rx.names.index(n)] for n in ("mouthLeft", "mouthRight")}
+    v = np.asarray(h.vertices, float)
+
+    def at(name):
+        return int(np.argmin(np.linalg.norm(v - np.asarray(lm[name], float), axis=1)))
+
+    right, left, top = at("ibug49"), at("ibug55"), at("ibug52")
+    for shape, sgn in (("mouthLeft", 1), ("mouthRight", -1)):
+        dx = sgn * d[shape][:, 0]
+        far, near = (right, left) if sgn > 0 else (left, right)
+        assert dx[far] > dx[near] > 3.0 and dx[top] > 8.0
+        assert np.abs(d[shape][at("ibug37")]).max() < 0.5 and np.abs(d[shape][at("ibug31")]).max() < 4.0

@@ -283,8 +283,9 @@ def test_real_rig_all_targets_and_validator(real):
     assert not [k for k, v in ark.items() if v["kind"] == "unavailable"]
     synthetic = {k for k, v in ark.items() if v["kind"] == "synthetic"}
     # outside any muscle model: always approximated; the others only while the table lacks them
-    assert {"cheekPuff", "tongueOut"} <= synthetic <= {"cheekPuff", "tongueOut", "mouthClose", "mouthRollLower",
-                                                       "mouthRollUpper", "jawLeft", "jawRight"}
+    assert {"cheekPuff", "tongueOut", "mouthLeft", "mouthRight"} <= synthetic <= {
+        "cheekPuff", "tongueOut", "mouthLeft", "mouthRight", "mouthClose", "mouthRollLower", "mouthRollUpper",
+        "jawLeft", "jawRight"}
     assert all(v["note"] for v in ark.values())
     for rep in validate(p):
         assert rep["errors"] == 0 and rep["warnings"] == 0, rep["messages"]

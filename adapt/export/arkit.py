@@ -59,7 +59,7 @@ _SPEC = {
     "mouthClose": ([], [], "mouth_close"),
     "mouthFunnel": ([("AU22", 1.0)], [("orbicularis_oris", 0.6)], None),
     "mouthPucker": ([("AU18", 1.0)], [("orbicularis_oris", 1.0)], None),
-    "mouthSide": ([("AU12", 0.35), ("AU20", 0.65)], [], None),
+    "mouthSide": ([], [], "mouth_slide"),
     "mouthSmile": ([("AU12", 1.0)], [("zygomatic_major", 1.0)], None),
     "mouthFrown": ([("AU15", 1.0)], [("depressor_anguli", 1.0), ("triangularis", 1.0)], None),
     "mouthDimple": ([("AU14", 1.0)], [("buccinator", 1.0)], None),
@@ -254,6 +254,11 @@ def _synthetic(kind, head, rx, jaw_open_delta, geo=None, normals=None):
         w = _lip_weight(head, which, geo)
         dy = 0.012 * s if which == "lower" else -0.012 * s
         return np.outer(w, [0.0, dy, -0.04 * s]), f"synthetic: {which} lip rolled in (back and towards the other lip)"
+    if kind.startswith("mouth_slide"):
+        return _mouth_slide(head, geo, 1.0 if kind.endswith("_L") else -1.0), (
+            "synthetic: the mouth slides to the subject's " + ("left" if kind.endswith("_L") else "right")
+            + " along the face (a turn about a vertical axis behind it), the far corner most (no Waters "
+            "muscle carries both lips sideways)")
     if kind.startswith("jaw_shift"):
         axis = {"z": [0, 0, 1.0], "x+": [1.0, 0, 0], "x-": [-1.0, 0, 0]}[kind.split("_")[-1]]
         return np.outer(jw, np.asarray(axis) * 0.05 * s), \
@@ -280,6 +285,44 @@ def _rot(axis, deg):
     h = np.radians(deg) / 2
     a = np.asarray(axis, float)
     return np.concatenate([a * np.sin(h), [np.cos(h)]])
+
+
+#: ``mouthLeft``/``mouthRight``: how far the middle of the lips slides (mm, for an eye span of
+#: 90 mm; ICT-FaceKit's average head slides its lips 14 mm, its far corner 17, its near one 9),
+#: the fall-off of the slide around the mouth (standard deviations across, up and down, in eye
+#: spans: the nose above hardly goes along, the chin below about half as far, the cheeks a
+#: third), and how much more the far corner travels than the near one.
+MOUTH_SLIDE_MM = 16.0
+MOUTH_SLIDE_SIGMA = (0.42, 0.22, 0.33)
+MOUTH_SLIDE_SKEW = 0.45
+
+
+def _mouth_slide(head, geo, sgn: float) -> np.ndarray:
+    """The skin's displacement for the mouth sliding towards ``sgn`` x (+1: the subject's left).
+
+    Each vertex turns about a vertical axis 0.9 eye spans behind the mouth by an angle that
+    falls off with its distance from the mouth (a Gaussian, :data:`MOUTH_SLIDE_SIGMA`; the
+    inside of the lips goes along, so the slit keeps its shape), so the
+    lips move along the face's curve instead of through it; the far corner (the one the mouth
+    slides towards the midline) a little more than the near one (:data:`MOUTH_SLIDE_SKEW`).
+    """
+    v = np.asarray(head.vertices, float)
+    s = geo["size"]
+    m = 0.5 * (np.asarray(geo["mouth_L"], float) + np.asarray(geo["mouth_R"], float))
+    dx, dy = v[:, 0] - m[0], v[:, 1] - m[1]
+    sx = MOUTH_SLIDE_SIGMA[0] * s
+    sy = np.where(dy > 0, MOUTH_SLIDE_SIGMA[1], MOUTH_SLIDE_SIGMA[2]) * s
+    w = np.exp(-0.5 * ((dx / sx) ** 2 + (dy / sy) ** 2))
+    w *= 1.0 - MOUTH_SLIDE_SKEW * np.tanh(sgn * dx / (0.3 * s))
+    w[w < np.exp(-4.5)] = 0.0
+    radius = 0.9 * s
+    a = sgn * (MOUTH_SLIDE_MM * s / 90.0) / radius * w  # radians: the middle's arc = the slide
+    cx, cz = m[0], m[2] - radius
+    x, z = v[:, 0] - cx, v[:, 2] - cz
+    out = np.zeros_like(v)
+    out[:, 0] = cx + x * np.cos(a) + z * np.sin(a) - v[:, 0]
+    out[:, 2] = cz - x * np.sin(a) + z * np.cos(a) - v[:, 2]
+    return out
 
 
 def arkit_shapes(head, bound, rx, poses=None) -> dict:
@@ -345,7 +388,8 @@ def arkit_shapes(head, bound, rx, poses=None) -> dict:
             pending[name] = (weights, lateral, mid, side, how[0], how[1] + side_txt)
             shapes[name] = None
         elif synth:
-            shapes[name] = ("synthetic", synth)  # resolved below, once jawOpen is known
+            # resolved below, once jawOpen is known; a sided synthetic shape knows its side
+            shapes[name] = ("synthetic", f"{synth}_{side}" if synth == "mouth_slide" else synth)
         else:
             shapes[name] = Shape(name, {}, np.zeros((n, 3)), "unavailable",
                                  f"unavailable: the rig has no control or AU for {base}; zero shape")
