@@ -94,11 +94,15 @@ def test_synthetic_shapes_are_documented(real):
         info = rx.arkit[name]
         assert info["kind"] == "synthetic" and info["note"].startswith("synthetic:"), name
     assert "tongue" in rx.arkit["tongueOut"]["note"]
-    # the cheeks go outwards (along the normals, away from the midline)
+    # air behind closed lips: the lips go forward, the cheeks outwards (away from the midline)
     d = rx.deltas[rx.names.index("cheekPuff")]
     h, _ = real
-    moving = (np.linalg.norm(d, axis=1) > 0.5) & (np.abs(h.vertices[:, 0]) > 1)
-    assert np.all(np.sign(d[moving, 0]) == np.sign(h.vertices[moving, 0]))
+    v = np.asarray(h.vertices, float)
+    for lip in ("ibug52", "ibug58"):
+        i = int(np.argmin(np.linalg.norm(v - np.asarray(h.landmarks[lip], float), axis=1)))
+        assert d[i, 2] > 5.0, lip
+    sideways = np.abs(d[:, 0]) > 0.5
+    assert sideways.sum() > 50 and np.all(np.sign(d[sideways, 0]) == np.sign(v[sideways, 0]))
 
 
 def test_a_poor_rig_still_has_all_52_with_reasons():

@@ -25,7 +25,6 @@ import numpy as np
 
 from adapt.export.poses import RigPoses
 from adapt.export.rotations import quat_from_matrix
-from headfit.triangles import vertex_normals
 
 ARKIT_NAMES = [
     "eyeBlinkLeft", "eyeLookDownLeft", "eyeLookInLeft", "eyeLookOutLeft", "eyeLookUpLeft",
@@ -183,10 +182,6 @@ def _gaussian(head, centre, radius):
     return g
 
 
-def _normals(head):
-    return vertex_normals(np.asarray(head.vertices, float), np.asarray(head.faces))
-
-
 def _lm(head, name, default):
     p = head.landmarks.get(name) if head.landmarks else None
     return np.asarray(p, float) if p is not None else np.asarray(default, float)
@@ -224,24 +219,18 @@ def _not_interior(head):
     return 1.0 if m is None else (~np.asarray(m, bool)).astype(float)
 
 
-def _synthetic(kind, head, rx, jaw_open_delta, geo=None, normals=None):
+def _synthetic(kind, head, rx, jaw_open_delta, geo=None):
     """Geometric approximations for shapes outside the muscle model (mm deltas); ``geo`` is
-    :func:`_face_geometry` and ``normals`` the skin's vertex normals, when the caller has them."""
+    :func:`_face_geometry` when the caller has it."""
     geo = geo or _face_geometry(head)
     n = len(head.vertices)
     s = geo["size"]
     jw = np.asarray(rx.jaw_weights, float) if rx.jaw_weights is not None else np.zeros(n)
     if kind == "cheek_puff":
-        # Cheek centres halfway between mouth corner and outer eye corner, pushed out ~10% of
-        # the eye span along the normal (air pressure, which muscles cannot model).
-        w = np.zeros(n)
-        for side in ("L", "R"):
-            centre = 0.55 * geo[f"mouth_{side}"] + 0.45 * geo[f"eye_{side}"]
-            centre[0] += 0.08 * s * np.sign(centre[0] or 1)
-            w = np.maximum(w, _gaussian(head, centre, 0.22 * s))
-        nrm = _normals(head) if normals is None else normals
-        return nrm * (0.1 * s * w * _not_interior(head))[:, None], \
-            "synthetic: cheeks pushed out along their normals (air pressure is outside the muscle model)"
+        return _cheek_puff(head, geo), (
+            "synthetic: air behind closed lips — the lips pushed forward and a little together, the "
+            "cheeks beside and below the mouth corners pushed out along their normals (air pressure is "
+            "outside the muscle model)")
     if kind == "tongue_out":
         return 0.25 * jaw_open_delta, ("synthetic: the tongue pushed out between the lips (its own target on "
                                        "the tongue mesh), the jaw dropped by 25% to let it through")
@@ -295,6 +284,41 @@ def _rot(axis, deg):
 MOUTH_SLIDE_MM = 16.0
 MOUTH_SLIDE_SIGMA = (0.42, 0.22, 0.33)
 MOUTH_SLIDE_SKEW = 0.45
+
+
+#: ``cheekPuff`` (mm for an eye span of 90 mm): how far the lips go forward, how far the
+#: corners come together, and how far the cheeks beside the mouth bulge out (ICT-FaceKit's
+#: average head: lips 8–9 mm forward, corners 14 forward and 3 inwards, cheeks about 5).
+PUFF_MM = {"lips_forward": 16.0, "corners_in": 0.0, "cheeks_out": 9.0}
+
+
+def _cheek_puff(head, geo) -> np.ndarray:
+    """The skin's displacement for cheeks puffed with air behind closed lips (:data:`PUFF_MM`):
+    the mouth region pushed forward (a Gaussian about the mouth, wider across than up, reaching
+    the chin below), the corners drawn a little towards the midline, and a bulge outwards
+    centred beside each corner (the buccal cheek, not the cheekbone)."""
+    v = np.asarray(head.vertices, float)
+    s = geo["size"]
+    k = s / 90.0
+    mL, mR = np.asarray(geo["mouth_L"], float), np.asarray(geo["mouth_R"], float)
+    m = 0.5 * (mL + mR)
+    dx, dy = v[:, 0] - m[0], v[:, 1] - m[1]
+    sy = 0.21 * s
+    lips = np.exp(-0.5 * ((dx / (0.4 * s)) ** 2 + (dy / sy) ** 2))
+    lips[lips < np.exp(-4.5)] = 0.0
+    d = np.zeros_like(v)
+    d[:, 2] = PUFF_MM["lips_forward"] * k * lips
+    half = 0.5 * abs(mL[0] - mR[0]) or 0.25 * s
+    d[:, 0] = -PUFF_MM["corners_in"] * k * lips * np.tanh(dx / half)  # the corners come together
+    bulge = np.zeros(len(v))
+    for c in (mL, mR):
+        centre = c + np.array([np.sign(c[0] - m[0] or 1) * 0.16 * s, 0.04 * s, 0.0])
+        bulge = np.maximum(bulge, _gaussian(head, centre, 0.22 * s))
+    # out from a vertical axis behind the mouth, not along the skin's normals: those turn
+    # sharply at the mouth corners' crease, and pushing along them folds the corners
+    out = np.c_[v[:, 0] - m[0], np.zeros(len(v)), v[:, 2] - (m[2] - 0.9 * s)]
+    out /= np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-9)
+    return (d + out * (PUFF_MM["cheeks_out"] * k * bulge)[:, None]) * np.reshape(_not_interior(head), (-1, 1))
 
 
 def _mouth_slide(head, geo, sgn: float) -> np.ndarray:
@@ -402,14 +426,9 @@ def arkit_shapes(head, bound, rx, poses=None) -> dict:
             d = deform(weights)
         shapes[name] = Shape(name, weights, d, kind, note)
     jaw_open_delta = deform(jaw_open_w)
-    # the rig's own normals of this skin when it was bound to exactly these vertices
-    nrm = getattr(bound, "normals", None)
-    if nrm is not None and not (np.array_equal(getattr(bound, "rest", None), rest)
-                                and np.array_equal(getattr(bound, "faces", None), head.faces)):
-        nrm = None
     for name, s in list(shapes.items()):
         if isinstance(s, tuple):
-            d, note = _synthetic(s[1], head, rx, jaw_open_delta, geo, nrm)
+            d, note = _synthetic(s[1], head, rx, jaw_open_delta, geo)
             # no rig controls reproduce a synthetic shape: clients set its target directly
             shapes[name] = Shape(name, {}, d, "synthetic", note, jaw=_synthetic_jaw(s[1], geo, jaw_open_w, poses),
                                  parts=_synthetic_parts(s[1], geo))
