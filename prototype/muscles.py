@@ -73,6 +73,11 @@ class LinearMuscle:
     lip : str or None
         ``"upper"``/``"lower"``: the muscle acts on that side of the mouth only (Edge's skin
         discontinuity between the lips, Tanguy chapter 2 section 6); ``None``: both.
+    spare_lids : bool
+        The muscle's field is scaled by the rig's lid guard (:attr:`prototype.rig.Rig.lid_guard`):
+        zero on the eyelids, rising to one above the lid crease. For the brow muscles, whose
+        cones and fall-offs (Tanguy Eq. 1) reach down over the orbit: the lids slide over the
+        eyeball on their own (levator, orbicularis) and are not dragged by the brow.
     """
 
     name: str
@@ -84,12 +89,14 @@ class LinearMuscle:
     elasticity: float = 0.2
     lod: int = 3
     lip: str | None = None
+    spare_lids: bool = False
     type: str = field(default="linear", init=False)
 
     def to_json(self) -> dict:
         return {"name": self.name, "type": "linear", "attachment": self.attachment.to_json(),
                 "insertion": self.insertion.to_json(), "angle": self.angle, "rs": self.rs, "rf": self.rf,
-                "elasticity": self.elasticity, "lod": self.lod, "lip": self.lip}
+                "elasticity": self.elasticity, "lod": self.lod, "lip": self.lip,
+                "spare_lids": self.spare_lids}
 
 
 @dataclass
@@ -129,7 +136,8 @@ def muscle_from_json(d):
     sp = SurfacePoint.from_json
     if d["type"] == "linear":
         return LinearMuscle(d["name"], sp(d["attachment"]), sp(d["insertion"]), float(d["angle"]), float(d["rs"]),
-                            float(d["rf"]), float(d["elasticity"]), int(d["lod"]), d.get("lip"))
+                            float(d["rf"]), float(d["elasticity"]), int(d["lod"]), d.get("lip"),
+                            bool(d.get("spare_lids", False)))
     if d["type"] == "sphincter":
         return SphincterMuscle(d["name"], sp(d["centre"]), sp(d["x_ref"]), sp(d["y_ref"]), float(d["lx"]),
                                float(d["ly"]), float(d["r0"]), float(d["forward"]), float(d["strength"]),

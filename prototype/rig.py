@@ -119,6 +119,9 @@ class Rig:
     eyelids: dict  # "L"/"R" -> Eyelid
     eyes: dict  # "L"/"R" -> Eye
     lip_side: tuple = field(default=None)  # (index, weight): 1 = lower-lip side of the mouth
+    #: (index, weight): the share of the ``spare_lids`` muscles' fields each vertex takes, 0 on
+    #: the eyelids, 1 above the lid crease and away from the eyes (vertices not listed: 1)
+    lid_guard: tuple = field(default=None)
 
     # ---- controls ---------------------------------------------------------------------------
     @property
@@ -158,6 +161,8 @@ class Rig:
                      for s, e in self.eyes.items()},
             "lip_side": None if self.lip_side is None else
             {"index": self.lip_side[0].tolist(), "weight": np.round(self.lip_side[1], 6).tolist()},
+            "lid_guard": None if self.lid_guard is None else
+            {"index": self.lid_guard[0].tolist(), "weight": np.round(self.lid_guard[1], 6).tolist()},
         }
 
     @classmethod
@@ -181,8 +186,10 @@ class Rig:
                     for s, e in d["eyes"].items()}
             ls = d.get("lip_side")
             lip = None if ls is None else (np.asarray(ls["index"], np.int64), np.asarray(ls["weight"], float))
+            lg = d.get("lid_guard")
+            guard = None if lg is None else (np.asarray(lg["index"], np.int64), np.asarray(lg["weight"], float))
             return cls(int(d["n_vertices"]), {k: sp(p) for k, p in d["frame"].items()},
-                       [M.muscle_from_json(m) for m in d["muscles"]], jaw, lids, eyes, lip)
+                       [M.muscle_from_json(m) for m in d["muscles"]], jaw, lids, eyes, lip, guard)
         except HeadfitError:
             raise
         except (KeyError, TypeError, ValueError, AttributeError) as e:
@@ -242,6 +249,10 @@ class BoundRig:
         if rig.lip_side is not None:
             lower[rig.lip_side[0]] = rig.lip_side[1]
         self._lower = lower
+        guard = np.ones(n)
+        if rig.lid_guard is not None:
+            guard[rig.lid_guard[0]] = rig.lid_guard[1]
+        self._guard = guard
         self.points = {}  # muscle name -> dict of evaluated points (mm)
         self.fields = {}  # muscle name -> (index, disp) at contraction 1
         for m in rig.muscles:
@@ -253,6 +264,8 @@ class BoundRig:
                     d *= (1.0 - lower[idx])[:, None]
                 elif m.lip == "lower":
                     d *= lower[idx][:, None]
+                if m.spare_lids:
+                    d *= guard[idx][:, None]
                 self.points[m.name] = {"attachment": v1, "insertion": v2}
             else:
                 c, xr, yr = self._eval([m.centre, m.x_ref, m.y_ref])
@@ -479,6 +492,8 @@ class BoundRig:
                     d = d * (1.0 - lower[gi])[:, None]
                 elif m.lip == "lower":
                     d = d * lower[gi][:, None]
+                if m.spare_lids:
+                    d = d * self._guard[gi][:, None]
             else:
                 hw = float(np.linalg.norm(pts["x_ref"] - pts["centre"]))
                 sub, d = M.sphincter_field(p, pts["centre"], pts["frame"], pts["lx"], pts["ly"], pts["r0"],

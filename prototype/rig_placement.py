@@ -109,6 +109,11 @@ class _Placer:
         return embed_points(self.world(q_local)[None], self.v, self.f, scale=self.u, mesh=self.mesh)[0]
 
 
+#: the brow muscles, whose fields spare the eyelids (``LinearMuscle.spare_lids``, :func:`_lid_guard`)
+BROW_MUSCLES = ("frontalis_inner", "frontalis_major", "frontalis_outer", "secondary_frontalis",
+                "lateral_corrugator", "depressor_supercilii", "procerus")
+
+
 def _muscle_table(placer: _Placer, side: str) -> list:
     """The linear muscles of one side, placed from the landmarks (local coordinates, R numbering)."""
     s = -1.0 if side == "R" else 1.0  # lateral direction of this side
@@ -126,7 +131,8 @@ def _muscle_table(placer: _Placer, side: str) -> list:
 
     def mk(name, att, att_d, ins, ins_d, angle, rs, rf, e, lip=None):
         lod = TANGUY_LOD.get(name, EXTRA_LOD)
-        return LinearMuscle(name + sfx, placer.skin(att, att_d), placer.skin(ins, ins_d), angle, rs, rf, e, lod, lip)
+        return LinearMuscle(name + sfx, placer.skin(att, att_d), placer.skin(ins, ins_d), angle, rs, rf, e, lod, lip,
+                            name in BROW_MUSCLES)
 
     xy = lambda p, dx=0.0, dy=0.0: (p[0] + s * dx, p[1] + dy)  # noqa: E731
     out = [
@@ -330,6 +336,63 @@ def _eyelid(placer: _Placer, side, centre_local, masks):
     return Eyelid(side, ui, 0.97 * w_up[ui] * close[ui], li, w_low[li] * close[li])
 
 
+#: the lid guard (:func:`_lid_guard`): it rises from 0 to 1 between these fractions of the height
+#: from the upper lid margin to the brow (the default head's lid crease is at ~0.3: guard 0.12
+#: there), and back to 1 below the lower margin, beside the corners and behind the eye over
+#: these distances (head units)
+GUARD_RISE = (0.15, 0.85)
+GUARD_BELOW = (0.08, 0.25)
+GUARD_SIDE = 0.1
+GUARD_BACK = 0.1
+
+
+def _lid_guard(placer: _Placer, centres: dict, masks):
+    """Per-vertex share of the brow muscles' fields: 0 on the eyelids, 1 above the crease.
+
+    Waters' linear muscle (Tanguy Eq. 1) has no notion of the orbit: a frontalis or
+    corrugator cone long enough to carry the whole brow (``Rf`` twice the muscle's length)
+    reaches over the upper lid down to the lower one, and its pull towards the attachment,
+    deep under the forehead or the nasal root, drives the lid margin into the eyeball. The
+    lids hang from the levator and the orbicularis's palpebral part, not from the brow, so
+    the brow muscles' fields are multiplied by this guard: 0 from the lower lid's margin up
+    to the upper lid's (the eye opening) and on the margin's side of the upper lid, rising
+    with a cosine (the shape of Waters' own fall-offs) over :data:`GUARD_RISE` of the height
+    from the margin to the brow (a few tenths at the crease, nearly 1 at the brow's lower
+    edge), and back to 1 below the lower lid, past the eye corners (the lid masks' extent,
+    when given) and behind the eyeball.
+    """
+    q = placer.local
+    guard = np.ones(len(q))
+    for side, c in centres.items():
+        if side == "R":
+            up_ids, low_ids, brow_ids = (37, 38, 39, 40), (37, 42, 41, 40), (18, 19, 20, 21, 22)
+        else:
+            up_ids, low_ids, brow_ids = (46, 45, 44, 43), (46, 47, 48, 43), (27, 26, 25, 24, 23)
+        up, low, brow = [np.array([(placer.lm[f"ibug{i:02d}"] - placer.origin) @ placer.R.T / placer.u for i in ids])
+                         for ids in (up_ids, low_ids, brow_ids)]
+        x = q[:, 0]
+        y_up = _interp_poly(x, up[:, 0], up[:, 1])
+        y_low = _interp_poly(x, low[:, 0], low[:, 1])
+        h = np.maximum(_interp_poly(x, brow[:, 0], brow[:, 1]) - y_up, 1e-3)
+        rise = M.cosine_ramp((q[:, 1] - y_up) / h, *GUARD_RISE)
+        below = M.cosine_ramp(y_low - q[:, 1], *GUARD_BELOW)
+        g_vert = np.where(q[:, 1] >= y_up, rise, np.where(q[:, 1] <= y_low, below, 0.0))
+        lids = np.zeros(len(q), bool)
+        if masks is not None:
+            for key in (f"upper_eyelid_{side}", f"lower_eyelid_{side}"):
+                if key in masks:
+                    lids |= np.asarray(masks[key], bool)
+        x0, x1 = sorted([up[0, 0], up[-1, 0]])
+        if lids.any():  # the lids' own extent, past the corners
+            x0, x1 = min(x0, q[lids, 0].min()), max(x1, q[lids, 0].max())
+        g_side = M.cosine_ramp(np.maximum(x0 - x, x - x1), 0.0, GUARD_SIDE)
+        g_back = M.cosine_ramp(c[2] - q[:, 2], 0.0, GUARD_BACK)
+        g = 1.0 - (1.0 - g_vert) * (1.0 - g_side) * (1.0 - g_back)
+        guard = np.minimum(guard, g)
+    i = np.flatnonzero(guard < 1.0 - 1e-9)
+    return i, guard[i]
+
+
 def rig_from_landmarks(vertices, faces, landmarks: dict, masks=None, eye_centres=None) -> Rig:
     """Place Waters' muscles, the jaw, eyelids and eyes on a skin from its iBUG landmarks.
 
@@ -370,7 +433,7 @@ def rig_from_landmarks(vertices, faces, landmarks: dict, masks=None, eye_centres
     # procerus (one, on the midline): pulls the skin between the brows down (AU4, AU9)
     muscles.append(LinearMuscle("procerus", placer.skin((0.0, placer.landmark(29)[1]), 0.04),
                                 placer.skin((0.0, 0.5 * (placer.landmark(22)[1] + placer.landmark(23)[1]) + 0.06), 0.01),
-                                22, 1.0, 1.3, 0.2, EXTRA_LOD))
+                                22, 1.0, 1.3, 0.2, EXTRA_LOD, spare_lids=True))
     # jaw pivots: below the ears, inside the head (the condyles)
     pivots = {}
     for side in ("R", "L"):
@@ -381,7 +444,7 @@ def rig_from_landmarks(vertices, faces, landmarks: dict, masks=None, eye_centres
     jw = _jaw_weights(placer, lower, pivot_mid, masks)
     ji = np.flatnonzero(jw > 1e-3)  # below that a vertex moves < 0.1 µm per mm of lever
     jaw = Jaw(placer.exact(pivots["R"]), placer.exact(pivots["L"]), ji, jw[ji])
-    eyes, lids = {}, {}
+    eyes, lids, centres = {}, {}, {}
     for side, ids in (("R", (37, 38, 39, 40, 41, 42)), ("L", (43, 44, 45, 46, 47, 48))):
         pts = np.array([(placer.lm[f"ibug{i:02d}"] - placer.origin) @ placer.R.T / placer.u for i in ids])
         if eye_centres is not None and side in eye_centres:
@@ -390,5 +453,6 @@ def rig_from_landmarks(vertices, faces, landmarks: dict, masks=None, eye_centres
             c = np.array([0.5 * (pts[0, 0] + pts[3, 0]), pts[:, 1].mean(), pts[[0, 3], 2].mean() - 0.11])
         eyes[side] = Eye(side, placer.exact(c))
         lids[side] = _eyelid(placer, side, c, masks)
+        centres[side] = c
     li = np.flatnonzero(lower > 1e-6)
-    return Rig(len(v), frame, muscles, jaw, lids, eyes, (li, lower[li]))
+    return Rig(len(v), frame, muscles, jaw, lids, eyes, (li, lower[li]), _lid_guard(placer, centres, masks))

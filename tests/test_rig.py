@@ -228,3 +228,66 @@ def test_mass_spring_relaxation(face):
     fixed = still & ~ring
     np.testing.assert_array_equal(y[fixed], v[fixed])  # bone-fixed skin does not drift
     assert np.abs(y - x).max() < np.abs(x - v).max()  # relaxation adjusts, it does not undo
+
+
+# ---- the default prototype: what the animator sees (issue 18) ---------------------------------
+@pytest.fixture(scope="module")
+def proto():
+    import prototype
+
+    p = prototype.load_default()
+    return p, p.rig.bind(p.vertices, p.faces)
+
+
+def _brow_weights(au, side):
+    from prototype.facs import ACTION_UNITS
+
+    return {k: w for k, w in ACTION_UNITS[au].items() if k.endswith("_" + side) or k == "procerus"}
+
+
+def _lid_depth(p, v, side):
+    """How deep (mm) each lid-mask vertex lies inside the side's eyeball (a sphere)."""
+    eye = np.asarray(p.parts[f"eye_{side}"].vertices, float)
+    c = eye.mean(0)
+    r = np.linalg.norm(eye - c, axis=1).mean()
+    lids = p.masks[f"upper_eyelid_{side}"] | p.masks[f"lower_eyelid_{side}"]
+    return r - np.linalg.norm(v[lids] - c, axis=1)
+
+
+@pytest.mark.parametrize("au", ["AU1", "AU2", "AU4"])
+def test_brow_muscles_leave_the_upper_lid(proto, au):
+    """Brow raisers and lowerers move the brow, not the lids (ICT's brow shapes move the upper
+    lid 0.2-0.8 mm; Waters' frontalis and corrugator cones alone moved it 3-6 mm and pushed the
+    margin into the eyeball)."""
+    p, b = proto
+    for side in "LR":
+        w = _brow_weights(au, side)
+        d = np.linalg.norm(b.deform(w) - p.vertices, axis=1)
+        brow = np.linalg.norm(p.vertices - p.landmarks()["ibug25" if side == "L" else "ibug20"], axis=1) < 8
+        assert d[brow].mean() > 2.0  # the brow still moves
+        assert d[p.masks[f"upper_eyelid_{side}"]].max() < 1.0
+        assert d[p.masks[f"lower_eyelid_{side}"]].max() < 0.5
+        rest = np.maximum(_lid_depth(p, p.vertices, side), 0.0)
+        for k in (0.5, 1.0):  # the glb's linear target at half and full weight
+            v = p.vertices + k * (b.deform(w) - p.vertices)
+            assert (_lid_depth(p, v, side) - rest).max() < 0.1
+
+
+def test_lid_guard_in_json_and_bind(face):
+    v, f, lm, rig, b = face
+    assert rig.lid_guard is not None and len(rig.lid_guard[0]) > 0
+    assert 0.0 <= rig.lid_guard[1].min() and rig.lid_guard[1].max() < 1.0
+    spare = {m.name for m in rig.muscles if getattr(m, "spare_lids", False)}
+    assert "frontalis_inner_L" in spare and "lateral_corrugator_R" in spare and "procerus" in spare
+    assert "zygomatic_major_L" not in spare
+    back = R.Rig.from_json(json.loads(json.dumps(rig.to_json())))
+    np.testing.assert_array_equal(back.lid_guard[0], rig.lid_guard[0])
+    assert {m.name for m in back.muscles if getattr(m, "spare_lids", False)} == spare
+    w = {"frontalis_inner_L": 1.0, "lateral_corrugator_R": 0.6}
+    np.testing.assert_allclose(back.bind(v, f).deform(w), b.deform(w), atol=1e-4)
+    # the guard really scales the field: without it the same muscles move the guarded vertices
+    d = json.loads(json.dumps(rig.to_json()))
+    d["lid_guard"] = None
+    free = R.Rig.from_json(d).bind(v, f)
+    g = rig.lid_guard[0][rig.lid_guard[1] < 0.05]
+    assert np.abs(free.deform(w) - v)[g].max() > 10 * np.abs(b.deform(w) - v)[g].max()
