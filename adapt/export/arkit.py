@@ -378,6 +378,7 @@ def arkit_shapes(head, bound, rx, poses=None) -> dict:
         base, side = split_name(name)
         if base.startswith("eyeLook"):
             shapes[name] = _gaze_shape(name, base[7:], side, gaze, deform)
+            _lids_follow(head, shapes[name], base[7:], side, rx.pivots.get(f"eye_{side}"))
             continue
         aus, keywords, synth = _SPEC[base]
         weights, how = {}, None
@@ -462,6 +463,47 @@ def _synthetic_jaw(kind, geo, jaw_open_w, poses):
     if kind == "tongue_out" and jaw_open_w:
         return poses.parts({c: 0.25 * w for c, w in jaw_open_w.items()}).get("jaw")
     return None
+
+
+#: How far the lids follow the eyeball in an ``eyeLook*`` shape (a fraction of its turn, at the
+#: lid's margin): the upper lid rides down with a lowered gaze and up with a raised one (less:
+#: the levator is already up), both lids slide a little with a sideways one. ICT-FaceKit's
+#: shapes move the upper lid 4.4 mm looking down, 2.1 up, 1.8 sideways, the lower 1.1–1.7.
+LID_FOLLOW = {"Down": (0.9, 0.3), "Up": (0.45, 0.3), "In": (0.25, 0.25), "Out": (0.25, 0.25)}
+
+
+def _lids_follow(head, shape, direction, side, centre) -> None:
+    """Add to an ``eyeLook*`` shape's skin delta the lids turning with the eyeball about its
+    centre (:data:`LID_FOLLOW`), the share falling smoothly from the lid's margin to nothing
+    beyond the lid (its masks, the inside of the lid included, with a soft edge three rings
+    wide outside them so no crease shows)."""
+    q = shape.eye_rotation.get(f"eye_{side}")
+    masks = head.masks or {}
+    up, low = masks.get(f"upper_eyelid_{side}"), masks.get(f"lower_eyelid_{side}")
+    if q is None or centre is None or up is None or low is None:
+        return
+    fu, fl = LID_FOLLOW[direction]
+    w = np.where(np.asarray(up, bool), fu, 0.0) + np.where(np.asarray(low, bool), fl, 0.0)
+    f = np.asarray(head.faces, np.int64)
+    n = len(head.vertices)
+    lid = w.copy()
+    for _ in range(3):  # a soft edge outside the lid: the mean of a vertex and its neighbours
+        acc = np.bincount(f.ravel(), np.repeat(w[f].sum(1), 3), n)
+        cnt = np.bincount(f.ravel(), np.full(f.size, 3.0), n)
+        w = np.maximum(lid, np.where(cnt > 0, acc / np.maximum(cnt, 1), w))
+    on = np.flatnonzero(w > 1e-4)
+    if not len(on):
+        return
+    q = np.asarray(q, float)
+    angle = 2.0 * np.arctan2(np.linalg.norm(q[:3]), q[3])
+    axis = q[:3] / max(np.linalg.norm(q[:3]), 1e-12)
+    p = np.asarray(head.vertices, float)[on] - np.asarray(centre, float)
+    a = (angle * w[on])[:, None]  # Rodrigues, a per-vertex share of the turn
+    turned = p * np.cos(a) + np.cross(axis, p) * np.sin(a) + np.outer(p @ axis, axis) * (1 - np.cos(a))
+    d = np.array(shape.delta, float)
+    d[on] += turned - p
+    shape.delta = d
+    shape.note += f"; the lids follow the eye ({fu:g} of its turn at the upper margin, {fl:g} at the lower)"
 
 
 def _gaze_shape(name, direction, side, gaze, deform):
