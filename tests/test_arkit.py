@@ -141,3 +141,23 @@ def test_mouth_left_slides_the_whole_mouth_to_the_subjects_left():
         far, near = (right, left) if sgn > 0 else (left, right)
         assert dx[far] > dx[near] > 3.0 and dx[top] > 8.0
         assert np.abs(d[shape][at("ibug37")]).max() < 0.5 and np.abs(d[shape][at("ibug31")]).max() < 4.0
+
+
+def test_eye_look_moves_that_sides_lids_with_the_eye():
+    """eyeLookDownLeft: the left upper lid rides down with the eyeball, the right lids and the
+    brow stay; eyeLookUpLeft lifts it."""
+    from test_gltf import prototype_head
+
+    from adapt.export.rig_targets import rig_export
+
+    h = prototype_head()
+    if h is None:
+        pytest.skip("needs the default prototype")
+    rx = rig_export(h)
+    up_l, up_r = (np.asarray(h.masks[f"upper_eyelid_{s}"], bool) for s in ("L", "R"))
+    down = rx.deltas[rx.names.index("eyeLookDownLeft")]
+    up = rx.deltas[rx.names.index("eyeLookUpLeft")]
+    assert down[up_l, 1].min() < -2.0 and np.abs(down[up_r]).max() == 0.0
+    assert up[up_l, 1].max() > 1.0
+    brow = np.linalg.norm(np.asarray(h.vertices, float) - np.asarray(h.landmarks["ibug25"], float), axis=1) < 4
+    assert np.abs(down[brow]).max() < 0.5
