@@ -219,6 +219,12 @@ def _not_interior(head):
     return 1.0 if m is None else (~np.asarray(m, bool)).astype(float)
 
 
+#: A synthetic jaw shift (``jawLeft``/``jawRight``, and ``jawForward`` when the rig's jaw only
+#: rotates), in eye spans: about 8.5 mm for a 90 mm eye span (ICT-FaceKit's average head moves
+#: its chin 8.6 mm sideways).
+JAW_SHIFT = 0.095
+
+
 def _synthetic(kind, head, rx, jaw_open_delta, geo=None):
     """Geometric approximations for shapes outside the muscle model (mm deltas); ``geo`` is
     :func:`_face_geometry` when the caller has it."""
@@ -250,7 +256,7 @@ def _synthetic(kind, head, rx, jaw_open_delta, geo=None):
             "muscle carries both lips sideways)")
     if kind.startswith("jaw_shift"):
         axis = {"z": [0, 0, 1.0], "x+": [1.0, 0, 0], "x-": [-1.0, 0, 0]}[kind.split("_")[-1]]
-        return np.outer(jw, np.asarray(axis) * 0.05 * s), \
+        return np.outer(jw, np.asarray(axis) * JAW_SHIFT * s), \
             "synthetic: jaw-weighted skin translated (the rig's jaw has no sideways motion)"
     raise KeyError(kind)
 
@@ -458,7 +464,7 @@ def _synthetic_jaw(kind, geo, jaw_open_w, poses):
     if kind.startswith("jaw_shift"):
         axis = {"z": [0, 0, 1.0], "x+": [1.0, 0, 0], "x-": [-1.0, 0, 0]}[kind.split("_")[-1]]
         T = np.eye(4)
-        T[:3, 3] = np.asarray(axis) * 0.05 * geo["size"]
+        T[:3, 3] = np.asarray(axis) * JAW_SHIFT * geo["size"]
         return T
     if kind == "tongue_out" and jaw_open_w:
         return poses.parts({c: 0.25 * w for c, w in jaw_open_w.items()}).get("jaw")
