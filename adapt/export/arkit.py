@@ -246,9 +246,8 @@ def _synthetic(kind, head, rx, jaw_open_delta, geo=None):
         return d, "synthetic: the lower lip returns towards the upper lip against jawOpen (use with jawOpen)"
     if kind in ("roll_lower", "roll_upper"):
         which = kind.split("_")[1]
-        w = _lip_weight(head, which, geo)
-        dy = 0.012 * s if which == "lower" else -0.012 * s
-        return np.outer(w, [0.0, dy, -0.04 * s]), f"synthetic: {which} lip rolled in (back and towards the other lip)"
+        return _lip_roll(head, geo, which), (f"synthetic: the {which} lip rolled in over its root (its front "
+                                             "turning back towards the teeth, its rim into the mouth)")
     if kind.startswith("mouth_slide"):
         return _mouth_slide(head, geo, 1.0 if kind.endswith("_L") else -1.0), (
             "synthetic: the mouth slides to the subject's " + ("left" if kind.endswith("_L") else "right")
@@ -280,6 +279,34 @@ def _rot(axis, deg):
     h = np.radians(deg) / 2
     a = np.asarray(axis, float)
     return np.concatenate([a * np.sin(h), [np.cos(h)]])
+
+
+#: ``mouthRoll*``: the lip turns about a horizontal axis at its root — below and behind the
+#: lower lip's middle (above and behind the upper's), in eye spans — by up to this angle
+#: (degrees), each vertex by its share of the lip (:func:`_lip_weight`). ICT-FaceKit's average
+#: head: the lower lip's front 9 mm up and 5 back, its rim 4 up and 13 back (into the mouth).
+LIP_ROLL = {"root": (0.10, 0.14), "degrees": 35.0}
+
+
+def _lip_roll(head, geo, which: str) -> np.ndarray:
+    """The skin's displacement for the ``which`` ("lower"/"upper") lip rolled in: the lower
+    lip's front turns up and back and its rim back into the mouth (the upper lip's front down
+    and back), so the rims part rather than cross; the corners stay."""
+    v = np.asarray(head.vertices, float)
+    s = geo["size"]
+    w = _lip_weight(head, which, geo)
+    lip = np.asarray(geo[f"{which}_lip"], float)
+    # the roll fades towards the corners, which stay where the lips meet (a smooth bump across)
+    half = 0.5 * abs(float(geo["mouth_L"][0]) - float(geo["mouth_R"][0])) or 0.28 * s
+    w = w * np.clip(1.0 - ((v[:, 0] - lip[0]) / (1.15 * half)) ** 2, 0.0, 1.0) ** 2
+    up = 1.0 if which == "lower" else -1.0  # the root lies below the lower lip, above the upper
+    ay, az = lip[1] - up * LIP_ROLL["root"][0] * s, lip[2] - LIP_ROLL["root"][1] * s
+    phi = up * np.radians(LIP_ROLL["degrees"]) * w  # + turns the front (+z) towards +y
+    ry, rz = v[:, 1] - ay, v[:, 2] - az
+    d = np.zeros_like(v)
+    d[:, 1] = ry * np.cos(phi) + rz * np.sin(phi) - ry
+    d[:, 2] = -ry * np.sin(phi) + rz * np.cos(phi) - rz
+    return d
 
 
 #: ``mouthLeft``/``mouthRight``: how far the middle of the lips slides (mm, for an eye span of
