@@ -214,6 +214,28 @@ def _lip_weight(head, which, geo):
     return w
 
 
+def _soft_edge(head, w, rings: int = 3) -> np.ndarray:
+    """``w`` (per vertex) kept where it is, and continued outwards over ``rings`` rings of the
+    mesh (each pass a vertex takes the mean of itself and its neighbours when that is more):
+    a weight that ends at a mask's edge would crease the skin there. (The mean is over the
+    corners of the vertex's triangles, so a neighbour shared by two triangles counts twice.)
+
+    >>> from types import SimpleNamespace
+    >>> strip = SimpleNamespace(faces=np.array([[0, 1, 2], [1, 3, 2], [2, 3, 4], [3, 5, 4]]))
+    >>> _soft_edge(strip, np.array([1.0, 1, 0, 0, 0, 0]), rings=1).round(2).tolist()
+    [1.0, 1.0, 0.33, 0.11, 0.0, 0.0]
+    """
+    f = np.asarray(head.faces, np.int64)
+    n = len(w)
+    keep = np.asarray(w, float)
+    out = keep.copy()
+    cnt = np.bincount(f.ravel(), np.full(f.size, 3.0), n)
+    for _ in range(rings):
+        acc = np.bincount(f.ravel(), np.repeat(out[f].sum(1), 3), n)
+        out = np.maximum(keep, np.where(cnt > 0, acc / np.maximum(cnt, 1), out))
+    return out
+
+
 def _not_interior(head):
     m = head.masks.get("interior") if head.masks else None
     return 1.0 if m is None else (~np.asarray(m, bool)).astype(float)
@@ -241,8 +263,10 @@ def _synthetic(kind, head, rx, jaw_open_delta, geo=None):
         return 0.25 * jaw_open_delta, ("synthetic: the tongue pushed out between the lips (its own target on "
                                        "the tongue mesh), the jaw dropped by 25% to let it through")
     if kind == "mouth_close":
-        w = _lip_weight(head, "lower", geo)
-        d = -jaw_open_delta * np.clip(w, 0, 1)[:, None]
+        # the lower lip whole, the skin around it less and less over a few rings: a weight that
+        # stopped at the lip's edge left a crease beside each corner under an open jaw
+        w = _soft_edge(head, np.clip(_lip_weight(head, "lower", geo), 0, 1), rings=6)
+        d = -jaw_open_delta * w[:, None]
         return d, "synthetic: the lower lip returns towards the upper lip against jawOpen (use with jawOpen)"
     if kind in ("roll_lower", "roll_upper"):
         which = kind.split("_")[1]
@@ -517,13 +541,7 @@ def _lids_follow(head, shape, direction, side, centre) -> None:
         return
     fu, fl = LID_FOLLOW[direction]
     w = np.where(np.asarray(up, bool), fu, 0.0) + np.where(np.asarray(low, bool), fl, 0.0)
-    f = np.asarray(head.faces, np.int64)
-    n = len(head.vertices)
-    lid = w.copy()
-    for _ in range(3):  # a soft edge outside the lid: the mean of a vertex and its neighbours
-        acc = np.bincount(f.ravel(), np.repeat(w[f].sum(1), 3), n)
-        cnt = np.bincount(f.ravel(), np.full(f.size, 3.0), n)
-        w = np.maximum(lid, np.where(cnt > 0, acc / np.maximum(cnt, 1), w))
+    w = _soft_edge(head, w, rings=3)
     on = np.flatnonzero(w > 1e-4)
     if not len(on):
         return
