@@ -197,6 +197,10 @@ def _interp_poly(x, px, py):
     return np.interp(x, np.asarray(px)[o], np.asarray(py)[o])
 
 
+#: the lip zone of :func:`_lip_side` is whole inside this fraction of its semi-axes
+ZONE_FULL = 0.85
+
+
 def _lip_side(placer: _Placer, masks, pivot_local):
     """Per-vertex weight of the lower side of the mouth (1 = moves with the lower lip / jaw).
 
@@ -221,8 +225,14 @@ def _lip_side(placer: _Placer, masks, pivot_local):
     soft = 1.0 - M.cosine_ramp(ang - ang_c, np.radians(-14.0), np.radians(3.0))
     ax = 0.5 * width + 0.1
     ay = 1.15 * max(abs(placer.landmark(52)[1] - centre[1]), abs(placer.landmark(58)[1] - centre[1]))
-    rho = np.hypot((q[:, 0] - centre[0]) / ax, (q[:, 1] - centre[1]) / ay)
-    zone = (1.0 - M.cosine_ramp(rho, 0.85, 1.25)) * (q[:, 2] > min(cR[2], cL[2]) - 0.2)
+    # Below the mouth the zone reaches the chin: the skin between the lower lip and the chin lies
+    # on the mandible and turns with it whole. Left to the soft weight, which is whole only 14°
+    # below the corners' ray, the weight dipped from 1 on the lower lip to ~0.4 just under it
+    # and climbed back to 1 on the chin; a weight that grows upwards faster than 1/Θ per
+    # radian folds the skin (see _jaw_weights): a band of flipped triangles under the lower lip.
+    ay_low = max(ay, abs(centre[1] - placer.landmark(9)[1]) / ZONE_FULL)
+    rho = np.hypot((q[:, 0] - centre[0]) / ax, (q[:, 1] - centre[1]) / np.where(q[:, 1] < centre[1], ay_low, ay))
+    zone = (1.0 - M.cosine_ramp(rho, ZONE_FULL, 1.25)) * (q[:, 2] > min(cR[2], cL[2]) - 0.2)
     # the lips' inner surfaces curl into the mouth and may overlap in height: vertices near the
     # mouth line take the side of the lip they are connected to (nearest along the mesh edges)
     y_line = _interp_poly(q[:, 0], xs, ys)
@@ -268,6 +278,10 @@ def _nearest_seed_label(placer, seeds, labels, targets):
     return lab
 
 
+#: the jaw weights' angular ramp below the chin, degrees (:func:`_jaw_weights`)
+JAW_RAMP_DEG = 42.0
+
+
 def _jaw_weights(placer: _Placer, lower, pivot_local, masks):
     q = placer.local
     rel_y = q[:, 1] - pivot_local[1]
@@ -280,11 +294,16 @@ def _jaw_weights(placer: _Placer, lower, pivot_local, masks):
     r_chin = float(np.hypot(chin[1] - pivot_local[1], chin[2] - pivot_local[2]))
     w_rad = 1.0 - M.cosine_ramp(r, r_chin + 0.05, r_chin + 0.45)
     a_chin = np.arctan2(chin[1] - pivot_local[1], chin[2] - pivot_local[2])
-    # The chin itself turns fully. A vertex at angle a ends at a - w(a)·Θ, which folds the skin
-    # where dw/da > 1/Θ: with a cosine ramp (max slope π/2 / span) the ramp must span more than
-    # Θ·π/2 (28° at 18°), so it starts 32° below the chin (behind it: the neck).
+    # The chin itself turns fully. A vertex at angle a ends at a - w(a)·Θ: the skin's angular
+    # spacing is scaled by 1 - Θ·dw/da, which folds it where dw/da > 1/Θ. With a cosine ramp
+    # (max slope π/2 / span) a span of Θ·π/2 (28° at 18°) is the bare limit; the skin under the
+    # jaw runs along the rotation, and at 32° it was squeezed to an eighth: a bright crease
+    # along the under-chin outline, ~100 flipped triangles on adapted heads. JAW_RAMP_DEG keeps
+    # a third of every spacing; the ramp then reaches 10° behind the vertical below the pivot,
+    # under the ramus (the skin behind and below the ear moves 0.2 mm on average at jaw_open 1;
+    # ICT-FaceKit's jawOpen moves it 1.3 mm).
     hi = a_chin - np.radians(3)
-    lo = hi - np.radians(32)
+    lo = hi - np.radians(JAW_RAMP_DEG)
     w_ang = M.cosine_ramp(ang, lo, hi)
     w_piv = M.cosine_ramp(r, 0.04, 0.14)  # at the condyle itself nothing turns (ear lobes nearby)
     w = lower * w_rad * w_ang * w_piv

@@ -291,3 +291,36 @@ def test_lid_guard_in_json_and_bind(face):
     free = R.Rig.from_json(d).bind(v, f)
     g = rig.lid_guard[0][rig.lid_guard[1] < 0.05]
     assert np.abs(free.deform(w) - v)[g].max() > 10 * np.abs(b.deform(w) - v)[g].max()
+
+
+def _flips(v0, v1, f):
+    from headfit.triangles import unit_face_normals
+
+    return int((np.einsum("ij,ij->i", unit_face_normals(v1, f), unit_face_normals(v0, f)) < 0).sum())
+
+
+def test_jaw_open_folds_no_skin(proto):
+    """jaw_open turns the skin without folding it, as the rig's pose and as the glb's linear
+    morph at half weight (the under-lip band and the under-chin outline had folded)."""
+    p, b = proto
+    v, f = p.vertices, p.faces
+    full = b.deform({"jaw_open": 1.0})
+    assert np.linalg.norm(full - v, axis=1).max() > 20.0  # the jaw really opens
+    assert _flips(v, full, f) == 0
+    assert _flips(v, v + 0.5 * (full - v), f) == 0
+    assert _flips(v, b.deform({"jaw_open": 0.5}), f) == 0
+
+
+def test_jaw_weight_whole_from_lower_lip_to_chin(proto):
+    """The skin on the mandible between the lower lip and the chin turns whole with the jaw:
+    no dip under the lower lip (it was ~0.4 there, 1 on the lip and on the chin)."""
+    p, b = proto
+    v = p.vertices
+    lm = p.landmarks()
+    w = np.zeros(len(v))
+    w[p.rig.jaw.index] = p.rig.jaw.weight
+    lip, chin = lm["ibug58"], lm["ibug09"]
+    mid = (np.abs(v[:, 0]) < 1.5) & (v[:, 1] < lip[1]) & (v[:, 1] > chin[1]) & (v[:, 2] > chin[2] - 5)
+    mid &= ~p.masks["interior"]
+    assert mid.sum() >= 4
+    assert w[mid].min() > 0.95
