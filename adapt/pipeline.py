@@ -274,7 +274,8 @@ def _target_in(target, vertices, scan_to_frame):
 
 def adapt_target(target, points3d: dict, prototype=None, method: str | None = None, *,
                  texture: bool = True, timings: dict | None = None, warnings: list | None = None,
-                 max_distance: float | None = None, profile: bool = True, dense: bool = True) -> Head:
+                 max_distance: float | None = None, profile: bool = True, dense: bool = True,
+                 texture_size: int | None = None, colour_correct: bool = False) -> Head:
     """Adapt the prototype to a target mesh F* with lifted landmarks (no files).
 
     Parameters
@@ -288,6 +289,12 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
         Global adaptation; default :data:`adapt.fit.global_align.DEFAULT_METHOD`.
     texture : bool
         Bake the scan texture into the atlas (else the prototype's texture is kept).
+    texture_size : int, optional
+        The atlas side (:func:`adapt.export.texture.check_texture_size`; default
+        :data:`adapt.export.texture.DEFAULT_ATLAS`).
+    colour_correct : bool
+        Exposure / white balance of the scan's colour from the sclera or the skin
+        (:func:`adapt.export.texture.colour_gain`), reported under ``texture``.
     profile : bool
         ``rbf`` only: add midline-profile points (:func:`adapt.fit.profile.profile_points`)
         for nose and chin when no click covers them.
@@ -310,6 +317,7 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
     method = method or DEFAULT_METHOD
     if method not in METHODS:
         raise HeadfitError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    texture_size = tx.check_texture_size(tx.DEFAULT_ATLAS if texture_size is None else texture_size)
     units = getattr(target, "units", "mm") or "mm"
     scale = mm_per_unit(units)
     lm_proto, clicked = _known_landmarks(proto, points3d, method, units, warnings)
@@ -344,7 +352,8 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
 
     tex_info = {}
     if texture and getattr(target, "texture", None) is not None:
-        head.texture, tex_info = _bake_texture(proto, glob.alignment, fit, target_frame, target)
+        head.texture, tex_info = _bake_texture(proto, glob.alignment, fit, target_frame, target,
+                                               texture_size, colour_correct)
     t = _timer(timings, "texture", t)
 
     head.report = _report(head, glob, fit, target, clicked, method, fit_max_distance, tex_info, warnings)
@@ -575,14 +584,11 @@ def _carry_rig(proto, alignment, fit, head_vertices, aligned_head, target) -> He
     return head
 
 
-def _bake_texture(proto, alignment, fit, target_frame, target):
+def _bake_texture(proto, alignment, fit, target_frame, target, texture_size=tx.DEFAULT_ATLAS, colour_correct=False):
     """Eq 20's scan colours baked into the prototype's atlas, trusting the scan colour less
     where the scanner saw the skin at a grazing angle. Returns ``(texture, info)``."""
     masks = getattr(proto, "masks", {}) or {}
-    skin = None
-    if "face" in masks:
-        interior = np.asarray(masks.get("interior", np.zeros(len(proto.vertices), bool)), bool)
-        skin = np.asarray(masks["face"], bool) & ~interior
+    skin = tx.skin_vertices(masks, len(proto.vertices))
     forward = np.linalg.inv(alignment.frame_to_head)[:3, :3] @ np.array([0.0, 0.0, 1.0])
     hit = fit.tri >= 0
     confidence = np.zeros(len(fit.vertices))
@@ -599,7 +605,8 @@ def _bake_texture(proto, alignment, fit, target_frame, target):
         have[ok] = tx.sample(np.asarray(valid, np.float32)[..., None], scan_uv[ok])[:, 0]
         scan_uv[have < 0.999] = np.nan
     return tx.bake(proto.uv, np.asarray(proto.faces, np.int64), scan_uv, target.texture,
-                   getattr(proto, "texture", None), skin=skin, confidence=confidence)
+                   getattr(proto, "texture", None), size=(texture_size, texture_size), skin=skin,
+                   confidence=confidence, valid=valid, colour_correct=colour_correct, eyes=masks.get("eye_opening"))
 
 
 def _report(head, glob: _GlobalStage, fit, target, clicked, method, fit_max_distance, tex_info, warnings) -> dict:
@@ -638,11 +645,15 @@ def _prototype_label(prototype) -> str:
 
 
 def adapt_scan(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_landmarks=False,
-               method=None, preview: bool = True) -> dict:
+               method=None, preview: bool = True, texture_size: int | None = None,
+               colour_correct: bool = False) -> dict:
     """Adapt the prototype to one scan folder and write ``out_dir`` atomically.
 
     Writes ``head.glb``, ``head.obj`` + ``head.mtl`` + ``head_texture.png``, ``rig.json``,
     ``landmarks3d.json``, ``report.json`` and ``preview.png`` (see :mod:`adapt.export.outputs`).
+    ``texture_size`` (the atlas side, a power of two 256–8192, default 2048) and
+    ``colour_correct`` (exposure / white balance from the sclera or skin, off by default) as
+    :func:`adapt_target` takes them.
 
     Returns
     -------
@@ -654,7 +665,8 @@ def adapt_scan(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_land
     HeadfitError
         Bad scan, landmarks or prototype; nothing is written then.
     """
-    return _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, method, preview)
+    return _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, method, preview,
+                       texture_size, colour_correct)
 
 
 def _units_from_eyes(scan, target, pts: dict, warnings: list):
@@ -695,13 +707,15 @@ def skin_tone(scan) -> tuple:
     raise HeadfitError("'skin_tone' must be [r, g, b] in 0..1 or \"#rrggbb\"", path=where)
 
 
-def _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, method, preview) -> dict:
+def _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, method, preview,
+                texture_size=None, colour_correct=False) -> dict:
     t_start = time.perf_counter()
     timings: dict = {}
     warnings: list = []
     # the output rule before any work: a refused OUT costs the user no wait
     inputs = [scan_dir, landmarks_file] + ([prototype] if isinstance(prototype, (str, os.PathLike)) else [])
     check_output_dir(out_dir, inputs, kind=outputs.KIND, parents=True)
+    texture_size = tx.check_texture_size(tx.DEFAULT_ATLAS if texture_size is None else texture_size)
     t = time.perf_counter()
     proto = load_prototype(prototype)
     t = _timer(timings, "prototype", t)
@@ -716,9 +730,10 @@ def _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, me
     t = _timer(timings, "landmarks", t)
     colourless = str(scan.meta.get("_texture", "")).startswith("none")
     tone = skin_tone(scan) if colourless else None  # a bad scan.json value stops the run before the work
-    head = adapt_target(target, pts, proto, method, timings=timings, warnings=warnings, texture=not colourless)
+    head = adapt_target(target, pts, proto, method, timings=timings, warnings=warnings, texture=not colourless,
+                        texture_size=texture_size, colour_correct=colour_correct)
     if colourless:
-        head.texture = tx.tinted(proto.texture, tone)
+        head.texture = tx.tinted(proto.texture, tone, size=(texture_size, texture_size))
         warnings.append("the mesh scan has no colour: the head has the prototype's skin in the tone "
                         f"({', '.join(f'{c:.2f}' for c in tone)}); scan.json \"skin_tone\": [r, g, b] sets it")
     t = time.perf_counter()
@@ -726,7 +741,8 @@ def _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, me
     rep["inputs"] = {"scan": str(Path(scan_dir)), "landmarks": str(landmarks_file or lm.where()),
                      "auto_landmarks": bool(auto_landmarks), "prototype": _prototype_label(prototype),
                      "method": rep["method"], "units": target.units,
-                     "landmark_names": sorted(pts)}
+                     "landmark_names": sorted(pts), "texture_size": texture_size,
+                     "colour_correct": bool(colour_correct)}
     rep["target"] = jsonable(getattr(target, "report", {}))
     rep["timings"] = timings
     outputs.write_outputs(head, out_dir, units=target.units, timings=timings, t_start=t_start, preview=preview,

@@ -114,6 +114,7 @@ class Job:
     key: str = ""
     clicked_swapped: bool = False
     precheck_error: str = ""  # a problem found before running: recorded as the job's failure
+    texture_size: int | None = None  # the atlas side asked for (None: the job function's default)
 
     def payload(self, method=None) -> dict:
         """What a worker needs to run the job (plain strings: it travels to other processes)."""
@@ -124,6 +125,7 @@ class Job:
             "landmarks_file": str(self.landmarks_file) if self.landmarks_file else None,
             "auto_landmarks": self.auto_landmarks,
             "method": method,
+            **({} if self.texture_size is None else {"texture_size": self.texture_size}),
         }
 
 
@@ -161,11 +163,13 @@ def job_name(job_fn) -> str:
     return f"{getattr(job_fn, '__module__', '?')}:{getattr(job_fn, '__qualname__', type(job_fn).__name__)}"
 
 
-def plan_jobs(scans_root, out_root, auto_landmarks=False, prototype=None, method=None, *, job_fn) -> list[Job]:
+def plan_jobs(scans_root, out_root, auto_landmarks=False, prototype=None, method=None, *, job_fn,
+              texture_size=None) -> list[Job]:
     """The jobs for a batch with their keys (no work done).
 
     ``job_fn`` is the job function (or its ``"module:function"`` name) the batch runs; its name
-    is part of every key, so results of another job are never reused.
+    is part of every key, so results of another job are never reused; so is ``texture_size``
+    when one is asked for (keys without it stay those of earlier batches).
     """
     scans_root, out_root = Path(scans_root).resolve(), Path(out_root).resolve()
     proto = prototype_identity(prototype)
@@ -175,7 +179,9 @@ def plan_jobs(scans_root, out_root, auto_landmarks=False, prototype=None, method
         lm = find_landmarks_file(folder)
         auto = bool(auto_landmarks and lm is None)
         options = {"auto_landmarks": auto, "landmarks": lm.name if lm else None, "method": method, "job": fn_name}
-        job = Job(folder.name, folder, out_root / folder.name, lm, auto)
+        if texture_size is not None:
+            options["texture_size"] = int(texture_size)
+        job = Job(folder.name, folder, out_root / folder.name, lm, auto, texture_size=texture_size)
         job.key = job_key(hash_inputs(folder), proto, options)
         pts = _clicked_points(lm)
         job.clicked_swapped = bool(pts) and landmarks_look_swapped(pts)

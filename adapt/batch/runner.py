@@ -149,6 +149,7 @@ def run_job(payload: dict, job_fn=None, prototype=None, warm=True) -> dict:
             landmarks_file=payload.get("landmarks_file"),
             auto_landmarks=payload.get("auto_landmarks", False),
             method=payload.get("method"),
+            **({"texture_size": payload["texture_size"]} if payload.get("texture_size") is not None else {}),
         )
         out["status"] = OK
         out["report"] = _jsonable(report) if report is not None else _read_report(payload["out_dir"])
@@ -266,6 +267,7 @@ def run_batch(
     thresholds: QCThresholds | None = None,
     report: bool = True,
     timeout: float | None = JOB_TIMEOUT,
+    texture_size: int | None = None,
 ) -> BatchResult:
     """Adapt every scan folder under ``scans_root`` into ``out_root/<scan name>/``.
 
@@ -302,6 +304,9 @@ def run_batch(
         killed, a fresh one started) and the scan recorded as failed with ``error_type``
         ``"Timeout"``; scans running beside it are restarted. None or 0: no limit. On a Dask
         cluster, limit tasks with the workers' own settings instead.
+    texture_size : int, optional
+        The atlas side passed to ``job_fn`` as ``texture_size=`` (``headfit batch
+        --texture-size``); None: the job function's default, and not passed.
 
     Returns
     -------
@@ -323,7 +328,8 @@ def run_batch(
     claim_out_root(out_root, scans)
     with lock_out_root(out_root):
         clean_leftovers(out_root)
-        jobs = plan_jobs(scans_root, out_root, auto_landmarks, prototype, method, job_fn=job_fn)
+        jobs = plan_jobs(scans_root, out_root, auto_landmarks, prototype, method, job_fn=job_fn,
+                         texture_size=texture_size)
         manifest = Manifest.load(out_root / MANIFEST_NAME)
         manifest.save()  # fold a killed run's journal into the snapshot
         recorder = _Recorder(manifest, progress, thresholds, total=len(jobs))

@@ -19,6 +19,11 @@ def register(sub):
     p.add_argument("--method", default=None, choices=["paper", "similarity", "rbf"],
                    help="global adaptation: paper (Zhang eqs 4-17), similarity (robust LSQ) or rbf "
                         "(similarity + RBF pre-warp); default: rbf")
+    p.add_argument("--texture-size", type=int, default=None, metavar="N",
+                   help="texture atlas side in texels: a power of two from 256 to 8192 (default 2048)")
+    p.add_argument("--colour-correct", action="store_true",
+                   help="correct the scan colour's exposure and white balance from the sclera (eyes open "
+                        "and seen) or the skin, for dim sensors; off by default, reported in report.json")
     p.add_argument("--no-preview", action="store_true", help="skip preview.png (faster)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     return p
@@ -35,6 +40,10 @@ def run(args) -> int:
         raise HeadfitError("scan folder not found", path=args.scan)
     from headfit.atomic import check_output_dir
     from adapt.export.outputs import KIND
+    from adapt.export.texture import check_texture_size
+
+    if args.texture_size is not None:
+        check_texture_size(args.texture_size)  # before any work: a typo costs no wait
 
     # the command line's output rule: also no missing parent folder (a typo makes no folders)
     check_output_dir(args.output, inputs=[args.scan, args.landmarks_file, args.prototype], kind=KIND)
@@ -43,7 +52,8 @@ def run(args) -> int:
     try:
         with collector_paused():  # this process is ours: see headfit.collector
             rep = adapt_scan(args.scan, args.output, prototype=args.prototype, landmarks_file=args.landmarks_file,
-                             auto_landmarks=args.auto_landmarks, method=args.method, preview=not args.no_preview)
+                             auto_landmarks=args.auto_landmarks, method=args.method, preview=not args.no_preview,
+                             texture_size=args.texture_size, colour_correct=args.colour_correct)
     finally:
         if args.auto_landmarks:
             from landmarks import auto

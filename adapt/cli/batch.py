@@ -55,6 +55,8 @@ def register(sub):
     p.add_argument("--timeout", type=float, default=None, metavar="SECONDS",
                    help="stop a scan that runs longer than this and record it as failed "
                         "(default 300; 0: no limit; local workers only)")
+    p.add_argument("--texture-size", type=int, default=None, metavar="N",
+                   help="texture atlas side in texels: a power of two from 256 to 8192 (default 2048)")
     p.add_argument("--json", action="store_true", help="machine-readable progress: one JSON object per line")
     return p
 
@@ -66,6 +68,10 @@ def run(args) -> int:
 
     # the command line's output rule: also no missing parent folder (a typo makes no folders)
     check_output_dir(args.out_root, kind=KIND, deep=False)
+    if args.texture_size is not None:
+        from adapt.export.texture import check_texture_size  # lazy: as above
+
+        check_texture_size(args.texture_size)  # before any scan: one line, exit 2
 
     if args.json:
         progress = JsonProgress()
@@ -83,6 +89,7 @@ def run(args) -> int:
         prototype=args.prototype,
         progress=progress,
         **({} if args.timeout is None else {"timeout": args.timeout or None}),
+        **({} if args.texture_size is None else {"texture_size": args.texture_size}),
     )
     return result.exit_code
 
