@@ -293,4 +293,6 @@ def test_colourless_texels_are_not_baked_as_skin(tmp_path, proto):
             tg.texture_valid = np.ones((H, W), bool)
             tg.texture_valid[:, : W // 2] = False
         tones[masked] = np.array(adapt_target(tg, pts, proto, "rbf").report["texture"]["skin_tone"])
-    assert tones[True].mean() > 1.5 * tones[False].mean(), tones
+    # black pixels never set the tone (texture.skin_pixels), masked or not; that the mask keeps
+    # them out of the atlas is tests/test_texture.py's
+    assert tones[True].mean() > 0.35 and np.abs(tones[True] - tones[False]).max() < 0.05, tones
