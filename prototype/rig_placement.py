@@ -141,12 +141,13 @@ def _muscle_table(placer: _Placer, side: str) -> list:
         # directs into the head, happens under the hair rather than denting the forehead)
         # frontalis_inner: a wide, low-peaked fan (tuned against ICT's browInnerUp with
         # benchmarks/bench_ict_expressions.py: the scan-derived AU1 lifts the whole medial
-        # forehead, the inner brow and the skin just below it, right up to the midline)
+        # forehead, the inner brow and the skin just below it, right up to the midline; made
+        # stronger, 0.152 -> 0.2, when the lid guard took away the lids' share of its motion)
         mk("frontalis_inner", (1.1 * brow_21[0], 0.95 * top), 0.02, (0.5 * (brow_21[0] + brow_in[0]),
-           brow_21[1] - 0.07), 0.015, 52, 0.65, 2.2, 0.152),
+           brow_21[1] - 0.07), 0.015, 52, 0.65, 2.2, 0.2),
         mk("frontalis_major", (brow_mid[0], 1.3 * top), 0.05, xy(brow_mid, dy=0.02), 0.015, 30, 1.0, 1.35, 0.16),
         mk("frontalis_outer", (0.5 * (brow_out[0] + brow_19[0]), 1.25 * top), 0.05, xy(brow_out, dx=-0.02, dy=0.02),
-           0.015, 30, 1.0, 1.35, 0.16),
+           0.015, 30, 1.0, 1.35, 0.18),
         mk("secondary_frontalis", (brow_19[0], 1.1 * top), 0.05, xy(brow_19, dy=0.02), 0.015, 22, 1.0, 1.3, 0.14),
         # corrugator: from the medial brow ridge, pulls the brow in and down (AU4)
         # (attached low by the nasal root and inserted between the middle and outer brow, with its
@@ -154,7 +155,7 @@ def _muscle_table(placer: _Placer, side: str) -> list:
         # middle, medially, down and — sliding over the brow ridge — forwards; tuned with
         # benchmarks/bench_ict_expressions.py)
         mk("lateral_corrugator", (0.5 * brow_in[0], 0.3 * brow_in[1]), 0.02,
-           (0.5 * (brow_19[0] + brow_mid[0]), brow_mid[1] + 0.02), 0.01, 38, 1.25, 2.2, 0.228),
+           (0.5 * (brow_19[0] + brow_mid[0]), brow_mid[1] + 0.02), 0.01, 38, 1.25, 2.2, 0.21),
         # depressor supercilii: from the nasal bone by the inner eye corner, pulls the brow down (AU4)
         mk("depressor_supercilii", (0.7 * e_in[0], e_in[1] + 0.02), 0.05, xy(brow_21, dy=0.0), 0.01, 35, 1.0, 1.5,
            0.2),
@@ -356,10 +357,10 @@ def _eyelid(placer: _Placer, side, centre_local, masks):
 
 
 #: the lid guard (:func:`_lid_guard`): it rises from 0 to 1 between these fractions of the height
-#: from the upper lid margin to the brow (the default head's lid crease is at ~0.3: guard 0.12
+#: from the upper lid margin to the brow (the default head's lid crease is at ~0.3: guard 0.1
 #: there), and back to 1 below the lower margin, beside the corners and behind the eye over
 #: these distances (head units)
-GUARD_RISE = (0.15, 0.85)
+GUARD_RISE = (0.22, 0.65)
 GUARD_BELOW = (0.08, 0.25)
 GUARD_SIDE = 0.1
 GUARD_BACK = 0.1
