@@ -649,7 +649,7 @@ def adapt_scan(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_land
                colour_correct: bool = False) -> dict:
     """Adapt the prototype to one scan folder and write ``out_dir`` atomically.
 
-    Writes ``head.glb``, ``head.obj`` + ``head.mtl`` + ``head_texture.png``, ``rig.json``,
+    Writes ``head.glb``, ``head.obj`` + ``head.mtl`` + ``head_texture.jpg``, ``rig.json``,
     ``landmarks3d.json``, ``report.json`` and ``preview.png`` (see :mod:`adapt.export.outputs`).
     ``texture_size`` (the atlas side, a power of two 256–8192, default 2048) and
     ``colour_correct`` (exposure / white balance from the sclera or skin, off by default) as

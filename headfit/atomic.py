@@ -74,6 +74,23 @@ def mark_png(data: bytes) -> bytes:
     return data[:ihdr_end] + chunk + data[ihdr_end:]
 
 
+def mark_jpeg(data: bytes) -> bytes:
+    """JPEG bytes with a comment segment (``COM``) saying :data:`MARK`, right after the start
+    of image, so :func:`is_headfit_file` finds it.
+
+    Examples
+    --------
+    >>> import numpy as np, cv2
+    >>> jpg = mark_jpeg(cv2.imencode(".jpg", np.zeros((2, 2, 3), np.uint8))[1].tobytes())
+    >>> MARK.encode() in jpg[:64] and cv2.imdecode(np.frombuffer(jpg, np.uint8), 1).shape
+    (2, 2, 3)
+    """
+    if data[:2] != b"\xff\xd8":
+        raise ValueError("not a JPEG")
+    text = MARK.encode()
+    return data[:2] + b"\xff\xfe" + (len(text) + 2).to_bytes(2, "big") + text + data[2:]
+
+
 def is_headfit_file(path) -> bool:
     """True when the file at ``path`` carries :data:`MARK` in its first 64 KiB (headfit wrote it)."""
     try:

@@ -199,7 +199,8 @@ def test_head_from_glb_round_trip(head, tmp_path):
     np.testing.assert_array_equal(back.faces, head.faces)
     np.testing.assert_allclose(back.uv, head.uv, atol=1e-6)
     assert back.texture.shape == head.texture.shape
-    assert np.abs(back.texture - head.texture).max() < 1 / 255 + 1e-6
+    err = np.abs(back.texture - head.texture)  # the skin atlas is a JPEG (quality 92, 4:4:4)
+    assert err.mean() < 1.5 / 255 and np.percentile(err, 99) < 8 / 255, (err.mean(), np.percentile(err, 99))
     assert set(back.parts) == set(head.parts)
     for k, part in head.parts.items():
         assert back.parts[k].attach == part.attach
@@ -214,7 +215,7 @@ def test_export_cli_obj_ply(head, tmp_path, capsys):
 
     text = (tmp_path / "x.obj").read_text()
     assert "o skin" in text and "o teeth_lower" in text and "map_Kd" in (tmp_path / "x.mtl").read_text()
-    assert (tmp_path / "x_texture.png").is_file()
+    assert (tmp_path / "x_texture.jpg").is_file()
     assert text.count("\nv ") == len(head.vertices) + sum(len(p.vertices) for p in head.parts.values())
     assert main(["export", str(tmp_path), "--format", "ply", "-o", str(tmp_path / "x.ply")]) == 0
     m = trimesh.load(tmp_path / "x.ply", process=False)

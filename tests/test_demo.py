@@ -28,7 +28,7 @@ def test_demo_writes_everything(demo, capsys):
     code, out = demo
     assert code == 0
     head = out / "head"
-    for f in ("head.glb", "head.obj", "head.mtl", "head_texture.png", "rig.json", "landmarks3d.json",
+    for f in ("head.glb", "head.obj", "head.mtl", "head_texture.jpg", "rig.json", "landmarks3d.json",
               "report.json", "preview.png"):
         assert (head / f).is_file(), f
     assert (out / "scan" / "landmarks.json").is_file()

@@ -9,7 +9,7 @@ from headfit.errors import HeadfitError
 
 from test_pipeline import _simulated, standin  # noqa: E402  (same folder; pytest puts it on sys.path)
 
-FILES = {"head.glb", "head.obj", "head.mtl", "head_texture.png", "rig.json", "landmarks3d.json", "report.json",
+FILES = {"head.glb", "head.obj", "head.mtl", "head_texture.jpg", "rig.json", "landmarks3d.json", "report.json",
          "preview.png"}
 
 
@@ -73,7 +73,7 @@ def test_obj_and_glb_readable(run):
 
 
 def test_texture_png_is_the_glbs_and_obj_text_is_stable(run, tmp_path):
-    # head_texture.png is the very PNG the glb embeds (encoded once); the OBJ text does not
+    # head_texture.jpg is the very JPEG the glb embeds (encoded once); the OBJ text does not
     # depend on whether its prototype-only lines came from the cache
     from adapt.export import glb_read, outputs
     from adapt.head import Head
@@ -84,7 +84,7 @@ def test_texture_png_is_the_glbs_and_obj_text_is_stable(run, tmp_path):
     img = g["images"][g["textures"][skin["pbrMetallicRoughness"]["baseColorTexture"]["index"]]["source"]]
     bv = g["bufferViews"][img["bufferView"]]
     embedded = bytes(bin_[bv["byteOffset"]:bv["byteOffset"] + bv["byteLength"]])
-    assert (out / "head_texture.png").read_bytes() == embedded
+    assert (out / "head_texture.jpg").read_bytes() == embedded
     head = Head.from_prototype(proto)
     outputs._TEXT.clear()
     (tmp_path / "a").mkdir()

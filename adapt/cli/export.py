@@ -33,7 +33,7 @@ def run(args) -> int:
     if out.suffix.lower() != f".{args.format}":
         raise HeadfitError(f"--format {args.format} writes a .{args.format} file", path=out)
     # an OBJ brings its .mtl and texture .png beside it: none may replace a user's file
-    siblings = ([out.with_suffix(".mtl"), out.with_name(f"{out.stem}_texture.png")]
+    siblings = ([out.with_suffix(".mtl"), out.with_name(f"{out.stem}_texture.jpg")]
                 if args.format == "obj" else [])
     for path in [out] + siblings:
         check_output_file(path, inputs=[src])

@@ -50,7 +50,7 @@ from adapt.export.clips import (ARKIT_DEMO_KEYS, FrameTable, clip_track, demo_ke
 from adapt.export.glb import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, FLOAT, MM_TO_M, UBYTE, UINT, GlbBuilder, mat4
 from adapt.export.glb_read import read_glb_summary, summarize
 from adapt.export.morphs import NormalDeltas, first_duplicates, moved_rows_each, target_rows
-from adapt.export.png import texture_png
+from adapt.export.png import skin_jpeg, texture_png
 from adapt.export.rig_targets import RigExport, part_centroid, rig_controls, rig_export
 from headfit.atomic import MARK, write_bytes
 from headfit.triangles import vertex_normals
@@ -68,15 +68,15 @@ _QUAT_TOL = 1e-08 + 1e-05 * np.abs(_QUAT_ID)  # np.isclose's default atol and rt
 def build_glb(head, morphs: bool = True, animations: bool = True, sparse: bool = True,
               eps: float = 1e-7, fps: float = 30.0, rx: RigExport | None = None,
               expressions: dict | None = None, normal_morphs: bool = True,
-              texture_png: bytes | None = None) -> bytes:
+              texture_image: bytes | None = None) -> bytes:
     """The GLB bytes of ``head`` (see the module docstring for the layout).
 
     ``expressions`` (name → control weights) replaces :data:`prototype.facs.EXPRESSIONS`;
     ``normal_morphs`` adds NORMAL deltas to the targets (viewers shade the deformed skin);
-    ``texture_png``: :func:`adapt.export.png.texture_png` of ``head.texture`` when the caller
+    ``texture_image``: :func:`adapt.export.png.skin_jpeg` of ``head.texture`` when the caller
     has it.
     """
-    return _build(head, morphs, animations, sparse, eps, fps, rx, expressions, normal_morphs, texture_png).glb()
+    return _build(head, morphs, animations, sparse, eps, fps, rx, expressions, normal_morphs, texture_image).glb()
 
 
 def write_glb(head, path, morphs: bool = True, animations: bool = True, sparse: bool = True,
@@ -111,11 +111,11 @@ def write_glb(head, path, morphs: bool = True, animations: bool = True, sparse: 
 def _build(head, morphs: bool = True, animations: bool = True, sparse: bool = True,
            eps: float = 1e-7, fps: float = 30.0, rx: RigExport | None = None,
            expressions: dict | None = None, normal_morphs: bool = True,
-           texture_png: bytes | None = None) -> GlbBuilder:
+           texture_image: bytes | None = None) -> GlbBuilder:
     """:func:`build_glb` up to the GLB bytes: the filled :class:`adapt.export.glb.GlbBuilder`."""
     b = _new_document(head)
     bound, rx = _rig_export_for(head, morphs, animations, rx, expressions)
-    skin_node, skinned, n_sparse = _skin(b, head, rx, sparse, eps, normal_morphs, texture_png)
+    skin_node, skinned, n_sparse = _skin(b, head, rx, sparse, eps, normal_morphs, texture_image)
     holders, pivots_m, part_nodes = _skeleton(b, head, rx, skin_node, skinned, (sparse, eps, normal_morphs))
     if animations and bound is not None:
         _clips(b, head, bound, rx, fps, skin_node, holders, part_nodes)
@@ -159,8 +159,9 @@ def _rig_export_for(head, morphs: bool, animations: bool, rx: RigExport | None, 
     return bound, rx
 
 
-def _material(b: GlbBuilder, name, color=(0.8, 0.8, 0.8), tex=None, rough=0.6, png=None) -> int:
-    """A PBR material, textured with ``tex`` (its PNG bytes ``png`` when the caller has them)."""
+def _material(b: GlbBuilder, name, color=(0.8, 0.8, 0.8), tex=None, rough=0.6, data=None, encode=texture_png) -> int:
+    """A PBR material, textured with ``tex``: its encoded bytes ``data`` when the caller has
+    them (PNG or JPEG, told by their first bytes), else ``encode(tex)``."""
     g = b.g
     m = {"name": name, "pbrMetallicRoughness": {
         "baseColorFactor": [float(c) for c in (list(color)[:3] + [1.0])],
@@ -168,8 +169,9 @@ def _material(b: GlbBuilder, name, color=(0.8, 0.8, 0.8), tex=None, rough=0.6, p
     if tex is not None:
         if not g["samplers"]:
             g["samplers"].append({"magFilter": 9729, "minFilter": 9987, "wrapS": 33071, "wrapT": 33071})
-        g["images"].append({"bufferView": b.view(texture_png(tex) if png is None else png), "mimeType": "image/png",
-                            "name": f"{name}_texture"})
+        data = encode(tex) if data is None else data
+        mime = "image/jpeg" if data[:2] == b"\xff\xd8" else "image/png"
+        g["images"].append({"bufferView": b.view(data), "mimeType": mime, "name": f"{name}_texture"})
         g["textures"].append({"sampler": 0, "source": len(g["images"]) - 1})
         m["pbrMetallicRoughness"]["baseColorTexture"] = {"index": len(g["textures"]) - 1}
         m["pbrMetallicRoughness"]["baseColorFactor"] = [1.0, 1.0, 1.0, 1.0]
@@ -197,14 +199,14 @@ def _node(b: GlbBuilder, **kw) -> int:
     return len(b.g["nodes"]) - 1
 
 
-def _skin(b: GlbBuilder, head, rx: RigExport, sparse, eps, normal_morphs, png) -> tuple[int, bool, int]:
+def _skin(b: GlbBuilder, head, rx: RigExport, sparse, eps, normal_morphs, image) -> tuple[int, bool, int]:
     """The skin mesh and its node: textured, with the morph targets and the jaw's skinning.
 
     Returns ``(skin node, skinned, number of sparse targets)``.
     """
     rest = np.asarray(head.vertices, float)
     has_uv = head.uv is not None and np.ndim(head.uv) == 2 and len(head.uv) == len(rest)
-    skin_mat = _material(b, "skin", (0.82, 0.66, 0.58), head.texture if has_uv else None, png=png)
+    skin_mat = _material(b, "skin", (0.82, 0.66, 0.58), head.texture if has_uv else None, data=image, encode=skin_jpeg)
     prim = _primitive(b, rest * MM_TO_M, head.faces, head.uv, skin_mat)
     n_sparse = 0
     if rx.names:

@@ -3,7 +3,7 @@
 ``OUT/`` (written into a temporary folder and swapped in whole, :func:`headfit.atomic.output_dir`):
 
 ``head.glb``          glTF 2.0 binary: textured skin, eyes and teeth, metres, +Y up, looking +Z
-``head.obj``/``head.mtl``/``head_texture.png``  the same head for tools without glTF (mm)
+``head.obj``/``head.mtl``/``head_texture.jpg``  the same head for tools without glTF (mm)
 ``rig.json``          the adapted rig (``format``/``version`` of :mod:`prototype.rig`) plus its
                       points evaluated on the adapted skin (head frame, mm)
 ``landmarks3d.json``  ``{"units", "frame": "scan", "points": {name: [x, y, z]}}``: every
@@ -21,8 +21,8 @@ import cv2
 import numpy as np
 
 from adapt.export.gltf import write_glb
-from adapt.export.png import image_png, texture_png
-from headfit.atomic import MARK, mark_png, output_dir, write_bytes, write_json, write_text
+from adapt.export.png import image_png, skin_jpeg
+from headfit.atomic import MARK, output_dir, write_bytes, write_json, write_text
 from headfit.jsonio import json_default, jsonable
 from headfit.memo import LRU, content_key
 from prototype.facs import controls_for
@@ -50,10 +50,11 @@ def _cached_rows(fmt, arr, rows):
     return _TEXT.get((fmt, content_key(arr)), lambda: rows(fmt, np.asarray(arr)))
 
 
-def write_obj(head, folder, stem: str = "head", texture_png: bytes | None = None) -> list[str]:
-    """``head.obj`` + ``head.mtl`` (+ ``head_texture.png``): skin with the atlas, parts as objects.
+def write_obj(head, folder, stem: str = "head", texture_image: bytes | None = None) -> list[str]:
+    """``head.obj`` + ``head.mtl`` (+ ``head_texture.jpg``): skin with the atlas, parts as objects.
 
-    ``texture_png``: the PNG bytes of ``head.texture`` when the caller has them (the glb's)."""
+    ``texture_image``: the JPEG bytes of ``head.texture`` when the caller has them (the glb's,
+    :func:`adapt.export.png.skin_jpeg`)."""
     folder = Path(folder)
     lines = [f"# {MARK}: an adapted head (head frame: +y up, looking +z, millimetres)", f"mtllib {stem}.mtl"]
     mtl = [f"# {MARK}"]
@@ -61,11 +62,11 @@ def write_obj(head, folder, stem: str = "head", texture_png: bytes | None = None
     tex = head.texture
     mtl += ["newmtl skin", "Ka 0 0 0", "Kd 1 1 1", "Ks 0.05 0.05 0.05", "Ns 20", "illum 2"]
     if tex is not None:
-        mtl.append(f"map_Kd {stem}_texture.png")
-        # the glb's own bytes inside an output folder (its marker lists the file); encoded here
-        # for a standalone export, marked so that a rerun may replace it
-        write_bytes(folder / f"{stem}_texture.png", mark_png(image_png(tex)) if texture_png is None else texture_png)
-        files.append(f"{stem}_texture.png")
+        mtl.append(f"map_Kd {stem}_texture.jpg")
+        # the glb's own bytes inside an output folder; encoded here for a standalone export
+        # (skin_jpeg marks them, so a rerun may replace the file)
+        write_bytes(folder / f"{stem}_texture.jpg", skin_jpeg(tex) if texture_image is None else texture_image)
+        files.append(f"{stem}_texture.jpg")
     off = 0
     out = []
 
@@ -159,9 +160,9 @@ def preview_image(head, size: int = 256) -> np.ndarray:
     return contact_sheet(images, labels, cols=len(images))
 
 
-def _glb(head, path, texture_png=None) -> str:
+def _glb(head, path, texture_image=None) -> str:
     """Write ``head.glb`` (:func:`adapt.export.gltf.write_glb`); returns the writer's name for the report."""
-    write_glb(head, path, texture_png=texture_png)
+    write_glb(head, path, texture_image=texture_image)
     return "adapt.export.gltf"
 
 
@@ -181,14 +182,14 @@ def write_outputs(head, out_dir, units: str = "mm", timings: dict | None = None,
     with output_dir(out_dir, inputs=inputs, kind=KIND) as tmp:
         t = time.perf_counter()
         files = ["head.glb"]
-        # one PNG of the texture for the glb and head_texture.png
-        png = None
+        # one JPEG of the texture for the glb and head_texture.jpg
+        jpg = None
         if head.texture is not None:
-            png = texture_png(head.texture)
-        rep["glb_writer"] = _glb(head, tmp / "head.glb", png)
+            jpg = skin_jpeg(head.texture)
+        rep["glb_writer"] = _glb(head, tmp / "head.glb", jpg)
         timings["glb"] = time.perf_counter() - t
         t = time.perf_counter()
-        files += write_obj(head, tmp, texture_png=png)
+        files += write_obj(head, tmp, texture_image=jpg)
         # numpy values converted as met rather than by a copy of the tree
         write_json(tmp / "rig.json", rig_json(head), indent=None, default=json_default)
         write_json(tmp / "landmarks3d.json", landmarks_in_scan(head, units))

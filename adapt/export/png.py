@@ -1,8 +1,10 @@
-"""PNG encoding of the images headfit writes: glb textures, the OBJ's texture, previews.
+"""Encoding of the images headfit writes: glb textures, the OBJ's texture, previews.
 
-A glb embeds each texture as PNG bytes. The prototype's small part textures (the eyes) are the
-same for every head, so their encodings are kept (:data:`_TEXTURE_PNGS`, keyed by content); the
-skin's atlas differs per head and is encoded each time.
+The skin's atlas (2048² by default) is a JPEG (:func:`skin_jpeg`): glTF takes ``image/jpeg``
+as it takes PNG, Blender, three.js and OBJ tools read it, and a 2048² photographic atlas
+encodes in about 0.02 s as JPEG against 0.27 s as PNG, 16 times smaller. The prototype's small
+part textures (the eyes' iris and pupil: flat colours, exact edges) stay PNG, and being the same
+for every head their encodings are kept (:data:`_TEXTURE_PNGS`, keyed by content).
 """
 
 from __future__ import annotations
@@ -10,11 +12,30 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from headfit.atomic import mark_jpeg
 from headfit.memo import LRU, content_key
 
 #: Images up to this size are small enough to keep the encoding of (the part textures).
 _CACHED_MAX_BYTES = 1 << 20
 _TEXTURE_PNGS = LRU(8)  # content_key of a small image -> its PNG bytes
+
+
+#: JPEG quality of the skin atlas (with full-resolution colour, 4:4:4: the lips' and brows'
+#: colour edges are as sharp as their lightness). At 92 the atlas round-trips within about
+#: 1 CIE ΔE of its pixels.
+SKIN_JPEG_QUALITY = 92
+
+
+def skin_jpeg(image) -> bytes:
+    """The JPEG bytes of a skin atlas (float [0, 1] or uint8 RGB), marked as headfit's
+    (:func:`headfit.atomic.mark_jpeg`), what the glb embeds and ``head_texture.jpg`` holds."""
+    img = np.asarray(image)
+    bgr = bgr8(img) if img.dtype != np.uint8 else np.ascontiguousarray(img[..., 2::-1])
+    ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, SKIN_JPEG_QUALITY,
+                                         cv2.IMWRITE_JPEG_SAMPLING_FACTOR, cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444])
+    if not ok:  # pragma: no cover - cv2 fails only on absurd input
+        raise ValueError("JPEG encoding failed")
+    return mark_jpeg(buf.tobytes())
 
 
 def texture_png(image) -> bytes:
