@@ -190,3 +190,133 @@ def test_the_commands_refuse_a_bad_texture_size_in_one_line(tmp_path, command):
     assert r.returncode == 2, (r.stdout, r.stderr)
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "power of two" in lines[0] and "Traceback" not in r.stderr, r.stderr
+
+
+# ------------------------------------------------------------------------------ scalp and hair
+def _painted_hair(proto, size):
+    """The prototype texture's painted hair at ``size`` (the test's own truth: far darker than
+    its median skin) and, inside it, the texels at least 12 texels from its border."""
+    import cv2
+
+    tex = cv2.resize(np.asarray(proto.texture, np.float32), size[::-1], interpolation=cv2.INTER_AREA)
+    cap = tex.mean(-1) < 0.5 * np.median(tex.reshape(-1, 3), axis=0).mean()
+    deep = cv2.distanceTransform(cap.astype(np.uint8), cv2.DIST_L2, 3) > 12
+    return cap, deep
+
+
+def _scalp_scan(proto, scalp_colour, size=512):
+    """The synthetic head (:func:`_head_scan`, no beard) whose scan sees the front of the scalp
+    (every vertex above the eyes, the front half of the head) in ``scalp_colour``."""
+    scan_uv, img, _ = _head_scan(proto, size, shading=False, hair=False)
+    from adapt.export import texture as tx
+
+    tri, _, _ = tx.texel_map(proto.uv, proto.faces, (size, size))
+    scalp_t = (tri >= 0) & proto.masks["scalp"][proto.faces[np.maximum(tri, 0)]].all(-1)
+    img[scalp_t] = scalp_colour
+    V = np.asarray(proto.vertices, float)
+    seen_v = np.isfinite(scan_uv).all(1) | (proto.masks["scalp"] & (V[:, 2] > np.median(V[:, 2])))
+    return np.where(seen_v[:, None], proto.uv, np.nan), img
+
+
+def _scalp_bake(proto, scan_uv, img, size=(512, 512)):
+    from adapt.export import texture as tx
+
+    return tx.bake(proto.uv, proto.faces, scan_uv, img, proto.texture, size=size,
+                   skin=tx.skin_vertices(proto.masks, len(proto.vertices)))
+
+
+def test_a_bald_scalp_seen_leaves_no_painted_hair(proto):
+    """A bald head (its seen scalp in the skin's colour): the unseen scalp is skin, not the
+    prototype's painted cap; no texel of it is hair-dark."""
+    from adapt.export import texture as tx
+
+    size = (512, 512)
+    scan_uv, img = _scalp_scan(proto, SKIN)
+    atlas, info = _scalp_bake(proto, scan_uv, img, size)
+    assert info["scalp"] == "bald" and info["hair"]["colour"] is None, info["hair"]
+    covered, seen = _masks(proto, size, scan_uv)
+    cap, _ = _painted_hair(proto, size)
+    unseen_scalp = cap & covered & ~seen
+    assert unseen_scalp.sum() > 5000 and seen[cap].sum() > 200  # the scan saw some, not all
+    # the dimmest texel of the unseen scalp is still within ΔE 12 of the skin, nowhere near hair
+    de = np.linalg.norm(tx.to_lab(atlas[unseen_scalp]) - tx.to_lab(SKIN), axis=-1)
+    assert de.max() < 12.0, de.max()
+    assert atlas[unseen_scalp].mean(-1).min() > 0.6 * SKIN.mean()
+    assert np.linalg.norm(_lab_mean(atlas[unseen_scalp]) - tx.to_lab(SKIN)) < 5.0
+
+
+def test_dark_hair_seen_colours_the_unseen_scalp(proto):
+    """Hair seen on the scalp: the unseen scalp takes that hair's colour (not the painted brown),
+    and the decision is reported."""
+    from adapt.export import texture as tx
+
+    size = (512, 512)
+    hair = np.array([0.10, 0.09, 0.08], np.float32)  # nearly black, greyer than the paint
+    scan_uv, img = _scalp_scan(proto, hair)
+    atlas, info = _scalp_bake(proto, scan_uv, img, size)
+    assert info["scalp"] == "hair from the scan", info["hair"]
+    assert np.linalg.norm(tx.to_lab(info["hair"]["colour"]) - tx.to_lab(hair)) < 1.0
+    covered, seen = _masks(proto, size, scan_uv)
+    _, deep = _painted_hair(proto, size)
+    inside = deep & covered & ~seen
+    assert inside.sum() > 3000
+    de = np.linalg.norm(tx.to_lab(atlas[inside]) - tx.to_lab(hair), axis=-1)
+    assert np.median(de) < 3.0 and np.percentile(de, 95) < 6.0, (np.median(de), np.percentile(de, 95))
+    # the prototype's own paint is far from it: the test tells the two apart
+    paint = np.median(proto.texture.reshape(-1, 3)[proto.texture.reshape(-1, 3).mean(-1) < 0.25], axis=0)
+    assert np.linalg.norm(tx.to_lab(paint) - tx.to_lab(hair)) > 6.0
+
+
+def test_a_face_only_scan_gets_a_generated_hair_region_with_a_soft_hairline(proto):
+    """Nothing of the scalp seen: a generated hair region in a neutral dark brown, whose border
+    is a ramp several texels wide (the paint's straight line is sharper)."""
+    from adapt.export import texture as tx
+
+    size = (512, 512)
+    scan_uv, img, _ = _head_scan(proto, 512, shading=False, hair=False)
+    scan_uv[~proto.masks["face"]] = np.nan
+    atlas, info = _scalp_bake(proto, scan_uv, img, size)
+    assert info["scalp"] == "generated" and info["hair"]["hair_from"] == "default dark brown"
+    import cv2
+
+    covered, seen = _masks(proto, size, scan_uv)
+    cap, deep = _painted_hair(proto, size)
+    inside = deep & covered & ~seen
+    assert np.linalg.norm(_lab_mean(atlas[inside]) - tx.to_lab(tx.HAIR_TONE)) < 3.0
+    c8 = cap.astype(np.uint8)
+    near = (cv2.distanceTransform(c8, cv2.DIST_L2, 3) < 10) & (cv2.distanceTransform(1 - c8, cv2.DIST_L2, 3) < 10)
+    near &= covered & (cv2.distanceTransform((~seen).astype(np.uint8), cv2.DIST_L2, 3) > 20)
+    assert near.sum() > 1000
+
+    def steepest(rgb):  # the largest step of L* between neighbouring texels across the hairline
+        L = tx.to_lab(rgb)[..., 0]
+        dy = np.abs(np.diff(L, axis=0))[near[1:] & near[:-1]]
+        dx = np.abs(np.diff(L, axis=1))[near[:, 1:] & near[:, :-1]]
+        return max(dx.max(), dy.max())
+
+    paint = cv2.resize(np.asarray(proto.texture, np.float32), size[::-1], interpolation=cv2.INTER_AREA)
+    contrast = abs(float(tx.to_lab(tx.HAIR_TONE)[0] - tx.to_lab(info["skin_tone"])[0]))
+    assert steepest(atlas) < 0.3 * contrast < 0.9 * steepest(paint), (steepest(atlas), steepest(paint), contrast)
+
+
+def test_the_scalp_decision_reaches_report_json(tmp_path, proto):
+    """A simulated scan of a bald prototype (its painted cap repainted as skin) adapted end to
+    end: report.json's texture.scalp says "bald"; with the cap kept dark, "hair from the scan"."""
+    import json
+
+    from adapt.pipeline import adapt_scan
+    from adapt.scan.simulate import simulate_scan
+
+    tex = np.asarray(proto.texture, np.float32)
+    cap = tex.mean(-1) < 0.5 * np.median(tex.reshape(-1, 3), axis=0).mean()
+    bald = tex.copy()
+    bald[cap] = np.median(tex.reshape(-1, 3), axis=0)
+    lm = {k: v for k, v in proto.landmarks().items()}
+    got = {}
+    for name, texture in (("bald", bald), ("hair", tex)):
+        folder = simulate_scan(proto.vertices, proto.faces, tmp_path / name, uv=proto.uv, texture=texture,
+                               landmarks=lm, pose={"yaw": 0, "pitch": -12, "roll": 0}, seed=1)
+        out = tmp_path / f"{name}_out"
+        adapt_scan(folder, out, preview=False, texture_size=512)
+        got[name] = json.loads((out / "report.json").read_text())["texture"]["scalp"]
+    assert got == {"bald": "bald", "hair": "hair from the scan"}, got
