@@ -19,7 +19,8 @@ a git commit; ``after``: the installed one) the head is adapted with ``adapt_tar
   (:func:`adapt.export.texture.border_delta_e` on both atlases resampled to 512², seen texels
   from the fit, skin by :func:`adapt.export.texture.skin_pixels`, the fill's skin where the
   prototype's texture is plain skin): median and 90th percentile over the border;
-* the skin tone each module estimated.
+* the skin tone each module estimated, and the scalp's decision (``texture.scalp`` of the
+  report: bald / hair from the scan / generated; ``–`` for a module that makes none).
 
 ``--sheets DIR`` writes one sheet per case (rows before / after: reflectance | front |
 three-quarter | profile) to DIR, which must be outside the repository.
@@ -205,7 +206,7 @@ def measure(scan, target, head, proto) -> dict:
     t = head.report.get("texture", {})
     return {"de_face": float(de[face].mean()), "ssim_face": ssim(la[..., 0], lb[..., 0], face),
             "face_px": int(face.sum()), "seam_median": s["median"] if s else None,
-            "seam_p90": s["p90"] if s else None, "tone": t.get("skin_tone"),
+            "seam_p90": s["p90"] if s else None, "tone": t.get("skin_tone"), "scalp": t.get("scalp"),
             "atlas": f"{head.texture.shape[1]}²", "work": t.get("work_size"), "view": img, "face": face}
 
 
@@ -266,7 +267,7 @@ def main(argv=None) -> int:
 
 def write(rows, args) -> None:
     head = ["case", "variant", "atlas (work)", "face ΔE mean", "face SSIM (L*)", "face px",
-            "seam ΔE median", "seam ΔE p90", "skin tone (RGB)", "adapt_target CPU s"]
+            "seam ΔE median", "seam ΔE p90", "skin tone (RGB)", "scalp", "adapt_target CPU s"]
     lines = [f"# Texture resemblance — {datetime.datetime.now():%Y-%m-%d %H:%M}", "",
              f"`python benchmarks/bench_resemblance.py --ict {args.ict} --before {args.before}`. "
              "Independent scanner (orthographic, shaded reflectance), six + 68 true clicks. "
@@ -281,6 +282,7 @@ def write(rows, args) -> None:
         tone = ", ".join(f"{c:.2f}" for c in r["tone"]) if r["tone"] else "–"
         lines.append("| " + " | ".join([r["case"], r["variant"], atlas, fmt(r["de_face"]), fmt(r["ssim_face"], 3),
                                         str(r["face_px"]), fmt(r["seam_median"]), fmt(r["seam_p90"]), tone,
+                                        fmt(r["scalp"]),
                                         fmt(r["adapt_cpu_s"])]) + " |")
     Path(args.out).write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
