@@ -78,6 +78,11 @@ class LinearMuscle:
         zero on the eyelids, rising to one above the lid crease. For the brow muscles, whose
         cones and fall-offs (Tanguy Eq. 1) reach down over the orbit: the lids slide over the
         eyeball on their own (levator, orbicularis) and are not dragged by the brow.
+    own_side : bool
+        The field fades to zero across the face's midline (:data:`prototype.rig.MIDLINE_FADE`)
+        towards the side the name's ``_L``/``_R`` suffix does not name: for the lip-corner
+        muscles whose fall-off reaches past the mouth's middle, where the other half's muscles
+        act (the orbicularis oris fibres of each half meet there).
     """
 
     name: str
@@ -90,13 +95,14 @@ class LinearMuscle:
     lod: int = 3
     lip: str | None = None
     spare_lids: bool = False
+    own_side: bool = False
     type: str = field(default="linear", init=False)
 
     def to_json(self) -> dict:
         return {"name": self.name, "type": "linear", "attachment": self.attachment.to_json(),
                 "insertion": self.insertion.to_json(), "angle": self.angle, "rs": self.rs, "rf": self.rf,
                 "elasticity": self.elasticity, "lod": self.lod, "lip": self.lip,
-                "spare_lids": self.spare_lids}
+                "spare_lids": self.spare_lids, "own_side": self.own_side}
 
 
 @dataclass
@@ -137,7 +143,7 @@ def muscle_from_json(d):
     if d["type"] == "linear":
         return LinearMuscle(d["name"], sp(d["attachment"]), sp(d["insertion"]), float(d["angle"]), float(d["rs"]),
                             float(d["rf"]), float(d["elasticity"]), int(d["lod"]), d.get("lip"),
-                            bool(d.get("spare_lids", False)))
+                            bool(d.get("spare_lids", False)), bool(d.get("own_side", False)))
     if d["type"] == "sphincter":
         return SphincterMuscle(d["name"], sp(d["centre"]), sp(d["x_ref"]), sp(d["y_ref"]), float(d["lx"]),
                                float(d["ly"]), float(d["r0"]), float(d["forward"]), float(d["strength"]),
@@ -177,6 +183,22 @@ def linear_field(points, v1, v2, angle_deg, rs, rf, elasticity):
     r = np.where(d < rs, np.cos((1.0 - d / rs) * HALF_PI), np.cos((d - rs) / (rf - rs) * HALF_PI))  # radial
     direction = -rel[idx] / d[:, None]  # towards the attachment
     return idx, (elasticity * a * r)[:, None] * direction
+
+
+#: the largest share of its spacing the skin on a linear muscle's axis may lose (:func:`linear_squeeze`)
+FOLD_LIMIT = 0.7
+
+
+def linear_squeeze(rs, elasticity):
+    """How much of its spacing the skin on a linear muscle's axis loses between ``V1`` and ``Rs``.
+
+    On the axis (``A = 1``) Tanguy Eq. 1 moves a point at distance ``D < Rs`` towards ``V1`` by
+    ``u = e·cos((1 − D/Rs)·π/2)``, which grows with ``D``: the skin's spacing along the axis is
+    scaled by ``1 − du/dD``, least at ``D = Rs``, where ``du/dD = e·π/(2·Rs)``. At 1 the skin
+    folds over itself; ``rs`` and ``elasticity`` as in :class:`LinearMuscle` (both relative to the
+    muscle's length, so the ratio is too).
+    """
+    return float(elasticity) * HALF_PI / float(rs)
 
 
 def sphincter_field(points, centre, frame, lx, ly, r0, forward, strength, depth_zone):

@@ -54,6 +54,9 @@ TANGUY_LOD = {
     "levator_labii_superioris_alaeque_nasi": 4,
 }
 EXTRA_LOD = 5  # muscles beyond Waters' 25
+#: an ``own_side`` muscle's field fades from 0 to 1 between these signed distances (head sizes)
+#: from the midline, its own side positive (:class:`prototype.muscles.LinearMuscle`)
+MIDLINE_FADE = (-0.04, 0.04)
 
 
 @dataclass
@@ -253,19 +256,14 @@ class BoundRig:
         if rig.lid_guard is not None:
             guard[rig.lid_guard[0]] = rig.lid_guard[1]
         self._guard = guard
+        # signed distance from the midline (head sizes, subject's left +), for own_side muscles
+        self._side_x = (v - self.frame_points["nasion"]) @ self.frame[0] / self.scale
         self.points = {}  # muscle name -> dict of evaluated points (mm)
         self.fields = {}  # muscle name -> (index, disp) at contraction 1
         for m in rig.muscles:
             if m.type == "linear":
                 v1, v2 = self._eval([m.attachment, m.insertion])
-                length = float(np.linalg.norm(v2 - v1))
-                idx, d = M.linear_field(v, v1, v2, m.angle, m.rs * length, m.rf * length, m.elasticity * length)
-                if m.lip == "upper":  # Edge's discontinuity: upper-lip muscles leave the lower lip alone
-                    d *= (1.0 - lower[idx])[:, None]
-                elif m.lip == "lower":
-                    d *= lower[idx][:, None]
-                if m.spare_lids:
-                    d *= guard[idx][:, None]
+                idx, d = self.linear_muscle_field(m, v1, v2)
                 self.points[m.name] = {"attachment": v1, "insertion": v2}
             else:
                 c, xr, yr = self._eval([m.centre, m.x_ref, m.y_ref])
@@ -290,6 +288,26 @@ class BoundRig:
         self.eye_centres = {s: self._eval([e.centre])[0] for s, e in rig.eyes.items()}
 
     # ---- helpers ----------------------------------------------------------------------------
+    def linear_muscle_field(self, m, v1, v2, rows=None):
+        """Linear muscle ``m`` (Tanguy Eq. 1) with attachment ``v1`` and insertion ``v2`` over the
+        rest skin (or its ``rows``), scaled by the lip side, lid guard and midline as ``m`` asks.
+        Returns ``(index, disp)``, the index into ``rows`` when given."""
+        rows = np.arange(len(self.rest)) if rows is None else np.asarray(rows, np.int64)
+        length = float(np.linalg.norm(v2 - v1))
+        sub, d = M.linear_field(self.rest[rows], v1, v2, m.angle, m.rs * length, m.rf * length,
+                                m.elasticity * length)
+        gi = rows[sub]
+        if m.lip == "upper":  # Edge's discontinuity: upper-lip muscles leave the lower lip alone
+            d *= (1.0 - self._lower[gi])[:, None]
+        elif m.lip == "lower":
+            d *= self._lower[gi][:, None]
+        if m.spare_lids:
+            d *= self._guard[gi][:, None]
+        if m.own_side:  # past the midline the other half's muscles act
+            own = -1.0 if m.name.endswith("_R") else 1.0
+            d *= M.cosine_ramp(own * self._side_x[gi], *MIDLINE_FADE)[:, None]
+        return sub, d
+
     def _lod_op(self, lod: int):
         """The (3N x muscles) operator of the muscles at level ``lod`` or below."""
         import scipy.sparse as sp  # lazy: scipy is heavy; loading a prototype needs no operator
@@ -476,27 +494,17 @@ class BoundRig:
         vertices every call instead of using the precomputed fields (for checks and benchmarks)."""
         a = self._vector(weights)
         out = self.rest.copy()
-        lower = self._lower
         for k, m in enumerate(self.rig.muscles):
             if not a[k] or m.lod > lod:
                 continue
             idx0 = self.fields[m.name][0]
-            p = self.rest[idx0]
             pts = self.points[m.name]
             if m.type == "linear":
-                length = float(np.linalg.norm(pts["insertion"] - pts["attachment"]))
-                sub, d = M.linear_field(p, pts["attachment"], pts["insertion"], m.angle, m.rs * length,
-                                        m.rf * length, m.elasticity * length)
+                sub, d = self.linear_muscle_field(m, pts["attachment"], pts["insertion"], rows=idx0)
                 gi = idx0[sub]
-                if m.lip == "upper":
-                    d = d * (1.0 - lower[gi])[:, None]
-                elif m.lip == "lower":
-                    d = d * lower[gi][:, None]
-                if m.spare_lids:
-                    d = d * self._guard[gi][:, None]
             else:
                 hw = float(np.linalg.norm(pts["x_ref"] - pts["centre"]))
-                sub, d = M.sphincter_field(p, pts["centre"], pts["frame"], pts["lx"], pts["ly"], pts["r0"],
+                sub, d = M.sphincter_field(self.rest[idx0], pts["centre"], pts["frame"], pts["lx"], pts["ly"], pts["r0"],
                                            m.forward, m.strength * hw, m.depth_zone * hw)
                 gi = idx0[sub]
             out[gi] += a[k] * d

@@ -114,6 +114,10 @@ BROW_MUSCLES = ("frontalis_inner", "frontalis_major", "frontalis_outer", "second
                 "lateral_corrugator", "depressor_supercilii", "procerus")
 
 
+#: the lip-corner muscles whose fields stop at the midline (``LinearMuscle.own_side``)
+OWN_SIDE_MUSCLES = ("zygomatic_major",)
+
+
 def _muscle_table(placer: _Placer, side: str) -> list:
     """The linear muscles of one side, placed from the landmarks (local coordinates, R numbering)."""
     s = -1.0 if side == "R" else 1.0  # lateral direction of this side
@@ -132,7 +136,7 @@ def _muscle_table(placer: _Placer, side: str) -> list:
     def mk(name, att, att_d, ins, ins_d, angle, rs, rf, e, lip=None):
         lod = TANGUY_LOD.get(name, EXTRA_LOD)
         return LinearMuscle(name + sfx, placer.skin(att, att_d), placer.skin(ins, ins_d), angle, rs, rf, e, lod, lip,
-                            name in BROW_MUSCLES)
+                            name in BROW_MUSCLES, name in OWN_SIDE_MUSCLES)
 
     xy = lambda p, dx=0.0, dy=0.0: (p[0] + s * dx, p[1] + dy)  # noqa: E731
     out = [
@@ -164,7 +168,17 @@ def _muscle_table(placer: _Placer, side: str) -> list:
            lip50[1] + 0.04), 0.015, 22, 1.0, 1.3, 0.11, "upper"),
         mk("levator_labii_superioris_alaeque_nasi", (0.55 * e_in[0], e_in[1] - 0.03), 0.05, xy(ala, dx=0.02, dy=-0.03),
            0.015, 25, 1.0, 1.6, 0.16, "upper"),
-        mk("zygomatic_major", xy(e_out, dx=0.08, dy=-0.22), 0.08, xy(corner, dx=0.02), 0.02, 30, 1.0, 1.5, 0.2),
+        # zygomatic major: from the zygomatic bone, lateral and below the outer eye corner, to the
+        # modiolus. Its radial fall-off (Tanguy Eq. 1) peaks half way down (rs 0.51) and fades
+        # well past the corner (rf 2.1), over a 26° cone: ICT's mouthSmile lifts the whole cheek
+        # 5 mm (the skin between origin and insertion, which rs = 1 had left at a third of that)
+        # and draws both lips and the chin after the corner; tuned with
+        # benchmarks/bench_arkit_shapes.py. Between V1 and Rs the pull grows with the distance,
+        # so the skin there is squeezed towards V1 by e·π/(2·rs) of its spacing on the axis:
+        # kept below muscles.FOLD_LIMIT (rs 0.32 with e 0.36, a squeeze of 1.8, folded the cheek).
+        # Its field stops at the midline (OWN_SIDE_MUSCLES): rf reaches past the mouth's middle.
+        mk("zygomatic_major", xy(e_out, dx=0.187, dy=-0.185), 0.05, xy(corner, dx=0.015), 0.02, 26, 0.51, 2.1,
+           0.225),
         mk("zygomatic_minor", xy(e_low, dx=0.04, dy=-0.16), 0.07, xy(lip50, dy=0.03), 0.015, 20, 1.0, 1.3, 0.16,
            "upper"),
         mk("risorius", (0.82 * L(4)[0], corner[1] + 0.02), 0.05, xy(corner, dx=0.01), 0.02, 25, 1.0, 1.5, 0.2),

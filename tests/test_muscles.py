@@ -91,3 +91,17 @@ def test_row_norms_equal_numpy_norm_bit_for_bit():
     assert np.array_equal(row_norms(a, keepdims=True), np.linalg.norm(a, axis=1, keepdims=True))
     b = rng.normal(size=(7, 4))  # not (n, 3): numpy's own
     assert np.array_equal(row_norms(b), np.linalg.norm(b, axis=1))
+
+
+def test_linear_squeeze_is_the_axis_spacing_lost():
+    """linear_squeeze is how much of its spacing the skin on the axis loses at D = Rs: measured
+    on a row of points along the axis, and past 1 the row folds (a later point overtakes)."""
+    length, rs, rf = 10.0, 0.5, 1.5
+    x = np.linspace(0.05, rf * length - 0.05, 4001)
+    pts = np.column_stack([x, np.zeros_like(x), np.zeros_like(x)])
+    for e in (0.1, 0.3, 0.5):
+        idx, d = M.linear_field(pts, [0, 0, 0], [length, 0, 0], 30.0, rs * length, rf * length, e * length)
+        moved = x[idx] + d[:, 0]
+        spacing = np.diff(moved) / np.diff(x[idx])
+        np.testing.assert_allclose(1.0 - spacing.min(), M.linear_squeeze(rs, e), rtol=2e-3)
+        assert (np.diff(moved) > 0).all() == (M.linear_squeeze(rs, e) < 1.0)

@@ -324,3 +324,60 @@ def test_jaw_weight_whole_from_lower_lip_to_chin(proto):
     mid &= ~p.masks["interior"]
     assert mid.sum() >= 4
     assert w[mid].min() > 0.95
+
+
+def test_default_muscles_do_not_fold_their_axis(proto):
+    """Every linear muscle of the default rig squeezes the skin on its axis by less than
+    muscles.FOLD_LIMIT (Tanguy Eq. 1: a short rs with a strong pull folds the skin near V1)."""
+    from prototype import muscles as M
+
+    p, _ = proto
+    for m in p.rig.muscles:
+        if m.type == "linear":
+            assert M.linear_squeeze(m.rs, m.elasticity) < M.FOLD_LIMIT, m.name
+
+
+def _inside(xy, poly):
+    """Points (n, 2) inside the polygon (k, 2), by the crossing count."""
+    x, y = xy[:, 0], xy[:, 1]
+    inside = np.zeros(len(xy), bool)
+    for (x0, y0), (x1, y1) in zip(poly, np.roll(poly, -1, axis=0)):
+        cross = (y0 > y) != (y1 > y)
+        inside ^= cross & (x < x0 + (y - y0) * (x1 - x0) / (y1 - y0 if y1 != y0 else 1.0))
+    return inside
+
+
+def _cheek(p, side):
+    """bench_arkit_shapes' cheek region: between the eye, the nose wing and the mouth corner."""
+    from headfit.triangles import vertex_normals
+
+    v, lm, s = p.vertices, p.landmarks(), (1 if side == "L" else -1)
+    ei, eo, c = (lm[f"ibug{i:02d}"] for i in ((43, 46, 55) if side == "L" else (40, 37, 49)))
+    wing = lm[f"alare_{side}"]
+    poly = np.array([[ei[0], ei[1] - 10], [eo[0] + 5 * s, eo[1] - 6], [eo[0], c[1]], [c[0] + 6 * s, c[1]],
+                     [wing[0] + 4 * s, wing[1]]])
+    front = vertex_normals(v, p.faces)[:, 2] > 0.2
+    return (s * v[:, 0] > 0) & front & ~p.masks["interior"] & _inside(v[:, :2], poly)
+
+
+def test_smile_lifts_the_cheek_and_both_lips(proto):
+    """AU12 (zygomatic major) on one side moves the cheek > 3 mm on average (ICT's smile: 5 mm;
+    the muscle's cone, its fall-off whole only at the insertion, moved it 2.4 mm) and both lips
+    > 4.5 mm (3.7 before), folding no skin, and leaves the other half of the face alone (its
+    fall-off reaches past the mouth's middle: the field stops at the midline)."""
+    from prototype.facs import ACTION_UNITS
+
+    p, b = proto
+    v = p.vertices
+    far = R.MIDLINE_FADE[0] * b.scale  # mm from the midline, on the other side
+    for side, sign in (("L", 1), ("R", -1)):
+        w = {k: x for k, x in ACTION_UNITS["AU12"].items() if k.endswith("_" + side)}
+        d = np.linalg.norm(b.deform(w) - v, axis=1)
+        assert d[sign * v[:, 0] < far - 0.5].max() == 0.0
+        assert d[np.abs(v[:, 0]) < 2.0].max() > 1.0  # the middle of the lips follows half way
+        cheek = _cheek(p, side)
+        assert cheek.sum() > 30
+        assert d[cheek].mean() > 3.0
+        for lip in ("upper_lip", "lower_lip"):
+            assert d[p.masks[lip]].mean() > 4.5
+        assert _flips(v, b.deform(w), p.faces) == 0
