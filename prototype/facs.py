@@ -28,8 +28,8 @@ AU20  lip stretcher            risorius_LR 1.0
 AU22  lip funneler             orbicularis_oris 0.6, depressor_labii_inferioris_LR 0.3,
                                levator_labii_superioris_LR 0.3
 AU23  lip tightener            orbicularis_oris 0.5, buccinator_LR 0.2
-AU24  lip pressor              orbicularis_oris 0.15, mentalis_LR 0.8 (our sphincter puckers, so
-                               mostly the chin pushing the lower lip up)
+AU24  lip pressor              mentalis_LR 0.6 (our sphincter puckers: the chin pushing the
+                               lower lip up against the upper, as ICT's mouthPress)
 AU25  lips part                depressor_labii_inferioris_LR 0.4, jaw_open 0.08
 AU26  jaw drop                 jaw_open 0.45
 AU27  mouth stretch            jaw_open 1.0
@@ -90,7 +90,7 @@ ACTION_UNITS = {
     "AU22": _merge({"orbicularis_oris": 0.6}, _lr("depressor_labii_inferioris", 0.3),
                    _lr("levator_labii_superioris", 0.3)),
     "AU23": _merge({"orbicularis_oris": 0.5}, _lr("buccinator", 0.2)),
-    "AU24": _merge({"orbicularis_oris": 0.15}, _lr("mentalis", 0.8)),
+    "AU24": _lr("mentalis", 0.6),
     "AU25": _merge(_lr("depressor_labii_inferioris", 0.4), {"jaw_open": 0.08}),
     "AU26": {"jaw_open": 0.45},
     "AU27": {"jaw_open": 1.0},

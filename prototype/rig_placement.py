@@ -21,7 +21,7 @@ Muscles (``_L``/``_R`` for the subject's left/right; LoD level after Tanguy's ta
     depressor_anguli_oris (major ang. depr.)   2    mandible below the corner → lip corner
     minor_angular_depressor                    3    mandible near the chin → lateral lower lip
     depressor_labii_inferioris                 5    mandible → lower lip (lower side only)
-    mentalis                                   5    incisive fossa (under the lower lip) → under the chin
+    mentalis                                   5    in front of the lips (the push's direction) → chin
     orbicularis_oculi                          5    below the lower lid → lateral cheek (cheek raise)
     depressor_supercilii                       5    nasal bone by the inner canthus → inner brow
     buccinator                                 5    deep posterior cheek → lip corner
@@ -192,11 +192,18 @@ def _muscle_table(placer: _Placer, side: str) -> list:
         # extras the FACS table needs
         mk("depressor_labii_inferioris", (0.6 * L(8)[0], L(8)[1] + 0.05), 0.05, xy(L(59), dy=-0.01), 0.015, 30,
            1.0, 1.6, 0.25, "lower"),
-        # (from the incisive fossa, under the lower lip, down to the skin under the chin: a
-        # wide fan that raises the whole chin boss and the lower lip, as ICT's mouthShrugLower;
-        # tuned with bench_ict_expressions.py)
-        mk("mentalis", (s * 0.08, L(58)[1] - 0.015), 0.04, (s * 0.16, L(9)[1] - 0.195), 0.015, 60, 0.5, 2.2,
-           0.115, "lower"),
+        # mentalis: from the incisive fossa to the skin of the chin, it raises the chin's soft
+        # tissue, which pushes the lower lip up and everts it forwards (ICT's mouthShrugLower:
+        # lower lip 5 mm up and 4 forwards, chin 8.5 up). Waters' muscle can only pull towards
+        # V1 (Tanguy Eq. 1), so V1 stands where that push leads: in front of the lips (depth
+        # -0.23), 0.19 above the lower lip's lowest point, the axis running down to the chin's
+        # lowest point; the wide cone (71°) covers the lower lip, the chin and the skin just
+        # under it, the lip-side weight keeps the upper lip out, and the lip's rim, near V1
+        # where the radial fall-off starts from zero, rises least, so the lower lip stays
+        # under the upper one (V1 higher up lifted the lip 7 mm but through the upper lip).
+        # Attached at the fossa itself, the pull drew the under-chin skin up 8.5 mm and left the
+        # lower lip, behind V1, unmoved. Tuned with benchmarks/bench_arkit_shapes.py.
+        mk("mentalis", (s * 0.06, L(58)[1] + 0.19), -0.23, (s * 0.013, L(9)[1]), 0.015, 71, 0.69, 1.6, 0.09, "lower"),
         # (orbital part as one linear pull: from just below the lower lid, lateral, it draws the
         # cheek up towards the eye over a wide fan — ICT's cheekSquint moves the whole cheek up
         # and forwards, centred well below the eye; tuned with bench_ict_expressions.py)

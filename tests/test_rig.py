@@ -381,3 +381,26 @@ def test_smile_lifts_the_cheek_and_both_lips(proto):
         for lip in ("upper_lip", "lower_lip"):
             assert d[p.masks[lip]].mean() > 4.5
         assert _flips(v, b.deform(w), p.faces) == 0
+
+
+def test_chin_raiser_lifts_the_lower_lip(proto):
+    """AU17 (mentalis) raises the lower lip and pushes it forwards (ICT's mouthShrugLower: 5 mm
+    up, 4 forwards; on the prototype 1.6 up and 3.8 forwards; the muscle attached at the
+    incisive fossa left it unmoved) and the chin more than the skin under it (it had lifted
+    the under-chin skin 14 mm), folding no skin; AU24 (lip pressor) raises the lower lip too,
+    less."""
+    p, b = proto
+    v, lm = p.vertices, p.landmarks()
+    lip = p.masks["lower_lip"] & ~p.masks["interior"]
+    chin = ((np.abs(v[:, 0]) < 12) & (v[:, 1] < lm["ibug58"][1] - 3) & (v[:, 1] > lm["ibug09"][1] + 4)
+            & (v[:, 2] > lm["ibug09"][2] - 10))
+    under = (np.abs(v[:, 0]) < 25) & (v[:, 1] < lm["ibug09"][1] - 8)
+    assert chin.sum() > 5 and under.sum() > 20
+    d = b.deform({"mentalis_L": 1.0, "mentalis_R": 1.0}) - v
+    assert d[lip, 1].mean() > 1.0 and d[lip, 2].mean() > 2.0
+    assert d[chin, 1].mean() > np.linalg.norm(d[under], axis=1).max()
+    assert _flips(v, v + d, p.faces) == 0
+    from prototype.facs import ACTION_UNITS
+
+    press = b.deform(ACTION_UNITS["AU24"]) - v
+    assert 0.5 < press[lip, 1].mean() < d[lip, 1].mean()
