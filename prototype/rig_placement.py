@@ -206,9 +206,12 @@ def _muscle_table(placer: _Placer, side: str) -> list:
         mk("mentalis", (s * 0.06, L(58)[1] + 0.19), -0.23, (s * 0.013, L(9)[1]), 0.015, 71, 0.69, 1.6, 0.09, "lower"),
         # (orbital part as one linear pull: from just below the lower lid, lateral, it draws the
         # cheek up towards the eye over a wide fan — ICT's cheekSquint moves the whole cheek up
-        # and forwards, centred well below the eye; tuned with bench_ict_expressions.py)
-        mk("orbicularis_oculi", xy(e_low, dx=0.105, dy=-0.0325), 0.017, (0.88 * L(4)[0], L(4)[1] - 0.055), 0.015,
-           60, 0.56, 1.675, 0.18),
+        # and forwards, centred well below the eye; tuned with bench_ict_expressions.py; its
+        # fall-off ends at 1.235 of its length (was 1.675, which reached the mouth corner, the
+        # lips and the jaw line: 2.2x ICT's corner, 5 mm on the jaw; tuned with
+        # bench_arkit_shapes.py)
+        mk("orbicularis_oculi", xy(e_low, dx=0.107, dy=-0.032), 0.017, (0.863 * L(4)[0], L(4)[1] - 0.052), 0.015,
+           51, 0.54, 1.235, 0.235),
         mk("buccinator", (0.88 * L(3)[0], corner[1]), 0.15, xy(corner, dx=0.01), 0.03, 18, 1.0, 1.25, 0.14),
     ]
     return out

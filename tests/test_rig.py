@@ -404,3 +404,20 @@ def test_chin_raiser_lifts_the_lower_lip(proto):
 
     press = b.deform(ACTION_UNITS["AU24"]) - v
     assert 0.5 < press[lip, 1].mean() < d[lip, 1].mean()
+
+
+def test_cheek_raiser_stays_off_the_jaw_and_lips(proto):
+    """AU6 (orbicularis oculi's orbital part) raises the cheek and leaves the jaw line (< 1 mm,
+    its fall-off had reached it: 4.7 mm) and the lips (< 2.5 mm, 4.4 before) nearly still."""
+    from prototype.facs import ACTION_UNITS
+
+    p, b = proto
+    v, lm = p.vertices, p.landmarks()
+    line = np.array([lm[f"ibug{i:02d}"] for i in range(4, 15)])
+    near_line = np.min(np.linalg.norm(v[:, None] - line[None], axis=2), axis=1) < 12
+    for side in "LR":
+        w = {k: x for k, x in ACTION_UNITS["AU6"].items() if k.endswith("_" + side)}
+        d = np.linalg.norm(b.deform(w) - v, axis=1)
+        assert d[_cheek(p, side)].mean() > 1.5
+        assert d[near_line].max() < 1.0
+        assert d[p.masks["lower_lip"] | p.masks["upper_lip"]].max() < 2.5
