@@ -83,7 +83,7 @@ def _performance(args) -> int:
     from pathlib import Path
 
     from adapt.export import performance as perf
-    from adapt.export.animate import check_output, load_head, write_frames
+    from adapt.export.animate import check_output, head_from_glb, write_frames
     from adapt.export.glb_read import read_glb
     from adapt.export.viewer import find_glb
     from headfit import atomic
@@ -109,8 +109,9 @@ def _performance(args) -> int:
         times, frames = times[keep], [f for f, k in zip(frames, keep) if k]
     if len(times) > 600 * args.fps:
         raise HeadfitError(f"the take is {times[-1]:.0f} s long: give --seconds (at most 600)", path=source)
-    head = load_head(args.out)
-    targets = perf.glb_targets(*read_glb(glb))
+    parsed = read_glb(glb)  # once: the head and its targets
+    head = head_from_glb(glb, parsed)
+    targets = perf.glb_targets(*parsed)
     view = args.view
     try:
         view = float(view)

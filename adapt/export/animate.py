@@ -39,9 +39,10 @@ MOVIE_SUFFIXES = (".mp4", ".gif")
 
 # --------------------------------------------------------------------------- glb → Head
 
-def head_from_glb(path):
-    """Rebuild the head (head frame, mm) from a glb written by :func:`adapt.export.gltf.write_glb`."""
-    g, b = read_glb(path)
+def head_from_glb(path, parsed=None):
+    """Rebuild the head (head frame, mm) from a glb written by :func:`adapt.export.gltf.write_glb`
+    (``parsed``: its :func:`adapt.export.glb_read.read_glb` when the caller has read it)."""
+    g, b = read_glb(path) if parsed is None else parsed
     nodes = g.get("nodes", [])
     try:
         skin_i = next(i for i, n in enumerate(nodes) if n.get("name") == "skin" and "mesh" in n)

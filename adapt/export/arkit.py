@@ -25,6 +25,7 @@ import numpy as np
 
 from adapt.export.poses import RigPoses
 from adapt.export.rotations import quat_from_matrix
+from prototype.muscles import rotate_about_axis
 
 ARKIT_NAMES = [
     "eyeBlinkLeft", "eyeLookDownLeft", "eyeLookInLeft", "eyeLookOutLeft", "eyeLookUpLeft",
@@ -247,6 +248,13 @@ def _not_interior(head):
 JAW_SHIFT = 0.095
 
 
+def _jaw_shift(kind, size) -> np.ndarray:
+    """The translation (mm) of a synthetic jaw shift ``jaw_shift_{z,x+,x-}`` for an eye span
+    of ``size``: what the jaw-weighted skin and the parts on the jaw both move by."""
+    axis = {"z": [0, 0, 1.0], "x+": [1.0, 0, 0], "x-": [-1.0, 0, 0]}[kind.split("_")[-1]]
+    return np.asarray(axis) * JAW_SHIFT * size
+
+
 def _synthetic(kind, head, rx, jaw_open_delta, geo=None):
     """Geometric approximations for shapes outside the muscle model (mm deltas); ``geo`` is
     :func:`_face_geometry` when the caller has it."""
@@ -278,8 +286,7 @@ def _synthetic(kind, head, rx, jaw_open_delta, geo=None):
             + " along the face (a turn about a vertical axis behind it), the far corner most (no Waters "
             "muscle carries both lips sideways)")
     if kind.startswith("jaw_shift"):
-        axis = {"z": [0, 0, 1.0], "x+": [1.0, 0, 0], "x-": [-1.0, 0, 0]}[kind.split("_")[-1]]
-        return np.outer(jw, np.asarray(axis) * JAW_SHIFT * s), \
+        return np.outer(jw, _jaw_shift(kind, s)), \
             "synthetic: jaw-weighted skin translated (the rig's jaw has no sideways motion)"
     raise KeyError(kind)
 
@@ -326,11 +333,8 @@ def _lip_roll(head, geo, which: str) -> np.ndarray:
     up = 1.0 if which == "lower" else -1.0  # the root lies below the lower lip, above the upper
     ay, az = lip[1] - up * LIP_ROLL["root"][0] * s, lip[2] - LIP_ROLL["root"][1] * s
     phi = up * np.radians(LIP_ROLL["degrees"]) * w  # + turns the front (+z) towards +y
-    ry, rz = v[:, 1] - ay, v[:, 2] - az
-    d = np.zeros_like(v)
-    d[:, 1] = ry * np.cos(phi) + rz * np.sin(phi) - ry
-    d[:, 2] = -ry * np.sin(phi) + rz * np.cos(phi) - rz
-    return d
+    # about −x: a positive angle turns the front (+z) towards +y
+    return rotate_about_axis(v, np.array([0.0, ay, az]), (-1.0, 0.0, 0.0), phi) - v
 
 
 #: ``mouthLeft``/``mouthRight``: how far the middle of the lips slides (mm, for an eye span of
@@ -398,12 +402,8 @@ def _mouth_slide(head, geo, sgn: float) -> np.ndarray:
     w[w < np.exp(-4.5)] = 0.0
     radius = 0.9 * s
     a = sgn * (MOUTH_SLIDE_MM * s / 90.0) / radius * w  # radians: the middle's arc = the slide
-    cx, cz = m[0], m[2] - radius
-    x, z = v[:, 0] - cx, v[:, 2] - cz
-    out = np.zeros_like(v)
-    out[:, 0] = cx + x * np.cos(a) + z * np.sin(a) - v[:, 0]
-    out[:, 2] = cz - x * np.sin(a) + z * np.cos(a) - v[:, 2]
-    return out
+    # about +y: a positive angle turns the front (+z) towards +x
+    return rotate_about_axis(v, np.array([m[0], 0.0, m[2] - radius]), (0.0, 1.0, 0.0), a) - v
 
 
 def arkit_shapes(head, bound, rx, poses=None) -> dict:
@@ -513,9 +513,8 @@ def _synthetic_jaw(kind, geo, jaw_open_w, poses):
     a jaw shift's translation (as :func:`_synthetic` moves the jaw-weighted skin), the tongue's
     quarter of ``jawOpen`` (its skin is 0.25 × jawOpen's delta); None for the others."""
     if kind.startswith("jaw_shift"):
-        axis = {"z": [0, 0, 1.0], "x+": [1.0, 0, 0], "x-": [-1.0, 0, 0]}[kind.split("_")[-1]]
         T = np.eye(4)
-        T[:3, 3] = np.asarray(axis) * JAW_SHIFT * geo["size"]
+        T[:3, 3] = _jaw_shift(kind, geo["size"])
         return T
     if kind == "tongue_out" and jaw_open_w:
         return poses.parts({c: 0.25 * w for c, w in jaw_open_w.items()}).get("jaw")
@@ -548,11 +547,9 @@ def _lids_follow(head, shape, direction, side, centre) -> None:
     q = np.asarray(q, float)
     angle = 2.0 * np.arctan2(np.linalg.norm(q[:3]), q[3])
     axis = q[:3] / max(np.linalg.norm(q[:3]), 1e-12)
-    p = np.asarray(head.vertices, float)[on] - np.asarray(centre, float)
-    a = (angle * w[on])[:, None]  # Rodrigues, a per-vertex share of the turn
-    turned = p * np.cos(a) + np.cross(axis, p) * np.sin(a) + np.outer(p @ axis, axis) * (1 - np.cos(a))
+    p = np.asarray(head.vertices, float)[on]
     d = np.array(shape.delta, float)
-    d[on] += turned - p
+    d[on] += rotate_about_axis(p, np.asarray(centre, float), axis, angle * w[on]) - p  # a share of the turn
     shape.delta = d
     shape.note += f"; the lids follow the eye ({fu:g} of its turn at the upper margin, {fl:g} at the lower)"
 

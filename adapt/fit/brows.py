@@ -30,7 +30,7 @@ from scipy.ndimage import gaussian_filter1d
 
 from adapt.fit.intersect import TargetIntersector
 from adapt.fit.profile import eyes_and_lip
-from adapt.scan.meshing import sample_texture
+from adapt.scan.meshing import texture_at_hits
 from headfit.triangles import barycentric, vertex_normals
 
 #: The brow points, subject's right (18–22) then left (23–27).
@@ -174,8 +174,7 @@ def brow_points(vertices, faces, uv, texture, lm: dict, proto_brows: dict, inter
     f = np.asarray(faces, np.int64)
     t = np.maximum(tri, 0)
     bary = barycentric(np.nan_to_num(loc), V[f[t]])
-    st = np.einsum("nk,nkc->nc", bary, np.asarray(uv, float)[f[t]])
-    L = _luminance(sample_texture(texture, st))
+    L = _luminance(texture_at_hits(V, f, uv, texture, tri, loc))
     normals = np.einsum("nk,nkc->nc", bary, vertex_normals(V, f)[f[t]])  # smooth: facets would show
     L = np.where(hit, _shading_removed(L, normals, hit & np.isfinite(L)), np.nan)
     L = L.reshape(gx.shape)

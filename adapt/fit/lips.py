@@ -53,8 +53,7 @@ from scipy.ndimage import distance_transform_edt, gaussian_filter
 
 from adapt.fit.intersect import TargetIntersector
 from adapt.fit.profile import eyes_and_lip
-from adapt.scan.meshing import sample_texture
-from headfit.triangles import barycentric
+from adapt.scan.meshing import texture_at_hits
 
 #: the corner points, each with the iBUG point it stands for (a click of it makes it unnecessary)
 LIP_POINTS = {"lips_corner_right": "ibug49", "lips_corner_left": "ibug55"}
@@ -140,25 +139,17 @@ def _end(strength, start: int, sgn: int, floor: float = GROOVE_MIN) -> int | Non
     return None
 
 
-def _colours(vertices, faces, uv, texture, tri, loc) -> np.ndarray:
-    """(n, 3) RGB of ``texture`` where the rays hit (``tri``, ``loc``)."""
-    f = np.asarray(faces, np.int64)[np.maximum(tri, 0)]
-    bary = barycentric(np.nan_to_num(loc), np.asarray(vertices, float)[f])
-    st = np.einsum("nk,nkc->nc", bary, np.asarray(uv, float)[f])
-    return sample_texture(np.asarray(texture, np.float32), st).astype(float)
-
-
 def _redness(vertices, faces, uv, texture, tri, loc) -> np.ndarray:
     """``(R − G) / (R + G + B)`` of ``texture`` where the rays hit (``tri``, ``loc``); NaN for
     a miss."""
-    rgb = _colours(vertices, faces, uv, texture, tri, loc)
+    rgb = texture_at_hits(vertices, faces, uv, texture, tri, loc).astype(float)
     red = (rgb[:, 0] - rgb[:, 1]) / np.maximum(rgb.sum(1), 1e-6)
     return np.where(tri >= 0, red, np.nan)
 
 
 def _luminance(vertices, faces, uv, texture, tri, loc) -> np.ndarray:
     """Mean of R, G, B where the rays hit, NaN for a miss."""
-    return np.where(tri >= 0, _colours(vertices, faces, uv, texture, tri, loc).mean(1), np.nan)
+    return np.where(tri >= 0, texture_at_hits(vertices, faces, uv, texture, tri, loc).astype(float).mean(1), np.nan)
 
 
 def dark_line_strength(lum, h: float, d: float) -> np.ndarray:

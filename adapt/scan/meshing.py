@@ -36,7 +36,7 @@ from adapt.scan.holes import (HoleReport, face_components, fill_grid_holes, fill
 from adapt.scan.folder import Scan
 from adapt.scan.rangeio import write_mesh_obj, write_mesh_ply
 from headfit.rays import RayScene
-from headfit.triangles import centroid_columns, corner_columns, corner_normals, face_normals, row_norms
+from headfit.triangles import barycentric, centroid_columns, corner_columns, corner_normals, face_normals, row_norms
 
 
 @dataclass
@@ -579,4 +579,16 @@ def sample_texture(texture: np.ndarray, uv: np.ndarray) -> np.ndarray:
     ).astype(np.float32)
 
 
-__all__ = ["TargetMesh", "build_target", "write_target", "sample_texture", "DEFAULTS", "grid_spacing", "bad_triangles"]
+def texture_at_hits(vertices, faces, uv, texture, tri, loc) -> np.ndarray:
+    """(n, 3) float32 colour of ``texture`` where rays hit a mesh (``tri``, ``loc``: the
+    triangle and point of each first hit, as :meth:`adapt.fit.intersect.TargetIntersector.first_hits`
+    gives them): each hit's texture coordinates by its barycentrics in its triangle, then
+    :func:`sample_texture`. A miss (``tri`` −1) gets some colour: mask it with ``tri >= 0``."""
+    f = np.asarray(faces, np.int64)[np.maximum(tri, 0)]
+    bary = barycentric(np.nan_to_num(loc), np.asarray(vertices, float)[f])
+    st = np.einsum("nk,nkc->nc", bary, np.asarray(uv, float)[f])
+    return sample_texture(np.asarray(texture, np.float32), st)
+
+
+__all__ = ["TargetMesh", "build_target", "write_target", "sample_texture", "texture_at_hits", "DEFAULTS", "grid_spacing",
+           "bad_triangles"]
