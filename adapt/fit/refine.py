@@ -263,6 +263,8 @@ def refine(aligned, faces, target_vertices, target_faces, eye_distance: float, *
                     break
                 grown = folded | (ring @ folded.astype(float) > 0)
                 freed |= grown
+                if not (w[grown] > 0).any():
+                    break  # no correspondence left to drop there: the same system again
                 w = np.where(grown, 0.0, w)
             D = fill(D_new)
     moved = row_norms(D)
