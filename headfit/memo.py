@@ -19,13 +19,16 @@ import numpy as np
 
 
 def content_key(*arrays) -> str:
-    """A hash of the arrays' shapes, dtypes and bytes."""
-    h = hashlib.blake2b(digest_size=16)
+    """A hash of the arrays' shapes, dtypes and bytes.
+
+    SHA-256, which the SHA extensions of current CPUs make about twice as fast as BLAKE2 on the
+    megabytes of a prototype's texture that every head's texture bake keys its caches by."""
+    h = hashlib.sha256()
     for a in arrays:
         a = np.ascontiguousarray(a)
         h.update(f"{a.shape}{a.dtype.str}".encode())
-        h.update(a.tobytes())
-    return h.hexdigest()
+        h.update(memoryview(a))  # the bytes in place, not a copy
+    return h.hexdigest()[:32]
 
 
 #: Every cache made, so that :func:`clear_caches` reaches them all.
