@@ -270,6 +270,7 @@ def test_dark_hair_seen_colours_the_unseen_scalp(proto):
 def test_a_face_only_scan_gets_a_generated_hair_region_with_a_soft_hairline(proto):
     """Nothing of the scalp seen: a generated hair region in a neutral dark brown, whose border
     is a ramp several texels wide (the paint's straight line is sharper)."""
+    from adapt.export import scalp
     from adapt.export import texture as tx
 
     size = (512, 512)
@@ -282,7 +283,7 @@ def test_a_face_only_scan_gets_a_generated_hair_region_with_a_soft_hairline(prot
     covered, seen = _masks(proto, size, scan_uv)
     cap, deep = _painted_hair(proto, size)
     inside = deep & covered & ~seen
-    assert np.linalg.norm(_lab_mean(atlas[inside]) - tx.to_lab(tx.HAIR_TONE)) < 3.0
+    assert np.linalg.norm(_lab_mean(atlas[inside]) - tx.to_lab(scalp.HAIR_TONE)) < 3.0
     c8 = cap.astype(np.uint8)
     near = (cv2.distanceTransform(c8, cv2.DIST_L2, 3) < 10) & (cv2.distanceTransform(1 - c8, cv2.DIST_L2, 3) < 10)
     near &= covered & (cv2.distanceTransform((~seen).astype(np.uint8), cv2.DIST_L2, 3) > 20)
@@ -295,7 +296,7 @@ def test_a_face_only_scan_gets_a_generated_hair_region_with_a_soft_hairline(prot
         return max(dx.max(), dy.max())
 
     paint = cv2.resize(np.asarray(proto.texture, np.float32), size[::-1], interpolation=cv2.INTER_AREA)
-    contrast = abs(float(tx.to_lab(tx.HAIR_TONE)[0] - tx.to_lab(info["skin_tone"])[0]))
+    contrast = abs(float(tx.to_lab(scalp.HAIR_TONE)[0] - tx.to_lab(info["skin_tone"])[0]))
     assert steepest(atlas) < 0.3 * contrast < 0.9 * steepest(paint), (steepest(atlas), steepest(paint), contrast)
 
 
