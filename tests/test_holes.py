@@ -162,6 +162,21 @@ def test_fill_interior_holes_closes_all_but_the_outer_border():
     assert rep3.count == 0 and rep3.skipped == 2 and len(F3) == len(F) and not syn3.any()
 
 
+def test_dense_and_sparse_fairing_agree(monkeypatch):
+    """Small patches are faired with dense algebra, large ones sparse: the same patches."""
+    import adapt.scan.holes as H
+
+    V, F = _sphere_with_holes([([0, 0, 80], 10), ([40, 40, 56], 18)])
+    uv = V[:, :2] / 200 + 0.5
+    dense = fill_interior_holes(V, F, max_diameter=60.0, uv=uv)
+    monkeypatch.setattr(H, "DENSE_MAX", 0)
+    sparse = fill_interior_holes(V, F, max_diameter=60.0, uv=uv)
+    np.testing.assert_array_equal(dense[1], sparse[1])
+    np.testing.assert_allclose(dense[0], sparse[0], atol=1e-9)
+    np.testing.assert_allclose(dense[2], sparse[2], atol=1e-12)
+    assert dense[3].sum() > 50
+
+
 def test_a_hole_beside_the_nose_the_grid_fill_undoes_is_filled_in_3d(tmp_path):
     """A 30 mm dropout on the side of the nose facing a scanner turned 20 degrees: the grid fill's
     patch is steep there and is put back, the 3D fill closes the hole on the skin."""

@@ -14,9 +14,11 @@ surface with matching slope rather than as a flat lid:
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg
 import scipy.sparse as sp
 from scipy import ndimage
 from scipy.sparse.csgraph import connected_components
@@ -194,11 +196,15 @@ def boundary_loops(faces: np.ndarray) -> list[np.ndarray]:
     return loops
 
 
-def _mesh_laplacian(n: int, faces: np.ndarray) -> sp.csr_matrix:
-    """Uniform graph Laplacian of a triangle mesh."""
+def _mesh_laplacian(n: int, faces: np.ndarray, dense: bool = False):
+    """Uniform graph Laplacian of a triangle mesh (sparse CSR, or ``dense`` (n, n))."""
     f = np.asarray(faces)
     i = np.concatenate([f[:, 0], f[:, 1], f[:, 2], f[:, 1], f[:, 2], f[:, 0]])
     j = np.concatenate([f[:, 1], f[:, 2], f[:, 0], f[:, 0], f[:, 1], f[:, 2]])
+    if dense:
+        W = np.zeros((n, n))
+        W[i, j] = 1.0
+        return W - np.diag(W.sum(axis=1))
     W = sp.csr_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
     W.sum_duplicates()
     W.data[:] = 1.0  # duplicates summed: back to adjacency
@@ -371,24 +377,34 @@ def _hole_patch(V, lp, first_new: int, mean_edge: float, existing: set):
     return c + g @ ax, fs, area
 
 
+#: Systems of at most this many vertices (one hole's patch and its ring, as a range scan's
+#: holes are: tens to a few hundred) are faired with dense algebra, where scipy's sparse
+#: set-up would cost more than the solve.
+DENSE_MAX = 600
+
+
 def _fair_new_vertices(V2, F2, synth, uv):
     """Biharmonic fairing of the new vertices (``synth``) with everything else fixed: their
     positions and, when given, their texture coordinates ``uv`` (new rows ignored)."""
-    L = _mesh_laplacian(len(V2), F2).tocsc()
     u = np.flatnonzero(synth)
-    rows = np.unique(sp.csr_matrix(L[:, u]).nonzero()[0])
-    Lr = L[rows]
+    if len(V2) <= DENSE_MAX:
+        L = _mesh_laplacian(len(V2), F2, dense=True)
+        Lr = L[np.flatnonzero(L[:, u].any(axis=1))]
+        Lu = Lr[:, u]
+        solve = functools.partial(scipy.linalg.solve, Lu.T @ Lu, assume_a="pos")
+    else:
+        L = _mesh_laplacian(len(V2), F2).tocsc()
+        Lr = L[np.unique(sp.csr_matrix(L[:, u]).nonzero()[0])]
+        Lu = Lr[:, u]
+        solve = splu_spd((Lu.T @ Lu).tocsc()).solve
     X0 = V2.copy()
     X0[u] = 0
-    Lu = Lr[:, u]
-    A = (Lu.T @ Lu).tocsc()
-    lu = splu_spd(A)
-    V2[u] = lu.solve(np.asarray(Lu.T @ (-(Lr @ X0))))
+    V2[u] = solve(np.asarray(Lu.T @ (-(Lr @ X0))))
     UV2 = None
     if uv is not None:
         U0 = uv
         U0[u] = 0
-        U0[u] = lu.solve(np.asarray(Lu.T @ (-(Lr @ U0))))
+        U0[u] = solve(np.asarray(Lu.T @ (-(Lr @ U0))))
         UV2 = U0
     return V2, UV2
 
@@ -681,8 +697,11 @@ def _fair_patch(V, UV, ring, fs, lp, first_new: int, n_new: int):
     """
     ids = np.unique(np.concatenate([ring.ravel(), lp]))
     n_old = len(ids)
-    remap = {int(v): i for i, v in enumerate(ids)}
-    lf = np.vectorize(lambda v: remap[int(v)] if v < first_new else n_old + int(v) - first_new, otypes=[np.int64])
+    local = np.zeros(first_new, np.int64)
+    local[ids] = np.arange(n_old)
+
+    def lf(f):  # mesh indices -> local: the ring's vertices first, then the new ones
+        return np.where(f < first_new, local[np.minimum(f, first_new - 1)], n_old + f - first_new)
     Floc = np.vstack([lf(ring), lf(fs)])
     Vloc = np.vstack([V[ids], np.repeat(V[lp].mean(axis=0, keepdims=True), n_new, axis=0)])
     synth = np.zeros(n_old + n_new, bool)
