@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 import prototype as proto_mod
+from adapt.export import normalmap
 from adapt.export import outputs
 from adapt.export import texture as tx
 from adapt.fit import local, refine
@@ -275,7 +276,7 @@ def _target_in(target, vertices, scan_to_frame):
 def adapt_target(target, points3d: dict, prototype=None, method: str | None = None, *,
                  texture: bool = True, timings: dict | None = None, warnings: list | None = None,
                  max_distance: float | None = None, profile: bool = True, dense: bool = True,
-                 texture_size: int | None = None, colour_correct: bool = False) -> Head:
+                 texture_size: int | None = None, colour_correct: bool = False, normal_map: bool = True) -> Head:
     """Adapt the prototype to a target mesh F* with lifted landmarks (no files).
 
     Parameters
@@ -295,6 +296,9 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
     colour_correct : bool
         Exposure / white balance of the scan's colour from the sclera or the skin
         (:func:`adapt.export.texture.colour_gain`), reported under ``texture``.
+    normal_map : bool
+        Bake F*'s relief into ``head.normal_map`` (:func:`adapt.export.normalmap.bake`),
+        reported under ``normal_map``.
     profile : bool
         ``rbf`` only: add midline-profile points (:func:`adapt.fit.profile.profile_points`)
         for nose and chin when no click covers them.
@@ -355,8 +359,12 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
         head.texture, tex_info = _bake_texture(proto, glob.alignment, fit, target_frame, target,
                                                texture_size, colour_correct)
     t = _timer(timings, "texture", t)
+    head.normal_map, nm_info = _bake_normal_map(proto, fit, target_frame, target, texture_size) if normal_map \
+        else (None, {"baked": False})
+    t = _timer(timings, "normal_map", t)
 
     head.report = _report(head, glob, fit, target, clicked, method, fit_max_distance, tex_info, warnings)
+    head.report["normal_map"] = nm_info
     return head
 
 
@@ -609,6 +617,17 @@ def _bake_texture(proto, alignment, fit, target_frame, target, texture_size=tx.D
                    confidence=confidence, valid=valid, colour_correct=colour_correct, eyes=masks.get("eye_opening"))
 
 
+def _bake_normal_map(proto, fit, target_frame, target, texture_size):
+    """F*'s relief on the fitted skin (the adaptation frame: mm, F*'s scene the fit cast into)
+    as the atlas's 8-bit tangent-space normal map; ``(map, info)``. Hole fills stay flat."""
+    interior = (getattr(proto, "masks", {}) or {}).get("interior")
+    select = fit.fitted if interior is None else fit.fitted & ~np.asarray(interior, bool)
+    nmap, info = normalmap.bake(fit.vertices, np.asarray(proto.faces, np.int64), proto.uv, target_frame,
+                                (texture_size, texture_size), select=select,
+                                synthetic=getattr(target, "synthetic", None))
+    return normalmap.encode(nmap, (texture_size, texture_size)), {"baked": True, **info}
+
+
 def _report(head, glob: _GlobalStage, fit, target, clicked, method, fit_max_distance, tex_info, warnings) -> dict:
     """The adaptation's part of ``report.json``: counts, residuals at the landmarks (adapted
     prototype landmark against the lifted one, mm) and of the fit, the alignment."""
@@ -646,14 +665,15 @@ def _prototype_label(prototype) -> str:
 
 def adapt_scan(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_landmarks=False,
                method=None, preview: bool = True, texture_size: int | None = None,
-               colour_correct: bool = False) -> dict:
+               colour_correct: bool = False, normal_map: bool = True) -> dict:
     """Adapt the prototype to one scan folder and write ``out_dir`` atomically.
 
     Writes ``head.glb``, ``head.obj`` + ``head.mtl`` + ``head_texture.jpg``, ``rig.json``,
     ``landmarks3d.json``, ``report.json`` and ``preview.png`` (see :mod:`adapt.export.outputs`).
     ``texture_size`` (the atlas side, a power of two 256–8192, default 2048) and
     ``colour_correct`` (exposure / white balance from the sclera or skin, off by default) as
-    :func:`adapt_target` takes them.
+    :func:`adapt_target` takes them, and ``normal_map`` (the scan's relief as
+    ``head_normal.png``, on by default).
 
     Returns
     -------
@@ -666,7 +686,7 @@ def adapt_scan(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_land
         Bad scan, landmarks or prototype; nothing is written then.
     """
     return _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, method, preview,
-                       texture_size, colour_correct)
+                       texture_size, colour_correct, normal_map)
 
 
 def _units_from_eyes(scan, target, pts: dict, warnings: list):
@@ -708,7 +728,7 @@ def skin_tone(scan) -> tuple:
 
 
 def _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, method, preview,
-                texture_size=None, colour_correct=False) -> dict:
+                texture_size=None, colour_correct=False, normal_map=True) -> dict:
     t_start = time.perf_counter()
     timings: dict = {}
     warnings: list = []
@@ -731,7 +751,7 @@ def _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, me
     colourless = str(scan.meta.get("_texture", "")).startswith("none")
     tone = skin_tone(scan) if colourless else None  # a bad scan.json value stops the run before the work
     head = adapt_target(target, pts, proto, method, timings=timings, warnings=warnings, texture=not colourless,
-                        texture_size=texture_size, colour_correct=colour_correct)
+                        texture_size=texture_size, colour_correct=colour_correct, normal_map=normal_map)
     if colourless:
         head.texture = tx.tinted(proto.texture, tone, size=(texture_size, texture_size))
         warnings.append("the mesh scan has no colour: the head has the prototype's skin in the tone "
@@ -742,7 +762,7 @@ def _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, me
                      "auto_landmarks": bool(auto_landmarks), "prototype": _prototype_label(prototype),
                      "method": rep["method"], "units": target.units,
                      "landmark_names": sorted(pts), "texture_size": texture_size,
-                     "colour_correct": bool(colour_correct)}
+                     "colour_correct": bool(colour_correct), "normal_map": bool(normal_map)}
     rep["target"] = jsonable(getattr(target, "report", {}))
     rep["timings"] = timings
     outputs.write_outputs(head, out_dir, units=target.units, timings=timings, t_start=t_start, preview=preview,

@@ -412,3 +412,42 @@ def test_cached_frame_states_match_one_by_one(real):
             R = rotations.quat_to_matrix(nodes["jaw"][1])
             assert np.allclose(R, T["jaw"][:3, :3], atol=1e-7)  # the sqrt formula: ~1e-8
     assert len(cache) < len(frames)  # repeated / jaw-free frames share one evaluation
+
+
+def test_normal_map_gives_normal_texture_and_tangents(head, tmp_path):
+    """A head with a normal map (adapt.export.normalmap): the skin's material names it as its
+    normalTexture (a PNG in the file, the map's texels exactly), the skin primitive has unit
+    TANGENTs with w = ±1 orthogonal to its NORMALs, and the file validates."""
+    import copy
+
+    import cv2
+
+    from adapt.export import normalmap
+
+    h = copy.copy(head)
+    rng = np.random.default_rng(0)
+    n = rng.normal([0, 0, 4], 1, (64, 64, 3)).astype(np.float32)
+    h.normal_map = normalmap.encode(n / np.linalg.norm(n, axis=-1, keepdims=True))
+    p = tmp_path / "nm.glb"
+    gltf.write_glb(h, p, morphs=False, animations=False)
+    g, b = glb_read.read_glb(p)
+    prim = g["meshes"][0]["primitives"][0]
+    mat = g["materials"][prim["material"]]
+    img = g["images"][g["textures"][mat["normalTexture"]["index"]]["source"]]
+    assert img["mimeType"] == "image/png"
+    view = g["bufferViews"][img["bufferView"]]
+    data = bytes(b[view.get("byteOffset", 0):view.get("byteOffset", 0) + view["byteLength"]])
+    np.testing.assert_array_equal(cv2.imdecode(np.frombuffer(data, np.uint8), 1)[..., ::-1], h.normal_map)
+    t = glb_read.read_accessor(g, b, prim["attributes"]["TANGENT"])
+    nrm = glb_read.read_accessor(g, b, prim["attributes"]["NORMAL"])
+    assert t.shape == (len(head.vertices), 4)
+    np.testing.assert_allclose(np.linalg.norm(t[:, :3], axis=1), 1, atol=1e-5)
+    assert np.abs(np.einsum("ij,ij->i", t[:, :3], nrm)).max() < 1e-4
+    assert set(np.unique(t[:, 3])) <= {-1.0, 1.0}
+    # without a map: neither
+    gltf.write_glb(head, tmp_path / "plain.glb", morphs=False, animations=False)
+    g2, _ = glb_read.read_glb(tmp_path / "plain.glb")
+    assert "TANGENT" not in g2["meshes"][0]["primitives"][0]["attributes"]
+    assert all("normalTexture" not in m for m in g2["materials"])
+    rep, = validate(p)
+    assert rep["errors"] == 0 and rep["warnings"] == 0, rep

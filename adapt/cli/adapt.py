@@ -1,5 +1,7 @@
 """``headfit adapt``: adapt the prototype head to one scan folder."""
 
+import argparse
+
 HELP = "adapt the prototype head to one scan folder"
 
 
@@ -24,6 +26,9 @@ def register(sub):
     p.add_argument("--colour-correct", action="store_true",
                    help="correct the scan colour's exposure and white balance from the sclera (eyes open "
                         "and seen) or the skin, for dim sensors; off by default, reported in report.json")
+    p.add_argument("--normal-map", action=argparse.BooleanOptionalAction, default=True,
+                   help="bake the scan mesh's relief (creases, folds, wrinkles) into head_normal.png, the "
+                        "glb's normalTexture and the MTL (default: on); reported in report.json")
     p.add_argument("--no-preview", action="store_true", help="skip preview.png (faster)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     return p
@@ -53,7 +58,8 @@ def run(args) -> int:
         with collector_paused():  # this process is ours: see headfit.collector
             rep = adapt_scan(args.scan, args.output, prototype=args.prototype, landmarks_file=args.landmarks_file,
                              auto_landmarks=args.auto_landmarks, method=args.method, preview=not args.no_preview,
-                             texture_size=args.texture_size, colour_correct=args.colour_correct)
+                             texture_size=args.texture_size, colour_correct=args.colour_correct,
+                             normal_map=args.normal_map)
     finally:
         if args.auto_landmarks:
             from landmarks import auto

@@ -14,6 +14,8 @@ Layout of the file (metres, +Y up, looking along +Z — the head frame scaled by
   AU and ARKit targets are the *whole* skin deformation of their controls at weight 1,
   including the jaw's share, so a morph-only client (ARKit-driven engines, Blender shape keys)
   opens the mouth with ``jawOpen``. Target names are in ``mesh.extras.targetNames``.
+  With ``head.normal_map`` (:mod:`adapt.export.normalmap`) the skin's material has a
+  ``normalTexture`` (PNG, linear) and the primitive the ``TANGENT`` frame it was baked in.
 * the parts that move carry targets of the same names (``RigExport.part_targets``): the lower
   teeth every AU/ARKit shape that moves the jaw, each eyeball its ``eyeLook*`` (the rotation
   baked) and gaze AUs, the mouth socket (skull-held, its floor following the jaw by
@@ -50,6 +52,7 @@ from adapt.export.clips import (ARKIT_DEMO_KEYS, FrameTable, clip_track, demo_ke
 from adapt.export.glb import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, FLOAT, MM_TO_M, UBYTE, UINT, GlbBuilder, mat4
 from adapt.export.glb_read import read_glb_summary, summarize
 from adapt.export.morphs import NormalDeltas, first_duplicates, moved_rows_each, target_rows
+from adapt.export import normalmap
 from adapt.export.png import skin_jpeg, texture_png
 from adapt.export.rig_targets import RigExport, part_centroid, rig_controls, rig_export
 from headfit.atomic import MARK, write_bytes
@@ -68,15 +71,16 @@ _QUAT_TOL = 1e-08 + 1e-05 * np.abs(_QUAT_ID)  # np.isclose's default atol and rt
 def build_glb(head, morphs: bool = True, animations: bool = True, sparse: bool = True,
               eps: float = 1e-7, fps: float = 30.0, rx: RigExport | None = None,
               expressions: dict | None = None, normal_morphs: bool = True,
-              texture_image: bytes | None = None) -> bytes:
+              texture_image: bytes | None = None, normal_image: bytes | None = None) -> bytes:
     """The GLB bytes of ``head`` (see the module docstring for the layout).
 
     ``expressions`` (name → control weights) replaces :data:`prototype.facs.EXPRESSIONS`;
     ``normal_morphs`` adds NORMAL deltas to the targets (viewers shade the deformed skin);
     ``texture_image``: :func:`adapt.export.png.skin_jpeg` of ``head.texture`` when the caller
-    has it.
+    has it; ``normal_image``: the PNG of ``head.normal_map`` likewise.
     """
-    return _build(head, morphs, animations, sparse, eps, fps, rx, expressions, normal_morphs, texture_image).glb()
+    return _build(head, morphs, animations, sparse, eps, fps, rx, expressions, normal_morphs, texture_image,
+                  normal_image).glb()
 
 
 def write_glb(head, path, morphs: bool = True, animations: bool = True, sparse: bool = True,
@@ -111,11 +115,11 @@ def write_glb(head, path, morphs: bool = True, animations: bool = True, sparse: 
 def _build(head, morphs: bool = True, animations: bool = True, sparse: bool = True,
            eps: float = 1e-7, fps: float = 30.0, rx: RigExport | None = None,
            expressions: dict | None = None, normal_morphs: bool = True,
-           texture_image: bytes | None = None) -> GlbBuilder:
+           texture_image: bytes | None = None, normal_image: bytes | None = None) -> GlbBuilder:
     """:func:`build_glb` up to the GLB bytes: the filled :class:`adapt.export.glb.GlbBuilder`."""
     b = _new_document(head)
     bound, rx = _rig_export_for(head, morphs, animations, rx, expressions)
-    skin_node, skinned, n_sparse = _skin(b, head, rx, sparse, eps, normal_morphs, texture_image)
+    skin_node, skinned, n_sparse = _skin(b, head, rx, sparse, eps, normal_morphs, texture_image, normal_image)
     holders, pivots_m, part_nodes = _skeleton(b, head, rx, skin_node, skinned, (sparse, eps, normal_morphs))
     if animations and bound is not None:
         _clips(b, head, bound, rx, fps, skin_node, holders, part_nodes)
@@ -193,13 +197,29 @@ def _primitive(b: GlbBuilder, v_m, faces, uv, mat, normals=True) -> dict:
     return {"attributes": attrs, "indices": idx, "material": mat, "mode": 4}
 
 
+def _normal_texture(b: GlbBuilder, mat: int, prim: dict, head, nmap, data=None) -> None:
+    """The skin's tangent-space normal map (:mod:`adapt.export.normalmap`): the material's
+    ``normalTexture`` (PNG, linear) and the primitive's ``TANGENT``, the very frame the map was
+    baked in (without it, the glTF 2.0 spec has clients make MikkTSpace tangents of their own)."""
+    g = b.g
+    if not g["samplers"]:
+        g["samplers"].append({"magFilter": 9729, "minFilter": 9987, "wrapS": 33071, "wrapT": 33071})
+    data = normalmap.normal_png(nmap) if data is None else data
+    g["images"].append({"bufferView": b.view(data), "mimeType": "image/png", "name": "skin_normal"})
+    g["textures"].append({"sampler": 0, "source": len(g["images"]) - 1})
+    g["materials"][mat]["normalTexture"] = {"index": len(g["textures"]) - 1}
+    tang = normalmap.tangents(np.asarray(head.vertices, float), head.faces, head.uv).astype(np.float32)
+    prim["attributes"]["TANGENT"] = b.accessor(tang, FLOAT, "VEC4", ARRAY_BUFFER)
+
+
 def _node(b: GlbBuilder, **kw) -> int:
     """A node with the given properties (None ones left out); returns its index."""
     b.g["nodes"].append({k: v for k, v in kw.items() if v is not None})
     return len(b.g["nodes"]) - 1
 
 
-def _skin(b: GlbBuilder, head, rx: RigExport, sparse, eps, normal_morphs, image) -> tuple[int, bool, int]:
+def _skin(b: GlbBuilder, head, rx: RigExport, sparse, eps, normal_morphs, image,
+          normal_image=None) -> tuple[int, bool, int]:
     """The skin mesh and its node: textured, with the morph targets and the jaw's skinning.
 
     Returns ``(skin node, skinned, number of sparse targets)``.
@@ -208,6 +228,9 @@ def _skin(b: GlbBuilder, head, rx: RigExport, sparse, eps, normal_morphs, image)
     has_uv = head.uv is not None and np.ndim(head.uv) == 2 and len(head.uv) == len(rest)
     skin_mat = _material(b, "skin", (0.82, 0.66, 0.58), head.texture if has_uv else None, data=image, encode=skin_jpeg)
     prim = _primitive(b, rest * MM_TO_M, head.faces, head.uv, skin_mat)
+    nmap = getattr(head, "normal_map", None)
+    if has_uv and nmap is not None:
+        _normal_texture(b, skin_mat, prim, head, nmap, normal_image)
     n_sparse = 0
     if rx.names:
         prim["targets"], n_sparse = _morph_targets(b, rest, head.faces, rx.target_deltas, sparse, eps, normal_morphs)

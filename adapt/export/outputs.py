@@ -4,6 +4,8 @@
 
 ``head.glb``          glTF 2.0 binary: textured skin, eyes and teeth, metres, +Y up, looking +Z
 ``head.obj``/``head.mtl``/``head_texture.jpg``  the same head for tools without glTF (mm)
+``head_normal.png``   the scan's relief as a tangent-space normal map (8-bit, linear; the glb's
+                      ``normalTexture``, the MTL's ``norm``/``bump``), when it was baked
 ``rig.json``          the adapted rig (``format``/``version`` of :mod:`prototype.rig`) plus its
                       points evaluated on the adapted skin (head frame, mm)
 ``landmarks3d.json``  ``{"units", "frame": "scan", "points": {name: [x, y, z]}}``: every
@@ -20,6 +22,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from adapt.export import normalmap
 from adapt.export.gltf import write_glb
 from adapt.export.png import image_png, skin_jpeg
 from headfit.atomic import MARK, output_dir, write_bytes, write_json, write_text
@@ -50,14 +53,26 @@ def _cached_rows(fmt, arr, rows):
     return _TEXT.get((fmt, content_key(arr)), lambda: rows(fmt, np.asarray(arr)))
 
 
-def write_obj(head, folder, stem: str = "head", texture_image: bytes | None = None) -> list[str]:
-    """``head.obj`` + ``head.mtl`` (+ ``head_texture.jpg``): skin with the atlas, parts as objects.
+def units_comment(units: str | None = None) -> str:
+    """The OBJ/MTL header line that says the file's units (the head frame is always mm; the
+    scan's own units when the writer knows them)."""
+    return f"# units: millimetres (scan units {units or 'unknown'}; glb: metres)"
+
+
+def write_obj(head, folder, stem: str = "head", texture_image: bytes | None = None, units: str | None = None,
+              normal_image: bytes | None = None) -> list[str]:
+    """``head.obj`` + ``head.mtl`` (+ ``head_texture.jpg``, ``head_normal.png``): skin with the
+    atlas, parts as objects.
 
     ``texture_image``: the JPEG bytes of ``head.texture`` when the caller has them (the glb's,
-    :func:`adapt.export.png.skin_jpeg`)."""
+    :func:`adapt.export.png.skin_jpeg`); ``normal_image`` likewise the PNG of
+    ``head.normal_map`` (:func:`adapt.export.normalmap.normal_png`); ``units``: the scan's
+    units, for the header comments (default: ``head.report["inputs"]["units"]``)."""
     folder = Path(folder)
-    lines = [f"# {MARK}: an adapted head (head frame: +y up, looking +z, millimetres)", f"mtllib {stem}.mtl"]
-    mtl = [f"# {MARK}"]
+    units = units or (head.report.get("inputs") or {}).get("units")
+    lines = [f"# {MARK}: an adapted head (head frame: +y up, looking +z, millimetres)", units_comment(units),
+             f"mtllib {stem}.mtl"]
+    mtl = [f"# {MARK}", units_comment(units)]
     files = [f"{stem}.obj", f"{stem}.mtl"]
     tex = head.texture
     mtl += ["newmtl skin", "Ka 0 0 0", "Kd 1 1 1", "Ks 0.05 0.05 0.05", "Ns 20", "illum 2"]
@@ -67,6 +82,13 @@ def write_obj(head, folder, stem: str = "head", texture_image: bytes | None = No
         # (skin_jpeg marks them, so a rerun may replace the file)
         write_bytes(folder / f"{stem}_texture.jpg", skin_jpeg(tex) if texture_image is None else texture_image)
         files.append(f"{stem}_texture.jpg")
+    nmap = getattr(head, "normal_map", None)
+    if nmap is not None and head.uv is not None:
+        # a tangent-space normal map: "norm" (the Wavefront extension three.js and tinyobjloader
+        # read), "bump" (what Blender's importer makes a Normal Map node of)
+        mtl += [f"norm {stem}_normal.png", f"bump {stem}_normal.png"]
+        write_bytes(folder / f"{stem}_normal.png", normalmap.normal_png(nmap) if normal_image is None else normal_image)
+        files.append(f"{stem}_normal.png")
     off = 0
     out = []
 
@@ -89,7 +111,7 @@ def write_obj(head, folder, stem: str = "head", texture_image: bytes | None = No
             out.append(_cached_rows("f %d %d %d", F, rows))
         off += len(V)
 
-    block("skin", head.vertices, head.faces, head.uv if tex is not None else None)
+    block("skin", head.vertices, head.faces, head.uv if tex is not None or nmap is not None else None)
     # Parts carry no UVs in the OBJ: keep the vt index space aligned by writing them last with
     # plain "f a b c" faces (vt indices are never referenced for them).
     for name, p in head.parts.items():
@@ -160,9 +182,9 @@ def preview_image(head, size: int = 256) -> np.ndarray:
     return contact_sheet(images, labels, cols=len(images))
 
 
-def _glb(head, path, texture_image=None) -> str:
+def _glb(head, path, texture_image=None, normal_image=None) -> str:
     """Write ``head.glb`` (:func:`adapt.export.gltf.write_glb`); returns the writer's name for the report."""
-    write_glb(head, path, texture_image=texture_image)
+    write_glb(head, path, texture_image=texture_image, normal_image=normal_image)
     return "adapt.export.gltf"
 
 
@@ -186,10 +208,12 @@ def write_outputs(head, out_dir, units: str = "mm", timings: dict | None = None,
         jpg = None
         if head.texture is not None:
             jpg = skin_jpeg(head.texture)
-        rep["glb_writer"] = _glb(head, tmp / "head.glb", jpg)
+        nmap = getattr(head, "normal_map", None)  # and one PNG of the normal map
+        npng = normalmap.normal_png(nmap) if nmap is not None else None
+        rep["glb_writer"] = _glb(head, tmp / "head.glb", jpg, npng)
         timings["glb"] = time.perf_counter() - t
         t = time.perf_counter()
-        files += write_obj(head, tmp, texture_image=jpg)
+        files += write_obj(head, tmp, texture_image=jpg, units=units, normal_image=npng)
         # numpy values converted as met rather than by a copy of the tree
         write_json(tmp / "rig.json", rig_json(head), indent=None, default=json_default)
         write_json(tmp / "landmarks3d.json", landmarks_in_scan(head, units))
