@@ -181,22 +181,39 @@ def mouth_socket(n_u=18, n_v=10):
     return V, F
 
 
-def eye_texture(size=128):
-    """Sclera, iris (grey-brown, darker limbus) and black pupil in the eyeball UVs."""
+def eye_texture(size=512):
+    """Sclera, iris and pupil in the eyeball UVs (polar round the gaze: texture radius
+    ``0.5 * angle / EYE_BACK``), RGB in [0, 1].
+
+    The iris is grey-brown with the structure an eye shows at a glance: radial fibres (sums of
+    angular waves whose phase drifts with the radius, from a fixed seed), a lighter collarette
+    ring a third of the way out, a dark limbal ring at its edge; the pupil is black; the sclera
+    off-white, a little darker towards the back. Every edge is antialiased over one texel.
+    """
     yy, xx = np.mgrid[0:size, 0:size]
     u = (xx + 0.5) / size
     v = 1.0 - (yy + 0.5) / size
     r = np.hypot(u - 0.5, v - 0.5) / 0.5 * EYE_BACK          # polar angle on the ball
-    img = np.empty((size, size, 3), np.float32)
-    img[:] = (0.93, 0.91, 0.88)
-    iris = r < IRIS_ANGLE
     ang = np.arctan2(v - 0.5, u - 0.5)
-    streak = 0.06 * np.sin(ang * 23.0)
-    t = np.clip(r / IRIS_ANGLE, 0, 1)
-    col = np.stack([0.36 + streak - 0.15 * t, 0.27 + streak - 0.12 * t, 0.18 - 0.06 * t], -1)
-    img[iris] = col[iris]
-    img[r < PUPIL_ANGLE] = (0.03, 0.03, 0.03)
-    return np.clip(img, 0, 1)
+    texel = EYE_BACK / (0.5 * size)                           # one texel, as an angle
+
+    def inside(edge):  # 1 inside the angle ``edge``, 0 outside, a one-texel ramp between
+        return np.clip((edge - r) / texel + 0.5, 0.0, 1.0)[..., None]
+
+    sclera = np.array([0.93, 0.91, 0.88], np.float32) - 0.06 * np.clip(r / EYE_BACK, 0, 1)[..., None]
+    t = np.clip((r - PUPIL_ANGLE) / (IRIS_ANGLE - PUPIL_ANGLE), 0, 1)  # 0 at the pupil, 1 at the limbus
+    rng = np.random.default_rng(7)
+    fibres = np.zeros_like(r)
+    for k, a in zip(np.concatenate([rng.integers(5, 15, 3), rng.integers(20, 90, 6)]),
+                    np.concatenate([rng.uniform(0.05, 0.09, 3), rng.uniform(0.02, 0.05, 6)])):
+        fibres += a * np.sin(k * ang + rng.uniform(0, 2 * np.pi) + 3.0 * t * rng.uniform(-1, 1))
+    collarette = 0.12 * np.exp(-((t - 0.3) / 0.07) ** 2)
+    limbus = np.clip((t - 0.82) / 0.18, 0, 1) ** 1.5
+    base = np.array([0.36, 0.27, 0.18], np.float32)
+    iris = (base * (1.0 + fibres + collarette - 0.25 * t)[..., None]) * (1.0 - 0.55 * limbus)[..., None]
+    img = sclera + inside(IRIS_ANGLE) * (iris - sclera)
+    img = img + inside(PUPIL_ANGLE) * (np.array([0.03, 0.03, 0.03]) - img)
+    return np.clip(img, 0, 1).astype(np.float32)
 
 
 def skin_texture(uv, faces, vertices, masks, size=512):
