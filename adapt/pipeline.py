@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 import prototype as proto_mod
-from adapt.export import normalmap
+from adapt.export import eyes, normalmap
 from adapt.export import outputs
 from adapt.export import texture as tx
 from adapt.fit import local, refine
@@ -358,6 +358,8 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
     if texture and getattr(target, "texture", None) is not None:
         head.texture, tex_info = _bake_texture(proto, glob.alignment, fit, target_frame, target,
                                                texture_size, colour_correct)
+        head.parts, tex_info["iris"] = eyes.paint_irises(head.parts, np.linalg.inv(glob.alignment.frame_to_head),
+                                                         target_frame, target, tex_info["skin_tone"])
     t = _timer(timings, "texture", t)
     head.normal_map, nm_info = _bake_normal_map(proto, fit, target_frame, target, texture_size) if normal_map \
         else (None, {"baked": False})
