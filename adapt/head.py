@@ -60,6 +60,8 @@ class Head:
         The scan's reflectance that ``scan_uv`` points into.
     fitted : (N,) bool or None
         Skin vertices constrained to the scan by local adaptation (None for the prototype).
+    normal_map : (H, W, 3) uint8 or None
+        The scan's relief as a tangent-space normal map in the atlas (:mod:`adapt.export.normalmap`).
     binding : prototype.rig.BoundRig or None
         ``rig`` bound to ``vertices`` and ``faces``, when whoever made the head has it (the
         pipeline binds while refitting the eyes). Used only while it is the binding of this very
@@ -82,6 +84,7 @@ class Head:
     scan_uv: np.ndarray | None = None
     scan_texture: np.ndarray | None = None
     fitted: np.ndarray | None = None
+    normal_map: np.ndarray | None = None
     binding: object = field(default=None, compare=False, repr=False)
 
     @classmethod

@@ -9,8 +9,8 @@ from headfit.errors import HeadfitError
 
 from test_pipeline import _simulated, standin  # noqa: E402  (same folder; pytest puts it on sys.path)
 
-FILES = {"head.glb", "head.obj", "head.mtl", "head_texture.jpg", "rig.json", "landmarks3d.json", "report.json",
-         "preview.png"}
+FILES = {"head.glb", "head.obj", "head.mtl", "head_texture.jpg", "head_normal.png", "rig.json", "landmarks3d.json",
+         "report.json", "preview.png"}
 
 
 @pytest.fixture(scope="module")
