@@ -236,6 +236,19 @@ def test_prototype_head_validates(tmp_path):
         assert rep["errors"] == 0, rep["messages"]
 
 
+def test_the_eyeballs_share_one_image_and_are_glossy(tmp_path):
+    h = prototype_head()
+    if h is None:
+        pytest.skip("prototype.load_default() not available yet")
+    gltf.write_glb(h, tmp_path / "p.glb")
+    g, _ = glb_read.parse_glb((tmp_path / "p.glb").read_bytes())
+    mats = {m["name"]: m["pbrMetallicRoughness"] for m in g["materials"]}
+    tex = {mats[n]["baseColorTexture"]["index"] for n in ("eye_L", "eye_R")}
+    assert len(tex) == 1  # one texture, one image in the file
+    assert len(g["images"]) == len({t["source"] for t in g["textures"]})
+    assert mats["eye_L"]["roughnessFactor"] < 0.15 < mats["skin"]["roughnessFactor"]
+
+
 # ---------------------------------------------------------------- the real rig (prototype.rig)
 
 @pytest.fixture(scope="module")

@@ -31,6 +31,7 @@ class GlbBuilder:
         self.bin = io.BytesIO()
         self.g = {"asset": {"version": "2.0", "generator": "headfit"}, "buffers": [],
                   "bufferViews": [], "accessors": []}
+        self._textures: dict[bytes, int] = {}  # encoded image -> its texture (see texture())
 
     @classmethod
     def from_glb(cls, g: dict, bin_: bytes) -> "GlbBuilder":
@@ -53,6 +54,23 @@ class GlbBuilder:
         self.bin.write(data)
         self.g["bufferViews"].append(bv)
         return len(self.g["bufferViews"]) - 1
+
+    def texture(self, data: bytes, name: str) -> int:
+        """The index of a texture of the encoded image ``data`` (PNG or JPEG, told by its first
+        bytes), bilinear with mipmaps, clamped; the same bytes again give the same texture (the
+        eyeballs share their iris: one image in the file)."""
+        if data in self._textures:
+            return self._textures[data]
+        g = self.g
+        for key in ("samplers", "images", "textures"):
+            g.setdefault(key, [])
+        if not g["samplers"]:
+            g["samplers"].append({"magFilter": 9729, "minFilter": 9987, "wrapS": 33071, "wrapT": 33071})
+        mime = "image/jpeg" if data[:2] == b"\xff\xd8" else "image/png"
+        g["images"].append({"bufferView": self.view(data), "mimeType": mime, "name": name})
+        g["textures"].append({"sampler": 0, "source": len(g["images"]) - 1})
+        self._textures[data] = len(g["textures"]) - 1
+        return self._textures[data]
 
     def accessor(self, arr, ctype=FLOAT, atype=None, target=None, minmax=False, normalized=False) -> int:
         """Append ``arr`` as a dense accessor of component type ``ctype``; returns its index.

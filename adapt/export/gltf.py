@@ -163,6 +163,13 @@ def _rig_export_for(head, morphs: bool, animations: bool, rx: RigExport | None, 
     return bound, rx
 
 
+#: PBR roughness of the parts, by part name or attachment: the eyeballs are wet (the cornea's
+#: and the tear film's highlight is small and sharp), enamel has a soft gloss, the tongue is
+#: moist; anything else 0.5.
+PART_ROUGHNESS = {"eye_L": 0.08, "eye_R": 0.08, "teeth_upper": 0.3, "teeth_lower": 0.3, "tongue": 0.4,
+                  "mouth_socket": 0.6}
+
+
 def _material(b: GlbBuilder, name, color=(0.8, 0.8, 0.8), tex=None, rough=0.6, data=None, encode=texture_png) -> int:
     """A PBR material, textured with ``tex``: its encoded bytes ``data`` when the caller has
     them (PNG or JPEG, told by their first bytes), else ``encode(tex)``."""
@@ -171,13 +178,8 @@ def _material(b: GlbBuilder, name, color=(0.8, 0.8, 0.8), tex=None, rough=0.6, d
         "baseColorFactor": [float(c) for c in (list(color)[:3] + [1.0])],
         "metallicFactor": 0.0, "roughnessFactor": rough}}
     if tex is not None:
-        if not g["samplers"]:
-            g["samplers"].append({"magFilter": 9729, "minFilter": 9987, "wrapS": 33071, "wrapT": 33071})
         data = encode(tex) if data is None else data
-        mime = "image/jpeg" if data[:2] == b"\xff\xd8" else "image/png"
-        g["images"].append({"bufferView": b.view(data), "mimeType": mime, "name": f"{name}_texture"})
-        g["textures"].append({"sampler": 0, "source": len(g["images"]) - 1})
-        m["pbrMetallicRoughness"]["baseColorTexture"] = {"index": len(g["textures"]) - 1}
+        m["pbrMetallicRoughness"]["baseColorTexture"] = {"index": b.texture(data, f"{name}_texture")}
         m["pbrMetallicRoughness"]["baseColorFactor"] = [1.0, 1.0, 1.0, 1.0]
     g["materials"].append(m)
     return len(g["materials"]) - 1
@@ -201,13 +203,8 @@ def _normal_texture(b: GlbBuilder, mat: int, prim: dict, head, nmap, data=None) 
     """The skin's tangent-space normal map (:mod:`adapt.export.normalmap`): the material's
     ``normalTexture`` (PNG, linear) and the primitive's ``TANGENT``, the very frame the map was
     baked in (without it, the glTF 2.0 spec has clients make MikkTSpace tangents of their own)."""
-    g = b.g
-    if not g["samplers"]:
-        g["samplers"].append({"magFilter": 9729, "minFilter": 9987, "wrapS": 33071, "wrapT": 33071})
     data = normalmap.normal_png(nmap) if data is None else data
-    g["images"].append({"bufferView": b.view(data), "mimeType": "image/png", "name": "skin_normal"})
-    g["textures"].append({"sampler": 0, "source": len(g["images"]) - 1})
-    g["materials"][mat]["normalTexture"] = {"index": len(g["textures"]) - 1}
+    b.g["materials"][mat]["normalTexture"] = {"index": b.texture(data, "skin_normal")}
     tang = normalmap.tangents(np.asarray(head.vertices, float), head.faces, head.uv).astype(np.float32)
     prim["attributes"]["TANGENT"] = b.accessor(tang, FLOAT, "VEC4", ARRAY_BUFFER)
 
@@ -331,7 +328,7 @@ def _part(b: GlbBuilder, name, p, holders: dict, pivots_m: dict, targets=(), mor
     origin = pivots_m.get(attach, np.zeros(3)) if attach != "skull" else np.zeros(3)
     tex = getattr(p, "texture", None)
     mat = _material(b, name, p.color or (0.9, 0.9, 0.9), tex if p.uv is not None else None,
-                    rough=0.25 if attach.startswith("eye") else 0.5)
+                    rough=PART_ROUGHNESS.get(name, PART_ROUGHNESS.get(attach, 0.5)))
     pv = np.asarray(p.vertices, float) * MM_TO_M - origin
     uv = np.asarray(p.uv, float) if (p.uv is not None and tex is not None) else None
     prim = _primitive(b, pv, p.faces, uv, mat)

@@ -15,8 +15,9 @@ import numpy as np
 from headfit.atomic import mark_jpeg
 from headfit.memo import LRU, content_key
 
-#: Images up to this size are small enough to keep the encoding of (the part textures).
-_CACHED_MAX_BYTES = 1 << 20
+#: Images up to this size are small enough to keep the encoding of (the part textures: the
+#: eyeballs' 512² float iris is 3 MB).
+_CACHED_MAX_BYTES = 4 << 20
 _TEXTURE_PNGS = LRU(8)  # content_key of a small image -> its PNG bytes
 
 
