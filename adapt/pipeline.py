@@ -627,7 +627,9 @@ def _bake_normal_map(proto, fit, target_frame, target, texture_size):
     nmap, info = normalmap.bake(fit.vertices, np.asarray(proto.faces, np.int64), proto.uv, target_frame,
                                 (texture_size, texture_size), select=select,
                                 synthetic=getattr(target, "synthetic", None))
-    return normalmap.encode(nmap, (texture_size, texture_size)), {"baked": True, **info}
+    # kept at the bake's size (glTF and MTL maps need not match the colour atlas's): an
+    # upsampled copy holds no more relief, only more bytes to encode and load
+    return normalmap.encode(nmap), {"baked": True, **info}
 
 
 def _report(head, glob: _GlobalStage, fit, target, clicked, method, fit_max_distance, tex_info, warnings) -> dict:

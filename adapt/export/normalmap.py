@@ -23,7 +23,8 @@ only (:data:`DETAIL_MM`). Texels without a trustworthy hit (no scan there, the h
 seam shows.
 
 The bake runs at the size the scan's sampling needs (:func:`work_size`: a texel per scan
-sample, halving the atlas while it still has one) and is upsampled to the atlas size.
+sample, halving the atlas while it still has one); :func:`encode` upsamples it when asked (the
+pipeline keeps the bake's size: an upsampled map holds no more relief).
 
 Examples
 --------
