@@ -60,8 +60,9 @@ def _log(name, prototype):
             f.write(f"{name} {os.getpid()} {id(prototype) if prototype is not None else 0}\n")
 
 
-def fake_job(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_landmarks=False, method=None):
-    """Do what ``behaviour.json`` says, then write a small result folder atomically."""
+def fake_job(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_landmarks=False, method=None, **options):
+    """Do what ``behaviour.json`` says, then write a small result folder atomically (its report
+    names the job function's ``options`` it was given: ``texture_size``, ``normal_map``)."""
     scan_dir, out_dir = Path(scan_dir), Path(out_dir)
     b = json.loads((scan_dir / "behaviour.json").read_text() or "{}")
     _log(scan_dir.name, prototype)
@@ -84,6 +85,7 @@ def fake_job(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_landma
         "residuals": {"landmarks": {"right_eye_outer": 0.4, "left_eye_outer": 0.6, "upper_lip_top": 1.1}},
         "coverage": {"fraction": 0.9},
         "warnings": [],
+        "options": options,
     }
     report.update(b.get("report", {}))
     with output_dir(out_dir) as tmp:

@@ -187,6 +187,23 @@ def test_manifest_resume_skips_finished_and_redoes_changed(mixed, tmp_path, runl
     assert "s01_good" in runs(runlog)
 
 
+def test_adapt_options_reach_the_job_and_its_key(tmp_path, runlog):
+    """--texture-size and --no-normal-map travel to every scan's job function, and results made
+    with other options are not reused."""
+    scans = tmp_path / "scans"
+    make_fake_scan(scans, "a")
+    out = tmp_path / "out"
+    run_batch(scans, out, workers=1, job_fn=FAKE, warm=False, texture_size=512, normal_map=False)
+    rep = json.loads((out / "a" / "report.json").read_text())
+    assert rep["options"] == {"texture_size": 512, "normal_map": False}
+    runlog.unlink()
+    run_batch(scans, out, workers=1, job_fn=FAKE, warm=False, texture_size=512, normal_map=False)
+    assert runs(runlog) == []  # same options: reused
+    run_batch(scans, out, workers=1, job_fn=FAKE, warm=False)
+    assert runs(runlog) == ["a"]  # the defaults: redone
+    assert json.loads((out / "a" / "report.json").read_text())["options"] == {}
+
+
 def test_manifest_journal_replays_and_ignores_a_torn_line(tmp_path):
     out = tmp_path / "out"
     out.mkdir()

@@ -13,7 +13,7 @@ import hashlib
 import importlib.util
 import json
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from adapt.batch.qc import landmarks_look_swapped
@@ -114,7 +114,9 @@ class Job:
     key: str = ""
     clicked_swapped: bool = False
     precheck_error: str = ""  # a problem found before running: recorded as the job's failure
-    texture_size: int | None = None  # the atlas side asked for (None: the job function's default)
+    #: keyword options for the job function (``texture_size``, ``normal_map``), only those asked
+    #: for: the job function's defaults stand for the rest
+    options: dict = field(default_factory=dict)
 
     def payload(self, method=None) -> dict:
         """What a worker needs to run the job (plain strings: it travels to other processes)."""
@@ -125,7 +127,7 @@ class Job:
             "landmarks_file": str(self.landmarks_file) if self.landmarks_file else None,
             "auto_landmarks": self.auto_landmarks,
             "method": method,
-            **({} if self.texture_size is None else {"texture_size": self.texture_size}),
+            "options": dict(self.options),
         }
 
 
@@ -164,12 +166,12 @@ def job_name(job_fn) -> str:
 
 
 def plan_jobs(scans_root, out_root, auto_landmarks=False, prototype=None, method=None, *, job_fn,
-              texture_size=None) -> list[Job]:
+              options=None) -> list[Job]:
     """The jobs for a batch with their keys (no work done).
 
     ``job_fn`` is the job function (or its ``"module:function"`` name) the batch runs; its name
-    is part of every key, so results of another job are never reused; so is ``texture_size``
-    when one is asked for (keys without it stay those of earlier batches).
+    is part of every key, so results of another job are never reused; so are the job function's
+    ``options`` asked for (:attr:`Job.options`; keys without them stay those of earlier batches).
     """
     scans_root, out_root = Path(scans_root).resolve(), Path(out_root).resolve()
     proto = prototype_identity(prototype)
@@ -178,11 +180,10 @@ def plan_jobs(scans_root, out_root, auto_landmarks=False, prototype=None, method
     for folder in find_scans(scans_root, exclude=[out_root]):
         lm = find_landmarks_file(folder)
         auto = bool(auto_landmarks and lm is None)
-        options = {"auto_landmarks": auto, "landmarks": lm.name if lm else None, "method": method, "job": fn_name}
-        if texture_size is not None:
-            options["texture_size"] = int(texture_size)
-        job = Job(folder.name, folder, out_root / folder.name, lm, auto, texture_size=texture_size)
-        job.key = job_key(hash_inputs(folder), proto, options)
+        keyed = {"auto_landmarks": auto, "landmarks": lm.name if lm else None, "method": method, "job": fn_name}
+        asked = dict(options or {})
+        job = Job(folder.name, folder, out_root / folder.name, lm, auto, options=asked)
+        job.key = job_key(hash_inputs(folder), proto, {**keyed, **asked})
         pts = _clicked_points(lm)
         job.clicked_swapped = bool(pts) and landmarks_look_swapped(pts)
         dups = duplicated_landmark_names(lm)

@@ -149,7 +149,7 @@ def run_job(payload: dict, job_fn=None, prototype=None, warm=True) -> dict:
             landmarks_file=payload.get("landmarks_file"),
             auto_landmarks=payload.get("auto_landmarks", False),
             method=payload.get("method"),
-            **({"texture_size": payload["texture_size"]} if payload.get("texture_size") is not None else {}),
+            **payload.get("options", {}),
         )
         out["status"] = OK
         out["report"] = _jsonable(report) if report is not None else _read_report(payload["out_dir"])
@@ -268,6 +268,7 @@ def run_batch(
     report: bool = True,
     timeout: float | None = JOB_TIMEOUT,
     texture_size: int | None = None,
+    normal_map: bool | None = None,
 ) -> BatchResult:
     """Adapt every scan folder under ``scans_root`` into ``out_root/<scan name>/``.
 
@@ -307,6 +308,9 @@ def run_batch(
     texture_size : int, optional
         The atlas side passed to ``job_fn`` as ``texture_size=`` (``headfit batch
         --texture-size``); None: the job function's default, and not passed.
+    normal_map : bool, optional
+        Passed to ``job_fn`` as ``normal_map=`` (``headfit batch --no-normal-map``); None: not
+        passed. Both are part of the results' keys when given.
 
     Returns
     -------
@@ -328,8 +332,9 @@ def run_batch(
     claim_out_root(out_root, scans)
     with lock_out_root(out_root):
         clean_leftovers(out_root)
+        asked = {"texture_size": None if texture_size is None else int(texture_size), "normal_map": normal_map}
         jobs = plan_jobs(scans_root, out_root, auto_landmarks, prototype, method, job_fn=job_fn,
-                         texture_size=texture_size)
+                         options={k: v for k, v in asked.items() if v is not None})
         manifest = Manifest.load(out_root / MANIFEST_NAME)
         manifest.save()  # fold a killed run's journal into the snapshot
         recorder = _Recorder(manifest, progress, thresholds, total=len(jobs))

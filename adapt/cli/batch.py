@@ -57,6 +57,8 @@ def register(sub):
                         "(default 300; 0: no limit; local workers only)")
     p.add_argument("--texture-size", type=int, default=None, metavar="N",
                    help="texture atlas side in texels: a power of two from 256 to 8192 (default 2048)")
+    p.add_argument("--normal-map", action=argparse.BooleanOptionalAction, default=None,
+                   help="bake the scan's relief into a normal map (default: yes; --no-normal-map: none)")
     p.add_argument("--json", action="store_true", help="machine-readable progress: one JSON object per line")
     return p
 
@@ -90,6 +92,7 @@ def run(args) -> int:
         progress=progress,
         **({} if args.timeout is None else {"timeout": args.timeout or None}),
         **({} if args.texture_size is None else {"texture_size": args.texture_size}),
+        **({} if args.normal_map is None else {"normal_map": args.normal_map}),
     )
     return result.exit_code
 
