@@ -14,14 +14,19 @@ plus iBUG 1–68), ``ibug`` (an iBUG-68 file alone: the required points come fro
 the hairline is estimated), ``none`` (the detector's suggestions, ``--auto-landmarks``) and
 ``six+auto`` (the six clicks with the detector supplying the rest: ``--auto-landmarks`` with the
 six in ``landmarks.json``, clicks winning, the detector's points warped onto them). Every
-configuration adapts the same prototype to the same F* from the same lifted points; MeshMonk
-(rigid + pyramid, :func:`common.meshmonk_fit`) registers the same prototype skin after the same
-landmark similarity from the six clicks. Errors: adapted landmark vs. truth, scan frame, mm;
+configuration adapts the same prototype to the same F* from the same lifted points. The peers,
+on the six-click rows, register the same prototype skin onto the same F* after the same landmark
+similarity (:func:`bench_adapt_accuracy.peer_init`): MeshMonk (rigid + pyramid,
+:func:`common.meshmonk_fit`) and trimesh's ``nricp_amberg`` (:func:`common.nricp_fit`, the six
+clicks as its landmark term); their landmarks are read off the registered skin. ``cpu s``: CPU
+seconds of each fit (``time.process_time``: every thread of the process, the landmarks' lifting
+left out). Errors: adapted landmark vs. truth, scan frame, mm;
 ``mean`` over iBUG 18–68 (the issue's measure), regions brows 18–27, nose 28–36, eyes 37–48,
 mouth 49–68, jaw 1–17 (where the truth has them).
 
     python benchmarks/bench_realscans.py [--scans leeperrysmith,fran,demoface]
-        [--configs default,no-dense,no-relief,similarity] [--previews DIR]
+        [--configs default,no-dense,no-relief,similarity] [--peers MeshMonk,nricp_amberg]
+        [--previews DIR] [--out FILE]
 
 Needs ``../shared/data``. Writes ``benchmarks/results/realscans.md``; ``--previews DIR`` also
 writes reflectance | adapted-head sheets there (not into the repository: they carry the scans'
@@ -35,6 +40,7 @@ import json
 import shutil
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -57,6 +63,9 @@ CONFIGS = {"default": {}, "no-dense": {"dense": False}, "no-relief": {"profile":
            "similarity": {"method": "similarity"}}
 #: (yaw, pitch) of each scan in the independent scanner: a little turned, as people sit
 POSES = {"leeperrysmith": (8.0, 3.0), "fran": (-5.0, -2.0), "demoface": (6.0, 2.0)}
+#: the peers run on the six clicks: (target, points, proto) -> bench_adapt_accuracy.Fit
+PEERS = {"MeshMonk": lambda target, points, proto: B.run_meshmonk(target, points, proto),
+         "nricp_amberg": lambda target, points, proto: B.run_nricp(target, points, proto, SIX)}
 
 
 def truth_of(scan: R.RealScan) -> dict:
@@ -128,18 +137,27 @@ def points_for(folder: Path, target, clicks: str, files: dict, warnings: list):
 
 
 def run_headfit(target, points, proto, kw):
-    """``(landmarks in the scan frame, {"flipped": n, "dense": used})``."""
+    """``(landmarks in the scan frame, {"flipped": n, "dense": used, "cpu s": seconds})``."""
     from adapt.pipeline import adapt_target
 
+    t0 = time.process_time()
     head = adapt_target(target, points, proto, texture=False, **kw)
+    cpu = time.process_time() - t0
     inv = np.linalg.inv(np.asarray(head.scan_to_head, float))
     counts = head.report["counts"]
     used = "refine" in counts and counts["refine"].get("used", True)
     return ({k: C.apply(inv, np.asarray(p, float)[None])[0] for k, p in head.landmarks.items()},
-            {"flipped": int(counts.get("flipped", 0)), "dense": "yes" if used else "no"})
+            {"flipped": int(counts.get("flipped", 0)), "dense": "yes" if used else "no", "cpu s": cpu})
 
 
-def run_case(scan: R.RealScan, scanner: str, root: Path, configs, proto, previews) -> list:
+def run_peer(name, target, points, proto) -> dict:
+    """A peer's landmarks (scan frame) and its CPU seconds, its landmark similarity included."""
+    t0 = time.process_time()
+    fit = PEERS[name](target, points, proto)
+    return {"landmarks": fit.landmarks, "cpu s": time.process_time() - t0}
+
+
+def run_case(scan: R.RealScan, scanner: str, root: Path, configs, proto, previews, peers=tuple(PEERS)) -> list:
     from adapt.scan.folder import load_scan
     from adapt.scan.meshing import build_target
 
@@ -167,12 +185,12 @@ def run_case(scan: R.RealScan, scanner: str, root: Path, configs, proto, preview
             except Exception as e:
                 rows.append({**base, "config": name, "error": f"{type(e).__name__}: {str(e)[:90]}"})
             print(json.dumps(rows[-1]), flush=True)
-        if clicks == "six":
+        for peer in peers if clicks == "six" else ():
             try:
-                fit = B.run_meshmonk(target, points, proto)
-                rows.append({**base, "config": "MeshMonk", **errors(fit.landmarks, truth)})
+                got = run_peer(peer, target, points, proto)
+                rows.append({**base, "config": peer, **errors(got["landmarks"], truth), "cpu s": got["cpu s"]})
             except Exception as e:
-                rows.append({**base, "config": "MeshMonk", "error": f"{type(e).__name__}: {str(e)[:90]}"})
+                rows.append({**base, "config": peer, "error": f"{type(e).__name__}: {str(e)[:90]}"})
             print(json.dumps(rows[-1]), flush=True)
     if previews:
         write_preview(folder, files["six"], Path(previews) / f"{scan.name}_{scanner}.png", root)
@@ -210,7 +228,8 @@ def summarise(rows) -> list:
                        for c in ("mean", *REGIONS)},
                     "worst": max((r["mean"] for r in ok), default=float("nan")),
                     "flipped": sum(r.get("flipped", 0) for r in ok),
-                    "dense used": f"{sum(r.get('dense') == 'yes' for r in ok)}/{len(ok)}" if ok and "dense" in ok[0] else "–"})
+                    "dense used": f"{sum(r.get('dense') == 'yes' for r in ok)}/{len(ok)}" if ok and "dense" in ok[0] else "–",
+                    "cpu s": float(np.mean([r["cpu s"] for r in ok])) if ok else float("nan")})
     return out
 
 
@@ -219,9 +238,14 @@ def main(argv=None) -> int:
     ap.add_argument("--scans", default=",".join(R.NAMES))
     ap.add_argument("--scanners", default="independent,simulate")
     ap.add_argument("--configs", default=",".join(CONFIGS))
+    ap.add_argument("--peers", default=",".join(PEERS),
+                    help="peers run on the six clicks (comma-separated; empty for none)")
     ap.add_argument("--previews", default=None, help="folder for reflectance | head sheets (outside the repo)")
     ap.add_argument("--out", default=str(HERE / "results" / "realscans.md"))
     args = ap.parse_args(argv)
+    unknown = [p for p in args.peers.split(",") if p and p not in PEERS]
+    if unknown:
+        ap.error(f"unknown peer {unknown[0]!r}; known: {', '.join(PEERS)}")
     data = C.require_shared()
     from adapt.pipeline import load_prototype
 
@@ -231,7 +255,8 @@ def main(argv=None) -> int:
         for name in args.scans.split(","):
             scan = R.load(name, data)
             for scanner in args.scanners.split(","):
-                rows += run_case(scan, scanner, Path(tmp), args.configs.split(","), proto, args.previews)
+                rows += run_case(scan, scanner, Path(tmp), args.configs.split(","), proto, args.previews,
+                                 [p for p in args.peers.split(",") if p])
     from landmarks import auto
 
     auto.close()  # MediaPipe's own clean-up at interpreter exit prints a traceback
@@ -241,8 +266,10 @@ def main(argv=None) -> int:
             f"`{cmd.strip()}` · truth: `benchmarks/data/realscan_landmarks/` (how made and how sure: its README)."
             " Errors in mm, scan frame; `mean` over iBUG 18–68, `jaw` 1–17 where annotated. Configs: `default` the"
             " pipeline as shipped; `no-dense` without the dense refinement; `no-relief` without the midline"
-            " relief points; `similarity` the similarity method; MeshMonk rigid + pyramid from the same six"
-            " clicks. `flipped`: turned-over skin triangles of the adapted heads (summed); `dense used`: heads whose"
+            " relief points; `similarity` the similarity method; the peers from the same six clicks, after the"
+            " same landmark similarity: MeshMonk rigid + pyramid, trimesh's `nricp_amberg` with the six as its"
+            " landmark term. `cpu s`: CPU seconds per fit (`time.process_time`). `flipped`: turned-over skin"
+            " triangles of the adapted heads (summed); `dense used`: heads whose"
             " dense refinement was kept (it is dropped when its fit has folds the plain fit has not).\n\n"
             "## Summary (mean over scans and scanners)\n\n" + C.fmt_table(summary)
             + "\n\n## Per scan\n\n" + C.fmt_table(rows) + "\n")
