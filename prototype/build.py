@@ -176,10 +176,11 @@ def build_parts() -> dict:
     for side in ("R", "L"):
         v, f, uv = pparts.eyeball(side)
         parts[f"eye_{side}"] = Part(f"eye_{side}", v, f, uv, (0.93, 0.91, 0.88), f"eye_{side}")
-    v, f = pparts.teeth_row(True)
-    parts["teeth_upper"] = Part("teeth_upper", v, f, None, (0.93, 0.90, 0.80), "skull")
-    v, f = pparts.teeth_row(False)
-    parts["teeth_lower"] = Part("teeth_lower", v, f, None, (0.92, 0.89, 0.79), "jaw")
+    teeth = pparts.teeth_texture()  # one image for both rows
+    v, f, uv = pparts.teeth_row(True)
+    parts["teeth_upper"] = Part("teeth_upper", v, f, uv, (0.93, 0.90, 0.80), "skull", texture=teeth)
+    v, f, uv = pparts.teeth_row(False)
+    parts["teeth_lower"] = Part("teeth_lower", v, f, uv, (0.92, 0.89, 0.79), "jaw", texture=teeth)
     v, f = pparts.tongue()
     parts["tongue"] = Part("tongue", v, f, None, (0.72, 0.38, 0.40), "jaw")
     v, f = pparts.mouth_socket()

@@ -55,44 +55,137 @@ def _arch(half_width, depth, z_front, n=17):
     return x, z, nrm, s
 
 
+#: Mesiodistal crown widths (mm), central incisor to second molar, of one quadrant (upper and
+#: lower; an adult's mean, rounded), scaled along the arch so a row fills it.
+TOOTH_WIDTHS = {True: (8.6, 6.6, 7.6, 7.0, 6.6, 10.0, 9.0), False: (5.4, 5.9, 6.9, 7.0, 7.1, 11.0, 10.5)}
+#: Texture coordinates of the teeth rows' two materials in :func:`teeth_texture`: enamel on
+#: the left half (v from the biting edge, 0, to the gum, 1), gum on the right.
+ENAMEL_U, GUM_U = 0.25, 0.75
+
+
 def teeth_row(upper: bool):
-    """A closed band of crowns following the dental arch behind the lips."""
+    """A row of shaped crowns along the dental arch behind the lips, set in a gum band.
+
+    Each crown is a rounded box (a superellipsoid) as wide as its tooth (:data:`TOOTH_WIDTHS`),
+    its labial face on the arch, thinning towards the biting edge for the incisors and canines;
+    the biting edges follow the mouth slit's curve. A gum band with papillae between the teeth
+    covers the crowns' roots. Returns ``(V, F, uv)``; ``uv`` into :func:`teeth_texture`.
+    """
     ys = pm.Y_STOMION
     if upper:
-        y0, y1, zf, hw = ys - 0.8, ys + 9.0, 15.0, 25.0   # edge shows when the lips part
+        y_edge, y_root, zf, hw = ys - 0.8, ys + 9.0, 15.0, 25.0   # the edge shows when the lips part
     else:
-        y0, y1, zf, hw = ys - 8.5, ys - 1.3, 10.6, 23.0   # behind the upper row (overbite)
-    x, z, nrm, s = _arch(hw, 30.0, zf)
-    follow = pm.mouth_line(x) - pm.Y_STOMION      # the rows follow the slit's curve
-    thick = 4.0 + 5.0 * np.abs(s) ** 2
-    # scallop the biting edge a little per tooth so the row does not read as a plank
-    k = np.linspace(0, 1, len(s))
-    edge = 0.6 * np.abs(np.sin(np.pi * 6 * k))
-    bottom = np.full_like(s, y0) + (edge if upper else -edge) * 0
-    rings = []
-    for yy in (bottom, np.full_like(s, y1)):
-        outer = np.column_stack([x, yy + follow, z])
-        inner = np.column_stack([x - nrm[:, 0] * thick, yy + follow, z - nrm[:, 1] * thick])
-        rings.append((outer, inner))
-    (ob, ib), (ot, it) = rings
-    n = len(s)
-    V = np.concatenate([ob, ot, it, ib])      # 4 rows -> closed tube section (rectangle)
+        y_edge, y_root, zf, hw = ys - 1.3, ys - 8.5, 10.6, 23.0   # behind the upper row (overbite)
+    x, z, nrm, _ = _arch(hw, 30.0, zf, n=201)
+    arc = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x), np.diff(z)))])
+    mid = arc[-1] / 2
+    widths = np.asarray(TOOTH_WIDTHS[upper]) * (0.98 * mid / sum(TOOTH_WIDTHS[upper]))
+    Vs, Fs, UVs, n = [], [], [], 0
+    for side in (-1, 1):
+        edges = mid + side * np.concatenate([[0.0], np.cumsum(widths)])
+        for k in range(len(widths)):
+            t0, t1 = sorted((edges[k], edges[k + 1]))  # along the arch: one winding on both sides
+            V, F, uv = _crown(x, z, nrm, arc, t0, t1, k, y_edge, y_root)
+            Vs.append(V)
+            Fs.append(F + n)
+            UVs.append(uv)
+            n += len(V)
+    V, F, uv = _gum_band(x, z, nrm, arc, mid, widths, y_edge, y_root)
+    Vs.append(V)
+    Fs.append(F + n)
+    UVs.append(uv)
+    return np.concatenate(Vs), np.concatenate(Fs).astype(np.int64), np.concatenate(UVs)
+
+
+def _on_arch(x, z, nrm, arc, t):
+    """Point, outward normal and tangent of the arch at arc length(s) ``t``."""
+    px, pz = np.interp(t, arc, x), np.interp(t, arc, z)
+    nx, nz = np.interp(t, arc, nrm[:, 0]), np.interp(t, arc, nrm[:, 1])
+    ln = np.hypot(nx, nz)
+    nx, nz = nx / ln, nz / ln
+    return px, pz, nx, nz, nz, -nx  # tangent = normal turned a quarter (towards +x on the front)
+
+
+def _crown(x, z, nrm, arc, t0, t1, k, y_edge, y_root, n_u=12, n_v=9):
+    """One crown between arc lengths ``t0`` and ``t1`` (``k``: 0 the central incisor)."""
+    front = k < 3                                   # incisors and canine: blades, edges thin
+    depth = (6.5 if front else 9.5) / 2             # labio-lingual half-thickness at the root
+    h = y_root - y_edge
+    u = np.linspace(-np.pi / 2, np.pi / 2, n_v)     # latitude: biting edge (-) to root (+)
+    w = np.linspace(-np.pi, np.pi, n_u, endpoint=False)
+    U, W = np.meshgrid(u, w, indexing="ij")
+    p = 0.35                                        # superellipse exponent 2/p: a rounded box
+
+    def se(a):
+        return np.sign(a) * np.abs(a) ** p
+
+    ca, sa, cw, sw = se(np.cos(U)), se(np.sin(U)), se(np.cos(W)), se(np.sin(W))
+    along = 0.47 * (t1 - t0) * ca * cw             # mesiodistal, a gap of 3 % between crowns
+    up = 0.5 * sa                                   # 0 mid-crown; -0.5 the edge, +0.5 the root
+    frac = np.clip(up + 0.5, 0, 1)
+    thick = depth * ((0.35 + 0.65 * frac) if front else (0.8 + 0.2 * frac)) * ca * sw
+    tc = 0.5 * (t0 + t1) + along
+    px, pz, nx, nz, tx, tz = _on_arch(x, z, nrm, arc, tc.ravel())
+    off = thick.ravel() - depth                    # the labial face on the arch, inclined inwards to the edge
+    follow = pm.mouth_line(px) - pm.Y_STOMION
+    y = y_edge + (up.ravel() + 0.5) * h + follow
+    V = np.column_stack([px + nx * off, y, pz + nz * off])
+    uv = np.column_stack([np.full(len(V), ENAMEL_U), 0.02 + 0.96 * frac.ravel()])
     F = []
-    for r in range(4):
-        r2 = (r + 1) % 4
-        for i in range(n - 1):
-            a, b = r * n + i, r * n + i + 1
-            c, d = r2 * n + i, r2 * n + i + 1
+    for i in range(n_v - 1):
+        for j in range(n_u):
+            a, b = i * n_u + j, i * n_u + (j + 1) % n_u
+            F += [[a, b, b + n_u], [a, b + n_u, a + n_u]]
+    F = np.array(F, np.int64)
+    # outward when the edge is below the root (the lower row's crowns run the other way up)
+    return V, (F[:, ::-1] if y_root > y_edge else F), uv
+
+
+def _gum_band(x, z, nrm, arc, mid, widths, y_edge, y_root):
+    """The gum over the crowns' roots: a closed band along the arch whose free edge rises over
+    each crown and drops to a papilla between neighbours."""
+    up = 1.0 if y_root > y_edge else -1.0
+    h = abs(y_root - y_edge)
+    t = np.linspace(arc[0] + 0.5, arc[-1] - 0.5, 161)
+    px, pz, nx, nz, _, _ = _on_arch(x, z, nrm, arc, t)
+    bounds = np.sort(np.concatenate([mid - np.cumsum(widths), [mid], mid + np.cumsum(widths)]))
+    seg = np.clip(np.searchsorted(bounds, t) - 1, 0, len(bounds) - 2)
+    phase = (t - bounds[seg]) / (bounds[seg + 1] - bounds[seg])      # 0..1 across each crown
+    free = y_root - up * h * (0.22 + 0.12 * np.sin(np.pi * phase))   # arcs over the crowns
+    follow = pm.mouth_line(px) - pm.Y_STOMION
+    rows = [(free, 0.2), (y_root - up * 0.12 * h, 0.4), (y_root + up * 0.06 * h, 0.0)]  # mm labial of the arch
+    outer = [np.column_stack([px + nx * o, yy + follow, pz + nz * o]) for yy, o in rows]
+    depth = 10.0
+    inner = [np.column_stack([px - nx * depth, yy + follow, pz - nz * depth]) for yy, _ in rows[::-1]]
+    ring = outer + inner                                             # a closed section
+    m = len(t)
+    V = np.concatenate(ring)
+    F = []
+    for r in range(len(ring)):
+        r2 = (r + 1) % len(ring)
+        for i in range(m - 1):
+            a, b, c, d = r * m + i, r * m + i + 1, r2 * m + i, r2 * m + i + 1
             F += [[a, b, d], [a, d, c]]
-    for end in (0, n - 1):
-        q = [r * n + end for r in range(4)]
-        if end == 0:
-            F += [[q[0], q[2], q[1]], [q[0], q[3], q[2]]]
-        else:
-            F += [[q[0], q[1], q[2]], [q[0], q[2], q[3]]]
+    for end in (0, m - 1):  # close the band's ends
+        q = [r * m + end for r in range(len(ring))]
+        F += [[q[0], q[i], q[i + 1]] for i in range(1, len(q) - 1)]
     F = np.array(F, np.int64)
     V, F = _orient_closed(V, F)
-    return V, F
+    uv = np.column_stack([np.full(len(V), GUM_U), np.full(len(V), 0.5)])
+    return V, F, uv
+
+
+def teeth_texture(size: int = 64) -> np.ndarray:
+    """(size, size, 3) float32 for :func:`teeth_row`'s ``uv``: enamel (greyer and more
+    translucent at the biting edge, warmer towards the gum) on the left half, gum on the right."""
+    v = 1.0 - (np.arange(size) + 0.5) / size                       # image rows: v from the top
+    edge, neck = np.array([0.86, 0.87, 0.88]), np.array([0.93, 0.88, 0.76])
+    t = np.clip(v, 0, 1)[:, None]
+    enamel = edge + (neck - edge) * np.sqrt(t)
+    img = np.empty((size, size, 3), np.float32)
+    img[:, : size // 2] = enamel[:, None, :]
+    img[:, size // 2:] = (0.80, 0.46, 0.47)
+    return img
 
 
 def _orient_closed(V, F):

@@ -519,3 +519,25 @@ def test_cylinder_chart_does_not_fold():
     assert det.min() > 0
     a, y = charts.params_of_chart(c[..., 0].ravel(), c[..., 1].ravel())
     assert np.allclose(charts.chart_of(a, y), c.reshape(-1, 2), atol=0.1)   # table resolution
+
+
+def test_teeth_rows_are_shaped_crowns_in_a_gum_band():
+    """Fourteen crowns per row, each its own closed piece of enamel, the gum its own, every
+    texture coordinate on the enamel or the gum half of the teeth texture (issue 19)."""
+    import trimesh
+
+    from prototype import parametric_parts as pparts
+
+    tex = pparts.teeth_texture()
+    enamel, gum = tex[:, : tex.shape[1] // 2], tex[:, tex.shape[1] // 2:]
+    assert enamel.mean() > 0.8 and gum[..., 0].mean() > gum[..., 1].mean() + 0.2  # ivory, pink
+    for upper in (True, False):
+        V, F, uv = pparts.teeth_row(upper)
+        assert set(np.unique(uv[:, 0]).round(2)) == {pparts.ENAMEL_U, pparts.GUM_U}
+        pieces = trimesh.Trimesh(V, F, process=True).split(only_watertight=False)
+        assert len(pieces) == 15, len(pieces)  # 14 crowns and the gum
+        widths = sorted(np.ptp(p.vertices[:, 0]) for p in pieces)[:2]
+        assert widths[0] > 3.0  # no sliver
+        # the row follows the arch: the front crowns are ahead of the molars
+        z_front = V[np.abs(V[:, 0]) < 4, 2].max()
+        assert z_front > V[np.abs(V[:, 0]) > 20, 2].max() + 8
