@@ -1,15 +1,17 @@
-"""Speed of adaptation on one core (issue 5), side by side with MeshMonk.
+"""Speed of adaptation on one core (issues 5, 16, 19), side by side with MeshMonk.
 
 Three figures on the same 200×200 scan (the simulator's ``vivid700`` preset, of an ICT identity
 when ``../shared`` is present, else of the project's synthetic face):
 
 1. ``adapt_scan`` in-process with the default prototype — imports and the scan's simulation
    excluded; the first call and the best of ``--repeat`` calls, with ``report.json``'s per-stage
-   ``timings`` of the best call (target ≤ 0.3 s);
+   ``timings`` of the best call (target :data:`CALL_S`, issues 16 and 19: ≤ 0.5 s); the same
+   calls of the :data:`REFERENCE` commit's tree in the same run tell a slower machine from a
+   slower product;
 2. the cold ``headfit adapt SCAN -o OUT`` command, interpreter start-up and imports included,
    wall-clock around ``subprocess.run`` (target ≤ 2 s);
 3. MeshMonk rigid + ``pyramid_register`` of the same prototype skin onto the same target F*,
-   after the same landmark similarity (target: headfit ≥ 10× faster).
+   after the same landmark similarity (target: headfit ≥ :data:`MESHMONK_X` × faster).
 
 Every measurement runs in a child process pinned to CPU 0 (``os.sched_setaffinity``, and
 ``taskset -c 0`` for the command) with ``OMP_NUM_THREADS=OPENBLAS_NUM_THREADS=MKL_NUM_THREADS=1``.
@@ -39,6 +41,12 @@ HERE = Path(__file__).resolve().parent
 #: report.json stages that write the outputs rather than adapt (glTF, OBJ/JSON files, preview)
 OUTPUT_STAGES = {"glb", "files", "preview", "write", "outputs"}
 ROOT = HERE.parent
+#: The commit whose speed run (2026-12-14) met the targets: timed again in every run, on the same
+#: scan and machine, so that a slower machine is told apart from a slower product.
+REFERENCE = "17160f9"
+#: The targets of issues 16 and 19: the whole in-process call on one core (CPU s), and how many
+#: times faster than MeshMonk on the same skin and target (the cold command's: 2 s)
+CALL_S, MESHMONK_X = 0.5, 5.0
 ONE_CORE = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
             "NUMEXPR_NUM_THREADS": "1", "VECLIB_MAXIMUM_THREADS": "1"}
 
@@ -188,9 +196,14 @@ def worker_meshmonk(scan_dir: str, method: str | None) -> dict:
             "prototype_vertices": int(len(proto.vertices))}
 
 
-def run_child(*args) -> dict:
+def run_child(*args, tree: Path | None = None) -> dict:
+    """This script's worker ``args`` in a child process; with ``tree``, importing headfit from
+    that source tree (an earlier commit's, for the same-run reference)."""
     cmd = [sys.executable, str(Path(__file__).resolve()), *map(str, args)]
-    p = subprocess.run(cmd, env=child_env(), capture_output=True, text=True)
+    env = child_env()
+    if tree is not None:
+        env["PYTHONPATH"] = os.pathsep.join([str(tree), env["PYTHONPATH"]])
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True)
     if p.returncode != 0:
         return {"error": (p.stderr.strip().splitlines() or ["?"])[-1]}
     return json.loads(p.stdout.strip().splitlines()[-1])
@@ -229,6 +242,19 @@ def time_cli(scan_dir: Path, repeat: int, method: str | None) -> dict:
         taskset + [Path(base[0]).name] + base[1:] + ["adapt", "SCAN", "-o", "OUT"])}
 
 
+def reference_run(commit: str, scan: Path, repeat: int, extra) -> dict:
+    """The in-process worker on ``commit``'s tree (``git archive`` into a temporary folder)."""
+    tree = Path(tempfile.mkdtemp(prefix="bench_speed_ref_"))
+    try:
+        arc = subprocess.run(["git", "-C", str(ROOT), "archive", commit], capture_output=True)
+        if arc.returncode != 0:
+            return {"error": f"git archive {commit}: " + arc.stderr.decode(errors="replace").strip()[:80]}
+        subprocess.run(["tar", "-x", "-C", str(tree)], input=arc.stdout, check=True)
+        return run_child("--worker", "inprocess", "--scan", scan, "--repeat", repeat, *extra, tree=tree)
+    finally:
+        shutil.rmtree(tree, ignore_errors=True)
+
+
 # ------------------------------------------------------------------------------------ main
 
 
@@ -237,6 +263,9 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--method", default=None, help="adaptation method (default: the pipeline's)")
     ap.add_argument("--out", default=str(HERE / "results" / "adapt_speed.md"))
+    ap.add_argument("--reference", default=REFERENCE, metavar="COMMIT",
+                    help=f"also time adapt_scan of this commit's tree on the same scan in the same run "
+                         f"(default {REFERENCE}, the last run that met the targets; '' for none)")
     ap.add_argument("--worker", choices=["inprocess", "meshmonk"], help=argparse.SUPPRESS)
     ap.add_argument("--scan", help=argparse.SUPPRESS)
     ap.add_argument("--scan2", help=argparse.SUPPRESS)
@@ -262,6 +291,7 @@ def main(argv=None):
                        "--repeat", args.repeat, *extra)
     cli = time_cli(scan, args.repeat, args.method)
     mm = run_child("--worker", "meshmonk", "--scan", scan, *extra)
+    ref = reference_run(args.reference, scan, args.repeat, extra) if args.reference else {}
     shutil.rmtree(work, ignore_errors=True)
 
     rows = []
@@ -271,8 +301,8 @@ def main(argv=None):
     cpus = inproc.get("calls_cpu_s") or []
     ok = lambda x, lim: "PASS" if x == x and x <= lim else "FAIL"  # noqa: E731 (nan fails)
     rows.append({"measurement": "adapt_scan in-process, best of %d" % args.repeat,
-                 "seconds": best, "cpu_s": min(cpus) if cpus else nan, "target": "≤ 0.30",
-                 "verdict": ok(min(cpus) if cpus else best, 0.3)})
+                 "seconds": best, "cpu_s": min(cpus) if cpus else nan, "target": f"≤ {CALL_S}",
+                 "verdict": ok(min(cpus) if cpus else best, CALL_S)})
     rows.append({"measurement": "adapt_scan in-process, first call", "seconds": first,
                  "cpu_s": cpus[0] if cpus else nan, "target": "", "verdict": ""})
     tb = inproc.get("timings_best") or {}
@@ -285,18 +315,29 @@ def main(argv=None):
     core = adaptation(tb)
     if tb:
         rows.append({"measurement": "  of which adaptation stages (load → texture, no output files)",
-                     "seconds": core, "cpu_s": adaptation(tc) if tc else nan, "target": "(≤ 0.30)",
-                     "verdict": ok(adaptation(tc) if tc else core, 0.3)})
+                     "seconds": core, "cpu_s": adaptation(tc) if tc else nan, "target": f"(≤ {CALL_S})",
+                     "verdict": ok(adaptation(tc) if tc else core, CALL_S)})
     fr = inproc.get("fresh_scan") or {}
     if fr:
         fcore = adaptation(fr.get("timings") or {})
         what = ", ".join(x["source"] for x in srcs)
         rows.append({"measurement": f"adapt_scan in-process, a new scan in the warm process: best of "
                                     f"{fr.get('n', 1)} ({what}; CPU median {fr.get('cpu_median', nan):.2f})",
-                     "seconds": fr["wall_s"], "cpu_s": fr["cpu_s"], "target": "≤ 0.30",
-                     "verdict": ok(fr["cpu_s"], 0.3)})
+                     "seconds": fr["wall_s"], "cpu_s": fr["cpu_s"], "target": f"≤ {CALL_S}",
+                     "verdict": ok(fr["cpu_s"], CALL_S)})
         rows.append({"measurement": "  of which adaptation stages", "seconds": "", "cpu_s": fcore,
-                     "target": "(≤ 0.30)", "verdict": ok(fcore, 0.3)})
+                     "target": f"(≤ {CALL_S})", "verdict": ok(fcore, CALL_S)})
+    if ref.get("calls_cpu_s"):
+        rc = min(ref["calls_cpu_s"])
+        rows.append({"measurement": f"  the same at {args.reference} (same scan, machine and run; "
+                                    f"0.30 s CPU when it was measured on 2026-12-14)",
+                     "seconds": min(ref["calls_s"]), "cpu_s": rc, "target": "", "verdict": ""})
+        if cpus:
+            rows.append({"measurement": f"  this tree / {args.reference}, CPU", "seconds": min(cpus) / rc,
+                         "target": "", "verdict": ""})
+    elif args.reference:
+        rows.append({"measurement": f"  the same at {args.reference}: {ref.get('error', 'not run')}",
+                     "seconds": nan, "target": "", "verdict": ""})
     cl = min(cli["cli_s"]) if cli["cli_s"] else nan
     rows.append({"measurement": "cold `headfit adapt` (imports included), best of %d" % args.repeat,
                  "seconds": cl, "cpu_s": min(cli.get("cli_cpu_s") or [nan]), "target": "≤ 2.0",
@@ -308,10 +349,10 @@ def main(argv=None):
                  "seconds": mms, "target": "", "verdict": ""})
     ratio = mms / best if best == best and best > 0 else float("nan")
     rows.append({"measurement": "speed-up: MeshMonk / adapt_scan (whole, with outputs)",
-                 "seconds": ratio, "target": "≥ 10×", "verdict": ok(-ratio, -10.0)})
+                 "seconds": ratio, "target": f"≥ {MESHMONK_X}×", "verdict": ok(-ratio, -MESHMONK_X)})
     if tb and core > 0:
         rows.append({"measurement": "speed-up: MeshMonk / adaptation stages", "seconds": mms / core,
-                     "target": "(≥ 10×)", "verdict": ok(-mms / core, -10.0)})
+                     "target": f"(≥ {MESHMONK_X}×)", "verdict": ok(-mms / core, -MESHMONK_X)})
     tf = (inproc.get("fresh_scan") or {}).get("timings") or {}
     stages = [{"stage": k, "seconds": float(v), "cpu_s": float(tc.get(k, nan)),
                "new scan, cpu_s": float(tf.get(k, nan))}
