@@ -109,6 +109,17 @@ EYE_CONTROLS = ("gaze_yaw", "gaze_pitch")
 LID_RAISE = 0.35  # AU5: upper lid raised by this fraction of the closing angle
 TIGHTEN_LOWER = 0.35  # AU7: lower lid raised by this fraction of the eye opening
 TIGHTEN_UPPER = 0.12
+#: blink (:meth:`BoundRig._blink_lid`): the lower margin's rise (fraction of the opening's angle)
+#: and slide (head sizes), the lower lid's share's fall-off below the margin (head sizes), the
+#: upper margin's overlap (fraction of its turn), its distance in front of the lower margin and
+#: the corners' zone (head sizes) and shortfall there (fraction)
+BLINK_LOWER = 0.1
+BLINK_MEDIAL = 0.05
+BLINK_REACH = (0.03, 0.15)
+BLINK_OVERLAP = 0.06
+BLINK_RIM = 0.002
+BLINK_TAPER = 0.03
+BLINK_CORNER = 0.1
 
 
 @dataclass
@@ -286,6 +297,90 @@ class BoundRig:
         ax = pl - pr
         self.jaw_axis = ax / np.linalg.norm(ax)  # +x: positive angle moves the chin down
         self.eye_centres = {s: self._eval([e.centre])[0] for s, e in rig.eyes.items()}
+
+    @property
+    def blink(self) -> dict:
+        """Side → :meth:`_blink_lid` of this skin, made on first use (so a binding pickled
+        before it existed blinks too)."""
+        if "_blink" not in self.__dict__:
+            f = self.faces
+            e, cnt = np.unique(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), 1),
+                               axis=0, return_counts=True)
+            rim = np.zeros(len(self.rest), bool)  # the skin's boundary: the eye openings' margins among it
+            rim[e[cnt == 1].ravel()] = True
+            self._blink = {s: self._blink_lid(lid, self.eye_centres[s], rim)
+                           for s, lid in self.rig.eyelids.items() if s in self.eye_centres}
+        return self._blink
+
+    def _blink_lid(self, lid: Eyelid, centre, rim):
+        """``blink`` = 1 on this skin: per upper-lid vertex its angle (radians) and radial push
+        (mm), per lower-lid vertex its rise (radians) and slide towards the nose (mm).
+
+        The stored angles were measured on the skin the rig was placed on; an adapted head's
+        eye opening is taller or shorter (they left a 2-5 mm slit). The margins are the eye
+        opening's boundary (skin edges with one triangle) in the lids' vertex lists. The lower
+        margin rises :data:`BLINK_LOWER` of the opening's angle about the eye centre and slides
+        :data:`BLINK_MEDIAL` towards the nose over the eyeball (ICT-FaceKit's eyeBlink moves the
+        lower lid 1.5-1.9 mm medially, 0.2 mm up); the upper margin turns onto where the lower
+        one ends, :data:`BLINK_OVERLAP` further, and each upper vertex scales its stored angle
+        by the margin's ratio at its x (so it keeps its share: Edge's coefficient, Tanguy
+        section 4). Where the lower margin lies further from the eye centre, the upper lid is
+        carried out to it (:data:`BLINK_RIM` in front) so it closes over it, not behind it.
+        Without a boundary on both lids (a closed skin) the stored angles are kept.
+        """
+        x_ax, y_ax, z_ax = self.frame
+        ui, li = lid.upper_index, lid.lower_index
+        up_m, lo_m = ui[rim[ui]], li[rim[li]]
+        if len(up_m) < 3 or len(lo_m) < 3:
+            return lid.upper_angle, np.zeros(len(ui)), BLINK_LOWER * lid.lower_angle, np.zeros(len(li))
+
+        def polar(idx):  # x across the eye, angle about the x axis, distance from it
+            d = self.rest[idx] - centre
+            return d @ x_ax, np.arctan2(d @ y_ax, d @ z_ax), np.hypot(d @ y_ax, d @ z_ax)
+
+        def along(idx, values, x):  # a margin's values at positions x
+            xs = polar(idx)[0]
+            o = np.argsort(xs)
+            return np.interp(x, xs[o], np.asarray(values, float)[o])
+
+        (xu, phu, ru), (xl, phl, rl) = polar(up_m), polar(lo_m)
+        x_up, x_lo = polar(ui)[0], polar(li)[0]
+        stored = dict(zip(ui.tolist(), lid.upper_angle))
+        s_m = np.array([stored[i] for i in up_m])
+
+        def slide_at(x):
+            # most in the middle, across the front of the eyeball; nothing at the corners,
+            # which the canthal tendons hold (a uniform slide folded the lid at the inner one)
+            t = np.clip((x - xl.min()) / max(np.ptp(xl), 1e-9), 0.0, 1.0)
+            return np.sin(np.pi * t) ** 2 * BLINK_MEDIAL * self.scale
+
+        # the lower margin's end, and the turn that takes each upper margin vertex onto it
+        x_end = xl + (1.0 if lid.side == "R" else -1.0) * slide_at(xl)
+        o = np.argsort(x_end)
+        phi_end = phl + BLINK_LOWER * np.clip(along(up_m, phu, xl) - phl, 0.0, None)
+        need = np.clip(phu - np.interp(xu, x_end[o], phi_end[o]), 0.0, None)
+        ok = s_m > 0.05 * s_m.max(initial=0.0)
+        k = np.argsort(xu[ok])
+        q = np.clip(need[ok] / s_m[ok], 0.25, 4.0)[k]
+        if len(q) > 2:  # smoothed along the margin: a jump between neighbours folded the rim
+            q = np.convolve(np.pad(q, 1, mode="edge"), np.ones(3) / 3.0, mode="valid")
+        r_up = np.interp(x_up, xu[ok][k], q) if ok.any() else np.ones(len(ui))
+        # within BLINK_TAPER of a corner the opening narrows to nothing over a vertex or two:
+        # there the margin stops BLINK_CORNER short and the lid above it keeps the stored
+        # angles, never going further than the margin (a full turn folded the skin over the
+        # corner vertex, which does not move)
+        taper = M.cosine_ramp(np.minimum(x_up - xu.min(), xu.max() - x_up), 0.0, BLINK_TAPER * self.scale)
+        k_margin = r_up * (1.0 - BLINK_CORNER * (1.0 - taper))
+        k_up = np.where(rim[ui], k_margin, np.minimum(1.0 + (r_up - 1.0) * taper, k_margin))
+        upper = lid.upper_angle * k_up * (1.0 + BLINK_OVERLAP * taper)
+        # the lower lid's share falls off below the margin (BLINK_REACH), not with the stored
+        # weight, whose mask reaches the cheek; the rise keeps closer to the margin (share²)
+        below = along(lo_m, (self.rest[lo_m] - centre) @ y_ax, x_lo) - (self.rest[li] - centre) @ y_ax
+        share_l = (1.0 - M.cosine_ramp(below, *(np.asarray(BLINK_REACH) * self.scale))) * (lid.lower_angle > 0)
+        lower = share_l ** 2 * np.clip(along(up_m, phu, x_lo) - along(lo_m, phl, x_lo), 0.0, None) * BLINK_LOWER
+        share_u = np.clip(lid.upper_angle / np.maximum(along(up_m, s_m, x_up), 1e-6), 0.0, 1.0)
+        reach = along(lo_m, rl, x_up) + BLINK_RIM * self.scale - along(up_m, ru, x_up)
+        return upper, share_u * np.clip(reach, 0.0, None), lower, share_l * slide_at(x_lo)
 
     # ---- helpers ----------------------------------------------------------------------------
     def linear_muscle_field(self, m, v1, v2, rows=None):
@@ -480,13 +575,29 @@ class BoundRig:
             if not (b or r or t):
                 continue
             centre = self.eye_centres[s]
-            up = float(np.clip(b - LID_RAISE * r + TIGHTEN_UPPER * t, -1.0, 1.0))
-            if up:
+            b_up, b_push, b_low, b_slide = self.blink[s]
+            # blink: this skin's own closing angles (_blink_lid); raise and tighten: the stored
+            up_other = float(-LID_RAISE * r + TIGHTEN_UPPER * t)
+            b = float(np.clip(b, -1.0, 1.0))
+            if b or up_other:
                 ui = rows(lid.upper_index)
-                out[ui] = M.rotate_about_axis(out[ui], centre, self.frame[0], lid.upper_angle * up)
-            if t:
+                angle = b_up * b + lid.upper_angle * up_other
+                if b > 0 and b_push.any():  # carried out over the lower lid as it closes
+                    d = out[ui] - centre
+                    along_x = (d @ self.frame[0])[:, None] * self.frame[0]
+                    radial = d - along_x
+                    rad = np.linalg.norm(radial, axis=1)
+                    out[ui] = centre + along_x + radial * (1.0 + b * b_push / np.maximum(rad, 1e-9))[:, None]
+                out[ui] = M.rotate_about_axis(out[ui], centre, self.frame[0], angle)
+            if t or b:
                 li = rows(lid.lower_index)
-                out[li] = M.rotate_about_axis(out[li], centre, self.frame[0], -lid.lower_angle * TIGHTEN_LOWER * t)
+                out[li] = M.rotate_about_axis(out[li], centre, self.frame[0],
+                                              -(lid.lower_angle * TIGHTEN_LOWER * t + b_low * b))
+                if b:  # towards the nose, over the eyeball: a turn about its vertical axis
+                    d = out[li] - centre
+                    arm = np.hypot(d @ self.frame[0], d @ self.frame[2])
+                    turn = (1.0 if s == "R" else -1.0) * b * b_slide / np.maximum(arm, 1e-9)
+                    out[li] = M.rotate_about_axis(out[li], centre, self.frame[1], turn)
         return out
 
     def deform_direct(self, weights: dict, lod: int = LOD_MAX) -> np.ndarray:

@@ -490,7 +490,85 @@ def arkit_shapes(head, bound, rx, poses=None) -> dict:
             # no rig controls reproduce a synthetic shape: clients set its target directly
             shapes[name] = Shape(name, {}, d, "synthetic", note, jaw=_synthetic_jaw(s[1], geo, jaw_open_w, poses),
                                  parts=_synthetic_parts(s[1], geo))
+    for name, s in shapes.items():
+        if name.startswith(LID_GUARDED):
+            _clear_eyeball(head, s, split_name(name)[1], rx.pivots)
     return shapes
+
+
+#: shapes whose lids :func:`_clear_eyeball` keeps outside the eyeball, and by how much (mm)
+LID_GUARDED = ("eye", "cheekSquint")
+LID_CLEARANCE_MM = 0.25
+LID_LIFT_MAX_MM = 1.5
+#: t samples along a target's straight path (0 … 1) on which the clearance is checked
+_PATH_T = np.linspace(0.0, 1.0, 17)
+
+
+def _clear_eyeball(head, shape, side, pivots) -> None:
+    """Keep the skin of ``shape`` outside the ``side`` eyeball all along the glb's straight path.
+
+    A glTF morph target is linear: at weight t a vertex sits at ``rest + t·delta``, on the
+    chord from rest to the shape's pose, and glTF has no in-between shapes. The lids' poses
+    are rotations about the eye centre, so the chord of a turn by θ dips r(1 − cos θ/2)
+    towards the centre (~1 mm for a blink's 45° at 12 mm) and cut into the eyeball at
+    half weight. Each vertex near the eye whose path comes closer to the centre than the
+    eyeball's surface (its radius in that direction, from the eye mesh) plus
+    :data:`LID_CLEARANCE_MM` — or than it is at rest, for skin that starts closer — has its
+    posed position carried radially out, by the least scale (bisection) that clears the
+    whole path, at most :data:`LID_LIFT_MAX_MM`; the lift is then spread over four rings of
+    moving neighbours (never lowered). So the lid at 1 rests just off the eyeball, and the
+    path does not enter it (unless the skin starts inside it and turns too far).
+    """
+    part = (head.parts or {}).get(f"eye_{side}") if side else None
+    centre = pivots.get(f"eye_{side}") if side else None
+    if part is None or centre is None:
+        return
+    from scipy.spatial import cKDTree  # lazy: only the eye shapes need a direction lookup
+
+    centre = np.asarray(centre, float)
+    e = np.asarray(part.vertices, float) - centre
+    er = np.linalg.norm(e, axis=1)
+    tree = cKDTree(e / np.maximum(er, 1e-9)[:, None])
+    rest = np.asarray(head.vertices, float)
+    d = np.asarray(shape.delta, float)
+    p0 = rest - centre
+    r0 = np.linalg.norm(p0, axis=1)
+    near = np.flatnonzero((np.abs(d).max(1) > 1e-6) & (r0 < er.max() + 8.0))
+    if not len(near):
+        return
+    p0, p1, r0 = p0[near], p0[near] + d[near], r0[near]
+    path = p0[None] + _PATH_T[:, None, None] * (p1 - p0)[None]  # (T, n, 3)
+    pr = np.linalg.norm(path, axis=2)
+    _, j = tree.query((path / np.maximum(pr, 1e-9)[..., None]).reshape(-1, 3))
+    need = np.minimum(er[j].reshape(pr.shape) + LID_CLEARANCE_MM, r0[None])
+
+    def clear(k):
+        q = p0[None] + _PATH_T[:, None, None] * (p1 * k[:, None] - p0)[None]
+        return (np.linalg.norm(q, axis=2) >= need - 1e-6).all(0)
+
+    bad = ~clear(np.ones(len(near)))
+    if not bad.any():
+        return
+    # skin that starts inside the eyeball (an adapted lid sunk into it) and turns far cannot
+    # clear it on a chord without a bulge: the lift is capped, the rest of the dip stays
+    lo, hi = np.ones(len(near)), 1.0 + LID_LIFT_MAX_MM / np.maximum(np.linalg.norm(p1, axis=1), 1e-9)
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        ok = clear(mid)
+        hi, lo = np.where(ok, mid, hi), np.where(ok, lo, mid)
+    lift = np.zeros(len(rest))
+    lift[near] = np.where(bad, hi - 1.0, 0.0) * np.linalg.norm(p1, axis=1)
+    # carried out with its neighbours (four rings, never less than it needs): a lone vertex
+    # lifted off its ring folded the triangles between them
+    moving = np.abs(d).max(1) > 1e-6
+    lift = np.where(moving, _soft_edge(head, lift, rings=4), 0.0)
+    on = np.flatnonzero(lift > 0)
+    q1 = rest[on] - centre + d[on]
+    out = d.copy()
+    out[on] += q1 * (lift[on] / np.maximum(np.linalg.norm(q1, axis=1), 1e-9))[:, None]
+    shape.delta = out
+    shape.note += (f"; {len(on)} vertices carried out by up to {lift.max():.2f} mm so the straight "
+                   f"path stays {LID_CLEARANCE_MM:g} mm outside the eyeball")
 
 
 #: ``tongueOut``'s push of the tongue (mm forward and down for an eye span of 90 mm): its tip
