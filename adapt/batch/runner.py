@@ -305,12 +305,9 @@ def run_batch(
         killed, a fresh one started) and the scan recorded as failed with ``error_type``
         ``"Timeout"``; scans running beside it are restarted. None or 0: no limit. On a Dask
         cluster, limit tasks with the workers' own settings instead.
-    texture_size : int, optional
-        The atlas side passed to ``job_fn`` as ``texture_size=`` (``headfit batch
-        --texture-size``); None: the job function's default, and not passed.
-    normal_map : bool, optional
-        Passed to ``job_fn`` as ``normal_map=`` (``headfit batch --no-normal-map``); None: not
-        passed. Both are part of the results' keys when given.
+    texture_size, normal_map : optional
+        Passed to ``job_fn`` as keywords when given (``headfit batch --texture-size N``,
+        ``--no-normal-map``), each then part of the results' keys; None: not passed.
 
     Returns
     -------
@@ -322,17 +319,15 @@ def run_batch(
     HeadfitError
         Usage errors: bad ``scans_root``, unwritable ``out_root``, no scans, another batch running.
     """
-    t_start = time.perf_counter()
-    progress = progress or Progress()
-    job_fn = DEFAULT_JOB if job_fn is None else job_fn
-    warm = DEFAULT_WARM if warm is None else warm
+    t_start, progress = time.perf_counter(), progress or Progress()
+    job_fn, warm = DEFAULT_JOB if job_fn is None else job_fn, DEFAULT_WARM if warm is None else warm
     scans_root, out_root = Path(scans_root), Path(out_root)
     _check_arguments(scans_root, out_root, workers, timeout, prototype)
     scans = _discover_scans(scans_root, out_root)
     claim_out_root(out_root, scans)
     with lock_out_root(out_root):
         clean_leftovers(out_root)
-        asked = {"texture_size": None if texture_size is None else int(texture_size), "normal_map": normal_map}
+        asked = {"texture_size": texture_size and int(texture_size), "normal_map": normal_map}
         jobs = plan_jobs(scans_root, out_root, auto_landmarks, prototype, method, job_fn=job_fn,
                          options={k: v for k, v in asked.items() if v is not None})
         manifest = Manifest.load(out_root / MANIFEST_NAME)
