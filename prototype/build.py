@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from prototype import eyeball
 from prototype import parametric as pm
 from prototype import parametric_mesh as pmesh
 from prototype import parametric_parts as pparts
@@ -212,7 +213,7 @@ def build_prototype(with_rig: bool = True):
     proto.rig = rig
     info = {"generator": "prototype.build", "half_vertices": int(skin["n_half"]),
             "seconds": round(time.perf_counter() - t0, 2)}
-    return proto, {"eye": pparts.eye_texture()}, info
+    return proto, {"eye": eyeball.eye_texture()}, info
 
 
 def main(argv=None) -> int:

@@ -43,7 +43,7 @@ EX = (-45.0, 0.0)            # exocanthion (right); ex-ex = 90
 EN = (-16.5, -1.2)           # endocanthion (right); en-en = 33
 EYE_CENTRE = (-31.2, 0.6)    # eyeball centre (x, y); pupils ~62 mm apart
 EYE_Z = -2.0                 # eyeball centre depth; cornea apex at z = +10
-EYE_RADIUS = 12.0            # eyeball: 24 mm diameter
+# EYE_RADIUS (24 mm diameter) lives with the eyeball's texture layout, in prototype.eyeball
 Y_NASION = 4.0               # n
 Y_SUBNASALE = -46.5          # sn; n-sn = 50.5 (ICT's average head; Farkas 52)
 Y_STOMION = -68.0            # sto (centre of the mouth slit)

@@ -30,6 +30,7 @@ from scipy.spatial import Delaunay
 from headfit.triangles import face_normals
 
 from prototype import parametric as pm
+from prototype.eyeball import EYE_RADIUS
 from prototype.parametric_charts import (L_REF, T_CAP, T_TOP, Y_CAP, alpha_of, chart_of, params_of_chart,
                                          spacing, t_of_y, y_of_t)
 
@@ -94,8 +95,8 @@ def eye_lid_z(x, y, k):
     shell = shell + 0.15 * (abs(ex) - np.abs(x))
     face = pm.frontal_surface_z(x, y)
     z = EYE_W[k] * shell + (1.0 - EYE_W[k]) * face
-    ball = pm.EYE_Z + np.sqrt(np.maximum(pm.EYE_RADIUS**2 - rho**2, 0.0)) + 0.45
-    return np.where(rho < pm.EYE_RADIUS, np.maximum(z, ball), z)
+    ball = pm.EYE_Z + np.sqrt(np.maximum(EYE_RADIUS**2 - rho**2, 0.0)) + 0.45
+    return np.where(rho < EYE_RADIUS, np.maximum(z, ball), z)
 
 
 def _blend_rings(C2, P3):

@@ -7,13 +7,11 @@ from scipy import ndimage
 
 from headfit.triangles import face_normals
 from prototype import parametric as pm
+from prototype.eyeball import EYE_BACK, EYE_RADIUS, IRIS_ANGLE, PUPIL_ANGLE
 from prototype.parametric import (BROW_IBUG, EN, EX, MOUTH_HALF, _smooth, axis_z, mouth_line, vermilion_lower,
                                   vermilion_upper)
 from prototype.parametric_mesh import HAIR_A, HAIR_Y
 
-IRIS_ANGLE = np.arcsin(6.0 / pm.EYE_RADIUS)      # iris ~12 mm across
-PUPIL_ANGLE = np.arcsin(2.0 / pm.EYE_RADIUS)     # pupil ~4 mm across (rest, room light)
-EYE_BACK = np.radians(170.0)                     # the sphere stops short of its back pole
 
 
 def eyeball(side: str, n_polar: int = 14, n_az: int = 24):
@@ -28,7 +26,7 @@ def eyeball(side: str, n_polar: int = 14, n_az: int = 24):
     ph = np.linspace(0, 2 * np.pi, n_az, endpoint=False)
     T, P = np.meshgrid(th, ph, indexing="ij")
     d = np.stack([np.sin(T) * np.cos(P), np.sin(T) * np.sin(P), np.cos(T)], -1).reshape(-1, 3)
-    V = np.concatenate([[[0, 0, 1.0]], d]) * pm.EYE_RADIUS + centre
+    V = np.concatenate([[[0, 0, 1.0]], d]) * EYE_RADIUS + centre
     r = np.concatenate([[0.0], (T / EYE_BACK).ravel()]) * 0.5
     uv = np.column_stack([0.5 + r * np.cos(np.concatenate([[0.0], P.ravel()])),
                           0.5 + r * np.sin(np.concatenate([[0.0], P.ravel()]))])
@@ -272,41 +270,6 @@ def mouth_socket(n_u=18, n_v=10):
     if np.sum(np.einsum("ij,ij->i", n, inward)) < 0:
         F = F[:, ::-1]
     return V, F
-
-
-def eye_texture(size=512):
-    """Sclera, iris and pupil in the eyeball UVs (polar round the gaze: texture radius
-    ``0.5 * angle / EYE_BACK``), RGB in [0, 1].
-
-    The iris is grey-brown with the structure an eye shows at a glance: radial fibres (sums of
-    angular waves whose phase drifts with the radius, from a fixed seed), a lighter collarette
-    ring a third of the way out, a dark limbal ring at its edge; the pupil is black; the sclera
-    off-white, a little darker towards the back. Every edge is antialiased over one texel.
-    """
-    yy, xx = np.mgrid[0:size, 0:size]
-    u = (xx + 0.5) / size
-    v = 1.0 - (yy + 0.5) / size
-    r = np.hypot(u - 0.5, v - 0.5) / 0.5 * EYE_BACK          # polar angle on the ball
-    ang = np.arctan2(v - 0.5, u - 0.5)
-    texel = EYE_BACK / (0.5 * size)                           # one texel, as an angle
-
-    def inside(edge):  # 1 inside the angle ``edge``, 0 outside, a one-texel ramp between
-        return np.clip((edge - r) / texel + 0.5, 0.0, 1.0)[..., None]
-
-    sclera = np.array([0.93, 0.91, 0.88], np.float32) - 0.06 * np.clip(r / EYE_BACK, 0, 1)[..., None]
-    t = np.clip((r - PUPIL_ANGLE) / (IRIS_ANGLE - PUPIL_ANGLE), 0, 1)  # 0 at the pupil, 1 at the limbus
-    rng = np.random.default_rng(7)
-    fibres = np.zeros_like(r)
-    for k, a in zip(np.concatenate([rng.integers(5, 15, 3), rng.integers(20, 90, 6)]),
-                    np.concatenate([rng.uniform(0.05, 0.09, 3), rng.uniform(0.02, 0.05, 6)])):
-        fibres += a * np.sin(k * ang + rng.uniform(0, 2 * np.pi) + 3.0 * t * rng.uniform(-1, 1))
-    collarette = 0.12 * np.exp(-((t - 0.3) / 0.07) ** 2)
-    limbus = np.clip((t - 0.82) / 0.18, 0, 1) ** 1.5
-    base = np.array([0.36, 0.27, 0.18], np.float32)
-    iris = (base * (1.0 + fibres + collarette - 0.25 * t)[..., None]) * (1.0 - 0.55 * limbus)[..., None]
-    img = sclera + inside(IRIS_ANGLE) * (iris - sclera)
-    img = img + inside(PUPIL_ANGLE) * (np.array([0.03, 0.03, 0.03]) - img)
-    return np.clip(img, 0, 1).astype(np.float32)
 
 
 def skin_texture(uv, faces, vertices, masks, size=512):

@@ -111,3 +111,13 @@ def test_the_ground_floor_imports_no_higher_floor():
                      else [node.module or ""] if isinstance(node, ast.ImportFrom) and node.level == 0 else [])
             bad += [f"{p}: {n}" for n in names if n.split(".")[0] in ("adapt", "landmarks", "prototype")]
     assert bad == []
+
+
+def test_adapting_a_scan_never_imports_the_prototype_builders():
+    """The parametric head's builder modules (prototype.parametric*, prototype.build) compute
+    their tables at import, seconds of it: the pipeline and the command line must not need them
+    (the committed prototype is loaded from its files)."""
+    code = ("import sys, adapt.pipeline, adapt.cli.adapt; "
+            "print(sorted(m for m in sys.modules if m.startswith(('prototype.parametric', 'prototype.build'))))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]", out

@@ -9,6 +9,7 @@ import pytest
 
 from adapt.export import eyes
 from adapt.export.colour import to_lab
+from prototype import eyeball
 from prototype import parametric_parts as pparts
 
 CLICKS = ("right_eye_outer", "right_eye_inner", "left_eye_inner", "left_eye_outer", "upper_lip_top", "hairline")
@@ -102,7 +103,7 @@ def test_eyeball_frame_needs_the_polar_layout():
 
 def test_the_redrawn_iris_keeps_sclera_and_pupil():
     t = eyes.iris_texture((0.1, 0.5, 0.2), 256)
-    base = pparts.eye_texture(256)
+    base = eyeball.eye_texture(256)
     np.testing.assert_allclose(t[0, 0], base[0, 0])  # sclera
     np.testing.assert_allclose(t[128, 128], base[128, 128])  # pupil
     assert t.shape == (256, 256, 3)

@@ -1,6 +1,6 @@
 """The eyes' iris coloured from the scan, where the scanner saw the eyes open (issue 19).
 
-The prototype's eyeballs carry a procedural iris (:func:`prototype.parametric_parts.eye_texture`:
+The prototype's eyeballs carry a procedural iris (:func:`prototype.eyeball.eye_texture`:
 grey-brown streaks, a darker limbus, a black pupil) in polar texture coordinates round the gaze
 axis. For each adapted eyeball:
 
@@ -33,7 +33,7 @@ from adapt.export.colour import to_lab
 from adapt.export.scalp import skin_like
 from adapt.fit.global_align import apply
 from adapt.scan.meshing import texture_at_hits
-from prototype import parametric_parts as pparts
+from prototype import eyeball as eb
 
 #: The side of the redrawn eye texture (the prototype's is 128²: an iris of about 22 texels).
 IRIS_TEXTURE = 512
@@ -57,9 +57,10 @@ def eyeball_frame(vertices, uv):
     None when its texture coordinates are not polar round the gaze axis as the parametric
     eyeball's are (:func:`prototype.parametric_parts.eyeball`).
 
-    >>> V, F, uv = pparts.eyeball("R")
+    >>> from prototype.parametric_parts import eyeball
+    >>> V, F, uv = eyeball("R")
     >>> c, g, r = eyeball_frame(V, uv)
-    >>> bool(np.allclose(g, [0, 0, 1])), bool(np.isclose(r, pparts.pm.EYE_RADIUS))
+    >>> bool(np.allclose(g, [0, 0, 1])), bool(np.isclose(r, eb.EYE_RADIUS))
     (True, True)
     """
     V = np.asarray(vertices, float)
@@ -76,7 +77,7 @@ def eyeball_frame(vertices, uv):
     gaze /= np.linalg.norm(gaze) or 1.0
     d = (V - centre) / np.maximum(np.linalg.norm(V - centre, axis=1, keepdims=True), 1e-9)
     angle = np.arccos(np.clip(d @ gaze, -1, 1))
-    from_uv = np.hypot(uv[:, 0] - 0.5, uv[:, 1] - 0.5) / 0.5 * pparts.EYE_BACK
+    from_uv = np.hypot(uv[:, 0] - 0.5, uv[:, 1] - 0.5) / 0.5 * eb.EYE_BACK
     if radius <= 0 or np.abs(angle - from_uv).max() > 0.02:
         return None
     return centre, gaze, radius
@@ -89,7 +90,7 @@ def eye_points(centre, gaze, radius, across, band, azimuths) -> np.ndarray:
     a = np.asarray(across, float) - (np.asarray(across, float) @ gaze) * gaze
     a /= np.linalg.norm(a)
     b = np.cross(gaze, a)
-    T, P = np.meshgrid(pparts.IRIS_ANGLE * np.linspace(*band, 3), np.asarray(azimuths, float), indexing="ij")
+    T, P = np.meshgrid(eb.IRIS_ANGLE * np.linspace(*band, 3), np.asarray(azimuths, float), indexing="ij")
     d = (np.sin(T) * np.cos(P))[..., None] * a + (np.sin(T) * np.sin(P))[..., None] * b + np.cos(T)[..., None] * gaze
     return np.asarray(centre, float) + radius * d.reshape(-1, 3)
 
@@ -180,10 +181,10 @@ def iris_texture(rgb, size: int = IRIS_TEXTURE) -> np.ndarray:
     >>> bool(c[2] > c[0])  # blue eyes
     True
     """
-    img = pparts.eye_texture(size)
+    img = eb.eye_texture(size)
     yy, xx = np.mgrid[0:size, 0:size]
-    r = np.hypot((xx + 0.5) / size - 0.5, 1.0 - (yy + 0.5) / size - 0.5) / 0.5 * pparts.EYE_BACK
-    iris = (r < pparts.IRIS_ANGLE) & (r >= pparts.PUPIL_ANGLE)
+    r = np.hypot((xx + 0.5) / size - 0.5, 1.0 - (yy + 0.5) / size - 0.5) / 0.5 * eb.EYE_BACK
+    iris = (r < eb.IRIS_ANGLE) & (r >= eb.PUPIL_ANGLE)
     gain = np.asarray(rgb, np.float32) / np.maximum(np.median(img[iris], axis=0), 1e-3)
     img[iris] = np.clip(img[iris] * gain, 0, 1)
     return img
