@@ -113,3 +113,49 @@ def barycentric(points, tri_vertices) -> np.ndarray:
     v = (d11 * d20 - d01 * d21) / den
     w = (d00 * d21 - d01 * d20) / den
     return np.column_stack([1 - v - w, v, w])
+
+
+def closest_point(tri_vertices, points) -> np.ndarray:
+    """(N, 3) closest point of each (N, 3, 3) triangle to each (N, 3) point.
+
+    The point's foot on the triangle's plane when it falls inside, else the nearest point of
+    the nearest edge or corner, told apart by the signs of the projections onto the edges
+    (Voronoi regions of the corners and edges); a degenerate triangle gives its nearest corner.
+
+    >>> t = np.array([[[0.0, 0, 0], [1, 0, 0], [0, 1, 0]]] * 3)
+    >>> closest_point(t, [[0.2, 0.2, 5.0], [2.0, -1.0, 0.0], [1.0, 1.0, 0.0]]).round(12).tolist()
+    [[0.2, 0.2, 0.0], [1.0, 0.0, 0.0], [0.5, 0.5, 0.0]]
+    """
+    T = np.asarray(tri_vertices, float)
+    p = np.asarray(points, float)
+    a, b, c = T[:, 0], T[:, 1], T[:, 2]
+    ab, ac = b - a, c - a
+
+    def dot(x, y):
+        return np.einsum("ij,ij->i", x, y)
+
+    d1, d2 = dot(ab, p - a), dot(ac, p - a)
+    d3, d4 = dot(ab, p - b), dot(ac, p - b)
+    d5, d6 = dot(ab, p - c), dot(ac, p - c)
+    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        den = va + vb + vc
+        out = a + ab * (vb / den)[:, None] + ac * (vc / den)[:, None]  # inside: the foot on the plane
+        # the regions, later ones winning (each test holds only where no earlier region of the
+        # corner-first order does): edge BC, edge AC, corner C, edge AB, corner B, corner A
+        w_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        regions = [
+            ((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0), b + (c - b) * w_bc[:, None]),
+            ((vb <= 0) & (d2 >= 0) & (d6 <= 0), a + ac * (d2 / (d2 - d6))[:, None]),
+            ((d6 >= 0) & (d5 <= d6), c),
+            ((vc <= 0) & (d1 >= 0) & (d3 <= 0), a + ab * (d1 / (d1 - d3))[:, None]),
+            ((d3 >= 0) & (d4 <= d3), b),
+            ((d1 <= 0) & (d2 <= 0), a),
+        ]
+    for mask, q in regions:
+        out[mask] = q[mask]
+    bad = ~np.isfinite(out).all(axis=1)
+    if bad.any():  # a degenerate triangle (no area): its nearest corner
+        k = np.argmin(((T[bad] - p[bad, None]) ** 2).sum(axis=2), axis=1)
+        out[bad] = T[bad][np.arange(bad.sum()), k]
+    return out

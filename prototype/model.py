@@ -24,6 +24,7 @@ import numpy as np
 
 from headfit.atomic import output_dir
 from headfit.errors import HeadfitError
+from headfit.triangles import closest_point
 from prototype.rig import Rig
 
 FORMAT = "headfit-prototype"
@@ -130,8 +131,6 @@ def closest_surface_points(vertices, faces, points, tol: float = TIE_TOL):
     tri : (K,) int64
         The chosen triangles.
     """
-    from trimesh.triangles import closest_point as on_triangles  # lazy: trimesh is heavy; loading a prototype needs none
-
     v = np.asarray(vertices, float)
     f = np.asarray(faces, np.int64)
     x = np.atleast_2d(np.asarray(points, float))
@@ -147,7 +146,7 @@ def closest_surface_points(vertices, faces, points, tol: float = TIE_TOL):
     for k, p in enumerate(x):  # brute force over pruned candidates: a few points, ~10k triangles
         d = float(np.sqrt(((used - p) ** 2).sum(axis=1).min()))  # nearest vertex: bounds the distance
         cand = np.flatnonzero(((cen - p) ** 2).sum(axis=1) <= ((d + eps + R) * (1 + 1e-9)) ** 2)
-        q = on_triangles(corners[cand], np.broadcast_to(p, (len(cand), 3)))
+        q = closest_point(corners[cand], np.broadcast_to(p, (len(cand), 3)))
         dist = np.sqrt(((q - p) ** 2).sum(axis=1))
         best = np.flatnonzero(dist <= dist.min() + eps)[0]  # cand is ascending: the lowest index
         closest[k], tri[k] = q[best], cand[best]

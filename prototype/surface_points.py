@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from headfit.triangles import centroid_columns, corner_columns, face_normals, vertex_normals
+from headfit.triangles import barycentric, centroid_columns, closest_point, corner_columns, face_normals, vertex_normals
 
 
 @dataclass
@@ -79,15 +79,13 @@ def _tangents(v, corners, n):
 def _closest_surface_points(points, v, f):
     """Closest point on the triangle mesh ``(v, f)`` to each of a few ``points``: (closest, tri).
 
-    Same answer as ``trimesh.proximity.closest_point`` (including its tie-break between two
+    The answer of ``trimesh.proximity.closest_point`` (including its tie-break between two
     faces sharing the closest point: the face whose normal looks most towards the point), but
     without building an R-tree of the whole skin to attach a handful of points. Candidates:
     the nearest vertex bounds the distance ``d``; any triangle with a point within ``d`` has
     its centroid within ``d + R`` (``R`` = the largest centroid-to-corner distance). A point
     exactly on a vertex may get another face around that vertex (the same surface point).
     """
-    from trimesh.triangles import closest_point as on_triangles  # lazy: trimesh is heavy; see embed_points
-
     p = corner_columns(v, f)
     cen = centroid_columns(p)
 
@@ -106,7 +104,7 @@ def _closest_surface_points(points, v, f):
         d = np.sqrt(((used - x) ** 2).sum(1).min())
         c = np.flatnonzero(sq(cen, x) <= ((d + R) * (1 + 1e-9)) ** 2)
         tris = v[f[c]]
-        q = on_triangles(tris, np.broadcast_to(x, (len(c), 3)))
+        q = closest_point(tris, np.broadcast_to(x, (len(c), 3)))
         vec = x - q
         dist = np.einsum("ij,ij->i", vec, vec)
         two = dist.argsort()[:2] if len(c) > 1 else np.array([0, 0])
@@ -129,27 +127,28 @@ def embed_points(targets, vertices, faces, depths=None, scale: float = 1.0, mesh
     cached ``trimesh.Trimesh`` of the same skin (its proximity index is reused); ``normals``:
     :func:`vertex_normals` of the skin, when the caller has them.
     """
-    import trimesh  # lazy: trimesh is heavy and only attaching new points needs it (not a rig's use)
-
     targets = np.atleast_2d(np.asarray(targets, float))
     if mesh is None:  # a one-off skin: no index of the whole surface for a few points
-        mesh = trimesh.Trimesh(np.asarray(vertices, float), np.asarray(faces, np.int64), process=False)
-        closest, tri = _closest_surface_points(targets, np.asarray(mesh.vertices), np.asarray(mesh.faces))
+        v, f = np.asarray(vertices, float), np.asarray(faces, np.int64)
+        closest, tri = _closest_surface_points(targets, v, f)
     else:  # a cached mesh (many calls on one skin): its proximity index pays off
+        import trimesh  # lazy: trimesh is heavy (a second of import); only a cached mesh's index needs it
+
+        v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
         closest, _, tri = trimesh.proximity.closest_point(mesh, targets)
-    bary = trimesh.triangles.points_to_barycentric(mesh.vertices[mesh.faces[tri]], closest)
+    bary = barycentric(closest, v[f[tri]])
     bary = np.clip(bary, 0.0, None)
     bary /= bary.sum(1, keepdims=True)
     if depths is not None:
         depths = np.broadcast_to(np.asarray(depths, float), (len(targets),))
         return [SurfacePoint(int(t), tuple(float(x) for x in b), float(d)) for t, b, d in zip(tri, bary, depths)]
     pts = [SurfacePoint(int(t), tuple(float(x) for x in b), 0.0) for t, b in zip(tri, bary)]
-    vn = vertex_normals(np.asarray(mesh.vertices), np.asarray(mesh.faces)) if normals is None else normals
-    corners = mesh.faces[tri]
+    vn = vertex_normals(v, f) if normals is None else normals
+    corners = f[tri]
     n = np.einsum("kj,kji->ki", bary, vn[corners])
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
-    t1, t2 = _tangents(np.asarray(mesh.vertices), corners, n)
-    base = np.einsum("kj,kji->ki", bary, np.asarray(mesh.vertices)[corners])
+    t1, t2 = _tangents(v, corners, n)
+    base = np.einsum("kj,kji->ki", bary, v[corners])
     rel = (targets - base) / scale
     for k, p in enumerate(pts):
         p.depth = float(-rel[k] @ n[k])

@@ -121,3 +121,18 @@ def test_adapting_a_scan_never_imports_the_prototype_builders():
             "print(sorted(m for m in sys.modules if m.startswith(('prototype.parametric', 'prototype.build'))))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]", out
+
+
+def test_adapting_a_scan_never_imports_trimesh(tmp_path):
+    """trimesh takes about a second to import (networkx, its exchange formats): a range scan's
+    adaptation and its outputs need none of it (triangle geometry is headfit.triangles')."""
+    from adapt.scan.simulate import simulate_scan
+    from adapt.testdata import face_mesh
+
+    fm = face_mesh()
+    scan = simulate_scan(fm.vertices, fm.faces, tmp_path / "scan", uv=fm.uv, texture=fm.texture,
+                         landmarks=fm.landmarks, seed=0)
+    code = ("import sys; from adapt.pipeline import adapt_scan; "
+            f"adapt_scan({str(scan)!r}, {str(tmp_path / 'out')!r}); print('trimesh' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip().splitlines()[-1] == "False", out
