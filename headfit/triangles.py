@@ -159,3 +159,41 @@ def closest_point(tri_vertices, points) -> np.ndarray:
         k = np.argmin(((T[bad] - p[bad, None]) ** 2).sum(axis=2), axis=1)
         out[bad] = T[bad][np.arange(bad.sum()), k]
     return out
+
+
+def split_faces(faces, n_vertices: int):
+    """The 1-to-4 split of a triangle mesh: one new vertex per edge, each triangle into four.
+
+    Returns ``(edges, fine_faces)``: the (E, 2) sorted edges (new vertex ``n_vertices + e`` lies
+    on edge ``e``) and the (4M, 3) faces, wound as the originals. Face ``t`` (a, b, c) becomes
+    faces ``4t … 4t+3``: the corner triangles (a, ab, ca), (b, bc, ab), (c, ca, bc), then the
+    middle one (ab, bc, ca); so the first corner of faces 4t, 4t+1, 4t+2 gives face ``t`` back.
+
+    >>> import numpy as np
+    >>> e, f = split_faces(np.array([[0, 1, 2]]), 3)
+    >>> e.tolist(), f.tolist()
+    ([[0, 1], [0, 2], [1, 2]], [[0, 3, 4], [1, 5, 3], [2, 4, 5], [3, 5, 4]])
+    """
+    f = np.asarray(faces, np.int64)
+    half = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])  # ab, bc, ca of every face
+    edges, inv = np.unique(np.sort(half, axis=1), axis=0, return_inverse=True)
+    m = len(f)
+    ab, bc, ca = (n_vertices + inv.reshape(-1)[k * m:(k + 1) * m] for k in range(3))
+    a, b, c = f[:, 0], f[:, 1], f[:, 2]
+    fine = np.stack([np.column_stack(t) for t in ((a, ab, ca), (b, bc, ab), (c, ca, bc), (ab, bc, ca))], axis=1)
+    return edges, fine.reshape(-1, 3)
+
+
+def edge_faces(faces):
+    """``(edges, count, opposite)`` of a triangle mesh: its (E, 2) sorted edges, how many faces
+    share each, and the vertex opposite the edge in its first and last face (the same vertex
+    for a border edge)."""
+    f = np.asarray(faces, np.int64)
+    half = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    opp = np.concatenate([f[:, 2], f[:, 0], f[:, 1]])
+    edges, inv, count = np.unique(np.sort(half, axis=1), axis=0, return_inverse=True, return_counts=True)
+    inv = inv.reshape(-1)
+    order = np.argsort(inv, kind="stable")
+    starts = np.concatenate([[0], np.cumsum(count)[:-1]])
+    first, last = opp[order[starts]], opp[order[starts + count - 1]]
+    return edges, count, np.column_stack([first, last])
