@@ -504,6 +504,10 @@ LID_LIFT_MAX_MM = 1.5
 _PATH_T = np.linspace(0.0, 1.0, 17)
 
 
+#: Bisection steps for a lid vertex's lift: the cap over 2^16, well under a micrometre.
+LIFT_BISECTIONS = 16
+
+
 def _clear_eyeball(head, shape, side, pivots) -> None:
     """Keep the skin of ``shape`` outside the ``side`` eyeball all along the glb's straight path.
 
@@ -542,22 +546,23 @@ def _clear_eyeball(head, shape, side, pivots) -> None:
     _, j = tree.query((path / np.maximum(pr, 1e-9)[..., None]).reshape(-1, 3))
     need = np.minimum(er[j].reshape(pr.shape) + LID_CLEARANCE_MM, r0[None])
 
-    def clear(k):
-        q = p0[None] + _PATH_T[:, None, None] * (p1 * k[:, None] - p0)[None]
-        return (np.linalg.norm(q, axis=2) >= need - 1e-6).all(0)
+    def clear(k, b=slice(None)):  # does the path with the pose scaled by k clear (vertices b)?
+        q = p0[b][None] + _PATH_T[:, None, None] * (p1[b] * k[:, None] - p0[b])[None]
+        return (np.linalg.norm(q, axis=2) >= need[:, b] - 1e-6).all(0)
 
-    bad = ~clear(np.ones(len(near)))
-    if not bad.any():
+    bad = np.flatnonzero(~clear(np.ones(len(near))))
+    if not len(bad):
         return
     # skin that starts inside the eyeball (an adapted lid sunk into it) and turns far cannot
     # clear it on a chord without a bulge: the lift is capped, the rest of the dip stays
-    lo, hi = np.ones(len(near)), 1.0 + LID_LIFT_MAX_MM / np.maximum(np.linalg.norm(p1, axis=1), 1e-9)
-    for _ in range(30):
+    r1 = np.linalg.norm(p1[bad], axis=1)
+    lo, hi = np.ones(len(bad)), 1.0 + LID_LIFT_MAX_MM / np.maximum(r1, 1e-9)
+    for _ in range(LIFT_BISECTIONS):
         mid = 0.5 * (lo + hi)
-        ok = clear(mid)
+        ok = clear(mid, bad)
         hi, lo = np.where(ok, mid, hi), np.where(ok, lo, mid)
     lift = np.zeros(len(rest))
-    lift[near] = np.where(bad, hi - 1.0, 0.0) * np.linalg.norm(p1, axis=1)
+    lift[near[bad]] = (hi - 1.0) * r1
     # carried out with its neighbours (four rings, never less than it needs): a lone vertex
     # lifted off its ring folded the triangles between them
     moving = np.abs(d).max(1) > 1e-6
