@@ -62,6 +62,9 @@ class Head:
         Skin vertices constrained to the scan by local adaptation (None for the prototype).
     normal_map : (H, W, 3) uint8 or None
         The scan's relief as a tangent-space normal map in the atlas (:mod:`adapt.export.normalmap`).
+    lod : adapt.fit.lod.SkinLod or None
+        A finer skin for the exported meshes (``--lod 1|2``): its operator ``S`` carries UVs,
+        jaw weights, masks and morph targets from this skin; None: these vertices are exported.
     binding : prototype.rig.BoundRig or None
         ``rig`` bound to ``vertices`` and ``faces``, when whoever made the head has it (the
         pipeline binds while refitting the eyes). Used only while it is the binding of this very
@@ -85,6 +88,7 @@ class Head:
     scan_texture: np.ndarray | None = None
     fitted: np.ndarray | None = None
     normal_map: np.ndarray | None = None
+    lod: object = field(default=None, compare=False, repr=False)
     binding: object = field(default=None, compare=False, repr=False)
 
     @classmethod

@@ -25,6 +25,7 @@ from adapt.fit.brows import BROW_POINTS, brow_points
 from adapt.fit.global_align import DEFAULT_METHOD, EYE_CORNERS, METHODS, align, apply, eye_centres
 from adapt.fit.intersect import TargetIntersector
 from adapt.fit.lips import LIP_POINTS, mouth_corners
+from adapt.fit.lod import check_lod, head_lod
 from adapt.fit.profile import PROFILE_POINTS, profile_points
 from adapt.head import Head, bind_rig
 from adapt.points import read_points
@@ -276,7 +277,8 @@ def _target_in(target, vertices, scan_to_frame):
 def adapt_target(target, points3d: dict, prototype=None, method: str | None = None, *,
                  texture: bool = True, timings: dict | None = None, warnings: list | None = None,
                  max_distance: float | None = None, profile: bool = True, dense: bool = True,
-                 texture_size: int | None = None, colour_correct: bool = False, normal_map: bool = True) -> Head:
+                 texture_size: int | None = None, colour_correct: bool = False, normal_map: bool = True,
+                 lod: int = 0) -> Head:
     """Adapt the prototype to a target mesh F* with lifted landmarks (no files).
 
     Parameters
@@ -299,6 +301,8 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
     normal_map : bool
         Bake F*'s relief into ``head.normal_map`` (:func:`adapt.export.normalmap.bake`),
         reported under ``normal_map``.
+    lod : int
+        The exported skin's level of detail, 0–2 (``head.lod``, :func:`adapt.fit.lod.head_lod`).
     profile : bool
         ``rbf`` only: add midline-profile points (:func:`adapt.fit.profile.profile_points`)
         for nose and chin when no click covers them.
@@ -321,7 +325,7 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
     method = method or DEFAULT_METHOD
     if method not in METHODS:
         raise HeadfitError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
-    texture_size = tx.check_texture_size(tx.DEFAULT_ATLAS if texture_size is None else texture_size)
+    texture_size, lod = tx.check_texture_size(tx.DEFAULT_ATLAS if texture_size is None else texture_size), check_lod(lod)
     units = getattr(target, "units", "mm") or "mm"
     scale = mm_per_unit(units)
     lm_proto, clicked = _known_landmarks(proto, points3d, method, units, warnings)
@@ -367,6 +371,7 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
 
     head.report = _report(head, glob, fit, target, clicked, method, fit_max_distance, tex_info, warnings)
     head.report["normal_map"] = nm_info
+    head.lod = head_lod(head, lod, target_frame, np.linalg.inv(glob.alignment.frame_to_head), timings)
     return head
 
 
@@ -669,7 +674,7 @@ def _prototype_label(prototype) -> str:
 
 def adapt_scan(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_landmarks=False,
                method=None, preview: bool = True, texture_size: int | None = None,
-               colour_correct: bool = False, normal_map: bool = True) -> dict:
+               colour_correct: bool = False, normal_map: bool = True, lod: int = 0) -> dict:
     """Adapt the prototype to one scan folder and write ``out_dir`` atomically.
 
     Writes ``head.glb``, ``head.obj`` + ``head.mtl`` + ``head_texture.jpg``, ``rig.json``,
@@ -677,7 +682,7 @@ def adapt_scan(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_land
     ``texture_size`` (the atlas side, a power of two 256–8192, default 2048) and
     ``colour_correct`` (exposure / white balance from the sclera or skin, off by default) as
     :func:`adapt_target` takes them, and ``normal_map`` (the scan's relief as
-    ``head_normal.png``, on by default).
+    ``head_normal.png``, on by default) and ``lod`` (the skin's level of detail, 0–2).
 
     Returns
     -------
@@ -690,7 +695,7 @@ def adapt_scan(scan_dir, out_dir, prototype=None, landmarks_file=None, auto_land
         Bad scan, landmarks or prototype; nothing is written then.
     """
     return _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, method, preview,
-                       texture_size, colour_correct, normal_map)
+                       texture_size, colour_correct, normal_map, lod)
 
 
 def _units_from_eyes(scan, target, pts: dict, warnings: list):
@@ -732,7 +737,7 @@ def skin_tone(scan) -> tuple:
 
 
 def _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, method, preview,
-                texture_size=None, colour_correct=False, normal_map=True) -> dict:
+                texture_size=None, colour_correct=False, normal_map=True, lod=0) -> dict:
     t_start = time.perf_counter()
     timings: dict = {}
     warnings: list = []
@@ -740,6 +745,7 @@ def _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, me
     inputs = [scan_dir, landmarks_file] + ([prototype] if isinstance(prototype, (str, os.PathLike)) else [])
     check_output_dir(out_dir, inputs, kind=outputs.KIND, parents=True)
     texture_size = tx.check_texture_size(tx.DEFAULT_ATLAS if texture_size is None else texture_size)
+    lod = check_lod(lod)
     t = time.perf_counter()
     proto = load_prototype(prototype)
     t = _timer(timings, "prototype", t)
@@ -755,7 +761,8 @@ def _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, me
     colourless = str(scan.meta.get("_texture", "")).startswith("none")
     tone = skin_tone(scan) if colourless else None  # a bad scan.json value stops the run before the work
     head = adapt_target(target, pts, proto, method, timings=timings, warnings=warnings, texture=not colourless,
-                        texture_size=texture_size, colour_correct=colour_correct, normal_map=normal_map)
+                        texture_size=texture_size, colour_correct=colour_correct, normal_map=normal_map,
+                        lod=lod)
     if colourless:
         head.texture = tx.tinted(proto.texture, tone, size=(texture_size, texture_size))
         warnings.append("the mesh scan has no colour: the head has the prototype's skin in the tone "
@@ -766,7 +773,7 @@ def _adapt_scan(scan_dir, out_dir, prototype, landmarks_file, auto_landmarks, me
                      "auto_landmarks": bool(auto_landmarks), "prototype": _prototype_label(prototype),
                      "method": rep["method"], "units": target.units,
                      "landmark_names": sorted(pts), "texture_size": texture_size,
-                     "colour_correct": bool(colour_correct), "normal_map": bool(normal_map)}
+                     "colour_correct": bool(colour_correct), "normal_map": bool(normal_map), "lod": lod}
     rep["target"] = jsonable(getattr(target, "report", {}))
     rep["timings"] = timings
     outputs.write_outputs(head, out_dir, units=target.units, timings=timings, t_start=t_start, preview=preview,

@@ -269,6 +269,7 @@ def run_batch(
     timeout: float | None = JOB_TIMEOUT,
     texture_size: int | None = None,
     normal_map: bool | None = None,
+    lod: int | None = None,
 ) -> BatchResult:
     """Adapt every scan folder under ``scans_root`` into ``out_root/<scan name>/``.
 
@@ -305,9 +306,9 @@ def run_batch(
         killed, a fresh one started) and the scan recorded as failed with ``error_type``
         ``"Timeout"``; scans running beside it are restarted. None or 0: no limit. On a Dask
         cluster, limit tasks with the workers' own settings instead.
-    texture_size, normal_map : optional
+    texture_size, normal_map, lod : optional
         Passed to ``job_fn`` as keywords when given (``headfit batch --texture-size N``,
-        ``--no-normal-map``), each then part of the results' keys; None: not passed.
+        ``--no-normal-map``, ``--lod N``), each then part of the results' keys; None: not passed.
 
     Returns
     -------
@@ -327,7 +328,7 @@ def run_batch(
     claim_out_root(out_root, scans)
     with lock_out_root(out_root):
         clean_leftovers(out_root)
-        asked = {"texture_size": texture_size and int(texture_size), "normal_map": normal_map}
+        asked = {"texture_size": texture_size and int(texture_size), "normal_map": normal_map, "lod": lod}
         jobs = plan_jobs(scans_root, out_root, auto_landmarks, prototype, method, job_fn=job_fn,
                          options={k: v for k, v in asked.items() if v is not None})
         manifest = Manifest.load(out_root / MANIFEST_NAME)

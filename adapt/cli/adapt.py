@@ -29,6 +29,9 @@ def register(sub):
     p.add_argument("--normal-map", action=argparse.BooleanOptionalAction, default=True,
                    help="bake the scan mesh's relief (creases, folds, wrinkles) into head_normal.png, the "
                         "glb's normalTexture and the MTL (default: on); reported in report.json")
+    p.add_argument("--lod", default="0", metavar="N",
+                   help="the skin's level of detail in head.glb and head.obj: 0 the prototype's 3,792 vertices "
+                        "(default), 1 each triangle split into 4, 2 into 16; the rig is carried over exactly")
     p.add_argument("--no-preview", action="store_true", help="skip preview.png (faster)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     return p
@@ -49,6 +52,9 @@ def run(args) -> int:
 
     if args.texture_size is not None:
         check_texture_size(args.texture_size)  # before any work: a typo costs no wait
+    from adapt.fit.lod import check_lod
+
+    lod = check_lod(args.lod)  # likewise: one line, exit 2
 
     # the command line's output rule: also no missing parent folder (a typo makes no folders)
     check_output_dir(args.output, inputs=[args.scan, args.landmarks_file, args.prototype], kind=KIND)
@@ -59,7 +65,7 @@ def run(args) -> int:
             rep = adapt_scan(args.scan, args.output, prototype=args.prototype, landmarks_file=args.landmarks_file,
                              auto_landmarks=args.auto_landmarks, method=args.method, preview=not args.no_preview,
                              texture_size=args.texture_size, colour_correct=args.colour_correct,
-                             normal_map=args.normal_map)
+                             normal_map=args.normal_map, lod=lod)
     finally:
         if args.auto_landmarks:
             from landmarks import auto

@@ -59,6 +59,7 @@ def register(sub):
                    help="texture atlas side in texels: a power of two from 256 to 8192 (default 2048)")
     p.add_argument("--normal-map", action=argparse.BooleanOptionalAction, default=None,
                    help="bake the scan's relief into a normal map (default: yes; --no-normal-map: none)")
+    p.add_argument("--lod", default=None, metavar="N", help="the skin's level of detail: 0 (default), 1 or 2")
     p.add_argument("--json", action="store_true", help="machine-readable progress: one JSON object per line")
     return p
 
@@ -74,6 +75,10 @@ def run(args) -> int:
         from adapt.export.texture import check_texture_size  # lazy: as above
 
         check_texture_size(args.texture_size)  # before any scan: one line, exit 2
+    if args.lod is not None:
+        from adapt.fit.lod import check_lod  # lazy: as above
+
+        args.lod = check_lod(args.lod) or None  # before any scan: one line, exit 2; 0 is the default (same keys)
 
     if args.json:
         progress = JsonProgress()
@@ -93,6 +98,7 @@ def run(args) -> int:
         **({} if args.timeout is None else {"timeout": args.timeout or None}),
         **({} if args.texture_size is None else {"texture_size": args.texture_size}),
         **({} if args.normal_map is None else {"normal_map": args.normal_map}),
+        **({} if args.lod is None else {"lod": args.lod}),
     )
     return result.exit_code
 

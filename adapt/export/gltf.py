@@ -54,7 +54,7 @@ from adapt.export.glb_read import read_glb_summary, summarize
 from adapt.export.morphs import NormalDeltas, first_duplicates, moved_rows_each, target_rows
 from adapt.export import normalmap
 from adapt.export.png import skin_jpeg, texture_png
-from adapt.export.rig_targets import RigExport, part_centroid, rig_controls, rig_export
+from adapt.export.rig_targets import RigExport, at_level, part_centroid, rig_controls, rig_export
 from headfit.atomic import MARK, write_bytes
 from headfit.triangles import vertex_normals
 
@@ -199,13 +199,15 @@ def _primitive(b: GlbBuilder, v_m, faces, uv, mat, normals=True) -> dict:
     return {"attributes": attrs, "indices": idx, "material": mat, "mode": 4}
 
 
-def _normal_texture(b: GlbBuilder, mat: int, prim: dict, head, nmap, data=None) -> None:
+def _normal_texture(b: GlbBuilder, mat: int, prim: dict, skin, nmap, data=None) -> None:
     """The skin's tangent-space normal map (:mod:`adapt.export.normalmap`): the material's
     ``normalTexture`` (PNG, linear) and the primitive's ``TANGENT``, the very frame the map was
-    baked in (without it, the glTF 2.0 spec has clients make MikkTSpace tangents of their own)."""
+    baked in (without it, the glTF 2.0 spec has clients make MikkTSpace tangents of their own);
+    ``skin``: the written ``(vertices, faces, uv)``."""
     data = normalmap.normal_png(nmap) if data is None else data
     b.g["materials"][mat]["normalTexture"] = {"index": b.texture(data, "skin_normal")}
-    tang = normalmap.tangents(np.asarray(head.vertices, float), head.faces, head.uv).astype(np.float32)
+    v, f, uv = skin
+    tang = normalmap.tangents(np.asarray(v, float), f, uv).astype(np.float32)
     prim["attributes"]["TANGENT"] = b.accessor(tang, FLOAT, "VEC4", ARRAY_BUFFER)
 
 
@@ -219,18 +221,21 @@ def _skin(b: GlbBuilder, head, rx: RigExport, sparse, eps, normal_morphs, image,
           normal_image=None) -> tuple[int, bool, int]:
     """The skin mesh and its node: textured, with the morph targets and the jaw's skinning.
 
-    Returns ``(skin node, skinned, number of sparse targets)``.
+    Returns ``(skin node, skinned, number of sparse targets)``. With ``head.lod`` the skin is the
+    finer level's, its targets and jaw weights mapped by the level's operator (:func:`at_level`).
     """
-    rest = np.asarray(head.vertices, float)
-    has_uv = head.uv is not None and np.ndim(head.uv) == 2 and len(head.uv) == len(rest)
+    rest, faces, uv, lod = skin_arrays(head)
+    if lod is not None:
+        rx = at_level(rx, lod)
+    has_uv = uv is not None and np.ndim(uv) == 2 and len(uv) == len(rest)
     skin_mat = _material(b, "skin", (0.82, 0.66, 0.58), head.texture if has_uv else None, data=image, encode=skin_jpeg)
-    prim = _primitive(b, rest * MM_TO_M, head.faces, head.uv, skin_mat)
+    prim = _primitive(b, rest * MM_TO_M, faces, uv, skin_mat)
     nmap = getattr(head, "normal_map", None)
     if has_uv and nmap is not None:
-        _normal_texture(b, skin_mat, prim, head, nmap, normal_image)
+        _normal_texture(b, skin_mat, prim, (rest, faces, uv), nmap, normal_image)
     n_sparse = 0
     if rx.names:
-        prim["targets"], n_sparse = _morph_targets(b, rest, head.faces, rx.target_deltas, sparse, eps, normal_morphs)
+        prim["targets"], n_sparse = _morph_targets(b, rest, faces, rx.target_deltas, sparse, eps, normal_morphs)
     skinned = _jaw_skinning(b, prim, rx.jaw_weights)
     mesh = {"name": "skin", "primitives": [prim]}
     if rx.names:
@@ -238,6 +243,15 @@ def _skin(b: GlbBuilder, head, rx: RigExport, sparse, eps, normal_morphs, image,
         mesh["extras"] = {"targetNames": list(rx.names)}
     b.g["meshes"].append(mesh)
     return _node(b, name="skin", mesh=0), skinned, n_sparse
+
+
+def skin_arrays(head):
+    """``(vertices mm, faces, uv, lod)`` of the skin as written: ``head.lod``'s finer level
+    (:class:`adapt.fit.lod.SkinLod`) when it has one, else the head's own skin (lod None)."""
+    lod = getattr(head, "lod", None)
+    if lod is None:
+        return np.asarray(head.vertices, float), head.faces, head.uv, None
+    return np.asarray(lod.positions(head.vertices), float), lod.faces, lod.uv, lod
 
 
 def _morph_targets(b: GlbBuilder, rest, faces, deltas, sparse, eps, normal_morphs) -> tuple[list, int]:
@@ -434,7 +448,9 @@ def add_named_clip(b: GlbBuilder, name, times, frames, meshes):
 def _headfit_extras(head, bound, rx: RigExport, pivots_m: dict, n_sparse: int) -> dict:
     """``extras.headfit`` of the skin node: the rig and its tables, for clients and re-export."""
     rig = head.rig
-    rest = np.asarray(head.vertices, float)
+    lod = getattr(head, "lod", None)
+    masks = (head.masks or {}) if lod is None else lod.masks
+    rest = np.asarray(head.vertices if lod is None else lod.vertices, float)
     # plain values already but for what rigs put in their JSON: numpy values there are
     # converted while the glb's JSON is encoded (json_default), not by a copy of the tree
     return {
@@ -459,6 +475,11 @@ def _headfit_extras(head, bound, rx: RigExport, pivots_m: dict, n_sparse: int) -
         "sparse_targets": n_sparse,
         # for re-export from the glb alone (headfit export/animate): landmarks and small masks
         "landmarks": {k: [float(x) for x in np.asarray(p, float)] for k, p in (head.landmarks or {}).items()},
-        "masks": {k: np.flatnonzero(m).tolist() for k, m in (head.masks or {}).items()
+        "masks": {k: np.flatnonzero(m).tolist() for k, m in masks.items()
                   if 0 < np.count_nonzero(m) < 0.2 * len(rest)},
+        **({} if lod is None else {"lod": {"level": lod.level, "coarse_vertices": len(lod.coarse),
+                                           "note": "the rig's vertex indices and triangles are the coarse skin's: "
+                                                   "fine vertices 0..coarse_vertices-1; fine face 4^level t + j "
+                                                   "lies in coarse face t; targets and jaw weights are S times "
+                                                   "the coarse ones (adapt.fit.lod)"}}),
     }

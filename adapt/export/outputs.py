@@ -7,7 +7,9 @@
 ``head_normal.png``   the scan's relief as a tangent-space normal map (8-bit, linear; the glb's
                       ``normalTexture``, the MTL's ``norm``/``bump``), when it was baked
 ``rig.json``          the adapted rig (``format``/``version`` of :mod:`prototype.rig`) plus its
-                      points evaluated on the adapted skin (head frame, mm)
+                      points evaluated on the adapted skin (head frame, mm); with ``--lod 1|2``
+                      a ``lod`` entry: the level, vertex counts and how the fine skin's indices
+                      relate to the coarse skin the rig is bound to (:mod:`adapt.fit.lod`)
 ``landmarks3d.json``  ``{"units", "frame": "scan", "points": {name: [x, y, z]}}``: every
                       prototype landmark on the adapted skin, in the scan's own frame and units
 ``report.json``       inputs, timings, residuals, counts, the 4×4 scan→head transform, warnings
@@ -23,7 +25,8 @@ import cv2
 import numpy as np
 
 from adapt.export import normalmap
-from adapt.export.gltf import write_glb
+from adapt.export.gltf import skin_arrays, write_glb
+from adapt.fit.lod import lod_info
 from adapt.export.png import image_png, skin_jpeg
 from headfit.atomic import MARK, output_dir, write_bytes, write_json, write_text
 from headfit.jsonio import json_default, jsonable
@@ -111,7 +114,8 @@ def write_obj(head, folder, stem: str = "head", texture_image: bytes | None = No
             out.append(_cached_rows("f %d %d %d", F, rows))
         off += len(V)
 
-    block("skin", head.vertices, head.faces, head.uv if tex is not None or nmap is not None else None)
+    sv, sf, suv, _ = skin_arrays(head)  # head.lod's finer skin when it has one
+    block("skin", sv, sf, suv if tex is not None or nmap is not None else None)
     # Parts carry no UVs in the OBJ: keep the vt index space aligned by writing them last with
     # plain "f a b c" faces (vt indices are never referenced for them).
     for name, p in head.parts.items():
@@ -128,6 +132,9 @@ def rig_json(head) -> dict:
     if head.rig is None:
         return {"format": "headfit-rig", "version": 1, "rig": None}
     d = head.rig.to_json()
+    lod = getattr(head, "lod", None)
+    if lod is not None:  # the glb's and OBJ's skin is finer than the one the rig is bound to
+        d["lod"] = {"skin": "the rig is bound to the coarse skin (level 0)", **lod_info(lod)}
     br = head.bound_rig()
     d["evaluated"] = {
         "frame": "head", "units": "mm",

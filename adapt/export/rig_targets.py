@@ -14,6 +14,7 @@ Targets, in file order:
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -120,6 +121,17 @@ def _set_deltas(self, value):
 # After @dataclass (which keeps ``deltas`` as a constructor argument): a property, so that the
 # stacked array is made only for callers that want it.
 RigExport.deltas = property(_get_deltas, _set_deltas, doc="(K, N, 3) per-target displacements (mm).")
+
+
+def at_level(rx: RigExport, lod) -> RigExport:
+    """``rx`` for a finer skin (:class:`adapt.fit.lod.SkinLod`): every skin target's deltas and
+    the jaw weights mapped by the level's operator, ``S Δ`` and ``S w`` (a copy; the parts'
+    targets, pivots and tables are the coarse skin's, unchanged). Exact: a morph pose of the fine
+    skin is ``S`` of the coarse one plus the level's fixed offset."""
+    out = copy.copy(rx)
+    out.deltas = [lod.refine(d) for d in rx.target_deltas]
+    out.jaw_weights = lod.refine(rx.jaw_weights) if rx.jaw_weights is not None else None
+    return out
 
 
 def part_centroid(head, attach):
