@@ -161,6 +161,15 @@ def closest_point(tri_vertices, points) -> np.ndarray:
     return out
 
 
+def _unique_edges(half):
+    """``(sorted unique edges, index of each half-edge's edge, count of each)`` of (K, 2) vertex
+    pairs; one scalar key per pair (``np.unique(axis=0)`` sorts rows, ten times slower)."""
+    lo, hi = np.minimum(half[:, 0], half[:, 1]), np.maximum(half[:, 0], half[:, 1])
+    n = int(hi.max(initial=0)) + 1
+    keys, inv, count = np.unique(lo * n + hi, return_inverse=True, return_counts=True)
+    return np.column_stack([keys // n, keys % n]), inv.reshape(-1), count
+
+
 def split_faces(faces, n_vertices: int):
     """The 1-to-4 split of a triangle mesh: one new vertex per edge, each triangle into four.
 
@@ -176,7 +185,7 @@ def split_faces(faces, n_vertices: int):
     """
     f = np.asarray(faces, np.int64)
     half = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])  # ab, bc, ca of every face
-    edges, inv = np.unique(np.sort(half, axis=1), axis=0, return_inverse=True)
+    edges, inv, _ = _unique_edges(half)
     m = len(f)
     ab, bc, ca = (n_vertices + inv.reshape(-1)[k * m:(k + 1) * m] for k in range(3))
     a, b, c = f[:, 0], f[:, 1], f[:, 2]
@@ -191,8 +200,7 @@ def edge_faces(faces):
     f = np.asarray(faces, np.int64)
     half = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
     opp = np.concatenate([f[:, 2], f[:, 0], f[:, 1]])
-    edges, inv, count = np.unique(np.sort(half, axis=1), axis=0, return_inverse=True, return_counts=True)
-    inv = inv.reshape(-1)
+    edges, inv, count = _unique_edges(half)
     order = np.argsort(inv, kind="stable")
     starts = np.concatenate([[0], np.cumsum(count)[:-1]])
     first, last = opp[order[starts]], opp[order[starts + count - 1]]

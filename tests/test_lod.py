@@ -80,12 +80,12 @@ def test_flat_patch_stays_flat_and_orientation_kept():
     a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
     f = np.concatenate([np.column_stack([a, b, d]), np.column_stack([a, d, c])])
     uv = g / 5.0
-    lod = L.skin_lod(v, f, uv, 2)  # Loop's edge rule inside, midpoints on the border
+    lod = L.skin_lod(v, f, uv, 2)  # the butterfly rule inside, midpoints on the border
     n = np.cross(v[1] - v[0], v[6] - v[0])
     n /= np.linalg.norm(n)
     assert np.abs((lod.vertices - v[0]) @ n).max() < 1e-12
     assert (unit_face_normals(lod.vertices, lod.faces) @ n > 0.999).all()
-    assert lod.info["levels"][0]["loop"] > 0  # the smoothing did run
+    assert lod.info["levels"][0]["smoothed"] > 0  # the smoothing did run
 
 
 def test_linear_field_is_reproduced(proto):
@@ -129,7 +129,7 @@ def _cylinder(radius, rows=8, cols=24, height=60.0, bump=0.0):
 
 
 def test_no_cracks_at_uv_seams():
-    """Both sides of a seam get the same fine positions: by the midpoints, by Loop's rule (its
+    """Both sides of a seam get the same fine positions: by the midpoints, by the butterfly rule (its
     stencil reaches across the seam) and by the cast onto F* (one ray per position)."""
     from adapt.fit.intersect import TargetIntersector
 

@@ -17,9 +17,9 @@ fine skin by one sparse linear operator ``S`` (n_fine × n_coarse) per level:
 The fine rest skin is then ``S v + d``, ``d`` a fixed per-vertex offset (zero at the coarse
 vertices) that gives the fine skin the scan's shape: a new vertex whose edge joins two vertices
 the local fit held on F* moves onto F* along the smooth (welded) normal, within
-:data:`MAX_MOVE_MM`; elsewhere (the scan did not see the skin) it takes Loop's edge rule
-(3/8, 3/8, 1/8, 1/8 over the two triangles of its edge), which rounds the unseen skin a little
-instead of leaving it faceted. New vertices on an open border (the mouth slit, the eye
+:data:`MAX_MOVE_MM`; elsewhere (the scan did not see the skin) it takes the modified butterfly
+rule (:func:`_butterfly`: interpolating, so the coarse vertices stay), which rounds the unseen
+skin instead of leaving it faceted. New vertices on an open border (the mouth slit, the eye
 openings, the neck) stay at the border's midpoint, those beside a slit's rim or on the interior
 skin are not cast, so no fine vertex is moved across a slit and borders stay borders. A fine
 triangle turned against its parent by the offset has its new vertices put back at the midpoint.
@@ -28,10 +28,11 @@ What is exact: every morph target of the fine glb is ``S`` times the coarse one 
 the writer's float32), so a morph-only pose of the fine skin is ``S (coarse pose) + d``; the
 jaw weights are ``S w``. Linear-blend skinning multiplies weight and position, so a jaw-skinned
 fine vertex differs from ``S`` of the skinned coarse ones by ``¼ (R − I)(w_a − w_b)(p_a − p_b)``
-for an edge ``ab`` (its weights' step times its length; well under a millimetre) plus the
-rigid turn of ``d`` it should have. UV seams: where a skin duplicates vertices along a seam, a
+for an edge ``ab`` (its weights' step times its length) plus the rigid turn of ``d`` it should
+have: a fraction of a millimetre for most vertices at a wide-open jaw, about a millimetre at
+worst where the jaw weight steps across one edge (figures in ``docs/lod.md``). UV seams: where a skin duplicates vertices along a seam, a
 fine vertex gets an id of its position (:attr:`SkinLod.weld`) shared by its copies across the
-seam, Loop's stencil and the normal are taken on the welded mesh and the offset is computed
+seam, the butterfly's stencil and the normal are taken on the welded mesh and the offset is computed
 once per id, so both sides lie at the same point bit for bit.
 
 Fine vertex order: the coarse vertices first (same index, position, UV), then level 1's edge
@@ -193,7 +194,7 @@ def _one_level(V, F, weld, cast_ok, intersector, to_frame, max_move):
     n = len(V)
     S1, fine, edges = split_operator(F, n)
     mid = np.asarray(S1[n:] @ V)
-    # the welded mesh (seam copies joined): its edges, normals and Loop stencils are the same
+    # the welded mesh (seam copies joined): its edges, normals and butterfly stencils are the same
     # on both sides of a seam
     nw = int(weld.max()) + 1
     rep = np.zeros(nw, np.int64)
@@ -203,10 +204,8 @@ def _one_level(V, F, weld, cast_ok, intersector, to_frame, max_move):
     ekey = np.sort(weld[edges], axis=1)
     widx = np.searchsorted(wedges[:, 0] * nw + wedges[:, 1], ekey[:, 0] * nw + ekey[:, 1])
     inner = count[widx] == 2
-    # Loop's edge rule where the surface is unmeasured: 3/8 a + 3/8 b + 1/8 (c + d)
-    c, d = Vw[opp[widx, 0]], Vw[opp[widx, 1]]
-    loop = np.where(inner[:, None], 0.75 * mid + 0.125 * (c + d), mid)
-    new = loop.copy()
+    smooth = mid + _butterfly(Vw, wedges, count, opp, nw)[widx]  # where the surface is unmeasured
+    new = smooth.copy()
     cast = inner & cast_ok[edges[:, 0]] & cast_ok[edges[:, 1]]
     moved = np.zeros(len(edges), bool)
     if intersector is not None and cast.any():
@@ -217,7 +216,7 @@ def _one_level(V, F, weld, cast_ok, intersector, to_frame, max_move):
         uw, first, back = np.unique(widx, return_index=True, return_inverse=True)
         pick = cast[first]
         hits = np.full((len(uw), 3), np.nan)
-        hits[pick] = _cast(loop[first[pick]], nrm[first[pick]], intersector, to_frame, max_move)
+        hits[pick] = _cast(smooth[first[pick]], nrm[first[pick]], intersector, to_frame, max_move)
         h = hits[back.reshape(-1)]
         moved = cast & np.isfinite(h[:, 0])
         new[moved] = h[moved]
@@ -227,9 +226,39 @@ def _one_level(V, F, weld, cast_ok, intersector, to_frame, max_move):
     moved &= ~reverted
     fine_cast = np.concatenate([cast_ok, moved])
     counts = {"cast": int(cast.sum()), "moved_onto_scan": int(moved.sum()),
-              "loop": int((inner & ~moved & ~reverted).sum()), "border_midpoints": int((~inner).sum()),
+              "smoothed": int((inner & ~moved & ~reverted).sum()), "border_midpoints": int((~inner).sum()),
               "reverted": int(reverted.sum())}
     return S1, fine, P, fine_weld, fine_cast, counts
+
+
+def _butterfly(Vw, wedges, count, opp, nw) -> np.ndarray:
+    """Per welded edge ``ab``, the offset from its midpoint of the modified butterfly rule (Zorin,
+    Schröder & Sweldens 1996, regular case): ``1/8 (c + d) − 1/16 (e + f + g + h)``, ``c``, ``d``
+    opposite the edge, ``e`` … ``h`` opposite the four wing edges ``ac``, ``bc``, ``ad``, ``bd``. It
+    interpolates (the old vertices stay) and is smooth where the mesh is regular, where Loop's
+    edge mask without its vertex rule leaves a lump at every old vertex. An edge with a wing on a
+    border takes Loop's edge rule ``1/8 (c + d) − 1/8 (a + b)``; a border edge none (midpoint)."""
+    a, b = wedges[:, 0], wedges[:, 1]
+    c, d = opp[:, 0], opp[:, 1]
+    keys = wedges[:, 0] * nw + wedges[:, 1]
+
+    def across(p, q, other):
+        """The vertex opposite edge pq in its face without ``other`` (-1: pq is a border)."""
+        k = np.minimum(p, q) * nw + np.maximum(p, q)
+        i = np.minimum(np.searchsorted(keys, k), len(keys) - 1)
+        ok = (keys[i] == k) & (count[i] == 2)
+        o = np.where(opp[i, 0] == other, opp[i, 1], opp[i, 0])
+        return np.where(ok & (o != other), o, -1)
+
+    wings = np.stack([across(a, c, b), across(b, c, a), across(a, d, b), across(b, d, a)], axis=1)
+    inner = count == 2
+    full = inner & (wings >= 0).all(axis=1)
+    off = np.zeros((len(wedges), 3))
+    cd = Vw[c] + Vw[d]
+    off[inner] = 0.125 * (cd[inner] - Vw[a[inner]] - Vw[b[inner]])  # Loop's edge rule
+    w = np.where(wings >= 0, wings, 0)
+    off[full] = 0.125 * cd[full] - 0.0625 * Vw[w[full]].sum(axis=1)
+    return off
 
 
 def _unflip(P, fine, F, n, mid, fine_weld, rounds: int = 4) -> np.ndarray:
@@ -264,7 +293,7 @@ def skin_lod(vertices, faces, uv, level: int, masks: dict | None = None, fitted=
     fitted : (n,) bool, optional
         Vertices the local fit held on F* (``Head.fitted``); edges between two of them are cast.
     intersector : adapt.fit.intersect.TargetIntersector, optional
-        F*; None: no vertex is cast (Loop's rule everywhere inside, midpoints on borders).
+        F*; None: no vertex is cast (the butterfly rule everywhere inside, midpoints on borders).
     to_frame : (4, 4), optional
         Head frame → the intersector's frame (rigid); identity by default.
     max_move : float
