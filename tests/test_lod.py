@@ -205,7 +205,7 @@ def test_level_zero_and_the_report(tmp_path, adapted):
     from adapt.pipeline import adapt_scan
 
     head, _, folder = adapted
-    assert head.report["lod"]["vertices"] == {"coarse": 3792, "fine": len(head.lod.vertices)}
+    assert head.report["lod"]["vertices"] == {"coarse": len(head.vertices), "fine": len(head.lod.vertices)}
     rep = adapt_scan(folder, tmp_path / "OUT", lod=2, preview=False, texture_size=256)
     assert rep["lod"]["level"] == 2 and rep["inputs"]["lod"] == 2 and "lod" in rep["timings"]
     n2 = rep["lod"]["vertices"]["fine"]

@@ -30,7 +30,7 @@ def register(sub):
                    help="bake the scan mesh's relief (creases, folds, wrinkles) into head_normal.png, the "
                         "glb's normalTexture and the MTL (default: on); reported in report.json")
     p.add_argument("--lod", default="0", metavar="N",
-                   help="the skin's level of detail in head.glb and head.obj: 0 the prototype's 3,792 vertices "
+                   help="the skin's level of detail in head.glb and head.obj: 0 the prototype's own skin "
                         "(default), 1 each triangle split into 4, 2 into 16; the rig is carried over exactly")
     p.add_argument("--no-preview", action="store_true", help="skip preview.png (faster)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
