@@ -21,7 +21,7 @@ from adapt.export import eyes, normalmap
 from adapt.export import outputs
 from adapt.export import texture as tx
 from adapt.fit import local, refine
-from adapt.fit.brows import BROW_POINTS, brow_points
+from adapt.fit.brows import BROW_POINTS, brow_points, prior_points
 from adapt.fit.global_align import DEFAULT_METHOD, EYE_CORNERS, METHODS, align, apply, eye_centres
 from adapt.fit.intersect import TargetIntersector
 from adapt.fit.lips import LIP_POINTS, mouth_corners
@@ -464,10 +464,12 @@ def _scan_brows(target, target_head, intersector, clicked_head, alignment, lm_pr
     texture = getattr(target, "texture", None)
     proto_brows = {n: apply(alignment.proto_to_frame, lm_proto[n]) for n in BROW_POINTS
                    if n in lm_proto and n not in clicked}
-    if texture is None or not proto_brows:
+    if not proto_brows:
         return {}, {}
-    found = brow_points(target_head, target.faces, getattr(target, "uv", None), texture, clicked_head, proto_brows,
-                        intersector=intersector)
+    found = {} if texture is None else brow_points(target_head, target.faces, getattr(target, "uv", None), texture,
+                                                   clicked_head, proto_brows, intersector=intersector)
+    # a brow the colour does not show: at real faces' height above the eyes, not the prototype's
+    found.update(prior_points(clicked_head, {n: p for n, p in proto_brows.items() if n not in found}, intersector))
     names = [n for n in proto_brows if n in found]
     return ({f"brows_{n}": apply(head_to_scan, found[n]) for n in names},
             {f"brows_{n}": lm_proto[n] for n in names})

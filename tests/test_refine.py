@@ -125,3 +125,22 @@ def test_a_brow_beyond_reach_is_not_taken():
     V, F, uv, tex = _forehead(brow_top=4.0)
     found = brows.brow_points(V, F, uv, tex, LM, PROTO_BROWS)
     assert not [n for n in found if n.startswith("ibug")]
+
+
+
+def test_brows_the_colour_does_not_show_go_to_the_real_faces_height():
+    """The prior: at BROW_PRIOR_MM above the eye-corner midpoint (scaled by the outer eye
+    corners' distance / 90 mm), lateral to medial on either side, on the surface."""
+    from adapt.fit.intersect import TargetIntersector
+
+    V, F, uv, tex = _forehead(None)
+    lm = {k: v * 1.1 for k, v in LM.items()}  # a head 10 % larger than the 90 mm reference
+    got = brows.prior_points(lm, PROTO_BROWS, TargetIntersector(V, F, uv))
+    assert set(got) == set(PROTO_BROWS)
+    h = {**dict(zip(brows.BROW_POINTS[:5], brows.BROW_PRIOR_MM)), **dict(zip(brows.BROW_POINTS[5:], brows.BROW_PRIOR_MM[::-1]))}
+    for n, p in got.items():
+        assert p[1] == pytest.approx(1.1 * h[n], abs=1e-6) and p[0] == pytest.approx(PROTO_BROWS[n][0])
+        assert abs(p[2]) < 1e-6  # on the surface
+    assert h["ibug20"] == h["ibug25"] == max(brows.BROW_PRIOR_MM)  # the peaks mirror
+    # without the eyes there is no reference: nothing
+    assert brows.prior_points({"upper_lip_top": LM["upper_lip_top"]}, PROTO_BROWS, TargetIntersector(V, F, uv)) == {}

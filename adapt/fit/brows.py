@@ -19,8 +19,9 @@ upper margin of the eyebrow):
    and its other points (a faint end, a gap in the hair) move as the found ones do
    (:func:`_carried`).
 
-Points that fail are left to the prototype: a blond brow, a colourless scan, a fringe over the
-forehead give no brows rather than wrong ones.
+A brow the colour does not show (a blond brow, a colourless scan, a fringe over the forehead)
+is placed at the height real faces' brows have above the eyes (:func:`prior_points`,
+:data:`BROW_PRIOR_MM`), not left at the prototype's, which is 6–10 mm higher.
 """
 
 from __future__ import annotations
@@ -50,6 +51,14 @@ REACH = (0.2, 0.15)
 #: The width of the brow band and of the skin above it that the margin's step compares, in
 #: eye–lip heights ``d`` (about 4 mm).
 EDGE = 0.06
+#: Where a brow's upper margin lies when the colour shows none (a colourless scan, blond or
+#: faint brows): the height (mm) above the eye-corner midpoint of each brow point, lateral to
+#: medial, for outer eye corners 90 mm apart. The mean of two real faces' annotations
+#: (benchmarks/data/realscan_landmarks: Lee Perry-Smith, fran) and of iBUG's own annotation of
+#: a frontal photograph (../shared/data/photos/takeo.pts), each within 3 mm of it; a third real
+#: face left out of the mean (DemoFace) lies within 0.8 mm. The default prototype's brows
+#: (ICT-FaceKit's brow vertices: 18.6, 26.3, 29.1, 28.5, 25.7) sit 6–10 mm higher (issue 16).
+BROW_PRIOR_MM = (12.1, 17.8, 20.1, 19.3, 15.2)
 
 
 def _luminance(rgb) -> np.ndarray:
@@ -217,3 +226,24 @@ def brow_points(vertices, faces, uv, texture, lm: dict, proto_brows: dict, inter
     res = {n: loc[i] for i, n in enumerate(names_out) if tri[i] >= 0}
     res["contrast"] = contrast
     return res
+
+
+def prior_points(lm: dict, proto_brows: dict, intersector) -> dict:
+    """The brow points ``proto_brows`` (name → point; only its lateral position counts) at the
+    height :data:`BROW_PRIOR_MM` gives above the eyes, on the surface (frontal rays), head frame.
+
+    For the brows :func:`brow_points` cannot see: a prior from real faces rather than the
+    prototype's own brow height. ``lm`` needs the four eye corners and ``upper_lip_top``.
+    """
+    ref = eyes_and_lip(lm)
+    if ref is None or not proto_brows or "right_eye_outer" not in lm or "left_eye_outer" not in lm:
+        return {}
+    scale = float(np.linalg.norm(np.asarray(lm["left_eye_outer"], float) - np.asarray(lm["right_eye_outer"], float))) / 90.0
+    height = {**dict(zip(BROW_POINTS[:5], BROW_PRIOR_MM)), **dict(zip(BROW_POINTS[5:], BROW_PRIOR_MM[::-1]))}
+    names = [n for n in proto_brows if n in height]
+    if not names:
+        return {}
+    top = float(np.asarray(intersector.vertices)[:, 2].max()) + 10.0
+    o = np.array([[proto_brows[n][0], ref[2][1] + height[n] * scale, top] for n in names])
+    tri, loc = intersector.first_hits(o, np.tile([0.0, 0.0, -1.0], (len(o), 1)))
+    return {n: loc[i] for i, n in enumerate(names) if tri[i] >= 0}
