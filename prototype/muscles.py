@@ -25,6 +25,12 @@ Two muscle types deform the skin (Tanguy, chapter 1 section 4):
 
   ``r0`` is the small radius inside which there is no in-plane motion (so vertices do not pile
   up at the centre), ``c`` Tanguy's constant ``C`` (10 on Edge's mesh) made relative to ``lx``.
+  Two optional departures, both off by default (``vertical = 1``, ``plateau = 0``: Eqs. 4–5 as
+  written): ``vertical`` scales Eq. 4's pull across the mouth line (the y part), so the
+  sphincter can purse the lips (corners drawn in) without pressing them together; ``plateau``
+  replaces Eq. 5's ``f`` by a cosine ramp of ``f`` that reaches 1 at ``ρ = plateau`` — a
+  pucker carries the whole mouth forwards, its corners as far as its middle (ICT-FaceKit's
+  mouthPucker: lips and corners 9–10 mm), where ``f`` left the corners a third of the middle.
 
 Both are linear in ``k`` when evaluated from the rest pose, which is how Tanguy's
 implementation works (displacements are computed from the original vertex list and summed),
@@ -114,7 +120,10 @@ class SphincterMuscle:
     (forwards). ``lx``, ``ly`` and ``r0`` are multiples of ``|x_ref − C|``; ``forward`` is
     Tanguy's constant of Eq. 5 relative to the in-plane pull; ``strength`` the in-plane pull at
     unit contraction as a fraction of ``|x_ref − C|``; ``depth_zone`` limits the zone to vertices
-    within that distance (same unit) in front of or behind the lip plane.
+    within that distance (same unit) in front of or behind the lip plane. ``vertical`` and
+    ``plateau``: the module docstring's departures from Eqs. 4–5 (1 and 0: none). When bound,
+    the frame's x axis is the head's (:meth:`prototype.rig.BoundRig._sphincter_frame`) and
+    ``|x_ref − C|`` is measured along it.
     """
 
     name: str
@@ -128,13 +137,16 @@ class SphincterMuscle:
     strength: float = 0.35
     depth_zone: float = 1.0
     lod: int = 2
+    vertical: float = 1.0
+    plateau: float = 0.0
     type: str = field(default="sphincter", init=False)
 
     def to_json(self) -> dict:
         return {"name": self.name, "type": "sphincter", "centre": self.centre.to_json(),
                 "x_ref": self.x_ref.to_json(), "y_ref": self.y_ref.to_json(), "lx": self.lx, "ly": self.ly,
                 "r0": self.r0, "forward": self.forward, "strength": self.strength,
-                "depth_zone": self.depth_zone, "lod": self.lod}
+                "depth_zone": self.depth_zone, "lod": self.lod, "vertical": self.vertical,
+                "plateau": self.plateau}
 
 
 def muscle_from_json(d):
@@ -147,7 +159,8 @@ def muscle_from_json(d):
     if d["type"] == "sphincter":
         return SphincterMuscle(d["name"], sp(d["centre"]), sp(d["x_ref"]), sp(d["y_ref"]), float(d["lx"]),
                                float(d["ly"]), float(d["r0"]), float(d["forward"]), float(d["strength"]),
-                               float(d["depth_zone"]), int(d["lod"]))
+                               float(d["depth_zone"]), int(d["lod"]), float(d.get("vertical", 1.0)),
+                               float(d.get("plateau", 0.0)))
     raise ValueError(f"unknown muscle type {d['type']!r}")
 
 
@@ -201,11 +214,13 @@ def linear_squeeze(rs, elasticity):
     return float(elasticity) * HALF_PI / float(rs)
 
 
-def sphincter_field(points, centre, frame, lx, ly, r0, forward, strength, depth_zone):
+def sphincter_field(points, centre, frame, lx, ly, r0, forward, strength, depth_zone, vertical=1.0,
+                    plateau=0.0):
     """Waters' sphincter (Tanguy Eqs. 2–5) for unit contraction over ``points`` (n, 3).
 
     ``frame`` is (3, 3) with rows x (across the mouth), y (up), z (forwards); lengths absolute.
-    Returns ``(index, disp)`` as :func:`linear_field`.
+    ``vertical`` scales Eq. 4's y part, ``plateau`` (0 … 1) flattens Eq. 5's profile (module
+    docstring). Returns ``(index, disp)`` as :func:`linear_field`.
     """
     p = np.asarray(points, float)
     q = (p - np.asarray(centre, float)) @ np.asarray(frame, float).T  # local coordinates
@@ -219,7 +234,11 @@ def sphincter_field(points, centre, frame, lx, ly, r0, forward, strength, depth_
     inward = -ql[:, :2] / np.maximum(r, 1e-300)[:, None]
     local = np.zeros((len(idx), 3))
     local[:, :2] = (strength * f * g)[:, None] * inward  # Eq. 4
-    local[:, 2] = strength * forward * f  # Eq. 5: forward pull, largest at the centre
+    local[:, 1] *= vertical  # pursing without pressing: less of Eq. 4 across the mouth line
+    # Eq. 5: forward pull, largest at the centre; with a plateau the same f through a cosine
+    # ramp that is 1 from rho = plateau inwards and 0 with zero slope at the ellipse
+    h = f if plateau <= 0.0 else cosine_ramp(f, 0.0, 1.0 - plateau)
+    local[:, 2] = strength * forward * h
     return idx, local @ np.asarray(frame, float)
 
 

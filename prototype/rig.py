@@ -279,10 +279,10 @@ class BoundRig:
             else:
                 c, xr, yr = self._eval([m.centre, m.x_ref, m.y_ref])
                 frame = self._sphincter_frame(c, xr, yr)
-                hw = float(np.linalg.norm(xr - c))
+                hw = float(abs((xr - c) @ frame[0]))  # the mouth's half width across the face
                 idx, d = M.sphincter_field(v, c, frame, m.lx * hw, m.ly * hw, m.r0 * hw, m.forward,
-                                           m.strength * hw, m.depth_zone * hw)
-                self.points[m.name] = {"centre": c, "x_ref": xr, "y_ref": yr, "frame": frame,
+                                           m.strength * hw, m.depth_zone * hw, m.vertical, m.plateau)
+                self.points[m.name] = {"centre": c, "x_ref": xr, "y_ref": yr, "frame": frame, "hw": hw,
                                        "lx": m.lx * hw, "ly": m.ly * hw, "r0": m.r0 * hw}
             keep = np.abs(d).max(1) > 0 if len(d) else np.zeros(0, bool)
             self.fields[m.name] = (idx[keep], d[keep])
@@ -426,12 +426,14 @@ class BoundRig:
                                  self.normals)
 
     def _sphincter_frame(self, c, xr, yr):
-        x = xr - c
-        x /= np.linalg.norm(x)
-        y = yr - c
-        y = y - (y @ x) * x
-        y /= np.linalg.norm(y)
-        return np.stack([x, y, np.cross(x, y)])
+        """The sphincter's axes: the head's (x across the face to the subject's left, y up, z
+        forwards). Tanguy's ellipse lies in the face's x-y plane and Eq. 5 pulls along the
+        face's forward axis (his Figure 9). Axes from the mouth's own points tilted it: x along
+        ``xr − c`` with the mouth corner, which sits well behind the lips' middle (the forward
+        pull leaned 2.5 mm to the subject's left, the right corner fell out of the zone), and y
+        towards the upper lip's top, which sits in front of the mouth's centre (the forward
+        pull leaned down). ``xr`` still sets the size (:meth:`__init__`), ``yr`` nothing."""
+        return np.array(self.frame, float)
 
     def _vector(self, weights):
         a = np.zeros(len(self._ctrl))
@@ -614,9 +616,9 @@ class BoundRig:
                 sub, d = self.linear_muscle_field(m, pts["attachment"], pts["insertion"], rows=idx0)
                 gi = idx0[sub]
             else:
-                hw = float(np.linalg.norm(pts["x_ref"] - pts["centre"]))
+                hw = pts["hw"]
                 sub, d = M.sphincter_field(self.rest[idx0], pts["centre"], pts["frame"], pts["lx"], pts["ly"], pts["r0"],
-                                           m.forward, m.strength * hw, m.depth_zone * hw)
+                                           m.forward, m.strength * hw, m.depth_zone * hw, m.vertical, m.plateau)
                 gi = idx0[sub]
             out[gi] += a[k] * d
         return self._rotations(out, a, lod)

@@ -469,11 +469,16 @@ def rig_from_landmarks(vertices, faces, landmarks: dict, masks=None, eye_centres
     muscles = []
     for side in ("R", "L"):
         muscles += _muscle_table(placer, side)
-    # orbicularis oris: ellipse around the mouth, x towards the subject's left corner
+    # orbicularis oris: ellipse around the mouth, its size from the subject's left corner. A
+    # pucker (AU18) carries lips and corners forwards together (plateau 0.55: ICT's mouthPucker
+    # moves both 9-10 mm) and draws the corners in without pressing the lips (vertical 0.2: ICT
+    # moves the corners 4.5 mm in, the lips' middles not down); the zone reaches past the
+    # corners onto the cheeks and chin (lx 2.1, ly 1.1), which ICT carries 2-3 mm. Tuned with
+    # benchmarks/bench_arkit_shapes.py (mouthPucker, mouthFunnel).
     centre = 0.5 * (placer.landmark(63) + placer.landmark(67))
     muscles.append(SphincterMuscle("orbicularis_oris", placer.exact(centre), placer.exact(placer.landmark(55)), placer.exact(placer.landmark(52)),
-                                   lx=1.45, ly=0.75, r0=0.45, forward=0.2, strength=1.5, depth_zone=0.8,
-                                   lod=TANGUY_LOD["orbicularis_oris"]))
+                                   lx=2.1, ly=1.1, r0=0.45, forward=0.3, strength=1.15, depth_zone=0.8,
+                                   lod=TANGUY_LOD["orbicularis_oris"], vertical=0.2, plateau=0.55))
     # procerus (one, on the midline): pulls the skin between the brows down (AU4, AU9)
     muscles.append(LinearMuscle("procerus", placer.skin((0.0, placer.landmark(29)[1]), 0.04),
                                 placer.skin((0.0, 0.5 * (placer.landmark(22)[1] + placer.landmark(23)[1]) + 0.06), 0.01),

@@ -161,3 +161,42 @@ def test_eye_look_moves_that_sides_lids_with_the_eye():
     assert up[up_l, 1].max() > 1.0
     brow = np.linalg.norm(np.asarray(h.vertices, float) - np.asarray(h.landmarks["ibug25"], float), axis=1) < 4
     assert np.abs(down[brow]).max() < 0.5
+
+
+@pytest.fixture(scope="module")
+def proto_rx():
+    from test_gltf import prototype_head
+
+    h = prototype_head()
+    if h is None:
+        pytest.skip("needs the default prototype")
+    v = np.asarray(h.vertices, float)
+    at = {n: int(np.argmin(np.linalg.norm(v - np.asarray(h.landmarks[n], float), axis=1)))
+          for n in ("ibug49", "ibug55", "ibug52", "ibug58", "ibug31")}
+    rx = rig_targets.rig_export(h)
+    return (lambda name: rx.deltas[rx.names.index(name)]), at
+
+
+def test_pucker_carries_lips_and_corners_forwards_and_the_corners_in(proto_rx):
+    """mouthPucker (the sphincter, Tanguy Eqs. 4-5 in the head's frame): the lips' middles and
+    both corners come forwards by at least 6 mm (ICT: 9-10), the corners in towards the
+    midline by at least 2 mm, the lips' middles not sideways (the frame was tilted with the
+    mouth corner: 2.5 mm to the subject's left) nor down (pursed, not pressed)."""
+    delta, at = proto_rx
+    d = delta("mouthPucker")
+    for n in ("ibug49", "ibug55", "ibug52", "ibug58"):
+        assert d[at[n], 2] > 6.0, n
+    assert d[at["ibug49"], 0] > 2.0 and d[at["ibug55"], 0] < -2.0  # right corner (-x) moves +x
+    for n in ("ibug52", "ibug58"):
+        assert abs(d[at[n], 0]) < 0.5 and abs(d[at[n], 1]) < 1.0, n
+    assert np.abs(d[at["ibug31"]]).max() < 1.0  # the nose tip stays
+
+
+def test_funnel_carries_the_lips_forwards_and_apart(proto_rx):
+    """mouthFunnel: the lips forwards (≥ 4 mm) and apart (the upper lip's middle up, the
+    lower's down, ≥ 5 mm between them; ICT 7), the corners in."""
+    delta, at = proto_rx
+    d = delta("mouthFunnel")
+    assert d[at["ibug52"], 2] > 4.0 and d[at["ibug58"], 2] > 4.0
+    assert d[at["ibug52"], 1] > 1.5 and d[at["ibug52"], 1] - d[at["ibug58"], 1] > 5.0
+    assert d[at["ibug49"], 0] > 2.0 and d[at["ibug55"], 0] < -2.0

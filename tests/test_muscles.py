@@ -54,6 +54,21 @@ def test_sphincter_hand_values():
     np.testing.assert_allclose(d[2], [0, 0, 2 * 0.5 * 0.85], atol=1e-12)
 
 
+def test_sphincter_vertical_and_plateau_hand_values():
+    """``vertical`` scales Eq. 4's y part only; ``plateau`` makes Eq. 5's profile a cosine
+    ramp of f: 1 inside rho = plateau, 0 at the ellipse, half way at f = (1 - plateau) / 2."""
+    frame = np.eye(3)
+    pts = np.array([[0.0, 6.0, 0], [10.0, 0, 0], [0.0, 0, 0], [16.0, 0, 0]])  # rho .6, .5, 0, .8
+    idx, d = M.sphincter_field(pts, [0, 0, 0], frame, lx=20, ly=10, r0=5, forward=0.5, strength=2.0,
+                               depth_zone=20, vertical=0.25, plateau=0.6)
+    assert list(idx) == [0, 1, 2, 3]
+    # (0, 6): f = .4, g = (6-5)/15, inwards along -y, scaled by vertical; forward at the plateau
+    np.testing.assert_allclose(d[0], [0, -0.25 * 2 * 0.4 / 15, 1.0], atol=1e-12)
+    np.testing.assert_allclose(d[1], [-2 * 0.5 / 3, 0, 1.0], atol=1e-12)  # x untouched by vertical
+    np.testing.assert_allclose(d[2], [0, 0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(d[3, 2], 0.5, atol=1e-12)  # f = .2 = half of 1 - plateau
+
+
 def test_sphincter_rotated_frame():
     r = M.rotation_matrix(np.array([0, 1.0, 0]), 0.7)
     frame = r.T  # rows = rotated axes
