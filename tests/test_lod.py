@@ -201,6 +201,19 @@ def test_fine_glb_targets_are_S_times_the_coarse_ones(adapted):
     assert_valid(glb)
 
 
+def test_a_fine_glb_reads_back_as_the_coarse_head_the_rig_is_bound_to(adapted):
+    """``headfit animate`` / ``export`` rebuild the head from the glb: at a finer level they get
+    the coarse skin back (its vertices first, its faces from the children's corners)."""
+    from adapt.export.animate import head_from_glb
+
+    head, glb, _ = adapted
+    back = head_from_glb(glb)
+    np.testing.assert_array_equal(back.faces, head.faces)
+    np.testing.assert_allclose(back.vertices, head.vertices, atol=1e-3)  # float32 metres in the file
+    assert back.rig is not None and back.bound_rig() is not None
+    assert all(len(m) == len(head.vertices) for m in back.masks.values())
+
+
 def test_level_zero_and_the_report(tmp_path, adapted):
     from adapt.pipeline import adapt_scan
 

@@ -50,6 +50,8 @@ def head_from_glb(path, parsed=None):
         raise HeadfitError("no 'skin' node: not a headfit glb", path=path) from None
     extras = (nodes[skin_i].get("extras") or {}).get("headfit", {})
     v, f, uv, tex, _ = _mesh_arrays(g, b, nodes[skin_i]["mesh"], path)
+    if extras.get("lod"):  # a finer level of detail was written; the rig is the coarse skin's
+        v, f, uv = _coarse_skin(v, f, uv, extras["lod"])
     parts = _parts(g, b, skin_i, path)
     rig = None
     if extras.get("rig"):
@@ -61,12 +63,23 @@ def head_from_glb(path, parsed=None):
     masks = {}
     for k, idx in (extras.get("masks") or {}).items():
         m = np.zeros(n, bool)
-        m[np.asarray(idx, np.int64)] = True
+        idx = np.asarray(idx, np.int64)
+        m[idx[idx < n]] = True  # (a finer level's new vertices are not the rig's)
         masks[k] = m
     lms = {k: np.asarray(p, float) for k, p in (extras.get("landmarks") or {}).items()}
     scene = g.get("scenes", [{}])[g.get("scene", 0)]
     return Head(vertices=v, faces=f, uv=uv, texture=tex, parts=parts, rig=rig, landmarks=lms, masks=masks,
                 name=scene.get("name", Path(path).stem))
+
+
+def _coarse_skin(v, f, uv, lod: dict):
+    """The coarse skin (level 0) inside a finer one written by :mod:`adapt.fit.lod`: its
+    vertices come first, and fine faces ``4^level·t … 4^level·(t+1)−1`` fill coarse face ``t``,
+    whose corners are the first corners of the children at offsets 0, ¼ and ½ of them."""
+    k, n = 4 ** int(lod["level"]), int(lod["coarse_vertices"])
+    t = np.arange(len(f) // k) * k
+    faces = np.column_stack([f[t, 0], f[t + k // 4, 0], f[t + k // 2, 0]])
+    return v[:n], faces, None if uv is None else uv[:n]
 
 
 def _mesh_arrays(g, b, mi, path):
