@@ -19,7 +19,6 @@ Examples
 from __future__ import annotations
 
 import numpy as np
-from scipy.interpolate import RBFInterpolator
 
 #: Fewer common points than this fit no spline: an affine map needs three, a spline one more.
 MIN_FOR_SPLINE = 4
@@ -39,6 +38,10 @@ def _warp(src: np.ndarray, dst: np.ndarray):
     a thin-plate spline (4+ points), an affine map (3), a translation (1–2), the identity (0)."""
     n = len(src)
     if n >= MIN_FOR_SPLINE:
+        # lazy: scipy.interpolate is a few tenths of a second of every run's start-up, and only
+        # a merge of clicks with the detector's points needs it
+        from scipy.interpolate import RBFInterpolator
+
         return RBFInterpolator(src, dst - src, kernel="thin_plate_spline", smoothing=SMOOTHING, degree=1)
     if n == 3:
         A = np.c_[src, np.ones(3)]
