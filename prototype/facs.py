@@ -25,10 +25,11 @@ AU16  lower lip depressor      depressor_labii_inferioris_LR 1.0, minor_angular_
 AU17  chin raiser              mentalis_LR 1.0
 AU18  lip pucker               orbicularis_oris 1.0
 AU20  lip stretcher            risorius_LR 1.0
-AU22  lip funneler             orbicularis_oris 0.8, depressor_labii_inferioris_LR 1.0,
+AU22  lip funneler             orbicularis_oris 0.8, depressor_labii_inferioris_LR 0.5,
                                levator_labii_superioris_LR 0.8 (the pucker's forward pull with
                                the lips held apart: ICT's mouthFunnel, upper lip 3 mm up,
-                               lower 4 down)
+                               lower 4 down; the depressor at 1.0 folded 2 more triangles by
+                               the corners under jawOpen on a real scan)
 AU23  lip tightener            orbicularis_oris 0.5, buccinator_LR 0.2
 AU24  lip pressor              mentalis_LR 0.6 (our sphincter puckers: the chin pushing the
                                lower lip up against the upper, as ICT's mouthPress)
@@ -89,7 +90,7 @@ ACTION_UNITS = {
     "AU17": _lr("mentalis", 1.0),
     "AU18": {"orbicularis_oris": 1.0},
     "AU20": _lr("risorius", 1.0),
-    "AU22": _merge({"orbicularis_oris": 0.8}, _lr("depressor_labii_inferioris", 1.0),
+    "AU22": _merge({"orbicularis_oris": 0.8}, _lr("depressor_labii_inferioris", 0.5),
                    _lr("levator_labii_superioris", 0.8)),
     "AU23": _merge({"orbicularis_oris": 0.5}, _lr("buccinator", 0.2)),
     "AU24": _lr("mentalis", 0.6),
