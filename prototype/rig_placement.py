@@ -222,6 +222,12 @@ def _interp_poly(x, px, py):
     return np.interp(x, np.asarray(px)[o], np.asarray(py)[o])
 
 
+#: Edge's corner blend in :func:`_lip_side`: both lips' weights are 1/2 within the first fraction
+#: of the mouth's width from a corner and their own beyond the second. The inner lips' triangles
+#: beside the corners are 0.3-0.6 mm across the slit; with the blend from 0 to 0.22 their
+#: weights jumped 0.1-0.2 and jawOpen turned 1-6 of them over on adapted ICT heads (their
+#: corners 3-5 mm apart at 18°); (0.08, 0.35) folds none (benchmarks/bench_arkit_shapes.py)
+CORNER_BLEND = (0.08, 0.35)
 #: the lip zone of :func:`_lip_side` is whole inside this fraction of its semi-axes
 ZONE_FULL = 0.85
 
@@ -272,7 +278,7 @@ def _lip_side(placer: _Placer, masks, pivot_local):
         if "upper_lip" in masks:
             hard[np.asarray(masks["upper_lip"], bool)] = 0.0
     d = np.minimum(np.hypot(q[:, 0] - cR[0], q[:, 1] - cR[1]), np.hypot(q[:, 0] - cL[0], q[:, 1] - cL[1]))
-    c = np.where(zone > 0, 1.0 - M.cosine_ramp(d, 0.0, 0.22 * width), 0.0)
+    c = np.where(zone > 0, 1.0 - M.cosine_ramp(d, CORNER_BLEND[0] * width, CORNER_BLEND[1] * width), 0.0)
     return hard * (1.0 - 0.5 * c) + (1.0 - hard) * 0.5 * c
 
 
@@ -304,7 +310,7 @@ def _nearest_seed_label(placer, seeds, labels, targets):
 
 
 #: the jaw weights' angular ramp below the chin, degrees (:func:`_jaw_weights`)
-JAW_RAMP_DEG = 42.0
+JAW_RAMP_DEG = 44.0  # 42 folded one under-jaw triangle of an adapted ICT head (weights 0.79-0.87)
 
 
 def _jaw_weights(placer: _Placer, lower, pivot_local, masks):

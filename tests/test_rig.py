@@ -1,6 +1,8 @@
 """The rig: placement from landmarks, similarity-follow, JSON, linearity, LoD, jaw, lids, eyes."""
 
 import json
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -8,6 +10,9 @@ import pytest
 from headfit.errors import HeadfitError
 from prototype import rig as R
 from prototype.rig_placement import rig_from_landmarks
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_lod import adapted  # noqa: E402,F401  (the adapted synthetic scan, a module fixture)
 
 # A canonical frontal iBUG-68 layout in mm (x, y), nasion at the origin, subject's right at -x.
 _IBUG_XY = {
@@ -309,6 +314,32 @@ def test_jaw_open_folds_no_skin(proto):
     assert _flips(v, full, f) == 0
     assert _flips(v, v + 0.5 * (full - v), f) == 0
     assert _flips(v, b.deform({"jaw_open": 0.5}), f) == 0
+
+
+def test_jaw_open_folds_no_skin_of_an_adapted_scan(adapted):
+    """jawOpen at 0.5 (the glb's linear morph) and 1 turns over no skin triangle of the default
+    prototype adapted to a simulated scan of the synthetic face: just beside the mouth corners
+    the lips' weights had jumped 0.1-0.2 across the inner lips' 0.3-0.6 mm triangles (Edge's
+    blend to 1/2 only at the corner itself), which folded 1-6 of them on adapted heads."""
+    head = adapted[0]  # test_lod's head: its coarse skin is the one the rig is bound to
+    v, f = np.asarray(head.vertices, float), head.faces
+    full = head.bound_rig().deform({"jaw_open": 1.0})
+    assert np.linalg.norm(full - v, axis=1).max() > 20.0
+    assert _flips(v, full, f) == 0
+    assert _flips(v, v + 0.5 * (full - v), f) == 0
+
+
+def test_mouth_corners_share_one_jaw_weight(proto):
+    """Within 4 mm of a mouth corner (where the inner lips' triangles join both lips) the jaw
+    weights differ by less than 0.1: the lips' split starts only past the corner's skin."""
+    p, _ = proto
+    v, lm = p.vertices, p.landmarks()
+    w = np.zeros(len(v))
+    w[p.rig.jaw.index] = p.rig.jaw.weight
+    for c in ("ibug49", "ibug55"):
+        near = np.linalg.norm(v - lm[c], axis=1) < 4.0
+        assert near.sum() >= 6
+        assert np.ptp(w[near]) < 0.1, np.ptp(w[near])
 
 
 def test_jaw_weight_whole_from_lower_lip_to_chin(proto):
