@@ -360,10 +360,7 @@ def adapt_target(target, points3d: dict, prototype=None, method: str | None = No
 
     tex_info = {}
     if texture and getattr(target, "texture", None) is not None:
-        head.texture, tex_info = _bake_texture(proto, glob.alignment, fit, target_frame, target,
-                                               texture_size, colour_correct)
-        head.parts, tex_info["iris"] = eyes.paint_irises(head.parts, np.linalg.inv(glob.alignment.frame_to_head),
-                                                         target_frame, target, tex_info["skin_tone"])
+        tex_info = _texture_stage(proto, glob, fit, target_frame, target, head, texture_size, colour_correct)
     t = _timer(timings, "texture", t)
     head.normal_map, nm_info = _bake_normal_map(proto, fit, target_frame, target, texture_size) if normal_map \
         else (None, {"baked": False})
@@ -601,9 +598,25 @@ def _carry_rig(proto, alignment, fit, head_vertices, aligned_head, target) -> He
     return head
 
 
-def _bake_texture(proto, alignment, fit, target_frame, target, texture_size=tx.DEFAULT_ATLAS, colour_correct=False):
+def _texture_stage(proto, glob, fit, target_frame, target, head, texture_size, colour_correct) -> dict:
+    """The eyes' iris from the scan (:mod:`adapt.export.eyes`), then the skin's atlas (in place
+    on ``head``): the eyes first, so that a closed-eyed scan's colour over the lids is not baked
+    on open lids. Returns the texture's part of ``report.json``."""
+    skin = tx.skin_vertices(getattr(proto, "masks", {}) or {}, len(proto.vertices))
+    tone = eyes.seen_skin_tone(fit.scan_uv, target.texture, skin)
+    head.parts, iris = eyes.paint_irises(head.parts, np.linalg.inv(glob.alignment.frame_to_head), target_frame,
+                                         target, tx.SKIN_TONE if tone is None else tone)
+    closed = eyes.closed_eyes(iris)
+    head.texture, info = _bake_texture(proto, glob.alignment, fit, target_frame, target, texture_size, colour_correct,
+                                       closed_eyes=closed)
+    return {**info, "iris": iris, "eyes_closed_in_scan": closed}
+
+
+def _bake_texture(proto, alignment, fit, target_frame, target, texture_size=tx.DEFAULT_ATLAS, colour_correct=False,
+                  closed_eyes=False):
     """Eq 20's scan colours baked into the prototype's atlas, trusting the scan colour less
-    where the scanner saw the skin at a grazing angle. Returns ``(texture, info)``."""
+    where the scanner saw the skin at a grazing angle, and not at all over the lids of a scan
+    whose eyes are closed (``closed_eyes``: the fill paints them). Returns ``(texture, info)``."""
     masks = getattr(proto, "masks", {}) or {}
     skin = tx.skin_vertices(masks, len(proto.vertices))
     forward = np.linalg.inv(alignment.frame_to_head)[:3, :3] @ np.array([0.0, 0.0, 1.0])
@@ -613,6 +626,8 @@ def _bake_texture(proto, alignment, fit, target_frame, target, texture_size=tx.D
     if np.median(facing) < 0:
         facing = -facing
     confidence[hit] = np.clip((facing - 0.45) / 0.4, 0, 1)
+    if closed_eyes:
+        confidence[eyes.lid_vertices(masks, proto.faces, len(confidence))] = 0.0
     scan_uv = fit.scan_uv
     valid = getattr(target, "texture_valid", None)
     if valid is not None:  # texels without a colour (black, unregistered) are unseen, not skin

@@ -22,12 +22,12 @@ def proto():
     return prototype.load_default()
 
 
-def _eyed_scan(folder, proto, eye_texture):
+def _eyed_scan(folder, proto, eye_texture, skin_texture=None):
     """A simulated scan of the default prototype's skin *and* its eyeballs (one mesh, an atlas of
     the skin texture beside ``eye_texture``), clicked at the six points."""
     from adapt.scan.simulate import simulate_scan
 
-    skin_tex = np.asarray(proto.texture, np.float32)
+    skin_tex = np.asarray(proto.texture if skin_texture is None else skin_texture, np.float32)
     H = skin_tex.shape[0]
     import cv2
 
@@ -73,6 +73,31 @@ def test_closed_eyes_keep_the_prototype_iris(tmp_path, proto):
     for info in rep["texture"]["iris"].values():
         assert not info["open"] and not info["coloured"]
         assert "closed" in info["reason"] or "sclera" in info["reason"], info
+
+
+@pytest.mark.slow
+def test_a_closed_eyed_scans_lid_colour_is_not_baked_on_open_lids(tmp_path, proto):
+    """Closed eyes in the scan (skin over the iris): the colour the scan shows over the lids
+    (here a green paint) is not baked; the fill paints them."""
+    import cv2
+
+    from adapt.export import texture as tx
+    from adapt.pipeline import adapt_scan
+
+    tex = np.asarray(proto.texture, np.float32).copy()
+    H = tex.shape[0]
+    tri, _, _ = tx.texel_map(proto.uv, proto.faces, (H, H))
+    lids = eyes.lid_vertices(proto.masks, proto.faces, len(proto.vertices), rings=0)
+    on_lids = (tri >= 0) & lids[np.asarray(proto.faces)[np.maximum(tri, 0)]].all(-1)
+    tex[on_lids] = (0.1, 0.8, 0.1)
+    tone = np.median(np.asarray(proto.texture, np.float32).reshape(-1, 3), axis=0)
+    scan = _eyed_scan(tmp_path / "scan", proto, np.tile(tone, (64, 64, 1)), skin_texture=tex)
+    rep = adapt_scan(scan, tmp_path / "out", prototype=proto, texture_size=512)
+    assert rep["texture"]["eyes_closed_in_scan"]
+    atlas = cv2.imread(str(tmp_path / "out" / "head_texture.jpg"))[..., ::-1].astype(np.float32) / 255
+    small = cv2.resize(on_lids.astype(np.uint8), atlas.shape[1::-1], interpolation=cv2.INTER_NEAREST) > 0
+    mean = atlas[small].mean(0)
+    assert small.sum() > 200 and mean[0] > mean[1] + 0.05, mean  # skin (red over green), not the paint
 
 
 def test_an_eye_narrowed_to_a_dark_slit_gives_no_colour():

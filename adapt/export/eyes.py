@@ -31,6 +31,7 @@ import numpy as np
 
 from adapt.export.colour import to_lab
 from adapt.export.scalp import skin_like
+from adapt.export.texture import sample, skin_pixels
 from adapt.fit.global_align import apply
 from adapt.scan.meshing import texture_at_hits
 from prototype import eyeball as eb
@@ -234,3 +235,41 @@ def paint_irises(parts: dict, to_frame, intersector, target, tone):
         if found:
             info["colour"] = [float(x) for x in rgb]
     return parts, out
+
+
+#: The skin the scan shows over a closed eye (its lids, the lid margins, the opening itself): on
+#: a head whose eyes are open its colour would be the closed lids' — a lash line across the
+#: eyeball's place — so a closed-eyed scan's colour is not baked there.
+LID_MASKS = ("upper_eyelid_L", "upper_eyelid_R", "lower_eyelid_L", "lower_eyelid_R", "eyelid_rim", "eye_opening")
+#: ...grown by this many rings of neighbours: the closed lids' crease and lash line reach past
+#: the open lids' masks, at the inner corner most.
+LID_RINGS = 1
+
+
+def seen_skin_tone(scan_uv, texture, skin) -> np.ndarray | None:
+    """(3,) the median colour of the skin vertices' scan colours that look like skin
+    (:func:`adapt.export.texture.skin_pixels`), before any bake; None without any."""
+    uv = np.asarray(scan_uv, float)
+    ok = np.isfinite(uv).all(1) & np.asarray(skin, bool)
+    if not ok.any():
+        return None
+    rgb = sample(texture, uv[ok])
+    rgb = rgb[skin_pixels(rgb)]
+    return np.median(rgb, axis=0).astype(np.float32) if len(rgb) else None
+
+
+def closed_eyes(info: dict) -> bool:
+    """Whether :func:`paint_irises` found every eyeball it looked at closed (skin over the iris)."""
+    return bool(info) and all("closed" in i.get("reason", "") for i in info.values())
+
+
+def lid_vertices(masks: dict, faces, n: int, rings: int = LID_RINGS) -> np.ndarray:
+    """(n,) bool: the skin :data:`LID_MASKS` covers, grown by ``rings`` rings of neighbours."""
+    f = np.asarray(faces, np.int64)
+    out = np.zeros(n, bool)
+    for k in LID_MASKS:
+        if k in masks:
+            out |= np.asarray(masks[k], bool)
+    for _ in range(rings):
+        out[f[out[f].any(1)].ravel()] = True
+    return out
