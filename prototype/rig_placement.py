@@ -181,7 +181,11 @@ def _muscle_table(placer: _Placer, side: str) -> list:
            0.225),
         mk("zygomatic_minor", xy(e_low, dx=0.04, dy=-0.16), 0.07, xy(lip50, dy=0.03), 0.015, 20, 1.0, 1.3, 0.16,
            "upper"),
-        mk("risorius", (0.82 * L(4)[0], corner[1] + 0.02), 0.05, xy(corner, dx=0.01), 0.02, 25, 1.0, 1.5, 0.2),
+        # risorius: from the masseter's fascia a little below the corner's height, so its pull
+        # draws the corner out and slightly down (ICT's mouthStretch); rf 2.0 carries both lips
+        # with the corner (rf 1.5, e 0.2 moved them 0.2x ICT, the corner 0.55-0.66x); tuned with
+        # bench_arkit_shapes.py (3 of 5 regions each side; the cheek and chin remain)
+        mk("risorius", (0.82 * L(4)[0], corner[1] - 0.035), 0.05, xy(corner, dx=0.01), 0.02, 25, 1.0, 2.0, 0.26),
         # lower lip and corner depressors from the mandible
         # (a wider fan with its fall-off reaching past the corner, as ICT's mouthFrown moves the
         # corner and the lower lip beside it; tuned with benchmarks/bench_ict_expressions.py)
@@ -212,7 +216,10 @@ def _muscle_table(placer: _Placer, side: str) -> list:
         # bench_arkit_shapes.py)
         mk("orbicularis_oculi", xy(e_low, dx=0.107, dy=-0.032), 0.017, (0.863 * L(4)[0], L(4)[1] - 0.052), 0.015,
            51, 0.54, 1.235, 0.235),
-        mk("buccinator", (0.88 * L(3)[0], corner[1]), 0.15, xy(corner, dx=0.01), 0.03, 18, 1.0, 1.25, 0.14),
+        # buccinator: attached a little above the corner's height (the dimple draws the corner
+        # back and up), rf 1.7 so the lips follow the corner (at rf 1.25 they moved 0.1-0.2x
+        # ICT's mouthDimple); tuned with bench_arkit_shapes.py (3 of 5 regions each side)
+        mk("buccinator", (0.88 * L(3)[0], corner[1] + 0.05), 0.15, xy(corner, dx=0.01), 0.03, 22, 1.0, 1.7, 0.14),
     ]
     return out
 
