@@ -200,3 +200,23 @@ def test_funnel_carries_the_lips_forwards_and_apart(proto_rx):
     assert d[at["ibug52"], 2] > 4.0 and d[at["ibug58"], 2] > 4.0
     assert d[at["ibug52"], 1] > 1.5 and d[at["ibug52"], 1] - d[at["ibug58"], 1] > 5.0
     assert d[at["ibug49"], 0] > 2.0 and d[at["ibug55"], 0] < -2.0
+
+
+def test_mouth_close_seals_the_lips_under_an_open_jaw_without_folding_the_corners(proto_rx):
+    """jawOpen + mouthClose: the corners and both lips back where they rest (sealed), the chin
+    still down with the jaw, and far fewer turned-over triangles than when only the lower lip
+    returned (which left the corners, half on the jaw, folded: 20+ triangles)."""
+    from test_gltf import prototype_head
+
+    from adapt.fit.folds import flipped_triangles
+    from headfit.triangles import unit_face_normals
+
+    delta, at = proto_rx
+    both = delta("jawOpen") + delta("mouthClose")
+    for n in ("ibug49", "ibug55", "ibug52", "ibug58"):
+        assert np.linalg.norm(both[at[n]]) < 1.5, (n, both[at[n]])
+    assert np.linalg.norm(delta("jawOpen")[at["ibug58"]]) > 5.0  # the jaw did part them
+    h = prototype_head()
+    v = np.asarray(h.vertices, float)
+    ref = unit_face_normals(v, h.faces)
+    assert np.count_nonzero(flipped_triangles(v + both, h.faces, ref)) <= 8

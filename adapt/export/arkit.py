@@ -271,9 +271,13 @@ def _synthetic(kind, head, rx, jaw_open_delta, geo=None):
         return 0.25 * jaw_open_delta, ("synthetic: the tongue pushed out between the lips (its own target on "
                                        "the tongue mesh), the jaw dropped by 25% to let it through")
     if kind == "mouth_close":
-        # the lower lip whole, the skin around it less and less over a few rings: a weight that
-        # stopped at the lip's edge left a crease beside each corner under an open jaw
-        w = _soft_edge(head, np.clip(_lip_weight(head, "lower", geo), 0, 1), rings=6)
+        # both lips back by what the jaw moved them: the lower lip wholly, the corners (whose
+        # jaw weight both lips share half and half) with the upper lip beside them — returning
+        # the lower lip alone folded the corners under an open jaw — and the upper lip's middle,
+        # which the jaw does not move, not at all; the skin around less and less over a few
+        # rings: a weight that stopped at the lips' edge left a crease beside each corner
+        lips = np.maximum(_lip_weight(head, "lower", geo), _lip_weight(head, "upper", geo))
+        w = _soft_edge(head, np.clip(lips, 0, 1), rings=6)
         d = -jaw_open_delta * w[:, None]
         return d, "synthetic: the lower lip returns towards the upper lip against jawOpen (use with jawOpen)"
     if kind in ("roll_lower", "roll_upper"):
