@@ -126,11 +126,8 @@ def _muscle_table(placer: _Placer, side: str) -> list:
     n_sn = L(28)[1] - L(34)[1]
     top = ((hair - placer.origin) @ placer.R[1] / placer.u) if hair is not None else 1.1 * n_sn
     brow_in, brow_21, brow_mid, brow_19, brow_out = L(22), L(21), L(20), L(19), L(18)
-    e_out, e_in = L(37), L(40)
-    e_low = 0.5 * (L(41) + L(42))
-    corner = L(49)
-    ala = L(32)
-    lip50, lip51 = L(50), L(51)
+    e_out, e_in, e_low = L(37), L(40), 0.5 * (L(41) + L(42))
+    corner, ala, lip50, lip51 = L(49), L(32), L(50), L(51)
     sfx = f"_{side}"
 
     def mk(name, att, att_d, ins, ins_d, angle, rs, rf, e, lip=None):
@@ -139,7 +136,7 @@ def _muscle_table(placer: _Placer, side: str) -> list:
                             name in BROW_MUSCLES, name in OWN_SIDE_MUSCLES)
 
     xy = lambda p, dx=0.0, dy=0.0: (p[0] + s * dx, p[1] + dy)  # noqa: E731
-    out = [
+    return [
         # brows: the frontalis fibres run up from the brow to the galea near the hairline
         # (attached above the hairline so that the pull near the attachment, which Waters' model
         # directs into the head, happens under the hair rather than denting the forehead)
@@ -221,7 +218,6 @@ def _muscle_table(placer: _Placer, side: str) -> list:
         # ICT's mouthDimple); tuned with bench_arkit_shapes.py (3 of 5 regions each side)
         mk("buccinator", (0.88 * L(3)[0], corner[1] + 0.05), 0.15, xy(corner, dx=0.01), 0.03, 22, 1.0, 1.7, 0.14),
     ]
-    return out
 
 
 def _interp_poly(x, px, py):
