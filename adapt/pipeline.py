@@ -608,17 +608,16 @@ def _texture_stage(proto, glob, fit, target_frame, target, head, texture_size, c
                                          target, tx.SKIN_TONE if tone is None else tone)
     closed = eyes.closed_eyes(iris)
     head.texture, info = _bake_texture(proto, glob.alignment, fit, target_frame, target, texture_size, colour_correct,
-                                       closed_eyes=closed)
+                                       closed, skin)
     return {**info, "iris": iris, "eyes_closed_in_scan": closed}
 
 
-def _bake_texture(proto, alignment, fit, target_frame, target, texture_size=tx.DEFAULT_ATLAS, colour_correct=False,
-                  closed_eyes=False):
+def _bake_texture(proto, alignment, fit, target_frame, target, texture_size, colour_correct, closed_eyes, skin):
     """Eq 20's scan colours baked into the prototype's atlas, trusting the scan colour less
     where the scanner saw the skin at a grazing angle, and not at all over the lids of a scan
-    whose eyes are closed (``closed_eyes``: the fill paints them). Returns ``(texture, info)``."""
+    whose eyes are closed (``closed_eyes``: the fill paints them); ``skin``: the vertices whose
+    colour may count as skin (:func:`adapt.export.texture.skin_vertices`). Returns ``(texture, info)``."""
     masks = getattr(proto, "masks", {}) or {}
-    skin = tx.skin_vertices(masks, len(proto.vertices))
     forward = np.linalg.inv(alignment.frame_to_head)[:3, :3] @ np.array([0.0, 0.0, 1.0])
     hit = fit.tri >= 0
     confidence = np.zeros(len(fit.vertices))

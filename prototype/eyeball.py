@@ -17,6 +17,15 @@ PUPIL_ANGLE = np.arcsin(2.0 / EYE_RADIUS)        # pupil ~4 mm across (rest, roo
 EYE_BACK = np.radians(170.0)                     # the sphere stops short of its back pole
 
 
+def texel_angles(size: int):
+    """``(polar, azimuth)`` (size, size) of every texel centre of a ``size``² eye texture: its
+    angle from the gaze on the ball and its angle round it (image rows from the top, v up)."""
+    yy, xx = np.mgrid[0:size, 0:size]
+    u = (xx + 0.5) / size
+    v = 1.0 - (yy + 0.5) / size
+    return np.hypot(u - 0.5, v - 0.5) / 0.5 * EYE_BACK, np.arctan2(v - 0.5, u - 0.5)
+
+
 def eye_texture(size=512):
     """Sclera, iris and pupil in the eyeball UVs (polar round the gaze: texture radius
     ``0.5 * angle / EYE_BACK``), RGB in [0, 1].
@@ -26,11 +35,7 @@ def eye_texture(size=512):
     ring a third of the way out, a dark limbal ring at its edge; the pupil is black; the sclera
     off-white, a little darker towards the back. Every edge is antialiased over one texel.
     """
-    yy, xx = np.mgrid[0:size, 0:size]
-    u = (xx + 0.5) / size
-    v = 1.0 - (yy + 0.5) / size
-    r = np.hypot(u - 0.5, v - 0.5) / 0.5 * EYE_BACK          # polar angle on the ball
-    ang = np.arctan2(v - 0.5, u - 0.5)
+    r, ang = texel_angles(size)
     texel = EYE_BACK / (0.5 * size)                           # one texel, as an angle
 
     def inside(edge):  # 1 inside the angle ``edge``, 0 outside, a one-texel ramp between

@@ -36,7 +36,7 @@ from adapt.fit.global_align import apply
 from adapt.scan.meshing import texture_at_hits
 from prototype import eyeball as eb
 
-#: The side of the redrawn eye texture (the prototype's is 128²: an iris of about 22 texels).
+#: The side of the redrawn eye texture (the prototype's own eye texture's, prototype.eyeball).
 IRIS_TEXTURE = 512
 #: The annulus sampled, as fractions of the iris's angular radius: past the pupil (dilated in a
 #: dim scanner room) and short of the limbus's dark ring.
@@ -183,8 +183,7 @@ def iris_texture(rgb, size: int = IRIS_TEXTURE) -> np.ndarray:
     True
     """
     img = eb.eye_texture(size)
-    yy, xx = np.mgrid[0:size, 0:size]
-    r = np.hypot((xx + 0.5) / size - 0.5, 1.0 - (yy + 0.5) / size - 0.5) / 0.5 * eb.EYE_BACK
+    r, _ = eb.texel_angles(size)
     iris = (r < eb.IRIS_ANGLE) & (r >= eb.PUPIL_ANGLE)
     gain = np.asarray(rgb, np.float32) / np.maximum(np.median(img[iris], axis=0), 1e-3)
     img[iris] = np.clip(img[iris] * gain, 0, 1)
@@ -259,8 +258,9 @@ def seen_skin_tone(scan_uv, texture, skin) -> np.ndarray | None:
 
 
 def closed_eyes(info: dict) -> bool:
-    """Whether :func:`paint_irises` found every eyeball it looked at closed (skin over the iris)."""
-    return bool(info) and all("closed" in i.get("reason", "") for i in info.values())
+    """Whether :func:`paint_irises` found every eyeball it looked at closed: enough samples,
+    mostly of the skin's colour over the iris (:func:`iris_colour`'s test)."""
+    return bool(info) and all(i.get("skin_share", 0.0) > MAX_SKIN_SHARE for i in info.values())
 
 
 def lid_vertices(masks: dict, faces, n: int, rings: int = LID_RINGS) -> np.ndarray:

@@ -23,8 +23,8 @@ only (:data:`DETAIL_MM`). Texels without a trustworthy hit (no scan there, the h
 seam shows.
 
 The bake runs at the size the scan's sampling needs (:func:`work_size`: a texel per scan
-sample, halving the atlas while it still has one); :func:`encode` upsamples it when asked (the
-pipeline keeps the bake's size: an upsampled map holds no more relief).
+sample, halving the atlas while it still has one), and the map keeps that size: an upsampled
+map would hold no more relief.
 
 Examples
 --------
@@ -49,9 +49,10 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from adapt.export.png import encode_png
 from adapt.export.texture import texel_map
 from headfit.atomic import mark_png
-from headfit.triangles import barycentric, row_norms, vertex_normals
+from headfit.triangles import row_norms, vertex_normals
 
 #: Hits farther from the skin than this (mm) are not the skin's relief (hair, a misfit).
 MAX_DISTANCE_MM = 4.0
@@ -294,15 +295,10 @@ def _feather(seen, width) -> np.ndarray:
     return (x * x * (3 - 2 * x)).astype(np.float32)
 
 
-def encode(nmap, size=None) -> np.ndarray:
-    """A tangent-space normal map as 8-bit RGB (``(n + 1) / 2``, linear): what the PNG holds;
-    at ``size`` (H, W), bilinearly upsampled (the 8-bit texels: a renormalised float resize of
-    a 2048² atlas costs more than the bake, and the texels differ by at most a level)."""
+def encode(nmap) -> np.ndarray:
+    """A tangent-space normal map as 8-bit RGB (``(n + 1) / 2``, linear): what the PNG holds."""
     x = (np.asarray(nmap, np.float32) + 1.0) * 127.5
-    out = np.clip(np.rint(x), 0, 255).astype(np.uint8)
-    if size is not None and tuple(size) != out.shape[:2]:
-        out = cv2.resize(out, (int(size[1]), int(size[0])), interpolation=cv2.INTER_LINEAR)
-    return out
+    return np.clip(np.rint(x), 0, 255).astype(np.uint8)
 
 
 def decode(rgb8) -> np.ndarray:
@@ -314,8 +310,4 @@ def decode(rgb8) -> np.ndarray:
 def normal_png(rgb8) -> bytes:
     """The PNG bytes of an 8-bit normal map (:func:`encode`), marked as headfit's
     (:func:`headfit.atomic.mark_png`): what the glb embeds and ``head_normal.png`` holds."""
-    img = np.asarray(rgb8, np.uint8)
-    ok, buf = cv2.imencode(".png", np.ascontiguousarray(img[..., 2::-1]))
-    if not ok:  # pragma: no cover - cv2 fails only on absurd input
-        raise ValueError("PNG encoding failed")
-    return mark_png(buf.tobytes())
+    return mark_png(encode_png(np.asarray(rgb8, np.uint8)))
